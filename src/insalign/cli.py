@@ -1,0 +1,132 @@
+"""Command-line interface (thin: parsing, messages, exit codes). The library does the work.
+
+Exit codes: 0 success, 2 bad input (one line on stderr naming the field or file), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from . import __version__
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="insalign: Monte Carlo alignment and calibration of a stationary strapdown INS.")
+
+
+class BadInput(Exception):
+    """Raised inside commands for an input problem; printed as one line, exit 2."""
+
+
+def _fail(msg: str, code: int = 2):
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _bad_input_types():
+    from .config import ConfigError
+    from .store import ResultsError
+
+    types = [ConfigError, ResultsError, BadInput]
+    try:
+        from .geomag import GeomagError
+
+        types.append(GeomagError)
+    except ImportError:  # pragma: no cover
+        pass
+    return tuple(types)
+
+
+def _load(config: Path, overrides: list[str]):
+    from .config import load_scenario, parse_override
+
+    return load_scenario(config, dict(parse_override(o) for o in overrides))
+
+
+@app.command()
+def run(
+    config: Annotated[Path, typer.Argument(help="scenario YAML file")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="results file (default: output.path)")] = None,
+    n_jobs: Annotated[int | None, typer.Option(help="worker processes (-1 = all cores)")] = None,
+    batch_size: Annotated[int | None, typer.Option(help="runs per lock-step batch")] = None,
+    runs: Annotated[int | None, typer.Option(help="override monte_carlo.runs")] = None,
+    set_: Annotated[list[str], typer.Option("--set", help="override a key: --set filter.kind=ekf")] = [],  # noqa: B006
+    force: Annotated[bool, typer.Option("--force", help="overwrite an existing results file")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or summary")] = False,
+):
+    """Run the Monte Carlo alignment experiment of a scenario and write an HDF5 results file."""
+    from .montecarlo import run_monte_carlo
+
+    overrides = list(set_) + ([f"monte_carlo.runs={runs}"] if runs is not None else [])
+    scenario = _load(config, overrides)
+    target = out or Path(scenario.output.path)
+    if target.exists() and not force:
+        raise BadInput(f"{target}: exists; pass --force to overwrite it (it is replaced only on success)")
+    if target.exists() and target.is_dir():
+        raise BadInput(f"{target}: is a directory, expected a file name for the results")
+    _check_writable(target)
+    rep = run_monte_carlo(scenario, target, n_jobs=n_jobs, batch_size=batch_size, progress=not quiet)
+    if not quiet:
+        from .statistics import print_final_summary
+
+        print_final_summary(rep.path)
+    typer.echo(f"results: {rep.path}  ({rep.runs} runs × {rep.realisation_steps // rep.runs} steps, "
+               f"{rep.wall_s:.1f} s, {rep.steps_per_s:,.0f} realisation-steps/s, "
+               f"{rep.n_jobs} workers, batch {rep.batch_size})")
+
+
+def _check_writable(target: Path) -> None:
+    parent = target.parent if str(target.parent) else Path(".")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise BadInput(f"{target}: parent {probe} is not a directory")
+    import os
+
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise BadInput(f"{target}: directory {probe} is not writable")
+
+
+@app.command()
+def check(config: Annotated[Path, typer.Argument(help="scenario YAML file")],
+          set_: Annotated[list[str], typer.Option("--set")] = []):  # noqa: B006
+    """Validate a scenario and print it with every default filled in."""
+    typer.echo(_load(config, list(set_)).to_yaml(), nl=False)
+
+
+@app.command()
+def version():
+    """Print the insalign version."""
+    typer.echo(__version__)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``align`` console script."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except typer.Exit as e:
+        return e.exit_code
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        return 130
+    except _bad_input_types() as e:
+        typer.echo(f"error: {e}", err=True)
+        return 2
+    except Exception as e:  # click usage errors
+        import click
+
+        if isinstance(e, click.exceptions.ClickException):
+            e.show()
+            return 2
+        if isinstance(e, click.exceptions.Abort):
+            return 130
+        raise
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

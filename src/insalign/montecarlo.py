@@ -1,0 +1,131 @@
+"""Monte Carlo runner: seeded batches of realisations on a joblib pool, streamed to HDF5.
+
+Determinism: run r draws only from ``SeedSequence(seed).spawn(runs)[r]`` and the per-run
+arithmetic does not depend on which other runs share its batch, so the stored datasets are
+bit-identical whatever ``n_jobs`` and ``batch_size``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from joblib import Parallel, delayed
+
+from .alignment import run_batch
+from .config import Scenario
+from .plan import Plan, make_plan
+from .store import ResultsWriter
+
+#: Memory budget for the histories one task returns (bytes); bounds the batch size.
+BATCH_MEMORY_BYTES = 96 * 2**20
+#: Largest batch: beyond this the lock-step arrays stop gaining from vectorisation.
+MAX_BATCH = 512
+
+
+def effective_n_jobs(n_jobs: int) -> int:
+    return (os.cpu_count() or 1) if n_jobs == -1 else max(1, n_jobs)
+
+
+def bytes_per_run(plan: Plan) -> int:
+    per_record = 5 * 12 + 2 * plan.n_meas + (6 if plan.kind == "ekf" else 0)
+    return 8 * per_record * plan.n_records
+
+
+def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None) -> int:
+    """Runs per task: at least one task per worker, within the memory budget and MAX_BATCH."""
+    runs = plan.scenario.monte_carlo.runs
+    if requested:
+        return min(requested, runs)
+    by_memory = max(1, BATCH_MEMORY_BYTES // bytes_per_run(plan))
+    by_workers = math.ceil(runs / n_workers)
+    return int(max(1, min(by_memory, by_workers, MAX_BATCH)))
+
+
+def batches(runs: int, batch_size: int) -> list[np.ndarray]:
+    return [np.arange(r0, min(runs, r0 + batch_size)) for r0 in range(0, runs, batch_size)]
+
+
+@dataclass
+class RunReport:
+    path: Path
+    runs: int
+    n_jobs: int
+    batch_size: int
+    wall_s: float
+    realisation_steps: int
+
+    @property
+    def steps_per_s(self) -> float:
+        return self.realisation_steps / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_jobs: int | None = None,
+                    batch_size: int | None = None, progress: bool = True,
+                    compression: str | None = "gzip") -> RunReport:
+    """Run every realisation of ``scenario`` and write the results file.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    path : path, optional
+        Target file; default ``scenario.output.path``. Written under ``<path>.partial`` and
+        renamed on success.
+    n_jobs, batch_size : int, optional
+        Override ``scenario.monte_carlo``.
+    """
+    plan = make_plan(scenario)
+    mc = scenario.monte_carlo
+    target = Path(path or scenario.output.path)
+    workers = effective_n_jobs(mc.n_jobs if n_jobs is None else n_jobs)
+    bs = choose_batch_size(plan, workers, batch_size or mc.batch_size)
+    tasks = batches(mc.runs, bs)
+    t0 = time.perf_counter()
+    with ResultsWriter(target, plan, compression=compression) as writer, _Progress(mc.runs, progress) as bar:
+        pool = Parallel(n_jobs=workers, return_as="generator_unordered", backend="loky")
+        for res in pool(delayed(run_batch)(plan, idx) for idx in tasks):
+            writer.write_batch(res)
+            bar.advance(len(res.runs))
+        writer.commit()
+    wall = time.perf_counter() - t0
+    return RunReport(target, mc.runs, workers, bs, wall, mc.runs * plan.n_steps)
+
+
+class _Progress:
+    """A rich progress bar on stderr: runs done and time left (silent when disabled)."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled = total, enabled
+        self._p = None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._p = Progress(TextColumn("runs"), BarColumn(), MofNCompleteColumn(),
+                               TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
+                               console=Console(stderr=True), transient=False)
+            self._p.__enter__()
+            self._task = self._p.add_task("runs", total=self.total)
+        return self
+
+    def advance(self, n: int) -> None:
+        if self._p is not None:
+            self._p.advance(self._task, n)
+
+    def __exit__(self, *exc):
+        if self._p is not None:
+            self._p.__exit__(*exc)
+        return False

@@ -1,0 +1,143 @@
+"""The derived plan: a validated scenario turned into SI numbers the engine consumes.
+
+Data flow: :mod:`config` (engineer units) → :class:`Plan` (SI, frames explicit) → engine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import N_STATES, earth, units
+from .config import Scenario
+from .rotations import C_ned_from_body_euler, quat_from_C
+
+
+def _sigmas_si(s) -> np.ndarray:
+    """σ per state group in engineer units → 12-vector in SI (m/s, rad, m/s², rad/s)."""
+    return np.concatenate([
+        np.asarray(s.velocity_mps, float),
+        np.asarray(s.misalignment_deg, float) * units.DEG,
+        np.asarray(s.accel_bias_mg, float) * units.MILLI_G,
+        np.asarray(s.gyro_drift_dph, float) * units.DEG_PER_HOUR,
+    ])
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything the batched engine needs, in SI units.
+
+    Attributes named ``C_a_from_b`` are DCMs ``v_a = C v_b``; ``*_ned`` vectors are resolved in
+    the true local-level NED frame, ``*_body`` in body axes.
+    """
+
+    scenario: Scenario
+    latitude_rad: float
+    longitude_rad: float
+    height_m: float
+    gravity_mps2: float                     #: normal gravity magnitude γ, m/s²
+    gravity_ned: np.ndarray                 #: (0, 0, γ), m/s²
+    earth_rate_ned_rps: np.ndarray          #: Ω_NED, rad/s
+    C_body_from_ned: np.ndarray             #: true attitude D_b^t
+    q_ned_from_body: np.ndarray             #: quaternion of D_t^b = (D_b^t)ᵀ
+    imu_dt_s: float                         #: T, increment period, s
+    step_dt_s: float                        #: filter/INS output period, s (4 T)
+    n_triad: int                            #: increments in the TRIAD window
+    n_steps: int                            #: navigation steps after the window
+    record_every: int
+    accel_bias_body: np.ndarray             #: ∇_b, m/s²
+    gyro_drift_body: np.ndarray             #: ε_b, rad/s
+    accel_noise_mps2: np.ndarray            #: σ per sample, m/s²
+    gyro_noise_rps: np.ndarray              #: σ per sample, rad/s
+    initial_misalignment_rad: np.ndarray | None   #: ψ0 for alignment 'given'
+    p0_sigma: np.ndarray                    #: √diag P(0), SI, 12
+    qd_sigma: np.ndarray                    #: √diag Q_d per step, SI, 12
+    velocity_sigma_mps: float               #: measurement σ
+    kind: str                               #: 'lkf' | 'ekf'
+    magnetometer: bool = False
+    mag_field_ned_nT: np.ndarray | None = None
+    mag_sigma_nT: float = 0.0
+    mag_info: dict = field(default_factory=dict)
+    n_sub: int = 4                          #: increments per step (4-sample algorithm)
+
+    @property
+    def n_records(self) -> int:
+        return self.n_steps // self.record_every + 1
+
+    @property
+    def record_steps(self) -> np.ndarray:
+        """Indices k (0 = end of the TRIAD window) of the stored records."""
+        return np.arange(self.n_records) * self.record_every
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return self.record_steps * self.step_dt_s
+
+    @property
+    def n_meas(self) -> int:
+        return 6 if self.magnetometer else 3
+
+
+def make_plan(scenario: Scenario) -> Plan:
+    """Derive the SI plan from a validated scenario (geomagnetic model evaluated here)."""
+    s = scenario
+    lat = s.site.latitude_deg * units.DEG
+    C_nb = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
+                                 s.attitude.yaw_deg * units.DEG)
+    imu_dt = 1.0 / s.imu.rate_hz
+    step_dt = 1.0 / s.ins.output_rate_hz
+    mag_kw = {}
+    if s.magnetometer.enabled:
+        mag_kw = _magnetometer_plan(s)
+    psi0 = (None if s.ins.initial_misalignment_deg is None
+            else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
+    assert N_STATES == 12
+    return Plan(
+        scenario=s,
+        latitude_rad=lat,
+        longitude_rad=s.site.longitude_deg * units.DEG,
+        height_m=s.site.height_m,
+        gravity_mps2=earth.normal_gravity(lat, s.site.height_m),
+        gravity_ned=earth.gravity_ned(lat, s.site.height_m),
+        earth_rate_ned_rps=earth.earth_rate_ned(lat),
+        C_body_from_ned=C_nb.T.copy(),
+        q_ned_from_body=quat_from_C(C_nb),
+        imu_dt_s=imu_dt,
+        step_dt_s=step_dt,
+        n_triad=int(round(s.ins.triad_window_s * s.imu.rate_hz)),
+        n_steps=int(round(s.duration_s * s.ins.output_rate_hz)),
+        record_every=s.output.record_every,
+        accel_bias_body=np.asarray(s.imu.accel_bias_mg, float) * units.MILLI_G,
+        gyro_drift_body=np.asarray(s.imu.gyro_drift_dph, float) * units.DEG_PER_HOUR,
+        accel_noise_mps2=np.asarray(s.imu.accel_noise_mg, float) * units.MILLI_G,
+        gyro_noise_rps=np.asarray(s.imu.gyro_noise_dph, float) * units.DEG_PER_HOUR,
+        initial_misalignment_rad=psi0,
+        p0_sigma=_sigmas_si(s.filter.p0),
+        qd_sigma=_sigmas_si(s.filter.qd),
+        velocity_sigma_mps=s.filter.velocity_sigma_mps,
+        kind=s.filter.kind,
+        **mag_kw,
+    )
+
+
+def _magnetometer_plan(s: Scenario) -> dict:
+    """True field (model or override) and the per-axis noise σ = H · σ_heading (nT)."""
+    m = s.magnetometer
+    if m.field_ned_nT is not None:
+        ned = np.asarray(m.field_ned_nT, float)
+        info = {"model": "user", "epoch": float("nan")}
+    else:
+        from .geomag import geomagnetic_field
+
+        f = geomagnetic_field(s.site.latitude_deg, s.site.longitude_deg, s.site.height_m,
+                              s.site.date, model=m.model)
+        ned = np.asarray(f.ned_nT, float)
+        info = {"model": f.model, "epoch": float(f.epoch)}
+    horizontal = float(np.hypot(ned[0], ned[1]))
+    return {
+        "magnetometer": True,
+        "mag_field_ned_nT": ned,
+        "mag_sigma_nT": horizontal * m.heading_sigma_deg * units.DEG,
+        "mag_info": info,
+    }

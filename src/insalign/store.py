@@ -1,0 +1,175 @@
+"""HDF5 results store (schema in ``docs/results-schema.md``).
+
+The parent process alone writes. A file is built under ``<target>.partial`` and renamed into
+place only when every run and the statistics are written, so a crash never leaves a half file
+under the final name and never touches an existing result.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import STATE_NAMES, __version__
+from .alignment import RECORDED, BatchResult
+from .plan import Plan
+
+FORMAT = "insalign-results"
+FORMAT_VERSION = 1
+#: Runs per HDF5 chunk along the run axis (also the granularity of the statistics pass).
+RUN_CHUNK = 16
+
+
+class ResultsError(ValueError):
+    """A file that is not a readable insalign results file (one-line message)."""
+
+
+def partial_path(target: Path) -> Path:
+    return target.with_name(target.name + ".partial")
+
+
+class ResultsWriter:
+    """Create a results file for ``plan`` and fill it batch by batch.
+
+    Use as a context manager; :meth:`commit` computes the statistics and renames the file.
+    """
+
+    def __init__(self, target: str | Path, plan: Plan, compression: str | None = "gzip"):
+        self.target = Path(target)
+        self.tmp = partial_path(self.target)
+        self.plan = plan
+        self.compression = compression
+        self.f: h5py.File | None = None
+
+    def __enter__(self) -> ResultsWriter:
+        self.target.parent.mkdir(parents=True, exist_ok=True)
+        self.f = h5py.File(self.tmp, "w")
+        self._create()
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if self.f is not None:
+            self.f.close()
+            self.f = None
+        if exc_type is not None and self.tmp.exists():
+            self.tmp.unlink()
+        return False
+
+    def _create(self) -> None:
+        p, f = self.plan, self.f
+        s = p.scenario
+        N, K = s.monte_carlo.runs, p.n_records
+        f.attrs.update({
+            "format": FORMAT, "format_version": FORMAT_VERSION, "config_yaml": s.to_yaml(),
+            "insalign_version": __version__,
+            "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "name": s.name, "filter_kind": p.kind, "magnetometer": bool(p.magnetometer),
+            "runs_planned": N, "seed": s.monte_carlo.seed,
+            "state_names": np.array(STATE_NAMES, dtype="S"),
+            "units": "SI: m/s, rad, m/s^2, rad/s; magnetometer nT",
+        })
+        site = f.create_group("site")
+        site["gravity_mps2"] = p.gravity_mps2
+        site["earth_rate_ned_rps"] = p.earth_rate_ned_rps
+        site["C_body_from_ned"] = p.C_body_from_ned
+        site["latitude_rad"] = p.latitude_rad
+        site["longitude_rad"] = p.longitude_rad
+        site["height_m"] = p.height_m
+        site["accel_bias_body_mps2"] = p.accel_bias_body
+        site["gyro_drift_body_rps"] = p.gyro_drift_body
+        if p.magnetometer:
+            site["mag_field_ned_nT"] = p.mag_field_ned_nT
+            site["mag_sigma_nT"] = p.mag_sigma_nT
+            site.attrs["mag_model"] = p.mag_info.get("model", "")
+            site.attrs["mag_epoch"] = p.mag_info.get("epoch", float("nan"))
+        f["time_s"] = p.time_s
+        runs = f.create_group("runs")
+        kw = {"chunks": (min(N, RUN_CHUNK), min(K, 1024), 12), "fillvalue": np.nan}
+        if self.compression == "gzip":
+            kw.update(compression="gzip", compression_opts=1, shuffle=True)
+        for name in RECORDED:
+            runs.create_dataset(name, shape=(N, K, 12), dtype="f8", **kw)
+        m = p.n_meas
+        kwm = dict(kw, chunks=(min(N, RUN_CHUNK), min(K, 1024), m))
+        runs.create_dataset("innovation", shape=(N, K, m), dtype="f8", **kwm)
+        runs.create_dataset("innovation_sigma", shape=(N, K, m), dtype="f8", **kwm)
+        if p.kind == "ekf":
+            runs.create_dataset("calibration", shape=(N, K, 6), dtype="f8",
+                                **dict(kw, chunks=(min(N, RUN_CHUNK), min(K, 1024), 6)))
+        runs.create_dataset("done", shape=(N,), dtype=bool, fillvalue=False)
+
+    def write_batch(self, res: BatchResult) -> None:
+        """Store the histories of a batch of (not necessarily contiguous) runs."""
+        runs = self.f["runs"]
+        idx = np.asarray(res.runs)
+        order = np.argsort(idx)
+        idx = idx[order]
+        contiguous = bool(np.all(np.diff(idx) == 1))
+        sel = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
+        for name in (*RECORDED, "innovation", "innovation_sigma"):
+            runs[name][sel] = getattr(res, name)[order]
+        if res.calibration is not None:
+            runs["calibration"][sel] = res.calibration[order]
+        runs["done"][sel] = True
+
+    def commit(self) -> Path:
+        """Write ``stats/`` from the finished runs and rename the file into place."""
+        write_statistics(self.f)
+        self.f.attrs["runs_done"] = int(np.count_nonzero(self.f["runs/done"][...]))
+        self.f.close()
+        self.f = None
+        os.replace(self.tmp, self.target)
+        return self.target
+
+
+def write_statistics(f: h5py.File) -> None:
+    """Across-run mean and standard deviation of errors, mean σ, at every record (``stats/``).
+
+    Computed from the stored runs in run order, time chunk by time chunk, so the numbers do not
+    depend on how runs were batched or on the number of workers.
+    """
+    from .statistics import across_run_moments
+
+    done = f["runs/done"][...]
+    if "stats" in f:
+        del f["stats"]
+    g = f.create_group("stats")
+    g.attrs["n_runs"] = int(done.sum())
+    K = f["time_s"].shape[0]
+    names = {"error_prior": ("mean", "std"), "error_post": ("mean", "std"),
+             "sigma_prior": ("mean",), "sigma_post": ("mean",), "truth": ("mean", "std")}
+    dsets = {f"{n}_{what}": g.create_dataset(f"{n}_{what}", shape=(K, 12), dtype="f8")
+             for n, whats in names.items() for what in whats}
+    step = 1024
+    rows = np.flatnonzero(done)
+    for k0 in range(0, K, step):
+        k1 = min(K, k0 + step)
+        for n, whats in names.items():
+            block = f["runs"][n][:, k0:k1, :][rows]
+            mean, std = across_run_moments(block)
+            dsets[f"{n}_mean"][k0:k1] = mean
+            if "std" in whats:
+                dsets[f"{n}_std"][k0:k1] = std
+
+
+def open_results(path: str | Path) -> h5py.File:
+    """Open an insalign results file read-only; :class:`ResultsError` if it is not one."""
+    path = Path(path)
+    if not path.exists():
+        raise ResultsError(f"{path}: no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise ResultsError(f"{path}: not an HDF5 file (or truncated/corrupt)") from None
+    if f.attrs.get("format") != FORMAT:
+        f.close()
+        raise ResultsError(f"{path}: not an insalign results file (no format='{FORMAT}' attribute)")
+    v = int(f.attrs.get("format_version", 0))
+    if v > FORMAT_VERSION:
+        f.close()
+        raise ResultsError(f"{path}: results format {v} is newer than this insalign reads ({FORMAT_VERSION})")
+    return f
