@@ -177,7 +177,7 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
             if plan.magnetometer:
                 # NED residual D_p^b m̃_b − m_NED = [m_NED×] ψ + noise
                 z[:, 3:6] = np.matmul(ins.C_ned_from_body, mag_meas[:, i, :, None])[..., 0] - mag_field
-            nu = z - x @ H.T
+            nu = z - np.matmul(H, x[..., None])[..., 0]
             rec = k % plan.record_every == 0
             if rec:
                 j = k // plan.record_every

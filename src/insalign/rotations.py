@@ -25,6 +25,17 @@ def skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` over the last axis (faster than ``np.cross`` for small batched vectors)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def C_ned_from_body_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
     """Body-to-NED DCM from 3-2-1 (yaw, pitch, roll) Euler angles, rad.
 
@@ -83,13 +94,18 @@ def quat_from_rotvec(phi: np.ndarray) -> np.ndarray:
     ~7e-7 rad) keep full precision.
     """
     phi = np.asarray(phi, dtype=float)
-    a2 = np.einsum("...i,...i->...", phi, phi)
-    a = np.sqrt(a2)
-    small = a < 1e-3
-    with np.errstate(invalid="ignore", divide="ignore"):
-        k = np.where(small, 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, np.sin(0.5 * a) / np.where(small, 1.0, a))
-        w = np.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, np.cos(0.5 * a))
+    a2 = phi[..., 0] ** 2 + phi[..., 1] ** 2 + phi[..., 2] ** 2
     out = np.empty(phi.shape[:-1] + (4,))
+    if np.all(a2 < 1e-6):
+        # series to the a⁴ term: error < a⁶/10⁵, below rounding for |φ| < 1e-3 rad
+        k = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+        w = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
+    else:
+        a = np.sqrt(a2)
+        small = a < 1e-3
+        with np.errstate(invalid="ignore", divide="ignore"):
+            k = np.where(small, 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, np.sin(0.5 * a) / np.where(small, 1.0, a))
+            w = np.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, np.cos(0.5 * a))
     out[..., 0] = w
     out[..., 1:] = k[..., None] * phi
     return out

@@ -30,10 +30,10 @@ import numpy as np
 
 from .rotations import (
     C_from_quat,
+    cross,
     quat_conjugate,
     quat_from_C,
     quat_from_rotvec,
-    quat_left_matrix,
     quat_multiply,
 )
 
@@ -46,11 +46,21 @@ def coning_rotation_vector(dtheta: np.ndarray, coning: bool = True) -> np.ndarra
 
     With ``coning=False`` (or one sample) this is the one-sample update ``Σα``.
     """
-    phi = dtheta.sum(axis=-2)
+    phi = _sum4(dtheta) if dtheta.shape[-2] == 4 else dtheta.sum(axis=-2)
     if coning and dtheta.shape[-2] == 4:
-        c = np.tensordot(CONING_4, dtheta[..., :3, :], axes=([0], [-2]))
-        phi += np.cross(c, dtheta[..., 3, :])
+        phi += cross(_coning_sum(dtheta), dtheta[..., 3, :])
     return phi
+
+
+def _sum4(x: np.ndarray) -> np.ndarray:
+    """Sum of the 4 sub-samples in a fixed order (bit-identical whatever the batch layout)."""
+    return x[..., 0, :] + x[..., 1, :] + x[..., 2, :] + x[..., 3, :]
+
+
+def _coning_sum(x: np.ndarray) -> np.ndarray:
+    """(54 x1 + 92 x2 + 214 x3)/105 over the sub-sample axis (-2)."""
+    c1, c2, c3 = CONING_4
+    return c1 * x[..., 0, :] + c2 * x[..., 1, :] + c3 * x[..., 2, :]
 
 
 class StrapdownINS:
@@ -78,32 +88,30 @@ class StrapdownINS:
         self.w_ned = np.asarray(earth_rate_ned, float)
         self.coning = coning
         zeta = self.w_ned * step_dt_s
-        # q(−ζ) ⊗ q as a constant 4×4 matrix acting on q
-        self._L_nav = quat_left_matrix(quat_conjugate(quat_from_rotvec(zeta)))
-        # (I − ½[ζ×]) as a matrix
-        zx = np.array([[0, -zeta[2], zeta[1]], [zeta[2], 0, -zeta[0]], [-zeta[1], zeta[0], 0]])
-        self._frame_rot = np.eye(3) - 0.5 * zx
+        self._zeta = zeta                                   # frame rotation −½[ζ×] in the velocity update
+        self._q_nav = quat_conjugate(quat_from_rotvec(zeta))  # q(−ζ)
         self._two_omega = 2.0 * self.w_ned
 
     def step(self, dtheta: np.ndarray, dv: np.ndarray) -> None:
         """Advance one output step with increments of shape (B, 4, 3) (rad, m/s)."""
-        theta = dtheta.sum(axis=-2)
-        dvel = dv.sum(axis=-2)
-        dv_b = dvel + 0.5 * np.cross(theta, dvel)
+        theta = _sum4(dtheta)
+        dvel = _sum4(dv)
+        dv_b = dvel + 0.5 * cross(theta, dvel)
         if self.coning and dtheta.shape[-2] == 4:
-            ca = np.tensordot(CONING_4, dtheta[..., :3, :], axes=([0], [-2]))
-            cv = np.tensordot(CONING_4, dv[..., :3, :], axes=([0], [-2]))
-            dv_b += np.cross(ca, dv[..., 3, :]) + np.cross(cv, dtheta[..., 3, :])
-            phi = theta + np.cross(ca, dtheta[..., 3, :])
+            ca, cv = _coning_sum(dtheta), _coning_sum(dv)
+            a4, v4 = dtheta[..., 3, :], dv[..., 3, :]
+            dv_b += cross(ca, v4) + cross(cv, a4)
+            phi = theta + cross(ca, a4)
         else:
             phi = theta
         # velocity with the attitude at the start of the step
-        dv_n = np.matmul(self.C_ned_from_body, dv_b[..., None])[..., 0] @ self._frame_rot.T
-        coriolis = np.cross(self._two_omega, self.v_ned)
+        C = self.C_ned_from_body
+        dv_n = C[..., 0] * dv_b[..., 0:1] + C[..., 1] * dv_b[..., 1:2] + C[..., 2] * dv_b[..., 2:3]
+        dv_n -= 0.5 * cross(self._zeta, dv_n)
+        coriolis = cross(self._two_omega, self.v_ned)
         self.v_ned += dv_n + (self.g_ned - coriolis) * self.dt
         # attitude: body rotation on the right, navigation-frame rotation on the left
-        q = self.q_ned_from_body @ self._L_nav.T
-        q = quat_multiply(q, quat_from_rotvec(phi))
+        q = quat_multiply(self._q_nav, quat_multiply(self.q_ned_from_body, quat_from_rotvec(phi)))
         q /= np.linalg.norm(q, axis=-1, keepdims=True)
         self.q_ned_from_body = q
         self.C_ned_from_body = C_from_quat(q)

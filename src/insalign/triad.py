@@ -39,6 +39,10 @@ def triad_from_increments(dtheta: np.ndarray, dv: np.ndarray, imu_dt_s: float,
                           gravity_ned: np.ndarray, earth_rate_ned: np.ndarray) -> np.ndarray:
     """TRIAD over a window of increments, shape (B, n, 3) each; returns (B, 3, 3) ``C_ned_from_body``."""
     n = dtheta.shape[-2]
-    f_b = dv.sum(axis=-2) / (n * imu_dt_s)
-    w_b = dtheta.sum(axis=-2) / (n * imu_dt_s)
+    f_b, w_b = np.zeros(dv.shape[:-2] + (3,)), np.zeros(dtheta.shape[:-2] + (3,))
+    for j in range(n):  # sequential sums: the same bits for a run whatever the batch layout
+        f_b += dv[..., j, :]
+        w_b += dtheta[..., j, :]
+    f_b /= n * imu_dt_s
+    w_b /= n * imu_dt_s
     return triad(f_b, w_b, -np.asarray(gravity_ned), np.asarray(earth_rate_ned))

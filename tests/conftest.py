@@ -1,0 +1,28 @@
+"""Shared fixtures: scenarios built in code, small and fast."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from insalign.config import scenario_from_dict
+
+
+def make_scenario(**sections):
+    """A scenario from the defaults with nested overrides, e.g. imu={"accel_noise_mg": 0}."""
+    data: dict = {"monte_carlo": {"runs": 2, "n_jobs": 1}, "duration_s": 10.0,
+                  "output": {"path": "unused.h5"}}
+    for key, value in sections.items():
+        if isinstance(value, dict):
+            data.setdefault(key, {}).update(value)
+        else:
+            data[key] = value
+    return scenario_from_dict(data)
+
+
+PERFECT_IMU = {"gyro_noise_dph": 0.0, "accel_noise_mg": 0.0, "gyro_drift_dph": 0.0, "accel_bias_mg": 0.0}
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
