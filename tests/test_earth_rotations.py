@@ -36,7 +36,7 @@ def test_quaternion_dcm_rotvec_agree(rng):
     q = rotations.quat_from_rotvec(phi)
     C = rotations.C_from_quat(q)
     # C = exp([φ×]) via the series-free Rodrigues formula
-    for p, Ci in zip(phi, C):
+    for p, Ci in zip(phi, C, strict=True):
         a = np.linalg.norm(p)
         K = rotations.skew(p / a)
         assert Ci == pytest.approx(np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K, abs=1e-13)

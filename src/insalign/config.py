@@ -123,15 +123,31 @@ class StateSigmas(_Strict):
     gyro_drift_dph: NonNegVec3
 
 
+class P0Sigmas(StateSigmas):
+    """√diag P(0). TRIAD leaves tilt ≈ ∇/g (1 mg → 0.06°) and heading ≈ ε_E/(Ω cos λ)."""
+
+    velocity_mps: NonNegVec3 = (1e-3,) * 3
+    misalignment_deg: NonNegVec3 = (0.1, 0.1, 0.1)
+    accel_bias_mg: NonNegVec3 = (1.0,) * 3
+    gyro_drift_dph: NonNegVec3 = (0.01,) * 3
+
+
+class QdSigmas(StateSigmas):
+    """√diag Q_d per 25 Hz step: IMU random walk over 4 samples; bias and drift nearly constant."""
+
+    velocity_mps: NonNegVec3 = (1e-5,) * 3
+    misalignment_deg: NonNegVec3 = (6e-8,) * 3
+    accel_bias_mg: NonNegVec3 = (1e-6,) * 3
+    gyro_drift_dph: NonNegVec3 = (1e-6,) * 3
+
+
 class Filter(_Strict):
     """Kalman filter: kind, measurement noise, P(0) and Q_d (σ per 25 Hz step)."""
 
     kind: Literal["lkf", "ekf"] = "lkf"
     velocity_sigma_mps: float = Field(1e-3, gt=0, description="σ of the INS-velocity measurement")
-    p0: StateSigmas = StateSigmas(velocity_mps=0.001, misalignment_deg=(0.1, 0.1, 0.1),
-                                  accel_bias_mg=1.0, gyro_drift_dph=0.01)
-    qd: StateSigmas = StateSigmas(velocity_mps=1e-5, misalignment_deg=6e-8,
-                                  accel_bias_mg=1e-6, gyro_drift_dph=1e-6)
+    p0: P0Sigmas = P0Sigmas()
+    qd: QdSigmas = QdSigmas()
 
     @model_validator(mode="after")
     def _p0_positive(self):
@@ -173,6 +189,17 @@ class Output(_Strict):
     record_every: int = Field(1, ge=1, description="store every n-th 25 Hz step (n ≥ 1)")
 
 
+class Observability(_Strict):
+    """``align observability``: attitudes of a multi-position analysis and the horizon of the
+    degree-of-observability figure. Angles omitted in a position take the :class:`Attitude`
+    defaults. No positions: the scenario attitude and the same attitude turned 90° in yaw."""
+
+    positions: list[Attitude] = Field(default_factory=list, max_length=24,
+                                      description="true attitudes held in turn (piece-wise constant system)")
+    horizon_s: float | None = Field(None, gt=0, le=30 * 86400.0,
+                                    description="time for σ(T)/σ(0) and the position dwell; null = duration_s")
+
+
 class Scenario(_Strict):
     """A complete experiment. ``duration_s`` is navigation time after the TRIAD window."""
 
@@ -187,12 +214,14 @@ class Scenario(_Strict):
     duration_s: float = Field(600.0, gt=0, le=30 * 86400.0)
     monte_carlo: MonteCarlo = MonteCarlo()
     output: Output = Output()
+    observability: Observability = Observability()
 
     @field_validator("format_version")
     @classmethod
     def _version(cls, v):
         if v > FORMAT_VERSION:
-            raise ValueError(f"this scenario is format {v}; this insalign reads up to {FORMAT_VERSION} — upgrade insalign")
+            raise ValueError(f"this scenario is format {v}; this insalign reads up to {FORMAT_VERSION} "
+                             "(upgrade insalign)")
         if v < 1:
             raise ValueError("must be ≥ 1")
         return v
