@@ -476,7 +476,7 @@ def summary_table(summary: dict):
         big = max((abs(v) for r in block for v in (r["final_mean_error"], r["final_std_across_runs"],
                                                     r["final_sigma_post_mean"]) if v is not None), default=0.0)
         label, k = display_unit(gname, big)
-        t.add_row(f"[bold]{GROUP_TITLES[gname]} [{label}][/]", end_section=False)
+        t.add_row(f"[bold]{GROUP_TITLES[gname]}[/] ({label})", end_section=False)
         for j, r in enumerate(block):
             style = {"optimistic": "red", "pessimistic": "yellow"}.get(r["verdict"], "green")
             t.add_row("  " + r["state"], _fmt(r["final_mean_error"], k, "+.3g"), _fmt(r["final_std_across_runs"], k),
@@ -511,7 +511,7 @@ def print_summary(summary: dict, console=None) -> None:
     if console is None:
         console = Console()
         if not console.is_terminal:            # piped: do not squeeze the table into 80 columns
-            console = Console(width=110)
+            console = Console(width=120)
     console.print(summary_table(summary))
     for line in anees_lines(summary):
         console.print(line, highlight=False)

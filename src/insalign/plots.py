@@ -1,0 +1,232 @@
+"""Figures of a results file (``align plot``): one per state group and one consistency figure.
+
+Rendered with the Agg canvas (no display, no pyplot state). What each figure shows, and the
+choices behind it, are in ``docs/plots-and-statistics.md``. All numbers come from
+:mod:`insalign.statistics`, the same code as ``align summary``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from . import STATE_NAMES
+from . import statistics as st
+
+FORMATS = ("png", "pdf", "svg")
+YSCALES = ("linear", "symlog")
+#: Figure width in inches: a full text width of an A4 page (≈ 16 cm) at 100 %.
+WIDTH_IN = 6.5
+#: Above this duration the time axis is in minutes.
+MINUTES_ABOVE_S = 1200.0
+
+STATE_TEX = {
+    "dV_N": r"$\delta V_N$", "dV_E": r"$\delta V_E$", "dV_D": r"$\delta V_D$",
+    "psi_N": r"$\psi_N$", "psi_E": r"$\psi_E$", "psi_D": r"$\psi_D$",
+    "bias_x": r"$\nabla_x$", "bias_y": r"$\nabla_y$", "bias_z": r"$\nabla_z$",
+    "drift_x": r"$\varepsilon_x$", "drift_y": r"$\varepsilon_y$", "drift_z": r"$\varepsilon_z$",
+}
+#: The theory line of each misalignment component (velocity-only filters).
+PSI_SS_TEX = (r"$-\Psi_{ss,N} = -\nabla_E/g$", r"$-\Psi_{ss,E} = +\nabla_N/g$",
+              r"$-\Psi_{ss,D} = -\varepsilon_E/(\Omega\cos\lambda) + \tan\lambda\,\nabla_E/g$")
+
+COLORS = {"mean": "black", "prior_mean": "tab:purple", "post": "tab:blue", "prior": "tab:orange",
+          "band": "tab:green", "runs": "0.55", "theory": "tab:red"}
+
+
+class PlotError(ValueError):
+    """Bad plot options (one-line message)."""
+
+
+def parse_formats(text: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    items = text.split(",") if isinstance(text, str) else list(text)
+    fmts = tuple(dict.fromkeys(s.strip().lower().lstrip(".") for s in items if s.strip()))
+    bad = [s for s in fmts if s not in FORMATS]
+    if not fmts or bad:
+        raise PlotError(f"--format {','.join(items) if not isinstance(text, str) else text}: "
+                        f"expected a comma-separated list of {', '.join(FORMATS)}")
+    return fmts
+
+
+def safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "results"
+
+
+def figure_names(name: str) -> list[str]:
+    """File stems written by :func:`plot_results`, in order."""
+    return [f"{safe_name(name)}_{g}" for g, _ in st.GROUPS] + [f"{safe_name(name)}_consistency"]
+
+
+def _time_axis(t: np.ndarray) -> tuple[np.ndarray, str]:
+    return (t / 60.0, "time [min]") if t[-1] > MINUTES_ABOVE_S else (t, "time [s]")
+
+
+def _new_figure(height_in: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(WIDTH_IN, height_in), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _style(ax) -> None:
+    ax.grid(True, lw=0.4, alpha=0.5)
+    ax.tick_params(labelsize=8)
+    ax.axhline(0.0, color="0.3", lw=0.5)
+
+
+def _read_runs(f, rows: np.ndarray, k: int) -> np.ndarray | None:
+    """Posterior errors of the first ``k`` finished runs, (k, K, 12), or None."""
+    if k <= 0:
+        return None
+    sel = [int(r) for r in rows[:k]]
+    try:
+        return np.asarray(f["runs/error_post"][sel, :, :])
+    except OSError:
+        raise st._fail(f, "cannot read runs/error_post (file truncated or corrupt)") from None
+
+
+def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="png,pdf", runs_shown: int = 0,
+                 yscale: str = "linear", dpi: int = 150) -> tuple[list[Path], st.Analysis]:
+    """Write the figures of a results file; returns the paths written and the analysis used.
+
+    Raises :class:`insalign.store.ResultsError` for a file that is not a readable results file and
+    :class:`PlotError` for bad options.
+    """
+    from .store import open_results
+
+    fmts = parse_formats(formats)
+    if yscale not in YSCALES:
+        raise PlotError(f"--yscale {yscale}: expected one of {', '.join(YSCALES)}")
+    if runs_shown < 0:
+        raise PlotError(f"--runs {runs_shown}: expected a number of runs ≥ 0")
+    if dpi < 20 or dpi > 1200:
+        raise PlotError(f"--dpi {dpi}: expected 20…1200")
+    path = Path(path)
+    out = Path(out_dir) if out_dir is not None else path.parent
+    with open_results(path) as f:
+        an = st.analyse(f)
+        runs = _read_runs(f, an.rows, runs_shown)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise PlotError(f"{out}: cannot create the output directory ({err.strerror or err})") from None
+    figs = [(stem, _group_figure(an, g, sl, runs, yscale)) for stem, (g, sl) in zip(figure_names(an.attrs["name"]),
+                                                                                   st.GROUPS, strict=False)]
+    figs.append((figure_names(an.attrs["name"])[-1], _consistency_figure(an)))
+    written = []
+    for stem, fig in figs:
+        for ext in fmts:
+            target = out / f"{stem}.{ext}"
+            meta = {"CreationDate": None} if ext == "pdf" else ({"Date": None} if ext == "svg" else None)
+            try:
+                fig.savefig(target, dpi=dpi, format=ext, metadata=meta)
+            except OSError as err:
+                raise PlotError(f"{target}: cannot write ({err.strerror or err})") from None
+            written.append(target)
+    return written, an
+
+
+def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None, yscale: str):
+    m = an.moments
+    N = an.n_runs
+    t, t_label = _time_axis(an.time_s)
+    sig_post, sig_prior = m["sigma_post_mean"][:, sl], m["sigma_prior_mean"][:, sl]
+    mean_post, mean_prior = m["error_post_mean"][:, sl], m["error_prior_mean"][:, sl]
+    big = float(np.nanmax([np.nanmax(np.abs(mean_post)), np.nanmax(sig_post), np.nanmax(sig_prior)]))
+    unit, k = st.display_unit(group, big)
+    theory = an.psi_ss if group == "misalignment" else None
+
+    fig = _new_figure(7.4)
+    axes = fig.subplots(3, 1, sharex=True)
+    handles = {}
+    for j, ax in enumerate(axes):
+        i = sl.start + j
+        if runs is not None:
+            lines = ax.plot(t, runs[:, :, i].T * k, color=COLORS["runs"], lw=0.4, alpha=0.45)
+            handles[f"{runs.shape[0]} individual runs (posterior error)"] = lines[0]
+        band = 3.0 * sig_post[:, j] * k / math.sqrt(N)
+        handles[r"$\pm 3\sigma/\sqrt{N}$ (band for the mean)"] = ax.fill_between(
+            t, -band, band, color=COLORS["band"], alpha=0.25, lw=0)
+        h = ax.plot(t, 3 * sig_prior[:, j] * k, t, -3 * sig_prior[:, j] * k, color=COLORS["prior"], lw=0.9, ls="--")
+        handles[r"$\pm 3\sigma$ propagated (prior)"] = h[0]
+        h = ax.plot(t, 3 * sig_post[:, j] * k, t, -3 * sig_post[:, j] * k, color=COLORS["post"], lw=0.9)
+        handles[r"$\pm 3\sigma$ updated (posterior)"] = h[0]
+        handles["mean error, prior"] = ax.plot(t, mean_prior[:, j] * k, color=COLORS["prior_mean"], lw=0.7,
+                                               ls=":")[0]
+        handles[f"mean error over {N} runs, posterior"] = ax.plot(t, mean_post[:, j] * k, color=COLORS["mean"],
+                                                                  lw=1.2)[0]
+        if theory is not None:
+            y = -theory[j] * k
+            handles[r"theory $-\Psi_{ss}$ (mean error if $\hat{x}$ stays 0 on the unobservable direction)"] = \
+                ax.axhline(y, color=COLORS["theory"], lw=1.0, ls="-.")
+            ax.annotate(PSI_SS_TEX[j] + f" = {y:+.3g} {unit}", xy=(0.99, y), xycoords=("axes fraction", "data"),
+                        ha="right", va="bottom", fontsize=7, color=COLORS["theory"])
+            truth = -m["truth_mean"][:, i] * k
+            handles[r"$-\bar\Psi$ (true misalignment, negated)"] = ax.plot(t, truth, color=COLORS["theory"],
+                                                                          lw=0.6, ls=":")[0]
+        if yscale == "symlog":
+            pos = band[band > 0]
+            ax.set_yscale("symlog", linthresh=float(pos.min()) if pos.size else 1.0, linscale=0.5)
+        _style(ax)
+        ax.set_ylabel(f"{STATE_TEX[STATE_NAMES[i]]} [{unit}]", fontsize=9)
+    axes[-1].set_xlabel(t_label, fontsize=9)
+    axes[-1].set_xlim(t[0], t[-1])
+    title = f"{st.GROUP_TITLES[group]} — estimation error $\\hat{{x}}-x$\n{an.describe()}"
+    if an.partial:
+        title += " (finished runs only)"
+    fig.suptitle(title, fontsize=10)
+    order = [lab for lab in handles]
+    fig.legend([handles[lab] for lab in order], order, loc="outside lower center", ncol=2, fontsize=7,
+               frameon=False)
+    if group == "misalignment" and theory is None:
+        axes[0].set_title("magnetometer on: no velocity-only steady-state line", fontsize=7, loc="right")
+    return fig
+
+
+def _consistency_figure(an: st.Analysis):
+    from matplotlib.gridspec import GridSpec
+
+    post = an.post
+    N = an.n_runs
+    t, t_label = _time_axis(an.time_s)
+    j0 = post.first_record
+    fig = _new_figure(7.8)
+    gs = GridSpec(4, 2, figure=fig, height_ratios=[1.2, 1, 1, 0.28])
+    panels = [(fig.add_subplot(gs[0, :]), "all 12 states", post.anees, 12)]
+    for n, (g, sl) in enumerate(st.GROUPS):
+        panels.append((fig.add_subplot(gs[1 + n // 2, n % 2]), st.GROUP_TITLES[g], post.anees_group(sl), 3))
+    for ax, label, values, n_states in panels:
+        lo, hi = st.chi2_band(n_states, N)
+        band = ax.axhspan(lo, hi, color=COLORS["band"], alpha=0.25, lw=0)
+        exp = ax.axhline(n_states, color=COLORS["band"], lw=0.8, ls="--")
+        v = values[j0:]
+        line, = ax.plot(t[j0:], np.where(v > 0, v, np.nan), color=COLORS["mean"], lw=0.9)
+        ax.set_yscale("log")
+        ax.grid(True, which="both", lw=0.3, alpha=0.5)
+        ax.tick_params(labelsize=7)
+        ax.set_xlim(t[j0], t[-1])
+        frac = post.fraction_in_band(values, n_states)
+        ax.set_title(f"{label} (n = {n_states}): {100 * frac:.0f} % of records in band", fontsize=8)
+        ax.set_xlabel(t_label, fontsize=8)
+        ax.set_ylabel("ANEES", fontsize=8)
+    handles = [line, band, exp]
+    labels = [f"ANEES of the posterior error over {N} runs (diagonal NEES)",
+              r"95 % $\chi^2$ band: $N\cdot$ANEES $\sim \chi^2(N n)$", "expected value n"]
+    fig.legend(handles, labels, loc="outside lower center", ncol=2, fontsize=7, frameon=False)
+    cap = fig.add_subplot(gs[3, :])
+    cap.axis("off")
+    cap.text(0.0, 1.0,
+             "NEES from the stored σ = √diag P only: Σ (e/σ)² over the states of the panel. It equals the\n"
+             "true NEES eᵀP⁻¹e only when P is diagonal; the filter's correlations (tilt–bias, heading–drift)\n"
+             "are ignored. Record 0 (the initial condition P(0)) is not shown.",
+             fontsize=7, va="top", ha="left", transform=cap.transAxes)
+    title = f"consistency — ANEES with 95 % χ² bands\n{an.describe()}"
+    if an.partial:
+        title += " (finished runs only)"
+    fig.suptitle(title, fontsize=10)
+    return fig
