@@ -12,7 +12,9 @@ imu:
 ins: {output_rate_hz: 25, triad_window_s: 10.0, alignment: triad}
 filter:
   kind: lkf
-  velocity_sigma_mps: 1.0e-3
+  # the INS velocity carries no noise of its own (the IMU noise enters through Q_d): R only
+  # regularises S, at the size of the per-step velocity random walk (see docs/scenario.md)
+  velocity_sigma_mps: 1.0e-5
   # P(0): TRIAD leaves tilt ≈ ∇/g (1 mg → 0.06°) and heading ≈ ε_E/(Ω cos λ) (0.01°/h → 0.04°)
   p0: {velocity_mps: 1.0e-3, misalignment_deg: [0.1, 0.1, 0.1], accel_bias_mg: 1.0, gyro_drift_dph: 0.01}
   # Q_d per 25 Hz step: velocity and attitude random walk of the IMU noise over 4 samples

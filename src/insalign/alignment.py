@@ -190,21 +190,26 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
                 out["sigma_post"][:, j] = kalman.sigmas(P)
                 innov[:, j] = nu
                 innov_sig[:, j] = np.sqrt(np.diagonal(S, axis1=-2, axis2=-1))
-            if ekf:
-                _reset(ins, x, calib)
+            if ekf and k % plan.reset_every == 0:
+                _reset(ins, x, calib, plan.zupt)
                 if rec:
-                    calib_hist[:, j] = calib
                     out["error_post"][:, j] = _ekf_post_error(ins, q_true, truth, bias, drift, calib)
+            if ekf and rec:
+                calib_hist[:, j] = calib
     return BatchResult(runs=runs, innovation=innov, innovation_sigma=innov_sig,
                        calibration=calib_hist, **out)
 
 
-def _reset(ins: StrapdownINS, x: np.ndarray, calib: np.ndarray) -> None:
-    """EKF reset (assignment Part 2): ZUPT, attitude correction, accumulated calibration.
+def _reset(ins: StrapdownINS, x: np.ndarray, calib: np.ndarray, zupt: bool = True) -> None:
+    """EKF reset (assignment Part 2): velocity, attitude correction, accumulated calibration.
 
-    P is left unchanged (the reset only moves the mean of the error to the origin).
+    ``zupt`` zeroes the INS velocity as the assignment prescribes; otherwise the estimated
+    velocity error is subtracted (the usual error-state reset). P is left unchanged (the reset
+    only moves the mean of the error to the origin).
     """
-    ins.reset(misalignment_ned=x[:, 3:6], zero_velocity=True)
+    if not zupt:
+        ins.v_ned -= x[:, 0:3]
+    ins.reset(misalignment_ned=x[:, 3:6], zero_velocity=zupt)
     calib += x[:, 6:12]
     x[...] = 0.0
 

@@ -99,9 +99,99 @@ def check(config: Annotated[Path, typer.Argument(help="scenario YAML file")],
 
 
 @app.command()
+def plot(
+    results: Annotated[Path, typer.Argument(help="results file written by align run")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="output directory (default: beside the file)")] = None,
+    format_: Annotated[str, typer.Option("--format", help="comma-separated: png, pdf, svg")] = "png,pdf",
+    runs: Annotated[int, typer.Option("--runs", help="also draw K individual runs as faint lines")] = 0,
+    yscale: Annotated[str, typer.Option("--yscale", help="linear or symlog (σ spanning decades)")] = "linear",
+    dpi: Annotated[int, typer.Option("--dpi", help="resolution of raster formats")] = 150,
+):
+    """Figures per state group (mean error, ±3σ prior/posterior, ±3σ/√N) and an ANEES consistency figure."""
+    from .plots import PlotError, plot_results
+
+    try:
+        paths, an = plot_results(results, out, format_, runs_shown=runs, yscale=yscale, dpi=dpi)
+    except PlotError as e:
+        raise BadInput(str(e)) from None
+    if an.partial:
+        typer.echo(f"note: {an.n_runs} of {an.runs_planned} planned runs finished; plotting the finished runs",
+                   err=True)
+    for p in paths:
+        typer.echo(str(p))
+
+
+@app.command()
+def summary(
+    results: Annotated[Path, typer.Argument(help="results file written by align run")],
+    json_: Annotated[bool, typer.Option("--json", help="machine-readable JSON (SI units)")] = False,
+    write: Annotated[bool, typer.Option("--write", help="store the statistics in stats/consistency")] = False,
+):
+    """Per-state consistency table: final errors, σ, 3σ containment, ANEES bands, verdict."""
+    import json
+
+    from . import statistics as st
+    from .store import open_results
+
+    with open_results(results) as f:
+        an = st.analyse(f)
+    s = st.summarize(an)
+    if json_:
+        typer.echo(json.dumps(s, indent=2, ensure_ascii=False))
+    else:
+        st.print_summary(s)
+    if write:
+        st.write_summary(results, an, s)
+        typer.echo(f"wrote stats/consistency to {results}", err=True)
+
+
+@app.command()
 def version():
     """Print the insalign version."""
     typer.echo(__version__)
+
+
+@app.command()
+def observability(
+    config: Annotated[Path, typer.Argument(help="scenario YAML file")],
+    json_: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
+    set_: Annotated[list[str], typer.Option("--set", help="override a key")] = [],  # noqa: B006
+):
+    """Observability of the error model: rank, unobservable combinations, per-state degree, multi-position."""
+    from .observability import analyse, print_report
+
+    rep = analyse(_load(config, list(set_)))
+    if json_:
+        import json
+
+        typer.echo(json.dumps(rep.to_dict(), indent=2, allow_nan=False, default=float))
+    else:
+        print_report(rep)
+
+
+@app.command()
+def covariance(
+    config: Annotated[Path, typer.Argument(help="scenario YAML file")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="file (default: output.path with .cov)")] = None,
+    sweep: Annotated[str | None, typer.Option(help="one file per value: --sweep filter.p0.misalignment_deg=0.1,1,5")]
+    = None,
+    set_: Annotated[list[str], typer.Option("--set", help="override a key")] = [],  # noqa: B006
+    force: Annotated[bool, typer.Option("--force", help="overwrite existing files")] = False,
+):
+    """Riccati recursion alone (no simulation): σ histories in the results layout, mode=covariance."""
+    from .covariance import plan_cases, print_table, run_cases
+
+    cases = plan_cases(_load(config, list(set_)), out, sweep)
+    for c in cases:
+        if c.path.exists() and c.path.is_dir():
+            raise BadInput(f"{c.path}: is a directory, expected a file name for the results")
+        if c.path.exists() and not force:
+            raise BadInput(f"{c.path}: exists; pass --force to overwrite it")
+        _check_writable(c.path)
+    run_cases(cases)
+    print_table(cases)
+    for c in cases:
+        typer.echo(f"covariance: {c.path}" + (f"  ({c.label})" if c.label else ""))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -145,9 +145,23 @@ class Filter(_Strict):
     """Kalman filter: kind, measurement noise, P(0) and Q_d (σ per 25 Hz step)."""
 
     kind: Literal["lkf", "ekf"] = "lkf"
-    velocity_sigma_mps: float = Field(1e-3, gt=0, description="σ of the INS-velocity measurement")
+    reset: Literal["every_step", "every_n"] = Field(
+        "every_step", description="EKF: reset after every update, or after every n-th (reset_every_n)")
+    reset_every_n: int = Field(1, ge=1, le=100_000)
+    velocity_reset: Literal["zupt", "estimate"] = Field(
+        "zupt", description="EKF velocity reset: zero the INS velocity (assignment) or subtract ΔV̂")
+    velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement")
     p0: P0Sigmas = P0Sigmas()
     qd: QdSigmas = QdSigmas()
+
+    @model_validator(mode="after")
+    def _reset_rules(self):
+        if self.kind == "lkf" and (self.reset != "every_step" or self.reset_every_n != 1
+                                   or self.velocity_reset != "zupt"):
+            raise ValueError("reset, reset_every_n and velocity_reset apply only to kind: ekf (the LKF never resets)")
+        if self.reset == "every_step" and self.reset_every_n != 1:
+            raise ValueError("reset_every_n needs reset: every_n")
+        return self
 
     @model_validator(mode="after")
     def _p0_positive(self):

@@ -40,6 +40,8 @@ from .store import FORMAT, FORMAT_VERSION, partial_path
 
 #: ``mode`` attribute of a covariance-analysis results file.
 MODE = "covariance"
+#: State names for tables (the files use :data:`insalign.STATE_NAMES`).
+PRETTY = ("ΔV_N", "ΔV_E", "ΔV_D", "ψ_N", "ψ_E", "ψ_D", "∇_x", "∇_y", "∇_z", "ε_x", "ε_y", "ε_z")
 
 
 @dataclass
@@ -296,5 +298,5 @@ def print_table(cases: Sequence[CovarianceCase]) -> None:
                 h = cases[0].history
                 s0, s1 = h.sigma_post[0, i], h.sigma_post[-1, i]
                 cells = [f"{s0 * k:.4g}", f"{s1 * k:.4g}", f"{s1 / s0:.3g}"]
-            table.add_row(STATE_NAMES[i], *cells, label)
+            table.add_row(PRETTY[i], *cells, label)
     Console().print(table)

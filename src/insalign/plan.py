@@ -55,6 +55,8 @@ class Plan:
     qd_sigma: np.ndarray                    #: √diag Q_d per step, SI, 12
     velocity_sigma_mps: float               #: measurement σ
     kind: str                               #: 'lkf' | 'ekf'
+    reset_every: int = 1                    #: EKF: reset after every n-th update
+    zupt: bool = True                       #: EKF: velocity reset zeroes V_INS (else V_INS −= ΔV̂)
     magnetometer: bool = False
     mag_field_ned_nT: np.ndarray | None = None
     mag_sigma_nT: float = 0.0
@@ -117,6 +119,8 @@ def make_plan(scenario: Scenario) -> Plan:
         qd_sigma=_sigmas_si(s.filter.qd),
         velocity_sigma_mps=s.filter.velocity_sigma_mps,
         kind=s.filter.kind,
+        reset_every=s.filter.reset_every_n if s.filter.reset == "every_n" else 1,
+        zupt=s.filter.velocity_reset == "zupt",
         **mag_kw,
     )
 

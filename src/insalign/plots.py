@@ -65,10 +65,11 @@ def _time_axis(t: np.ndarray) -> tuple[np.ndarray, str]:
 
 
 def _new_figure(height_in: float):
+    """A figure on an Agg canvas; fixed margins (a constrained layout would double the drawing time)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(WIDTH_IN, height_in), layout="constrained")
+    fig = Figure(figsize=(WIDTH_IN, height_in))
     FigureCanvasAgg(fig)
     return fig
 
@@ -141,8 +142,9 @@ def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | Non
     unit, k = st.display_unit(group, big)
     theory = an.psi_ss if group == "misalignment" else None
 
-    fig = _new_figure(7.4)
-    axes = fig.subplots(3, 1, sharex=True)
+    fig = _new_figure(7.6)
+    axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.905,
+                                                        "bottom": 0.185, "hspace": 0.09})
     handles = {}
     for j, ax in enumerate(axes):
         i = sl.start + j
@@ -152,7 +154,9 @@ def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | Non
         band = 3.0 * sig_post[:, j] * k / math.sqrt(N)
         handles[r"$\pm 3\sigma/\sqrt{N}$ (band for the mean)"] = ax.fill_between(
             t, -band, band, color=COLORS["band"], alpha=0.25, lw=0)
-        h = ax.plot(t, 3 * sig_prior[:, j] * k, t, -3 * sig_prior[:, j] * k, color=COLORS["prior"], lw=0.9, ls="--")
+        # prior under the posterior, wide and translucent: both stay visible where they coincide
+        h = ax.plot(t, 3 * sig_prior[:, j] * k, t, -3 * sig_prior[:, j] * k, color=COLORS["prior"], lw=2.6,
+                    alpha=0.5, solid_capstyle="butt")
         handles[r"$\pm 3\sigma$ propagated (prior)"] = h[0]
         h = ax.plot(t, 3 * sig_post[:, j] * k, t, -3 * sig_post[:, j] * k, color=COLORS["post"], lw=0.9)
         handles[r"$\pm 3\sigma$ updated (posterior)"] = h[0]
@@ -165,13 +169,19 @@ def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | Non
             handles[r"theory $-\Psi_{ss}$ (mean error if $\hat{x}$ stays 0 on the unobservable direction)"] = \
                 ax.axhline(y, color=COLORS["theory"], lw=1.0, ls="-.")
             ax.annotate(PSI_SS_TEX[j] + f" = {y:+.3g} {unit}", xy=(0.99, y), xycoords=("axes fraction", "data"),
-                        ha="right", va="bottom", fontsize=7, color=COLORS["theory"])
+                        ha="right", va="bottom", fontsize=7, color=COLORS["theory"],
+                        bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 0.5})
             truth = -m["truth_mean"][:, i] * k
             handles[r"$-\bar\Psi$ (true misalignment, negated)"] = ax.plot(t, truth, color=COLORS["theory"],
                                                                           lw=0.6, ls=":")[0]
         if yscale == "symlog":
             pos = band[band > 0]
-            ax.set_yscale("symlog", linthresh=float(pos.min()) if pos.size else 1.0, linscale=0.5)
+            lt = 10.0 ** math.floor(math.log10(float(pos.min()))) if pos.size else 1.0
+            ax.set_yscale("symlog", linthresh=lt, linscale=1.0)
+        else:
+            _clip_transient(ax, t, [3 * sig_prior[:, j] * k, 3 * sig_post[:, j] * k, mean_post[:, j] * k,
+                                    *(() if runs is None else runs[:, :, i] * k),
+                                    *(() if theory is None else [np.full_like(t, theory[j] * k)])], unit)
         _style(ax)
         ax.set_ylabel(f"{STATE_TEX[STATE_NAMES[i]]} [{unit}]", fontsize=9)
     axes[-1].set_xlabel(t_label, fontsize=9)
@@ -179,13 +189,44 @@ def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | Non
     title = f"{st.GROUP_TITLES[group]} — estimation error $\\hat{{x}}-x$\n{an.describe()}"
     if an.partial:
         title += " (finished runs only)"
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(title, fontsize=10, y=0.985)
     order = [lab for lab in handles]
-    fig.legend([handles[lab] for lab in order], order, loc="outside lower center", ncol=2, fontsize=7,
-               frameon=False)
+    fig.legend([handles[lab] for lab in order], order, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=2,
+               fontsize=7, frameon=False)
     if group == "misalignment" and theory is None:
         axes[0].set_title("magnetometer on: no velocity-only steady-state line", fontsize=7, loc="right")
     return fig
+
+
+#: Linear y-limits ignore the first part of the record when the initial transient would
+#: otherwise squeeze the steady part into a sliver (``--yscale symlog`` shows everything).
+TRANSIENT_FRACTION = 0.03
+TRANSIENT_RATIO = 2.5
+
+
+def _clip_transient(ax, t: np.ndarray, curves: list[np.ndarray], unit: str) -> None:
+    """Set symmetric linear y-limits; clip an initial transient much larger than the rest."""
+    arr = np.abs(np.vstack([np.broadcast_to(c, t.shape) for c in curves]))
+    full = float(np.nanmax(arr)) if np.isfinite(arr).any() else 1.0
+    k0 = int(np.searchsorted(t, t[0] + TRANSIENT_FRACTION * (t[-1] - t[0])))
+    late = float(np.nanmax(arr[:, k0:])) if k0 < t.size and np.isfinite(arr[:, k0:]).any() else full
+    lim = full
+    if late > 0 and full > TRANSIENT_RATIO * late:
+        lim = late
+        ax.annotate(f"initial transient off scale (up to {full:.3g} {unit}); --yscale symlog shows it",
+                    xy=(0.99, 0.02), xycoords="axes fraction", ha="right", va="bottom", fontsize=6.5,
+                    color="0.35", bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1.0})
+    lim = 1.12 * lim if lim > 0 else 1.0
+    ax.set_ylim(-lim, lim)
+
+
+def _plain_log_axis(ax) -> None:
+    from matplotlib.ticker import FuncFormatter, LogLocator
+
+    fmt = FuncFormatter(lambda v, _: f"{v:g}")
+    ax.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 3.0, 5.0)))
+    ax.yaxis.set_major_formatter(fmt)
+    ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
 
 
 def _consistency_figure(an: st.Analysis):
@@ -195,8 +236,9 @@ def _consistency_figure(an: st.Analysis):
     N = an.n_runs
     t, t_label = _time_axis(an.time_s)
     j0 = post.first_record
-    fig = _new_figure(7.8)
-    gs = GridSpec(4, 2, figure=fig, height_ratios=[1.2, 1, 1, 0.28])
+    fig = _new_figure(8.0)
+    gs = GridSpec(3, 2, figure=fig, height_ratios=[1.2, 1, 1], left=0.1, right=0.975, top=0.9, bottom=0.2,
+                  hspace=0.62, wspace=0.26)
     panels = [(fig.add_subplot(gs[0, :]), "all 12 states", post.anees, 12)]
     for n, (g, sl) in enumerate(st.GROUPS):
         panels.append((fig.add_subplot(gs[1 + n // 2, n % 2]), st.GROUP_TITLES[g], post.anees_group(sl), 3))
@@ -207,6 +249,7 @@ def _consistency_figure(an: st.Analysis):
         v = values[j0:]
         line, = ax.plot(t[j0:], np.where(v > 0, v, np.nan), color=COLORS["mean"], lw=0.9)
         ax.set_yscale("log")
+        _plain_log_axis(ax)
         ax.grid(True, which="both", lw=0.3, alpha=0.5)
         ax.tick_params(labelsize=7)
         ax.set_xlim(t[j0], t[-1])
@@ -217,16 +260,14 @@ def _consistency_figure(an: st.Analysis):
     handles = [line, band, exp]
     labels = [f"ANEES of the posterior error over {N} runs (diagonal NEES)",
               r"95 % $\chi^2$ band: $N\cdot$ANEES $\sim \chi^2(N n)$", "expected value n"]
-    fig.legend(handles, labels, loc="outside lower center", ncol=2, fontsize=7, frameon=False)
-    cap = fig.add_subplot(gs[3, :])
-    cap.axis("off")
-    cap.text(0.0, 1.0,
+    fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=7, frameon=False)
+    fig.text(0.1, 0.135,
              "NEES from the stored σ = √diag P only: Σ (e/σ)² over the states of the panel. It equals the\n"
              "true NEES eᵀP⁻¹e only when P is diagonal; the filter's correlations (tilt–bias, heading–drift)\n"
              "are ignored. Record 0 (the initial condition P(0)) is not shown.",
-             fontsize=7, va="top", ha="left", transform=cap.transAxes)
+             fontsize=7, va="top", ha="left")
     title = f"consistency — ANEES with 95 % χ² bands\n{an.describe()}"
     if an.partial:
         title += " (finished runs only)"
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(title, fontsize=10, y=0.985)
     return fig

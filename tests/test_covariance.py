@@ -1,0 +1,133 @@
+"""Covariance mode: same Riccati recursion as the engine, the results layout, sweeps, CLI errors."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+import yaml
+
+from insalign import cli
+from insalign import covariance as cov
+from insalign.config import ConfigError, load_scenario, scenario_from_dict
+from insalign.montecarlo import run_monte_carlo
+from insalign.plan import make_plan
+from insalign.store import open_results
+
+PERFECT = {
+    "imu": {"gyro_noise_dph": 0.0, "gyro_drift_dph": 0.0, "accel_noise_mg": 0.0, "accel_bias_mg": 0.0},
+    "ins": {"alignment": "given", "initial_misalignment_deg": [0.0, 0.0, 0.0]},
+    "duration_s": 60.0, "monte_carlo": {"runs": 2}, "output": {"record_every": 5},
+}
+
+
+def _compare_with_engine(tmp_path, data, rtol):
+    sc = scenario_from_dict(data)
+    run_monte_carlo(sc, tmp_path / "mc.h5", n_jobs=1, progress=False)
+    out = cov.run_cases(cov.plan_cases(sc, tmp_path / "cov.h5"))[0]
+    with h5py.File(tmp_path / "mc.h5", "r") as mc, h5py.File(out.path, "r") as cf:
+        np.testing.assert_array_equal(mc["time_s"][...], cf["time_s"][...])
+        for name in ("sigma_prior_mean", "sigma_post_mean"):
+            a, b = mc["stats"][name][...], cf["stats"][name][...]
+            assert a.shape == b.shape == (sc.duration_s * 25 // 5 + 1, 12)
+            np.testing.assert_allclose(b, a, rtol=rtol, atol=0.0)
+        # σ actually changes over the run (the comparison is not between two constant arrays)
+        assert np.all(cf["stats/sigma_post_mean"][-1, :6] < 0.9 * cf["stats/sigma_post_mean"][0, :6])
+
+
+@pytest.mark.parametrize("mag", [False, True], ids=["velocity", "velocity+mag"])
+def test_equals_engine_with_perfect_ins(tmp_path, mag):
+    """No sensor errors and ψ0 = 0: the INS attitude is the truth, both linearisations coincide."""
+    data = dict(PERFECT)
+    if mag:
+        data["magnetometer"] = {"enabled": True, "field_ned_nT": [15900.0, -6500.0, -15100.0]}
+    _compare_with_engine(tmp_path, data, rtol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["lkf", "ekf"])
+def test_close_to_engine_with_default_noisy_scenario(tmp_path, kind):
+    """TRIAD + noise: the engine linearises at an INS attitude ~0.06° off; σ agree to ~1 % (∇_z worst)."""
+    _compare_with_engine(tmp_path, {"duration_s": 60.0, "monte_carlo": {"runs": 3}, "output": {"record_every": 5},
+                                    "filter": {"kind": kind}}, rtol=3e-2)
+
+
+def test_file_layout_and_record_every(tmp_path):
+    sc = scenario_from_dict({"duration_s": 20.0, "output": {"record_every": 7}})
+    plan = make_plan(sc)
+    (case,) = cov.run_cases(cov.plan_cases(sc, tmp_path / "a.h5"))
+    with open_results(case.path) as f:
+        assert f.attrs["format"] == "insalign-results" and int(f.attrs["format_version"]) == 1
+        assert f.attrs["mode"] == "covariance" and int(f.attrs["runs_planned"]) == 0
+        assert "runs" not in f
+        assert set(f["site"]) >= {"gravity_mps2", "earth_rate_ned_rps", "C_body_from_ned", "latitude_rad"}
+        np.testing.assert_allclose(f["time_s"][...], plan.time_s)
+        assert f["stats/sigma_post_mean"].shape == (500 // 7 + 1, 12)
+        post7 = f["stats/sigma_post_mean"][...]
+        assert yaml.safe_load(f.attrs["config_yaml"])["output"]["record_every"] == 7
+    hist1 = cov.riccati(plan, record_every=1)
+    np.testing.assert_array_equal(hist1.sigma_post[::7], post7)
+    assert not (tmp_path / "a.h5.partial").exists()
+
+
+def test_sweep_one_file_per_value_and_larger_p0_larger_early_sigma(tmp_path):
+    sc = scenario_from_dict({"duration_s": 20.0})
+    cases = cov.plan_cases(sc, tmp_path / "p.h5", "filter.p0.misalignment_deg=0.1,1,[0.1,0.1,5]")
+    cov.run_cases(cases)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["p_misalignment_deg_0.1.h5", "p_misalignment_deg_0.1_0.1_5.h5", "p_misalignment_deg_1.h5"]
+    early = {}
+    for c in cases:
+        with h5py.File(c.path, "r") as f:
+            assert f.attrs["sweep"] == c.label
+            cfg = yaml.safe_load(f.attrs["config_yaml"])
+            early[c.label.split("=", 1)[1]] = (cfg["filter"]["p0"]["misalignment_deg"],
+                                               f["stats/sigma_post_mean"][[1, 25]])   # t = 0.04 s, 1 s
+    assert early["0.1"][0] == [0.1, 0.1, 0.1] and early["[0.1,0.1,5]"][0] == [0.1, 0.1, 5.0]
+    s01, s1, s5 = early["0.1"][1], early["1"][1], early["[0.1,0.1,5]"][1]
+    assert np.all(s1[0, 3:6] > 2.0 * s01[0, 3:6])        # after the first update every ψ is larger
+    assert np.all(s1[:, 5] > 5.0 * s01[:, 5])            # heading: still ~10× larger after 1 s
+    assert np.all(s5[:, 5] > 3.0 * s1[:, 5])             # and larger again with 5°
+    np.testing.assert_allclose(s5[:, 3:5], s01[:, 3:5], rtol=0.05)   # tilts barely feel the heading P(0)
+
+
+def test_parse_sweep():
+    key, vals = cov.parse_sweep("filter.p0.misalignment_deg=0.1, [1,1,5] ,2")
+    assert key == "filter.p0.misalignment_deg" and [v for _, v in vals] == [0.1, [1, 1, 5], 2]
+    for bad in ("nokey", "a=1,,2", "a=[1,2", "a=1]", "=1"):
+        with pytest.raises(ConfigError):
+            cov.parse_sweep(bad)
+    with pytest.raises(ConfigError, match="same file name"):
+        cov.sweep_paths(cov.Path("x.h5"), "a.b", ["[1,2]", "1_2"])
+
+
+def _cfg(tmp_path, **data):
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump({"duration_s": 8.0, **data}))
+    return str(p)
+
+
+def test_cli_writes_file_then_refuses_to_overwrite(tmp_path, capsys):
+    cfg = _cfg(tmp_path)
+    out = tmp_path / "c.h5"
+    assert cli.main(["covariance", cfg, "--out", str(out)]) == 0
+    assert out.exists() and "ψ_D" in capsys.readouterr().out
+    assert cli.main(["covariance", cfg, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "--force" in err and err.count("\n") == 1
+    assert cli.main(["covariance", cfg, "--out", str(out), "--force"]) == 0
+    # default name derives from output.path
+    assert cov.default_output(load_scenario(cfg)).name == "default.cov.h5"
+
+
+@pytest.mark.parametrize("sweep, words", [
+    ("filter.p0.misalignment_deg=0.1,-1", "filter.p0.misalignment_deg"),
+    ("filter.p0.nope=1,2", "filter.p0.nope"),
+    ("filter.p0.misalignment_deg", "expected KEY=V1,V2"),
+    ("filter.p0.misalignment_deg=[1,2", "unbalanced"),
+])
+def test_cli_bad_sweep_is_one_line_exit_2(tmp_path, capsys, sweep, words):
+    out = tmp_path / "c.h5"
+    assert cli.main(["covariance", _cfg(tmp_path), "--out", str(out), "--sweep", sweep]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and words in err and err.count("\n") == 1
+    assert list(tmp_path.glob("c*.h5")) == []            # nothing written for a bad sweep

@@ -1,0 +1,164 @@
+"""Consistency statistics: NEES/ANEES, χ² bands, 3σ containment, verdicts, block-wise reading."""
+
+from __future__ import annotations
+
+import math
+
+import h5py
+import numpy as np
+import pytest
+
+from insalign import statistics as st
+
+
+def test_nees_and_anees_hand_computed():
+    # run 0: e = (1, 2), σ = (1, 2) → 1 + 1 = 2;  run 1: e = (3, 0), σ = (1, 1) → 9
+    err = np.array([[1.0, 2.0], [3.0, 0.0]])
+    sig = np.array([[1.0, 2.0], [1.0, 1.0]])
+    np.testing.assert_allclose(st.nees_diag(err, sig), [2.0, 9.0])
+    assert st.anees_diag(err, sig) == pytest.approx(5.5)
+    # with a time axis (N, K, n): ANEES per record
+    err3 = np.stack([err, 2 * err], axis=1)          # record 1 has errors doubled → NEES × 4
+    sig3 = np.stack([sig, sig], axis=1)
+    np.testing.assert_allclose(st.anees_diag(err3, sig3), [5.5, 22.0])
+
+
+@pytest.mark.parametrize(("n_runs", "n_states", "lo", "hi"), [
+    (50, 2, 1.48, 2.59),        # Bar-Shalom, Li & Kirubarajan §5.4 example
+    (100, 12, 11.06, 12.98),
+    (50, 12, 10.68, 13.40),
+])
+def test_chi2_band_published_values(n_runs, n_states, lo, hi):
+    b_lo, b_hi = st.chi2_band(n_states, n_runs)
+    assert b_lo == pytest.approx(lo, abs=0.006)
+    assert b_hi == pytest.approx(hi, abs=0.006)
+
+
+def test_gaussian_fractions():
+    assert [round(100 * st.gaussian_fraction(k), 2) for k in (1, 2, 3)] == [68.27, 95.45, 99.73]
+
+
+def _synthetic(scale: float, n_runs=400, n_rec=200, n=3, seed=7):
+    rng = np.random.default_rng(seed)
+    sigma = np.broadcast_to(np.array([1e-3, 2.0, 5e-6]), (n_runs, n_rec, n))      # mixed magnitudes
+    err = scale * sigma * rng.standard_normal((n_runs, n_rec, n))
+    return err, np.array(sigma)
+
+
+def test_containment_of_gaussian_errors_with_the_filter_sigma():
+    err, sig = _synthetic(1.0)
+    frac = st.containment_fraction(err, sig)
+    # 80 000 samples per state: binomial sd 0.018 %; allow 5 sd
+    np.testing.assert_allclose(frac, 0.9973, atol=0.0009)
+    res = st.assess_arrays(err, sig)
+    assert res["verdict"] == ["consistent"] * 3
+    lo, hi = st.rms_ratio_band(400)
+    assert np.all((res["rms_ratio"] > lo) & (res["rms_ratio"] < hi))
+
+
+def test_errors_twice_the_filter_sigma_are_optimistic():
+    err, sig = _synthetic(2.0)
+    res = st.assess_arrays(err, sig)
+    np.testing.assert_allclose(res["inside_fraction"], math.erf(1.5 / math.sqrt(2)), atol=0.005)  # 86.6 %
+    assert res["verdict"] == ["optimistic"] * 3
+
+
+def test_errors_half_the_filter_sigma_are_pessimistic():
+    err, sig = _synthetic(0.5)
+    res = st.assess_arrays(err, sig)
+    assert np.all(res["inside_fraction"] > 0.9999)
+    assert res["verdict"] == ["pessimistic"] * 3
+
+
+def test_containment_alone_flags_heavy_tails():
+    # right RMS at the final record but 5 % of samples far outside 3σ → optimistic by containment
+    err, sig = _synthetic(1.0, n_runs=100)
+    err[:, 1:11] = 10 * sig[:, 1:11]           # 10 of 199 counted records are outliers
+    res = st.assess_arrays(err, sig)
+    assert np.all(res["inside_fraction"] < st.containment_threshold(100))
+    assert res["verdict"] == ["optimistic"] * 3
+
+
+def test_verdict_rule_thresholds():
+    lo, hi = st.rms_ratio_band(50)
+    assert lo < 1 < hi
+    c_ok = st.gaussian_fraction(3)
+    assert st.verdicts([1.0, hi * 1.01, lo * 0.99, 1.0, float("nan")],
+                       [c_ok, c_ok, c_ok, st.containment_threshold(50) - 1e-6, c_ok], 50) == [
+        "consistent", "optimistic", "pessimistic", "optimistic", "undetermined"]
+
+
+def test_steady_state_misalignment_level_north():
+    g, lat = 9.8, math.radians(-23.2)
+    omega = 7.292115e-5
+    site = {"gravity_mps2": np.float64(g), "latitude_rad": np.float64(lat),
+            "C_body_from_ned": np.eye(3), "accel_bias_body_mps2": np.array([1e-3, -2e-3, 5e-3]),
+            "gyro_drift_body_rps": np.array([0.0, 1e-8, 0.0]),
+            "earth_rate_ned_rps": omega * np.array([math.cos(lat), 0.0, -math.sin(lat)])}
+    psi = st.steady_state_misalignment(site)
+    np.testing.assert_allclose(psi, [-2e-3 / g, -1e-3 / g,
+                                     1e-8 / (omega * math.cos(lat)) - math.tan(lat) * (-2e-3) / g])
+    # yaw 90° (body x = east): ∇_b = (1, 0, 0) mg is an east bias → ψ_N = ∇_E/g > 0
+    C_body_from_ned = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    site.update(C_body_from_ned=C_body_from_ned, accel_bias_body_mps2=np.array([1e-3, 0.0, 0.0]),
+                gyro_drift_body_rps=np.zeros(3))
+    np.testing.assert_allclose(st.steady_state_misalignment(site)[:2], [1e-3 / g, 0.0], atol=1e-15)
+
+
+def test_display_units():
+    assert st.display_unit("misalignment", math.radians(2.0))[0] == "deg"
+    assert st.display_unit("misalignment", math.radians(0.1))[0] == "arcmin"
+    assert st.display_unit("accel_bias", 9.80665e-3)[0] == "mg"
+    label, k = st.display_unit("accel_bias", 9.80665e-6 * 50)
+    assert label == "µg" and 50 * 9.80665e-6 * k == pytest.approx(50)
+    assert st.display_unit("gyro_drift", 1e-9)[0] == "deg/h"
+
+
+def _fake_results(path, N=7, K=50, done=None, seed=3):
+    """A minimal file with the run datasets the statistics read (no format attribute needed)."""
+    rng = np.random.default_rng(seed)
+    data = {n: rng.standard_normal((N, K, 12)) for n in ("error_prior", "error_post", "truth")}
+    data.update({n: 0.5 + rng.random((N, K, 12)) for n in ("sigma_prior", "sigma_post")})
+    done = np.ones(N, bool) if done is None else np.asarray(done)
+    with h5py.File(path, "w") as f:
+        f["time_s"] = np.arange(K) * 0.2
+        for n, a in data.items():
+            f.create_dataset(f"runs/{n}", data=a, chunks=(min(N, 16), min(K, 1024), 12))
+        f["runs/done"] = done
+    return data, done
+
+
+def test_blockwise_scan_matches_in_memory_and_skips_unfinished_runs(tmp_path):
+    done = np.array([1, 0, 1, 1, 0, 1, 1], bool)
+    data, done = _fake_results(tmp_path / "x.h5", done=done)
+    e, s = data["error_post"][done], data["sigma_post"][done]
+    with h5py.File(tmp_path / "x.h5", "r") as f:
+        # a budget of ~3 records per block: many blocks, including ragged ones
+        c = st.scan_consistency(f, budget=3 * 7 * 12 * 8 * 2)
+        m = st.read_moments(f, budget=7 * 7 * 12 * 8)
+    assert c.n_runs == 5
+    np.testing.assert_allclose(c.nees_states, ((e / s) ** 2).mean(axis=0))
+    np.testing.assert_allclose(c.anees, st.anees_diag(e, s))
+    np.testing.assert_allclose(c.anees_group(slice(3, 6)), st.anees_diag(e[..., 3:6], s[..., 3:6]))
+    np.testing.assert_array_equal(c.inside_counts, (np.abs(e[:, 1:]) <= 3 * s[:, 1:]).sum(axis=(0, 1)))
+    assert c.n_samples == 5 * 49
+    np.testing.assert_array_equal(c.final_err, e[:, -1])
+    mean, std = st.across_run_moments(data["truth"][done])
+    np.testing.assert_allclose(m["truth_mean"], mean)
+    np.testing.assert_allclose(m["truth_std"], std)
+    np.testing.assert_allclose(m["sigma_prior_mean"], data["sigma_prior"][done].mean(axis=0))
+
+
+def test_no_finished_runs_is_a_results_error(tmp_path):
+    from insalign.store import ResultsError
+
+    _fake_results(tmp_path / "x.h5", done=np.zeros(7, bool))
+    with h5py.File(tmp_path / "x.h5", "r") as f, pytest.raises(ResultsError, match="no finished runs"):
+        st.scan_consistency(f)
+
+
+def test_time_blocks_cover_every_record_once():
+    for K, N, budget in ((1, 3, 10), (3001, 50, 64 * 2**20), (3001, 1000, 2**20), (10, 1, 1)):
+        blocks = st._time_blocks(K, N, 2, budget)
+        assert blocks[0][0] == 0 and blocks[-1][1] == K
+        assert all(a[1] == b[0] for a, b in zip(blocks, blocks[1:], strict=False))
