@@ -103,6 +103,9 @@ def test_steady_state_misalignment_level_north():
     site.update(C_body_from_ned=C_body_from_ned, accel_bias_body_mps2=np.array([1e-3, 0.0, 0.0]),
                 gyro_drift_body_rps=np.zeros(3))
     np.testing.assert_allclose(st.steady_state_misalignment(site)[:2], [1e-3 / g, 0.0], atol=1e-15)
+    # explicit (e.g. mean drawn) bias and drift override the scenario's site values
+    np.testing.assert_allclose(st.steady_state_misalignment(site, np.array([0.0, 2e-3, 0.0]), np.zeros(3))[:2],
+                               [0.0, 2e-3 / g], atol=1e-15)
 
 
 def test_display_units():
@@ -114,16 +117,18 @@ def test_display_units():
     assert st.display_unit("gyro_drift", 1e-9)[0] == "deg/h"
 
 
-def _fake_results(path, N=7, K=50, done=None, seed=3):
+def _fake_results(path, N=7, K=50, done=None, seed=3, full_nees=False):
     """A minimal file with the run datasets the statistics read (no format attribute needed)."""
     rng = np.random.default_rng(seed)
     data = {n: rng.standard_normal((N, K, 12)) for n in ("error_prior", "error_post", "truth")}
     data.update({n: 0.5 + rng.random((N, K, 12)) for n in ("sigma_prior", "sigma_post")})
+    if full_nees:
+        data["nees_post"] = 12 * rng.random((N, K))
     done = np.ones(N, bool) if done is None else np.asarray(done)
     with h5py.File(path, "w") as f:
         f["time_s"] = np.arange(K) * 0.2
         for n, a in data.items():
-            f.create_dataset(f"runs/{n}", data=a, chunks=(min(N, 16), min(K, 1024), 12))
+            f.create_dataset(f"runs/{n}", data=a, chunks=(min(N, 16), min(K, 1024), *a.shape[2:]))
         f["runs/done"] = done
     return data, done
 
@@ -143,10 +148,20 @@ def test_blockwise_scan_matches_in_memory_and_skips_unfinished_runs(tmp_path):
     np.testing.assert_array_equal(c.inside_counts, (np.abs(e[:, 1:]) <= 3 * s[:, 1:]).sum(axis=(0, 1)))
     assert c.n_samples == 5 * 49
     np.testing.assert_array_equal(c.final_err, e[:, -1])
+    assert c.anees_full is None
     mean, std = st.across_run_moments(data["truth"][done])
     np.testing.assert_allclose(m["truth_mean"], mean)
     np.testing.assert_allclose(m["truth_std"], std)
     np.testing.assert_allclose(m["sigma_prior_mean"], data["sigma_prior"][done].mean(axis=0))
+
+
+def test_full_covariance_nees_is_used_when_stored(tmp_path):
+    done = np.array([0, 1, 1, 1, 1, 0, 1], bool)
+    data, done = _fake_results(tmp_path / "x.h5", done=done, full_nees=True)
+    with h5py.File(tmp_path / "x.h5", "r") as f:
+        c = st.scan_consistency(f, budget=4 * 7 * 12 * 8 * 2)
+    np.testing.assert_allclose(c.anees_full, data["nees_post"][done].mean(axis=0))
+    np.testing.assert_allclose(c.anees, st.anees_diag(data["error_post"][done], data["sigma_post"][done]))
 
 
 def test_no_finished_runs_is_a_results_error(tmp_path):

@@ -12,7 +12,8 @@ Recorded per run and record (state order of :data:`insalign.STATE_NAMES`, SI):
 * ``error_prior`` / ``error_post`` — estimate minus truth, ``e = x̂ − x``, before and after the
   measurement update (assignment: ``e_ΔV = ΔV̂ − V_INS``, ``e_ψ = ψ̂ − Ψ_k`` …);
 * ``sigma_prior`` / ``sigma_post`` — ``√diag P`` before and after the update;
-* ``innovation`` / ``innovation_sigma`` — ν and ``√diag S`` of the update.
+* ``innovation`` / ``innovation_sigma`` — ν and ``√diag S`` of the update;
+* ``nees_prior`` / ``nees_post`` — normalised estimation error squared ``eᵀ P⁻¹ e`` (full P).
 
 Ψ_k is the exact rotation vector of ``D_t^p``: ``D_p,INS,k^b D_b^t = exp(−[Ψ_k×]) ≈ I − [Ψ_k×]``.
 """
@@ -43,12 +44,14 @@ def run_seed_sequence(seed: int, run: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(seed, spawn_key=(run,))
 
 
+STREAMS = ("imu", "mag", "truth", "velocity")
+
+
 def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:
-    """Independent generators of one run: IMU noise, magnetometer noise, truth draws."""
-    imu, mag, truth = run_seed_sequence(seed, run).spawn(3)
-    return {"imu": np.random.Generator(np.random.PCG64(imu)),
-            "mag": np.random.Generator(np.random.PCG64(mag)),
-            "truth": np.random.Generator(np.random.PCG64(truth))}
+    """Independent generators of one run: IMU noise, magnetometer noise, truth draws and the
+    velocity-measurement noise (child i of the run's SeedSequence, in the order of STREAMS)."""
+    children = run_seed_sequence(seed, run).spawn(len(STREAMS))
+    return {name: np.random.Generator(np.random.PCG64(c)) for name, c in zip(STREAMS, children, strict=True)}
 
 
 @dataclass
@@ -63,7 +66,24 @@ class BatchResult:
     sigma_post: np.ndarray
     innovation: np.ndarray
     innovation_sigma: np.ndarray
+    nees_prior: np.ndarray | None = None
+    nees_post: np.ndarray | None = None
     calibration: np.ndarray | None = None
+
+
+def draw_truth(plan: Plan, generators) -> tuple[np.ndarray, np.ndarray]:
+    """True ∇_b and ε_b of each run (B, 3): the scenario's fixed values, plus a Gaussian draw
+    from the run's own truth stream in drawn-truth mode (``imu.*_sigma_*``)."""
+    B = len(generators)
+    bias = np.broadcast_to(plan.accel_bias_body, (B, 3)).copy()
+    drift = np.broadcast_to(plan.gyro_drift_body, (B, 3)).copy()
+    if plan.truth_mode == "drawn":
+        z = np.stack([g.standard_normal(6) for g in generators])   # same 6 draws per run always
+        if plan.accel_bias_sigma is not None:
+            bias += plan.accel_bias_sigma * z[:, 0:3]
+        if plan.gyro_drift_sigma is not None:
+            drift += plan.gyro_drift_sigma * z[:, 3:6]
+    return bias, drift
 
 
 def misalignment(C_ned_from_body_ins: np.ndarray, q_ned_from_body_true: np.ndarray,
@@ -111,8 +131,7 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
     seed = plan.scenario.monte_carlo.seed
     streams = [run_streams(seed, int(r)) for r in runs]
 
-    bias = np.broadcast_to(plan.accel_bias_body, (B, 3)).copy()
-    drift = np.broadcast_to(plan.gyro_drift_body, (B, 3)).copy()
+    bias, drift = draw_truth(plan, [s["truth"] for s in streams])
     imu = ImuSimulator(plan, [s["imu"] for s in streams], bias, drift)
     ins = StrapdownINS(initial_attitude(plan, imu), plan.gravity_ned, plan.earth_rate_ned_rps,
                        plan.step_dt_s)
@@ -124,12 +143,13 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
     q_true = plan.q_ned_from_body
 
     x = np.zeros((B, 12))
-    P = np.broadcast_to(np.diag(plan.p0_sigma ** 2), (B, 12, 12)).copy()
+    P = np.broadcast_to(plan.P0, (B, 12, 12)).copy()
     calib = np.zeros((B, 6))          # accumulated [Σ∇̂, Σε̂] (EKF)
     Phi = np.zeros((B, 12, 12))
     Phi[:, 6:, 6:] = np.eye(6)
 
     out = {name: np.empty((B, K, 12)) for name in RECORDED}
+    nees = {"prior": np.empty((B, K)), "post": np.empty((B, K))}
     innov = np.full((B, K, m), np.nan)
     innov_sig = np.full((B, K, m), np.nan)
     calib_hist = np.zeros((B, K, 6)) if ekf else None
@@ -147,6 +167,7 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
     for name, val in (("truth", t0), ("error_prior", x - t0), ("error_post", x - t0),
                       ("sigma_prior", s0), ("sigma_post", s0)):
         out[name][:, 0] = val
+    nees["prior"][:, 0] = nees["post"][:, 0] = normalised_error_squared(x - t0, P)
     mag_field = plan.mag_field_ned_nT
     mag_true_body = None if mag_field is None else plan.C_body_from_ned @ mag_field
 
@@ -162,6 +183,11 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
             for b, s in enumerate(streams):
                 s["mag"].standard_normal((n, 3), out=mag_noise[b])
             mag_meas = mag_true_body + plan.mag_sigma_nT * mag_noise
+        if plan.velocity_noise_mps > 0:
+            vel_noise = np.empty((B, n, 3))
+            for b, s in enumerate(streams):
+                s["velocity"].standard_normal((n, 3), out=vel_noise[b])
+            vel_noise *= plan.velocity_noise_mps
         for i in range(n):
             k += 1
             disc.transition(ins.C_ned_from_body, out=Phi)        # linearised at D_p,INS,k−1^b
@@ -174,6 +200,8 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
             truth = truth_now()
             z = np.empty((B, m))
             z[:, 0:3] = ins.v_ned
+            if plan.velocity_noise_mps > 0:
+                z[:, 0:3] += vel_noise[:, i]
             if plan.magnetometer:
                 # NED residual D_p^b m̃_b − m_NED = [m_NED×] ψ + noise
                 z[:, 3:6] = np.matmul(ins.C_ned_from_body, mag_meas[:, i, :, None])[..., 0] - mag_field
@@ -184,6 +212,7 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
                 out["truth"][:, j] = truth
                 out["error_prior"][:, j] = x - truth
                 out["sigma_prior"][:, j] = kalman.sigmas(P)
+                nees["prior"][:, j] = normalised_error_squared(out["error_prior"][:, j], P)
             x, P, S = kalman.update(x, P, nu, H, R)
             if rec:
                 out["error_post"][:, j] = x - truth
@@ -194,10 +223,17 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
                 _reset(ins, x, calib, plan.zupt)
                 if rec:
                     out["error_post"][:, j] = _ekf_post_error(ins, q_true, truth, bias, drift, calib)
+            if rec:
+                nees["post"][:, j] = normalised_error_squared(out["error_post"][:, j], P)
             if ekf and rec:
                 calib_hist[:, j] = calib
-    return BatchResult(runs=runs, innovation=innov, innovation_sigma=innov_sig,
-                       calibration=calib_hist, **out)
+    return BatchResult(runs=runs, innovation=innov, innovation_sigma=innov_sig, calibration=calib_hist,
+                       nees_prior=nees["prior"], nees_post=nees["post"], **out)
+
+
+def normalised_error_squared(e: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """NEES ``eᵀ P⁻¹ e`` per run, (B,), with the full covariance (Bar-Shalom et al. §5.4)."""
+    return np.einsum("bi,bi->b", e, np.linalg.solve(P, e[..., None])[..., 0])
 
 
 def _reset(ins: StrapdownINS, x: np.ndarray, calib: np.ndarray, zupt: bool = True) -> None:

@@ -56,12 +56,19 @@ def run(
     set_: Annotated[list[str], typer.Option("--set", help="override a key: --set filter.kind=ekf")] = [],  # noqa: B006
     force: Annotated[bool, typer.Option("--force", help="overwrite an existing results file")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or summary")] = False,
+    explain_p0: Annotated[bool, typer.Option("--explain-p0", help="print P(0)'s σ and correlations, don't run")] = False,
 ):
     """Run the Monte Carlo alignment experiment of a scenario and write an HDF5 results file."""
     from .montecarlo import run_monte_carlo
 
     overrides = list(set_) + ([f"monte_carlo.runs={runs}"] if runs is not None else [])
     scenario = _load(config, overrides)
+    if explain_p0:
+        from .plan import make_plan
+        from .statistics import print_covariance
+
+        print_covariance(make_plan(scenario).P0, title=f"P(0) of {scenario.name} ({scenario.filter.p0.from_})")
+        return
     target = out or Path(scenario.output.path)
     if target.exists() and not force:
         raise BadInput(f"{target}: exists; pass --force to overwrite it (it is replaced only on success)")

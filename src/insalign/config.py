@@ -78,6 +78,10 @@ class Imu(_Strict):
     gyro_drift_dph: Vec3 = (0.01, -0.01, 0.005)
     accel_noise_mg: NonNegVec3 = (0.05, 0.05, 0.05)
     accel_bias_mg: Vec3 = (1.0, -0.5, 0.8)
+    accel_bias_sigma_mg: NonNegVec3 | None = Field(
+        None, description="draw each run's bias from N(accel_bias_mg, σ²) (drawn-truth mode)")
+    gyro_drift_sigma_dph: NonNegVec3 | None = Field(
+        None, description="draw each run's drift from N(gyro_drift_dph, σ²) (drawn-truth mode)")
 
     @field_validator("gyro_drift_dph")
     @classmethod
@@ -100,6 +104,8 @@ class Ins(_Strict):
     output_rate_hz: float = Field(25.0, gt=0)
     triad_window_s: float = Field(10.0, gt=0, le=3600.0)
     alignment: Literal["triad", "given"] = "triad"
+    velocity_noise_mps: float = Field(
+        0.0, ge=0, le=10.0, description="σ of white noise added to the INS velocity the filter measures")
     initial_misalignment_deg: Vec3 | None = Field(
         None, description="ψ0 [N, E, D] of the computed frame; required with alignment: given")
 
@@ -124,8 +130,16 @@ class StateSigmas(_Strict):
 
 
 class P0Sigmas(StateSigmas):
-    """√diag P(0). TRIAD leaves tilt ≈ ∇/g (1 mg → 0.06°) and heading ≈ ε_E/(Ω cos λ)."""
+    """√diag P(0). TRIAD leaves tilt ≈ ∇/g (1 mg → 0.06°) and heading ≈ ε_E/(Ω cos λ).
 
+    ``from: triad`` builds the joint 12×12 P(0) from the linearised TRIAD map instead: the
+    misalignment block and its cross-covariances with bias and drift follow from the bias and
+    drift σ given here and the window noise; ``misalignment_deg`` is then not used.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    from_: Literal["diagonal", "triad"] = Field("diagonal", alias="from")
     velocity_mps: NonNegVec3 = (1e-3,) * 3
     misalignment_deg: NonNegVec3 = (0.1, 0.1, 0.1)
     accel_bias_mg: NonNegVec3 = (1.0,) * 3
@@ -151,7 +165,7 @@ class Filter(_Strict):
     velocity_reset: Literal["zupt", "estimate"] = Field(
         "zupt", description="EKF velocity reset: zero the INS velocity (assignment) or subtract ΔV̂")
     velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement")
-    p0: P0Sigmas = P0Sigmas()
+    p0: Annotated[P0Sigmas, BeforeValidator(lambda v: {"from": v} if isinstance(v, str) else v)] = P0Sigmas()
     qd: QdSigmas = QdSigmas()
 
     @model_validator(mode="after")
@@ -241,6 +255,12 @@ class Scenario(_Strict):
         return v
 
     @model_validator(mode="after")
+    def _p0_triad_needs_triad(self):
+        if self.filter.p0.from_ == "triad" and self.ins.alignment != "triad":
+            raise ValueError("filter.p0.from: triad needs ins.alignment: triad (P(0) is TRIAD's error model)")
+        return self
+
+    @model_validator(mode="after")
     def _rates(self):
         ratio = self.imu.rate_hz / self.ins.output_rate_hz
         if abs(ratio - 4.0) > 1e-9:
@@ -256,7 +276,7 @@ class Scenario(_Strict):
 
     def to_yaml(self) -> str:
         """The validated scenario as YAML (every default filled in)."""
-        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+        return yaml.safe_dump(self.model_dump(mode="json", by_alias=True), sort_keys=False)
 
 
 def _format_validation_error(err: ValidationError) -> str:

@@ -32,7 +32,7 @@ def effective_n_jobs(n_jobs: int) -> int:
 
 
 def bytes_per_run(plan: Plan) -> int:
-    per_record = 5 * 12 + 2 * plan.n_meas + (6 if plan.kind == "ekf" else 0)
+    per_record = 5 * 12 + 2 * plan.n_meas + 2 + (6 if plan.kind == "ekf" else 0)
     return 8 * per_record * plan.n_records
 
 

@@ -51,10 +51,11 @@ class Plan:
     accel_noise_mps2: np.ndarray            #: σ per sample, m/s²
     gyro_noise_rps: np.ndarray              #: σ per sample, rad/s
     initial_misalignment_rad: np.ndarray | None   #: ψ0 for alignment 'given'
-    p0_sigma: np.ndarray                    #: √diag P(0), SI, 12
+    P0: np.ndarray                          #: P(0), SI, 12×12 (diagonal or TRIAD-derived)
     qd_sigma: np.ndarray                    #: √diag Q_d per step, SI, 12
-    velocity_sigma_mps: float               #: measurement σ
+    velocity_sigma_mps: float               #: measurement σ assumed by the filter (R)
     kind: str                               #: 'lkf' | 'ekf'
+    velocity_noise_mps: float = 0.0         #: σ of white noise added to the measured INS velocity
     reset_every: int = 1                    #: EKF: reset after every n-th update
     zupt: bool = True                       #: EKF: velocity reset zeroes V_INS (else V_INS −= ΔV̂)
     magnetometer: bool = False
@@ -62,6 +63,18 @@ class Plan:
     mag_sigma_nT: float = 0.0
     mag_info: dict = field(default_factory=dict)
     n_sub: int = 4                          #: increments per step (4-sample algorithm)
+
+    accel_bias_sigma: np.ndarray | None = None   #: drawn-truth σ of ∇_b per run, m/s²
+    gyro_drift_sigma: np.ndarray | None = None   #: drawn-truth σ of ε_b per run, rad/s
+
+    @property
+    def p0_sigma(self) -> np.ndarray:
+        """√diag P(0), SI."""
+        return np.sqrt(np.diag(self.P0))
+
+    @property
+    def truth_mode(self) -> str:
+        return "drawn" if self.accel_bias_sigma is not None or self.gyro_drift_sigma is not None else "fixed"
 
     @property
     def n_records(self) -> int:
@@ -115,14 +128,34 @@ def make_plan(scenario: Scenario) -> Plan:
         accel_noise_mps2=np.asarray(s.imu.accel_noise_mg, float) * units.MILLI_G,
         gyro_noise_rps=np.asarray(s.imu.gyro_noise_dph, float) * units.DEG_PER_HOUR,
         initial_misalignment_rad=psi0,
-        p0_sigma=_sigmas_si(s.filter.p0),
+        P0=_initial_covariance(s, C_nb.T, lat, imu_dt),
+        accel_bias_sigma=(None if s.imu.accel_bias_sigma_mg is None
+                          else np.asarray(s.imu.accel_bias_sigma_mg, float) * units.MILLI_G),
+        gyro_drift_sigma=(None if s.imu.gyro_drift_sigma_dph is None
+                          else np.asarray(s.imu.gyro_drift_sigma_dph, float) * units.DEG_PER_HOUR),
         qd_sigma=_sigmas_si(s.filter.qd),
         velocity_sigma_mps=s.filter.velocity_sigma_mps,
+        velocity_noise_mps=s.ins.velocity_noise_mps,
         kind=s.filter.kind,
         reset_every=s.filter.reset_every_n if s.filter.reset == "every_n" else 1,
         zupt=s.filter.velocity_reset == "zupt",
         **mag_kw,
     )
+
+
+def _initial_covariance(s: Scenario, C_body_from_ned: np.ndarray, lat: float, imu_dt: float) -> np.ndarray:
+    """P(0): diagonal from ``filter.p0``, or joint from the linearised TRIAD map (``from: triad``)."""
+    sig = _sigmas_si(s.filter.p0)
+    if s.filter.p0.from_ == "diagonal":
+        return np.diag(sig**2)
+    from .triad import error_jacobians, initial_covariance
+
+    J_f, J_w = error_jacobians(C_body_from_ned, earth.gravity_ned(lat, s.site.height_m), earth.earth_rate_ned(lat))
+    return initial_covariance(
+        J_f, J_w, bias_var=sig[6:9] ** 2, drift_var=sig[9:12] ** 2,
+        accel_noise_var=(np.asarray(s.imu.accel_noise_mg) * units.MILLI_G) ** 2,
+        gyro_noise_var=(np.asarray(s.imu.gyro_noise_dph) * units.DEG_PER_HOUR) ** 2,
+        n_window=int(round(s.ins.triad_window_s * s.imu.rate_hz)), velocity_var=sig[0:3] ** 2)
 
 
 def _magnetometer_plan(s: Scenario) -> dict:

@@ -116,11 +116,11 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise PlotError(f"{out}: cannot create the output directory ({err.strerror or err})") from None
-    figs = [(stem, _group_figure(an, g, sl, runs, yscale)) for stem, (g, sl) in zip(figure_names(an.attrs["name"]),
-                                                                                   st.GROUPS, strict=False)]
-    figs.append((figure_names(an.attrs["name"])[-1], _consistency_figure(an)))
+    makers = [lambda g=g, sl=sl: _group_figure(an, g, sl, runs, yscale) for g, sl in st.GROUPS]
+    makers.append(lambda: _consistency_figure(an))
     written = []
-    for stem, fig in figs:
+    for stem, make in zip(figure_names(an.attrs["name"]), makers, strict=True):
+        fig = make()                          # one figure at a time: memory stays that of one figure
         for ext in fmts:
             target = out / f"{stem}.{ext}"
             meta = {"CreationDate": None} if ext == "pdf" else ({"Date": None} if ext == "svg" else None)
@@ -239,9 +239,14 @@ def _consistency_figure(an: st.Analysis):
     fig = _new_figure(8.0)
     gs = GridSpec(3, 2, figure=fig, height_ratios=[1.2, 1, 1], left=0.1, right=0.975, top=0.9, bottom=0.2,
                   hspace=0.62, wspace=0.26)
-    panels = [(fig.add_subplot(gs[0, :]), "all 12 states", post.anees, 12)]
+    full = post.anees_full
+    top = "all 12 states, full-P NEES" if full is not None else "all 12 states"
+    panels = [(fig.add_subplot(gs[0, :]), top, post.anees if full is None else full, 12)]
     for n, (g, sl) in enumerate(st.GROUPS):
         panels.append((fig.add_subplot(gs[1 + n // 2, n % 2]), st.GROUP_TITLES[g], post.anees_group(sl), 3))
+    if full is not None:                      # the diagonal version for comparison
+        v = post.anees[j0:]
+        diag_line, = panels[0][0].plot(t[j0:], np.where(v > 0, v, np.nan), color="0.45", lw=0.8, ls=":")
     for ax, label, values, n_states in panels:
         lo, hi = st.chi2_band(n_states, N)
         band = ax.axhspan(lo, hi, color=COLORS["band"], alpha=0.25, lw=0)
@@ -258,14 +263,21 @@ def _consistency_figure(an: st.Analysis):
         ax.set_xlabel(t_label, fontsize=8)
         ax.set_ylabel("ANEES", fontsize=8)
     handles = [line, band, exp]
-    labels = [f"ANEES of the posterior error over {N} runs (diagonal NEES)",
+    labels = [f"ANEES of the posterior error over {N} runs" + (" (diagonal NEES)" if full is None else ""),
               r"95 % $\chi^2$ band: $N\cdot$ANEES $\sim \chi^2(N n)$", "expected value n"]
+    if full is not None:
+        handles.append(diag_line)
+        labels.append("12 states, diagonal NEES (for comparison)")
     fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=7, frameon=False)
-    fig.text(0.1, 0.135,
-             "NEES from the stored σ = √diag P only: Σ (e/σ)² over the states of the panel. It equals the\n"
-             "true NEES eᵀP⁻¹e only when P is diagonal; the filter's correlations (tilt–bias, heading–drift)\n"
-             "are ignored. Record 0 (the initial condition P(0)) is not shown.",
-             fontsize=7, va="top", ha="left")
+    if full is None:
+        caption = ("NEES from the stored σ = √diag P only: Σ (e/σ)² over the states of the panel. It equals the\n"
+                   "true NEES eᵀP⁻¹e only when P is diagonal; the filter's correlations (tilt–bias, heading–drift)\n"
+                   "are ignored. Record 0 (the initial condition P(0)) is not shown.")
+    else:
+        caption = ("Top: full NEES eᵀP⁻¹e stored per run (runs/nees_post); dotted: the diagonal Σ (e/σ)². Group\n"
+                   "panels: diagonal NEES from σ = √diag P, equal to the true NEES only when P is diagonal (the\n"
+                   "correlations tilt–bias, heading–drift are ignored). Record 0 (P(0)) is not shown.")
+    fig.text(0.1, 0.135, caption, fontsize=7, va="top", ha="left")
     title = f"consistency — ANEES with 95 % χ² bands\n{an.describe()}"
     if an.partial:
         title += " (finished runs only)"

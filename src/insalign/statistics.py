@@ -172,19 +172,26 @@ def display_unit(group: str, max_abs_si: float) -> tuple[str, float]:
     return units.DISPLAY[group]
 
 
-def steady_state_misalignment(site) -> np.ndarray:
+def steady_state_misalignment(site, accel_bias_body=None, gyro_drift_body=None) -> np.ndarray:
     """First-order TRIAD / velocity-only equilibrium misalignment Ψ_ss (rad, NED), shape (3,).
 
     ``ψ_N = ∇_E/g``, ``ψ_E = −∇_N/g``, ``ψ_D = ε_E/(Ω cos λ) − tan λ · ∇_E/g`` with ∇, ε resolved
     in NED by ``C_ned_from_body = (site/C_body_from_ned)ᵀ``. This is the *true* misalignment
     the INS settles at; along these unobservable directions the estimate stays at its prior
     mean 0, so the mean estimation error ``x̂ − x`` tends to ``−Ψ_ss``.
+
+    ``accel_bias_body`` / ``gyro_drift_body`` (SI, body) default to the scenario's
+    ``site/accel_bias_body_mps2`` / ``site/gyro_drift_body_rps``; :func:`analyse` passes the mean
+    over runs of the true values at record 0, which equals them unless bias and drift are
+    drawn per run (Ψ_ss is linear in ∇, ε, so the line is then that of the mean error).
     """
     g = float(site["gravity_mps2"][()])
     lat = float(site["latitude_rad"][()])
     C_ned_from_body = np.asarray(site["C_body_from_ned"][...]).T
-    bias_ned = C_ned_from_body @ np.asarray(site["accel_bias_body_mps2"][...])
-    drift_ned = C_ned_from_body @ np.asarray(site["gyro_drift_body_rps"][...])
+    bias = site["accel_bias_body_mps2"][...] if accel_bias_body is None else accel_bias_body
+    drift = site["gyro_drift_body_rps"][...] if gyro_drift_body is None else gyro_drift_body
+    bias_ned = C_ned_from_body @ np.asarray(bias, dtype=float)
+    drift_ned = C_ned_from_body @ np.asarray(drift, dtype=float)
     omega = float(np.linalg.norm(site["earth_rate_ned_rps"][...]))
     return np.array([bias_ned[1] / g, -bias_ned[0] / g,
                      drift_ned[1] / (omega * math.cos(lat)) - math.tan(lat) * bias_ned[1] / g])
@@ -222,7 +229,7 @@ def _time_blocks(K: int, n_rows: int, n_arrays: int, budget: int = READ_BUDGET_B
 
 def _read(f, name: str, k0: int, k1: int, rows: np.ndarray, n_total: int) -> np.ndarray:
     try:
-        block = f[name][:, k0:k1, :]
+        block = f[name][:, k0:k1]
     except KeyError:
         raise _fail(f, f"missing dataset {name}") from None
     except OSError:
@@ -264,8 +271,10 @@ class Consistency:
     """Normalised-error statistics of the finished runs for ``which`` = ``"post"`` or ``"prior"``.
 
     ``nees_states[k, i]`` is the mean over runs of ``(e/σ)²`` — the per-state ANEES (n = 1);
-    group and 12-state ANEES (diagonal NEES) are sums of its columns. Containment counts
-    ``|e| ≤ kσ`` over runs and records ``first_record …``.
+    group and 12-state ANEES (diagonal NEES) are sums of its columns. ``anees_full`` is the
+    12-state ANEES of the full-covariance NEES ``eᵀP⁻¹e`` when the file stores it per run
+    (``runs/nees_<which>``), else None. Containment counts ``|e| ≤ kσ`` over runs and records
+    ``first_record …``.
     """
 
     which: str
@@ -277,6 +286,7 @@ class Consistency:
     final_sigma: np.ndarray            # (N, 12)
     first_record: int = 1
     k_sigma: float = K_SIGMA
+    anees_full: np.ndarray | None = None    # (K,) or None
 
     @property
     def anees(self) -> np.ndarray:
@@ -307,6 +317,8 @@ def scan_consistency(f, rows: np.ndarray | None = None, which: str = "post", k: 
     first = 1 if K > 1 else 0
     nees = np.empty((K, 12))
     counts = np.zeros(12, dtype=np.int64)
+    full_name = f"runs/nees_{which}"
+    full = np.empty(K) if full_name in f else None
     e = s = None
     for k0, k1 in _time_blocks(K, N, 2, budget):
         e = _read(f, f"runs/error_{which}", k0, k1, rows, N)
@@ -314,9 +326,11 @@ def scan_consistency(f, rows: np.ndarray | None = None, which: str = "post", k: 
         nees[k0:k1] = normalised_squares(e, s).mean(axis=0)
         j = max(0, first - k0)
         counts += (np.abs(e[:, j:]) <= k * s[:, j:]).sum(axis=(0, 1))
+        if full is not None:
+            full[k0:k1] = _read(f, full_name, k0, k1, rows, N).mean(axis=0)
     return Consistency(which=which, n_runs=int(rows.size), nees_states=nees, inside_counts=counts,
                        n_samples=int(rows.size * (K - first)), final_err=e[:, -1].copy(),
-                       final_sigma=s[:, -1].copy(), first_record=first, k_sigma=k)
+                       final_sigma=s[:, -1].copy(), first_record=first, k_sigma=k, anees_full=full)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -372,12 +386,20 @@ def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
         attrs = {"name": str(_attr(f, "name", "results")), "filter_kind": str(_attr(f, "filter_kind", "?")),
                  "magnetometer": bool(_attr(f, "magnetometer", False))}
         planned = int(_attr(f, "runs_planned", f["runs/done"].shape[0]))
-        psi_ss = None if attrs["magnetometer"] else steady_state_misalignment(f["site"])
+        site = f["site"]
     except (KeyError, OSError, TypeError, ValueError) as err:
         if isinstance(err, ResultsError):
             raise
         raise _fail(f, f"incomplete or corrupt results file ({err.__class__.__name__}: {err})") from None
     moments = read_moments(f, rows, budget)
+    psi_ss = None
+    if not attrs["magnetometer"]:
+        t0 = moments["truth_mean"][0]
+        ok = np.all(np.isfinite(t0[6:12]))
+        try:
+            psi_ss = steady_state_misalignment(site, t0[6:9] if ok else None, t0[9:12] if ok else None)
+        except (KeyError, OSError, TypeError, ValueError):
+            raise _fail(f, "site/ group incomplete or unreadable") from None
     post = scan_consistency(f, rows, "post", budget=budget)
     return Analysis(path=str(getattr(f, "filename", "")), attrs=attrs, time_s=time_s, rows=rows,
                     runs_planned=planned, moments=moments, post=post, psi_ss=psi_ss)
@@ -424,15 +446,26 @@ def summarize(an: Analysis) -> dict:
                         "mean": _finite(np.mean(vals[post.first_record:])),
                         "fraction_in_band": _finite(post.fraction_in_band(vals, 3))}
     lo, hi = chi2_band(12, N)
+    diag = {"n_states": 12, "method": "diagonal: sum of (e/sigma)^2", "band95": [lo, hi],
+            "final": _finite(post.anees[-1]), "mean": _finite(np.mean(post.anees[post.first_record:])),
+            "fraction_in_band": _finite(post.fraction_in_band(post.anees, 12))}
+    if post.anees_full is not None:
+        a = post.anees_full
+        anees = {"n_states": 12, "method": "full covariance: e^T P^-1 e (runs/nees_post)", "band95": [lo, hi],
+                 "final": _finite(a[-1]), "mean": _finite(np.mean(a[post.first_record:])),
+                 "fraction_in_band": _finite(post.fraction_in_band(a, 12))}
+    else:
+        anees = diag
     out = {
         "file": an.path, "name": an.attrs["name"], "filter_kind": an.attrs["filter_kind"],
         "magnetometer": an.attrs["magnetometer"], "runs_planned": an.runs_planned, "runs_used": N,
         "partial": an.partial, "t_final_s": _finite(an.time_s[-1]), "records": int(an.time_s.size),
         "units": {**SI_UNITS, "time": "s", "ratios, fractions, NEES": "1"},
-        "nees_note": "NEES from sqrt(diag P) only: sum of (e/sigma)^2; equals the true NEES only for diagonal P",
-        "anees": {"n_states": 12, "band95": [lo, hi], "final": _finite(post.anees[-1]),
-                  "mean": _finite(np.mean(post.anees[post.first_record:])),
-                  "fraction_in_band": _finite(post.fraction_in_band(post.anees, 12))},
+        "nees_note": ("per-state and per-group NEES from sqrt(diag P) only: sum of (e/sigma)^2; equals the "
+                      "true NEES only for diagonal P" + ("; the 12-state anees uses the stored full-P NEES"
+                                                          if post.anees_full is not None else "")),
+        "anees": anees,
+        "anees_diagonal": diag,
         "groups": groups,
         "states": states,
         "rule": {
@@ -495,10 +528,11 @@ def _fmt(v, k, spec=".3g") -> str:
 def anees_lines(summary: dict) -> list[str]:
     """One line per ANEES (12 states, then per group): final value, band, time share inside."""
     out = []
-    a = summary["anees"]
-    out.append(f"ANEES (12 states, diagonal): final {a['final']:.3g}, mean {a['mean']:.3g}, "
-               f"95 % band [{a['band95'][0]:.2f}, {a['band95'][1]:.2f}], "
-               f"inside {100 * a['fraction_in_band']:.0f} % of records")
+    both = [("full P", summary["anees"])] if summary["anees"]["method"].startswith("full") else []
+    for label, a in [*both, ("diagonal", summary["anees_diagonal"])]:
+        out.append(f"ANEES (12 states, {label}): final {a['final']:.3g}, mean {a['mean']:.3g}, "
+                   f"95 % band [{a['band95'][0]:.2f}, {a['band95'][1]:.2f}], "
+                   f"inside {100 * a['fraction_in_band']:.0f} % of records")
     for g, d in summary["groups"].items():
         out.append(f"  {GROUP_TITLES[g]:<20} (n = 3): final {d['final']:.3g}, mean {d['mean']:.3g}, "
                    f"band [{d['band95'][0]:.2f}, {d['band95'][1]:.2f}], inside {100 * d['fraction_in_band']:.0f} %")
@@ -551,6 +585,8 @@ def write_summary(path, an: Analysis, summary: dict) -> None:
             g["anees_post"] = an.post.anees
             g["anees_post_groups"] = np.stack([an.post.anees_group(sl) for _, sl in GROUPS], axis=1)
             g["inside_3sigma_fraction"] = an.post.inside_fraction
+            if an.post.anees_full is not None:
+                g["anees_post_full"] = an.post.anees_full
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -592,3 +628,28 @@ def print_final_summary(path) -> None:
         for r in block:
             table.add_row(r["state"], f"{r['mean'] * k:+.4g}", f"{r['std'] * k:.4g}", f"{r['sigma'] * k:.4g}", label)
     Console().print(table)
+
+
+def print_covariance(P, title: str = "covariance") -> None:
+    """σ per state (engineer units) and the correlation matrix of a 12×12 covariance."""
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    from . import STATE_NAMES, units
+
+    sig = np.sqrt(np.diag(P))
+    corr = P / np.outer(np.where(sig > 0, sig, 1), np.where(sig > 0, sig, 1))
+    table = Table(title=title)
+    table.add_column("state")
+    table.add_column("σ", justify="right")
+    for n in STATE_NAMES:
+        table.add_column(n, justify="right")
+    scale = [units.DISPLAY["velocity"]] * 3 + [("deg", 1 / units.DEG)] * 3 + \
+        [units.DISPLAY["accel_bias"]] * 3 + [units.DISPLAY["gyro_drift"]] * 3
+    for i, n in enumerate(STATE_NAMES):
+        label, k = scale[i]
+        cells = [f"{corr[i, j]:+.2f}" if i != j and abs(corr[i, j]) >= 0.005 else ("1" if i == j else "")
+                 for j in range(12)]
+        table.add_row(n, f"{sig[i] * k:.3g} {label}", *cells)
+    Console(width=170).print(table)

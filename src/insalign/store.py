@@ -69,6 +69,7 @@ class ResultsWriter:
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "name": s.name, "filter_kind": p.kind, "magnetometer": bool(p.magnetometer),
             "runs_planned": N, "seed": s.monte_carlo.seed,
+            "truth_mode": p.truth_mode, "p0_mode": s.filter.p0.from_,
             "state_names": np.array(STATE_NAMES, dtype="S"),
             "units": "SI: m/s, rad, m/s^2, rad/s; magnetometer nT",
         })
@@ -81,6 +82,7 @@ class ResultsWriter:
         site["height_m"] = p.height_m
         site["accel_bias_body_mps2"] = p.accel_bias_body
         site["gyro_drift_body_rps"] = p.gyro_drift_body
+        site["P0"] = p.P0
         if p.magnetometer:
             site["mag_field_ned_nT"] = p.mag_field_ned_nT
             site["mag_sigma_nT"] = p.mag_sigma_nT
@@ -100,6 +102,9 @@ class ResultsWriter:
         if p.kind == "ekf":
             runs.create_dataset("calibration", shape=(N, K, 6), dtype="f8",
                                 **dict(kw, chunks=(min(N, RUN_CHUNK), min(K, 1024), 6)))
+        kwn = dict(kw, chunks=(min(N, RUN_CHUNK), min(K, 1024)))
+        runs.create_dataset("nees_prior", shape=(N, K), dtype="f8", **kwn)
+        runs.create_dataset("nees_post", shape=(N, K), dtype="f8", **kwn)
         runs.create_dataset("done", shape=(N,), dtype=bool, fillvalue=False)
 
     def write_batch(self, res: BatchResult) -> None:
@@ -110,7 +115,7 @@ class ResultsWriter:
         idx = idx[order]
         contiguous = bool(np.all(np.diff(idx) == 1))
         sel = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
-        for name in (*RECORDED, "innovation", "innovation_sigma"):
+        for name in (*RECORDED, "innovation", "innovation_sigma", "nees_prior", "nees_post"):
             runs[name][sel] = getattr(res, name)[order]
         if res.calibration is not None:
             runs["calibration"][sel] = res.calibration[order]
@@ -144,6 +149,8 @@ def write_statistics(f: h5py.File) -> None:
              "sigma_prior": ("mean",), "sigma_post": ("mean",), "truth": ("mean", "std")}
     dsets = {f"{n}_{what}": g.create_dataset(f"{n}_{what}", shape=(K, 12), dtype="f8")
              for n, whats in names.items() for what in whats}
+    for n in ("nees_prior", "nees_post"):                     # ANEES over runs
+        g.create_dataset(f"a{n}", shape=(K,), dtype="f8")
     step = 1024
     rows = np.flatnonzero(done)
     for k0 in range(0, K, step):
@@ -154,6 +161,9 @@ def write_statistics(f: h5py.File) -> None:
             dsets[f"{n}_mean"][k0:k1] = mean
             if "std" in whats:
                 dsets[f"{n}_std"][k0:k1] = std
+        for n in ("nees_prior", "nees_post"):
+            block = f["runs"][n][:, k0:k1][rows]
+            g[f"a{n}"][k0:k1] = block.mean(axis=0) if len(rows) else np.nan
 
 
 def open_results(path: str | Path) -> h5py.File:

@@ -46,3 +46,61 @@ def triad_from_increments(dtheta: np.ndarray, dv: np.ndarray, imu_dt_s: float,
     f_b /= n * imu_dt_s
     w_b /= n * imu_dt_s
     return triad(f_b, w_b, -np.asarray(gravity_ned), np.asarray(earth_rate_ned))
+
+
+def error_jacobians(C_body_from_ned: np.ndarray, gravity_ned: np.ndarray, earth_rate_ned: np.ndarray,
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """First-order TRIAD error map: ``ψ0 ≈ J_f δf_b + J_w δω_b``.
+
+    ``δf_b`` (m/s²) and ``δω_b`` (rad/s) are the errors of the window-mean specific force and
+    angular rate in body axes (bias + mean noise, drift + mean noise); ψ0 (rad, NED) is the
+    misalignment of the TRIAD frame, ``D_p^b D_b^t = exp(−[ψ0×])``. Computed by central
+    differences of :func:`triad` about the true vectors (exact to first order at any site); the
+    closed form is ``ψ_N = ∇_E/g, ψ_E = −∇_N/g, ψ_D = ε_E/(Ω cos λ) − tan λ ∇_E/g`` (NED).
+    """
+    from .rotations import rotvec_from_C
+
+    C_bn = np.asarray(C_body_from_ned)
+    f_n, w_n = -np.asarray(gravity_ned), np.asarray(earth_rate_ned)
+    f_b, w_b = C_bn @ f_n, C_bn @ w_n
+
+    def psi(df, dw):
+        C_nb_triad = triad(f_b + df, w_b + dw, f_n, w_n)
+        # D_p^t = D_p^b D_b^t = exp(−[ψ×])
+        return -rotvec_from_C(C_nb_triad @ C_bn)
+
+    J_f, J_w = np.empty((3, 3)), np.empty((3, 3))
+    hf, hw = 1e-5 * np.linalg.norm(f_b), 1e-5 * np.linalg.norm(w_b)
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = 1.0
+        J_f[:, i] = (psi(hf * e, 0 * e) - psi(-hf * e, 0 * e)) / (2 * hf)
+        J_w[:, i] = (psi(0 * e, hw * e) - psi(0 * e, -hw * e)) / (2 * hw)
+    return J_f, J_w
+
+
+def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, drift_var: np.ndarray,
+                       accel_noise_var: np.ndarray, gyro_noise_var: np.ndarray, n_window: int,
+                       velocity_var: np.ndarray) -> np.ndarray:
+    """Joint 12×12 P(0) of ``[ΔV, ψ0, ∇_b, ε_b]`` after TRIAD over ``n_window`` samples.
+
+    With ``ψ0 = J_f (∇ + n̄_a) + J_w (ε + n̄_g)`` and independent zero-mean ∇, ε and window-mean
+    noises (variance σ²/n per axis)::
+
+        P_ψψ = J_f (Σ_∇ + Σ_a/n) J_fᵀ + J_w (Σ_ε + Σ_g/n) J_wᵀ
+        P_ψ∇ = J_f Σ_∇ ,  P_ψε = J_w Σ_ε ,  P_∇∇ = Σ_∇ ,  P_εε = Σ_ε ,  P_VV = diag(σ_V²)
+
+    The estimate starts at zero, so the error ``x̂0 − x0 = −x0`` has this covariance.
+    """
+    Sb, Se = np.diag(bias_var), np.diag(drift_var)
+    P = np.zeros((12, 12))
+    P[0:3, 0:3] = np.diag(velocity_var)
+    P[3:6, 3:6] = (J_f @ (Sb + np.diag(accel_noise_var) / n_window) @ J_f.T
+                   + J_w @ (Se + np.diag(gyro_noise_var) / n_window) @ J_w.T)
+    P[3:6, 6:9] = J_f @ Sb
+    P[3:6, 9:12] = J_w @ Se
+    P[6:9, 3:6] = P[3:6, 6:9].T
+    P[9:12, 3:6] = P[3:6, 9:12].T
+    P[6:9, 6:9] = Sb
+    P[9:12, 9:12] = Se
+    return P
