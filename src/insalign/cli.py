@@ -57,6 +57,9 @@ def run(
     force: Annotated[bool, typer.Option("--force", help="overwrite an existing results file")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or summary")] = False,
     explain_p0: Annotated[bool, typer.Option("--explain-p0", help="print P(0)'s σ and correlations, don't run")] = False,
+    resume: Annotated[bool, typer.Option("--resume", help="continue the partial file of an interrupted run")] = False,
+    backend: Annotated[str | None, typer.Option(help="loky (local processes) or dask")] = None,
+    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, tcp://HOST:8786")] = None,
 ):
     """Run the Monte Carlo alignment experiment of a scenario and write an HDF5 results file."""
     from .montecarlo import run_monte_carlo
@@ -69,13 +72,26 @@ def run(
 
         print_covariance(make_plan(scenario).P0, title=f"P(0) of {scenario.name} ({scenario.filter.p0.from_})")
         return
+    from .montecarlo import Interrupted
+    from .store import partial_path
+
+    if backend not in (None, "loky", "dask"):
+        raise BadInput(f"--backend {backend}: must be loky or dask")
     target = out or Path(scenario.output.path)
-    if target.exists() and not force:
-        raise BadInput(f"{target}: exists; pass --force to overwrite it (it is replaced only on success)")
     if target.exists() and target.is_dir():
         raise BadInput(f"{target}: is a directory, expected a file name for the results")
+    if target.exists() and not force:
+        raise BadInput(f"{target}: exists; pass --force to overwrite it (it is replaced only on success)")
+    partial = partial_path(target)
+    if partial.exists() and not resume and not force:
+        raise BadInput(f"{partial}: left by an interrupted run; --resume continues it, --force discards it")
     _check_writable(target)
-    rep = run_monte_carlo(scenario, target, n_jobs=n_jobs, batch_size=batch_size, progress=not quiet)
+    try:
+        rep = run_monte_carlo(scenario, target, n_jobs=n_jobs, batch_size=batch_size, progress=not quiet,
+                              resume=resume, backend=backend, scheduler=scheduler)
+    except Interrupted as e:
+        typer.echo(f"{e}; resume with: align run {config} --resume" + (f" --out {out}" if out else ""), err=True)
+        raise typer.Exit(130) from None
     if not quiet:
         from .statistics import print_final_summary
 
@@ -204,7 +220,9 @@ def covariance(
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``align`` console script."""
     try:
-        app(args=argv, standalone_mode=False)
+        rv = app(args=argv, standalone_mode=False)
+        if isinstance(rv, int):            # click returns typer.Exit's code in non-standalone mode
+            return rv
     except typer.Exit as e:
         return e.exit_code
     except KeyboardInterrupt:

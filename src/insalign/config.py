@@ -203,6 +203,8 @@ class MonteCarlo(_Strict):
     n_jobs: int = Field(-1, description="worker processes; -1 = all cores")
     batch_size: int | None = Field(None, ge=1, le=100_000,
                                    description="runs advanced in lock-step per task; null = auto")
+    backend: Literal["loky", "dask"] = Field("loky", description="local processes, or a Dask cluster")
+    scheduler: str | None = Field(None, description="Dask scheduler address, e.g. tcp://host:8786")
 
     @field_validator("n_jobs")
     @classmethod

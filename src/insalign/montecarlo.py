@@ -7,8 +7,11 @@ bit-identical whatever ``n_jobs`` and ``batch_size``.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,9 +67,63 @@ class RunReport:
         return self.realisation_steps / self.wall_s if self.wall_s > 0 else float("nan")
 
 
+class Interrupted(Exception):
+    """The run stopped early (SIGINT/SIGTERM); the finished runs are kept in ``partial``."""
+
+    def __init__(self, partial: Path, done: int, total: int):
+        super().__init__(f"interrupted: {done} of {total} runs kept in {partial}")
+        self.partial, self.done, self.total = partial, done, total
+
+
+_STOP = threading.Event()
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """SIGINT and SIGTERM in the parent stop the run and keep the finished runs.
+
+    The handler raises KeyboardInterrupt where the main thread is; should that land in a place
+    that swallows it (a finaliser), the flag still stops the loop after the current batch.
+    """
+    _STOP.clear()
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        _STOP.set()
+        raise KeyboardInterrupt
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+@contextlib.contextmanager
+def _pool(backend: str, n_jobs: int, scheduler: str | None):
+    """A joblib Parallel over loky processes, or over an existing Dask distributed cluster."""
+    if backend == "dask":
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            from .config import ConfigError
+
+            raise ConfigError("monte_carlo.backend: dask needs the optional extra: pip install 'insalign[dask]'") from None
+        from joblib import parallel_config
+
+        with Client(scheduler, set_as_default=False) if scheduler else Client(processes=True) as client, \
+                parallel_config(backend="dask", client=client):
+            yield Parallel(n_jobs=-1, return_as="generator_unordered")
+    else:
+        yield Parallel(n_jobs=n_jobs, return_as="generator_unordered", backend="loky")
+
+
 def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_jobs: int | None = None,
-                    batch_size: int | None = None, progress: bool = True,
-                    compression: str | None = "gzip") -> RunReport:
+                    batch_size: int | None = None, progress: bool = True, compression: str | None = "gzip",
+                    resume: bool = False, backend: str | None = None, scheduler: str | None = None) -> RunReport:
     """Run every realisation of ``scenario`` and write the results file.
 
     Parameters
@@ -75,31 +132,49 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
     path : path, optional
         Target file; default ``scenario.output.path``. Written under ``<path>.partial`` and
         renamed on success.
-    n_jobs, batch_size : int, optional
+    n_jobs, batch_size, backend, scheduler : optional
         Override ``scenario.monte_carlo``.
+    resume : bool
+        Continue ``<path>.partial`` (same scenario and insalign version): only the missing runs
+        are computed; the datasets equal those of an uninterrupted run.
+
+    Raises
+    ------
+    Interrupted
+        On SIGINT/SIGTERM, after closing the partial file with every finished run in it.
     """
     plan = make_plan(scenario)
     mc = scenario.monte_carlo
     target = Path(path or scenario.output.path)
+    backend = backend or mc.backend
+    scheduler = scheduler or mc.scheduler
     workers = effective_n_jobs(mc.n_jobs if n_jobs is None else n_jobs)
     bs = choose_batch_size(plan, workers, batch_size or mc.batch_size)
-    tasks = batches(mc.runs, bs)
     t0 = time.perf_counter()
-    with ResultsWriter(target, plan, compression=compression) as writer, _Progress(mc.runs, progress) as bar:
-        pool = Parallel(n_jobs=workers, return_as="generator_unordered", backend="loky")
-        for res in pool(delayed(run_batch)(plan, idx) for idx in tasks):
-            writer.write_batch(res)
-            bar.advance(len(res.runs))
+    with ResultsWriter(target, plan, compression=compression, resume=resume) as writer:
+        todo = writer.pending_runs()
+        tasks = [todo[i:i + bs] for i in range(0, len(todo), bs)]
+        try:
+            with _stop_on_signals(), _Progress(mc.runs, progress, mc.runs - len(todo)) as bar, \
+                    _pool(backend, workers, scheduler) as pool:
+                for res in pool(delayed(run_batch)(plan, idx) for idx in tasks):
+                    writer.write_batch(res)
+                    bar.advance(len(res.runs))
+                    if _STOP.is_set():
+                        raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            done = int(np.count_nonzero(writer.f["runs/done"][...]))
+            raise Interrupted(writer.tmp, done, mc.runs) from None
         writer.commit()
     wall = time.perf_counter() - t0
-    return RunReport(target, mc.runs, workers, bs, wall, mc.runs * plan.n_steps)
+    return RunReport(target, mc.runs, workers, bs, wall, len(todo) * plan.n_steps)
 
 
 class _Progress:
     """A rich progress bar on stderr: runs done and time left (silent when disabled)."""
 
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled = total, enabled
+    def __init__(self, total: int, enabled: bool, completed: int = 0):
+        self.total, self.enabled, self.completed = total, enabled, completed
         self._p = None
 
     def __enter__(self):
@@ -118,7 +193,7 @@ class _Progress:
                                TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
                                console=Console(stderr=True), transient=False)
             self._p.__enter__()
-            self._task = self._p.add_task("runs", total=self.total)
+            self._task = self._p.add_task("runs", total=self.total, completed=self.completed)
         return self
 
     def advance(self, n: int) -> None:

@@ -33,30 +33,65 @@ def partial_path(target: Path) -> Path:
 
 
 class ResultsWriter:
-    """Create a results file for ``plan`` and fill it batch by batch.
+    """Create (or resume) a results file for ``plan`` and fill it batch by batch.
 
-    Use as a context manager; :meth:`commit` computes the statistics and renames the file.
+    The file lives under ``<target>.partial`` until :meth:`commit` computes the statistics and
+    renames it into place. If the run stops early (Ctrl-C, SIGTERM, an error) the partial file
+    keeps every finished run (``runs/done``) so that ``align run --resume`` can continue it; a
+    partial file with no finished run is removed. An existing file under the target name is
+    never opened for writing.
     """
 
-    def __init__(self, target: str | Path, plan: Plan, compression: str | None = "gzip"):
+    def __init__(self, target: str | Path, plan: Plan, compression: str | None = "gzip", resume: bool = False):
         self.target = Path(target)
         self.tmp = partial_path(self.target)
         self.plan = plan
         self.compression = compression
+        self.resume = resume
         self.f: h5py.File | None = None
 
     def __enter__(self) -> ResultsWriter:
         self.target.parent.mkdir(parents=True, exist_ok=True)
-        self.f = h5py.File(self.tmp, "w")
-        self._create()
+        if self.resume:
+            self.f = self._open_for_resume()
+        else:
+            self.f = h5py.File(self.tmp, "w")
+            self._create()
         return self
+
+    def _open_for_resume(self) -> h5py.File:
+        if not self.tmp.exists():
+            raise ResultsError(f"{self.tmp}: no partial file to resume (run without --resume)")
+        try:
+            f = h5py.File(self.tmp, "r+")
+        except OSError:
+            raise ResultsError(f"{self.tmp}: partial file is unreadable (truncated?); start over with --force") from None
+        try:
+            if f.attrs.get("format") != FORMAT or "runs/done" not in f:
+                raise ResultsError(f"{self.tmp}: not an insalign partial results file")
+            if f.attrs.get("insalign_version") != __version__:
+                raise ResultsError(f"{self.tmp}: written by insalign {f.attrs.get('insalign_version')}, "
+                                   f"this is {__version__}; start over with --force")
+            mine = self.plan.scenario.to_yaml()
+            if f.attrs.get("config_yaml") != mine:
+                raise ResultsError(f"{self.tmp}: made from a different scenario "
+                                   f"({_first_difference(f.attrs.get('config_yaml', ''), mine)}); start over with --force")
+        except ResultsError:
+            f.close()
+            raise
+        return f
+
+    def pending_runs(self) -> np.ndarray:
+        """Indices of the runs not stored yet, ascending."""
+        return np.flatnonzero(~self.f["runs/done"][...])
 
     def __exit__(self, exc_type, exc, tb):
         if self.f is not None:
+            done = int(np.count_nonzero(self.f["runs/done"][...]))
             self.f.close()
             self.f = None
-        if exc_type is not None and self.tmp.exists():
-            self.tmp.unlink()
+            if exc_type is not None and done == 0 and self.tmp.exists():
+                self.tmp.unlink()
         return False
 
     def _create(self) -> None:
@@ -90,7 +125,7 @@ class ResultsWriter:
             site.attrs["mag_epoch"] = p.mag_info.get("epoch", float("nan"))
         f["time_s"] = p.time_s
         runs = f.create_group("runs")
-        kw = {"chunks": (min(N, RUN_CHUNK), min(K, 1024), 12), "fillvalue": np.nan}
+        kw = {"chunks": (min(N, RUN_CHUNK), min(K, 1024), 12), "fillvalue": np.nan, "fletcher32": True}
         if self.compression == "gzip":
             kw.update(compression="gzip", compression_opts=1, shuffle=True)
         for name in RECORDED:
@@ -120,6 +155,7 @@ class ResultsWriter:
         if res.calibration is not None:
             runs["calibration"][sel] = res.calibration[order]
         runs["done"][sel] = True
+        self.f.flush()          # a finished batch survives an interruption
 
     def commit(self) -> Path:
         """Write ``stats/`` from the finished runs and rename the file into place."""
@@ -129,6 +165,23 @@ class ResultsWriter:
         self.f = None
         os.replace(self.tmp, self.target)
         return self.target
+
+
+def _first_difference(a: str, b: str) -> str:
+    """The first scenario key whose value differs between two YAML dumps."""
+    import yaml
+
+    def flat(d, pre=""):
+        out = {}
+        for k, v in (d or {}).items():
+            out.update(flat(v, f"{pre}{k}.") if isinstance(v, dict) else {f"{pre}{k}": v})
+        return out
+
+    fa, fb = flat(yaml.safe_load(a) or {}), flat(yaml.safe_load(b) or {})
+    for k in list(fa) + [k for k in fb if k not in fa]:
+        if fa.get(k) != fb.get(k):
+            return f"{k}: {fa.get(k)!r} there, {fb.get(k)!r} here"
+    return "same keys, different text"
 
 
 def write_statistics(f: h5py.File) -> None:
