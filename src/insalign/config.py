@@ -282,13 +282,22 @@ class Scenario(_Strict):
 
 
 def _format_validation_error(err: ValidationError) -> str:
-    e = err.errors()[0]
-    loc = ".".join(str(p) for p in e["loc"] if not isinstance(p, int) or True)
+    """One line: the dotted field name and the rule it breaks (first error, count of the rest)."""
+    errors = err.errors()
+    e = errors[0]
+    names = [str(p) for p in e["loc"] if not isinstance(p, int)]
+    loc = ".".join(names)
     msg = e["msg"].removeprefix("Value error, ")
     if e["type"] == "extra_forbidden":
         msg = "unknown key (check the spelling; see docs/scenario.md for the keys)"
-    more = f" (+{len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
-    return f"{loc or 'scenario'}: {msg}{more}"
+    elif any(isinstance(p, int) for p in e["loc"]) and e["type"] in ("missing", "too_long", "too_short", "tuple_type"):
+        msg = "expects one number or a list of 3 numbers [x, y, z]"
+    elif any(isinstance(p, int) for p in e["loc"]):
+        msg = f"each value: {msg}"
+    # the other errors of the same field are the same complaint about other axes
+    others = len({tuple(x["loc"][:len(e["loc"]) - 1]) for x in errors[1:]} - {tuple(e["loc"][:-1])})
+    more = f" (+{others} more)" if others else ""
+    return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
 
 
 def _set_dotted(data: dict, dotted: str, value) -> None:
