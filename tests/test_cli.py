@@ -4,6 +4,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from insalign.cli import main
 
 GOOD = textwrap.dedent("""
@@ -44,3 +46,29 @@ def test_console_script_has_no_traceback_on_bad_input(tmp_path):
     r = subprocess.run([sys.executable, "-m", "insalign.cli", "run", str(cfg)], capture_output=True, text=True)
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
+
+
+def test_base_key_merges_section_by_section_and_rejects_cycles(tmp_path):
+    from insalign.config import ConfigError, load_scenario
+
+    (tmp_path / "base.yaml").write_text("name: b\nimu: {accel_bias_mg: 2.0, gyro_noise_dph: 0.0}\nduration_s: 8\n")
+    (tmp_path / "child.yaml").write_text("base: base.yaml\nname: c\nimu: {accel_bias_mg: 3.0}\n")
+    s = load_scenario(tmp_path / "child.yaml")
+    assert s.name == "c" and s.imu.accel_bias_mg == (3.0,) * 3
+    assert s.imu.gyro_noise_dph == (0.0,) * 3 and s.duration_s == 8      # inherited
+    (tmp_path / "a.yaml").write_text("base: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\n")
+    with pytest.raises(ConfigError, match="cycle"):
+        load_scenario(tmp_path / "a.yaml")
+
+
+def test_every_shipped_config_is_valid():
+    from pathlib import Path
+
+    from insalign.config import load_scenario
+
+    root = Path(__file__).parents[1] / "configs"
+    files = sorted(root.rglob("*.yaml"))
+    assert len(files) >= 10
+    for f in files:
+        load_scenario(f)

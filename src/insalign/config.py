@@ -334,9 +334,7 @@ def parse_override(text: str) -> tuple[str, object]:
         raise ConfigError(f"--set {text}: value is not valid YAML") from None
 
 
-def load_scenario(path: str | Path, overrides: dict[str, object] | None = None) -> Scenario:
-    """Read and validate a YAML scenario file. Raises :class:`ConfigError` with a one-line message."""
-    path = Path(path)
+def _read_yaml(path: Path) -> dict:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -354,4 +352,36 @@ def load_scenario(path: str | Path, overrides: dict[str, object] | None = None) 
         raise ConfigError(f"{path}: YAML syntax error{where}: {problem}") from None
     if data is None:
         raise ConfigError(f"{path}: the file is empty")
-    return scenario_from_dict(data, overrides, source=str(path))
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of keys to values")
+    return data
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def read_scenario_data(path: str | Path, _seen: tuple = ()) -> dict:
+    """The scenario mapping of a file, with ``base: other.yaml`` resolved.
+
+    ``base`` names a scenario file (relative to the including file) whose keys this file
+    overrides, section by section; bases may themselves have a base.
+    """
+    path = Path(path)
+    if path.resolve() in _seen:
+        raise ConfigError(f"{path}: base: files include each other in a cycle")
+    data = _read_yaml(path)
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: base: must be a file name")
+    return _deep_merge(read_scenario_data(path.parent / base, (*_seen, path.resolve())), data)
+
+
+def load_scenario(path: str | Path, overrides: dict[str, object] | None = None) -> Scenario:
+    """Read and validate a YAML scenario file. Raises :class:`ConfigError` with a one-line message."""
+    return scenario_from_dict(read_scenario_data(path), overrides, source=str(path))

@@ -1,0 +1,4 @@
+# Part 2: EKF with reset (ZUPT, attitude reset, accumulated bias/drift calibration).
+base: base.yaml
+name: ekf
+filter: {kind: ekf}
