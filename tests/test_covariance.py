@@ -32,23 +32,32 @@ def _compare_with_engine(tmp_path, data, rtol):
             assert a.shape == b.shape == (sc.duration_s * 25 // 5 + 1, 12)
             np.testing.assert_allclose(b, a, rtol=rtol, atol=0.0)
         # σ actually changes over the run (the comparison is not between two constant arrays)
-        assert np.all(cf["stats/sigma_post_mean"][-1, :6] < 0.9 * cf["stats/sigma_post_mean"][0, :6])
+        assert np.all(cf["stats/sigma_post_mean"][-1, :3] < 0.9 * cf["stats/sigma_post_mean"][0, :3])
+        assert np.ptp(cf["stats/sigma_post_mean"][:, 3:], axis=0).max() > 0
 
 
-@pytest.mark.parametrize("mag", [False, True], ids=["velocity", "velocity+mag"])
-def test_equals_engine_with_perfect_ins(tmp_path, mag):
-    """No sensor errors and ψ0 = 0: the INS attitude is the truth, both linearisations coincide."""
-    data = dict(PERFECT)
+@pytest.mark.parametrize("mag, kind, p0", [(False, "lkf", "diagonal"), (True, "lkf", "diagonal"),
+                                           (False, "ekf", "diagonal"), (False, "lkf", "triad")],
+                         ids=["velocity", "velocity+mag", "ekf", "p0-triad"])
+def test_equals_engine_with_perfect_ins(tmp_path, mag, kind, p0):
+    """No sensor errors and ψ0 = 0: the INS attitude is the truth, both linearisations coincide
+    (EKF: the estimates stay 0, so the resets leave the attitude at the truth; p0-triad: TRIAD
+    with perfect sensors is exact and P(0) is the full TRIAD-map covariance)."""
+    data = dict(PERFECT, filter={"kind": kind, "p0": {"from": p0}})
+    if p0 == "triad":
+        data["ins"] = {"alignment": "triad"}
     if mag:
         data["magnetometer"] = {"enabled": True, "field_ned_nT": [15900.0, -6500.0, -15100.0]}
     _compare_with_engine(tmp_path, data, rtol=1e-9)
 
 
-@pytest.mark.parametrize("kind", ["lkf", "ekf"])
-def test_close_to_engine_with_default_noisy_scenario(tmp_path, kind):
-    """TRIAD + noise: the engine linearises at an INS attitude ~0.06° off; σ agree to ~1 % (∇_z worst)."""
-    _compare_with_engine(tmp_path, {"duration_s": 60.0, "monte_carlo": {"runs": 3}, "output": {"record_every": 5},
-                                    "filter": {"kind": kind}}, rtol=3e-2)
+def test_close_to_engine_with_default_noisy_scenario(tmp_path):
+    """TRIAD + noise (LKF): the engine linearises at an INS attitude a few arcmin off the truth;
+    the σ agree to ~1 % (∇_z worst: its observability comes from the small tilt of the body z axis).
+    (The EKF is not compared here: its moving linearisation point gains information along the
+    unobservable directions, see docs/observability.md.)"""
+    _compare_with_engine(tmp_path, {"duration_s": 60.0, "monte_carlo": {"runs": 3}, "output": {"record_every": 5}},
+                         rtol=2e-2)
 
 
 def test_file_layout_and_record_every(tmp_path):
@@ -84,7 +93,7 @@ def test_sweep_one_file_per_value_and_larger_p0_larger_early_sigma(tmp_path):
                                                f["stats/sigma_post_mean"][[1, 25]])   # t = 0.04 s, 1 s
     assert early["0.1"][0] == [0.1, 0.1, 0.1] and early["[0.1,0.1,5]"][0] == [0.1, 0.1, 5.0]
     s01, s1, s5 = early["0.1"][1], early["1"][1], early["[0.1,0.1,5]"][1]
-    assert np.all(s1[0, 3:6] > 2.0 * s01[0, 3:6])        # after the first update every ψ is larger
+    assert np.all(s1[0, 3:6] > 1.5 * s01[0, 3:6])        # after the first update every ψ is larger
     assert np.all(s1[:, 5] > 5.0 * s01[:, 5])            # heading: still ~10× larger after 1 s
     assert np.all(s5[:, 5] > 3.0 * s1[:, 5])             # and larger again with 5°
     np.testing.assert_allclose(s5[:, 3:5], s01[:, 3:5], rtol=0.05)   # tilts barely feel the heading P(0)

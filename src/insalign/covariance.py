@@ -1,7 +1,8 @@
 """Covariance analysis: the filter's Riccati recursion alone, with no simulation.
 
 The recursion is the engine's, step for step (:func:`insalign.alignment.run_batch`): the same
-P(0) = diag(σ0²), Q_d = diag(σ_q²) per 25 Hz step, Φ from :class:`insalign.error_model.Discretisation`,
+P(0) (``plan.P0``: diagonal, or joint from the TRIAD map), Q_d = diag(σ_q²) per 25 Hz step,
+Φ from :class:`insalign.error_model.Discretisation`,
 H and R from :func:`insalign.alignment.measurement_matrix` / :func:`measurement_variances`, and
 :func:`insalign.kalman.predict` / :func:`insalign.kalman.update` (Joseph form). The only
 difference is the linearisation point: the engine builds Φ at the INS attitude D_p,INS,k−1^b,
@@ -69,9 +70,9 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     record_every : int, optional
         Default ``plan.record_every``.
     track_p0 : bool
-        Also compute the share of each final variance due to each P(0) diagonal term (the
-        "error distribution" of Yan's PSINS ``kfstat``): ``A = Π (I − K H) Φ``,
-        ``share[i, j] = A_ij² P0_jj / P_ii``.
+        Also compute the share of each final variance due to the initial uncertainty of each
+        state (the "error distribution" of Yan's PSINS ``kfstat``): with ``A = Π (I − K H) Φ``,
+        ``share[i, j] = A_ij (A P0)_ij / P_ii`` (``= A_ij² P0_jj / P_ii`` for a diagonal P(0)).
     """
     if schedule is None:
         schedule = [(plan.C_body_from_ned.T, plan.n_steps)]
@@ -83,7 +84,7 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     H = measurement_matrix(plan)
     R = measurement_variances(plan)
     Qd = plan.qd_sigma ** 2
-    P0 = np.diag(plan.p0_sigma ** 2)
+    P0 = np.asarray(plan.P0, float)
     P = P0[None].copy()
     x = np.zeros((1, 12))
     nu = np.zeros((1, plan.n_meas))
@@ -110,7 +111,7 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
                 A = (np.eye(12) - gain @ H) @ Phi[0] @ A
     share = None
     if track_p0:
-        share = A ** 2 * np.diag(P0)[None, :] / np.diag(P[0])[:, None]
+        share = A * (A @ P0) / np.diag(P[0])[:, None]
     return CovarianceHistory(time_s=np.arange(K) * every * plan.step_dt_s, sigma_prior=prior,
                              sigma_post=post, P_post_final=P[0].copy(), p0_share=share)
 
@@ -132,6 +133,7 @@ def write_covariance_file(target: str | Path, plan: Plan, hist: CovarianceHistor
                 "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                 "name": s.name, "filter_kind": plan.kind, "magnetometer": bool(plan.magnetometer),
                 "runs_planned": 0, "runs_done": 0, "seed": s.monte_carlo.seed,
+                "truth_mode": plan.truth_mode, "p0_mode": s.filter.p0.from_,
                 "state_names": np.array(STATE_NAMES, dtype="S"),
                 "units": "SI: m/s, rad, m/s^2, rad/s; magnetometer nT",
                 "linearisation": "true attitude D_t^b",
@@ -146,6 +148,7 @@ def write_covariance_file(target: str | Path, plan: Plan, hist: CovarianceHistor
             site["height_m"] = plan.height_m
             site["accel_bias_body_mps2"] = plan.accel_bias_body
             site["gyro_drift_body_rps"] = plan.gyro_drift_body
+            site["P0"] = plan.P0
             if plan.magnetometer:
                 site["mag_field_ned_nT"] = plan.mag_field_ned_nT
                 site["mag_sigma_nT"] = plan.mag_sigma_nT
@@ -247,7 +250,7 @@ def plan_cases(scenario: Scenario, out: Path | None = None, sweep: str | None = 
         return [CovarianceCase(out, scenario, None)]
     key, values = parse_sweep(sweep)
     paths = sweep_paths(out, key, [r for r, _ in values])
-    base = scenario.model_dump(mode="json")
+    base = yaml.safe_load(scenario.to_yaml())       # the validated scenario, keys as in a file
     cases = []
     for (raw, val), path in zip(values, paths, strict=True):
         sc = scenario_from_dict(base, {key: val}, source=f"--sweep {key}={raw}")
