@@ -21,7 +21,6 @@ group. See ``docs/observability.md``.
 
 from __future__ import annotations
 
-import datetime as _dt
 import os
 import re
 from collections.abc import Sequence
@@ -32,12 +31,12 @@ import h5py
 import numpy as np
 import yaml
 
-from . import STATE_NAMES, __version__, kalman, units
+from . import kalman, units
 from .alignment import measurement_matrix, measurement_variances
 from .config import ConfigError, Scenario, scenario_from_dict
 from .error_model import Discretisation
 from .plan import Plan, make_plan
-from .store import FORMAT, FORMAT_VERSION, partial_path
+from .store import partial_path, write_header
 
 #: ``mode`` attribute of a covariance-analysis results file.
 MODE = "covariance"
@@ -124,36 +123,10 @@ def write_covariance_file(target: str | Path, plan: Plan, hist: CovarianceHistor
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = partial_path(target)
-    s = plan.scenario
     try:
         with h5py.File(tmp, "w") as f:
-            f.attrs.update({
-                "format": FORMAT, "format_version": FORMAT_VERSION, "mode": MODE,
-                "config_yaml": s.to_yaml(), "insalign_version": __version__,
-                "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                "name": s.name, "filter_kind": plan.kind, "magnetometer": bool(plan.magnetometer),
-                "runs_planned": 0, "runs_done": 0, "seed": s.monte_carlo.seed,
-                "truth_mode": plan.truth_mode, "p0_mode": s.filter.p0.from_,
-                "state_names": np.array(STATE_NAMES, dtype="S"),
-                "units": "SI: m/s, rad, m/s^2, rad/s; magnetometer nT",
-                "linearisation": "true attitude D_t^b",
-            })
-            f.attrs.update(extra_attrs or {})
-            site = f.create_group("site")
-            site["gravity_mps2"] = plan.gravity_mps2
-            site["earth_rate_ned_rps"] = plan.earth_rate_ned_rps
-            site["C_body_from_ned"] = plan.C_body_from_ned
-            site["latitude_rad"] = plan.latitude_rad
-            site["longitude_rad"] = plan.longitude_rad
-            site["height_m"] = plan.height_m
-            site["accel_bias_body_mps2"] = plan.accel_bias_body
-            site["gyro_drift_body_rps"] = plan.gyro_drift_body
-            site["P0"] = plan.P0
-            if plan.magnetometer:
-                site["mag_field_ned_nT"] = plan.mag_field_ned_nT
-                site["mag_sigma_nT"] = plan.mag_sigma_nT
-                site.attrs["mag_model"] = plan.mag_info.get("model", "")
-                site.attrs["mag_epoch"] = plan.mag_info.get("epoch", float("nan"))
+            write_header(f, plan, runs_planned=0, mode=MODE, runs_done=0,
+                         linearisation="true attitude D_t^b", **(extra_attrs or {}))
             f["time_s"] = hist.time_s
             g = f.create_group("stats")
             g.attrs["n_runs"] = 0

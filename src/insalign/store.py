@@ -32,6 +32,37 @@ def partial_path(target: Path) -> Path:
     return target.with_name(target.name + ".partial")
 
 
+def write_header(f: h5py.File, p: Plan, runs_planned: int, mode: str = "monte_carlo", **attrs) -> None:
+    """Root attributes and the ``site/`` group of a results file (shared by every writer)."""
+    s = p.scenario
+    f.attrs.update({
+        "format": FORMAT, "format_version": FORMAT_VERSION, "mode": mode, "config_yaml": s.to_yaml(),
+        "insalign_version": __version__,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "name": s.name, "filter_kind": p.kind, "magnetometer": bool(p.magnetometer),
+        "runs_planned": runs_planned, "seed": s.monte_carlo.seed,
+        "truth_mode": p.truth_mode, "p0_mode": s.filter.p0.from_,
+        "state_names": np.array(STATE_NAMES, dtype="S"),
+        "units": "SI: m/s, rad, m/s^2, rad/s; magnetometer nT",
+        **attrs,
+    })
+    site = f.create_group("site")
+    site["gravity_mps2"] = p.gravity_mps2
+    site["earth_rate_ned_rps"] = p.earth_rate_ned_rps
+    site["C_body_from_ned"] = p.C_body_from_ned
+    site["latitude_rad"] = p.latitude_rad
+    site["longitude_rad"] = p.longitude_rad
+    site["height_m"] = p.height_m
+    site["accel_bias_body_mps2"] = p.accel_bias_body
+    site["gyro_drift_body_rps"] = p.gyro_drift_body
+    site["P0"] = p.P0
+    if p.magnetometer:
+        site["mag_field_ned_nT"] = p.mag_field_ned_nT
+        site["mag_sigma_nT"] = p.mag_sigma_nT
+        site.attrs["mag_model"] = p.mag_info.get("model", "")
+        site.attrs["mag_epoch"] = p.mag_info.get("epoch", float("nan"))
+
+
 class ResultsWriter:
     """Create (or resume) a results file for ``plan`` and fill it batch by batch.
 
@@ -65,7 +96,8 @@ class ResultsWriter:
         try:
             f = h5py.File(self.tmp, "r+")
         except OSError:
-            raise ResultsError(f"{self.tmp}: partial file is unreadable (truncated?); start over with --force") from None
+            raise ResultsError(f"{self.tmp}: partial file is unreadable (truncated?); "
+                               "start over with --force") from None
         try:
             if f.attrs.get("format") != FORMAT or "runs/done" not in f:
                 raise ResultsError(f"{self.tmp}: not an insalign partial results file")
@@ -74,8 +106,8 @@ class ResultsWriter:
                                    f"this is {__version__}; start over with --force")
             mine = self.plan.scenario.to_yaml()
             if f.attrs.get("config_yaml") != mine:
-                raise ResultsError(f"{self.tmp}: made from a different scenario "
-                                   f"({_first_difference(f.attrs.get('config_yaml', ''), mine)}); start over with --force")
+                diff = _first_difference(f.attrs.get("config_yaml", ""), mine)
+                raise ResultsError(f"{self.tmp}: made from a different scenario ({diff}); start over with --force")
         except ResultsError:
             f.close()
             raise
@@ -96,33 +128,8 @@ class ResultsWriter:
 
     def _create(self) -> None:
         p, f = self.plan, self.f
-        s = p.scenario
-        N, K = s.monte_carlo.runs, p.n_records
-        f.attrs.update({
-            "format": FORMAT, "format_version": FORMAT_VERSION, "config_yaml": s.to_yaml(),
-            "insalign_version": __version__,
-            "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "name": s.name, "filter_kind": p.kind, "magnetometer": bool(p.magnetometer),
-            "runs_planned": N, "seed": s.monte_carlo.seed,
-            "truth_mode": p.truth_mode, "p0_mode": s.filter.p0.from_,
-            "state_names": np.array(STATE_NAMES, dtype="S"),
-            "units": "SI: m/s, rad, m/s^2, rad/s; magnetometer nT",
-        })
-        site = f.create_group("site")
-        site["gravity_mps2"] = p.gravity_mps2
-        site["earth_rate_ned_rps"] = p.earth_rate_ned_rps
-        site["C_body_from_ned"] = p.C_body_from_ned
-        site["latitude_rad"] = p.latitude_rad
-        site["longitude_rad"] = p.longitude_rad
-        site["height_m"] = p.height_m
-        site["accel_bias_body_mps2"] = p.accel_bias_body
-        site["gyro_drift_body_rps"] = p.gyro_drift_body
-        site["P0"] = p.P0
-        if p.magnetometer:
-            site["mag_field_ned_nT"] = p.mag_field_ned_nT
-            site["mag_sigma_nT"] = p.mag_sigma_nT
-            site.attrs["mag_model"] = p.mag_info.get("model", "")
-            site.attrs["mag_epoch"] = p.mag_info.get("epoch", float("nan"))
+        N, K = p.scenario.monte_carlo.runs, p.n_records
+        write_header(f, p, runs_planned=N)
         f["time_s"] = p.time_s
         runs = f.create_group("runs")
         kw = {"chunks": (min(N, RUN_CHUNK), min(K, 1024), 12), "fillvalue": np.nan, "fletcher32": True}
