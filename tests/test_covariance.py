@@ -140,3 +140,27 @@ def test_cli_bad_sweep_is_one_line_exit_2(tmp_path, capsys, sweep, words):
     err = capsys.readouterr().err
     assert err.startswith("error: ") and words in err and err.count("\n") == 1
     assert list(tmp_path.glob("c*.h5")) == []            # nothing written for a bad sweep
+
+
+def test_plot_and_summary_read_a_covariance_file(tmp_path):
+    import json
+
+    from insalign.cli import main
+    from insalign.config import scenario_from_dict
+    from insalign.covariance import plan_cases, run_cases
+
+    s = scenario_from_dict({"duration_s": 20.0, "output": {"record_every": 25}})
+    cases = plan_cases(s, tmp_path / "c.h5", None)
+    run_cases(cases)
+    assert main(["plot", str(tmp_path / "c.h5"), "--out", str(tmp_path / "fig"), "--format", "png"]) == 0
+    pngs = sorted((tmp_path / "fig").glob("*.png"))
+    assert len(pngs) == 4 and all(p.stat().st_size > 10_000 for p in pngs)
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["summary", str(tmp_path / "c.h5"), "--json"]) == 0
+    d = json.loads(buf.getvalue())
+    assert d["mode"] == "covariance"
+    assert d["sigma_post_final_si"]["dV_N"] == cases[0].history.sigma_post[-1, 0]

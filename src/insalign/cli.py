@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from . import __version__
+from . import STATE_NAMES, __version__
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="insalign: Monte Carlo alignment and calibration of a stationary strapdown INS.")
@@ -137,7 +137,7 @@ def plot(
         paths, an = plot_results(results, out, format_, runs_shown=runs, yscale=yscale, dpi=dpi)
     except PlotError as e:
         raise BadInput(str(e)) from None
-    if an.partial:
+    if an is not None and an.partial:
         typer.echo(f"note: {an.n_runs} of {an.runs_planned} planned runs finished; plotting the finished runs",
                    err=True)
     for p in paths:
@@ -157,6 +157,17 @@ def summary(
     from .store import open_results
 
     with open_results(results) as f:
+        if f.attrs.get("mode") == "covariance":
+            from .covariance import print_final_sigma
+
+            if json_:
+                typer.echo(json.dumps({"mode": "covariance", "time_s": float(f["time_s"][-1]),
+                                       "sigma_post_final_si": dict(zip(STATE_NAMES, map(float,
+                                                                   f["stats/sigma_post_mean"][-1]), strict=True))},
+                                      indent=2))
+            else:
+                print_final_sigma(f)
+            return
         an = st.analyse(f)
     s = st.summarize(an)
     if json_:

@@ -276,3 +276,20 @@ def print_table(cases: Sequence[CovarianceCase]) -> None:
                 cells = [f"{s0 * k:.4g}", f"{s1 * k:.4g}", f"{s1 / s0:.3g}"]
             table.add_row(PRETTY[i], *cells, label)
     Console().print(table)
+
+
+def print_final_sigma(f) -> None:
+    """`align summary` of a covariance file: σ(0), σ(T) and their ratio per state."""
+    from rich.console import Console
+    from rich.table import Table
+
+    post = f["stats/sigma_post_mean"]
+    s0, s1 = post[0], post[-1]
+    table = Table(title=f"{f.attrs['name']} (covariance only): posterior σ at t = {float(f['time_s'][-1]):g} s")
+    for col in ("state", "σ(0)", "σ(T)", "σ(T)/σ(0)", "unit"):
+        table.add_column(col, justify="left" if col == "state" else "right")
+    for group, sl in GROUPS:
+        label, k = units.DISPLAY[group]
+        for i in range(12)[sl]:
+            table.add_row(PRETTY[i], f"{s0[i] * k:.4g}", f"{s1[i] * k:.4g}", f"{s1[i] / s0[i]:.3g}", label)
+    Console().print(table)

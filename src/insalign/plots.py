@@ -110,16 +110,27 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
     path = Path(path)
     out = Path(out_dir) if out_dir is not None else path.parent
     with open_results(path) as f:
-        an = st.analyse(f)
-        runs = _read_runs(f, an.rows, runs_shown)
+        if f.attrs.get("mode") == "covariance":
+            env = {"name": str(f.attrs["name"]), "kind": str(f.attrs["filter_kind"]),
+                   "mag": bool(f.attrs["magnetometer"]), "time_s": f["time_s"][...],
+                   "prior": f["stats/sigma_prior_mean"][...], "post": f["stats/sigma_post_mean"][...]}
+            an = None
+        else:
+            an = st.analyse(f)
+            runs = _read_runs(f, an.rows, runs_shown)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise PlotError(f"{out}: cannot create the output directory ({err.strerror or err})") from None
-    makers = [lambda g=g, sl=sl: _group_figure(an, g, sl, runs, yscale) for g, sl in st.GROUPS]
-    makers.append(lambda: _consistency_figure(an))
+    if an is None:                             # covariance-only file: σ envelopes, no errors
+        makers = [lambda g=g, sl=sl: _envelope_figure(env, g, sl, yscale) for g, sl in st.GROUPS]
+        stems = figure_names(env["name"])[: len(makers)]
+    else:
+        makers = [lambda g=g, sl=sl: _group_figure(an, g, sl, runs, yscale) for g, sl in st.GROUPS]
+        makers.append(lambda: _consistency_figure(an))
+        stems = figure_names(an.attrs["name"])
     written = []
-    for stem, make in zip(figure_names(an.attrs["name"]), makers, strict=True):
+    for stem, make in zip(stems, makers, strict=True):
         fig = make()                          # one figure at a time: memory stays that of one figure
         for ext in fmts:
             target = out / f"{stem}.{ext}"
@@ -130,6 +141,33 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
                 raise PlotError(f"{target}: cannot write ({err.strerror or err})") from None
             written.append(target)
     return written, an
+
+
+def _envelope_figure(env: dict, group: str, sl: slice, yscale: str):
+    """±3σ prior and posterior of a covariance-only file (``align covariance``)."""
+    t, t_label = _time_axis(env["time_s"])
+    prior, post = env["prior"][:, sl], env["post"][:, sl]
+    unit, k = st.display_unit(group, float(np.nanmax(prior)))
+    fig = _new_figure(7.0)
+    axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.9,
+                                                        "bottom": 0.14, "hspace": 0.09})
+    for j, ax in enumerate(axes):
+        i = sl.start + j
+        hp = ax.plot(t, 3 * prior[:, j] * k, t, -3 * prior[:, j] * k, color=COLORS["prior"], lw=2.6, alpha=0.5)
+        hq = ax.plot(t, 3 * post[:, j] * k, t, -3 * post[:, j] * k, color=COLORS["post"], lw=0.9)
+        if yscale == "symlog":
+            ax.set_yscale("symlog", linthresh=float(np.nanmin(post[:, j][post[:, j] > 0]) * k) if np.any(post[:, j] > 0)
+                          else 1.0)
+        _style(ax)
+        ax.set_ylabel(f"{STATE_TEX[STATE_NAMES[i]]} [{unit}]", fontsize=9)
+    axes[-1].set_xlabel(t_label, fontsize=9)
+    axes[-1].set_xlim(t[0], t[-1])
+    fig.suptitle(f"{st.GROUP_TITLES[group]} — filter ±3σ (covariance only, linearised at the true attitude)\n"
+                 f"{env['name']}: {env['kind'].upper()}, magnetometer {'on' if env['mag'] else 'off'}",
+                 fontsize=10, y=0.985)
+    fig.legend([hp[0], hq[0]], [r"$\pm 3\sigma$ propagated (prior)", r"$\pm 3\sigma$ updated (posterior)"],
+               loc="lower center", ncol=2, fontsize=7, frameon=False)
+    return fig
 
 
 def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None, yscale: str):
