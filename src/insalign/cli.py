@@ -56,7 +56,7 @@ def run(
     set_: Annotated[list[str], typer.Option("--set", help="override a key: --set filter.kind=ekf")] = [],  # noqa: B006
     force: Annotated[bool, typer.Option("--force", help="overwrite an existing results file")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or summary")] = False,
-    explain_p0: Annotated[bool, typer.Option("--explain-p0", help="print P(0)'s σ and correlations, don't run")] = False,
+    explain_p0: Annotated[bool, typer.Option("--explain-p0", help="print P(0)'s σ and correlations; no run")] = False,
     resume: Annotated[bool, typer.Option("--resume", help="continue the partial file of an interrupted run")] = False,
     backend: Annotated[str | None, typer.Option(help="loky (local processes) or dask")] = None,
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, tcp://HOST:8786")] = None,

@@ -221,8 +221,8 @@ class Output(_Strict):
 
 class Observability(_Strict):
     """``align observability``: attitudes of a multi-position analysis and the horizon of the
-    degree-of-observability figure. Angles omitted in a position take the :class:`Attitude`
-    defaults. No positions: the scenario attitude and the same attitude turned 90° in yaw."""
+    degree-of-observability figure. Angles omitted in a position take the scenario's own
+    ``attitude``. No positions: the scenario attitude and the same attitude turned 90° in yaw."""
 
     positions: list[Attitude] = Field(default_factory=list, max_length=24,
                                       description="true attitudes held in turn (piece-wise constant system)")
@@ -245,6 +245,17 @@ class Scenario(_Strict):
     monte_carlo: MonteCarlo = MonteCarlo()
     output: Output = Output()
     observability: Observability = Observability()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _positions_inherit_attitude(cls, data):
+        """An angle left out of an observability position is the scenario attitude's angle."""
+        obs = data.get("observability") if isinstance(data, dict) else None
+        if isinstance(obs, dict) and isinstance(obs.get("positions"), list):
+            att = data.get("attitude") if isinstance(data.get("attitude"), dict) else {}
+            obs = dict(obs, positions=[{**att, **p} if isinstance(p, dict) else p for p in obs["positions"]])
+            data = dict(data, observability=obs)
+        return data
 
     @field_validator("format_version")
     @classmethod
