@@ -91,7 +91,7 @@ def misalignment(C_ned_from_body_ins: np.ndarray, q_ned_from_body_true: np.ndarr
     """Ψ (rad, NED) of the computed frame: ``D_p^b D_b^t = exp(−[Ψ×])``; shape (B, 3)."""
     from .rotations import quat_from_C
 
-    q_ins = quat_from_C(C_ned_from_body_ins) if q_ned_from_body_ins is None else q_ned_from_body_ins
+    q_ins = quat_from_C(C_ned_from_body_ins) if q_ned_from_body_ins is None else np.asarray(q_ned_from_body_ins)
     # D_p^t = D_p^b D_b^t  ↔  q_ins ⊗ q_true*
     return -rotvec_from_quat(quat_multiply(q_ins, quat_conjugate(q_ned_from_body_true)))
 
@@ -124,116 +124,257 @@ def initial_attitude(plan: Plan, imu: ImuSimulator) -> np.ndarray:
     return triad_from_increments(dtheta, dv, plan.imu_dt_s, plan.gravity_ned, plan.earth_rate_ned_rps)
 
 
+#: Realisation-steps per chunk (B × n): the chunk length n = clip(CHUNK_RUN_STEPS // B, …) keeps
+#: the chunk's bulk arrays (≈ 2 KB per realisation-step) inside the last-level cache.
+CHUNK_RUN_STEPS = 8192
+MIN_CHUNK, MAX_CHUNK = 8, CHUNK_STEPS
+
+
+def chunk_steps(B: int) -> int:
+    """Steps advanced per chunk for a batch of B runs (no effect on the numbers)."""
+    return int(min(MAX_CHUNK, max(MIN_CHUNK, CHUNK_RUN_STEPS // max(B, 1))))
+
+
+class _History:
+    """The recorded arrays of a batch and the bulk computation of the per-record quantities."""
+
+    def __init__(self, plan: Plan, B: int):
+        K, m = plan.n_records, plan.n_meas
+        self.out = {name: np.empty((B, K, 12)) for name in RECORDED}
+        self.nees = {"prior": np.empty((B, K)), "post": np.empty((B, K))}
+        self.innov = np.full((B, K, m), np.nan)
+        self.innov_sig = np.full((B, K, m), np.nan)
+        self.calib = np.zeros((B, K, 6)) if plan.kind == "ekf" else None
+
+    def write(self, j, truth, PX_prior, PX_post, nu=None, S_diag=None, e_post=None):
+        """Records j (index array or int) from truth (B, r, 12), snapshots ``[P ; xᵀ]`` (B, r, 13, 12)."""
+        o = self.out
+        o["truth"][:, j] = truth
+        for tag, PX in (("prior", PX_prior), ("post", PX_post)):
+            P, x = PX[..., :12, :], PX[..., 12, :]
+            e = x - truth if (tag == "prior" or e_post is None) else e_post
+            o[f"error_{tag}"][:, j] = e
+            o[f"sigma_{tag}"][:, j] = kalman.sigmas(P)
+            shp = e.shape[:-1]
+            self.nees[tag][:, j] = normalised_error_squared(e.reshape(-1, 12), P.reshape(-1, 12, 12)).reshape(shp)
+        if nu is not None:
+            self.innov[:, j] = nu
+            self.innov_sig[:, j] = np.sqrt(S_diag)
+
+    def result(self, runs) -> BatchResult:
+        return BatchResult(runs=runs, innovation=self.innov, innovation_sigma=self.innov_sig,
+                           calibration=self.calib, nees_prior=self.nees["prior"],
+                           nees_post=self.nees["post"], **self.out)
+
+
+def _draw_soa(generators, n: int, d: int = 3) -> np.ndarray:
+    """(d, n, B) standard normals: run b's next (n, d) draws of its own stream."""
+    raw = np.empty((len(generators), n, d))
+    for b, g in enumerate(generators):
+        g.standard_normal((n, d), out=raw[b])
+    return np.ascontiguousarray(raw.T)
+
+
 def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
     """Simulate and filter the runs ``runs`` (global indices) in lock-step."""
     runs = np.asarray(runs, dtype=np.int64)
-    B, K, m = len(runs), plan.n_records, plan.n_meas
+    B = len(runs)
     seed = plan.scenario.monte_carlo.seed
     streams = [run_streams(seed, int(r)) for r in runs]
 
     bias, drift = draw_truth(plan, [s["truth"] for s in streams])
-    imu = ImuSimulator(plan, [s["imu"] for s in streams], bias, drift)
+    n_samples = (plan.n_triad if plan.scenario.ins.alignment != "given" else 0) + plan.n_sub * plan.n_steps
+    imu = ImuSimulator(plan, [s["imu"] for s in streams], bias, drift, total_samples=n_samples)
     ins = StrapdownINS(initial_attitude(plan, imu), plan.gravity_ned, plan.earth_rate_ned_rps,
                        plan.step_dt_s)
     disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
-    H = measurement_matrix(plan)
-    R = measurement_variances(plan)
-    Qd = plan.qd_sigma ** 2
-    ekf = plan.kind == "ekf"
-    q_true = plan.q_ned_from_body
+    meas = kalman.Measurement(measurement_matrix(plan), measurement_variances(plan))
+    kf = kalman.StructuredKF(plan.P0, B, plan.qd_sigma ** 2, meas)
+    hist = _History(plan, B)
 
-    x = np.zeros((B, 12))
-    P = np.broadcast_to(plan.P0, (B, 12, 12)).copy()
-    calib = np.zeros((B, 6))          # accumulated [Σ∇̂, Σε̂] (EKF)
-    Phi = np.zeros((B, 12, 12))
-    Phi[:, 6:, 6:] = np.eye(6)
+    # record 0: the initial condition (x̂ = 0)
+    t0 = np.empty((B, 12))
+    t0[:, 0:3] = ins.v_ned
+    t0[:, 3:6] = misalignment(ins.C_ned_from_body, plan.q_ned_from_body, ins.q_ned_from_body)
+    t0[:, 6:9] = bias - 0.0
+    t0[:, 9:12] = drift - 0.0
+    PX0 = kf.PX.copy()
+    hist.write(0, t0, PX0, PX0)
 
-    out = {name: np.empty((B, K, 12)) for name in RECORDED}
-    nees = {"prior": np.empty((B, K)), "post": np.empty((B, K))}
-    innov = np.full((B, K, m), np.nan)
-    innov_sig = np.full((B, K, m), np.nan)
-    calib_hist = np.zeros((B, K, 6)) if ekf else None
+    ctx = _Context(plan, streams, imu, ins, disc, kf, hist, bias, drift)
+    (_run_ekf if plan.kind == "ekf" else _run_lkf)(ctx)
+    return hist.result(runs)
 
-    def truth_now() -> np.ndarray:
-        t = np.empty((B, 12))
-        t[:, 0:3] = ins.v_ned
-        t[:, 3:6] = misalignment(ins.C_ned_from_body, q_true, ins.q_ned_from_body)
-        t[:, 6:9] = bias - calib[:, 0:3]
-        t[:, 9:12] = drift - calib[:, 3:6]
-        return t
 
-    t0 = truth_now()
-    s0 = kalman.sigmas(P)
-    for name, val in (("truth", t0), ("error_prior", x - t0), ("error_post", x - t0),
-                      ("sigma_prior", s0), ("sigma_post", s0)):
-        out[name][:, 0] = val
-    nees["prior"][:, 0] = nees["post"][:, 0] = normalised_error_squared(x - t0, P)
-    mag_field = plan.mag_field_ned_nT
-    mag_true_body = None if mag_field is None else plan.C_body_from_ned @ mag_field
+@dataclass
+class _Context:
+    plan: Plan
+    streams: list
+    imu: ImuSimulator
+    ins: StrapdownINS
+    disc: Discretisation
+    kf: kalman.StructuredKF
+    hist: _History
+    bias: np.ndarray
+    drift: np.ndarray
 
-    T = plan.imu_dt_s
+    def aiding_noise(self, n: int):
+        """Velocity- and magnetometer-noise draws of the next n steps, (3, n, B) each (or None)."""
+        p = self.plan
+        vel = mag = None
+        if p.velocity_noise_mps > 0:
+            vel = _draw_soa([s["velocity"] for s in self.streams], n)
+            vel *= p.velocity_noise_mps
+        if p.magnetometer:
+            mag = _draw_soa([s["mag"] for s in self.streams], n)
+            mag *= p.mag_sigma_nT
+            mag += (p.C_body_from_ned @ p.mag_field_ned_nT)[:, None, None]
+        return vel, mag
+
+    def measurements(self, v: np.ndarray, C: np.ndarray, vel_noise, mag_meas) -> np.ndarray:
+        """z (m, n, B) from the INS velocity v (3, n, B) and attitude C (3, 3, n, B) after each step."""
+        p = self.plan
+        z = np.empty((p.n_meas,) + v.shape[1:])
+        np.copyto(z[0:3], v)
+        if vel_noise is not None:
+            z[0:3] += vel_noise
+        if mag_meas is not None:
+            # NED residual D_p^b m̃_b − m_NED = [m_NED×] ψ + noise
+            for i in range(3):
+                zi = z[3 + i]
+                np.multiply(C[i, 0], mag_meas[0], out=zi)
+                zi += C[i, 1] * mag_meas[1]
+                zi += C[i, 2] * mag_meas[2]
+                zi -= p.mag_field_ned_nT[i]
+        return z
+
+
+def _run_lkf(ctx: _Context) -> None:
+    """LKF: the INS does not depend on the filter, so each chunk runs the strapdown for n steps
+    in bulk first, then the filter step by step; per-record quantities are computed in bulk."""
+    plan, ins, kf, hist = ctx.plan, ctx.ins, ctx.kf, ctx.hist
+    B, re = kf.PX.shape[0], plan.record_every
+    nmax = chunk_steps(B)
+    G, GT = ctx.disc.new_rows((nmax, B))
+    r_max = nmax // re + 1
+    snap_prior = np.empty((r_max, B, 13, 12))
+    snap_post = np.empty((r_max, B, 13, 12))
+    snap_nu = np.empty((r_max, B, plan.n_meas))
+    snap_S = np.empty((r_max, B, plan.n_meas))
     k = 0
     while k < plan.n_steps:
-        n = min(CHUNK_STEPS, plan.n_steps - k)
-        dtheta, dv = imu.increments(4 * n)
-        dtheta = dtheta.reshape(B, n, 4, 3)
-        dv = dv.reshape(B, n, 4, 3)
-        if plan.magnetometer:
-            mag_noise = np.empty((B, n, 3))
-            for b, s in enumerate(streams):
-                s["mag"].standard_normal((n, 3), out=mag_noise[b])
-            mag_meas = mag_true_body + plan.mag_sigma_nT * mag_noise
-        if plan.velocity_noise_mps > 0:
-            vel_noise = np.empty((B, n, 3))
-            for b, s in enumerate(streams):
-                s["velocity"].standard_normal((n, 3), out=vel_noise[b])
-            vel_noise *= plan.velocity_noise_mps
+        n = min(nmax, plan.n_steps - k)
+        inc = ctx.imu.increments_soa(n)
+        vel_noise, mag_meas = ctx.aiding_noise(n)
+        q, C, v = ins.advance(inc[0:3], inc[3:6])
+        ctx.disc.transition_rows(C[:, :, :n], G[:n], GT[:n])   # linearised at D_p,INS,k−1^b
+        z = ctx.measurements(v, C[:, :, 1:], vel_noise, mag_meas).transpose(1, 2, 0)   # (n, B, m)
+        rec_i = []
+        for i in range(n):
+            kf.predict(G[i], GT[i])
+            if (k + i + 1) % re == 0:
+                r = len(rec_i)
+                rec_i.append(i)
+                np.copyto(snap_prior[r], kf.PX)
+                S, nu = kf.update(z[i])
+                np.copyto(snap_post[r], kf.PX)
+                np.copyto(snap_nu[r], nu)
+                np.copyto(snap_S[r], np.diagonal(S, axis1=1, axis2=2))
+            else:
+                kf.update(z[i])
+        if rec_i:
+            r = len(rec_i)
+            li = np.asarray(rec_i)
+            truth = np.empty((B, r, 12))
+            truth[..., 0:3] = v[:, li].T
+            q_rec = q[:, li].T                                     # (B, r, 4)
+            truth[..., 3:6] = misalignment(None, plan.q_ned_from_body, q_rec)
+            truth[..., 6:9] = (ctx.bias - 0.0)[:, None]
+            truth[..., 9:12] = (ctx.drift - 0.0)[:, None]
+            j = (k + li + 1) // re
+            hist.write(j, truth, snap_prior[:r].swapaxes(0, 1), snap_post[:r].swapaxes(0, 1),
+                       snap_nu[:r].swapaxes(0, 1), snap_S[:r].swapaxes(0, 1))
+        k += n
+
+
+def _run_ekf(ctx: _Context) -> None:
+    """EKF with reset: the INS uses the calibrated increments and is corrected by the filter,
+    so the strapdown advances one step at a time between filter updates."""
+    plan, ins, kf, hist = ctx.plan, ctx.ins, ctx.kf, ctx.hist
+    B, re, T = kf.PX.shape[0], plan.record_every, plan.imu_dt_s
+    q_true = plan.q_ned_from_body
+    calib = np.zeros((B, 6))          # accumulated [Σ∇̂, Σε̂]
+    G, GT = ctx.disc.new_rows((B,))
+    x = kf.x
+    nmax = chunk_steps(B)
+    k = 0
+    while k < plan.n_steps:
+        n = min(nmax, plan.n_steps - k)
+        inc = ctx.imu.increments_soa(n)
+        vel_noise, mag_meas = ctx.aiding_noise(n)
         for i in range(n):
             k += 1
-            disc.transition(ins.C_ned_from_body, out=Phi)        # linearised at D_p,INS,k−1^b
-            a, f = dtheta[:, i], dv[:, i]
-            if ekf:                                              # calibrated increments
-                f = f - calib[:, None, 0:3] * T
-                a = a - calib[:, None, 3:6] * T
-            ins.step(a, f)
-            x, P = kalman.predict(x, P, Phi, Qd)
-            truth = truth_now()
-            z = np.empty((B, m))
-            z[:, 0:3] = ins.v_ned
-            if plan.velocity_noise_mps > 0:
-                z[:, 0:3] += vel_noise[:, i]
-            if plan.magnetometer:
-                # NED residual D_p^b m̃_b − m_NED = [m_NED×] ψ + noise
-                z[:, 3:6] = np.matmul(ins.C_ned_from_body, mag_meas[:, i, :, None])[..., 0] - mag_field
-            nu = z - np.matmul(H, x[..., None])[..., 0]
-            rec = k % plan.record_every == 0
+            ctx.disc.transition_rows(ins._C, G, GT)               # linearised at D_p,INS,k−1^b
+            cT = (calib * T).T[:, None, None, :]                  # calibrated increments
+            a = inc[0:3, i : i + 1] - cT[3:6]
+            f = inc[3:6, i : i + 1] - cT[0:3]
+            _, C, v = ins.advance(a, f)
+            kf.predict(G, GT)
+            z = ctx.measurements(v, C[:, :, 1:], None if vel_noise is None else vel_noise[:, i : i + 1],
+                                 None if mag_meas is None else mag_meas[:, i : i + 1])[:, 0].T
+            rec = k % re == 0
             if rec:
-                j = k // plan.record_every
-                out["truth"][:, j] = truth
-                out["error_prior"][:, j] = x - truth
-                out["sigma_prior"][:, j] = kalman.sigmas(P)
-                nees["prior"][:, j] = normalised_error_squared(out["error_prior"][:, j], P)
-            x, P, S = kalman.update(x, P, nu, H, R)
-            if rec:
-                out["error_post"][:, j] = x - truth
-                out["sigma_post"][:, j] = kalman.sigmas(P)
-                innov[:, j] = nu
-                innov_sig[:, j] = np.sqrt(np.diagonal(S, axis1=-2, axis2=-1))
-            if ekf and k % plan.reset_every == 0:
+                truth = np.empty((B, 12))
+                truth[:, 0:3] = ins.v_ned
+                truth[:, 3:6] = misalignment(None, q_true, ins.q_ned_from_body)
+                truth[:, 6:9] = ctx.bias - calib[:, 0:3]
+                truth[:, 9:12] = ctx.drift - calib[:, 3:6]
+                prior = kf.PX.copy()
+            S, nu = kf.update(z)
+            e_post = None
+            if k % plan.reset_every == 0:
                 _reset(ins, x, calib, plan.zupt)
                 if rec:
-                    out["error_post"][:, j] = _ekf_post_error(ins, q_true, truth, bias, drift, calib)
+                    e_post = _ekf_post_error(ins, q_true, truth, ctx.bias, ctx.drift, calib)
             if rec:
-                nees["post"][:, j] = normalised_error_squared(out["error_post"][:, j], P)
-            if ekf and rec:
-                calib_hist[:, j] = calib
-    return BatchResult(runs=runs, innovation=innov, innovation_sigma=innov_sig, calibration=calib_hist,
-                       nees_prior=nees["prior"], nees_post=nees["post"], **out)
+                j = k // re
+                hist.write(j, truth, prior, kf.PX, nu, np.diagonal(S, axis1=1, axis2=2), e_post)
+                hist.calib[:, j] = calib
 
 
 def normalised_error_squared(e: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """NEES ``eᵀ P⁻¹ e`` per run, (B,), with the full covariance (Bar-Shalom et al. §5.4)."""
-    return np.einsum("bi,bi->b", e, np.linalg.solve(P, e[..., None])[..., 0])
+    """NEES ``eᵀ P⁻¹ e`` per run, (B,), with the full covariance (Bar-Shalom et al. §5.4).
+
+    Symmetric Gaussian elimination of ``[P | e]`` without pivoting, elementwise over the runs
+    (fixed order): ``eᵀ P⁻¹ e = Σ_j ẽ_j² / d_j`` with the pivots d_j of ``P = L D Lᵀ`` and
+    ``ẽ = L⁻¹ e``. A run whose P is not numerically positive definite (a pivot ≤ 0) falls back
+    to ``np.linalg.solve`` for that run alone.
+    """
+    e = np.asarray(e, float)
+    P = np.asarray(P, float)
+    N, n = e.shape
+    A = np.empty((n, n + 1, N))
+    A[:, :n] = P.transpose(1, 2, 0)
+    A[:, n] = e.T
+    out = np.zeros(N)
+    ok = np.ones(N, dtype=bool)
+    t = np.empty((n, n + 1, N))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for j in range(n):
+            d = A[j, j]
+            ok &= d > 0
+            row = A[j, j + 1 :]                                  # (n − j, N), includes e
+            out += row[-1] * row[-1] / d
+            if j + 1 < n:
+                col = A[j + 1 : n, j] / d                        # (n − j − 1, N)
+                tt = t[: n - j - 1, : n - j]
+                np.multiply(col[:, None], row[None], out=tt)
+                A[j + 1 : n, j + 1 :] -= tt
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        for b in bad:
+            out[b] = e[b] @ np.linalg.solve(P[b], e[b])
+    return out
 
 
 def _reset(ins: StrapdownINS, x: np.ndarray, calib: np.ndarray, zupt: bool = True) -> None:

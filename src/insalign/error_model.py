@@ -18,6 +18,11 @@ Because ``F = [[A, B(D)], [0, 0]]`` with a constant 6×6 ``A``, the exact ZOH tr
     Φ = [[e^{A T}, Γ B(D)], [0, I]],   Γ = ∫_0^T e^{A s} ds,   B(D) = blockdiag(D, −D)
 
 so Φ is assembled per step from two constant matrices and the current DCM, with no ``expm``.
+
+The batched filter never forms the 12×12 Φ: it needs only its top block row
+``G = [Φ_A  M]`` with ``M = Γ B(D)`` (6×12, and its transpose), see
+:meth:`Discretisation.transition_rows` and :func:`insalign.kalman.predict_structured`.
+A is block upper triangular, so ``Γ21 = 0`` and ``Φ_A,21 = 0`` exactly.
 """
 
 from __future__ import annotations
@@ -92,6 +97,47 @@ class Discretisation:
         out[..., 3:6, 6:9] = G[3:6, 0:3] @ C
         out[..., 3:6, 9:12] = -(G[3:6, 3:6] @ C)
         return out
+
+
+    def new_rows(self, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Buffers for ``G = [Φ_A  M]`` (shape + (6, 12)) and ``Gᵀ`` (shape + (12, 6)), with the
+        constant ``Φ_A`` part filled in (the M part is written by :meth:`transition_rows`)."""
+        G = np.zeros(shape + (6, 12))
+        GT = np.zeros(shape + (12, 6))
+        G[..., :, 0:6] = self.Phi_A
+        GT[..., 0:6, :] = self.Phi_A.T
+        return G, GT
+
+    def transition_rows(self, C_soa: np.ndarray, G: np.ndarray, GT: np.ndarray) -> None:
+        """Write ``M = Γ B(D)`` into the top block row ``G = [Φ_A  M]`` of Φ and into ``Gᵀ``.
+
+        Parameters
+        ----------
+        C_soa : ndarray, shape (3, 3, *S)
+            DCMs ``D = C_ned_from_body`` in structure-of-arrays layout (``C_soa[i, j]`` is the
+            element (i, j) of every matrix).
+        G, GT : ndarray, shapes S + (6, 12) and S + (12, 6)
+            From :meth:`new_rows`. ``M[i, j] = Σ_k Γ[i, k] B(D)[k, j]`` is summed in the fixed
+            order k = 0, 1, 2 (elementwise, the same bits for a run whatever the batch).
+        """
+        nd = C_soa.ndim - 2
+        M = np.zeros((6, 6) + C_soa.shape[2:])
+        blocks = ((slice(0, 3), slice(0, 3), self.Gamma[0:3, 0:3]),
+                  (slice(0, 3), slice(3, 6), -self.Gamma[0:3, 3:6]),
+                  (slice(3, 6), slice(0, 3), self.Gamma[3:6, 0:3]),
+                  (slice(3, 6), slice(3, 6), -self.Gamma[3:6, 3:6]))
+        ex = (slice(None), None) + (None,) * nd          # Γ[:, k] broadcast over (j, *S)
+        t = np.empty((3, 3) + C_soa.shape[2:])
+        for rows, cols, g in blocks:
+            if not np.any(g):
+                continue                                  # Γ21 = 0 exactly (block triangular A)
+            out = M[rows, cols]
+            np.multiply(g[:, 0][ex], C_soa[0][None], out=out)
+            for k in (1, 2):
+                np.multiply(g[:, k][ex], C_soa[k][None], out=t)
+                out += t
+        G[..., :, 6:12] = M.transpose(tuple(range(2, 2 + nd)) + (0, 1))
+        GT[..., 6:12, :] = np.swapaxes(G[..., :, 6:12], -1, -2)      # AoS → AoS: cheaper
 
 
 def propagate_state(x0: np.ndarray, F: np.ndarray, t: float) -> np.ndarray:

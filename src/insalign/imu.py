@@ -38,7 +38,7 @@ class ImuSimulator:
         True ∇_b (m/s²) and ε_b (rad/s) of each run.
     """
 
-    def __init__(self, plan: Plan, generators, accel_bias_body, gyro_drift_body):
+    def __init__(self, plan: Plan, generators, accel_bias_body, gyro_drift_body, total_samples: int | None = None):
         self.T = plan.imu_dt_s
         self.generators = list(generators)
         self.f_true = true_specific_force_body(plan)
@@ -47,6 +47,46 @@ class ImuSimulator:
         self.drift = np.asarray(gyro_drift_body, float)
         self.sigma = np.concatenate([plan.gyro_noise_rps, plan.accel_noise_mps2])
         self.noisy = bool(np.any(self.sigma > 0))
+        self._left = total_samples                  # samples still to be used (None: unknown)
+        self._buf = np.empty((len(self.generators), 0, 6))
+        self._pos = 0
+
+    #: Samples drawn per run and Generator call (amortises the call; a Generator's normal stream
+    #: does not depend on how it is split into calls, so this has no effect on the numbers).
+    DRAW_BLOCK = 512
+
+    def _draw(self, n: int) -> np.ndarray:
+        """Next ``n`` samples of every run, (B, n, 6) [rate | specific force], before the scaling
+        (possibly a view of the draw buffer)."""
+        B = len(self.generators)
+        if not self.noisy:
+            return np.zeros((B, n, 6))
+        if self._pos + n <= self._buf.shape[1]:
+            out = self._buf[:, self._pos : self._pos + n]
+            self._pos += n
+            return out
+        out = np.empty((B, n, 6))
+        got = 0
+        while got < n:
+            if self._pos == self._buf.shape[1]:
+                self._refill(n - got)
+            take = min(n - got, self._buf.shape[1] - self._pos)
+            out[:, got : got + take] = self._buf[:, self._pos : self._pos + take]
+            self._pos += take
+            got += take
+        return out
+
+    def _refill(self, need: int) -> None:
+        size = max(need, self.DRAW_BLOCK)
+        if self._left is not None:
+            size = max(need, min(size, self._left))
+            self._left -= size
+        if self._buf.shape[1] != size:
+            self._buf = np.empty((len(self.generators), size, 6))
+        # one (size, 6) draw per run keeps each run's stream independent of the batch layout
+        for b, g in enumerate(self.generators):
+            g.standard_normal((size, 6), out=self._buf[b])
+        self._pos = 0
 
     def increments(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Next ``n`` increments of every run.
@@ -58,16 +98,37 @@ class ImuSimulator:
         dv : ndarray, shape (B, n, 3)
             Velocity increments Δβ_j, m/s.
         """
-        B = len(self.generators)
-        rate = np.empty((B, n, 6))
+        rate = self._draw(n).copy()
         if self.noisy:
-            # one (n, 6) draw per run keeps each run's stream independent of the batch layout
-            for b, g in enumerate(self.generators):
-                g.standard_normal((n, 6), out=rate[b])
             rate *= self.sigma
-        else:
-            rate[...] = 0.0
         rate[..., :3] += self.w_true + self.drift[:, None, :]
         rate[..., 3:] += self.f_true + self.bias[:, None, :]
         rate *= self.T
         return rate[..., :3], rate[..., 3:]
+
+    def increments_soa(self, n_steps: int, n_sub: int = 4) -> np.ndarray:
+        """The next ``n_steps × n_sub`` increments in structure-of-arrays layout.
+
+        Same numbers (same arithmetic) as :meth:`increments`, returned as one array of shape
+        (6, n_steps, n_sub, B): axis 0 is ``[α_x, α_y, α_z, Δβ_x, Δβ_y, Δβ_z]``, the run axis last.
+        """
+        B = len(self.generators)
+        raw = self._draw(n_steps * n_sub)
+        out = np.empty((6, n_steps * n_sub, B))
+        if self.noisy:
+            np.multiply(raw.T, self.sigma[:, None, None], out=out)
+        else:
+            out[...] = 0.0
+        out += self._mean_soa
+        out *= self.T
+        return out.reshape(6, n_steps, n_sub, B)
+
+    @property
+    def _mean_soa(self) -> np.ndarray:
+        m = getattr(self, "_mean_cache", None)
+        if m is None:
+            m = np.empty((6, 1, len(self.generators)))
+            m[0:3, 0] = (self.w_true + self.drift).T
+            m[3:6, 0] = (self.f_true + self.bias).T
+            self._mean_cache = m
+        return m

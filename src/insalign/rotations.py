@@ -10,6 +10,11 @@ Conventions (see ``docs/conventions.md``):
   ``exp([φ×])``; ``C_a_from_b = exp([φ×])`` means frame *b* is frame *a* turned by ``φ``.
 
 Every function accepts a leading batch shape ``(..., 3)``, ``(..., 4)`` or ``(..., 3, 3)``.
+
+The ``*_soa`` variants take the components on the FIRST axis instead (``(3, ...)``, ``(4, ...)``,
+``(3, 3, ...)``, "structure of arrays"): with the run axis last and contiguous, every elementwise
+operation runs over long contiguous vectors, which is what the batched hot path needs. They do
+the same arithmetic in the same order as their array-of-structures counterparts.
 """
 
 import numpy as np
@@ -102,7 +107,7 @@ def quat_from_rotvec(phi: np.ndarray) -> np.ndarray:
         w = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
     else:
         a = np.sqrt(a2)
-        small = a < 1e-3
+        small = a2 < 1e-6              # the same test as above: a run's branch never depends on the batch
         with np.errstate(invalid="ignore", divide="ignore"):
             k = np.where(small, 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, np.sin(0.5 * a) / np.where(small, 1.0, a))
             w = np.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, np.cos(0.5 * a))
@@ -116,7 +121,8 @@ def rotvec_from_quat(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     q = np.where(q[..., :1] < 0.0, -q, q)
     v = q[..., 1:]
-    s = np.sqrt(np.einsum("...i,...i->...", v, v))
+    # explicit fixed-order sum (an einsum/axis reduction may pick its order from the layout)
+    s = np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
     angle = 2.0 * np.arctan2(s, q[..., 0])
     with np.errstate(invalid="ignore", divide="ignore"):
         # angle/s -> 2/w as s -> 0 (series keeps precision for tiny rotations)
@@ -189,3 +195,68 @@ def orthonormalize(C: np.ndarray) -> np.ndarray:
     """Nearest proper orthogonal matrix (polar decomposition via SVD), batched."""
     U, _, Vt = np.linalg.svd(C)
     return U @ Vt
+
+
+# --- structure-of-arrays variants (components on axis 0) -----------------------------------------
+
+
+def cross_soa(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``a × b`` with the components on axis 0 (same arithmetic as :func:`cross`)."""
+    if out is None:
+        out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
+    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
+    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
+    return out
+
+
+def quat_multiply_soa(p: np.ndarray, q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Hamilton product ``p ⊗ q`` with the components on axis 0 (same arithmetic as
+    :func:`quat_multiply`). ``out`` must not overlap the inputs."""
+    pw, px, py, pz = p[0], p[1], p[2], p[3]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    if out is None:
+        out = np.empty(np.broadcast_shapes(p.shape, q.shape))
+    out[0] = pw * qw - px * qx - py * qy - pz * qz
+    out[1] = pw * qx + px * qw + py * qz - pz * qy
+    out[2] = pw * qy - px * qz + py * qw + pz * qx
+    out[3] = pw * qz + px * qy - py * qx + pz * qw
+    return out
+
+
+def quat_from_rotvec_soa(phi: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """:func:`quat_from_rotvec` with the components on axis 0: (3, ...) → (4, ...)."""
+    a2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    if out is None:
+        out = np.empty((4,) + phi.shape[1:])
+    if np.all(a2 < 1e-6):
+        k = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+        w = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
+    else:
+        a = np.sqrt(a2)
+        small = a2 < 1e-6              # the same test as above: a run's branch never depends on the batch
+        with np.errstate(invalid="ignore", divide="ignore"):
+            k = np.where(small, 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, np.sin(0.5 * a) / np.where(small, 1.0, a))
+            w = np.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, np.cos(0.5 * a))
+    out[0] = w
+    np.multiply(k, phi, out=out[1:])
+    return out
+
+
+def C_from_quat_soa(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """:func:`C_from_quat` with the components on axis 0: (4, ...) → (3, 3, ...)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    if out is None:
+        out = np.empty((3, 3) + q.shape[1:])
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    out[0, 0] = ww + xx - yy - zz
+    np.multiply(2.0, xy - wz, out=out[0, 1])
+    np.multiply(2.0, xz + wy, out=out[0, 2])
+    np.multiply(2.0, xy + wz, out=out[1, 0])
+    out[1, 1] = ww - xx + yy - zz
+    np.multiply(2.0, yz - wx, out=out[1, 2])
+    np.multiply(2.0, xz - wy, out=out[2, 0])
+    np.multiply(2.0, yz + wx, out=out[2, 1])
+    out[2, 2] = ww - xx - yy + zz
+    return out

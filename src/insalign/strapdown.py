@@ -22,6 +22,15 @@ Each 25 Hz step consumes 4 increments (α_j, Δβ_j), j = 1..4, of the 100 Hz IM
 
   Both the body rotation term ½ θ×Δv and the frame-rotation term −½ ζ× are kept: at rest they
   cancel, while keeping only one would create a false acceleration of ≈ 1.3 µg.
+
+Implementation (see ``docs/performance.md``): the state is stored as structure of arrays (component
+axis first, run axis last) and :meth:`StrapdownINS.advance` moves a whole chunk of n steps at once.
+Everything that depends only on the increments (coning/sculling sums, q(φ)) is computed for the
+chunk in bulk; the quaternion recursion runs as ``p_i = p_{i−1} ⊗ q(φ_i)`` (body side only,
+normalised every step), and the navigation-frame rotation, which commutes with it, is applied
+afterwards in bulk: ``q_i = q(−i ζ) ⊗ p_i`` — the same product ``q(−ζ) ⊗ … ⊗ q(φ_i)`` as the
+step-by-step form. The velocity recursion is step by step, with the DCMs of the chunk computed
+in bulk. :meth:`StrapdownINS.step` is ``advance`` with n = 1.
 """
 
 from __future__ import annotations
@@ -29,12 +38,13 @@ from __future__ import annotations
 import numpy as np
 
 from .rotations import (
-    C_from_quat,
-    cross,
+    C_from_quat_soa,
+    cross_soa,
     quat_conjugate,
     quat_from_C,
     quat_from_rotvec,
-    quat_multiply,
+    quat_from_rotvec_soa,
+    quat_multiply_soa,
 )
 
 #: Optimal 4-sample coning/sculling coefficients multiplying (α1, α2, α3), crossed with α4.
@@ -46,6 +56,8 @@ def coning_rotation_vector(dtheta: np.ndarray, coning: bool = True) -> np.ndarra
 
     With ``coning=False`` (or one sample) this is the one-sample update ``Σα``.
     """
+    from .rotations import cross
+
     phi = _sum4(dtheta) if dtheta.shape[-2] == 4 else dtheta.sum(axis=-2)
     if coning and dtheta.shape[-2] == 4:
         phi += cross(_coning_sum(dtheta), dtheta[..., 3, :])
@@ -63,6 +75,22 @@ def _coning_sum(x: np.ndarray) -> np.ndarray:
     return c1 * x[..., 0, :] + c2 * x[..., 1, :] + c3 * x[..., 2, :]
 
 
+def _sum4_soa(x: np.ndarray) -> np.ndarray:
+    """``((x1 + x2) + x3) + x4`` over axis 2 of a (3, n, 4, B) array → (3, n, B)."""
+    s = x[:, :, 0] + x[:, :, 1]
+    s += x[:, :, 2]
+    s += x[:, :, 3]
+    return s
+
+
+def _coning_sum_soa(x: np.ndarray) -> np.ndarray:
+    c1, c2, c3 = CONING_4
+    s = c1 * x[:, :, 0]
+    s += c2 * x[:, :, 1]
+    s += c3 * x[:, :, 2]
+    return s
+
+
 class StrapdownINS:
     """Batched attitude/velocity mechanisation in the local NED frame at a fixed position.
 
@@ -76,13 +104,18 @@ class StrapdownINS:
         ``Ω_NED``, rad/s.
     step_dt_s : float
         Output period Δt (4 IMU periods), s.
+
+    ``q_ned_from_body`` (B, 4), ``C_ned_from_body`` (B, 3, 3) and ``v_ned`` (B, 3) are views of
+    the structure-of-arrays state (``_q`` (4, B), ``_C`` (3, 3, B), ``_v`` (3, B)).
     """
 
     def __init__(self, C_ned_from_body, gravity_ned, earth_rate_ned, step_dt_s, coning=True):
         C0 = np.asarray(C_ned_from_body, float)
-        self.q_ned_from_body = quat_from_C(C0)
-        self.v_ned = np.zeros(C0.shape[:-2] + (3,))
-        self.C_ned_from_body = C_from_quat(self.q_ned_from_body)
+        if C0.ndim != 3:
+            raise ValueError("C_ned_from_body must have shape (B, 3, 3)")
+        self._q = np.ascontiguousarray(quat_from_C(C0).T)          # (4, B)
+        self._C = C_from_quat_soa(self._q)                          # (3, 3, B)
+        self._v = np.zeros((3, C0.shape[0]))                        # (3, B)
         self.dt = step_dt_s
         self.g_ned = np.asarray(gravity_ned, float)
         self.w_ned = np.asarray(earth_rate_ned, float)
@@ -90,31 +123,148 @@ class StrapdownINS:
         zeta = self.w_ned * step_dt_s
         self._zeta = zeta                                   # frame rotation −½[ζ×] in the velocity update
         self._q_nav = quat_conjugate(quat_from_rotvec(zeta))  # q(−ζ)
+        self._nav_rotvec = -zeta                            # attitude: q(−i ζ) after i steps
         self._two_omega = 2.0 * self.w_ned
+        self._nav_pow: dict[int, np.ndarray] = {}
+
+    # --- array-of-structures views of the state ----------------------------------------------
+    @property
+    def q_ned_from_body(self) -> np.ndarray:
+        return self._q.T
+
+    @property
+    def C_ned_from_body(self) -> np.ndarray:
+        return self._C.transpose(2, 0, 1)
+
+    @property
+    def v_ned(self) -> np.ndarray:
+        return self._v.T
+
+    @v_ned.setter
+    def v_ned(self, value) -> None:
+        value = np.asarray(value, float)
+        if not np.shares_memory(value, self._v):
+            self._v[...] = value.T
+
+    def _nav_powers(self, n: int) -> np.ndarray:
+        """``q(−i ζ)`` for i = 1..n as (4, n, 1)."""
+        q = self._nav_pow.get(n)
+        if q is None:
+            i = np.arange(1, n + 1, dtype=float)[:, None]
+            q = np.ascontiguousarray(quat_from_rotvec(i * self._nav_rotvec).T)[:, :, None]
+            self._nav_pow[n] = q
+        return q
 
     def step(self, dtheta: np.ndarray, dv: np.ndarray) -> None:
         """Advance one output step with increments of shape (B, 4, 3) (rad, m/s)."""
-        theta = _sum4(dtheta)
-        dvel = _sum4(dv)
-        dv_b = dvel + 0.5 * cross(theta, dvel)
-        if self.coning and dtheta.shape[-2] == 4:
-            ca, cv = _coning_sum(dtheta), _coning_sum(dv)
-            a4, v4 = dtheta[..., 3, :], dv[..., 3, :]
-            dv_b += cross(ca, v4) + cross(cv, a4)
-            phi = theta + cross(ca, a4)
+        dtheta, dv = np.asarray(dtheta, float), np.asarray(dv, float)
+        if dtheta.shape[-2] != 4:
+            raise ValueError("the strapdown algorithm takes 4 sub-increments per step")
+        B = self._v.shape[1]
+        a = np.broadcast_to(dtheta, (B, 4, 3)).T[:, None]         # (3, 1, 4, B)
+        f = np.broadcast_to(dv, (B, 4, 3)).T[:, None]
+        self.advance(a, f)
+
+    def advance(self, a: np.ndarray, f: np.ndarray):
+        """Advance n steps with increments in structure-of-arrays layout.
+
+        Parameters
+        ----------
+        a, f : ndarray, shape (3, n, 4, B)
+            Angular (rad) and velocity (m/s) increments: component, step, sub-sample, run.
+
+        Returns
+        -------
+        q : ndarray, shape (4, n, B)
+            Attitude quaternion after each step.
+        C : ndarray, shape (3, 3, n + 1, B)
+            DCMs; ``C[:, :, 0]`` is the attitude before the chunk, ``C[:, :, i]`` after step i.
+        v : ndarray, shape (3, n, B)
+            Velocity after each step.
+        """
+        n, B = a.shape[1], a.shape[3]
+        # ---- increments only: bulk over the chunk ----
+        theta = _sum4_soa(a)
+        dvel = _sum4_soa(f)
+        dv_b = cross_soa(theta, dvel)
+        dv_b *= 0.5
+        dv_b += dvel
+        if self.coning:
+            ca, cv = _coning_sum_soa(a), _coning_sum_soa(f)
+            a4, v4 = a[:, :, 3], f[:, :, 3]
+            scul = cross_soa(ca, v4)
+            scul += cross_soa(cv, a4)
+            dv_b += scul
+            phi = cross_soa(ca, a4)
+            phi += theta
         else:
             phi = theta
-        # velocity with the attitude at the start of the step
-        C = self.C_ned_from_body
-        dv_n = C[..., 0] * dv_b[..., 0:1] + C[..., 1] * dv_b[..., 1:2] + C[..., 2] * dv_b[..., 2:3]
-        dv_n -= 0.5 * cross(self._zeta, dv_n)
-        coriolis = cross(self._two_omega, self.v_ned)
-        self.v_ned += dv_n + (self.g_ned - coriolis) * self.dt
-        # attitude: body rotation on the right, navigation-frame rotation on the left
-        q = quat_multiply(self._q_nav, quat_multiply(self.q_ned_from_body, quat_from_rotvec(phi)))
-        q /= np.linalg.norm(q, axis=-1, keepdims=True)
-        self.q_ned_from_body = q
-        self.C_ned_from_body = C_from_quat(q)
+        r = quat_from_rotvec_soa(phi)                                 # (4, n, B)
+        # columns of the right-multiplication matrix: p ⊗ r = Σ_j p_j col_j(r)
+        rw, rx, ry, rz = r
+        cols = np.empty((3, 4, n, B))
+        c1, c2, c3 = cols
+        c1[0], c1[1], c1[2], c1[3] = -rx, rw, -rz, ry
+        c2[0], c2[1], c2[2], c2[3] = -ry, rz, rw, -rx
+        c3[0], c3[1], c3[2], c3[3] = -rz, -ry, rx, rw
+        # ---- body-side quaternion recursion, normalised every step ----
+        p_hist = np.empty((4, n, B))
+        t = np.empty((4, B))
+        ns = np.empty(B)
+        p = self._q
+        for i in range(n):
+            pn = p_hist[:, i]
+            np.multiply(r[:, i], p[0], out=pn)
+            np.multiply(c1[:, i], p[1], out=t)
+            pn += t
+            np.multiply(c2[:, i], p[2], out=t)
+            pn += t
+            np.multiply(c3[:, i], p[3], out=t)
+            pn += t
+            np.multiply(pn, pn, out=t)
+            np.add(t[0], t[1], out=ns)
+            ns += t[2]
+            ns += t[3]
+            np.sqrt(ns, out=ns)
+            pn /= ns
+            p = pn
+        # ---- navigation-frame rotation, DCMs: bulk ----
+        q_hist = quat_multiply_soa(self._nav_powers(n), p_hist)
+        C = np.empty((3, 3, n + 1, B))
+        C[:, :, 0] = self._C
+        C_from_quat_soa(q_hist, out=C[:, :, 1:])
+        # ---- velocity with the attitude at the start of each step ----
+        Cp = C[:, :, :n]
+        dv_n = Cp[:, 0] * dv_b[0]
+        dv_n += Cp[:, 1] * dv_b[1]
+        dv_n += Cp[:, 2] * dv_b[2]
+        half_zeta = 0.5 * cross_soa(np.asarray(self._zeta, float)[:, None, None], dv_n)
+        dv_n -= half_zeta
+        v_hist = np.empty((3, n, B))
+        tw = self._two_omega
+        A1, A2 = tw[[1, 2, 0]][:, None], tw[[2, 0, 1]][:, None]
+        g = self.g_ned[:, None]
+        i1, i2 = np.array([2, 0, 1]), np.array([1, 2, 0])
+        v = self._v
+        u1, u2, acc = np.empty((3, B)), np.empty((3, B)), np.empty((3, B))
+        for i in range(n):
+            # coriolis = 2Ω × v (the arithmetic of rotations.cross); v += dv_n + (g − coriolis) Δt
+            np.take(v, i1, axis=0, out=u1)
+            np.take(v, i2, axis=0, out=u2)
+            u1 *= A1
+            u2 *= A2
+            u1 -= u2
+            np.subtract(g, u1, out=acc)
+            acc *= self.dt
+            acc += dv_n[:, i]
+            np.add(v, acc, out=v_hist[:, i])
+            v = v_hist[:, i]
+        # ---- new state ----
+        qn = q_hist[:, -1]
+        self._q = qn / np.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
+        self._C = C_from_quat_soa(self._q)
+        self._v = v_hist[:, -1].copy()
+        return q_hist, C, v_hist
 
     def reset(self, misalignment_ned: np.ndarray | None = None, zero_velocity: bool = False) -> None:
         """EKF reset: remove an estimated misalignment ψ̂ (rad, NED) and/or zero the velocity.
@@ -123,9 +273,11 @@ class StrapdownINS:
         (rotation applied on the navigation side, i.e. the left of body→NED).
         """
         if misalignment_ned is not None:
-            q = quat_multiply(quat_from_rotvec(misalignment_ned), self.q_ned_from_body)
-            q /= np.linalg.norm(q, axis=-1, keepdims=True)
-            self.q_ned_from_body = q
-            self.C_ned_from_body = C_from_quat(q)
+            psi = np.asarray(misalignment_ned, float)
+            psi = np.broadcast_to(psi, (self._v.shape[1], 3)).T
+            q = quat_multiply_soa(quat_from_rotvec_soa(psi), self._q)
+            q /= np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            self._q = q
+            self._C = C_from_quat_soa(q)
         if zero_velocity:
-            self.v_ned[...] = 0.0
+            self._v[...] = 0.0
