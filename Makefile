@@ -33,31 +33,37 @@ figures: $(STAMP)
 	$(BIN)/align plot results/figures-example.h5 --out docs/figures --format png --runs 5 --dpi 110
 
 ## assignment: every experiment of the assignment (configs/assignment/) and the report
-##   results/assignment/report.md (+ .html). Incremental: a result newer than its config, the
-##   base and the code is kept; `make -B assignment` recomputes everything.
+##   $(ASSIGN_DIR)/report.md (+ .html, figures/). Incremental: a result newer than its config, the
+##   base and the simulation code is kept; `make -B assignment` recomputes everything.
+##   Output directories: make assignment ASSIGN_DIR=/tmp/a, make assignment-quick QUICK_DIR=/tmp/q.
 EXPERIMENTS := lkf-single lkf-mc lkf-p0-small lkf-p0-large lkf-p0-triad lkf-mag ekf ekf-mag drawn-triad
-SRC         := $(wildcard src/insalign/*.py)
+SRC         := $(filter-out src/insalign/report.py,$(wildcard src/insalign/*.py))
 A_CFG       := configs/assignment
-QUICK_SET   := --set duration_s=60 --set monte_carlo.runs=6 --set output.record_every=25
+ASSIGN_DIR  ?= results/assignment
+QUICK_DIR   ?= results/assignment-quick
+QUICK_RUNS   = 6
+QUICK_SET    = --set duration_s=60 --set monte_carlo.runs=$(QUICK_RUNS) --set output.record_every=25 --n-jobs 1
 
-assignment: $(EXPERIMENTS:%=results/assignment/%.h5) results/assignment/observability.json
-	$(BIN)/align report results/assignment --configs $(A_CFG)
+assignment: $(EXPERIMENTS:%=$(ASSIGN_DIR)/%.h5) $(ASSIGN_DIR)/observability.json
+	$(BIN)/align report $(ASSIGN_DIR) --configs $(A_CFG)
 
-results/assignment/%.h5: $(A_CFG)/%.yaml $(A_CFG)/base.yaml $(SRC) | $(STAMP)
+$(ASSIGN_DIR)/%.h5: $(A_CFG)/%.yaml $(A_CFG)/base.yaml $(SRC) | $(STAMP)
 	$(BIN)/align run $< --out $@ --force -q
 
-results/assignment/observability.json: $(A_CFG)/base.yaml $(SRC) | $(STAMP)
+$(ASSIGN_DIR)/observability.json: $(A_CFG)/base.yaml $(SRC) | $(STAMP)
 	mkdir -p $(@D)
 	$(BIN)/align observability $< --set magnetometer.enabled=true --json > $@.tmp && mv $@.tmp $@
 
-## assignment-quick: the same sweep with 6 runs × 60 s into results/assignment-quick (≈ 1 min)
-assignment-quick: $(EXPERIMENTS:%=results/assignment-quick/%.h5) results/assignment-quick/observability.json
-	$(BIN)/align report results/assignment-quick --configs $(A_CFG)
+## assignment-quick: the same sweep with 6 runs × 60 s (lkf-single: 1 run) into $(QUICK_DIR) (< 1 min)
+assignment-quick: $(EXPERIMENTS:%=$(QUICK_DIR)/%.h5) $(QUICK_DIR)/observability.json
+	$(BIN)/align report $(QUICK_DIR) --configs $(A_CFG)
 
-results/assignment-quick/%.h5: $(A_CFG)/%.yaml $(A_CFG)/base.yaml $(SRC) | $(STAMP)
+$(QUICK_DIR)/lkf-single.h5: QUICK_RUNS = 1
+
+$(QUICK_DIR)/%.h5: $(A_CFG)/%.yaml $(A_CFG)/base.yaml $(SRC) | $(STAMP)
 	$(BIN)/align run $< --out $@ --force -q $(QUICK_SET)
 
-results/assignment-quick/observability.json: $(A_CFG)/base.yaml $(SRC) | $(STAMP)
+$(QUICK_DIR)/observability.json: $(A_CFG)/base.yaml $(SRC) | $(STAMP)
 	mkdir -p $(@D)
 	$(BIN)/align observability $< --set magnetometer.enabled=true --json > $@.tmp && mv $@.tmp $@
 

@@ -228,6 +228,27 @@ def covariance(
         typer.echo(f"covariance: {c.path}" + (f"  ({c.label})" if c.label else ""))
 
 
+@app.command()
+def report(
+    results_dir: Annotated[Path, typer.Argument(help="directory of the assignment results (make assignment)")],
+    configs: Annotated[Path | None, typer.Option("--configs", help="scenario sources, e.g. configs/assignment")]
+    = None,
+    dpi: Annotated[int, typer.Option("--dpi", help="resolution of the figures")] = 110,
+):
+    """Assignment report DIR/report.md + report.html (figures in DIR/figures) from the sweep's results."""
+    from .report import ReportError, build_report
+
+    if dpi < 20 or dpi > 1200:
+        raise BadInput(f"--dpi {dpi}: expected 20…1200")
+    try:
+        res = build_report(results_dir, configs, dpi=dpi)
+    except ReportError as e:
+        raise BadInput(str(e)) from None
+    for w in res.warnings:
+        typer.echo(f"warning: {w}", err=True)
+    typer.echo(f"report: {res.markdown}  {res.html}  ({len(res.figures)} figures in {res.markdown.parent / 'figures'})")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``align`` console script."""
     try:
