@@ -31,7 +31,15 @@ class ConfigError(ValueError):
 
 
 def _to_vec3(v):
-    """Accept a scalar (same value on the three axes) or a list of three numbers."""
+    """Accept a scalar (same value on the three axes) or a list of three numbers.
+
+    YAML 1.1 reads ``1e-6`` (no dot) as a string; such numeric strings are accepted as numbers.
+    """
+    if isinstance(v, str):
+        try:
+            v = float(v)
+        except ValueError:
+            return v
     if isinstance(v, (int, float)) and not isinstance(v, bool):
         return (float(v),) * 3
     return v
