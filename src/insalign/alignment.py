@@ -20,6 +20,8 @@ Recorded per run and record (state order of :data:`insalign.STATE_NAMES`, SI):
 
 from __future__ import annotations
 
+import importlib
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -175,8 +177,33 @@ def _draw_soa(generators, n: int, d: int = 3) -> np.ndarray:
     return np.ascontiguousarray(raw.T)
 
 
-def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
-    """Simulate and filter the runs ``runs`` (global indices) in lock-step."""
+ENGINES = ("numpy", "numba")
+
+
+def engine_name(requested: str | None = None) -> str:
+    """The engine ``run_batch`` uses: ``numba`` when the optional kernels import (``pip install
+    insalign[fast]``), else ``numpy``; ``INSALIGN_ENGINE=numpy|numba`` (or ``requested``) forces one."""
+    want = (requested or os.environ.get("INSALIGN_ENGINE", "auto")).lower()
+    if want not in ("auto",) + ENGINES:
+        raise ValueError(f"engine must be auto, numpy or numba, not {want!r}")
+    if want == "numpy":
+        return "numpy"
+    try:
+        importlib.import_module(f"{__package__}._numba_kernels")
+    except ImportError:
+        if want == "numba":
+            raise
+        return "numpy"
+    return "numba"
+
+
+def run_batch(plan: Plan, runs: np.ndarray, engine: str | None = None) -> BatchResult:
+    """Simulate and filter the runs ``runs`` (global indices) in lock-step.
+
+    ``engine``: ``"numpy"``, ``"numba"`` or None (automatic, see :func:`engine_name`). Both
+    engines give the same results to rounding (1e-12 relative) and each is bit-identical
+    whatever the batch.
+    """
     runs = np.asarray(runs, dtype=np.int64)
     B = len(runs)
     seed = plan.scenario.monte_carlo.seed
@@ -202,7 +229,10 @@ def run_batch(plan: Plan, runs: np.ndarray) -> BatchResult:
     hist.write(0, t0, PX0, PX0)
 
     ctx = _Context(plan, streams, imu, ins, disc, kf, hist, bias, drift)
-    (_run_ekf if plan.kind == "ekf" else _run_lkf)(ctx)
+    if engine_name(engine) == "numba":
+        _run_numba(ctx)
+    else:
+        (_run_ekf if plan.kind == "ekf" else _run_lkf)(ctx)
     return hist.result(runs)
 
 
@@ -340,6 +370,90 @@ def _run_ekf(ctx: _Context) -> None:
                 j = k // re
                 hist.write(j, truth, prior, kf.PX, nu, np.diagonal(S, axis1=1, axis2=2), e_post)
                 hist.calib[:, j] = calib
+
+
+#: Steps per call of the compiled kernel (no effect on the numbers).
+NUMBA_CHUNK = 128
+
+
+def _run_numba(ctx: _Context) -> None:
+    """Both filters with the compiled kernel (:mod:`insalign._numba_kernels`): one call per chunk
+    advances every run; the per-record quantities are computed in bulk as on the numpy path."""
+    from . import _numba_kernels as nk
+    from .strapdown import ANCHOR, CONING_4
+
+    plan, ins, kf, hist, imu, disc = ctx.plan, ctx.ins, ctx.kf, ctx.hist, ctx.imu, ctx.disc
+    if np.any(disc.Gamma[3:6, 0:3]) or np.any(disc.Phi_A[3:6, 0:3]):   # the kernel skips these zeros
+        (_run_ekf if plan.kind == "ekf" else _run_lkf)(ctx)
+        return
+    B, re, m = kf.PX.shape[0], plan.record_every, plan.n_meas
+    ekf = plan.kind == "ekf"
+    q = np.ascontiguousarray(ins._q.T)
+    C = np.ascontiguousarray(ins._C.transpose(2, 0, 1))
+    p = np.ascontiguousarray(ins._p.T)
+    v = np.ascontiguousarray(ins._v.T)
+    j_anchor = ins._j
+    PX = kf.PX
+    calib = np.zeros((B, 6))
+    mean = np.ascontiguousarray(imu._mean_soa[:, 0, :].T)
+    nav = np.ascontiguousarray(ins._nav.T)
+    tw = ins._two_omega
+    A1, A2 = np.ascontiguousarray(tw[[1, 2, 0]]), np.ascontiguousarray(tw[[2, 0, 1]])
+    meas = kf.meas
+    r_max = NUMBA_CHUNK // re + 1
+    rec = {"prior": np.empty((B, r_max, 13, 12)), "post": np.empty((B, r_max, 13, 12)),
+           "nu": np.empty((B, r_max, m)), "S": np.empty((B, r_max, m)),
+           "q": np.empty((B, r_max, 4)), "v": np.empty((B, r_max, 3))}
+    re_ekf = r_max if ekf else 0
+    rec.update(calib=np.empty((B, re_ekf, 6)), q_post=np.empty((B, re_ekf, 4)),
+               calib_post=np.empty((B, re_ekf, 6)))
+    none3 = np.empty((B, 0, 3))
+    q_true = plan.q_ned_from_body
+    lanes = int(min(nk.LANES, -(-B // 8) * 8))          # speed only: every lane is independent
+    k = 0
+    while k < plan.n_steps:
+        n = min(NUMBA_CHUNK, plan.n_steps - k)
+        raw = np.ascontiguousarray(imu._draw(plan.n_sub * n))
+        vel_noise, mag_meas = ctx.aiding_noise(n)
+        vel_noise = none3 if vel_noise is None else np.ascontiguousarray(vel_noise.T)
+        mag_meas = none3 if mag_meas is None else np.ascontiguousarray(mag_meas.T)
+        j_anchor = nk.chunk(
+            raw, imu.sigma, mean, imu.T, ins.coning, CONING_4, nav, ANCHOR, j_anchor,
+            np.asarray(ins._zeta, float), A1, A2, ins.g_ned, ins.dt, disc.Phi_A, disc.Gamma, kf.qd,
+            meas.Hc, meas.c, meas.direct, meas.R, vel_noise, vel_noise.shape[1] > 0,
+            mag_meas, mag_meas.shape[1] > 0, np.zeros(3) if plan.mag_field_ned_nT is None else plan.mag_field_ned_nT,
+            ekf, plan.reset_every, plan.zupt, k, re, q, C, p, v, PX, calib,
+            rec["prior"], rec["post"], rec["nu"], rec["S"], rec["q"], rec["v"], rec["calib"],
+            rec["q_post"], rec["calib_post"], lanes)
+        steps = np.arange(k + 1, k + n + 1)
+        ks = steps[steps % re == 0]
+        r = len(ks)
+        if r:
+            truth = np.empty((B, r, 12))
+            truth[..., 0:3] = rec["v"][:, :r]
+            truth[..., 3:6] = misalignment(None, q_true, rec["q"][:, :r])
+            if ekf:
+                truth[..., 6:9] = ctx.bias[:, None] - rec["calib"][:, :r, 0:3]
+                truth[..., 9:12] = ctx.drift[:, None] - rec["calib"][:, :r, 3:6]
+            else:
+                truth[..., 6:9] = (ctx.bias - 0.0)[:, None]
+                truth[..., 9:12] = (ctx.drift - 0.0)[:, None]
+            post = rec["post"][:, :r]
+            e_post = None
+            if ekf:
+                e_post = post[..., 12, :] - truth
+                reset = (ks % plan.reset_every) == 0
+                if reset.any():
+                    cp = rec["calib_post"][:, :r][:, reset]
+                    e_post[:, reset, 0:3] = -truth[:, reset, 0:3]
+                    e_post[:, reset, 3:6] = -misalignment(None, q_true, rec["q_post"][:, :r][:, reset])
+                    e_post[:, reset, 6:9] = cp[..., 0:3] - ctx.bias[:, None]
+                    e_post[:, reset, 9:12] = cp[..., 3:6] - ctx.drift[:, None]
+            j = ks // re
+            hist.write(j, truth, rec["prior"][:, :r], post, rec["nu"][:, :r], rec["S"][:, :r], e_post)
+            if ekf:
+                hist.calib[:, j] = rec["calib_post"][:, :r]
+        k += n
 
 
 def normalised_error_squared(e: np.ndarray, P: np.ndarray) -> np.ndarray:

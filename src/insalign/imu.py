@@ -65,6 +65,13 @@ class ImuSimulator:
             out = self._buf[:, self._pos : self._pos + n]
             self._pos += n
             return out
+        if self._pos == self._buf.shape[1]:
+            self._refill(n)
+            if self._buf.shape[1] == n:                 # exactly the request: no copy
+                self._pos = n
+                return self._buf
+            self._pos = n
+            return self._buf[:, :n]
         out = np.empty((B, n, 6))
         got = 0
         while got < n:

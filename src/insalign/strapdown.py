@@ -26,11 +26,14 @@ Each 25 Hz step consumes 4 increments (α_j, Δβ_j), j = 1..4, of the 100 Hz IM
 Implementation (see ``docs/performance.md``): the state is stored as structure of arrays (component
 axis first, run axis last) and :meth:`StrapdownINS.advance` moves a whole chunk of n steps at once.
 Everything that depends only on the increments (coning/sculling sums, q(φ)) is computed for the
-chunk in bulk; the quaternion recursion runs as ``p_i = p_{i−1} ⊗ q(φ_i)`` (body side only,
+chunk in bulk; the quaternion recursion runs as ``p_j = p_{j−1} ⊗ q(φ_j)`` (body side only,
 normalised every step), and the navigation-frame rotation, which commutes with it, is applied
-afterwards in bulk: ``q_i = q(−i ζ) ⊗ p_i`` — the same product ``q(−ζ) ⊗ … ⊗ q(φ_i)`` as the
-step-by-step form. The velocity recursion is step by step, with the DCMs of the chunk computed
-in bulk. :meth:`StrapdownINS.step` is ``advance`` with n = 1.
+afterwards in bulk: ``q_j = q(−j ζ) ⊗ p_j`` — the same product ``q(−ζ) ⊗ … ⊗ q(φ_j)`` as the
+step-by-step form. The chain is re-anchored (``p ← q_j/|q_j|``, j ← 0) every :data:`ANCHOR`
+steps and at every reset, i.e. at fixed step counts: the arithmetic of a run never depends on
+how its steps are cut into chunks (which depends on the batch size). The velocity recursion is
+step by step, with the DCMs of the chunk computed in bulk. :meth:`StrapdownINS.step` is
+``advance`` with n = 1.
 """
 
 from __future__ import annotations
@@ -49,6 +52,9 @@ from .rotations import (
 
 #: Optimal 4-sample coning/sculling coefficients multiplying (α1, α2, α3), crossed with α4.
 CONING_4 = np.array([54.0, 92.0, 214.0]) / 105.0
+
+#: Steps between re-anchorings of the body-side quaternion chain (a fixed count: see above).
+ANCHOR = 64
 
 
 def coning_rotation_vector(dtheta: np.ndarray, coning: bool = True) -> np.ndarray:
@@ -91,6 +97,16 @@ def _coning_sum_soa(x: np.ndarray) -> np.ndarray:
     return s
 
 
+def _normalise(q: np.ndarray, t: np.ndarray, ns: np.ndarray) -> None:
+    """``q /= |q|`` in place for a (4, …) array, sum in the fixed order ((w² + x²) + y²) + z²."""
+    np.multiply(q, q, out=t)
+    np.add(t[0], t[1], out=ns)
+    ns += t[2]
+    ns += t[3]
+    np.sqrt(ns, out=ns)
+    q /= ns
+
+
 class StrapdownINS:
     """Batched attitude/velocity mechanisation in the local NED frame at a fixed position.
 
@@ -125,7 +141,10 @@ class StrapdownINS:
         self._q_nav = quat_conjugate(quat_from_rotvec(zeta))  # q(−ζ)
         self._nav_rotvec = -zeta                            # attitude: q(−i ζ) after i steps
         self._two_omega = 2.0 * self.w_ned
-        self._nav_pow: dict[int, np.ndarray] = {}
+        i = np.arange(1, ANCHOR + 1, dtype=float)[:, None]
+        self._nav = np.ascontiguousarray(quat_from_rotvec(i * self._nav_rotvec).T)   # q(−j ζ), j = 1..ANCHOR
+        self._p = self._q.copy()                                # body-side chain since the anchor
+        self._j = 0                                             # steps since the anchor
 
     # --- array-of-structures views of the state ----------------------------------------------
     @property
@@ -145,15 +164,6 @@ class StrapdownINS:
         value = np.asarray(value, float)
         if not np.shares_memory(value, self._v):
             self._v[...] = value.T
-
-    def _nav_powers(self, n: int) -> np.ndarray:
-        """``q(−i ζ)`` for i = 1..n as (4, n, 1)."""
-        q = self._nav_pow.get(n)
-        if q is None:
-            i = np.arange(1, n + 1, dtype=float)[:, None]
-            q = np.ascontiguousarray(quat_from_rotvec(i * self._nav_rotvec).T)[:, :, None]
-            self._nav_pow[n] = q
-        return q
 
     def step(self, dtheta: np.ndarray, dv: np.ndarray) -> None:
         """Advance one output step with increments of shape (B, 4, 3) (rad, m/s)."""
@@ -209,9 +219,10 @@ class StrapdownINS:
         c3[0], c3[1], c3[2], c3[3] = -rz, -ry, rx, rw
         # ---- body-side quaternion recursion, normalised every step ----
         p_hist = np.empty((4, n, B))
+        nav_idx = np.empty(n, dtype=np.intp)
         t = np.empty((4, B))
         ns = np.empty(B)
-        p = self._q
+        p, j = self._p, self._j
         for i in range(n):
             pn = p_hist[:, i]
             np.multiply(r[:, i], p[0], out=pn)
@@ -221,15 +232,17 @@ class StrapdownINS:
             pn += t
             np.multiply(c3[:, i], p[3], out=t)
             pn += t
-            np.multiply(pn, pn, out=t)
-            np.add(t[0], t[1], out=ns)
-            ns += t[2]
-            ns += t[3]
-            np.sqrt(ns, out=ns)
-            pn /= ns
+            _normalise(pn, t, ns)
+            nav_idx[i] = j
+            j += 1
             p = pn
+            if j == ANCHOR:                                   # re-anchor at a fixed step count
+                p = quat_multiply_soa(self._nav[:, j - 1, None], pn)
+                _normalise(p, t, ns)
+                j = 0
+        self._p, self._j = p.copy(), j
         # ---- navigation-frame rotation, DCMs: bulk ----
-        q_hist = quat_multiply_soa(self._nav_powers(n), p_hist)
+        q_hist = quat_multiply_soa(self._nav[:, nav_idx, None], p_hist)
         C = np.empty((3, 3, n + 1, B))
         C[:, :, 0] = self._C
         C_from_quat_soa(q_hist, out=C[:, :, 1:])
@@ -259,10 +272,9 @@ class StrapdownINS:
             acc += dv_n[:, i]
             np.add(v, acc, out=v_hist[:, i])
             v = v_hist[:, i]
-        # ---- new state ----
-        qn = q_hist[:, -1]
-        self._q = qn / np.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
-        self._C = C_from_quat_soa(self._q)
+        # ---- new state: exactly the last step's values ----
+        self._q = q_hist[:, -1].copy()
+        self._C = C[:, :, -1].copy()
         self._v = v_hist[:, -1].copy()
         return q_hist, C, v_hist
 
@@ -276,8 +288,9 @@ class StrapdownINS:
             psi = np.asarray(misalignment_ned, float)
             psi = np.broadcast_to(psi, (self._v.shape[1], 3)).T
             q = quat_multiply_soa(quat_from_rotvec_soa(psi), self._q)
-            q /= np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            _normalise(q, np.empty_like(q), np.empty(q.shape[1:]))
             self._q = q
             self._C = C_from_quat_soa(q)
+            self._p, self._j = q.copy(), 0                  # re-anchor the chain at the reset
         if zero_velocity:
             self._v[...] = 0.0
