@@ -401,8 +401,12 @@ def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
         except (KeyError, OSError, TypeError, ValueError):
             raise _fail(f, "site/ group incomplete or unreadable") from None
     post = scan_consistency(f, rows, "post", budget=budget)
+    try:
+        sub = subspace_consistency(f)
+    except Exception as err:  # noqa: BLE001 - an old or foreign scenario must not break the summary
+        sub = {"error": f"{err.__class__.__name__}: {err}"}
     return Analysis(path=str(getattr(f, "filename", "")), attrs=attrs, time_s=time_s, rows=rows,
-                    runs_planned=planned, moments=moments, post=post, psi_ss=psi_ss)
+                    runs_planned=planned, moments=moments, post=post, psi_ss=psi_ss, extra={"subspaces": sub})
 
 
 def _finite(x):
@@ -480,6 +484,8 @@ def summarize(an: Analysis) -> dict:
     }
     if an.psi_ss is not None:
         out["psi_steady_state_rad"] = [float(v) for v in an.psi_ss]
+    if an.extra.get("subspaces") is not None:
+        out["subspaces"] = an.extra["subspaces"]
     return out
 
 
@@ -549,6 +555,14 @@ def print_summary(summary: dict, console=None) -> None:
     console.print(summary_table(summary))
     for line in anees_lines(summary):
         console.print(line, highlight=False)
+    sub = summary.get("subspaces")
+    if sub and "error" not in sub:
+        for label in ("observable", "unobservable"):
+            if label in sub:
+                d = sub[label]
+                what = "" if label == "observable" else f" ({'; '.join(sub['unobservable_words'])})"
+                console.print(f"{label} subspace{what}: ANEES {d['anees']:.3g} (n = {d['dimension']}, 95 % band "
+                              f"{d['band95'][0]:.3g}–{d['band95'][1]:.3g}) → {d['verdict']}", highlight=False)
     if summary["partial"]:
         console.print(f"note: {summary['runs_used']} of {summary['runs_planned']} planned runs finished; "
                       "statistics use the finished runs only", highlight=False)
@@ -653,3 +667,54 @@ def print_covariance(P, title: str = "covariance") -> None:
                  for j in range(12)]
         table.add_row(n, f"{sig[i] * k:.3g} {label}", *cells)
     Console(width=170).print(table)
+
+
+def subspace_consistency(f) -> dict | None:
+    """Consistency at the final record split into the observable and unobservable subspaces.
+
+    The unobservable basis U comes from the observability analysis of the file's own scenario
+    (:func:`insalign.observability.analyse`, at the true attitude). In coordinates whitened by
+    √diag P(0), U and its orthogonal complement W give the functionals ``A_u = Ũᵀ S⁻¹`` and
+    ``A_o = W̃ᵀ S⁻¹``; per run, ``NEES_s = (A_s e)ᵀ (A_s P A_sᵀ)⁻¹ (A_s e)`` with the stored final
+    posterior P, averaged over runs and tested against the χ² band of its dimension. With one
+    fixed bias/drift for every run the unobservable part is not zero-mean by design, so it is the
+    observable part that tells whether the filter is right. Returns None for files without
+    ``runs/P_post_final``.
+    """
+    if "runs" not in f or "P_post_final" not in f["runs"]:
+        return None
+    import yaml
+
+    from .config import scenario_from_dict
+    from .observability import analyse as observability
+
+    rows = finished_runs(f)
+    if rows.size == 0:
+        return None
+    scenario = scenario_from_dict(yaml.safe_load(f.attrs["config_yaml"]))
+    case = observability(scenario).cases[-1]
+    U = np.stack([v.si for v in case.null], axis=1) if case.null else np.zeros((12, 0))
+    s = np.sqrt(np.diag(f["site/P0"][...]))
+    Ut = U / s[:, None]
+    Q, _ = np.linalg.qr(np.concatenate([Ut, np.eye(12)], axis=1))
+    k = U.shape[1]
+    Uo, Wo = Q[:, :k], Q[:, k:12]
+    e = f["runs/error_post"][:, -1, :][rows]
+    P = f["runs/P_post_final"][...][rows]
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(e))):
+        return None
+    out = {"unobservable_words": [v.relation or v.words for v in case.null]}
+    N = rows.size
+    for label, B in (("observable", Wo), ("unobservable", Uo)):
+        n = B.shape[1]
+        if n == 0:
+            continue
+        A = B.T / s[None, :]
+        y = e @ A.T
+        M = A @ P @ A.T
+        nees = np.einsum("ri,ri->r", y, np.linalg.solve(M, y[..., None])[..., 0])
+        lo, hi = chi2_band(n, N)
+        a = float(nees.mean())
+        verdict = "optimistic" if a > hi else ("pessimistic" if a < lo else "consistent")
+        out[label] = {"dimension": n, "anees": a, "band95": [lo, hi], "verdict": verdict}
+    return out

@@ -147,6 +147,8 @@ class ResultsWriter:
         kwn = dict(kw, chunks=(min(N, RUN_CHUNK), min(K, 1024)))
         runs.create_dataset("nees_prior", shape=(N, K), dtype="f8", **kwn)
         runs.create_dataset("nees_post", shape=(N, K), dtype="f8", **kwn)
+        runs.create_dataset("P_post_final", shape=(N, 12, 12), dtype="f8", fillvalue=np.nan, fletcher32=True,
+                            chunks=(min(N, RUN_CHUNK), 12, 12))
         runs.create_dataset("done", shape=(N,), dtype=bool, fillvalue=False)
 
     def write_batch(self, res: BatchResult) -> None:
@@ -161,6 +163,8 @@ class ResultsWriter:
             runs[name][sel] = getattr(res, name)[order]
         if res.calibration is not None:
             runs["calibration"][sel] = res.calibration[order]
+        if getattr(res, "P_post_final", None) is not None:
+            runs["P_post_final"][sel] = res.P_post_final[order]
         runs["done"][sel] = True
         self.f.flush()          # a finished batch survives an interruption
 
