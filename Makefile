@@ -23,9 +23,13 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check src tests scripts
 
-## bench: realisation-steps/s and peak RSS for 1 and 2 workers
+## bench: realisation-steps/s, peak RSS and roofline ratio for 1 and 2 workers, both engines,
+##   LKF/EKF with and without magnetometer (installs the optional numba extra if missing).
+##   The issue-8 target (1000 runs x 1 h): make bench BENCH_ARGS=--target
+BENCH_ARGS ?= --roofline --variants
 bench: $(STAMP)
-	$(BIN)/python scripts/bench.py
+	$(BIN)/python -c "import numba" 2>/dev/null || $(BIN)/python -m pip install --quiet -e '.[fast]'
+	$(BIN)/python scripts/bench.py $(BENCH_ARGS)
 
 ## figures: example figures for the docs (docs/figures/*.png) from 20 runs of the default scenario
 figures: $(STAMP)

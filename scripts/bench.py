@@ -1,76 +1,270 @@
 #!/usr/bin/env python
-"""Benchmark: realisation-steps per second and peak RSS of `align run`, end to end.
+"""Benchmark: realisation-steps per second and peak RSS of `align run`, end to end, with a roofline.
 
 One realisation-step = 4 IMU increments + INS step + KF predict/update + error computation +
-recording + HDF5 writing. Each configuration runs in a fresh subprocess so that its peak RSS
-(parent + workers, from getrusage) is its own.
+recording + HDF5 writing (gzip, as `align run`). Each configuration runs in a fresh subprocess
+(`run_monte_carlo`, the function behind `align run`), so that its peak RSS is its own: the peak
+of the summed RSS of the whole process tree (parent + loky workers), sampled every 20 ms.
 
-    python scripts/bench.py [--runs 200] [--duration 120] [--jobs 1,2] [--kind lkf,ekf] [--mag]
+Roofline (--roofline): the unavoidable work alone, on the same runs, batch size and number of
+worker processes — drawing the IMU's Gaussian numbers from each run's own stream (TRIAD window
+included) and one batched dense 12×12 ``Φ P Φᵀ + Q`` per step in the fastest numpy form (stacked
+``np.matmul`` with preallocated outputs; the fastest of the candidate forms is picked and
+named). "ratio" = end-to-end wall time / roofline wall time.
+
+    python scripts/bench.py                      # the fixed scenario, both engines, 1 and 2 jobs
+    python scripts/bench.py --roofline --variants   # + roofline, + EKF / magnetometer rows
+    python scripts/bench.py --target             # issue 8: 1000 runs × 3600 s, record_every 250
+    python scripts/bench.py --runs 10000 --duration 3600 --record-every 250 --jobs 2 --engines numba
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
 import textwrap
 
 CHILD = textwrap.dedent("""
-    import json, resource, sys, time
+    import json, os, resource, sys, threading, time
+    cfg = json.loads(sys.argv[1])
+    os.environ["INSALIGN_ENGINE"] = cfg["engine"]
+    peak = {"total": 0, "parent": 0}
+    try:
+        import psutil
+        me = psutil.Process()
+        def sample():
+            while not stop.is_set():
+                try:
+                    procs = [me] + me.children(recursive=True)
+                    rss = 0
+                    for p in procs:
+                        try:
+                            rss += p.memory_info().rss
+                        except psutil.Error:
+                            pass
+                    peak["total"] = max(peak["total"], rss)
+                    peak["parent"] = max(peak["parent"], me.memory_info().rss)
+                except psutil.Error:
+                    pass
+                stop.wait(0.02)
+        stop = threading.Event()
+        th = threading.Thread(target=sample, daemon=True)
+        th.start()
+    except ImportError:
+        th = None
     from insalign.config import scenario_from_dict
     from insalign.montecarlo import run_monte_carlo
-    cfg = json.loads(sys.argv[1])
+    from insalign.alignment import engine_name
     s = scenario_from_dict(cfg["scenario"])
     t = time.perf_counter()
     rep = run_monte_carlo(s, cfg["path"], n_jobs=cfg["n_jobs"], progress=False)
     wall = time.perf_counter() - t
-    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    if th is not None:
+        stop.set(); th.join()
+    else:
+        peak["parent"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        peak["total"] = peak["parent"] + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
     print(json.dumps({"wall_s": wall, "steps": rep.realisation_steps, "batch": rep.batch_size,
-                      "rss_parent_mib": own, "rss_worker_mib": kids}))
+                      "engine": engine_name(), "rss_total_mib": peak["total"] / 2**20,
+                      "rss_parent_mib": peak["parent"] / 2**20,
+                      "file_mib": os.path.getsize(cfg["path"]) / 2**20}))
 """)
 
+ROOF = textwrap.dedent("""
+    import json, os, sys, time
+    import multiprocessing as mp
+    import numpy as np
 
-def measure(kind: str, mag: bool, runs: int, duration: float, n_jobs: int, record_every: int) -> dict:
+    def best_predict(B):
+        rng = np.random.default_rng(0)
+        Phi = np.eye(12) + 1e-3 * rng.standard_normal((B, 12, 12))
+        PhiT = np.ascontiguousarray(np.swapaxes(Phi, 1, 2))
+        P = np.broadcast_to(np.eye(12), (B, 12, 12)).copy()
+        tmp, out = np.empty_like(P), np.empty_like(P)
+        q = np.full(12, 1e-12)
+        diag = out.reshape(B, 144)[:, ::13]
+        forms = {
+            "matmul(matmul(Φ,P),Φᵀ contiguous)": lambda: (np.matmul(Phi, P, out=tmp), np.matmul(tmp, PhiT, out=out)),
+            "matmul(Φ,matmul(P,Φᵀ contiguous))": lambda: (np.matmul(P, PhiT, out=tmp), np.matmul(Phi, tmp, out=out)),
+            "matmul(matmul(Φ,P),swapaxes(Φ))": lambda: (np.matmul(Phi, P, out=tmp),
+                                                         np.matmul(tmp, np.swapaxes(Phi, 1, 2), out=out)),
+            "einsum(optimize)": lambda: np.einsum("bij,bjk,blk->bil", Phi, P, Phi, optimize=True, out=out),
+        }
+        best, name = None, None
+        for k, f in forms.items():
+            f()
+            t = time.perf_counter()
+            for _ in range(20):
+                f()
+            dt = time.perf_counter() - t
+            if best is None or dt < best:
+                best, name = dt, k
+        return name
+
+    def worker(cfg, batches, form, q):
+        from insalign.alignment import run_streams
+        from insalign.config import scenario_from_dict
+        from insalign.error_model import Discretisation
+        from insalign.plan import make_plan
+        plan = make_plan(scenario_from_dict(cfg["scenario"]))
+        disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
+        Phi0 = disc.transition(plan.C_body_from_ned.T)
+        seed = plan.scenario.monte_carlo.seed
+        samples = plan.n_triad + plan.n_sub * plan.n_steps
+        Qd = plan.qd_sigma ** 2
+        t0 = time.perf_counter()
+        for runs in batches:
+            B = len(runs)
+            gens = [run_streams(seed, int(r))["imu"] for r in runs]
+            Phi = np.broadcast_to(Phi0, (B, 12, 12)).copy()
+            PhiT = np.ascontiguousarray(np.swapaxes(Phi, 1, 2))
+            P = np.broadcast_to(plan.P0, (B, 12, 12)).copy()
+            tmp = np.empty_like(P)
+            diag = P.reshape(B, 144)[:, ::13]
+            buf = np.empty((B, 512, 6))
+            done_s, k = 0, 0
+            while done_s < samples or k < plan.n_steps:
+                if done_s < samples:
+                    m = min(512, samples - done_s)
+                    for b, g in enumerate(gens):
+                        g.standard_normal((m, 6), out=buf[b, :m])
+                    done_s += m
+                for _ in range(min(128, plan.n_steps - k)):
+                    if form.startswith("matmul(Φ,matmul"):
+                        np.matmul(P, PhiT, out=tmp); np.matmul(Phi, tmp, out=P)
+                    elif form.startswith("einsum"):
+                        np.einsum("bij,bjk,blk->bil", Phi, P, Phi, optimize=True, out=tmp); P, tmp = tmp, P
+                        diag = P.reshape(B, 144)[:, ::13]
+                    elif "swapaxes" in form:
+                        np.matmul(Phi, P, out=tmp); np.matmul(tmp, np.swapaxes(Phi, 1, 2), out=P)
+                    else:
+                        np.matmul(Phi, P, out=tmp); np.matmul(tmp, PhiT, out=P)
+                    diag += Qd
+                k += min(128, plan.n_steps - k)
+        q.put(time.perf_counter() - t0)
+
+    if __name__ == "__main__":
+        cfg = json.loads(sys.argv[1])
+        from insalign.config import scenario_from_dict
+        from insalign.montecarlo import batches, choose_batch_size, effective_n_jobs
+        from insalign.plan import make_plan
+        os.environ["INSALIGN_ENGINE"] = cfg["engine"]
+        plan = make_plan(scenario_from_dict(cfg["scenario"]))
+        jobs = effective_n_jobs(cfg["n_jobs"])
+        bs = choose_batch_size(plan, jobs)
+        tasks = batches(plan.scenario.monte_carlo.runs, bs)
+        form = best_predict(bs)
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
+        procs = [ctx.Process(target=worker, args=(cfg, tasks[w::jobs], form, q)) for w in range(jobs)]
+        for p in procs:
+            p.start()
+        times = [q.get(timeout=7200) for _ in procs]
+        for p in procs:
+            p.join()
+        print(json.dumps({"wall_s": max(times), "batch": bs, "form": form,
+                          "steps": plan.scenario.monte_carlo.runs * plan.n_steps}))
+""")
+
+VARIANTS = {"lkf": ("lkf", False), "lkf+mag": ("lkf", True), "ekf": ("ekf", False), "ekf+mag": ("ekf", True)}
+
+
+def scenario(kind: str, mag: bool, runs: int, duration: float, record_every: int, path: str) -> dict:
+    return {"name": "bench", "duration_s": duration, "filter": {"kind": kind},
+            "magnetometer": {"enabled": mag}, "monte_carlo": {"runs": runs, "seed": 1},
+            "output": {"path": path, "record_every": record_every}}
+
+
+def measure(script: str, cfg: dict, timeout: float = 7200.0) -> dict:
+    """Run ``script`` as a file (spawned multiprocessing children must be able to import it)."""
     with tempfile.TemporaryDirectory() as tmp:
-        scenario = {"name": "bench", "duration_s": duration, "filter": {"kind": kind},
-                    "magnetometer": {"enabled": mag},
-                    "monte_carlo": {"runs": runs, "seed": 1, "n_jobs": n_jobs},
-                    "output": {"path": f"{tmp}/b.h5", "record_every": record_every}}
-        out = subprocess.run([sys.executable, "-c", CHILD,
-                              json.dumps({"scenario": scenario, "path": f"{tmp}/b.h5", "n_jobs": n_jobs})],
-                             check=True, capture_output=True, text=True).stdout
+        path = os.path.join(tmp, "bench_child.py")
+        with open(path, "w") as fh:
+            fh.write(script)
+        out = subprocess.run([sys.executable, path, json.dumps(cfg)], check=True, capture_output=True,
+                             text=True, timeout=timeout).stdout
     return json.loads(out.strip().splitlines()[-1])
+
+
+def versions() -> str:
+    import numpy
+    parts = [f"python {sys.version.split()[0]}", f"numpy {numpy.__version__}"]
+    try:
+        import numba
+        parts.append(f"numba {numba.__version__}")
+    except ImportError:
+        parts.append("numba: not installed")
+    try:
+        from threadpoolctl import threadpool_info
+        parts.append("BLAS: " + (", ".join(f"{i['internal_api']} {i['version']} ({i.get('architecture', '?')}, "
+                                           f"{i['num_threads']} threads)" for i in threadpool_info()
+                                           if i.get("user_api") == "blas") or "none"))
+    except ImportError:
+        pass
+    try:
+        import insalign
+        from insalign.alignment import machine_caches
+        c = machine_caches()
+        parts.append(f"insalign {insalign.__version__}; CPUs {os.cpu_count()}; L2 {c['L2'] // 2**10} KiB, "
+                     f"L3 {c['L3'] // 2**20} MiB")
+    except ImportError:
+        pass
+    return "; ".join(parts)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=200)
-    ap.add_argument("--duration", type=float, default=120.0, help="navigation seconds per run")
-    ap.add_argument("--jobs", default="1,2")
-    ap.add_argument("--kind", default="lkf")
-    ap.add_argument("--mag", action="store_true", help="also with the magnetometer")
+    ap.add_argument("--runs", type=int, default=400)
+    ap.add_argument("--duration", type=float, default=600.0, help="navigation seconds per run")
     ap.add_argument("--record-every", type=int, default=25)
+    ap.add_argument("--jobs", default="1,2")
+    ap.add_argument("--engines", default="numba,numpy", help="numba and/or numpy (numba rows skipped if absent)")
+    ap.add_argument("--variants", action="store_true", help="also LKF+mag, EKF and EKF+mag (2 jobs)")
+    ap.add_argument("--roofline", action="store_true", help="time the unavoidable work alone and print the ratio")
+    ap.add_argument("--target", action="store_true", help="issue 8: 1000 runs × 3600 s, record_every 250, 2 jobs")
     a = ap.parse_args()
+    if a.target:
+        a.runs, a.duration, a.record_every, a.jobs, a.roofline = 1000, 3600.0, 250, "2", True
     try:
-        import numpy
-        from threadpoolctl import threadpool_info
-
-        blas = ", ".join(f"{i['internal_api']} {i['version']}" for i in threadpool_info()) or "none"
-        print(f"numpy {numpy.__version__}; BLAS: {blas}")
+        import numba  # noqa: F401
+        have_numba = True
     except ImportError:
-        pass
-    print(f"{'filter':6} {'mag':4} {'jobs':>4} {'runs':>6} {'steps/run':>9} {'batch':>5} {'wall s':>8} "
-          f"{'real.-steps/s':>14} {'RSS parent MiB':>14} {'RSS worker MiB':>14}")
-    for kind in a.kind.split(","):
-        for mag in ([False, True] if a.mag else [False]):
-            for j in (int(x) for x in a.jobs.split(",")):
-                r = measure(kind, mag, a.runs, a.duration, j, a.record_every)
-                print(f"{kind:6} {'on' if mag else 'off':4} {j:>4} {a.runs:>6} {r['steps'] // a.runs:>9} "
-                      f"{r['batch']:>5} {r['wall_s']:>8.2f} {r['steps'] / r['wall_s']:>14,.0f} "
-                      f"{r['rss_parent_mib']:>14.0f} {r['rss_worker_mib']:>14.0f}", flush=True)
+        have_numba = False
+    engines = [e for e in a.engines.split(",") if e == "numpy" or have_numba]
+    print(versions())
+    print(f"scenario: default site/IMU, {a.runs} runs × {a.duration:g} s ({int(a.duration * 25)} steps/run), "
+          f"record_every {a.record_every}, HDF5 gzip; peak RSS = whole process tree")
+    head = (f"{'filter':8} {'engine':6} {'jobs':>4} {'batch':>5} {'wall s':>8} {'real.-steps/s':>14} "
+            f"{'per core':>11} {'RSS MiB':>8} {'file MiB':>8}")
+    if a.roofline:
+        head += f" {'roofline/s':>12} {'ratio':>6}"
+    print(head, flush=True)
+    rows = [("lkf", e, int(j)) for e in engines for j in a.jobs.split(",")]
+    if a.variants:
+        rows += [(v, e, int(a.jobs.split(",")[-1])) for v in ("lkf+mag", "ekf", "ekf+mag") for e in engines]
+    forms = set()
+    for variant, engine, jobs in rows:
+        kind, mag = VARIANTS[variant]
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg = {"scenario": scenario(kind, mag, a.runs, a.duration, a.record_every, f"{tmp}/b.h5"),
+                   "path": f"{tmp}/b.h5", "n_jobs": jobs, "engine": engine}
+            r = measure(CHILD, cfg)
+        rate = r["steps"] / r["wall_s"]
+        line = (f"{variant:8} {r['engine']:6} {jobs:>4} {r['batch']:>5} {r['wall_s']:>8.2f} {rate:>14,.0f} "
+                f"{rate / jobs:>11,.0f} {r['rss_total_mib']:>8.0f} {r['file_mib']:>8.1f}")
+        if a.roofline:
+            cfg = {"scenario": scenario(kind, mag, a.runs, a.duration, a.record_every, "unused.h5"),
+                   "n_jobs": jobs, "engine": engine}
+            rf = measure(ROOF, cfg)
+            forms.add(rf["form"])
+            line += f" {rf['steps'] / rf['wall_s']:>12,.0f} {r['wall_s'] / rf['wall_s']:>6.2f}"
+        print(line, flush=True)
+    if forms:
+        print("roofline predict form:", ", ".join(sorted(forms)))
 
 
 if __name__ == "__main__":

@@ -148,13 +148,11 @@ def test_numpy_results_do_not_depend_on_the_chunk_length(monkeypatch, kind):
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
 @pytest.mark.parametrize("kind", ["lkf", "ekf"])
 def test_numba_results_do_not_depend_on_the_chunk_length_or_lanes(monkeypatch, kind):
-    from insalign import _numba_kernels as nk
-
     plan = make_plan(make_scenario(filter={"kind": kind}, duration_s=8.0, monte_carlo={"runs": 3},
                                    output={"record_every": 3}))
     ref = run_batch(plan, np.arange(3), engine="numba")
     monkeypatch.setattr(alignment, "NUMBA_CHUNK", 7)
-    monkeypatch.setattr(nk, "LANES", 8)
+    monkeypatch.setattr(alignment, "NUMBA_LANES", 8)
     assert _same(ref, run_batch(plan, np.arange(3), engine="numba"))
 
 
@@ -211,5 +209,8 @@ def test_engine_selection(monkeypatch):
     assert alignment.engine_name() == "numpy"
     with pytest.raises(ImportError):
         alignment.engine_name("numba")
+    plan = make_plan(make_scenario(duration_s=1.0, monte_carlo={"runs": 2}))
+    r = run_batch(plan, np.arange(2))                                    # falls back to numpy
+    assert _same(r, run_batch(plan, np.arange(2), engine="numpy"))
     with pytest.raises(ValueError):
         alignment.engine_name("fortran")

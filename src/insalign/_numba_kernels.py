@@ -4,7 +4,7 @@ steps for every run of a batch — IMU scaling, strapdown, Φ rows, predict, upd
 This module is imported only when numba is installed; :mod:`insalign.alignment` falls back to
 the numpy path otherwise (or with ``INSALIGN_ENGINE=numpy``).
 
-Layout: the runs of a batch are processed in blocks of :data:`LANES` "lanes". Every operation
+Layout: the runs of a batch are processed in blocks of ``alignment.NUMBA_LANES`` "lanes". Every operation
 is written as a loop over the lanes innermost, with any reduction over a fixed small count
 inside it, so LLVM vectorises across runs (each lane is one run; a lane's arithmetic is the
 same IEEE sequence whether it runs in a vector register or in the scalar remainder loop). No
@@ -28,10 +28,9 @@ from numba import njit
 
 _JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy", "boundscheck": False}
 
-#: Runs advanced together in one vectorised block (a multiple of the SIMD width). It is passed
-#: to :func:`chunk` at run time on purpose: a compile-time lane count lets LLVM unroll the lane
-#: loops completely, after which it no longer vectorises them.
-LANES = 64
+# The lane count (alignment.NUMBA_LANES) is passed to :func:`chunk` at run time on purpose: a
+# compile-time count lets LLVM unroll the lane loops completely, after which it no longer
+# vectorises them.
 
 
 # --- strapdown -----------------------------------------------------------------------------------

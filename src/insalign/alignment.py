@@ -21,7 +21,9 @@ Recorded per run and record (state order of :data:`insalign.STATE_NAMES`, SI):
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -180,21 +182,88 @@ def _draw_soa(generators, n: int, d: int = 3) -> np.ndarray:
 ENGINES = ("numpy", "numba")
 
 
+def machine_caches() -> dict[str, int]:
+    """Data-cache sizes of this machine in bytes (``L1``, ``L2``, ``L3``; Linux sysfs, else typical
+    values) and the number of CPUs sharing the last level (``L3_shared_by``)."""
+    out = {"L1": 32 * 2**10, "L2": 2**20, "L3": 8 * 2**20, "L3_shared_by": os.cpu_count() or 1}
+    base = "/sys/devices/system/cpu/cpu0/cache"
+    try:
+        for entry in sorted(os.listdir(base)):
+            d = os.path.join(base, entry)
+            if not entry.startswith("index"):
+                continue
+            with open(os.path.join(d, "type")) as fh:
+                if fh.read().strip() == "Instruction":
+                    continue
+            with open(os.path.join(d, "level")) as fh:
+                level = int(fh.read())
+            with open(os.path.join(d, "size")) as fh:
+                txt = fh.read().strip().upper()
+            size = int(txt.rstrip("KMG")) * {"K": 2**10, "M": 2**20, "G": 2**30}.get(txt[-1], 1)
+            out[f"L{level}"] = size
+            if level == 3:
+                try:
+                    with open(os.path.join(d, "shared_cpu_list")) as fh:
+                        cpus = 0
+                        for part in fh.read().strip().split(","):
+                            lo, _, hi = part.partition("-")
+                            cpus += int(hi or lo) - int(lo) + 1
+                        out["L3_shared_by"] = max(1, cpus)
+                except (OSError, ValueError):
+                    pass
+    except (OSError, ValueError):
+        pass
+    return out
+
+
+def working_bytes_per_run(plan: Plan, engine: str | None = None) -> int:
+    """Memory one run of a batch touches at every step, besides its recorded history (bytes).
+
+    numpy: ``[P ; xᵀ]`` with the update/predict buffers (≈ 8 KB) plus its share of the chunk
+    arrays (≈ 2 KB per realisation-step of the chunk, CHUNK_RUN_STEPS per batch). numba: the lane
+    block is a fixed NUMBA_LANES runs whatever the batch, so only the state and the chunk's draws.
+    """
+    m = plan.n_meas
+    kf = 8 * (4 * 13 * 12 + 3 * 13 * 2 * m + 12 * 12)
+    if engine_name(engine) == "numba":
+        return 8 * (13 * 12 + 24) + 8 * 6 * plan.n_sub * NUMBA_CHUNK
+    return kf + 2048 * CHUNK_RUN_STEPS // 512
+
+
 def engine_name(requested: str | None = None) -> str:
-    """The engine ``run_batch`` uses: ``numba`` when the optional kernels import (``pip install
-    insalign[fast]``), else ``numpy``; ``INSALIGN_ENGINE=numpy|numba`` (or ``requested``) forces one."""
+    """The engine ``run_batch`` uses: ``numba`` when numba is installed (``pip install
+    insalign[fast]``), else ``numpy``; ``INSALIGN_ENGINE=numpy|numba`` (or ``requested``) forces one.
+
+    Only availability is checked (numba is not imported here: a parent process that merely
+    plans the batches does not pay numba's ~100 MiB); the kernels are loaded by ``run_batch``,
+    which falls back to numpy in automatic mode should that fail.
+    """
     want = (requested or os.environ.get("INSALIGN_ENGINE", "auto")).lower()
     if want not in ("auto",) + ENGINES:
         raise ValueError(f"engine must be auto, numpy or numba, not {want!r}")
     if want == "numpy":
         return "numpy"
+    if _numba_available():
+        return "numba"
+    if want == "numba":
+        raise ImportError("INSALIGN_ENGINE=numba but numba is not installed: pip install 'insalign[fast]'")
+    return "numpy"
+
+
+def _numba_available() -> bool:
+    name = f"{__package__}._numba_kernels"
+    if name in sys.modules:
+        return sys.modules[name] is not None
     try:
-        importlib.import_module(f"{__package__}._numba_kernels")
-    except ImportError:
-        if want == "numba":
-            raise
-        return "numpy"
-    return "numba"
+        return importlib.util.find_spec("numba") is not None
+    except (ImportError, ValueError):
+        return False
+
+
+#: Runs per vectorised lane block of the numba kernel (a multiple of the SIMD width). Passed to
+#: the kernel at run time on purpose: with a compile-time count LLVM unrolls the lane loops
+#: completely and then no longer vectorises them.
+NUMBA_LANES = 64
 
 
 def run_batch(plan: Plan, runs: np.ndarray, engine: str | None = None) -> BatchResult:
@@ -229,7 +298,15 @@ def run_batch(plan: Plan, runs: np.ndarray, engine: str | None = None) -> BatchR
     hist.write(0, t0, PX0, PX0)
 
     ctx = _Context(plan, streams, imu, ins, disc, kf, hist, bias, drift)
-    if engine_name(engine) == "numba":
+    use = engine_name(engine)
+    if use == "numba":
+        try:
+            importlib.import_module(f"{__package__}._numba_kernels")
+        except ImportError:
+            if (engine or os.environ.get("INSALIGN_ENGINE", "auto")).lower() == "numba":
+                raise
+            use = "numpy"                                  # automatic mode: numba is broken here
+    if use == "numba":
         _run_numba(ctx)
     else:
         (_run_ekf if plan.kind == "ekf" else _run_lkf)(ctx)
@@ -409,7 +486,7 @@ def _run_numba(ctx: _Context) -> None:
                calib_post=np.empty((B, re_ekf, 6)))
     none3 = np.empty((B, 0, 3))
     q_true = plan.q_ned_from_body
-    lanes = int(min(nk.LANES, -(-B // 8) * 8))          # speed only: every lane is independent
+    lanes = int(min(NUMBA_LANES, -(-B // 8) * 8))       # speed only: every lane is independent
     k = 0
     while k < plan.n_steps:
         n = min(NUMBA_CHUNK, plan.n_steps - k)

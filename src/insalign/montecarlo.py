@@ -24,10 +24,15 @@ from .config import Scenario
 from .plan import Plan, make_plan
 from .store import ResultsWriter
 
-#: Memory budget for the histories one task returns (bytes); bounds the batch size.
-BATCH_MEMORY_BYTES = 96 * 2**20
+#: Memory budget for the histories one task returns (bytes); bounds the batch size. About
+#: 3 × n_jobs + 2 such results can be alive at once (being built, pickled, queued, written).
+BATCH_MEMORY_BYTES = 32 * 2**20
 #: Largest batch: beyond this the lock-step arrays stop gaining from vectorisation.
-MAX_BATCH = 512
+MAX_BATCH = 1024
+#: Smallest batch worth vectorising (numpy: per-call overhead; numba: one full lane block).
+MIN_BATCH = {"numpy": 256, "numba": 64}
+#: Tasks per worker to aim for, so that the parent's HDF5 writing overlaps the computation.
+TASKS_PER_WORKER = 4
 
 
 def effective_n_jobs(n_jobs: int) -> int:
@@ -35,18 +40,51 @@ def effective_n_jobs(n_jobs: int) -> int:
 
 
 def bytes_per_run(plan: Plan) -> int:
+    """Bytes of the recorded histories of one run (what a task returns per run)."""
     per_record = 5 * 12 + 2 * plan.n_meas + 2 + (6 if plan.kind == "ekf" else 0)
     return 8 * per_record * plan.n_records
 
 
 def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None) -> int:
-    """Runs per task: at least one task per worker, within the memory budget and MAX_BATCH."""
+    """Runs per task, from the machine (cache, memory) and the engine; never changes the results.
+
+    * cache: the numpy engine wants the batch's working set (:func:`~insalign.alignment.working_bytes_per_run`)
+      in its share of the last-level cache (≥ MIN_BATCH for the per-call overhead); the numba
+      engine works in lane blocks and only needs whole blocks;
+    * memory: one task's histories within BATCH_MEMORY_BYTES and within 1/(3·n_workers + 2) of
+      the available memory, so that peak RSS does not grow with the number of runs;
+    * tasks: about TASKS_PER_WORKER tasks per worker when the runs allow it (overlap with the
+      parent's writing, balance), but not below MIN_BATCH;
+    * rounded to whole lane blocks (numba) or HDF5 run chunks (numpy) when large enough.
+    """
+    from .alignment import engine_name, machine_caches, working_bytes_per_run
+
     runs = plan.scenario.monte_carlo.runs
     if requested:
         return min(requested, runs)
-    by_memory = max(1, BATCH_MEMORY_BYTES // bytes_per_run(plan))
-    by_workers = math.ceil(runs / n_workers)
-    return int(max(1, min(by_memory, by_workers, MAX_BATCH)))
+    engine = engine_name()
+    caches = machine_caches()
+    if engine == "numba":
+        from .alignment import NUMBA_LANES as quantum
+        by_cache = MAX_BATCH
+    else:
+        from .store import RUN_CHUNK as quantum
+        llc_share = caches["L3"] // max(1, min(caches["L3_shared_by"], n_workers))
+        by_cache = max(MIN_BATCH[engine], llc_share // working_bytes_per_run(plan, engine))
+    try:
+        available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        available = 4 * 2**30
+    budget = min(BATCH_MEMORY_BYTES, available // (3 * n_workers + 2))
+    by_memory = max(1, budget // bytes_per_run(plan))
+    by_tasks = max(MIN_BATCH[engine], math.ceil(runs / (TASKS_PER_WORKER * n_workers)))
+    cap = int(max(1, min(by_cache, by_memory, MAX_BATCH, runs)))
+    bs = min(cap, by_tasks)
+    bs = math.ceil(runs / math.ceil(runs / bs))           # the same size for every task
+    if quantum <= bs < runs:                              # whole blocks, within the caps
+        up = math.ceil(bs / quantum) * quantum
+        bs = up if up <= cap else max(quantum, bs // quantum * quantum)
+    return int(max(1, bs))
 
 
 def batches(runs: int, batch_size: int) -> list[np.ndarray]:
