@@ -37,7 +37,7 @@ except ImportError:  # pragma: no cover - depends on the environment
 
 ENGINES = ["numpy"] + (["numba"] if HAVE_NUMBA else [])
 FIELDS = ("truth", "error_prior", "error_post", "sigma_prior", "sigma_post", "innovation",
-          "innovation_sigma", "nees_prior", "nees_post", "calibration")
+          "innovation_sigma", "nees_prior", "nees_post", "calibration", "P_post_final")
 
 
 def _same(a, b) -> bool:

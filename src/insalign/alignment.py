@@ -73,6 +73,7 @@ class BatchResult:
     nees_prior: np.ndarray | None = None
     nees_post: np.ndarray | None = None
     calibration: np.ndarray | None = None
+    P_post_final: np.ndarray | None = None      #: (B, 12, 12) posterior covariance after the last step
 
 
 def draw_truth(plan: Plan, generators) -> tuple[np.ndarray, np.ndarray]:
@@ -165,10 +166,10 @@ class _History:
             self.innov[:, j] = nu
             self.innov_sig[:, j] = np.sqrt(S_diag)
 
-    def result(self, runs) -> BatchResult:
+    def result(self, runs, P_final=None) -> BatchResult:
         return BatchResult(runs=runs, innovation=self.innov, innovation_sigma=self.innov_sig,
                            calibration=self.calib, nees_prior=self.nees["prior"],
-                           nees_post=self.nees["post"], **self.out)
+                           nees_post=self.nees["post"], P_post_final=P_final, **self.out)
 
 
 def _draw_soa(generators, n: int, d: int = 3) -> np.ndarray:
@@ -310,7 +311,7 @@ def run_batch(plan: Plan, runs: np.ndarray, engine: str | None = None) -> BatchR
         _run_numba(ctx)
     else:
         (_run_ekf if plan.kind == "ekf" else _run_lkf)(ctx)
-    return hist.result(runs)
+    return hist.result(runs, kf.P.copy())
 
 
 @dataclass
