@@ -11,6 +11,7 @@ import contextlib
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -22,6 +23,7 @@ from joblib import Parallel, delayed
 from .alignment import run_batch
 from .config import Scenario
 from .plan import Plan, make_plan
+from .health import check_batch
 from .store import ResultsWriter
 
 #: Memory budget for the histories one task returns (bytes); bounds the batch size. About
@@ -159,6 +161,11 @@ def _pool(backend: str, n_jobs: int, scheduler: str | None):
         yield Parallel(n_jobs=n_jobs, return_as="generator_unordered", backend="loky")
 
 
+def warn(message: str) -> None:
+    """One warning line on stderr."""
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
 def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_jobs: int | None = None,
                     batch_size: int | None = None, progress: bool = True, compression: str | None = "gzip",
                     resume: bool = False, backend: str | None = None, scheduler: str | None = None) -> RunReport:
@@ -196,7 +203,10 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
             with _stop_on_signals(), _Progress(mc.runs, progress, mc.runs - len(todo)) as bar, \
                     _pool(backend, workers, scheduler) as pool:
                 for res in pool(delayed(run_batch)(plan, idx) for idx in tasks):
-                    writer.write_batch(res)
+                    failures = check_batch(res, plan.record_steps, plan.step_dt_s)
+                    for fl in failures:
+                        warn(fl.message())
+                    writer.write_batch(res, failures)
                     bar.advance(len(res.runs))
                     if _STOP.is_set():
                         raise KeyboardInterrupt

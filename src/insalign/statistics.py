@@ -208,9 +208,12 @@ def _fail(f, what: str):
 
 
 def finished_runs(f) -> np.ndarray:
-    """Indices of the finished runs (``runs/done``); :class:`ResultsError` if there are none."""
+    """Indices of the finished, numerically healthy runs (``runs/done`` and not
+    ``runs/failed_record``); :class:`ResultsError` if there are none."""
     try:
         done = np.asarray(f["runs/done"][...], dtype=bool)
+        if "failed_record" in f["runs"]:
+            done &= np.asarray(f["runs/failed_record"][...]) < 0
     except (KeyError, OSError):
         raise _fail(f, "no readable runs/done dataset (not a complete insalign results file?)") from None
     rows = np.flatnonzero(done)

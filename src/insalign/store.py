@@ -149,11 +149,19 @@ class ResultsWriter:
         runs.create_dataset("nees_post", shape=(N, K), dtype="f8", **kwn)
         runs.create_dataset("P_post_final", shape=(N, 12, 12), dtype="f8", fillvalue=np.nan, fletcher32=True,
                             chunks=(min(N, RUN_CHUNK), 12, 12))
+        runs.create_dataset("failed_record", shape=(N,), dtype="i8", fillvalue=-1)
         runs.create_dataset("done", shape=(N,), dtype=bool, fillvalue=False)
 
-    def write_batch(self, res: BatchResult) -> None:
-        """Store the histories of a batch of (not necessarily contiguous) runs."""
+    def write_batch(self, res: BatchResult, failures=()) -> None:
+        """Store the histories of a batch of (not necessarily contiguous) runs.
+
+        ``failures`` (:class:`insalign.health.Failure`) are recorded in ``runs/failed_record`` and
+        the ``failures`` attribute; those runs are left out of ``stats/``.
+        """
         runs = self.f["runs"]
+        for fl in failures:
+            runs["failed_record"][fl.run] = fl.record
+            self.f.attrs["failures"] = "\n".join(filter(None, [self.f.attrs.get("failures", ""), fl.message()]))
         idx = np.asarray(res.runs)
         order = np.argsort(idx)
         idx = idx[order]
@@ -204,6 +212,8 @@ def write_statistics(f: h5py.File) -> None:
     from .statistics import across_run_moments
 
     done = f["runs/done"][...]
+    if "failed_record" in f["runs"]:
+        done = done & (f["runs/failed_record"][...] < 0)     # statistics over healthy runs only
     if "stats" in f:
         del f["stats"]
     g = f.create_group("stats")

@@ -1,0 +1,73 @@
+"""Numerical health of a batch: non-finite values and lost positive definiteness.
+
+Checked in the parent on every recorded step of every run before anything is written: a run
+whose estimate, error or σ becomes non-finite (a covariance that lost positive definiteness has
+a negative diagonal, hence a NaN σ, or a negative NEES) is cut at that record — the record and
+everything after it are stored as NaN — and reported by run, step, time and state, so no garbage
+is written and the statistics skip it (``runs/failed_record``; ``stats`` use only healthy runs).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import STATE_NAMES
+
+#: Datasets of a BatchResult with the state on their last axis.
+STATE_ARRAYS = ("truth", "error_prior", "error_post", "sigma_prior", "sigma_post")
+
+
+@dataclass(frozen=True)
+class Failure:
+    run: int
+    record: int
+    step: int
+    time_s: float
+    what: str
+
+    def message(self) -> str:
+        return (f"run {self.run}: numerical failure at step {self.step} (t = {self.time_s:g} s): {self.what}; "
+                "the run is cut there and left out of the statistics")
+
+
+def check_batch(res, record_steps: np.ndarray, step_dt_s: float) -> list[Failure]:
+    """Find the first bad record of each run of ``res`` (a BatchResult); cut the run there (NaN)."""
+    B, K = res.error_post.shape[:2]
+    bad = np.zeros((B, K), dtype=bool)
+    culprit = np.full((B, K), -1)
+    for name in STATE_ARRAYS:
+        a = getattr(res, name)
+        nf = ~np.isfinite(a)
+        if name.startswith("sigma"):
+            nf |= a < 0
+        hit = nf.any(axis=-1)
+        first_state = np.argmax(nf, axis=-1)
+        culprit = np.where(hit & ~bad, first_state + 100 * STATE_ARRAYS.index(name), culprit)
+        bad |= hit
+    for name in ("nees_prior", "nees_post"):
+        a = getattr(res, name, None)
+        if a is not None:
+            hit = ~np.isfinite(a) | (a < -1e-9)
+            culprit = np.where(hit & ~bad, 1000 + ("nees_prior", "nees_post").index(name), culprit)
+            bad |= hit
+    failures = []
+    for b in np.flatnonzero(bad.any(axis=1)):
+        j = int(np.argmax(bad[b]))
+        c = int(culprit[b, j])
+        if c >= 1000:
+            what = f"{('prior', 'posterior')[c - 1000]} covariance is not positive definite (NEES invalid)"
+        else:
+            arr, state = STATE_ARRAYS[c // 100], STATE_NAMES[c % 100]
+            what = f"{arr} of {state} is not finite" + (" or negative" if arr.startswith("sigma") else "")
+        step = int(record_steps[j])
+        failures.append(Failure(int(res.runs[b]), j, step, step * step_dt_s, what))
+        for name in (*STATE_ARRAYS, "innovation", "innovation_sigma", "nees_prior", "nees_post", "calibration"):
+            a = getattr(res, name, None)
+            if a is not None:
+                a[b, j:] = np.nan
+        P = getattr(res, "P_post_final", None)
+        if P is not None:
+            P[b] = np.nan
+    return failures
