@@ -92,6 +92,22 @@ def quat_left_matrix(p: np.ndarray) -> np.ndarray:
     return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
 
 
+def _half_angle_terms(a2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``sin(a/2)/a`` and ``cos(a/2)`` from ``a² = |φ|²``, by series where a² < 1e-6 rad².
+
+    The series stops at the a⁴ term (error < a⁶/10⁵, below rounding there). The branch is
+    decided per element on a², so a run's result never depends on the rest of its batch.
+    """
+    if np.all(a2 < 1e-6):
+        return 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, 1.0 - a2 / 8.0 + a2 * a2 / 384.0
+    a = np.sqrt(a2)
+    small = a2 < 1e-6
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(small, 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, np.sin(0.5 * a) / np.where(small, 1.0, a))
+        w = np.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, np.cos(0.5 * a))
+    return k, w
+
+
 def quat_from_rotvec(phi: np.ndarray) -> np.ndarray:
     """Unit quaternion of the rotation vector ``φ`` (rad): ``[cos(|φ|/2), sin(|φ|/2) φ/|φ|]``.
 
@@ -101,16 +117,7 @@ def quat_from_rotvec(phi: np.ndarray) -> np.ndarray:
     phi = np.asarray(phi, dtype=float)
     a2 = phi[..., 0] ** 2 + phi[..., 1] ** 2 + phi[..., 2] ** 2
     out = np.empty(phi.shape[:-1] + (4,))
-    if np.all(a2 < 1e-6):
-        # series to the a⁴ term: error < a⁶/10⁵, below rounding for |φ| < 1e-3 rad
-        k = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
-        w = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
-    else:
-        a = np.sqrt(a2)
-        small = a2 < 1e-6              # the same test as above: a run's branch never depends on the batch
-        with np.errstate(invalid="ignore", divide="ignore"):
-            k = np.where(small, 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, np.sin(0.5 * a) / np.where(small, 1.0, a))
-            w = np.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, np.cos(0.5 * a))
+    k, w = _half_angle_terms(a2)
     out[..., 0] = w
     out[..., 1:] = k[..., None] * phi
     return out
@@ -229,15 +236,7 @@ def quat_from_rotvec_soa(phi: np.ndarray, out: np.ndarray | None = None) -> np.n
     a2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
     if out is None:
         out = np.empty((4,) + phi.shape[1:])
-    if np.all(a2 < 1e-6):
-        k = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
-        w = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
-    else:
-        a = np.sqrt(a2)
-        small = a2 < 1e-6              # the same test as above: a run's branch never depends on the batch
-        with np.errstate(invalid="ignore", divide="ignore"):
-            k = np.where(small, 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, np.sin(0.5 * a) / np.where(small, 1.0, a))
-            w = np.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, np.cos(0.5 * a))
+    k, w = _half_angle_terms(a2)
     out[0] = w
     np.multiply(k, phi, out=out[1:])
     return out
