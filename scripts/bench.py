@@ -58,7 +58,11 @@ CHILD = textwrap.dedent("""
         th = None
     from insalign.config import scenario_from_dict
     from insalign.montecarlo import run_monte_carlo
-    from insalign.alignment import engine_name
+    try:
+        from insalign.alignment import engine_name
+    except ImportError:                       # an insalign from before the engines (for "before" figures)
+        def engine_name():
+            return "old"
     s = scenario_from_dict(cfg["scenario"])
     t = time.perf_counter()
     rep = run_monte_carlo(s, cfg["path"], n_jobs=cfg["n_jobs"], progress=False)
@@ -150,7 +154,8 @@ ROOF = textwrap.dedent("""
     if __name__ == "__main__":
         cfg = json.loads(sys.argv[1])
         from insalign.config import scenario_from_dict
-        from insalign.montecarlo import batches, choose_batch_size, effective_n_jobs
+        from insalign.montecarlo import batches, effective_n_jobs
+        from insalign.montecarlo import choose_batch_size
         from insalign.plan import make_plan
         os.environ["INSALIGN_ENGINE"] = cfg["engine"]
         plan = make_plan(scenario_from_dict(cfg["scenario"]))
@@ -212,7 +217,7 @@ def versions() -> str:
         parts.append(f"insalign {insalign.__version__}; CPUs {os.cpu_count()}; L2 {c['L2'] // 2**10} KiB, "
                      f"L3 {c['L3'] // 2**20} MiB")
     except ImportError:
-        pass
+        parts.append(f"CPUs {os.cpu_count()}")
     return "; ".join(parts)
 
 

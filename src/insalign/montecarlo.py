@@ -29,6 +29,11 @@ from .store import ResultsWriter
 #: Memory budget for the histories one task returns (bytes); bounds the batch size. About
 #: 3 × n_jobs + 2 such results can be alive at once (being built, pickled, queued, written).
 BATCH_MEMORY_BYTES = 32 * 2**20
+#: Peak RSS of a whole run (parent + workers) to stay within; per-task histories may exceed
+#: BATCH_MEMORY_BYTES while the base RSS below leaves room for them.
+RSS_BUDGET_BYTES = 768 * 2**20
+#: Measured base RSS of the parent and of one worker per engine (numba adds ~100 MiB).
+BASE_RSS_BYTES = {"parent": 150 * 2**20, "numpy": 80 * 2**20, "numba": 200 * 2**20}
 #: Largest batch: beyond this the lock-step arrays stop gaining from vectorisation.
 MAX_BATCH = 1024
 #: Smallest batch worth vectorising (numpy: per-call overhead; numba: one full lane block).
@@ -53,8 +58,9 @@ def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None) 
     * cache: the numpy engine wants the batch's working set (:func:`~insalign.alignment.working_bytes_per_run`)
       in its share of the last-level cache (≥ MIN_BATCH for the per-call overhead); the numba
       engine works in lane blocks and only needs whole blocks;
-    * memory: one task's histories within BATCH_MEMORY_BYTES and within 1/(3·n_workers + 2) of
-      the available memory, so that peak RSS does not grow with the number of runs;
+    * memory: about 3·n_workers + 2 task results can be alive at once; each may take what
+      RSS_BUDGET_BYTES leaves after the engine's base RSS (at least BATCH_MEMORY_BYTES), and at
+      most that share of the available memory — peak RSS does not grow with the number of runs;
     * tasks: about TASKS_PER_WORKER tasks per worker when the runs allow it (overlap with the
       parent's writing, balance), but not below MIN_BATCH;
     * rounded to whole lane blocks (numba) or HDF5 run chunks (numpy) when large enough.
@@ -77,7 +83,9 @@ def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None) 
         available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         available = 4 * 2**30
-    budget = min(BATCH_MEMORY_BYTES, available // (3 * n_workers + 2))
+    in_flight = 3 * n_workers + 2
+    room = RSS_BUDGET_BYTES - BASE_RSS_BYTES["parent"] - n_workers * BASE_RSS_BYTES[engine]
+    budget = min(max(BATCH_MEMORY_BYTES, room // in_flight), available // in_flight)
     by_memory = max(1, budget // bytes_per_run(plan))
     by_tasks = max(MIN_BATCH[engine], math.ceil(runs / (TASKS_PER_WORKER * n_workers)))
     cap = int(max(1, min(by_cache, by_memory, MAX_BATCH, runs)))
