@@ -15,7 +15,7 @@ from insalign.cli import main
 from insalign.config import load_scenario
 from insalign.montecarlo import run_monte_carlo
 
-SCENARIO = {"name": "rel", "duration_s": 20.0, "monte_carlo": {"runs": 12, "n_jobs": 1, "batch_size": 1, "seed": 5},
+SCENARIO = {"name": "rel", "duration_s": 40.0, "monte_carlo": {"runs": 30, "n_jobs": 1, "batch_size": 1, "seed": 5},
             "output": {"record_every": 10}}
 
 

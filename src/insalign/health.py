@@ -49,7 +49,9 @@ def check_batch(res, record_steps: np.ndarray, step_dt_s: float) -> list[Failure
     for name in ("nees_prior", "nees_post"):
         a = getattr(res, name, None)
         if a is not None:
-            hit = ~np.isfinite(a) | (a < -1e-9)
+            # only non-finite: a PSD but singular P (e.g. TRIAD P(0) without noise) gives NEES of
+            # rounding size and either sign; lost definiteness shows as a negative σ² above
+            hit = ~np.isfinite(a)
             culprit = np.where(hit & ~bad, 1000 + ("nees_prior", "nees_post").index(name), culprit)
             bad |= hit
     failures = []
@@ -57,7 +59,7 @@ def check_batch(res, record_steps: np.ndarray, step_dt_s: float) -> list[Failure
         j = int(np.argmax(bad[b]))
         c = int(culprit[b, j])
         if c >= 1000:
-            what = f"{('prior', 'posterior')[c - 1000]} covariance is not positive definite (NEES invalid)"
+            what = f"{('prior', 'posterior')[c - 1000]} NEES is not finite (covariance singular or not positive definite)"
         else:
             arr, state = STATE_ARRAYS[c // 100], STATE_NAMES[c % 100]
             what = f"{arr} of {state} is not finite" + (" or negative" if arr.startswith("sigma") else "")

@@ -142,10 +142,17 @@ def _stop_on_signals():
         _STOP.set()
         raise KeyboardInterrupt
 
+    def unraisable(u, default=sys.unraisablehook):
+        # an interrupt that lands in a finaliser is already recorded in _STOP: no traceback
+        if not isinstance(u.exc_value, KeyboardInterrupt):
+            default(u)
+
     old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old_hook, sys.unraisablehook = sys.unraisablehook, unraisable
     try:
         yield
     finally:
+        sys.unraisablehook = old_hook
         for sig, h in old.items():
             signal.signal(sig, h)
 

@@ -203,41 +203,61 @@ def _first_difference(a: str, b: str) -> str:
     return "same keys, different text"
 
 
+#: Runs per block of the statistics pass: fixed, so the sums' order depends only on the file.
+STATS_RUN_BLOCK = 256
+
+
 def write_statistics(f: h5py.File) -> None:
-    """Across-run mean and standard deviation of errors, mean σ, at every record (``stats/``).
+    """Across-run mean and standard deviation of errors, mean σ and ANEES at every record.
 
-    Computed from the stored runs in run order, time chunk by time chunk, so the numbers do not
-    depend on how runs were batched or on the number of workers.
+    Computed by the parent from the stored healthy runs, a time window at a time and, inside
+    it, in fixed blocks of :data:`STATS_RUN_BLOCK` runs in run order (two passes: mean, then
+    squared deviations). Memory is bounded by one block, whatever the number of runs, and the
+    numbers depend only on the stored runs — not on batching or the number of workers.
     """
-    from .statistics import across_run_moments
-
     done = f["runs/done"][...]
     if "failed_record" in f["runs"]:
         done = done & (f["runs/failed_record"][...] < 0)     # statistics over healthy runs only
     if "stats" in f:
         del f["stats"]
     g = f.create_group("stats")
-    g.attrs["n_runs"] = int(done.sum())
-    K = f["time_s"].shape[0]
-    names = {"error_prior": ("mean", "std"), "error_post": ("mean", "std"),
-             "sigma_prior": ("mean",), "sigma_post": ("mean",), "truth": ("mean", "std")}
-    dsets = {f"{n}_{what}": g.create_dataset(f"{n}_{what}", shape=(K, 12), dtype="f8")
-             for n, whats in names.items() for what in whats}
-    for n in ("nees_prior", "nees_post"):                     # ANEES over runs
-        g.create_dataset(f"a{n}", shape=(K,), dtype="f8")
-    step = 1024
     rows = np.flatnonzero(done)
+    N = rows.size
+    g.attrs["n_runs"] = int(N)
+    K = f["time_s"].shape[0]
+    names = {"error_prior": True, "error_post": True, "sigma_prior": False, "sigma_post": False, "truth": True}
+    for n, with_std in names.items():
+        g.create_dataset(f"{n}_mean", shape=(K, 12), dtype="f8")
+        if with_std:
+            g.create_dataset(f"{n}_std", shape=(K, 12), dtype="f8")
+    for n in ("nees_prior", "nees_post"):
+        g.create_dataset(f"a{n}", shape=(K,), dtype="f8")
+    blocks = [rows[i:i + STATS_RUN_BLOCK] for i in range(0, N, STATS_RUN_BLOCK)]
+    step = 1024
     for k0 in range(0, K, step):
         k1 = min(K, k0 + step)
-        for n, whats in names.items():
-            block = f["runs"][n][:, k0:k1, :][rows]
-            mean, std = across_run_moments(block)
-            dsets[f"{n}_mean"][k0:k1] = mean
-            if "std" in whats:
-                dsets[f"{n}_std"][k0:k1] = std
-        for n in ("nees_prior", "nees_post"):
-            block = f["runs"][n][:, k0:k1][rows]
-            g[f"a{n}"][k0:k1] = block.mean(axis=0) if len(rows) else np.nan
+        for n, with_std in (*names.items(), ("nees_prior", False), ("nees_post", False)):
+            d = f["runs"][n]
+
+            def read(b, d=d):
+                return d[int(b[0]):int(b[-1]) + 1, k0:k1][b - b[0]]
+
+            if N == 0:
+                mean = np.full(d.shape[1:], np.nan)[k0:k1]
+                std = mean
+            else:
+                total = sum((read(b).sum(axis=0) for b in blocks[1:]), read(blocks[0]).sum(axis=0))
+                mean = total / N
+                if with_std:
+                    ss = sum((((read(b) - mean) ** 2).sum(axis=0) for b in blocks[1:]),
+                             ((read(blocks[0]) - mean) ** 2).sum(axis=0))
+                    std = np.sqrt(ss / (N - 1)) if N > 1 else np.zeros_like(mean)
+            if n.startswith("nees"):
+                g[f"a{n}"][k0:k1] = mean
+            else:
+                g[f"{n}_mean"][k0:k1] = mean
+                if with_std:
+                    g[f"{n}_std"][k0:k1] = std
 
 
 def open_results(path: str | Path) -> h5py.File:
