@@ -87,7 +87,8 @@ def test_drawn_truth_with_a_diagonal_p0_of_the_same_sigma_is_optimistic():
     plan_t, _ = _mc("triad", runs=1)
     sig = plan_t.p0_sigma
     p0 = {"velocity_mps": sig[0:3].tolist(), "misalignment_deg": (sig[3:6] / units.DEG).tolist(),
-          "accel_bias_mg": (sig[6:9] / units.MILLI_G).tolist(), "gyro_drift_dph": (sig[9:12] / units.DEG_PER_HOUR).tolist()}
+          "accel_bias_mg": (sig[6:9] / units.MILLI_G).tolist(),
+          "gyro_drift_dph": (sig[9:12] / units.DEG_PER_HOUR).tolist()}
     plan, r = _mc(p0)
     assert np.allclose(plan.p0_sigma, sig)                      # same marginal σ, no correlations
     N = r.nees_post.shape[0]

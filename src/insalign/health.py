@@ -59,7 +59,8 @@ def check_batch(res, record_steps: np.ndarray, step_dt_s: float) -> list[Failure
         j = int(np.argmax(bad[b]))
         c = int(culprit[b, j])
         if c >= 1000:
-            what = f"{('prior', 'posterior')[c - 1000]} NEES is not finite (covariance singular or not positive definite)"
+            which = ("prior", "posterior")[c - 1000]
+            what = f"{which} NEES is not finite (covariance singular or not positive definite)"
         else:
             arr, state = STATE_ARRAYS[c // 100], STATE_NAMES[c % 100]
             what = f"{arr} of {state} is not finite" + (" or negative" if arr.startswith("sigma") else "")

@@ -22,8 +22,8 @@ from joblib import Parallel, delayed
 
 from .alignment import run_batch
 from .config import Scenario
-from .plan import Plan, make_plan
 from .health import check_batch
+from .plan import Plan, make_plan
 from .store import ResultsWriter
 
 #: Memory budget for the histories one task returns (bytes); bounds the batch size. About
@@ -166,7 +166,8 @@ def _pool(backend: str, n_jobs: int, scheduler: str | None):
         except ImportError:
             from .config import ConfigError
 
-            raise ConfigError("monte_carlo.backend: dask needs the optional extra: pip install 'insalign[dask]'") from None
+            raise ConfigError("monte_carlo.backend: dask needs the optional extra: "
+                              "pip install 'insalign[dask]'") from None
         from joblib import parallel_config
 
         with Client(scheduler, set_as_default=False) if scheduler else Client(processes=True) as client, \

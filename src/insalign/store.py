@@ -239,7 +239,7 @@ def write_statistics(f: h5py.File) -> None:
         for n, with_std in (*names.items(), ("nees_prior", False), ("nees_post", False)):
             d = f["runs"][n]
 
-            def read(b, d=d):
+            def read(b, d=d, k0=k0, k1=k1):
                 return d[int(b[0]):int(b[-1]) + 1, k0:k1][b - b[0]]
 
             if N == 0:
