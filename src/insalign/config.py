@@ -91,18 +91,13 @@ class Imu(_Strict):
     gyro_drift_sigma_dph: NonNegVec3 | None = Field(
         None, description="draw each run's drift from N(gyro_drift_dph, σ²) (drawn-truth mode)")
 
-    @field_validator("gyro_drift_dph")
+    @field_validator("gyro_drift_dph", "accel_bias_mg")
     @classmethod
-    def _drift_small(cls, v):
+    def _small_enough(cls, v, info):
+        # beyond 100 deg/h or 100 mg the small-misalignment error model fails within seconds
         if max(abs(x) for x in v) > 100.0:
-            raise ValueError("|drift| ≤ 100 deg/h (beyond that the linear error model fails within seconds)")
-        return v
-
-    @field_validator("accel_bias_mg")
-    @classmethod
-    def _bias_small(cls, v):
-        if max(abs(x) for x in v) > 100.0:
-            raise ValueError("|bias| ≤ 100 mg (beyond that the small-misalignment model fails)")
+            unit = "deg/h" if info.field_name == "gyro_drift_dph" else "mg"
+            raise ValueError(f"each |value| ≤ 100 {unit} (beyond that the linear error model fails)")
         return v
 
 

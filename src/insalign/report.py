@@ -597,13 +597,11 @@ class _Builder:
             s = x.summary
             counts = {v: sum(r["verdict"] == v for r in s["states"]) for v in ("consistent", "pessimistic",
                                                                               "optimistic")}
-            lo, hi = s["anees"]["band95"]
             rows.append([f"`{stem}`", "full P" if s["anees"]["method"].startswith("full") else "diagonal",
                          self.sv(x, "anees.final"), f"[{self.sv(x, 'anees.band95.0', spec='.2f')}, "
                          f"{self.sv(x, 'anees.band95.1', spec='.2f')}]",
                          self.sv(x, "anees.fraction_in_band", "%", ".0f") + " %",
                          str(counts["consistent"]), str(counts["pessimistic"]), str(counts["optimistic"])])
-            del lo, hi
         d.table(["experiment", "ANEES", "final", "95 % band", "records in band", "consistent", "pessimistic",
                  "optimistic"], rows, align="llrrrrrr", name="overview")
         d.p("All figures (`figures/`, drawn with `insalign.plots`): " + "; ".join(
