@@ -1,9 +1,9 @@
 """Covariance analysis: the filter's Riccati recursion alone, with no simulation.
 
-The recursion is the engine's, step for step (:func:`insalign.alignment.run_batch`): the same
+The recursion is the engine's, step for step (:func:`insalign.engine.run_batch`): the same
 P(0) (``plan.P0``: diagonal, or joint from the TRIAD map), Q_d = diag(σ_q²) per 25 Hz step,
 Φ from :class:`insalign.error_model.Discretisation`,
-H and R from :func:`insalign.alignment.measurement_matrix` / :func:`measurement_variances`, and
+H and R from :class:`insalign.measurements.Aiding`, and
 :func:`insalign.kalman.predict` / :func:`insalign.kalman.update` (Joseph form). The only
 difference is the linearisation point: the engine builds Φ at the INS attitude D_p,INS,k−1^b,
 this module at the **true** attitude D_t^b (or at a schedule of true attitudes for a
@@ -32,7 +32,7 @@ import numpy as np
 import yaml
 
 from . import kalman, units
-from .alignment import measurement_matrix, measurement_variances
+from .measurements import Aiding
 from .config import ConfigError, Scenario, scenario_from_dict
 from .error_model import Discretisation
 from .plan import Plan, make_plan
@@ -80,8 +80,8 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
         raise ConfigError(f"record_every must be ≥ 1 (got {every})")
     total = int(sum(int(n) for _, n in schedule))
     disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
-    H = measurement_matrix(plan)
-    R = measurement_variances(plan)
+    aiding = Aiding.of(plan)
+    H, R = aiding.H, aiding.R
     Qd = plan.qd_sigma ** 2
     P0 = np.asarray(plan.P0, float)
     P = P0[None].copy()

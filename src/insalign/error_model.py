@@ -19,10 +19,12 @@ Because ``F = [[A, B(D)], [0, 0]]`` with a constant 6×6 ``A``, the exact ZOH tr
 
 so Φ is assembled per step from two constant matrices and the current DCM, with no ``expm``.
 
-The batched filter never forms the 12×12 Φ: it needs only its top block row
-``G = [Φ_A  M]`` with ``M = Γ B(D)`` (6×12, and its transpose), see
-:meth:`Discretisation.transition_rows` and :func:`insalign.kalman.predict_structured`.
+The compiled engine never forms the 12×12 Φ: it needs only its top block row
+``G = [Φ_A  M]`` with ``M = Γ B(D)`` (:func:`transition_rows_lanes`, tested against
+:meth:`Discretisation.transition`) and the structured predict of :func:`insalign.kalman.predict_lanes`.
 A is block upper triangular, so ``Γ21 = 0`` and ``Φ_A,21 = 0`` exactly.
+
+The misalignment Ψ of a computed attitude is defined here too (:func:`misalignment`).
 """
 
 from __future__ import annotations
@@ -32,7 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from .rotations import skew
+from .jit import kernel
+from .rotations import quat_conjugate, quat_multiply, rotvec_from_quat, skew
+from .states import BIAS, DRIFT, N_NAV, N_STATES, PSI, V
 
 
 def navigation_block(earth_rate_ned: np.ndarray, gravity_ned: np.ndarray) -> np.ndarray:
@@ -56,9 +60,9 @@ def sensor_block(C_ned_from_body: np.ndarray) -> np.ndarray:
 def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body) -> np.ndarray:
     """Continuous-time F (12×12, or (..., 12, 12) for a batch of DCMs)."""
     C = np.asarray(C_ned_from_body)
-    F = np.zeros(C.shape[:-2] + (12, 12))
-    F[..., 0:6, 0:6] = navigation_block(earth_rate_ned, gravity_ned)
-    F[..., 0:6, 6:12] = sensor_block(C)
+    F = np.zeros(C.shape[:-2] + (N_STATES, N_STATES))
+    F[..., :N_NAV, :N_NAV] = navigation_block(earth_rate_ned, gravity_ned)
+    F[..., :N_NAV, N_NAV:] = sensor_block(C)
     return F
 
 
@@ -87,59 +91,48 @@ class Discretisation:
         """Φ for the INS attitude(s) ``C_ned_from_body`` (..., 3, 3) → (..., 12, 12)."""
         C = np.asarray(C_ned_from_body)
         if out is None:
-            out = np.zeros(C.shape[:-2] + (12, 12))
-            out[..., 6:, 6:] = np.eye(6)
-        out[..., :6, :6] = self.Phi_A
+            out = np.zeros(C.shape[:-2] + (N_STATES, N_STATES))
+            out[..., N_NAV:, N_NAV:] = np.eye(N_STATES - N_NAV)
+        out[..., :N_NAV, :N_NAV] = self.Phi_A
         G = self.Gamma
         # Γ B(D) = [[Γ11 D, −Γ12 D], [Γ21 D, −Γ22 D]]
-        out[..., 0:3, 6:9] = G[0:3, 0:3] @ C
-        out[..., 0:3, 9:12] = -(G[0:3, 3:6] @ C)
-        out[..., 3:6, 6:9] = G[3:6, 0:3] @ C
-        out[..., 3:6, 9:12] = -(G[3:6, 3:6] @ C)
+        out[..., V, BIAS] = G[V, V] @ C
+        out[..., V, DRIFT] = -(G[V, PSI] @ C)
+        out[..., PSI, BIAS] = G[PSI, V] @ C
+        out[..., PSI, DRIFT] = -(G[PSI, PSI] @ C)
         return out
-
-
-    def new_rows(self, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-        """Buffers for ``G = [Φ_A  M]`` (shape + (6, 12)) and ``Gᵀ`` (shape + (12, 6)), with the
-        constant ``Φ_A`` part filled in (the M part is written by :meth:`transition_rows`)."""
-        G = np.zeros(shape + (6, 12))
-        GT = np.zeros(shape + (12, 6))
-        G[..., :, 0:6] = self.Phi_A
-        GT[..., 0:6, :] = self.Phi_A.T
-        return G, GT
-
-    def transition_rows(self, C_soa: np.ndarray, G: np.ndarray, GT: np.ndarray) -> None:
-        """Write ``M = Γ B(D)`` into the top block row ``G = [Φ_A  M]`` of Φ and into ``Gᵀ``.
-
-        Parameters
-        ----------
-        C_soa : ndarray, shape (3, 3, *S)
-            DCMs ``D = C_ned_from_body`` in structure-of-arrays layout (``C_soa[i, j]`` is the
-            element (i, j) of every matrix).
-        G, GT : ndarray, shapes S + (6, 12) and S + (12, 6)
-            From :meth:`new_rows`. ``M[i, j] = Σ_k Γ[i, k] B(D)[k, j]`` is summed in the fixed
-            order k = 0, 1, 2 (elementwise, the same bits for a run whatever the batch).
-        """
-        nd = C_soa.ndim - 2
-        M = np.zeros((6, 6) + C_soa.shape[2:])
-        blocks = ((slice(0, 3), slice(0, 3), self.Gamma[0:3, 0:3]),
-                  (slice(0, 3), slice(3, 6), -self.Gamma[0:3, 3:6]),
-                  (slice(3, 6), slice(0, 3), self.Gamma[3:6, 0:3]),
-                  (slice(3, 6), slice(3, 6), -self.Gamma[3:6, 3:6]))
-        ex = (slice(None), None) + (None,) * nd          # Γ[:, k] broadcast over (j, *S)
-        t = np.empty((3, 3) + C_soa.shape[2:])
-        for rows, cols, g in blocks:
-            if not np.any(g):
-                continue                                  # Γ21 = 0 exactly (block triangular A)
-            out = M[rows, cols]
-            np.multiply(g[:, 0][ex], C_soa[0][None], out=out)
-            for k in (1, 2):
-                np.multiply(g[:, k][ex], C_soa[k][None], out=t)
-                out += t
-        G[..., :, 6:12] = M.transpose(tuple(range(2, 2 + nd)) + (0, 1))
-        GT[..., 6:12, :] = np.swapaxes(G[..., :, 6:12], -1, -2)      # AoS → AoS: cheaper
 
 
 def propagate_state(x0: np.ndarray, F: np.ndarray, t: float) -> np.ndarray:
     """Reference solution ``expm(F t) x0`` of the error model (used by tests and analyses)."""
     return expm(F * t) @ x0
+
+
+def misalignment(q_ned_from_body_ins: np.ndarray, q_ned_from_body_true: np.ndarray) -> np.ndarray:
+    """Ψ (rad, NED) of a computed attitude, shape (..., 3): ``D_p^b D_b^t = exp(−[Ψ×])``
+    (the exact rotation vector; ``≈ I − [Ψ×]`` for small Ψ)."""
+    # D_p^t = D_p^b D_b^t  ↔  q_ins ⊗ q_true*
+    return -rotvec_from_quat(quat_multiply(np.asarray(q_ned_from_body_ins, float),
+                                           quat_conjugate(q_ned_from_body_true)))
+
+
+@kernel
+def transition_rows_lanes(C, Gamma, M, W):
+    """``M = Γ B(D)`` (6, 6, W) for the INS attitudes C (3, 3, W): the part of the top block row
+    ``[Φ_A  M]`` of :meth:`Discretisation.transition` that depends on the attitude.
+
+    ``B(D) = blockdiag(D, −D)``; the block Γ21 is exactly zero (A block upper triangular), so
+    M[3:6, 0:3] is left as the caller's zeros.
+    """
+    for bi in range(2):
+        for bj in range(2):
+            if bi == 1 and bj == 0:
+                continue
+            sg = 1.0 if bj == 0 else -1.0
+            for rr in range(3):
+                g0 = sg * Gamma[3 * bi + rr, 3 * bj + 0]
+                g1 = sg * Gamma[3 * bi + rr, 3 * bj + 1]
+                g2 = sg * Gamma[3 * bi + rr, 3 * bj + 2]
+                for c in range(3):
+                    for w in range(W):
+                        M[3 * bi + rr, 3 * bj + c, w] = g0 * C[0, c, w] + g1 * C[1, c, w] + g2 * C[2, c, w]

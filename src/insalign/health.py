@@ -13,10 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import STATE_NAMES
-
-#: Datasets of a BatchResult with the state on their last axis.
-STATE_ARRAYS = ("truth", "error_prior", "error_post", "sigma_prior", "sigma_post")
+from .schema import BY_NAME, STATE_ARRAYS
+from .states import LAYOUT
 
 
 @dataclass(frozen=True)
@@ -62,15 +60,13 @@ def check_batch(res, record_steps: np.ndarray, step_dt_s: float) -> list[Failure
             which = ("prior", "posterior")[c - 1000]
             what = f"{which} NEES is not finite (covariance singular or not positive definite)"
         else:
-            arr, state = STATE_ARRAYS[c // 100], STATE_NAMES[c % 100]
+            arr, state = STATE_ARRAYS[c // 100], LAYOUT.names[c % 100]
             what = f"{arr} of {state} is not finite" + (" or negative" if arr.startswith("sigma") else "")
         step = int(record_steps[j])
         failures.append(Failure(int(res.runs[b]), j, step, step * step_dt_s, what))
-        for name in (*STATE_ARRAYS, "innovation", "innovation_sigma", "nees_prior", "nees_post", "calibration"):
-            a = getattr(res, name, None)
-            if a is not None:
-                a[b, j:] = np.nan
-        P = getattr(res, "P_post_final", None)
-        if P is not None:
-            P[b] = np.nan
+        for name, a in res.arrays.items():
+            if "record" in BY_NAME[name].axes:
+                a[b, j:] = np.nan                         # per-record arrays: from the bad record on
+            else:
+                a[b] = np.nan
     return failures

@@ -7,12 +7,16 @@ For a vehicle at rest at a known position (assignment, "Simulação")::
 
 ``n_a``, ``n_g`` are white Gaussian sequences with σ per sample (per axis). Each run draws from
 its own :class:`numpy.random.Generator`; the draw order of one run never depends on the batch.
+
+:meth:`ImuSimulator.increments` is the plain form; :func:`increments_lanes` the compiled
+per-lane form the engine uses (same arithmetic, from the same raw draws :meth:`ImuSimulator.draw`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .jit import kernel
 from .plan import Plan
 
 
@@ -55,7 +59,16 @@ class ImuSimulator:
     #: does not depend on how it is split into calls, so this has no effect on the numbers).
     DRAW_BLOCK = 512
 
-    def _draw(self, n: int) -> np.ndarray:
+    @property
+    def mean_rate(self) -> np.ndarray:
+        """Noise-free sensed values of each run (B, 6): ``[ω_b + ε_b | f_b + ∇_b]`` (rad/s, m/s²)."""
+        B = len(self.generators)
+        out = np.empty((B, 6))
+        out[:, 0:3] = self.w_true + np.broadcast_to(self.drift, (B, 3))
+        out[:, 3:6] = self.f_true + np.broadcast_to(self.bias, (B, 3))
+        return out
+
+    def draw(self, n: int) -> np.ndarray:
         """Next ``n`` samples of every run, (B, n, 6) [rate | specific force], before the scaling
         (possibly a view of the draw buffer)."""
         B = len(self.generators)
@@ -105,37 +118,42 @@ class ImuSimulator:
         dv : ndarray, shape (B, n, 3)
             Velocity increments Δβ_j, m/s.
         """
-        rate = self._draw(n).copy()
+        rate = self.draw(n).copy()
         if self.noisy:
             rate *= self.sigma
-        rate[..., :3] += self.w_true + self.drift[:, None, :]
-        rate[..., 3:] += self.f_true + self.bias[:, None, :]
+        rate += self.mean_rate[:, None, :]
         rate *= self.T
         return rate[..., :3], rate[..., 3:]
 
-    def increments_soa(self, n_steps: int, n_sub: int = 4) -> np.ndarray:
-        """The next ``n_steps × n_sub`` increments in structure-of-arrays layout.
 
-        Same numbers (same arithmetic) as :meth:`increments`, returned as one array of shape
-        (6, n_steps, n_sub, B): axis 0 is ``[α_x, α_y, α_z, Δβ_x, Δβ_y, Δβ_z]``, the run axis last.
-        """
-        B = len(self.generators)
-        raw = self._draw(n_steps * n_sub)
-        out = np.empty((6, n_steps * n_sub, B))
-        if self.noisy:
-            np.multiply(raw.T, self.sigma[:, None, None], out=out)
-        else:
-            out[...] = 0.0
-        out += self._mean_soa
-        out *= self.T
-        return out.reshape(6, n_steps, n_sub, B)
+def draw_truth(plan: Plan, generators) -> tuple[np.ndarray, np.ndarray]:
+    """True ∇_b (m/s²) and ε_b (rad/s) of each run, (B, 3) each: the scenario's fixed values, plus
+    a Gaussian draw from the run's own truth stream in drawn-truth mode (``imu.*_sigma_*``)."""
+    B = len(generators)
+    bias = np.broadcast_to(plan.accel_bias_body, (B, 3)).copy()
+    drift = np.broadcast_to(plan.gyro_drift_body, (B, 3)).copy()
+    if plan.truth_mode == "drawn":
+        z = np.stack([g.standard_normal(6) for g in generators])   # same 6 draws per run always
+        if plan.accel_bias_sigma is not None:
+            bias += plan.accel_bias_sigma * z[:, 0:3]
+        if plan.gyro_drift_sigma is not None:
+            drift += plan.gyro_drift_sigma * z[:, 3:6]
+    return bias, drift
 
-    @property
-    def _mean_soa(self) -> np.ndarray:
-        m = getattr(self, "_mean_cache", None)
-        if m is None:
-            m = np.empty((6, 1, len(self.generators)))
-            m[0:3, 0] = (self.w_true + self.drift).T
-            m[3:6, 0] = (self.f_true + self.bias).T
-            self._mean_cache = m
-        return m
+
+@kernel
+def increments_lanes(raw, row0, b0, nb, sigma, mean, T, a, f, W):
+    """:meth:`ImuSimulator.increments` of one step for the W runs ``b0 … b0 + W − 1`` of a batch.
+
+    raw (B, rows, 6): standard normals from :meth:`ImuSimulator.draw`, the step's four samples
+    at rows ``row0 … row0 + 3``; lanes ≥ nb repeat run ``b0 + nb − 1`` (computed, never stored).
+    sigma (6,): σ per sample; mean (6, W): :attr:`ImuSimulator.mean_rate` of the lanes.
+    Out: a, f (4, 3, W) angular (rad) and velocity (m/s) increments.
+    """
+    for s in range(4):
+        for c in range(3):
+            sa, sf = sigma[c], sigma[3 + c]
+            for w in range(W):
+                bb = b0 + min(w, nb - 1)
+                a[s, c, w] = (raw[bb, row0 + s, c] * sa + mean[c, w]) * T
+                f[s, c, w] = (raw[bb, row0 + s, 3 + c] * sf + mean[3 + c, w]) * T

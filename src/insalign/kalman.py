@@ -5,18 +5,35 @@ shared by the batch; measurement-noise variances ``R`` (m,) (diagonal).
 The covariance update is the Joseph form ``P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ``, computed
 with the structure of H (no n×n products with dense I − K H).
 
-:func:`predict` / :func:`update` are the plain reference forms. The engine uses
-:class:`StructuredKF`, which keeps ``[P | x]`` as one (B, 12, 13) array and exploits
-``Φ = [[Φ_A, M], [0, I]]`` and ``H = [H_c 0]`` (see its docstring); it is checked against the
-reference forms in ``tests/test_performance_paths.py``.
+:func:`predict` / :func:`update` are the plain reference forms. The engine uses their compiled
+per-lane forms :func:`predict_lanes` / :func:`update_lanes`, which keep ``PX = [P ; xᵀ]`` as one
+(n + 1, n, W) array per block of W runs and exploit ``Φ = [[Φ_A, M], [0, I]]`` and
+``H = [H_c 0]``; ``tests/test_kernels.py`` holds them equal to the plain forms.
 
-Every product here is either elementwise (fixed order) or a stacked ``np.matmul``, which
-multiplies each run's matrices on their own, so a run's numbers never depend on the batch.
+Predict with ``G = [Φ_A  M]`` the top block row of Φ::
+
+    Y = [P ; xᵀ] Gᵀ                 = [P Gᵀ ; (G x)ᵀ]
+    P⁻_nav,nav = G Y_P,  P⁻_sensor,nav = Y_sensor,  P⁻_sensor,sensor = P_sensor,sensor,  P⁻ += Q_d
+
+Update (Joseph form, any gain K; K = P Hᵀ S⁻¹): with ``S = H P Hᵀ + R`` and ``Wᵀ = H P − S Kᵀ``::
+
+    (I − K H) P (I − K H)ᵀ + K R Kᵀ = P − (P Hᵀ) Kᵀ − K Wᵀ,      x⁺ = x⁻ + K ν
+
+then ``P⁺ ← ½ (P⁺ + P⁺ᵀ)``.
+
+Every numpy product here is a stacked ``np.matmul``, which multiplies each run's matrices on
+their own, so a run's numbers never depend on the batch.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from .jit import kernel
+from .states import N_NAV, N_STATES
+
+#: Size of the state the compiled forms are specialised for (N + 1 rows in PX).
+N = N_STATES
 
 
 def predict(x: np.ndarray, P: np.ndarray, Phi: np.ndarray, Qd_diag: np.ndarray):
@@ -90,141 +107,285 @@ def sigmas(P: np.ndarray) -> np.ndarray:
     return np.sqrt(np.diagonal(P, axis1=-2, axis2=-1))
 
 
-# --- structured, in-place filter used by the engine ---------------------------------------------
-
-#: Cofactor index table of a symmetric 3×3 matrix flattened row-major: ``cof[i] = s[a] s[b] − s[c] s[d]``
-#: (the same products as :func:`_inverse_spd`, upper-triangle entries only).
-_COF3 = np.array([(4, 8, 5, 5), (2, 5, 1, 8), (1, 5, 2, 4),
-                  (2, 5, 1, 8), (0, 8, 2, 2), (1, 2, 0, 5),
-                  (1, 5, 2, 4), (1, 2, 0, 5), (0, 4, 1, 1)]).T
 
 
-def inverse_spd_into(S: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """``out = S⁻¹`` for a batch of SPD matrices; closed form (same arithmetic as
-    :func:`_inverse_spd`) for 3×3, LAPACK per matrix otherwise."""
-    m = S.shape[-1]
-    if m != 3:
-        out[...] = np.linalg.inv(S)
-        return out
-    B = S.shape[0]
-    s = S.reshape(B, 9)
-    o = out.reshape(B, 9)
-    ia, ib, ic, id_ = _COF3
-    np.multiply(s[:, ia], s[:, ib], out=o)
-    o -= s[:, ic] * s[:, id_]
-    det = s[:, 0] * o[:, 0]
-    det += s[:, 1] * o[:, 1]
-    det += s[:, 2] * o[:, 2]
-    o /= det[:, None]
+def normalised_error_squared(e: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """NEES ``eᵀ P⁻¹ e`` per run, (B,), with the full covariance (Bar-Shalom et al. §5.4).
+
+    Symmetric Gaussian elimination of ``[P | e]`` without pivoting, elementwise over the runs
+    (fixed order): ``eᵀ P⁻¹ e = Σ_j ẽ_j² / d_j`` with the pivots d_j of ``P = L D Lᵀ`` and
+    ``ẽ = L⁻¹ e``. A run whose P is not numerically positive definite (a pivot ≤ 0) falls back
+    to ``np.linalg.solve`` for that run alone.
+    """
+    e = np.asarray(e, float)
+    P = np.asarray(P, float)
+    Nr, n = e.shape
+    A = np.empty((n, n + 1, Nr))
+    A[:, :n] = P.transpose(1, 2, 0)
+    A[:, n] = e.T
+    out = np.zeros(Nr)
+    ok = np.ones(Nr, dtype=bool)
+    t = np.empty((n, n + 1, Nr))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for j in range(n):
+            d = A[j, j]
+            ok &= d > 0
+            row = A[j, j + 1 :]                                  # (n − j, N), includes e
+            out += row[-1] * row[-1] / d
+            if j + 1 < n:
+                col = A[j + 1 : n, j] / d                        # (n − j − 1, N)
+                tt = t[: n - j - 1, : n - j]
+                np.multiply(col[:, None], row[None], out=tt)
+                A[j + 1 : n, j + 1 :] -= tt
+    if not ok.all():
+        for b in np.flatnonzero(~ok):
+            out[b] = e[b] @ np.linalg.solve(P[b], e[b])
     return out
 
 
-class Measurement:
-    """Structure of a measurement matrix ``H = [H_c 0]`` whose non-zero columns are the first c.
+# --- compiled per-lane forms: PX = [P ; xᵀ] (N + 1, N, W) per block of W runs --------------------
 
-    ``direct`` when ``H_c = I`` (m = c): then ``P Hᵀ`` and ``H P`` are slices of P.
+@kernel
+def predict_lanes(PX, PhiA, M, qd, Y, W):
+    """:func:`predict` for W runs: ``P ← Φ P Φᵀ + Q_d``, ``x ← Φ x`` with ``Φ = [[Φ_A, M], [0, I]]``.
+
+    PX (N + 1, N, W) = [P ; xᵀ] in place; PhiA (6, 6) and M (6, N − 6, W) from
+    :func:`insalign.error_model.transition_rows_lanes`; qd (N,) diagonal of Q_d; Y (N + 1, 6, W)
+    work. Specialised for the INS error model: the ψ rows of Φ_A and of M vanish in the velocity
+    and accelerometer-bias columns (A block upper triangular); those exact zeros are skipped,
+    which leaves every sum unchanged.
     """
+    for r in range(N + 1):
+        for c in range(3):
+            f0, f1, f2, f3, f4, f5 = PhiA[c, 0], PhiA[c, 1], PhiA[c, 2], PhiA[c, 3], PhiA[c, 4], PhiA[c, 5]
+            for w in range(W):
+                s = PX[r, 0, w] * f0
+                s += PX[r, 1, w] * f1
+                s += PX[r, 2, w] * f2
+                s += PX[r, 3, w] * f3
+                s += PX[r, 4, w] * f4
+                s += PX[r, 5, w] * f5
+                for k in range(N - N_NAV):
+                    s += PX[r, N_NAV + k, w] * M[c, k, w]
+                Y[r, c, w] = s
+        for c in range(3, 6):
+            f3, f4, f5 = PhiA[c, 3], PhiA[c, 4], PhiA[c, 5]
+            for w in range(W):
+                s = PX[r, 3, w] * f3
+                s += PX[r, 4, w] * f4
+                s += PX[r, 5, w] * f5
+                s += PX[r, 9, w] * M[c, 3, w]
+                s += PX[r, 10, w] * M[c, 4, w]
+                s += PX[r, 11, w] * M[c, 5, w]
+                Y[r, c, w] = s
+    # top-left block G Y_{0:12}: upper triangle, mirrored
+    for a in range(3):
+        g0, g1, g2, g3, g4, g5 = PhiA[a, 0], PhiA[a, 1], PhiA[a, 2], PhiA[a, 3], PhiA[a, 4], PhiA[a, 5]
+        for c in range(a, 6):
+            for w in range(W):
+                s = g0 * Y[0, c, w]
+                s += g1 * Y[1, c, w]
+                s += g2 * Y[2, c, w]
+                s += g3 * Y[3, c, w]
+                s += g4 * Y[4, c, w]
+                s += g5 * Y[5, c, w]
+                for rr in range(N - N_NAV):
+                    s += M[a, rr, w] * Y[N_NAV + rr, c, w]
+                PX[a, c, w] = s
+                PX[c, a, w] = s
+    for a in range(3, 6):
+        g3, g4, g5 = PhiA[a, 3], PhiA[a, 4], PhiA[a, 5]
+        for c in range(a, 6):
+            for w in range(W):
+                s = g3 * Y[3, c, w]
+                s += g4 * Y[4, c, w]
+                s += g5 * Y[5, c, w]
+                s += M[a, 3, w] * Y[9, c, w]
+                s += M[a, 4, w] * Y[10, c, w]
+                s += M[a, 5, w] * Y[11, c, w]
+                PX[a, c, w] = s
+                PX[c, a, w] = s
+    for r in range(N_NAV, N + 1):
+        for c in range(N_NAV):
+            for w in range(W):
+                PX[r, c, w] = Y[r, c, w]
+    for r in range(N_NAV, N):
+        for c in range(N_NAV):
+            for w in range(W):
+                PX[c, r, w] = Y[r, c, w]
+    for i in range(N):
+        q = qd[i]
+        for w in range(W):
+            PX[i, i, w] += q
 
-    def __init__(self, H: np.ndarray, R_diag: np.ndarray):
-        H = np.asarray(H, float)
-        self.m, n = H.shape
-        nz = np.flatnonzero(np.any(H != 0, axis=0))
-        self.c = int(nz.max()) + 1 if nz.size else self.m
-        self.Hc = np.ascontiguousarray(H[:, : self.c])
-        self.HcT = np.ascontiguousarray(self.Hc.T)
-        self.direct = self.c == self.m and bool(np.array_equal(self.Hc, np.eye(self.m)))
-        self.R = np.asarray(R_diag, float)
-        self.R_mat = np.diag(self.R)
+
+@kernel
+def inverse_spd_lanes(S, m, Sinv, work, W):
+    if m == 3:
+        for w in range(W):
+            a, b, c = S[0, 0, w], S[0, 1, w], S[0, 2, w]
+            d, e, f = S[1, 1, w], S[1, 2, w], S[2, 2, w]
+            A, Bc, C = d * f - e * e, c * e - b * f, b * e - c * d
+            det = a * A + b * Bc
+            det = det + c * C
+            Sinv[0, 0, w] = A / det
+            Sinv[0, 1, w] = Bc / det
+            Sinv[1, 0, w] = Bc / det
+            Sinv[0, 2, w] = C / det
+            Sinv[2, 0, w] = C / det
+            Sinv[1, 1, w] = (a * f - c * c) / det
+            Sinv[1, 2, w] = (b * c - a * e) / det
+            Sinv[2, 1, w] = (b * c - a * e) / det
+            Sinv[2, 2, w] = (a * d - b * b) / det
+        return
+    # Gauss-Jordan on [S | I] (SPD: no pivoting needed)
+    for i in range(m):
+        for j in range(m):
+            for w in range(W):
+                work[i, j, w] = S[i, j, w]
+                work[i, m + j, w] = 1.0 if i == j else 0.0
+    for i in range(m):
+        for j in range(2 * m):
+            if j != i:
+                for w in range(W):
+                    work[i, j, w] = work[i, j, w] / work[i, i, w]
+        for w in range(W):
+            work[i, i, w] = 1.0
+        for rr in range(m):
+            if rr != i:
+                for j in range(2 * m):
+                    if j != i:
+                        for w in range(W):
+                            work[rr, j, w] = work[rr, j, w] - work[rr, i, w] * work[i, j, w]
+                for w in range(W):
+                    work[rr, i, w] = 0.0
+    for i in range(m):
+        for j in range(m):
+            for w in range(W):
+                Sinv[i, j, w] = work[i, m + j, w]
 
 
-class StructuredKF:
-    """Batched KF on ``PX = [P ; xᵀ]`` (B, 13, 12), updated in place with preallocated buffers.
+@kernel
+def update_direct_lanes(PX, z, R, S, Sinv, K, WT, T, nu, W):
+    """:func:`update` for W runs and H = [I₃ 0] (the INS-velocity measurement):
+    P Hᵀ and H P are slices of PX; every reduction has a constant length (vectorised)."""
+    r0, r1, r2 = R[0], R[1], R[2]
+    for a in range(3):
+        for b in range(3):
+            ra = r0 if a == 0 else (r1 if a == 1 else r2)
+            if a != b:
+                ra = 0.0
+            for w in range(W):
+                S[a, b, w] = PX[a, b, w] + ra
+        for w in range(W):
+            nu[a, w] = z[a, w] - PX[N, a, w]
+    inverse_spd_lanes(S, 3, Sinv, Sinv, W)
+    for r in range(N):
+        for a in range(3):
+            for w in range(W):
+                s = PX[r, 0, w] * Sinv[0, a, w]
+                s += PX[r, 1, w] * Sinv[1, a, w]
+                s += PX[r, 2, w] * Sinv[2, a, w]
+                K[r, a, w] = s
+    for k in range(N):
+        for a in range(3):
+            for w in range(W):
+                s = S[a, 0, w] * K[k, 0, w]
+                s += S[a, 1, w] * K[k, 1, w]
+                s += S[a, 2, w] * K[k, 2, w]
+                WT[a, k, w] = PX[k, a, w] - s
+    for r in range(N):
+        for k in range(N):
+            for w in range(W):
+                s = PX[r, 0, w] * K[k, 0, w]
+                s += PX[r, 1, w] * K[k, 1, w]
+                s += PX[r, 2, w] * K[k, 2, w]
+                s += K[r, 0, w] * WT[0, k, w]
+                s += K[r, 1, w] * WT[1, k, w]
+                s += K[r, 2, w] * WT[2, k, w]
+                T[r, k, w] = PX[r, k, w] - s
+    for k in range(N):
+        for w in range(W):
+            s = -nu[0, w] * K[k, 0, w]
+            s += -nu[1, w] * K[k, 1, w]
+            s += -nu[2, w] * K[k, 2, w]
+            PX[N, k, w] -= s
+    symmetrise_lanes(PX, T, W)
 
-    Keeping x as a 13th row makes every P block a contiguous 144-element run per matrix and lets
-    each stacked product carry the state along. Predict, with ``G = [Φ_A  M]`` the top block row
-    of Φ (6×12 per run)::
 
-        Y = [P ; xᵀ] Gᵀ          (13×6)   = [P Gᵀ ; (G x)ᵀ]
-        P⁻_{0:6,0:6}  = G Y_{0:12}        = (Φ P Φᵀ)_{0:6, 0:6}
-        P⁻_{6:12,0:6} = Y_{6:12},  P⁻_{0:6,6:12} = its transpose,  P⁻_{6:12,6:12} = P_22
-        x⁻_{0:6} = G x,  P⁻ += Q_d (diagonal)
+@kernel
+def symmetrise_lanes(PX, T, W):
+    for r in range(N):
+        for k in range(r, N):
+            for w in range(W):
+                s = (T[r, k, w] + T[k, r, w]) * 0.5
+                PX[r, k, w] = s
+                PX[k, r, w] = s
 
-    Update (Joseph form, any gain K; K = P Hᵀ S⁻¹): with ``S = H P Hᵀ + R`` and
-    ``Wᵀ = H P − S Kᵀ``::
 
-        (I − K H) P (I − K H)ᵀ + K R Kᵀ = P − (P Hᵀ) Kᵀ − K Wᵀ
+@kernel
+def update_lanes(PX, z, Hc, c_cols, R, S, Sinv, PHT, K, WT, T, work, nu, W):
+    """:func:`update` for W runs and a general ``H = [H_c 0]`` (m rows,
+    c_cols columns); reductions accumulate in memory, vectorised over the lanes."""
+    m = R.shape[0]
+    for r in range(N + 1):
+        for a in range(m):
+            for w in range(W):
+                PHT[r, a, w] = 0.0
+            for k in range(c_cols):
+                h = Hc[a, k]
+                for w in range(W):
+                    PHT[r, a, w] += PX[r, k, w] * h
+    for a in range(m):
+        for b in range(m):
+            for w in range(W):
+                S[a, b, w] = 0.0
+            for k in range(c_cols):
+                h = Hc[a, k]
+                for w in range(W):
+                    S[a, b, w] += h * PHT[k, b, w]
+            if a == b:
+                for w in range(W):
+                    S[a, b, w] += R[a]
+        for w in range(W):
+            nu[a, w] = z[a, w] - PHT[N, a, w]
+    inverse_spd_lanes(S, m, Sinv, work, W)
+    for r in range(N):
+        for a in range(m):
+            for w in range(W):
+                K[r, a, w] = 0.0
+            for b in range(m):
+                for w in range(W):
+                    K[r, a, w] += PHT[r, b, w] * Sinv[b, a, w]
+    # Wᵀ = H P − S Kᵀ  (H P = (P Hᵀ)ᵀ)
+    for k in range(N):
+        for a in range(m):
+            for w in range(W):
+                WT[a, k, w] = 0.0
+            for b in range(m):
+                for w in range(W):
+                    WT[a, k, w] += S[a, b, w] * K[k, b, w]
+            for w in range(W):
+                WT[a, k, w] = PHT[k, a, w] - WT[a, k, w]
+    # [P ; xᵀ] −= [[P Hᵀ, K], [−νᵀ, 0]] [Kᵀ ; Wᵀ]
+    for r in range(N):
+        for k in range(N):
+            for w in range(W):
+                T[r, k, w] = 0.0
+            for a in range(m):
+                for w in range(W):
+                    T[r, k, w] += PHT[r, a, w] * K[k, a, w]
+            for a in range(m):
+                for w in range(W):
+                    T[r, k, w] += K[r, a, w] * WT[a, k, w]
+            for w in range(W):
+                T[r, k, w] = PX[r, k, w] - T[r, k, w]
+    for k in range(N):
+        for w in range(W):
+            nu_k = 0.0
+            for a in range(m):
+                nu_k += -nu[a, w] * K[k, a, w]
+            PX[N, k, w] -= nu_k
+    symmetrise_lanes(PX, T, W)
 
-        [P⁺ ; x⁺ᵀ] = [P ; xᵀ] − [[P Hᵀ, K], [−νᵀ, 0]] · [Kᵀ ; Wᵀ]
 
-    one (13×2m)·(2m×12) product (its last row is ``x⁺ = x⁻ + K ν``); then ``P⁺ ← ½ (P⁺ + P⁺ᵀ)``.
-    """
-
-    def __init__(self, P0: np.ndarray, B: int, qd_diag: np.ndarray, meas: Measurement, n: int = 12):
-        self.n, self.meas = n, meas
-        m = meas.m
-        self.PX = np.zeros((B, n + 1, n))
-        self.PX[:, :n, :] = P0
-        self.qd = np.asarray(qd_diag, float)
-        self._diag = self.PX.reshape(B, (n + 1) * n)[:, 0 : n * n : n + 1]
-        self.Y = np.empty((B, n + 1, 6))
-        self.TL = np.empty((B, 6, 6))
-        self.S = np.empty((B, m, m))
-        self.Sinv = np.empty((B, m, m))
-        self.La = np.zeros((B, n + 1, 2 * m))
-        self.Rm = np.empty((B, 2 * m, n))
-        self.SKT = np.empty((B, m, n))
-        self.HP = None if meas.direct else np.empty((B, m, n))
-        self.T = np.empty((B, n + 1, n))
-        self.sym = np.empty((B, n, n))
-        self.nu = np.empty((B, m))
-
-    @property
-    def P(self) -> np.ndarray:
-        return self.PX[:, : self.n, :]
-
-    @property
-    def x(self) -> np.ndarray:
-        return self.PX[:, self.n, :]
-
-    def predict(self, G: np.ndarray, GT: np.ndarray) -> None:
-        """``P ← Φ P Φᵀ + Q_d``, ``x ← Φ x`` for ``Φ = [[G], [0 I]]``; G (B, 6, 12), GT = Gᵀ."""
-        PX, Y, n = self.PX, self.Y, self.n
-        np.matmul(PX, GT, out=Y)
-        np.matmul(G, Y[:, :n], out=self.TL)
-        PX[:, 0:6, 0:6] = self.TL
-        PX[:, 6 : n + 1, 0:6] = Y[:, 6 : n + 1]
-        PX[:, 0:6, 6:n] = Y[:, 6:n].transpose(0, 2, 1)
-        self._diag += self.qd
-
-    def update(self, z: np.ndarray):
-        """Measurement update with z (B, m), in place. Returns ``(S, ν)``: the innovation
-        covariance (B, m, m) and ``ν = z − H x⁻`` (B, m), both internal buffers."""
-        PX, meas, n = self.PX, self.meas, self.n
-        m, c = meas.m, meas.c
-        S, La, Rm = self.S, self.La, self.Rm
-        PHT = La[:, :n, :m]
-        if meas.direct:
-            La[:, :, :m] = PX[:, :, :m]                       # [P Hᵀ ; (H x)ᵀ]
-            np.add(PX[:, :m, :m], meas.R_mat, out=S)
-            HP = PX[:, :m, :]
-        else:
-            np.matmul(PX[:, :, :c], meas.HcT, out=La[:, :, :m])
-            np.matmul(meas.Hc, PHT[:, :c, :], out=S)
-            S += meas.R_mat
-            HP = self.HP
-            np.matmul(meas.Hc, PX[:, :c, :], out=HP)
-        La[:, n, :m] -= z                                      # H x⁻ − z = −ν
-        inverse_spd_into(S, self.Sinv)
-        K = La[:, :n, m:]
-        np.matmul(PHT, self.Sinv, out=K)
-        KT = Rm[:, :m, :]
-        KT[...] = K.transpose(0, 2, 1)
-        np.matmul(S, KT, out=self.SKT)
-        np.subtract(HP, self.SKT, out=Rm[:, m:, :])            # Wᵀ = H P − S Kᵀ
-        np.matmul(La, Rm, out=self.T)
-        PX -= self.T
-        P = PX[:, :n, :]
-        np.add(P, P.transpose(0, 2, 1), out=self.sym)
-        np.multiply(self.sym, 0.5, out=P)
-        np.negative(La[:, n, :m], out=self.nu)
-        return S, self.nu

@@ -8,93 +8,22 @@ bit-identical whatever ``n_jobs`` and ``batch_size``.
 from __future__ import annotations
 
 import contextlib
-import math
-import os
 import signal
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from joblib import Parallel, delayed
 
-from .alignment import run_batch
 from .config import Scenario
+from .engine import LANES, engine_id, run_batch, warm_up
 from .health import check_batch
-from .plan import Plan, make_plan
+from .plan import make_plan
+from .resources import choose_batch_size, effective_n_jobs, tasks_in_flight
 from .store import ResultsWriter
-
-#: Memory budget for the histories one task returns (bytes); bounds the batch size. About
-#: 3 × n_jobs + 2 such results can be alive at once (being built, pickled, queued, written).
-BATCH_MEMORY_BYTES = 32 * 2**20
-#: Peak RSS of a whole run (parent + workers) to stay within; per-task histories may exceed
-#: BATCH_MEMORY_BYTES while the base RSS below leaves room for them.
-RSS_BUDGET_BYTES = 768 * 2**20
-#: Measured base RSS of the parent and of one worker per engine (numba adds ~100 MiB).
-BASE_RSS_BYTES = {"parent": 150 * 2**20, "numpy": 80 * 2**20, "numba": 200 * 2**20}
-#: Largest batch: beyond this the lock-step arrays stop gaining from vectorisation.
-MAX_BATCH = 1024
-#: Smallest batch worth vectorising (numpy: per-call overhead; numba: one full lane block).
-MIN_BATCH = {"numpy": 256, "numba": 64}
-#: Tasks per worker to aim for, so that the parent's HDF5 writing overlaps the computation.
-TASKS_PER_WORKER = 4
-
-
-def effective_n_jobs(n_jobs: int) -> int:
-    return (os.cpu_count() or 1) if n_jobs == -1 else max(1, n_jobs)
-
-
-def bytes_per_run(plan: Plan) -> int:
-    """Bytes of the recorded histories of one run (what a task returns per run)."""
-    per_record = 5 * 12 + 2 * plan.n_meas + 2 + (6 if plan.kind == "ekf" else 0)
-    return 8 * per_record * plan.n_records
-
-
-def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None) -> int:
-    """Runs per task, from the machine (cache, memory) and the engine; never changes the results.
-
-    * cache: the numpy engine wants the batch's working set (:func:`~insalign.alignment.working_bytes_per_run`)
-      in its share of the last-level cache (≥ MIN_BATCH for the per-call overhead); the numba
-      engine works in lane blocks and only needs whole blocks;
-    * memory: about 3·n_workers + 2 task results can be alive at once; each may take what
-      RSS_BUDGET_BYTES leaves after the engine's base RSS (at least BATCH_MEMORY_BYTES), and at
-      most that share of the available memory — peak RSS does not grow with the number of runs;
-    * tasks: about TASKS_PER_WORKER tasks per worker when the runs allow it (overlap with the
-      parent's writing, balance), but not below MIN_BATCH;
-    * rounded to whole lane blocks (numba) or HDF5 run chunks (numpy) when large enough.
-    """
-    from .alignment import engine_name, machine_caches, working_bytes_per_run
-
-    runs = plan.scenario.monte_carlo.runs
-    if requested:
-        return min(requested, runs)
-    engine = engine_name()
-    caches = machine_caches()
-    if engine == "numba":
-        from .alignment import NUMBA_LANES as quantum
-        by_cache = MAX_BATCH
-    else:
-        from .store import RUN_CHUNK as quantum
-        llc_share = caches["L3"] // max(1, min(caches["L3_shared_by"], n_workers))
-        by_cache = max(MIN_BATCH[engine], llc_share // working_bytes_per_run(plan, engine))
-    try:
-        available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        available = 4 * 2**30
-    in_flight = 3 * n_workers + 2
-    room = RSS_BUDGET_BYTES - BASE_RSS_BYTES["parent"] - n_workers * BASE_RSS_BYTES[engine]
-    budget = min(max(BATCH_MEMORY_BYTES, room // in_flight), available // in_flight)
-    by_memory = max(1, budget // bytes_per_run(plan))
-    by_tasks = max(MIN_BATCH[engine], math.ceil(runs / (TASKS_PER_WORKER * n_workers)))
-    cap = int(max(1, min(by_cache, by_memory, MAX_BATCH, runs)))
-    bs = min(cap, by_tasks)
-    bs = math.ceil(runs / math.ceil(runs / bs))           # the same size for every task
-    if quantum <= bs < runs:                              # whole blocks, within the caps
-        up = math.ceil(bs / quantum) * quantum
-        bs = up if up <= cap else max(quantum, bs // quantum * quantum)
-    return int(max(1, bs))
 
 
 def batches(runs: int, batch_size: int) -> list[np.ndarray]:
@@ -157,9 +86,64 @@ def _stop_on_signals():
             signal.signal(sig, h)
 
 
+class _InProcess:
+    """One worker: the tasks run in this process, one at a time, when their result is asked for."""
+
+    def submit(self, fn, *args):
+        return _Deferred(fn, args)
+
+    @staticmethod
+    def wait_any(pending):
+        return [pending[0]]
+
+
+class _Deferred:
+    def __init__(self, fn, args):
+        self.fn, self.args = fn, args
+
+    def result(self):
+        return self.fn(*self.args)
+
+    def cancel(self):
+        return True
+
+
+class _Loky:
+    """Local worker processes (loky, as joblib uses them)."""
+
+    def __init__(self, n_workers: int):
+        from joblib.externals.loky import get_reusable_executor
+
+        self.ex = get_reusable_executor(max_workers=n_workers, timeout=60)
+
+    def submit(self, fn, *args):
+        return self.ex.submit(fn, *args)
+
+    @staticmethod
+    def wait_any(pending):
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        return list(wait(pending, return_when=FIRST_COMPLETED).done)
+
+
+class _Dask:
+    """An existing Dask distributed cluster (``--scheduler``) or a local one."""
+
+    def __init__(self, client):
+        self.client = client
+
+    def submit(self, fn, *args):
+        return self.client.submit(fn, *args, pure=False)
+
+    @staticmethod
+    def wait_any(pending):
+        from distributed import wait
+
+        return list(wait(pending, return_when="FIRST_COMPLETED").done)
+
+
 @contextlib.contextmanager
-def _pool(backend: str, n_jobs: int, scheduler: str | None):
-    """A joblib Parallel over loky processes, or over an existing Dask distributed cluster."""
+def _pool(backend: str, n_workers: int, scheduler: str | None):
     if backend == "dask":
         try:
             from dask.distributed import Client
@@ -168,13 +152,40 @@ def _pool(backend: str, n_jobs: int, scheduler: str | None):
 
             raise ConfigError("monte_carlo.backend: dask needs the optional extra: "
                               "pip install 'insalign[dask]'") from None
-        from joblib import parallel_config
-
-        with Client(scheduler, set_as_default=False) if scheduler else Client(processes=True) as client, \
-                parallel_config(backend="dask", client=client):
-            yield Parallel(n_jobs=-1, return_as="generator_unordered")
+        with Client(scheduler, set_as_default=False) if scheduler else Client(processes=True) as client:
+            yield _Dask(client)
+    elif n_workers == 1:
+        yield _InProcess()
     else:
-        yield Parallel(n_jobs=n_jobs, return_as="generator_unordered", backend="loky")
+        pool = _Loky(n_workers)
+        try:
+            yield pool
+        except BaseException:
+            pool.ex.shutdown(wait=False, kill_workers=True)     # no worker outlives an interrupt
+            raise
+
+
+def bounded_map(pool, fn, tasks, window: int):
+    """Results of ``fn(*task)`` in completion order, with at most ``window`` tasks submitted and
+    not yet consumed: finished results never pile up in the parent, whatever the record rate."""
+    todo = iter(tasks)
+    pending = deque()
+    try:
+        for task in todo:
+            pending.append(pool.submit(fn, *task))
+            if len(pending) >= window:
+                break
+        while pending:
+            for fut in pool.wait_any(list(pending)):
+                pending.remove(fut)
+                res = fut.result()
+                for task in todo:                 # refill before handing the result out
+                    pending.append(pool.submit(fn, *task))
+                    break
+                yield res
+    finally:
+        for fut in pending:
+            fut.cancel()
 
 
 def warn(message: str) -> None:
@@ -205,20 +216,23 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
         On SIGINT/SIGTERM, after closing the partial file with every finished run in it.
     """
     plan = make_plan(scenario)
+    warm_up(plan)                                 # compile (or load the cache) once, here, not per worker
     mc = scenario.monte_carlo
     target = Path(path or scenario.output.path)
     backend = backend or mc.backend
     scheduler = scheduler or mc.scheduler
     workers = effective_n_jobs(mc.n_jobs if n_jobs is None else n_jobs)
-    bs = choose_batch_size(plan, workers, batch_size or mc.batch_size)
+    if backend == "dask":
+        workers = max(workers, 1)
+    bs = choose_batch_size(plan, workers, batch_size or mc.batch_size, lanes=LANES)
     t0 = time.perf_counter()
-    with ResultsWriter(target, plan, compression=compression, resume=resume) as writer:
+    with ResultsWriter(target, plan, compression=compression, resume=resume, engine=engine_id()) as writer:
         todo = writer.pending_runs()
         tasks = [todo[i:i + bs] for i in range(0, len(todo), bs)]
         try:
             with _stop_on_signals(), _Progress(mc.runs, progress, mc.runs - len(todo)) as bar, \
                     _pool(backend, workers, scheduler) as pool:
-                for res in pool(delayed(run_batch)(plan, idx) for idx in tasks):
+                for res in bounded_map(pool, run_batch, ((plan, idx) for idx in tasks), tasks_in_flight(workers)):
                     failures = check_batch(res, plan.record_steps, plan.step_dt_s)
                     for fl in failures:
                         warn(fl.message())

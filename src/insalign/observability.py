@@ -35,7 +35,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from . import STATE_NAMES, units
-from .alignment import measurement_matrix
+from .measurements import Aiding
 from .config import Attitude, Scenario
 from .covariance import PRETTY, riccati
 from .earth import OMEGA_IE
@@ -424,11 +424,11 @@ def analyse(scenario: Scenario) -> Report:
     if plan.magnetometer:
         configs.append(("velocity + magnetometer", plan))
     for label, p in configs:
-        rep.cases.append(analyse_case(plan, measurement_matrix(p), [C_true], label,
+        rep.cases.append(analyse_case(plan, Aiding.of(p).H, [C_true], label,
                                       att, horizon, n_h, p))
     positions, default = _positions(scenario)
     label, p = configs[-1]
-    rep.multi = analyse_case(plan, measurement_matrix(p), [_C(q) for q in positions],
+    rep.multi = analyse_case(plan, Aiding.of(p).H, [_C(q) for q in positions],
                              f"{label}, {len(positions)} positions", [(q.roll_deg, q.pitch_deg, q.yaw_deg)
                                                                       for q in positions], horizon, n_h, p)
     rep.positions_default = default

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import N_STATES, earth, units
+from . import earth, units
 from .config import Scenario
 from .rotations import C_ned_from_body_euler, quat_from_C
 
@@ -107,7 +107,6 @@ def make_plan(scenario: Scenario) -> Plan:
         mag_kw = _magnetometer_plan(s)
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
-    assert N_STATES == 12
     return Plan(
         scenario=s,
         latitude_rad=lat,

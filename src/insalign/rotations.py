@@ -11,13 +11,14 @@ Conventions (see ``docs/conventions.md``):
 
 Every function accepts a leading batch shape ``(..., 3)``, ``(..., 4)`` or ``(..., 3, 3)``.
 
-The ``*_soa`` variants take the components on the FIRST axis instead (``(3, ...)``, ``(4, ...)``,
-``(3, 3, ...)``, "structure of arrays"): with the run axis last and contiguous, every elementwise
-operation runs over long contiguous vectors, which is what the batched hot path needs. They do
-the same arithmetic in the same order as their array-of-structures counterparts.
+The ``*_lanes`` kernels are the compiled per-lane forms the engine uses (:mod:`insalign.jit`):
+components on the first axis, a block of W runs on the last, ``(3, W)``, ``(4, W)``, ``(3, 3, W)``.
+They do the arithmetic of their numpy counterparts, which are their test oracle.
 """
 
 import numpy as np
+
+from .jit import kernel
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -204,58 +205,71 @@ def orthonormalize(C: np.ndarray) -> np.ndarray:
     return U @ Vt
 
 
-# --- structure-of-arrays variants (components on axis 0) -----------------------------------------
+# --- compiled per-lane forms (components first, W runs last) ------------------------------------
+
+@kernel
+def quat_from_rotvec_lanes(phi, out, W):
+    """:func:`quat_from_rotvec` for (3, W) → (4, W): the series branch in a vector loop, the rare
+    lanes with ``|φ|² ≥ 1e-6 rad²`` redone with sin/cos afterwards."""
+    big = False
+    for w in range(W):
+        p0, p1, p2 = phi[0, w], phi[1, w], phi[2, w]
+        a2 = p0 * p0 + p1 * p1 + p2 * p2
+        k = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+        out[0, w] = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
+        out[1, w] = k * p0
+        out[2, w] = k * p1
+        out[3, w] = k * p2
+        big |= not (a2 < 1e-6)
+    if big:
+        for w in range(W):
+            p0, p1, p2 = phi[0, w], phi[1, w], phi[2, w]
+            a2 = p0 * p0 + p1 * p1 + p2 * p2
+            if not (a2 < 1e-6):
+                a = np.sqrt(a2)
+                k = np.sin(0.5 * a) / a
+                out[0, w] = np.cos(0.5 * a)
+                out[1, w] = k * p0
+                out[2, w] = k * p1
+                out[3, w] = k * p2
 
 
-def cross_soa(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """``a × b`` with the components on axis 0 (same arithmetic as :func:`cross`)."""
-    if out is None:
-        out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
-    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
-    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
-    return out
+@kernel
+def quat_multiply_lanes(p, q, out, W):
+    """:func:`quat_multiply` ``out = p ⊗ q`` for (4, W) quaternions; ``out`` may be p or q."""
+    for w in range(W):
+        pw, px, py, pz = p[0, w], p[1, w], p[2, w], p[3, w]
+        qw, qx, qy, qz = q[0, w], q[1, w], q[2, w], q[3, w]
+        out[0, w] = pw * qw - px * qx - py * qy - pz * qz
+        out[1, w] = pw * qx + px * qw + py * qz - pz * qy
+        out[2, w] = pw * qy - px * qz + py * qw + pz * qx
+        out[3, w] = pw * qz + px * qy - py * qx + pz * qw
 
 
-def quat_multiply_soa(p: np.ndarray, q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """Hamilton product ``p ⊗ q`` with the components on axis 0 (same arithmetic as
-    :func:`quat_multiply`). ``out`` must not overlap the inputs."""
-    pw, px, py, pz = p[0], p[1], p[2], p[3]
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    if out is None:
-        out = np.empty(np.broadcast_shapes(p.shape, q.shape))
-    out[0] = pw * qw - px * qx - py * qy - pz * qz
-    out[1] = pw * qx + px * qw + py * qz - pz * qy
-    out[2] = pw * qy - px * qz + py * qw + pz * qx
-    out[3] = pw * qz + px * qy - py * qx + pz * qw
-    return out
+@kernel
+def quat_normalise_lanes(q, W):
+    """``q ← q / |q|`` for (4, W) quaternions."""
+    for w in range(W):
+        n = np.sqrt(q[0, w] * q[0, w] + q[1, w] * q[1, w] + q[2, w] * q[2, w] + q[3, w] * q[3, w])
+        q[0, w] = q[0, w] / n
+        q[1, w] = q[1, w] / n
+        q[2, w] = q[2, w] / n
+        q[3, w] = q[3, w] / n
 
 
-def quat_from_rotvec_soa(phi: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """:func:`quat_from_rotvec` with the components on axis 0: (3, ...) → (4, ...)."""
-    a2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
-    if out is None:
-        out = np.empty((4,) + phi.shape[1:])
-    k, w = _half_angle_terms(a2)
-    out[0] = w
-    np.multiply(k, phi, out=out[1:])
-    return out
-
-
-def C_from_quat_soa(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """:func:`C_from_quat` with the components on axis 0: (4, ...) → (3, 3, ...)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    if out is None:
-        out = np.empty((3, 3) + q.shape[1:])
-    ww, xx, yy, zz = w * w, x * x, y * y, z * z
-    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    out[0, 0] = ww + xx - yy - zz
-    np.multiply(2.0, xy - wz, out=out[0, 1])
-    np.multiply(2.0, xz + wy, out=out[0, 2])
-    np.multiply(2.0, xy + wz, out=out[1, 0])
-    out[1, 1] = ww - xx + yy - zz
-    np.multiply(2.0, yz - wx, out=out[1, 2])
-    np.multiply(2.0, xz - wy, out=out[2, 0])
-    np.multiply(2.0, yz + wx, out=out[2, 1])
-    out[2, 2] = ww - xx - yy + zz
-    return out
+@kernel
+def C_from_quat_lanes(q, C, W):
+    """:func:`C_from_quat` for (4, W) → (3, 3, W)."""
+    for w in range(W):
+        qw, x, y, z = q[0, w], q[1, w], q[2, w], q[3, w]
+        ww, xx, yy, zz = qw * qw, x * x, y * y, z * z
+        xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, qw * x, qw * y, qw * z
+        C[0, 0, w] = ww + xx - yy - zz
+        C[0, 1, w] = 2.0 * (xy - wz)
+        C[0, 2, w] = 2.0 * (xz + wy)
+        C[1, 0, w] = 2.0 * (xy + wz)
+        C[1, 1, w] = ww - xx + yy - zz
+        C[1, 2, w] = 2.0 * (yz - wx)
+        C[2, 0, w] = 2.0 * (xz - wy)
+        C[2, 1, w] = 2.0 * (yz + wx)
+        C[2, 2, w] = ww - xx - yy + zz

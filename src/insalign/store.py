@@ -14,9 +14,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import STATE_NAMES, __version__
-from .alignment import RECORDED, BatchResult
+from . import __version__
 from .plan import Plan
+from .schema import BatchResult, recorded, shape
+from .states import LAYOUT
 
 FORMAT = "insalign-results"
 FORMAT_VERSION = 1
@@ -42,7 +43,7 @@ def write_header(f: h5py.File, p: Plan, runs_planned: int, mode: str = "monte_ca
         "name": s.name, "filter_kind": p.kind, "magnetometer": bool(p.magnetometer),
         "runs_planned": runs_planned, "seed": s.monte_carlo.seed,
         "truth_mode": p.truth_mode, "p0_mode": s.filter.p0.from_,
-        "state_names": np.array(STATE_NAMES, dtype="S"),
+        "state_names": np.array(LAYOUT.names, dtype="S"),
         "units": "SI: m/s, rad, m/s^2, rad/s; magnetometer nT",
         **attrs,
     })
@@ -73,7 +74,9 @@ class ResultsWriter:
     never opened for writing.
     """
 
-    def __init__(self, target: str | Path, plan: Plan, compression: str | None = "gzip", resume: bool = False):
+    def __init__(self, target: str | Path, plan: Plan, compression: str | None = "gzip", resume: bool = False,
+                 engine: str = "unknown"):
+        self.engine = engine
         self.target = Path(target)
         self.tmp = partial_path(self.target)
         self.plan = plan
@@ -101,6 +104,9 @@ class ResultsWriter:
         try:
             if f.attrs.get("format") != FORMAT or "runs/done" not in f:
                 raise ResultsError(f"{self.tmp}: not an insalign partial results file")
+            if f.attrs.get("engine") != self.engine:
+                raise ResultsError(f"{self.tmp}: computed by the {f.attrs.get('engine')} engine, this run uses "
+                                   f"{self.engine}; start over with --force")
             if f.attrs.get("insalign_version") != __version__:
                 raise ResultsError(f"{self.tmp}: written by insalign {f.attrs.get('insalign_version')}, "
                                    f"this is {__version__}; start over with --force")
@@ -129,26 +135,18 @@ class ResultsWriter:
     def _create(self) -> None:
         p, f = self.plan, self.f
         N, K = p.scenario.monte_carlo.runs, p.n_records
-        write_header(f, p, runs_planned=N)
+        write_header(f, p, runs_planned=N, engine=self.engine)
         f["time_s"] = p.time_s
         runs = f.create_group("runs")
-        kw = {"chunks": (min(N, RUN_CHUNK), min(K, 1024), 12), "fillvalue": np.nan, "fletcher32": True}
-        if self.compression == "gzip":
-            kw.update(compression="gzip", compression_opts=1, shuffle=True)
-        for name in RECORDED:
-            runs.create_dataset(name, shape=(N, K, 12), dtype="f8", **kw)
-        m = p.n_meas
-        kwm = dict(kw, chunks=(min(N, RUN_CHUNK), min(K, 1024), m))
-        runs.create_dataset("innovation", shape=(N, K, m), dtype="f8", **kwm)
-        runs.create_dataset("innovation_sigma", shape=(N, K, m), dtype="f8", **kwm)
-        if p.kind == "ekf":
-            runs.create_dataset("calibration", shape=(N, K, 6), dtype="f8",
-                                **dict(kw, chunks=(min(N, RUN_CHUNK), min(K, 1024), 6)))
-        kwn = dict(kw, chunks=(min(N, RUN_CHUNK), min(K, 1024)))
-        runs.create_dataset("nees_prior", shape=(N, K), dtype="f8", **kwn)
-        runs.create_dataset("nees_post", shape=(N, K), dtype="f8", **kwn)
-        runs.create_dataset("P_post_final", shape=(N, 12, 12), dtype="f8", fillvalue=np.nan, fletcher32=True,
-                            chunks=(min(N, RUN_CHUNK), 12, 12))
+        for a in recorded(p.kind):
+            full = shape(a, N, K, p.n_meas)
+            chunks = (min(N, RUN_CHUNK),) + tuple(min(n, 1024) if ax == "record" else n
+                                                  for ax, n in zip(a.axes, full[1:], strict=True))
+            kw = {"chunks": chunks, "fillvalue": np.nan, "fletcher32": True}
+            if self.compression == "gzip" and "record" in a.axes:
+                kw.update(compression="gzip", compression_opts=1, shuffle=True)
+            ds = runs.create_dataset(a.name, shape=full, dtype="f8", **kw)
+            ds.attrs.update({"axes": ",".join(("run",) + a.axes), "unit": a.unit, "description": a.description})
         runs.create_dataset("failed_record", shape=(N,), dtype="i8", fillvalue=-1)
         runs.create_dataset("done", shape=(N,), dtype=bool, fillvalue=False)
 
@@ -167,12 +165,8 @@ class ResultsWriter:
         idx = idx[order]
         contiguous = bool(np.all(np.diff(idx) == 1))
         sel = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
-        for name in (*RECORDED, "innovation", "innovation_sigma", "nees_prior", "nees_post"):
-            runs[name][sel] = getattr(res, name)[order]
-        if res.calibration is not None:
-            runs["calibration"][sel] = res.calibration[order]
-        if getattr(res, "P_post_final", None) is not None:
-            runs["P_post_final"][sel] = res.P_post_final[order]
+        for name, arr in res.arrays.items():
+            runs[name][sel] = arr[order]
         runs["done"][sel] = True
         self.f.flush()          # a finished batch survives an interruption
 
@@ -227,9 +221,9 @@ def write_statistics(f: h5py.File) -> None:
     K = f["time_s"].shape[0]
     names = {"error_prior": True, "error_post": True, "sigma_prior": False, "sigma_post": False, "truth": True}
     for n, with_std in names.items():
-        g.create_dataset(f"{n}_mean", shape=(K, 12), dtype="f8")
+        g.create_dataset(f"{n}_mean", shape=(K, LAYOUT.n), dtype="f8")
         if with_std:
-            g.create_dataset(f"{n}_std", shape=(K, 12), dtype="f8")
+            g.create_dataset(f"{n}_std", shape=(K, LAYOUT.n), dtype="f8")
     for n in ("nees_prior", "nees_post"):
         g.create_dataset(f"a{n}", shape=(K,), dtype="f8")
     blocks = [rows[i:i + STATS_RUN_BLOCK] for i in range(0, N, STATS_RUN_BLOCK)]

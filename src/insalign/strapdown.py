@@ -23,88 +23,68 @@ Each 25 Hz step consumes 4 increments (α_j, Δβ_j), j = 1..4, of the 100 Hz IM
   Both the body rotation term ½ θ×Δv and the frame-rotation term −½ ζ× are kept: at rest they
   cancel, while keeping only one would create a false acceleration of ≈ 1.3 µg.
 
-Implementation (see ``docs/performance.md``): the state is stored as structure of arrays (component
-axis first, run axis last) and :meth:`StrapdownINS.advance` moves a whole chunk of n steps at once.
-Everything that depends only on the increments (coning/sculling sums, q(φ)) is computed for the
-chunk in bulk; the quaternion recursion runs as ``p_j = p_{j−1} ⊗ q(φ_j)`` (body side only,
-normalised every step), and the navigation-frame rotation, which commutes with it, is applied
-afterwards in bulk: ``q_j = q(−j ζ) ⊗ p_j`` — the same product ``q(−ζ) ⊗ … ⊗ q(φ_j)`` as the
-step-by-step form. The chain is re-anchored (``p ← q_j/|q_j|``, j ← 0) every :data:`ANCHOR`
-steps and at every reset, i.e. at fixed step counts: the arithmetic of a run never depends on
-how its steps are cut into chunks (which depends on the batch size). The velocity recursion is
-step by step, with the DCMs of the chunk computed in bulk. :meth:`StrapdownINS.step` is
-``advance`` with n = 1.
+Two forms of the same mechanisation: :class:`StrapdownINS` (plain numpy, a batch of runs,
+the readable reference) and :func:`step_lanes` / :func:`reset_lanes` (compiled, a block of W
+runs on the last axis, used by the engine). ``tests/test_kernels.py`` holds them equal.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
+from .jit import kernel
 from .rotations import (
-    C_from_quat_soa,
-    cross_soa,
+    C_from_quat,
+    C_from_quat_lanes,
+    cross,
     quat_conjugate,
     quat_from_C,
     quat_from_rotvec,
-    quat_from_rotvec_soa,
-    quat_multiply_soa,
+    quat_from_rotvec_lanes,
+    quat_multiply,
+    quat_multiply_lanes,
+    quat_normalise_lanes,
 )
 
 #: Optimal 4-sample coning/sculling coefficients multiplying (α1, α2, α3), crossed with α4.
 CONING_4 = np.array([54.0, 92.0, 214.0]) / 105.0
 
-#: Steps between re-anchorings of the body-side quaternion chain (a fixed count: see above).
-ANCHOR = 64
+
+class Mechanisation(NamedTuple):
+    """Constants of the mechanisation at a fixed site (SI, NED)."""
+
+    coning: bool                  #: 4-sample coning/sculling corrections on (else one-sample sums)
+    coning_coeff: np.ndarray      #: (3,) CONING_4
+    q_frame: np.ndarray           #: (4,) q(−ζ): rotation of the navigation frame over one step
+    zeta: np.ndarray              #: (3,) ζ = Ω_NED Δt, rad
+    two_omega: np.ndarray         #: (3,) 2 Ω_NED, rad/s (Coriolis)
+    g_ned: np.ndarray             #: (3,) gravity, m/s²
+    dt: float                     #: output period Δt, s
+
+    @classmethod
+    def at_rest(cls, gravity_ned, earth_rate_ned, step_dt_s: float, coning: bool = True) -> Mechanisation:
+        w = np.asarray(earth_rate_ned, float)
+        zeta = w * step_dt_s
+        return cls(bool(coning), CONING_4.copy(), quat_conjugate(quat_from_rotvec(zeta)), zeta,
+                   2.0 * w, np.asarray(gravity_ned, float).copy(), float(step_dt_s))
 
 
-def coning_rotation_vector(dtheta: np.ndarray, coning: bool = True) -> np.ndarray:
-    """Rotation vector (rad) of one step from its sub-increments, shape (B, n, 3) → (B, 3).
-
-    With ``coning=False`` (or one sample) this is the one-sample update ``Σα``.
-    """
-    from .rotations import cross
-
-    phi = _sum4(dtheta) if dtheta.shape[-2] == 4 else dtheta.sum(axis=-2)
-    if coning and dtheta.shape[-2] == 4:
-        phi += cross(_coning_sum(dtheta), dtheta[..., 3, :])
-    return phi
-
-
-def _sum4(x: np.ndarray) -> np.ndarray:
-    """Sum of the 4 sub-samples in a fixed order (bit-identical whatever the batch layout)."""
-    return x[..., 0, :] + x[..., 1, :] + x[..., 2, :] + x[..., 3, :]
-
-
-def _coning_sum(x: np.ndarray) -> np.ndarray:
-    """(54 x1 + 92 x2 + 214 x3)/105 over the sub-sample axis (-2)."""
-    c1, c2, c3 = CONING_4
-    return c1 * x[..., 0, :] + c2 * x[..., 1, :] + c3 * x[..., 2, :]
-
-
-def _sum4_soa(x: np.ndarray) -> np.ndarray:
-    """``((x1 + x2) + x3) + x4`` over axis 2 of a (3, n, 4, B) array → (3, n, B)."""
-    s = x[:, :, 0] + x[:, :, 1]
-    s += x[:, :, 2]
-    s += x[:, :, 3]
-    return s
-
-
-def _coning_sum_soa(x: np.ndarray) -> np.ndarray:
-    c1, c2, c3 = CONING_4
-    s = c1 * x[:, :, 0]
-    s += c2 * x[:, :, 1]
-    s += c3 * x[:, :, 2]
-    return s
-
-
-def _normalise(q: np.ndarray, t: np.ndarray, ns: np.ndarray) -> None:
-    """``q /= |q|`` in place for a (4, …) array, sum in the fixed order ((w² + x²) + y²) + z²."""
-    np.multiply(q, q, out=t)
-    np.add(t[0], t[1], out=ns)
-    ns += t[2]
-    ns += t[3]
-    np.sqrt(ns, out=ns)
-    q /= ns
+def step_increments(dtheta: np.ndarray, dv: np.ndarray, coning: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation vector φ (rad) and body velocity increment Δv_b (m/s) of one step from its four
+    sub-increments (B, 4, 3) each: the coning and sculling corrections of the module docstring."""
+    theta = dtheta[:, 0] + dtheta[:, 1] + dtheta[:, 2] + dtheta[:, 3]
+    dvel = dv[:, 0] + dv[:, 1] + dv[:, 2] + dv[:, 3]
+    dv_b = dvel + 0.5 * cross(theta, dvel)
+    phi = theta.copy()
+    if coning:
+        c1, c2, c3 = CONING_4
+        ca = c1 * dtheta[:, 0] + c2 * dtheta[:, 1] + c3 * dtheta[:, 2]
+        cv = c1 * dv[:, 0] + c2 * dv[:, 1] + c3 * dv[:, 2]
+        dv_b += cross(ca, dv[:, 3]) + cross(cv, dtheta[:, 3])
+        phi += cross(ca, dtheta[:, 3])
+    return phi, dv_b
 
 
 class StrapdownINS:
@@ -121,162 +101,36 @@ class StrapdownINS:
     step_dt_s : float
         Output period Δt (4 IMU periods), s.
 
-    ``q_ned_from_body`` (B, 4), ``C_ned_from_body`` (B, 3, 3) and ``v_ned`` (B, 3) are views of
-    the structure-of-arrays state (``_q`` (4, B), ``_C`` (3, 3, B), ``_v`` (3, B)).
+    State: ``q_ned_from_body`` (B, 4), ``C_ned_from_body`` (B, 3, 3), ``v_ned`` (B, 3).
     """
 
     def __init__(self, C_ned_from_body, gravity_ned, earth_rate_ned, step_dt_s, coning=True):
         C0 = np.asarray(C_ned_from_body, float)
         if C0.ndim != 3:
             raise ValueError("C_ned_from_body must have shape (B, 3, 3)")
-        self._q = np.ascontiguousarray(quat_from_C(C0).T)          # (4, B)
-        self._C = C_from_quat_soa(self._q)                          # (3, 3, B)
-        self._v = np.zeros((3, C0.shape[0]))                        # (3, B)
-        self.dt = step_dt_s
-        self.g_ned = np.asarray(gravity_ned, float)
-        self.w_ned = np.asarray(earth_rate_ned, float)
-        self.coning = coning
-        zeta = self.w_ned * step_dt_s
-        self._zeta = zeta                                   # frame rotation −½[ζ×] in the velocity update
-        self._q_nav = quat_conjugate(quat_from_rotvec(zeta))  # q(−ζ)
-        self._nav_rotvec = -zeta                            # attitude: q(−i ζ) after i steps
-        self._two_omega = 2.0 * self.w_ned
-        i = np.arange(1, ANCHOR + 1, dtype=float)[:, None]
-        self._nav = np.ascontiguousarray(quat_from_rotvec(i * self._nav_rotvec).T)   # q(−j ζ), j = 1..ANCHOR
-        self._p = self._q.copy()                                # body-side chain since the anchor
-        self._j = 0                                             # steps since the anchor
-
-    # --- array-of-structures views of the state ----------------------------------------------
-    @property
-    def q_ned_from_body(self) -> np.ndarray:
-        return self._q.T
-
-    @property
-    def C_ned_from_body(self) -> np.ndarray:
-        return self._C.transpose(2, 0, 1)
-
-    @property
-    def v_ned(self) -> np.ndarray:
-        return self._v.T
-
-    @v_ned.setter
-    def v_ned(self, value) -> None:
-        value = np.asarray(value, float)
-        if not np.shares_memory(value, self._v):
-            self._v[...] = value.T
+        self.mech = Mechanisation.at_rest(gravity_ned, earth_rate_ned, step_dt_s, coning)
+        self.q_ned_from_body = quat_from_C(C0)
+        self.C_ned_from_body = C_from_quat(self.q_ned_from_body)
+        self.v_ned = np.zeros((C0.shape[0], 3))
 
     def step(self, dtheta: np.ndarray, dv: np.ndarray) -> None:
-        """Advance one output step with increments of shape (B, 4, 3) (rad, m/s)."""
+        """Advance one output step with the increments (B, 4, 3) of its four IMU samples (rad, m/s)."""
         dtheta, dv = np.asarray(dtheta, float), np.asarray(dv, float)
         if dtheta.shape[-2] != 4:
             raise ValueError("the strapdown algorithm takes 4 sub-increments per step")
-        B = self._v.shape[1]
-        a = np.broadcast_to(dtheta, (B, 4, 3)).T[:, None]         # (3, 1, 4, B)
-        f = np.broadcast_to(dv, (B, 4, 3)).T[:, None]
-        self.advance(a, f)
-
-    def advance(self, a: np.ndarray, f: np.ndarray):
-        """Advance n steps with increments in structure-of-arrays layout.
-
-        Parameters
-        ----------
-        a, f : ndarray, shape (3, n, 4, B)
-            Angular (rad) and velocity (m/s) increments: component, step, sub-sample, run.
-
-        Returns
-        -------
-        q : ndarray, shape (4, n, B)
-            Attitude quaternion after each step.
-        C : ndarray, shape (3, 3, n + 1, B)
-            DCMs; ``C[:, :, 0]`` is the attitude before the chunk, ``C[:, :, i]`` after step i.
-        v : ndarray, shape (3, n, B)
-            Velocity after each step.
-        """
-        n, B = a.shape[1], a.shape[3]
-        # ---- increments only: bulk over the chunk ----
-        theta = _sum4_soa(a)
-        dvel = _sum4_soa(f)
-        dv_b = cross_soa(theta, dvel)
-        dv_b *= 0.5
-        dv_b += dvel
-        if self.coning:
-            ca, cv = _coning_sum_soa(a), _coning_sum_soa(f)
-            a4, v4 = a[:, :, 3], f[:, :, 3]
-            scul = cross_soa(ca, v4)
-            scul += cross_soa(cv, a4)
-            dv_b += scul
-            phi = cross_soa(ca, a4)
-            phi += theta
-        else:
-            phi = theta
-        r = quat_from_rotvec_soa(phi)                                 # (4, n, B)
-        # columns of the right-multiplication matrix: p ⊗ r = Σ_j p_j col_j(r)
-        rw, rx, ry, rz = r
-        cols = np.empty((3, 4, n, B))
-        c1, c2, c3 = cols
-        c1[0], c1[1], c1[2], c1[3] = -rx, rw, -rz, ry
-        c2[0], c2[1], c2[2], c2[3] = -ry, rz, rw, -rx
-        c3[0], c3[1], c3[2], c3[3] = -rz, -ry, rx, rw
-        # ---- body-side quaternion recursion, normalised every step ----
-        p_hist = np.empty((4, n, B))
-        nav_idx = np.empty(n, dtype=np.intp)
-        t = np.empty((4, B))
-        ns = np.empty(B)
-        p, j = self._p, self._j
-        for i in range(n):
-            pn = p_hist[:, i]
-            np.multiply(r[:, i], p[0], out=pn)
-            np.multiply(c1[:, i], p[1], out=t)
-            pn += t
-            np.multiply(c2[:, i], p[2], out=t)
-            pn += t
-            np.multiply(c3[:, i], p[3], out=t)
-            pn += t
-            _normalise(pn, t, ns)
-            nav_idx[i] = j
-            j += 1
-            p = pn
-            if j == ANCHOR:                                   # re-anchor at a fixed step count
-                p = quat_multiply_soa(self._nav[:, j - 1, None], pn)
-                _normalise(p, t, ns)
-                j = 0
-        self._p, self._j = p.copy(), j
-        # ---- navigation-frame rotation, DCMs: bulk ----
-        q_hist = quat_multiply_soa(self._nav[:, nav_idx, None], p_hist)
-        C = np.empty((3, 3, n + 1, B))
-        C[:, :, 0] = self._C
-        C_from_quat_soa(q_hist, out=C[:, :, 1:])
-        # ---- velocity with the attitude at the start of each step ----
-        Cp = C[:, :, :n]
-        dv_n = Cp[:, 0] * dv_b[0]
-        dv_n += Cp[:, 1] * dv_b[1]
-        dv_n += Cp[:, 2] * dv_b[2]
-        half_zeta = 0.5 * cross_soa(np.asarray(self._zeta, float)[:, None, None], dv_n)
-        dv_n -= half_zeta
-        v_hist = np.empty((3, n, B))
-        tw = self._two_omega
-        A1, A2 = tw[[1, 2, 0]][:, None], tw[[2, 0, 1]][:, None]
-        g = self.g_ned[:, None]
-        i1, i2 = np.array([2, 0, 1]), np.array([1, 2, 0])
-        v = self._v
-        u1, u2, acc = np.empty((3, B)), np.empty((3, B)), np.empty((3, B))
-        for i in range(n):
-            # coriolis = 2Ω × v (the arithmetic of rotations.cross); v += dv_n + (g − coriolis) Δt
-            np.take(v, i1, axis=0, out=u1)
-            np.take(v, i2, axis=0, out=u2)
-            u1 *= A1
-            u2 *= A2
-            u1 -= u2
-            np.subtract(g, u1, out=acc)
-            acc *= self.dt
-            acc += dv_n[:, i]
-            np.add(v, acc, out=v_hist[:, i])
-            v = v_hist[:, i]
-        # ---- new state: exactly the last step's values ----
-        self._q = q_hist[:, -1].copy()
-        self._C = C[:, :, -1].copy()
-        self._v = v_hist[:, -1].copy()
-        return q_hist, C, v_hist
+        B = self.v_ned.shape[0]
+        dtheta, dv = np.broadcast_to(dtheta, (B, 4, 3)), np.broadcast_to(dv, (B, 4, 3))
+        m = self.mech
+        phi, dv_b = step_increments(dtheta, dv, m.coning)
+        q = quat_multiply(m.q_frame, quat_multiply(self.q_ned_from_body, quat_from_rotvec(phi)))
+        q /= np.sqrt((q * q).sum(axis=-1))[:, None]
+        # velocity with the attitude at the start of the step, then the frame-rotation term −½[ζ×]
+        dv_n = (self.C_ned_from_body @ dv_b[..., None])[..., 0]
+        dv_n -= 0.5 * cross(np.broadcast_to(m.zeta, dv_n.shape), dv_n)
+        coriolis = cross(np.broadcast_to(m.two_omega, self.v_ned.shape), self.v_ned)
+        self.v_ned = self.v_ned + ((m.g_ned - coriolis) * m.dt + dv_n)
+        self.q_ned_from_body = q
+        self.C_ned_from_body = C_from_quat(q)
 
     def reset(self, misalignment_ned: np.ndarray | None = None, zero_velocity: bool = False) -> None:
         """EKF reset: remove an estimated misalignment ψ̂ (rad, NED) and/or zero the velocity.
@@ -285,12 +139,92 @@ class StrapdownINS:
         (rotation applied on the navigation side, i.e. the left of body→NED).
         """
         if misalignment_ned is not None:
-            psi = np.asarray(misalignment_ned, float)
-            psi = np.broadcast_to(psi, (self._v.shape[1], 3)).T
-            q = quat_multiply_soa(quat_from_rotvec_soa(psi), self._q)
-            _normalise(q, np.empty_like(q), np.empty(q.shape[1:]))
-            self._q = q
-            self._C = C_from_quat_soa(q)
-            self._p, self._j = q.copy(), 0                  # re-anchor the chain at the reset
+            psi = np.broadcast_to(np.asarray(misalignment_ned, float), self.v_ned.shape)
+            q = quat_multiply(quat_from_rotvec(psi), self.q_ned_from_body)
+            q /= np.sqrt((q * q).sum(axis=-1))[:, None]
+            self.q_ned_from_body = q
+            self.C_ned_from_body = C_from_quat(q)
         if zero_velocity:
-            self._v[...] = 0.0
+            self.v_ned = np.zeros_like(self.v_ned)
+
+
+# --- compiled per-lane forms ---------------------------------------------------------------------
+
+@kernel
+def step_lanes(mech, a, f, q, C, v, phi, dv_b, r, W):
+    """:meth:`StrapdownINS.step` for a block of W runs.
+
+    a, f (4, 3, W): the step's angular and velocity sub-increments; q (4, W), C (3, 3, W),
+    v (3, W): the state, updated in place (C must hold the attitude at the start of the step);
+    phi, dv_b (3, W), r (4, W): work arrays.
+    """
+    c1, c2, c3 = mech.coning_coeff[0], mech.coning_coeff[1], mech.coning_coeff[2]
+    for w in range(W):
+        th0 = a[0, 0, w] + a[1, 0, w] + a[2, 0, w] + a[3, 0, w]
+        th1 = a[0, 1, w] + a[1, 1, w] + a[2, 1, w] + a[3, 1, w]
+        th2 = a[0, 2, w] + a[1, 2, w] + a[2, 2, w] + a[3, 2, w]
+        dl0 = f[0, 0, w] + f[1, 0, w] + f[2, 0, w] + f[3, 0, w]
+        dl1 = f[0, 1, w] + f[1, 1, w] + f[2, 1, w] + f[3, 1, w]
+        dl2 = f[0, 2, w] + f[1, 2, w] + f[2, 2, w] + f[3, 2, w]
+        b0 = dl0 + 0.5 * (th1 * dl2 - th2 * dl1)
+        b1 = dl1 + 0.5 * (th2 * dl0 - th0 * dl2)
+        b2 = dl2 + 0.5 * (th0 * dl1 - th1 * dl0)
+        if mech.coning:
+            ca0 = c1 * a[0, 0, w] + c2 * a[1, 0, w] + c3 * a[2, 0, w]
+            ca1 = c1 * a[0, 1, w] + c2 * a[1, 1, w] + c3 * a[2, 1, w]
+            ca2 = c1 * a[0, 2, w] + c2 * a[1, 2, w] + c3 * a[2, 2, w]
+            cv0 = c1 * f[0, 0, w] + c2 * f[1, 0, w] + c3 * f[2, 0, w]
+            cv1 = c1 * f[0, 1, w] + c2 * f[1, 1, w] + c3 * f[2, 1, w]
+            cv2 = c1 * f[0, 2, w] + c2 * f[1, 2, w] + c3 * f[2, 2, w]
+            a40, a41, a42 = a[3, 0, w], a[3, 1, w], a[3, 2, w]
+            v40, v41, v42 = f[3, 0, w], f[3, 1, w], f[3, 2, w]
+            b0 += (ca1 * v42 - ca2 * v41) + (cv1 * a42 - cv2 * a41)
+            b1 += (ca2 * v40 - ca0 * v42) + (cv2 * a40 - cv0 * a42)
+            b2 += (ca0 * v41 - ca1 * v40) + (cv0 * a41 - cv1 * a40)
+            th0 += ca1 * a42 - ca2 * a41
+            th1 += ca2 * a40 - ca0 * a42
+            th2 += ca0 * a41 - ca1 * a40
+        phi[0, w], phi[1, w], phi[2, w] = th0, th1, th2
+        dv_b[0, w], dv_b[1, w], dv_b[2, w] = b0, b1, b2
+    # attitude: q ← q(−ζ) ⊗ q ⊗ q(φ), normalised
+    quat_from_rotvec_lanes(phi, r, W)
+    quat_multiply_lanes(q, r, q, W)
+    lw, lx, ly, lz = mech.q_frame[0], mech.q_frame[1], mech.q_frame[2], mech.q_frame[3]
+    for w in range(W):
+        qw, qx, qy, qz = q[0, w], q[1, w], q[2, w], q[3, w]
+        q[0, w] = lw * qw - lx * qx - ly * qy - lz * qz
+        q[1, w] = lw * qx + lx * qw + ly * qz - lz * qy
+        q[2, w] = lw * qy - lx * qz + ly * qw + lz * qx
+        q[3, w] = lw * qz + lx * qy - ly * qx + lz * qw
+    quat_normalise_lanes(q, W)
+    # velocity with the attitude at the start of the step
+    z0, z1, z2 = mech.zeta[0], mech.zeta[1], mech.zeta[2]
+    o0, o1, o2 = mech.two_omega[0], mech.two_omega[1], mech.two_omega[2]
+    g0, g1, g2 = mech.g_ned[0], mech.g_ned[1], mech.g_ned[2]
+    dt = mech.dt
+    for w in range(W):
+        b0, b1, b2 = dv_b[0, w], dv_b[1, w], dv_b[2, w]
+        d0 = C[0, 0, w] * b0 + C[0, 1, w] * b1 + C[0, 2, w] * b2
+        d1 = C[1, 0, w] * b0 + C[1, 1, w] * b1 + C[1, 2, w] * b2
+        d2 = C[2, 0, w] * b0 + C[2, 1, w] * b1 + C[2, 2, w] * b2
+        e0 = d0 - 0.5 * (z1 * d2 - z2 * d1)
+        e1 = d1 - 0.5 * (z2 * d0 - z0 * d2)
+        e2 = d2 - 0.5 * (z0 * d1 - z1 * d0)
+        v0, v1, v2 = v[0, w], v[1, w], v[2, w]
+        c0 = o1 * v2 - o2 * v1
+        c1_ = o2 * v0 - o0 * v2
+        c2_ = o0 * v1 - o1 * v0
+        v[0, w] = v0 + ((g0 - c0) * dt + e0)
+        v[1, w] = v1 + ((g1 - c1_) * dt + e1)
+        v[2, w] = v2 + ((g2 - c2_) * dt + e2)
+    C_from_quat_lanes(q, C, W)
+
+
+@kernel
+def reset_lanes(psi, q, C, r, W):
+    """:meth:`StrapdownINS.reset` of the attitude for W runs: ``q ← q(ψ̂) ⊗ q``, normalised;
+    psi (3, W) rad, r (4, W) work."""
+    quat_from_rotvec_lanes(psi, r, W)
+    quat_multiply_lanes(r, q, q, W)
+    quat_normalise_lanes(q, W)
+    C_from_quat_lanes(q, C, W)

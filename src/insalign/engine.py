@@ -1,0 +1,432 @@
+"""The engine: IMU → TRIAD → strapdown INS → Kalman filter for a batch of runs.
+
+One time loop for both filters — the EKF is the LKF plus sensor compensation with the
+accumulated calibration and a reset after the update — in two forms:
+
+* ``compiled`` (default): :func:`advance`, a numba kernel that calls the per-lane step of each
+  physics module (:func:`~insalign.imu.increments_lanes`,
+  :func:`~insalign.error_model.transition_rows_lanes`, :func:`~insalign.strapdown.step_lanes`,
+  :func:`~insalign.kalman.predict_lanes`, the measurements' ``*_z_lanes``,
+  :func:`~insalign.kalman.update_lanes`, :func:`~insalign.strapdown.reset_lanes`) over blocks
+  of W runs ("lanes"), a chunk of steps per call;
+* ``reference`` (``INSALIGN_ENGINE=reference``, for tests): the same loop in plain numpy with the
+  readable forms (:class:`~insalign.strapdown.StrapdownINS`, :meth:`Discretisation.transition`,
+  :func:`kalman.predict` / :func:`kalman.update`, :class:`~insalign.measurements.Aiding`).
+
+Both hand the same raw records (``[P ; xᵀ]`` before and after the update, ν, diag S, the INS
+attitude and velocity, the EKF calibration) to :class:`_Recorder`, which turns them into the
+arrays of :mod:`insalign.schema`:
+
+* ``truth`` — the true error state ``[V_INS, Ψ_k, ∇_b, ε_b]`` (EKF: the bias and drift left
+  after the accumulated calibration); Ψ_k the exact rotation vector of ``D_t^p``;
+* ``error_prior`` / ``error_post`` — estimate minus truth, ``e = x̂ − x``;
+* ``sigma_*`` ``√diag P``; ``innovation`` / ``innovation_sigma`` ν and ``√diag S``;
+* ``nees_*`` — ``eᵀ P⁻¹ e`` with the full P.
+
+A run's numbers do not depend on its batch, its lane or the chunk length (tested).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import NamedTuple
+
+import numpy as np
+
+from . import __version__, kalman
+from .error_model import Discretisation, misalignment, transition_rows_lanes
+from .imu import ImuSimulator, draw_truth, increments_lanes
+from .jit import ENGINE_ID, kernel
+from .measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
+from .plan import Plan
+from .rotations import C_from_rotvec
+from .schema import N_CALIB, BatchResult
+from .seeds import run_streams
+from .states import BIAS, DRIFT, N_NAV, N_STATES, PSI, SENSOR, V
+from .strapdown import Mechanisation, StrapdownINS, reset_lanes, step_lanes
+from .triad import triad_from_increments
+
+ENGINES = ("compiled", "reference")
+#: Steps advanced per call of the compiled kernel (speed only: no effect on the numbers).
+CHUNK_STEPS = 128
+#: Runs per lane block of the compiled kernel (speed only). A block's filter state
+#: ((N + 1) N W doubles and its work arrays) stays in the L1/L2 cache.
+LANES = 16
+
+
+def engine_name(requested: str | None = None) -> str:
+    """``compiled`` unless ``requested`` or ``$INSALIGN_ENGINE`` says ``reference``."""
+    want = (requested or os.environ.get("INSALIGN_ENGINE") or "compiled").lower()
+    if want not in ENGINES:
+        raise ValueError(f"INSALIGN_ENGINE must be one of {', '.join(ENGINES)}, not {want!r}")
+    return want
+
+
+def engine_id(requested: str | None = None) -> str:
+    """What the results file records as its ``engine``: ``numba-0.68.1`` or ``reference-numpy-2.4.6``."""
+    return ENGINE_ID if engine_name(requested) == "compiled" else f"reference-numpy-{np.__version__}"
+
+
+def initial_attitude(plan: Plan, imu: ImuSimulator) -> np.ndarray:
+    """Initial INS attitude ``C_ned_from_body`` (B, 3, 3): TRIAD over the window, or given ψ0."""
+    B = len(imu.generators)
+    C_true = plan.C_body_from_ned.T
+    if plan.scenario.ins.alignment == "given":
+        # D_p^b = D_p^t D_t^b with D_p^t = exp(−[ψ0×])
+        return np.broadcast_to(C_from_rotvec(-plan.initial_misalignment_rad) @ C_true, (B, 3, 3)).copy()
+    dtheta, dv = imu.increments(plan.n_triad)
+    return triad_from_increments(dtheta, dv, plan.imu_dt_s, plan.gravity_ned, plan.earth_rate_ned_rps)
+
+
+class _Setup:
+    """Everything a batch starts from: streams, truth, IMU, initial INS state, models."""
+
+    def __init__(self, plan: Plan, runs: np.ndarray):
+        self.plan, self.runs = plan, runs
+        self.streams = [run_streams(plan.scenario.monte_carlo.seed, int(r)) for r in runs]
+        self.bias, self.drift = draw_truth(plan, [s["truth"] for s in self.streams])
+        n_samples = (plan.n_triad if plan.scenario.ins.alignment != "given" else 0) + plan.n_sub * plan.n_steps
+        self.imu = ImuSimulator(plan, [s["imu"] for s in self.streams], self.bias, self.drift,
+                                total_samples=n_samples)
+        self.ins = StrapdownINS(initial_attitude(plan, self.imu), plan.gravity_ned, plan.earth_rate_ned_rps,
+                                plan.step_dt_s)
+        self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
+        self.aiding = Aiding.of(plan)
+
+
+class _Recorder:
+    """Turns raw records into the schema arrays of a batch (bulk numpy over records)."""
+
+    def __init__(self, setup: _Setup):
+        p = setup.plan
+        self.plan, self.setup = p, setup
+        self.res = BatchResult.allocate(setup.runs, p.kind, p.n_records, setup.aiding.m)
+        self.ekf = p.kind == "ekf"
+
+    def initial(self, PX0: np.ndarray, ins: StrapdownINS) -> None:
+        """Record 0: the initial condition (x̂ = 0, P(0))."""
+        s = self.setup
+        B = len(s.runs)
+        calib0 = np.zeros((B, 1, N_CALIB))
+        self.write(np.array([0]), PX0[:, None], PX0[:, None], None, None, ins.q_ned_from_body[:, None],
+                   ins.v_ned[:, None], calib0, calib0, ins.q_ned_from_body[:, None], np.array([False]))
+
+    def write(self, j, prior, post, nu, S, q, v, calib, calib_post, q_post, reset) -> None:
+        """Records j (r,) from raw per-record arrays (B, r, …): ``[P ; xᵀ]`` before and after the
+        update, ν and diag S (None at record 0), the INS attitude and velocity after the step, the
+        EKF calibration before and after the step's reset, the attitude after it; reset (r,)."""
+        s, res, n = self.setup, self.res, N_STATES
+        truth = np.empty(v.shape[:2] + (n,))
+        truth[..., V] = v
+        truth[..., PSI] = misalignment(q, self.plan.q_ned_from_body)
+        truth[..., BIAS] = s.bias[:, None] - calib[..., 0:3]
+        truth[..., DRIFT] = s.drift[:, None] - calib[..., 3:6]
+        e_prior = prior[..., n, :] - truth
+        e_post = post[..., n, :] - truth
+        if self.ekf and reset.any():
+            # after a reset the estimate is 0: e_ΔV = −V_INS,k, e_ψ of the corrected attitude,
+            # e_∇ = Σ∇̂ − ∇_b, e_ε = Σε̂ − ε_b (assignment Part 2)
+            e = e_post[:, reset]
+            e[..., V] = -truth[:, reset][..., V]
+            e[..., PSI] = -misalignment(q_post[:, reset], self.plan.q_ned_from_body)
+            e[..., BIAS] = calib_post[:, reset][..., 0:3] - s.bias[:, None]
+            e[..., DRIFT] = calib_post[:, reset][..., 3:6] - s.drift[:, None]
+            e_post[:, reset] = e
+        a = res.arrays
+        a["truth"][:, j] = truth
+        for tag, PX, e in (("prior", prior, e_prior), ("post", post, e_post)):
+            P = PX[..., :n, :]
+            a[f"error_{tag}"][:, j] = e
+            a[f"sigma_{tag}"][:, j] = kalman.sigmas(P)
+            a[f"nees_{tag}"][:, j] = kalman.normalised_error_squared(
+                e.reshape(-1, n), P.reshape(-1, n, n)).reshape(e.shape[:-1])
+        if nu is not None:
+            a["innovation"][:, j] = nu
+            a["innovation_sigma"][:, j] = np.sqrt(S)
+        if self.ekf:
+            a["calibration"][:, j] = calib_post
+
+    def finish(self, P_final: np.ndarray) -> BatchResult:
+        self.res.arrays["P_post_final"][...] = P_final
+        return self.res
+
+
+def run_batch(plan: Plan, runs, engine: str | None = None) -> BatchResult:
+    """Simulate and filter the runs ``runs`` (global indices) together.
+
+    ``engine``: ``compiled`` (default) or ``reference`` (see the module docstring; also
+    ``$INSALIGN_ENGINE``). The engines agree to rounding; each is bit-identical whatever the batch.
+    """
+    runs = np.asarray(runs, dtype=np.int64)
+    setup = _Setup(plan, runs)
+    rec = _Recorder(setup)
+    B = len(runs)
+    PX0 = np.zeros((B, N_STATES + 1, N_STATES))
+    PX0[:, :N_STATES] = plan.P0
+    rec.initial(PX0, setup.ins)
+    run = _run_reference if engine_name(engine) == "reference" else _run_compiled
+    return rec.finish(run(setup, rec, PX0))
+
+
+def warm_up(plan: Plan, engine: str | None = None) -> None:
+    """Compile the kernel for this plan's variant in this process (or load it from the cache),
+    by running one run for one chunk: worker processes then only load the cache."""
+    if engine_name(engine) != "compiled":
+        return
+    import dataclasses
+
+    small = dataclasses.replace(plan, n_steps=min(plan.n_steps, max(plan.record_every, 1)))
+    run_batch(small, np.array([0]), engine="compiled")
+
+
+# --- reference engine --------------------------------------------------------------------------
+
+def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
+    """The time loop with the plain numpy forms, one step at a time. Returns the final P."""
+    plan, ins, imu, aiding = setup.plan, setup.ins, setup.imu, setup.aiding
+    B, n = len(setup.runs), N_STATES
+    H, R, qd = aiding.H, aiding.R, plan.qd_sigma ** 2
+    x, P = PX0[:, n].copy(), PX0[:, :n].copy()
+    calib = np.zeros((B, N_CALIB))
+    ekf, T = plan.kind == "ekf", plan.imu_dt_s
+    for k in range(1, plan.n_steps + 1):
+        dtheta, dv = imu.increments(plan.n_sub)
+        samples = [None if s is None else s[:, 0] for s in aiding.simulate(setup.streams, 1)]
+        if ekf:                                            # the INS uses the calibrated increments
+            dtheta = dtheta - calib[:, None, 3:6] * T
+            dv = dv - calib[:, None, 0:3] * T
+        Phi = setup.disc.transition(ins.C_ned_from_body)   # linearised at D_p,INS,k−1^b
+        ins.step(dtheta, dv)
+        x, P = kalman.predict(x, P, Phi, qd)
+        z = aiding.z(ins.v_ned, ins.C_ned_from_body, samples)
+        nu = z - (H @ x[..., None])[..., 0]
+        prior = np.concatenate([P, x[:, None]], axis=1)
+        q_pre, v_pre, calib_pre = ins.q_ned_from_body, ins.v_ned, calib.copy()
+        x, P, S = kalman.update(x, P, nu, H, R)
+        reset = ekf and k % plan.reset_every == 0
+        if reset:
+            if not plan.zupt:
+                ins.v_ned = ins.v_ned - x[:, V]
+            ins.reset(misalignment_ned=x[:, PSI], zero_velocity=plan.zupt)
+            calib = calib + x[:, SENSOR]
+            x = np.zeros_like(x)
+        if k % plan.record_every == 0:
+            post = np.concatenate([P, x[:, None]], axis=1)
+            rec.write(np.array([k // plan.record_every]), prior[:, None], post[:, None], nu[:, None],
+                      np.diagonal(S, axis1=1, axis2=2)[:, None], q_pre[:, None], v_pre[:, None],
+                      calib_pre[:, None], calib[:, None], ins.q_ned_from_body[:, None], np.array([reset]))
+    return P
+
+
+# --- compiled engine ---------------------------------------------------------------------------
+
+class FilterModel(NamedTuple):
+    """Constants of the filter for the compiled kernel (SI)."""
+
+    PhiA: np.ndarray          #: (6, 6) e^{A T}
+    Gamma: np.ndarray         #: (6, 6) ∫ e^{A s} ds
+    qd: np.ndarray            #: (N,) diagonal of Q_d
+    Hc: np.ndarray            #: (m, c) non-zero columns of H
+    direct: bool              #: H = [I₃ 0]: the update slices P
+    R: np.ndarray             #: (m,) measurement variances
+    ekf: bool
+    reset_every: int
+    zupt: bool
+    record_every: int
+
+
+class Sensors(NamedTuple):
+    """The raw sensor data of one chunk for the compiled kernel."""
+
+    raw: np.ndarray           #: (B, 4n, 6) IMU standard normals
+    sigma: np.ndarray         #: (6,) IMU σ per sample
+    T: float                  #: IMU period, s
+    vel_noise: np.ndarray     #: (B, n, 3) velocity-measurement noise, or (B, 0, 3)
+    mag: np.ndarray           #: (B, n, 3) magnetometer samples, or (B, 0, 3)
+    mag_field: np.ndarray     #: (3,) m_NED, nT (zeros without magnetometer)
+
+
+class Lanes(NamedTuple):
+    """Per-run state in lane blocks: (blocks, …, W); lanes past the last run repeat it."""
+
+    mean: np.ndarray          #: (nb, 6, W) noise-free sensed rate and specific force
+    q: np.ndarray             #: (nb, 4, W)
+    C: np.ndarray             #: (nb, 3, 3, W)
+    v: np.ndarray             #: (nb, 3, W)
+    PX: np.ndarray            #: (nb, N + 1, N, W)
+    calib: np.ndarray         #: (nb, 6, W) accumulated [Σ∇̂, Σε̂]
+
+
+class Records(NamedTuple):
+    """Raw records of one chunk (B, r, …), filled by the kernel (see :meth:`_Recorder.write`)."""
+
+    prior: np.ndarray
+    post: np.ndarray
+    nu: np.ndarray
+    S: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    calib: np.ndarray
+    calib_post: np.ndarray
+    q_post: np.ndarray
+
+
+def to_lanes(a: np.ndarray, W: int) -> np.ndarray:
+    """(B, …) → (ceil(B/W), …, W), padding with copies of the last run."""
+    B = a.shape[0]
+    nb = -(-B // W)
+    idx = np.minimum(np.arange(nb * W), B - 1)
+    pad = a[idx].reshape((nb, W) + a.shape[1:])
+    return np.ascontiguousarray(np.moveaxis(pad, 1, -1))
+
+
+def from_lanes(a: np.ndarray, B: int) -> np.ndarray:
+    """Inverse of :func:`to_lanes`: (blocks, …, W) → (B, …)."""
+    return np.moveaxis(a, -1, 1).reshape((-1,) + a.shape[1:-1])[:B]
+
+
+def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
+    H = setup.aiding.H
+    cols = np.flatnonzero(np.any(H != 0, axis=0))
+    c = int(cols.max()) + 1
+    m = H.shape[0]
+    direct = c == m and bool(np.array_equal(H[:, :c], np.eye(m)))
+    return FilterModel(setup.disc.Phi_A.copy(), setup.disc.Gamma.copy(), plan.qd_sigma ** 2,
+                       np.ascontiguousarray(H[:, :c]), direct, setup.aiding.R, plan.kind == "ekf",
+                       int(plan.reset_every), bool(plan.zupt), int(plan.record_every))
+
+
+def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
+    plan, imu, aiding = setup.plan, setup.imu, setup.aiding
+    B, m, re = len(setup.runs), aiding.m, plan.record_every
+    W = LANES if B >= LANES else -(-B // 4) * 4
+    ins = setup.ins
+    st = Lanes(to_lanes(imu.mean_rate, W), to_lanes(ins.q_ned_from_body, W), to_lanes(ins.C_ned_from_body, W),
+               to_lanes(ins.v_ned, W), to_lanes(PX0, W), np.zeros((-(-B // W), N_CALIB, W)))
+    fm = _filter_model(plan, setup)
+    mech = ins.mech
+    mag_part = aiding.part("magnetometer")
+    field = np.zeros(3) if mag_part is None else mag_part.field_ned_nT
+    none = np.empty((B, 0, 3))
+    r_max = CHUNK_STEPS // re + 1
+    raw_rec = Records(*(np.empty((B, r_max) + tail) for tail in
+                        ((N_STATES + 1, N_STATES), (N_STATES + 1, N_STATES), (m,), (m,), (4,), (3,),
+                         (N_CALIB,), (N_CALIB,), (4,))))
+    k = 0
+    while k < plan.n_steps:
+        n = min(CHUNK_STEPS, plan.n_steps - k)
+        raw = np.ascontiguousarray(imu.draw(plan.n_sub * n))
+        samples = dict(zip((p.name for p in aiding.parts), aiding.simulate(setup.streams, n), strict=True))
+        vel = samples["velocity"]
+        sens = Sensors(raw, imu.sigma, float(imu.T), none if vel is None else vel,
+                       samples.get("magnetometer", none), field)
+        advance(mech, fm, sens, st, raw_rec, B, k, n)
+        steps = np.arange(k + 1, k + n + 1)
+        ks = steps[steps % re == 0]
+        r = len(ks)
+        if r:
+            rr = [a[:, :r] for a in raw_rec]
+            reset = (ks % plan.reset_every == 0) if fm.ekf else np.zeros(r, bool)
+            rec.write(ks // re, rr[0], rr[1], rr[2], rr[3], rr[4], rr[5], rr[6], rr[7], rr[8], reset)
+        k += n
+    return from_lanes(st.PX, B)[:, :N_STATES].copy()
+
+
+@kernel
+def advance(mech, fm, sens, st, rec, B, k0, n):
+    """Advance every run of the batch by n steps from global step k0 (state ``st`` in place).
+
+    Per recorded step (k ≡ 0 mod record_every, in order) it stores into ``rec`` the prior and
+    posterior ``[P ; xᵀ]``, ν, diag S, the INS attitude and velocity after the step and, for
+    the EKF, the calibration before and after the reset and the attitude after it.
+    """
+    W = st.q.shape[-1]
+    m = fm.R.shape[0]
+    c_cols = fm.Hc.shape[1]
+    a = np.empty((4, 3, W))
+    f = np.empty((4, 3, W))
+    phi = np.empty((3, W))
+    dvb = np.empty((3, W))
+    r4 = np.empty((4, W))
+    M = np.zeros((N_NAV, N_STATES - N_NAV, W))
+    Y = np.empty((N_STATES + 1, N_NAV, W))
+    S = np.empty((m, m, W))
+    Sinv = np.empty((m, m, W))
+    PHT = np.empty((N_STATES + 1, m, W))
+    K = np.empty((N_STATES, m, W))
+    WT = np.empty((m, N_STATES, W))
+    Tm = np.empty((N_STATES, N_STATES, W))
+    work = np.empty((m, 2 * m, W))
+    nu = np.empty((m, W))
+    z = np.empty((m, W))
+    has_mag = sens.mag.shape[1] > 0
+    T = sens.T
+    for blk in range(st.q.shape[0]):
+        b0 = blk * W
+        nb = min(W, B - b0)
+        mean, q, C, v, PX, calib = st.mean[blk], st.q[blk], st.C[blk], st.v[blk], st.PX[blk], st.calib[blk]
+        r_i = 0
+        for i in range(n):
+            k = k0 + i + 1
+            increments_lanes(sens.raw, 4 * i, b0, nb, sens.sigma, mean, T, a, f, W)
+            if fm.ekf:                                     # calibrated increments
+                for s in range(4):
+                    for c in range(3):
+                        for w in range(W):
+                            a[s, c, w] = a[s, c, w] - calib[3 + c, w] * T
+                            f[s, c, w] = f[s, c, w] - calib[c, w] * T
+            transition_rows_lanes(C, fm.Gamma, M, W)       # linearised at D_p,INS,k−1^b
+            step_lanes(mech, a, f, q, C, v, phi, dvb, r4, W)
+            kalman.predict_lanes(PX, fm.PhiA, M, fm.qd, Y, W)
+            velocity_z_lanes(v, sens.vel_noise, i, b0, nb, z, 0, W)
+            if has_mag:
+                magnetometer_z_lanes(C, sens.mag, i, b0, nb, sens.mag_field, z, 3, W)
+            record = k % fm.record_every == 0
+            if record:
+                for w in range(nb):
+                    for s in range(N_STATES + 1):
+                        for t in range(N_STATES):
+                            rec.prior[b0 + w, r_i, s, t] = PX[s, t, w]
+                    for s in range(4):
+                        rec.q[b0 + w, r_i, s] = q[s, w]
+                    for s in range(3):
+                        rec.v[b0 + w, r_i, s] = v[s, w]
+                    for s in range(N_CALIB):
+                        rec.calib[b0 + w, r_i, s] = calib[s, w]
+            if fm.direct:
+                kalman.update_direct_lanes(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W)
+            else:
+                kalman.update_lanes(PX, z, fm.Hc, c_cols, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W)
+            if fm.ekf and k % fm.reset_every == 0:
+                # reset: velocity, attitude correction, accumulated calibration; x̂ ← 0
+                if not fm.zupt:
+                    for s in range(3):
+                        for w in range(W):
+                            v[s, w] = v[s, w] - PX[N_STATES, s, w]
+                for s in range(3):
+                    for w in range(W):
+                        phi[s, w] = PX[N_STATES, N_NAV - 3 + s, w]
+                reset_lanes(phi, q, C, r4, W)
+                if fm.zupt:
+                    for s in range(3):
+                        for w in range(W):
+                            v[s, w] = 0.0
+                for s in range(N_CALIB):
+                    for w in range(W):
+                        calib[s, w] = calib[s, w] + PX[N_STATES, N_NAV + s, w]
+                for s in range(N_STATES):
+                    for w in range(W):
+                        PX[N_STATES, s, w] = 0.0
+            if record:
+                for w in range(nb):
+                    for s in range(N_STATES + 1):
+                        for t in range(N_STATES):
+                            rec.post[b0 + w, r_i, s, t] = PX[s, t, w]
+                    for s in range(m):
+                        rec.nu[b0 + w, r_i, s] = nu[s, w]
+                        rec.S[b0 + w, r_i, s] = S[s, s, w]
+                    for s in range(4):
+                        rec.q_post[b0 + w, r_i, s] = q[s, w]
+                    for s in range(N_CALIB):
+                        rec.calib_post[b0 + w, r_i, s] = calib[s, w]
+                r_i += 1

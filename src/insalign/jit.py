@@ -1,0 +1,71 @@
+"""The compiler settings of every kernel, and where compiled code is cached.
+
+Each physics module holds its readable numpy form and, beside it, the small compiled per-lane
+step it is tested against; all of them are decorated with :func:`kernel`. A *lane* is one run:
+kernels take arrays whose LAST axis is a block of W runs and loop over it innermost, so LLVM
+vectorises across runs while every run's arithmetic stays the same IEEE sequence whatever its
+lane (no fast-math, no FMA contraction: ``fastmath=False``).
+
+Cache: numba keys a cached function on its own source file only, so a kernel calling a changed
+kernel of another module would load stale code. The cache therefore lives in a folder named
+after a hash of all the package's kernel sources and the numba version
+(``$NUMBA_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/insalign/numba-<hash>`` or
+``~/.cache/...``): only the first run on a machine compiles, and an edited source compiles anew.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numba
+from numba import njit
+from numba.core import config as _numba_config
+
+#: The engine that produced a results file (root attribute ``engine``).
+ENGINE_ID = f"numba-{numba.__version__}"
+
+#: Modules whose kernels are compiled together (their sources key the cache folder).
+KERNEL_MODULES = ("jit", "rotations", "imu", "strapdown", "error_model", "kalman", "measurements", "engine")
+
+OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy", "boundscheck": False}
+
+
+def source_hash() -> str:
+    """Hash of the kernel modules' sources and the numba version (names the cache folder)."""
+    h = hashlib.sha1(numba.__version__.encode())
+    here = Path(__file__).resolve().parent
+    for name in KERNEL_MODULES:
+        try:
+            h.update((here / f"{name}.py").read_bytes())
+        except OSError:
+            h.update(name.encode())
+    return h.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """The folder numba caches this build's kernels in."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return Path(os.environ["NUMBA_CACHE_DIR"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "insalign" / f"numba-{source_hash()}"
+
+
+def _set_cache_dir() -> None:
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return                                          # numba read it at import
+    d = cache_dir()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return                                          # numba falls back to its own locations
+    _numba_config.CACHE_DIR = str(d)
+
+
+_set_cache_dir()
+
+
+def kernel(fn):
+    """Compile ``fn`` with the house options (cached, no fast-math, numpy error model)."""
+    return njit(**OPTIONS)(fn)

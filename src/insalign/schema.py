@@ -1,0 +1,107 @@
+"""The results schema: the one list of per-run arrays the engine records and the store writes.
+
+Every array of a run lives in the file's ``runs/`` group with the run index first; the engine
+fills a :class:`BatchResult` (the same arrays for a batch of runs), :mod:`insalign.store`
+creates and writes the datasets from :data:`RUN_ARRAYS`, :mod:`insalign.health` checks them.
+``docs/results-schema.md`` describes the file as a whole.
+
+Axes: ``run``; ``record`` (``time_s``, every ``record_every``-th step, record 0 = end of the
+TRIAD window); ``state`` (:data:`insalign.states.LAYOUT`, SI units of each state);
+``meas`` (the stacked aiding measurements of :class:`insalign.measurements.Aiding`);
+``calib`` (the EKF's accumulated accelerometer-bias and gyro-drift estimates, SI).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .states import LAYOUT
+
+
+@dataclass(frozen=True)
+class RunArray:
+    """One recorded array: its name, its axes after ``run``, unit and meaning."""
+
+    name: str
+    axes: tuple[str, ...]
+    unit: str
+    description: str
+    ekf_only: bool = False
+
+    @property
+    def per_state(self) -> bool:
+        """Recorded per record with the state on the last axis (checked for finiteness)."""
+        return self.axes == ("record", "state")
+
+
+RUN_ARRAYS = (
+    RunArray("truth", ("record", "state"), "SI per state",
+             "true error state [V_INS, Ψ, ∇_b, ε_b] (EKF: bias and drift left after the calibration)"),
+    RunArray("error_prior", ("record", "state"), "SI per state", "estimate minus truth before the update"),
+    RunArray("error_post", ("record", "state"), "SI per state", "estimate minus truth after the update (and reset)"),
+    RunArray("sigma_prior", ("record", "state"), "SI per state", "√diag P before the update"),
+    RunArray("sigma_post", ("record", "state"), "SI per state", "√diag P after the update"),
+    RunArray("innovation", ("record", "meas"), "m/s; nT", "ν = z − H x̂⁻ (NaN at record 0)"),
+    RunArray("innovation_sigma", ("record", "meas"), "m/s; nT", "√diag S (NaN at record 0)"),
+    RunArray("nees_prior", ("record",), "1", "eᵀ P⁻¹ e before the update (full P)"),
+    RunArray("nees_post", ("record",), "1", "eᵀ P⁻¹ e after the update (full P)"),
+    RunArray("calibration", ("record", "calib"), "m/s^2; rad/s",
+             "EKF: accumulated [Σ∇̂, Σε̂] after the step's reset", ekf_only=True),
+    RunArray("P_post_final", ("state", "state"), "SI", "posterior covariance after the last step"),
+)
+BY_NAME = {a.name: a for a in RUN_ARRAYS}
+#: Arrays with a state axis per record (what the health check reads for non-finite values).
+STATE_ARRAYS = tuple(a.name for a in RUN_ARRAYS if a.per_state)
+#: Length of the EKF calibration axis: accelerometer bias and gyro drift.
+N_CALIB = 6
+
+
+def axis_lengths(n_records: int, n_meas: int) -> dict[str, int]:
+    return {"record": n_records, "state": LAYOUT.n, "meas": n_meas, "calib": N_CALIB}
+
+
+def recorded(kind: str) -> tuple[RunArray, ...]:
+    """The arrays a filter of this kind ('lkf' | 'ekf') records."""
+    return tuple(a for a in RUN_ARRAYS if kind == "ekf" or not a.ekf_only)
+
+
+def shape(a: RunArray, runs: int, n_records: int, n_meas: int) -> tuple[int, ...]:
+    lengths = axis_lengths(n_records, n_meas)
+    return (runs,) + tuple(lengths[ax] for ax in a.axes)
+
+
+class BatchResult:
+    """The recorded arrays of a batch of runs (``runs`` global indices), shaped ``(B, …)``.
+
+    Arrays are attributes by their schema name (``res.error_post``); an array the filter kind
+    does not record is None.
+    """
+
+    def __init__(self, runs: np.ndarray, arrays: dict[str, np.ndarray]):
+        self.runs = np.asarray(runs)
+        unknown = set(arrays) - set(BY_NAME)
+        if unknown:
+            raise KeyError(f"not in the results schema: {sorted(unknown)}")
+        self.arrays = dict(arrays)
+
+    @classmethod
+    def allocate(cls, runs: np.ndarray, kind: str, n_records: int, n_meas: int) -> BatchResult:
+        """NaN-filled arrays for every array the kind records."""
+        B = len(runs)
+        return cls(runs, {a.name: np.full(shape(a, B, n_records, n_meas), np.nan) for a in recorded(kind)})
+
+    def __getattr__(self, name: str):
+        if name in BY_NAME:
+            return self.__dict__["arrays"].get(name)
+        raise AttributeError(name)
+
+    def rows(self, idx) -> BatchResult:
+        """The runs at positions ``idx`` of this batch."""
+        return BatchResult(self.runs[idx], {k: v[idx] for k, v in self.arrays.items()})
+
+    def equal(self, other: BatchResult) -> bool:
+        """Bit-identical arrays (NaN equal to NaN) and the same runs."""
+        return (np.array_equal(self.runs, other.runs) and self.arrays.keys() == other.arrays.keys()
+                and all(np.array_equal(v, other.arrays[k], equal_nan=True) for k, v in self.arrays.items()))
