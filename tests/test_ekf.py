@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from insalign import units
-from insalign.alignment import misalignment, run_batch
+from insalign.engine import run_batch
+from insalign.error_model import misalignment
 from insalign.plan import make_plan
 from insalign.rotations import C_from_quat, C_from_rotvec, quat_from_rotvec, quat_multiply
 from insalign.strapdown import StrapdownINS
@@ -45,7 +46,7 @@ def test_wrong_side_or_sign_reset_fails_the_same_test():
     # NED correction applied on the body side (q ⊗ q(ψ̂)): not removed
     plan, ins = _ins_with_misalignment(psi)
     q = quat_multiply(ins.q_ned_from_body, quat_from_rotvec(psi[None]))
-    left = misalignment(C_from_quat(q), plan.q_ned_from_body, q)[0]
+    left = misalignment(q, plan.q_ned_from_body)[0]
     assert np.linalg.norm(left) > 0.1 * np.linalg.norm(psi)
 
 

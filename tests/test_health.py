@@ -3,7 +3,7 @@
 import h5py
 import numpy as np
 
-from insalign import alignment, montecarlo
+from insalign import engine, montecarlo
 from insalign.health import check_batch
 from insalign.plan import make_plan
 
@@ -12,7 +12,7 @@ from .conftest import make_scenario
 
 def test_check_batch_cuts_the_bad_run_at_its_first_bad_record():
     plan = make_plan(make_scenario(duration_s=2.0, output={"record_every": 5}))
-    res = alignment.run_batch(plan, np.arange(3))
+    res = engine.run_batch(plan, np.arange(3))
     res.sigma_post[1, 4, 7] = np.nan                  # P lost positive definiteness in ∇_y
     res.error_post[2, 6, 0] = np.inf
     fails = check_batch(res, plan.record_steps, plan.step_dt_s)
@@ -23,7 +23,7 @@ def test_check_batch_cuts_the_bad_run_at_its_first_bad_record():
 
 
 def test_a_failing_run_is_recorded_and_skipped_by_the_statistics(tmp_path, monkeypatch, capsys):
-    real = alignment.run_batch
+    real = engine.run_batch
 
     def sabotaged(plan, runs):
         res = real(plan, runs)

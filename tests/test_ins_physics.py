@@ -6,7 +6,8 @@ from scipy.linalg import expm
 from scipy.signal import cont2discrete
 
 from insalign import error_model, units
-from insalign.alignment import initial_attitude, misalignment
+from insalign.engine import initial_attitude
+from insalign.error_model import misalignment
 from insalign.imu import ImuSimulator, true_angular_rate_body, true_specific_force_body
 from insalign.plan import make_plan
 from insalign.rotations import C_from_quat, quat_conjugate, quat_multiply, rotvec_from_quat
@@ -53,7 +54,7 @@ def test_dropping_the_frame_rotation_term_creates_a_false_acceleration():
     a = np.broadcast_to(true_angular_rate_body(plan) * plan.imu_dt_s, (1, 4, 3))
     f = np.broadcast_to(true_specific_force_body(plan) * plan.imu_dt_s, (1, 4, 3))
     ins = StrapdownINS(C0, plan.gravity_ned, plan.earth_rate_ned_rps, plan.step_dt_s)
-    ins._zeta = np.zeros(3)             # the mistake: drop −½ζ× from the velocity update only
+    ins.mech = ins.mech._replace(zeta=np.zeros(3))   # the mistake: drop −½ζ× from the velocity update only
     for _ in range(250):
         ins.step(a, f)
     accel = np.linalg.norm(ins.v_ned) / 10.0

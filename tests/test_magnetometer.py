@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from insalign import error_model, units
-from insalign.alignment import measurement_matrix, run_batch
+from insalign.engine import run_batch
+from insalign.measurements import Aiding
 from insalign.montecarlo import run_monte_carlo
 from insalign.plan import make_plan
 from insalign.rotations import C_from_rotvec
@@ -25,7 +26,7 @@ def test_plan_takes_the_field_from_wmm_and_sigma_from_the_horizontal_intensity()
 def test_linearised_residual_matches_the_nonlinear_one_with_the_velocity_model_sign():
     plan = make_plan(make_scenario(magnetometer={"enabled": True}))
     m = plan.mag_field_ned_nT
-    H = measurement_matrix(plan)
+    H = Aiding.of(plan).H
     F = error_model.system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, plan.C_body_from_ned.T)
     f_ned = -plan.gravity_ned
     for psi in (np.array([1e-4, 0, 0]), np.array([0, 0, 2e-4]), np.array([-3e-4, 2e-4, 5e-4])):

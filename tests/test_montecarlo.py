@@ -4,7 +4,7 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign.alignment import run_seed_sequence
+from insalign.seeds import run_seed_sequence
 from insalign.montecarlo import run_monte_carlo
 from insalign.store import open_results
 

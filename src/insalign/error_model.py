@@ -35,7 +35,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .jit import kernel
-from .rotations import quat_conjugate, quat_multiply, rotvec_from_quat, skew
+from .rotations import quat_conjugate, quat_from_C, quat_multiply, rotvec_from_quat, skew
 from .states import BIAS, DRIFT, N_NAV, N_STATES, PSI, V
 
 
@@ -108,12 +108,17 @@ def propagate_state(x0: np.ndarray, F: np.ndarray, t: float) -> np.ndarray:
     return expm(F * t) @ x0
 
 
-def misalignment(q_ned_from_body_ins: np.ndarray, q_ned_from_body_true: np.ndarray) -> np.ndarray:
+def misalignment(attitude_ins: np.ndarray, q_ned_from_body_true: np.ndarray) -> np.ndarray:
     """Ψ (rad, NED) of a computed attitude, shape (..., 3): ``D_p^b D_b^t = exp(−[Ψ×])``
-    (the exact rotation vector; ``≈ I − [Ψ×]`` for small Ψ)."""
+    (the exact rotation vector; ``≈ I − [Ψ×]`` for small Ψ).
+
+    ``attitude_ins``: the INS attitude as quaternions ``q_ned_from_body`` (..., 4) or DCMs
+    ``C_ned_from_body`` (..., 3, 3).
+    """
+    att = np.asarray(attitude_ins, float)
+    q_ins = quat_from_C(att) if att.shape[-2:] == (3, 3) else att
     # D_p^t = D_p^b D_b^t  ↔  q_ins ⊗ q_true*
-    return -rotvec_from_quat(quat_multiply(np.asarray(q_ned_from_body_ins, float),
-                                           quat_conjugate(q_ned_from_body_true)))
+    return -rotvec_from_quat(quat_multiply(q_ins, quat_conjugate(q_ned_from_body_true)))
 
 
 @kernel

@@ -137,9 +137,12 @@ class _Dask:
 
     @staticmethod
     def wait_any(pending):
-        from distributed import wait
-
-        return list(wait(pending, return_when="FIRST_COMPLETED").done)
+        # distributed.wait needs a default client; ours is private (set_as_default=False)
+        while True:
+            done = [f for f in pending if f.done()]
+            if done:
+                return done
+            time.sleep(0.01)
 
 
 @contextlib.contextmanager
