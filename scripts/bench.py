@@ -12,10 +12,11 @@ included) and one batched dense 12×12 ``Φ P Φᵀ + Q`` per step in the fastes
 ``np.matmul`` with preallocated outputs; the fastest of the candidate forms is picked and
 named). "ratio" = end-to-end wall time / roofline wall time.
 
-    python scripts/bench.py                      # the fixed scenario, both engines, 1 and 2 jobs
+    python scripts/bench.py                      # the fixed scenario, 1 and 2 jobs
     python scripts/bench.py --roofline --variants   # + roofline, + EKF / magnetometer rows
     python scripts/bench.py --target             # issue 8: 1000 runs × 3600 s, record_every 250
-    python scripts/bench.py --runs 10000 --duration 3600 --record-every 250 --jobs 2 --engines numba
+    python scripts/bench.py --runs 10000 --duration 3600 --record-every 250 --jobs 2
+    python scripts/bench.py --start --runs 100 --jobs 2   # + default scenario wall, warm and with an empty JIT cache
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+import time
 
 CHILD = textwrap.dedent("""
     import json, os, resource, sys, threading, time
@@ -58,11 +60,7 @@ CHILD = textwrap.dedent("""
         th = None
     from insalign.config import scenario_from_dict
     from insalign.montecarlo import run_monte_carlo
-    try:
-        from insalign.alignment import engine_name
-    except ImportError:                       # an insalign from before the engines (for "before" figures)
-        def engine_name():
-            return "old"
+    from insalign.engine import engine_id as engine_name
     s = scenario_from_dict(cfg["scenario"])
     t = time.perf_counter()
     rep = run_monte_carlo(s, cfg["path"], n_jobs=cfg["n_jobs"], progress=False)
@@ -110,7 +108,7 @@ ROOF = textwrap.dedent("""
         return name
 
     def worker(cfg, batches, form, q):
-        from insalign.alignment import run_streams
+        from insalign.seeds import run_streams
         from insalign.config import scenario_from_dict
         from insalign.error_model import Discretisation
         from insalign.plan import make_plan
@@ -154,13 +152,14 @@ ROOF = textwrap.dedent("""
     if __name__ == "__main__":
         cfg = json.loads(sys.argv[1])
         from insalign.config import scenario_from_dict
-        from insalign.montecarlo import batches, effective_n_jobs
-        from insalign.montecarlo import choose_batch_size
+        from insalign.engine import LANES
+        from insalign.montecarlo import batches
         from insalign.plan import make_plan
+        from insalign.resources import choose_batch_size, effective_n_jobs
         os.environ["INSALIGN_ENGINE"] = cfg["engine"]
         plan = make_plan(scenario_from_dict(cfg["scenario"]))
         jobs = effective_n_jobs(cfg["n_jobs"])
-        bs = choose_batch_size(plan, jobs)
+        bs = choose_batch_size(plan, jobs, lanes=LANES)
         tasks = batches(plan.scenario.monte_carlo.runs, bs)
         form = best_predict(bs)
         ctx = mp.get_context("spawn")
@@ -196,13 +195,9 @@ def measure(script: str, cfg: dict, timeout: float = 7200.0) -> dict:
 
 
 def versions() -> str:
+    import numba
     import numpy
-    parts = [f"python {sys.version.split()[0]}", f"numpy {numpy.__version__}"]
-    try:
-        import numba
-        parts.append(f"numba {numba.__version__}")
-    except ImportError:
-        parts.append("numba: not installed")
+    parts = [f"python {sys.version.split()[0]}", f"numpy {numpy.__version__}", f"numba {numba.__version__}"]
     try:
         from threadpoolctl import threadpool_info
         parts.append("BLAS: " + (", ".join(f"{i['internal_api']} {i['version']} ({i.get('architecture', '?')}, "
@@ -210,15 +205,34 @@ def versions() -> str:
                                            if i.get("user_api") == "blas") or "none"))
     except ImportError:
         pass
-    try:
-        import insalign
-        from insalign.alignment import machine_caches
-        c = machine_caches()
-        parts.append(f"insalign {insalign.__version__}; CPUs {os.cpu_count()}; L2 {c['L2'] // 2**10} KiB, "
-                     f"L3 {c['L3'] // 2**20} MiB")
-    except ImportError:
-        parts.append(f"CPUs {os.cpu_count()}")
+    import insalign
+    parts.append(f"insalign {insalign.__version__}; CPUs {os.cpu_count()}")
     return "; ".join(parts)
+
+
+def start_times(repeats: int = 3) -> None:
+    """Wall time of `align run configs/default.yaml` (the README's main job) with a warm JIT cache
+    and with an empty one (NUMBA_CACHE_DIR pointing at a new folder), best of ``repeats``."""
+    align = os.path.join(os.path.dirname(sys.executable), "align")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    cfg = os.path.join(root, "configs", "default.yaml")
+
+    def once(env) -> float:
+        with tempfile.TemporaryDirectory() as tmp:
+            t = time.perf_counter()
+            subprocess.run([align, "run", cfg, "--out", f"{tmp}/d.h5", "-q", "--force"], check=True, env=env,
+                           capture_output=True)
+            return time.perf_counter() - t
+
+    base = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    once(base)                                                    # fill the user cache
+    warm = min(once(base) for _ in range(repeats))
+    cold = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as cache:
+            cold.append(once(dict(base, NUMBA_CACHE_DIR=cache)))
+    print(f"default scenario (align run configs/default.yaml, 50 runs × 600 s): warm {warm:.2f} s, "
+          f"empty JIT cache {min(cold):.2f} s (best of {repeats})", flush=True)
 
 
 def main() -> None:
@@ -227,23 +241,21 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=600.0, help="navigation seconds per run")
     ap.add_argument("--record-every", type=int, default=25)
     ap.add_argument("--jobs", default="1,2")
-    ap.add_argument("--engines", default="numba,numpy", help="numba and/or numpy (numba rows skipped if absent)")
+    ap.add_argument("--engines", default="compiled", help="compiled and/or reference (slow: tests only)")
+    ap.add_argument("--start", action="store_true", help="also the default scenario's warm and cold start times")
     ap.add_argument("--variants", action="store_true", help="also LKF+mag, EKF and EKF+mag (2 jobs)")
     ap.add_argument("--roofline", action="store_true", help="time the unavoidable work alone and print the ratio")
     ap.add_argument("--target", action="store_true", help="issue 8: 1000 runs × 3600 s, record_every 250, 2 jobs")
     a = ap.parse_args()
     if a.target:
         a.runs, a.duration, a.record_every, a.jobs, a.roofline = 1000, 3600.0, 250, "2", True
-    try:
-        import numba  # noqa: F401
-        have_numba = True
-    except ImportError:
-        have_numba = False
-    engines = [e for e in a.engines.split(",") if e == "numpy" or have_numba]
+    engines = a.engines.split(",")
     print(versions())
+    if a.start:
+        start_times()
     print(f"scenario: default site/IMU, {a.runs} runs × {a.duration:g} s ({int(a.duration * 25)} steps/run), "
           f"record_every {a.record_every}, HDF5 gzip; peak RSS = whole process tree")
-    head = (f"{'filter':8} {'engine':6} {'jobs':>4} {'batch':>5} {'wall s':>8} {'real.-steps/s':>14} "
+    head = (f"{'filter':8} {'engine':12} {'jobs':>4} {'batch':>5} {'wall s':>8} {'real.-steps/s':>14} "
             f"{'per core':>11} {'RSS MiB':>8} {'file MiB':>8}")
     if a.roofline:
         head += f" {'roofline/s':>12} {'ratio':>6}"
@@ -259,7 +271,7 @@ def main() -> None:
                    "path": f"{tmp}/b.h5", "n_jobs": jobs, "engine": engine}
             r = measure(CHILD, cfg)
         rate = r["steps"] / r["wall_s"]
-        line = (f"{variant:8} {r['engine']:6} {jobs:>4} {r['batch']:>5} {r['wall_s']:>8.2f} {rate:>14,.0f} "
+        line = (f"{variant:8} {r['engine']:12} {jobs:>4} {r['batch']:>5} {r['wall_s']:>8.2f} {rate:>14,.0f} "
                 f"{rate / jobs:>11,.0f} {r['rss_total_mib']:>8.0f} {r['file_mib']:>8.1f}")
         if a.roofline:
             cfg = {"scenario": scenario(kind, mag, a.runs, a.duration, a.record_every, "unused.h5"),

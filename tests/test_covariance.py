@@ -12,6 +12,7 @@ from insalign import covariance as cov
 from insalign.config import ConfigError, load_scenario, scenario_from_dict
 from insalign.montecarlo import run_monte_carlo
 from insalign.plan import make_plan
+from insalign.states import N_STATES
 from insalign.store import open_results
 
 PERFECT = {
@@ -29,7 +30,7 @@ def _compare_with_engine(tmp_path, data, rtol):
         np.testing.assert_array_equal(mc["time_s"][...], cf["time_s"][...])
         for name in ("sigma_prior_mean", "sigma_post_mean"):
             a, b = mc["stats"][name][...], cf["stats"][name][...]
-            assert a.shape == b.shape == (sc.duration_s * 25 // 5 + 1, 12)
+            assert a.shape == b.shape == (sc.duration_s * 25 // 5 + 1, N_STATES)
             np.testing.assert_allclose(b, a, rtol=rtol, atol=0.0)
         # σ actually changes over the run (the comparison is not between two constant arrays)
         assert np.all(cf["stats/sigma_post_mean"][-1, :3] < 0.9 * cf["stats/sigma_post_mean"][0, :3])
@@ -70,7 +71,7 @@ def test_file_layout_and_record_every(tmp_path):
         assert "runs" not in f
         assert set(f["site"]) >= {"gravity_mps2", "earth_rate_ned_rps", "C_body_from_ned", "latitude_rad"}
         np.testing.assert_allclose(f["time_s"][...], plan.time_s)
-        assert f["stats/sigma_post_mean"].shape == (500 // 7 + 1, 12)
+        assert f["stats/sigma_post_mean"].shape == (500 // 7 + 1, N_STATES)
         post7 = f["stats/sigma_post_mean"][...]
         assert yaml.safe_load(f.attrs["config_yaml"])["output"]["record_every"] == 7
     hist1 = cov.riccati(plan, record_every=1)

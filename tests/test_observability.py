@@ -11,10 +11,11 @@ from scipy.linalg import subspace_angles
 
 from insalign import cli
 from insalign import observability as obs
-from insalign.alignment import measurement_matrix
 from insalign.config import scenario_from_dict
 from insalign.error_model import system_matrix
+from insalign.measurements import Aiding
 from insalign.plan import make_plan
+from insalign.states import N_STATES
 
 FIELD_NT = [15900.0, -6500.0, -15100.0]          # São José dos Campos, 2026 (physics notes), NED nT
 TILTED = {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0}
@@ -56,7 +57,7 @@ def test_analytic_directions_are_unobservable(attitude):
     plan = make_plan(scenario(attitude))
     F = system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, plan.C_body_from_ned.T)
     U = analytic_null(plan)
-    assert np.abs(measurement_matrix(plan) @ U).max() == 0.0
+    assert np.abs(Aiding.of(plan).H @ U).max() == 0.0
     assert np.abs(F @ U).max() < 1e-15 * np.abs(F).max() * np.abs(U).max()
 
 
@@ -78,7 +79,7 @@ def test_velocity_only_rank_9_and_basis_matches_analytic(attitude):
         assert np.linalg.norm(scaled((v.si - u)[:, None], plan)) < 1e-8 * np.linalg.norm(scaled(u[:, None], plan))
     # O u ≈ 0 relative to the largest singular value, with the plain (unscaled, τ = 1) O
     F = system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, plan.C_body_from_ned.T)
-    O = obs.observability_matrix(F, measurement_matrix(plan))
+    O = obs.observability_matrix(F, Aiding.of(plan).H)
     smax = np.linalg.svd(O, compute_uv=False)[0]
     for v in case.null:
         assert np.linalg.norm(O @ v.si) < 1e-12 * smax * np.linalg.norm(v.si)
@@ -124,7 +125,7 @@ def test_magnetometer_rank_11_rotation_about_field(attitude):
     u_an = analytic_null(plan) @ m
     assert np.max(subspace_angles(scaled(v.si[:, None], plan), scaled(u_an[:, None], plan))) < 1e-8
     assert "geomagnetic field" in v.relation
-    H = measurement_matrix(plan)
+    H = Aiding.of(plan).H
     assert np.linalg.norm(H @ v.si) < 1e-12 * np.linalg.norm(H, 2) * np.linalg.norm(v.si)
 
 
@@ -135,10 +136,10 @@ def test_two_positions_90_deg_yaw_make_all_observable(mag):
     rep = obs.analyse(sc)
     multi = rep.multi
     assert not rep.positions_default
-    assert multi.rank.rank == 12 and multi.null == []
+    assert multi.rank.rank == N_STATES and multi.null == []
     assert all(s.observable for s in multi.states)
     assert multi.som_condition < 1e-12          # null(O_j) ⊂ null(F_j): SOM rank = TOM rank
-    assert multi.tom_rank == 12
+    assert multi.tom_rank == N_STATES
     single = rep.cases[-1]
     assert single.rank.rank == (11 if mag else 9)
     # after 100 s at each attitude the filter has separated tilt from bias and heading from drift
@@ -155,7 +156,7 @@ def test_repeated_position_adds_nothing_and_default_positions():
     rep = obs.analyse(scenario(TILTED))
     assert rep.positions_default
     assert [a[2] for a in rep.multi.attitudes] == [60.0, 150.0]
-    assert rep.multi.rank.rank == 12
+    assert rep.multi.rank.rank == N_STATES
 
 
 def test_gap_rank_rules():
@@ -177,8 +178,8 @@ def test_cli_json(tmp_path, capsys):
     d = json.loads(capsys.readouterr().out)
     assert d["cases"][0]["rank"] == 9
     assert [b["relation"] for b in d["cases"][0]["unobservable_basis"]][0] == "ψ_N = ∇_E/g"
-    assert d["multi_position"]["rank"] == 12
-    assert len(d["cases"][0]["states"]) == 12
+    assert d["multi_position"]["rank"] == N_STATES
+    assert len(d["cases"][0]["states"]) == N_STATES
 
 
 def test_cli_bad_position(tmp_path, capsys):

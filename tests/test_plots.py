@@ -15,6 +15,7 @@ from insalign.cli import main
 from insalign.config import load_scenario
 from insalign.montecarlo import run_monte_carlo
 from insalign.plots import figure_names
+from insalign.states import N_STATES
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
 GROUP_FILES = ["default_velocity", "default_misalignment", "default_accel_bias", "default_gyro_drift",
@@ -118,7 +119,7 @@ def test_summary_json_final_mean_is_the_stored_statistic(results, capsys):
     assert s["units"]["misalignment"] == "rad" and s["runs_used"] == 4 and not s["partial"]
     assert {r["verdict"] for r in s["states"]} <= {"consistent", "optimistic", "pessimistic"}
     lo, hi = s["anees"]["band95"]
-    assert lo < 12 < hi
+    assert lo < N_STATES < hi
     assert all(0.0 <= r["inside_3sigma_fraction"] <= 1.0 for r in s["states"])
 
 
@@ -139,7 +140,7 @@ def test_summary_write_stores_consistency(results, tmp_path, capsys):
     with h5py.File(copy, "r") as f:
         g = f["stats/consistency"]
         assert g["anees_post"].shape == f["time_s"].shape
-        assert g["nees_states_post"].shape == (f["time_s"].shape[0], 12)
+        assert g["nees_states_post"].shape == (f["time_s"].shape[0], N_STATES)
         assert json.loads(g.attrs["summary_json"])["runs_used"] == 4
     assert _summary_json(copy, capsys)["runs_used"] == 4        # still a valid results file
 

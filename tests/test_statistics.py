@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from insalign import statistics as st
+from insalign.states import N_STATES
 
 
 def test_nees_and_anees_hand_computed():
@@ -120,10 +121,10 @@ def test_display_units():
 def _fake_results(path, N=7, K=50, done=None, seed=3, full_nees=False):
     """A minimal file with the run datasets the statistics read (no format attribute needed)."""
     rng = np.random.default_rng(seed)
-    data = {n: rng.standard_normal((N, K, 12)) for n in ("error_prior", "error_post", "truth")}
-    data.update({n: 0.5 + rng.random((N, K, 12)) for n in ("sigma_prior", "sigma_post")})
+    data = {n: rng.standard_normal((N, K, N_STATES)) for n in ("error_prior", "error_post", "truth")}
+    data.update({n: 0.5 + rng.random((N, K, N_STATES)) for n in ("sigma_prior", "sigma_post")})
     if full_nees:
-        data["nees_post"] = 12 * rng.random((N, K))
+        data["nees_post"] = N_STATES * rng.random((N, K))
     done = np.ones(N, bool) if done is None else np.asarray(done)
     with h5py.File(path, "w") as f:
         f["time_s"] = np.arange(K) * 0.2
@@ -139,8 +140,8 @@ def test_blockwise_scan_matches_in_memory_and_skips_unfinished_runs(tmp_path):
     e, s = data["error_post"][done], data["sigma_post"][done]
     with h5py.File(tmp_path / "x.h5", "r") as f:
         # a budget of ~3 records per block: many blocks, including ragged ones
-        c = st.scan_consistency(f, budget=3 * 7 * 12 * 8 * 2)
-        m = st.read_moments(f, budget=7 * 7 * 12 * 8)
+        c = st.scan_consistency(f, budget=3 * 7 * N_STATES * 8 * 2)
+        m = st.read_moments(f, budget=7 * 7 * N_STATES * 8)
     assert c.n_runs == 5
     np.testing.assert_allclose(c.nees_states, ((e / s) ** 2).mean(axis=0))
     np.testing.assert_allclose(c.anees, st.anees_diag(e, s))
@@ -159,7 +160,7 @@ def test_full_covariance_nees_is_used_when_stored(tmp_path):
     done = np.array([0, 1, 1, 1, 1, 0, 1], bool)
     data, done = _fake_results(tmp_path / "x.h5", done=done, full_nees=True)
     with h5py.File(tmp_path / "x.h5", "r") as f:
-        c = st.scan_consistency(f, budget=4 * 7 * 12 * 8 * 2)
+        c = st.scan_consistency(f, budget=4 * 7 * N_STATES * 8 * 2)
     np.testing.assert_allclose(c.anees_full, data["nees_post"][done].mean(axis=0))
     np.testing.assert_allclose(c.anees, st.anees_diag(data["error_post"][done], data["sigma_post"][done]))
 

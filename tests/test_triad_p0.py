@@ -5,9 +5,12 @@ import pytest
 from scipy.stats import chi2
 
 from insalign import units
-from insalign.alignment import draw_truth, initial_attitude, misalignment, run_batch, run_streams
-from insalign.imu import ImuSimulator
+from insalign.engine import initial_attitude, run_batch
+from insalign.error_model import misalignment
+from insalign.imu import ImuSimulator, draw_truth
 from insalign.plan import make_plan
+from insalign.seeds import run_streams
+from insalign.states import BIAS, DRIFT, N_STATES, PSI, V
 from insalign.triad import error_jacobians
 
 from .conftest import make_scenario
@@ -65,7 +68,7 @@ def _mc(p0, runs=100, duration=60.0, imu=FINE):
 def test_drawn_truth_with_triad_p0_is_consistent():
     plan, r = _mc("triad")
     N = r.nees_post.shape[0]
-    lo, hi = chi2.ppf([0.025, 0.975], N * 12) / N
+    lo, hi = chi2.ppf([0.025, 0.975], N * N_STATES) / N
     anees = r.nees_post.mean(axis=0)[1:]                       # after the first second
     assert np.mean((anees > lo) & (anees < hi)) >= 0.90
     inside = np.abs(r.error_post[:, 1:]) <= 3 * r.sigma_post[:, 1:]
@@ -79,20 +82,20 @@ def test_at_one_mg_the_second_order_triad_error_breaks_the_linear_p0():
     """The documented limit: with 1 mg / 0.01 °/h the ANEES drifts above its band."""
     _, r = _mc("triad", imu=DRAWN)
     N = r.nees_post.shape[0]
-    hi = chi2.ppf(0.975, N * 12) / N
+    hi = chi2.ppf(0.975, N * N_STATES) / N
     assert r.nees_post.mean(axis=0)[-1] > hi
 
 
 def test_drawn_truth_with_a_diagonal_p0_of_the_same_sigma_is_optimistic():
     plan_t, _ = _mc("triad", runs=1)
     sig = plan_t.p0_sigma
-    p0 = {"velocity_mps": sig[0:3].tolist(), "misalignment_deg": (sig[3:6] / units.DEG).tolist(),
-          "accel_bias_mg": (sig[6:9] / units.MILLI_G).tolist(),
-          "gyro_drift_dph": (sig[9:12] / units.DEG_PER_HOUR).tolist()}
+    p0 = {"velocity_mps": sig[V].tolist(), "misalignment_deg": (sig[PSI] / units.DEG).tolist(),
+          "accel_bias_mg": (sig[BIAS] / units.MILLI_G).tolist(),
+          "gyro_drift_dph": (sig[DRIFT] / units.DEG_PER_HOUR).tolist()}
     plan, r = _mc(p0)
     assert np.allclose(plan.p0_sigma, sig)                      # same marginal σ, no correlations
     N = r.nees_post.shape[0]
-    hi = chi2.ppf(0.975, N * 12) / N
+    hi = chi2.ppf(0.975, N * N_STATES) / N
     anees = r.nees_post.mean(axis=0)[1:]
     assert np.mean(anees > hi) > 0.5                            # above the band: optimistic
     # and it is the misalignment that shows it: MC spread of ψ exceeds the filter's σ

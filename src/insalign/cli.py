@@ -11,7 +11,8 @@ from typing import Annotated
 
 import typer
 
-from . import STATE_NAMES, __version__
+from . import __version__
+from .states import STATE_NAMES
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="insalign: Monte Carlo alignment and calibration of a stationary strapdown INS.")

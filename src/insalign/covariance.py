@@ -15,7 +15,7 @@ about a second. LKF and EKF have the same P here (the reset does not change P).
 
 Files follow ``docs/results-schema.md`` with root attribute ``mode="covariance"``,
 ``runs_planned = runs_done = 0``, ``stats/sigma_prior_mean`` and ``stats/sigma_post_mean`` (the σ
-histories), ``stats/P_post_final`` (the final 12×12 posterior covariance) and no ``runs/``
+histories), ``stats/P_post_final`` (the final n×n posterior covariance) and no ``runs/``
 group. See ``docs/observability.md``.
 """
 
@@ -31,28 +31,27 @@ import h5py
 import numpy as np
 import yaml
 
-from . import kalman, units
-from .measurements import Aiding
+from . import kalman
 from .config import ConfigError, Scenario, scenario_from_dict
 from .error_model import Discretisation
+from .measurements import Aiding
 from .plan import Plan, make_plan
+from .states import LAYOUT, N_STATES
 from .store import partial_path, write_header
 
 #: ``mode`` attribute of a covariance-analysis results file.
 MODE = "covariance"
-#: State names for tables (the files use :data:`insalign.STATE_NAMES`).
-PRETTY = ("ΔV_N", "ΔV_E", "ΔV_D", "ψ_N", "ψ_E", "ψ_D", "∇_x", "∇_y", "∇_z", "ε_x", "ε_y", "ε_z")
 
 
 @dataclass
 class CovarianceHistory:
-    """σ histories of the Riccati recursion, SI, shape (K, 12); record j is step j·record_every."""
+    """σ histories of the Riccati recursion, SI, shape (K, n); record j is step j·record_every."""
 
     time_s: np.ndarray
     sigma_prior: np.ndarray
     sigma_post: np.ndarray
     P_post_final: np.ndarray
-    #: kfstat-style share of the final variance of state i that comes from P(0)_jj, (12, 12) (or None)
+    #: kfstat-style share of the final variance of state i that comes from P(0)_jj, (n, n) (or None)
     p0_share: np.ndarray | None = None
 
 
@@ -85,13 +84,13 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     Qd = plan.qd_sigma ** 2
     P0 = np.asarray(plan.P0, float)
     P = P0[None].copy()
-    x = np.zeros((1, 12))
+    x = np.zeros((1, N_STATES))
     nu = np.zeros((1, plan.n_meas))
     K = total // every + 1
-    prior = np.empty((K, 12))
-    post = np.empty((K, 12))
+    prior = np.empty((K, N_STATES))
+    post = np.empty((K, N_STATES))
     prior[0] = post[0] = kalman.sigmas(P)[0]
-    A = np.eye(12) if track_p0 else None
+    A = np.eye(N_STATES) if track_p0 else None
     k = 0
     for C, n in schedule:
         Phi = disc.transition(np.asarray(C, float)[None])
@@ -107,7 +106,7 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
                 post[k // every] = kalman.sigmas(P)[0]
             if track_p0:
                 gain = np.linalg.solve(S[0], H @ P_prior[0]).T           # K = P⁻ Hᵀ S⁻¹
-                A = (np.eye(12) - gain @ H) @ Phi[0] @ A
+                A = (np.eye(N_STATES) - gain @ H) @ Phi[0] @ A
     share = None
     if track_p0:
         share = A * (A @ P0) / np.diag(P[0])[:, None]
@@ -243,10 +242,6 @@ def run_cases(cases: Sequence[CovarianceCase]) -> list[CovarianceCase]:
 
 # --------------------------------------------------------------------------------------------- table
 
-GROUPS = (("velocity", slice(0, 3)), ("misalignment", slice(3, 6)),
-          ("accel_bias", slice(6, 9)), ("gyro_drift", slice(9, 12)))
-
-
 def print_table(cases: Sequence[CovarianceCase]) -> None:
     """Final posterior σ per state: σ(0), σ(T) and their ratio, or one σ(T) column per sweep value."""
     from rich.console import Console
@@ -265,16 +260,16 @@ def print_table(cases: Sequence[CovarianceCase]) -> None:
         for col in ("σ(0)", "σ(T)", "σ(T)/σ(0)"):
             table.add_column(col, justify="right")
     table.add_column("unit")
-    for group, sl in GROUPS:
-        label, k = units.DISPLAY[group]
-        for i in range(12)[sl]:
+    for g in LAYOUT.groups:
+        label, k = g.display_unit, g.display_factor
+        for i in range(N_STATES)[LAYOUT.slice(g)]:
             if sweep:
                 cells = [f"{c.history.sigma_post[-1, i] * k:.4g}" for c in cases]
             else:
                 h = cases[0].history
                 s0, s1 = h.sigma_post[0, i], h.sigma_post[-1, i]
                 cells = [f"{s0 * k:.4g}", f"{s1 * k:.4g}", f"{s1 / s0:.3g}"]
-            table.add_row(PRETTY[i], *cells, label)
+            table.add_row(LAYOUT.labels[i], *cells, label)
     Console().print(table)
 
 
@@ -288,8 +283,8 @@ def print_final_sigma(f) -> None:
     table = Table(title=f"{f.attrs['name']} (covariance only): posterior σ at t = {float(f['time_s'][-1]):g} s")
     for col in ("state", "σ(0)", "σ(T)", "σ(T)/σ(0)", "unit"):
         table.add_column(col, justify="left" if col == "state" else "right")
-    for group, sl in GROUPS:
-        label, k = units.DISPLAY[group]
-        for i in range(12)[sl]:
-            table.add_row(PRETTY[i], f"{s0[i] * k:.4g}", f"{s1[i] * k:.4g}", f"{s1[i] / s0[i]:.3g}", label)
+    for g in LAYOUT.groups:
+        label, k = g.display_unit, g.display_factor
+        for i in range(N_STATES)[LAYOUT.slice(g)]:
+            table.add_row(LAYOUT.labels[i], f"{s0[i] * k:.4g}", f"{s1[i] * k:.4g}", f"{s1[i] / s0[i]:.3g}", label)
     Console().print(table)

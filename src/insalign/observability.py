@@ -34,14 +34,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
-from . import STATE_NAMES, units
-from .measurements import Aiding
+from . import units
 from .config import Attitude, Scenario
-from .covariance import PRETTY, riccati
+from .covariance import riccati
 from .earth import OMEGA_IE
 from .error_model import system_matrix
+from .measurements import Aiding
 from .plan import Plan, make_plan
 from .rotations import C_ned_from_body_euler
+from .states import BIAS, DRIFT, LAYOUT, N_STATES, PSI, STATE_NAMES, VELOCITY, V
 
 #: Singular values below REL_FLOOR · s_max are numerically zero. With the scaling above the
 #: smallest observable singular value of this model is ≳ 1e-6 s_max and the zero ones ≲ 1e-16 s_max.
@@ -127,7 +128,7 @@ def svd_rank(O_scaled: np.ndarray, rel_floor: float = REL_FLOOR) -> tuple[RankTe
 class NullVector:
     """One unobservable direction, canonical scaling (pivot = 1 rad, or unit rotation axis)."""
 
-    si: np.ndarray                     #: 12-vector, SI (body-resolved ∇, ε as in the state)
+    si: np.ndarray                     #: n-vector, SI (body-resolved ∇, ε as in the state)
     pivot: str                         #: e.g. "ψ_N", or "rotation" for an axis description
     words: str
     relation: str                      #: e.g. "ψ_N = ∇_E/g" ("" if none)
@@ -138,9 +139,7 @@ class NullVector:
 
     def per_arcmin(self) -> np.ndarray:
         """The vector per 1 arcmin of pivot in engineer units (m/s, arcmin, mg, deg/h)."""
-        k = np.concatenate([np.full(3, 1.0), np.full(3, 1.0 / units.ARCMIN), np.full(3, 1.0 / units.MILLI_G),
-                            np.full(3, 1.0 / units.DEG_PER_HOUR)])
-        return self.si * units.ARCMIN * k
+        return self.si * units.ARCMIN * LAYOUT.display_factors()
 
 
 def _num(x: float) -> str:
@@ -161,18 +160,17 @@ def describe(u: np.ndarray, plan: Plan, C_ned_from_body: np.ndarray, pivot: str,
     """Words for a null vector whose pivot component is 1: the partner terms resolved in NED."""
     g = plan.gravity_mps2
     Wn, Wd = plan.earth_rate_ned_rps[0], plan.earth_rate_ned_rps[2]
-    bias_n = C_ned_from_body @ u[6:9]
-    drift_n = C_ned_from_body @ u[9:12]
+    bias_n = C_ned_from_body @ u[BIAS]
+    drift_n = C_ned_from_body @ u[DRIFT]
     parts, partners = [], []
-    scale = max(np.max(np.abs(u[3:6])), np.max(np.abs(bias_n)) / g, np.max(np.abs(drift_n)) / OMEGA_IE,
-                np.max(np.abs(u[0:3])))
+    scale = max(np.max(np.abs(u[PSI])), np.max(np.abs(bias_n)) / g, np.max(np.abs(drift_n)) / OMEGA_IE,
+                np.max(np.abs(u[V])))
     where = ("north", "east", "down")
-    for i, c in enumerate(u[0:3]):
+    for c, name in zip(u[V], LAYOUT.labels[V], strict=True):
         if abs(c) > 1e-9 * scale:
-            parts.append(f"ΔV_{NED[i]} = {_num(c)} m/s·{pivot}")
+            parts.append(f"{name} = {_num(c)} m/s·{pivot}")
     if with_psi:
-        for i, c in enumerate(u[3:6]):
-            name = f"ψ_{NED[i]}"
+        for c, name in zip(u[PSI], LAYOUT.labels[PSI], strict=True):
             if name != pivot and abs(c) > 1e-9 * scale:
                 parts.append(f"{name} = {_num(c)}·{pivot}")
     for i, c in enumerate(bias_n):
@@ -200,18 +198,19 @@ def describe(u: np.ndarray, plan: Plan, C_ned_from_body: np.ndarray, pivot: str,
 
 
 def _canonical(N_si: np.ndarray, plan: Plan, C: np.ndarray) -> list[tuple[np.ndarray, str, np.ndarray | None]]:
-    """Rotate the SI null basis (12, d) to a readable form: (vector, pivot, axis or None)."""
+    """Rotate the SI null basis (n, d) to a readable form: (vector, pivot, axis or None)."""
     d = N_si.shape[1]
     if d == 0:
         return []
     g = plan.gravity_mps2
-    phys = np.concatenate([np.ones(3), np.ones(3), np.full(3, 1.0 / g), np.full(3, 1.0 / OMEGA_IE)])
+    phys = np.ones(N_STATES)
+    phys[BIAS], phys[DRIFT] = 1.0 / g, 1.0 / OMEGA_IE
     Z = N_si * phys[:, None]                      # ∇ in g, ε in Ω_ie: comparable to ψ in rad
-    Psi = Z[3:6]
+    Psi = Z[PSI]
     r = np.linalg.matrix_rank(Psi, tol=1e-8 * np.linalg.norm(Z, 2))
     if r == d == 3:
-        B = N_si @ np.linalg.inv(N_si[3:6])
-        return [(B[:, i], f"ψ_{NED[i]}", None) for i in range(3)]
+        B = N_si @ np.linalg.inv(N_si[PSI])
+        return [(B[:, i], LAYOUT.labels[PSI][i], None) for i in range(3)]
     if r == d:
         # ψ parts orthonormal: each vector is a unit rotation about an axis
         w, V = np.linalg.eigh(Psi.T @ Psi)
@@ -219,14 +218,14 @@ def _canonical(N_si: np.ndarray, plan: Plan, C: np.ndarray) -> list[tuple[np.nda
         out = []
         for i in range(d):
             b = B[:, i]
-            axis = b[3:6] / np.linalg.norm(b[3:6])
+            axis = b[PSI] / np.linalg.norm(b[PSI])
             k = int(np.argmax(np.abs(axis)))
             if axis[k] < 0:
                 b, axis = -b, -axis
-            out.append((b / np.linalg.norm(b[3:6]), "ψ_rot", axis))
+            out.append((b / np.linalg.norm(b[PSI]), "ψ_rot", axis))
         return out
     # generic: reduced row echelon form of the basis, preferring ψ, then ∇, ε, ΔV pivots
-    order = [3, 4, 5, 6, 7, 8, 9, 10, 11, 0, 1, 2]
+    order = [i for i in range(N_STATES) if LAYOUT.group_of(i) is not VELOCITY] + list(range(N_STATES)[V])
     M = Z.T.copy()
     pivots = []
     row = 0
@@ -244,7 +243,7 @@ def _canonical(N_si: np.ndarray, plan: Plan, C: np.ndarray) -> list[tuple[np.nda
         pivots.append(col)
         row += 1
     B = (M / phys[None, :]).T
-    return [(B[:, i] / B[pivots[i], i], PRETTY[pivots[i]], None) for i in range(len(pivots))]
+    return [(B[:, i] / B[pivots[i], i], LAYOUT.labels[pivots[i]], None) for i in range(len(pivots))]
 
 
 # ------------------------------------------------------------------------------------------ analysis
@@ -280,7 +279,7 @@ class Case:
             "label": self.label,
             "attitudes_deg": [dict(zip(("roll", "pitch", "yaw"), a, strict=True)) for a in self.attitudes],
             "rank": self.rank.rank,
-            "n_states": 12,
+            "n_states": N_STATES,
             "singular_values_scaled": self.rank.singular_values.tolist(),
             "singular_values_relative": self.rank.relative.tolist(),
             "gap_ratio": None if math.isnan(self.rank.gap_ratio) else self.rank.gap_ratio,
@@ -376,15 +375,15 @@ def analyse_case(plan: Plan, H: np.ndarray, Cs: list[np.ndarray], label: str,
                 ang = math.degrees(math.acos(min(1.0, abs(float(axis @ m)))))
                 rel = f"axis ∠ m_NED = {ang:.2g}° (rotation about the geomagnetic field); " + rel
         null.append(NullVector(b, pivot, words, rel, bn, dn, res, axis))
-    weights = np.linalg.norm(Nt, axis=1) if Nt.size else np.zeros(12)
+    weights = np.linalg.norm(Nt, axis=1) if Nt.size else np.zeros(N_STATES)
     # degree of observability from the filter's Riccati recursion over the horizon
     n = len(Cs)
     seg = [n_h // n + (1 if j < n_h % n else 0) for j in range(n)]
     hist = riccati(plan_for_riccati, list(zip(Cs, seg, strict=True)), record_every=n_h, track_p0=True)
     s0, sT, share = hist.sigma_post[0], hist.sigma_post[-1], hist.p0_share
     rows = []
-    for i in range(12):
-        other = [(share[i, j], j) for j in range(12) if j != i]
+    for i in range(N_STATES):
+        other = [(share[i, j], j) for j in range(N_STATES) if j != i]
         sh, j = max(other)
         rows.append(StateRow(STATE_NAMES[i], float(weights[i]), bool(weights[i] < NULL_WEIGHT_TOL),
                              float(s0[i]), float(sT[i]), float(sT[i] / s0[i]),
@@ -400,7 +399,7 @@ def analyse_case(plan: Plan, H: np.ndarray, Cs: list[np.ndarray], label: str,
             if Nj.size:
                 worst = max(worst, float(np.linalg.norm(Ft @ Nj, 2) / np.linalg.norm(Ft, 2)))
         case.som_condition = worst
-        T = np.eye(12)
+        T = np.eye(N_STATES)
         rows_tom = []
         for F, Ob, m in zip(Fs, blocks, seg, strict=True):
             rows_tom.append(Ob @ T)
@@ -449,7 +448,7 @@ def print_report(rep: Report) -> None:
         t = case.rank
         gap = "none (full rank)" if math.isnan(t.gap_ratio) else f"{t.gap_ratio:.3g}"
         att = "; ".join(f"roll {r:g}° pitch {p:g}° yaw {y:g}°" for r, p, y in case.attitudes)
-        con.print(f"\n[bold]{case.label}[/] ({att}): rank [bold]{t.rank}[/] of 12, gap s_r/s_r+1 = {gap}")
+        con.print(f"\n[bold]{case.label}[/] ({att}): rank [bold]{t.rank}[/] of {N_STATES}, gap s_r/s_r+1 = {gap}")
         if case is rep.multi and rep.positions_default:
             con.print("  (observability.positions not given: the scenario attitude and the same attitude +90° in yaw)")
         con.print("  singular values / s_max: " + " ".join(f"{v:.2e}" for v in t.relative))
@@ -466,23 +465,19 @@ def print_report(rep: Report) -> None:
             for k, v in enumerate(case.null, 1):
                 tab.add_column(f"u{k} ({v.pivot})", justify="right")
             tab.add_column("unit")
-            unit = ["m/s"] * 3 + ["arcmin"] * 3 + ["mg"] * 3 + ["deg/h"] * 3
             vals = [v.per_arcmin() for v in case.null]
-            for i in range(12):
-                tab.add_row(PRETTY[i], *[_num(x[i]) if abs(x[i]) > 1e-12 else "0" for x in vals], unit[i])
+            for i in range(N_STATES):
+                tab.add_row(LAYOUT.labels[i], *[_num(x[i]) if abs(x[i]) > 1e-12 else "0" for x in vals],
+                            LAYOUT.group_of(i).display_unit)
             con.print(tab)
         tab = Table(title=f"per state (degree of observability after {case.horizon_s:g} s of the filter)",
                     title_justify="left")
         for col in ("state", "obs.", "null wt", "σ(0)", "σ(T)", "σ(T)/σ(0)", "P(0) from", "unit"):
             tab.add_column(col, justify="left" if col in ("state", "obs.", "P(0) from") else "right")
-        groups = [("velocity", 3), ("misalignment", 3), ("accel_bias", 3), ("gyro_drift", 3)]
-        i = 0
-        for g, n in groups:
-            unit, k = units.DISPLAY[g]
-            for _ in range(n):
-                s = case.states[i]
-                src = f"{PRETTY[STATE_NAMES.index(s.p0_main)]} {100 * s.p0_main_share:.0f}%" if s.p0_main else ""
-                tab.add_row(PRETTY[i], "yes" if s.observable else "no", f"{s.null_weight:.1g}", f"{s.sigma0 * k:.3g}",
-                            f"{s.sigmaT * k:.3g}", f"{s.ratio:.3g}", src, unit)
-                i += 1
+        for i, s in enumerate(case.states):
+            g = LAYOUT.group_of(i)
+            unit, k = g.display_unit, g.display_factor
+            src = f"{LAYOUT.labels[LAYOUT.index(s.p0_main)]} {100 * s.p0_main_share:.0f}%" if s.p0_main else ""
+            tab.add_row(LAYOUT.labels[i], "yes" if s.observable else "no", f"{s.null_weight:.1g}",
+                        f"{s.sigma0 * k:.3g}", f"{s.sigmaT * k:.3g}", f"{s.ratio:.3g}", src, unit)
         con.print(tab)

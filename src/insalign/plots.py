@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import STATE_NAMES
 from . import statistics as st
+from .states import LAYOUT
 
 FORMATS = ("png", "pdf", "svg")
 YSCALES = ("linear", "symlog")
@@ -23,12 +23,6 @@ WIDTH_IN = 6.5
 #: Above this duration the time axis is in minutes.
 MINUTES_ABOVE_S = 1200.0
 
-STATE_TEX = {
-    "dV_N": r"$\delta V_N$", "dV_E": r"$\delta V_E$", "dV_D": r"$\delta V_D$",
-    "psi_N": r"$\psi_N$", "psi_E": r"$\psi_E$", "psi_D": r"$\psi_D$",
-    "bias_x": r"$\nabla_x$", "bias_y": r"$\nabla_y$", "bias_z": r"$\nabla_z$",
-    "drift_x": r"$\varepsilon_x$", "drift_y": r"$\varepsilon_y$", "drift_z": r"$\varepsilon_z$",
-}
 #: The theory line of each misalignment component (velocity-only filters).
 PSI_SS_TEX = (r"$-\Psi_{ss,N} = -\nabla_E/g$", r"$-\Psi_{ss,E} = +\nabla_N/g$",
               r"$-\Psi_{ss,D} = -\varepsilon_E/(\Omega\cos\lambda) + \tan\lambda\,\nabla_E/g$")
@@ -57,7 +51,7 @@ def safe_name(name: str) -> str:
 
 def figure_names(name: str) -> list[str]:
     """File stems written by :func:`plot_results`, in order."""
-    return [f"{safe_name(name)}_{g}" for g, _ in st.GROUPS] + [f"{safe_name(name)}_consistency"]
+    return [f"{safe_name(name)}_{g.name}" for g in LAYOUT.groups] + [f"{safe_name(name)}_consistency"]
 
 
 def _time_axis(t: np.ndarray) -> tuple[np.ndarray, str]:
@@ -81,7 +75,7 @@ def _style(ax) -> None:
 
 
 def _read_runs(f, rows: np.ndarray, k: int) -> np.ndarray | None:
-    """Posterior errors of the first ``k`` finished runs, (k, K, 12), or None."""
+    """Posterior errors of the first ``k`` finished runs, (k, K, n), or None."""
     if k <= 0:
         return None
     sel = [int(r) for r in rows[:k]]
@@ -123,10 +117,10 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
     except OSError as err:
         raise PlotError(f"{out}: cannot create the output directory ({err.strerror or err})") from None
     if an is None:                             # covariance-only file: σ envelopes, no errors
-        makers = [lambda g=g, sl=sl: _envelope_figure(env, g, sl, yscale) for g, sl in st.GROUPS]
+        makers = [lambda g=g, sl=sl: _envelope_figure(env, g, sl, yscale) for g, sl in LAYOUT.slices]
         stems = figure_names(env["name"])[: len(makers)]
     else:
-        makers = [lambda g=g, sl=sl: _group_figure(an, g, sl, runs, yscale) for g, sl in st.GROUPS]
+        makers = [lambda g=g, sl=sl: _group_figure(an, g, sl, runs, yscale) for g, sl in LAYOUT.slices]
         makers.append(lambda: _consistency_figure(an))
         stems = figure_names(an.attrs["name"])
     written = []
@@ -159,10 +153,10 @@ def _envelope_figure(env: dict, group: str, sl: slice, yscale: str):
             ax.set_yscale("symlog", linthresh=float(np.nanmin(post[:, j][post[:, j] > 0]) * k) if np.any(post[:, j] > 0)
                           else 1.0)
         _style(ax)
-        ax.set_ylabel(f"{STATE_TEX[STATE_NAMES[i]]} [{unit}]", fontsize=9)
+        ax.set_ylabel(f"{LAYOUT.tex_labels[i]} [{unit}]", fontsize=9)
     axes[-1].set_xlabel(t_label, fontsize=9)
     axes[-1].set_xlim(t[0], t[-1])
-    fig.suptitle(f"{st.GROUP_TITLES[group]} — filter ±3σ (covariance only, linearised at the true attitude)\n"
+    fig.suptitle(f"{LAYOUT.group(group).title} — filter ±3σ (covariance only, linearised at the true attitude)\n"
                  f"{env['name']}: {env['kind'].upper()}, magnetometer {'on' if env['mag'] else 'off'}",
                  fontsize=10, y=0.985)
     fig.legend([hp[0], hq[0]], [r"$\pm 3\sigma$ propagated (prior)", r"$\pm 3\sigma$ updated (posterior)"],
@@ -221,10 +215,10 @@ def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | Non
                                     *(() if runs is None else runs[:, :, i] * k),
                                     *(() if theory is None else [np.full_like(t, theory[j] * k)])], unit)
         _style(ax)
-        ax.set_ylabel(f"{STATE_TEX[STATE_NAMES[i]]} [{unit}]", fontsize=9)
+        ax.set_ylabel(f"{LAYOUT.tex_labels[i]} [{unit}]", fontsize=9)
     axes[-1].set_xlabel(t_label, fontsize=9)
     axes[-1].set_xlim(t[0], t[-1])
-    title = f"{st.GROUP_TITLES[group]} — estimation error $\\hat{{x}}-x$\n{an.describe()}"
+    title = f"{LAYOUT.group(group).title} — estimation error $\\hat{{x}}-x$\n{an.describe()}"
     if an.partial:
         title += " (finished runs only)"
     fig.suptitle(title, fontsize=10, y=0.985)
@@ -278,10 +272,11 @@ def _consistency_figure(an: st.Analysis):
     gs = GridSpec(3, 2, figure=fig, height_ratios=[1.2, 1, 1], left=0.1, right=0.975, top=0.9, bottom=0.2,
                   hspace=0.62, wspace=0.26)
     full = post.anees_full
-    top = "all 12 states, full-P NEES" if full is not None else "all 12 states"
-    panels = [(fig.add_subplot(gs[0, :]), top, post.anees if full is None else full, 12)]
-    for n, (g, sl) in enumerate(st.GROUPS):
-        panels.append((fig.add_subplot(gs[1 + n // 2, n % 2]), st.GROUP_TITLES[g], post.anees_group(sl), 3))
+    top = f"all {LAYOUT.n} states" + (", full-P NEES" if full is not None else "")
+    panels = [(fig.add_subplot(gs[0, :]), top, post.anees if full is None else full, LAYOUT.n)]
+    for n, (g, sl) in enumerate(LAYOUT.slices):
+        panels.append((fig.add_subplot(gs[1 + n // 2, n % 2]), LAYOUT.group(g).title, post.anees_group(sl),
+                       sl.stop - sl.start))
     if full is not None:                      # the diagonal version for comparison
         v = post.anees[j0:]
         diag_line, = panels[0][0].plot(t[j0:], np.where(v > 0, v, np.nan), color="0.45", lw=0.8, ls=":")
@@ -305,7 +300,7 @@ def _consistency_figure(an: st.Analysis):
               r"95 % $\chi^2$ band: $N\cdot$ANEES $\sim \chi^2(N n)$", "expected value n"]
     if full is not None:
         handles.append(diag_line)
-        labels.append("12 states, diagonal NEES (for comparison)")
+        labels.append(f"{LAYOUT.n} states, diagonal NEES (for comparison)")
     fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=7, frameon=False)
     if full is None:
         caption = ("NEES from the stored σ = √diag P only: Σ (e/σ)² over the states of the panel. It equals the\n"

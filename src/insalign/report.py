@@ -33,8 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import STATE_NAMES, __version__, units
+from . import __version__, units
 from . import statistics as st
+from .states import ACCEL_BIAS, GYRO_DRIFT, LAYOUT, N_STATES, PSI, SENSOR, STATE_NAMES, V
 
 #: The experiments of the sweep, in report order: (file stem, short description).
 EXPERIMENTS: tuple[tuple[str, str], ...] = (
@@ -64,15 +65,15 @@ SPREAD_RATIO_FLAG = 2.0
 #: Checks: relative slack on e∞ before a mean error is flagged (on top of the statistical terms).
 LIMIT_TOLERANCE = 0.1
 
-PRETTY = {"dV_N": "δV_N", "dV_E": "δV_E", "dV_D": "δV_D", "psi_N": "ψ_N", "psi_E": "ψ_E", "psi_D": "ψ_D",
-          "bias_x": "∇_x", "bias_y": "∇_y", "bias_z": "∇_z", "drift_x": "ε_x", "drift_y": "ε_y",
-          "drift_z": "ε_z"}
-IDX = {n: i for i, n in enumerate(STATE_NAMES)}
+#: Table label of each state name (``psi_D`` → ``ψ_D``), from :data:`insalign.states.LAYOUT`.
+PRETTY = dict(zip(LAYOUT.names, LAYOUT.labels, strict=True))
+#: Index of ψ_D, the state of Part 1 (c).
+PSI_D = LAYOUT.index("psi_D")
 UNIT_FACTOR = {"m/s": 1.0, "arcsec": 1.0 / units.ARCSEC, "arcmin": 1.0 / units.ARCMIN, "deg": 1.0 / units.DEG,
                "mg": 1.0 / units.MILLI_G, "µg": 1.0 / units.MICRO_G, "deg/h": 1.0 / units.DEG_PER_HOUR,
                "%": 100.0, "1": 1.0, "s": 1.0, "nT": 1.0, "µT": 1e-3, "°": 1.0 / units.DEG}
-#: Fixed display unit per group in the comparison tables (the summary tables choose by magnitude).
-GROUP_UNIT = {"velocity": "m/s", "misalignment": "arcmin", "accel_bias": "mg", "gyro_drift": "deg/h"}
+# The comparison tables show each group in its fixed ``display_unit`` (insalign.states); the
+# summary tables choose by magnitude (statistics.display_unit).
 NED = ("N", "E", "D")
 
 
@@ -324,7 +325,7 @@ class Experiment:
         return (self.mtime - self.created).total_seconds()
 
     def state(self, name: str) -> dict:
-        return self.summary["states"][IDX[name]]
+        return self.summary["states"][LAYOUT.index(name)]
 
 
 def _attr(v):
@@ -375,7 +376,7 @@ def load_experiment(results_dir: Path, stem: str, title: str, fig_dir: Path, dpi
         written, an = plots.plot_results(path, out, "png", runs_shown=shown, dpi=dpi)
         exp.an = an
         exp.summary = st.summarize(an)
-        groups = [g for g, _ in st.GROUPS] + ["consistency"]
+        groups = [g.name for g in LAYOUT.groups] + ["consistency"]
         exp.figures = dict(zip(groups, written, strict=True))
         with open_results(path) as f:
             exp.attrs = {k: _attr(v) for k, v in f.attrs.items() if k != "state_names"}
@@ -384,7 +385,7 @@ def load_experiment(results_dir: Path, stem: str, title: str, fig_dir: Path, dpi
             rows = an.rows
             C = np.asarray(exp.site["C_body_from_ned"]).T
             for k, _ in time_points(an.time_s):
-                e = np.asarray(f["runs/error_post"][:, k, 6:12])
+                e = np.asarray(f["runs/error_post"][:, k, SENSOR])
                 e = e if rows.size == e.shape[0] else e[rows]
                 ned = np.concatenate([e[:, :3] @ C.T, e[:, 3:] @ C.T], axis=1)
                 exp.ned_err[k] = (ned.mean(axis=0), ned.std(axis=0, ddof=1) if ned.shape[0] > 1
@@ -452,7 +453,7 @@ class _Builder:
 
     def mv(self, x: Experiment, moment: str, k: int, state: str, unit: str, spec: str = ".3g",
            absolute: bool = False) -> str:
-        v = float(x.an.moments[moment][k, IDX[state]])
+        v = float(x.an.moments[moment][k, LAYOUT.index(state)])
         key = f"{x.stem}:moments:{moment}[{k}].{state}"
         if absolute:
             return self.V.put(f"{x.stem}:derived:abs({moment}[{k}].{state})", abs(v), unit, spec)
@@ -584,9 +585,9 @@ class _Builder:
     def overview(self) -> None:
         d = self.doc
         d.h(2, "Overview: consistency of every experiment", "overview")
-        d.p("Per experiment at the last record: the 12-state ANEES (full covariance eᵀP⁻¹e when the file "
-            "stores it, else the diagonal Σ(e/σ)²), its 95 % χ² band, the share of records inside the band, "
-            "and how many of the 12 states the summary's verdict rule calls consistent / pessimistic / "
+        d.p(f"Per experiment at the last record: the {N_STATES}-state ANEES (full covariance eᵀP⁻¹e when the "
+            "file stores it, else the diagonal Σ(e/σ)²), its 95 % χ² band, the share of records inside the band, "
+            f"and how many of the {N_STATES} states the summary's verdict rule calls consistent / pessimistic / "
             "optimistic (rule: [`align summary`](#part1a)).")
         rows = []
         for stem, _ in EXPERIMENTS:
@@ -629,13 +630,12 @@ class _Builder:
         else:
             d.note(f"`lkf-single.h5` holds {self.sv(x, 'runs_used')} runs, not one (an override at run time?): the "
                    "figures show the mean of those runs and the first run in grey.")
-        for g, _ in st.GROUPS:
-            self.fig(x, g, f"lkf-single: {st.GROUP_TITLES[g]} — error of the single run and ±3σ "
-                           "propagated / updated")
+        for g in LAYOUT.groups:
+            self.fig(x, g.name, f"lkf-single: {g.title} — error of the single run and ±3σ "
+                                "propagated / updated")
         rows = []
         for i, name in enumerate(STATE_NAMES):
-            g = st.group_of(i)
-            u = GROUP_UNIT[g]
+            u = LAYOUT.group_of(i).display_unit
             e = x.summary["states"][i]["final_mean_error"]
             sig = x.summary["states"][i]["final_sigma_post_mean"]
             rows.append([PRETTY[name], self.sv(x, f"states.{name}.final_mean_error", u, "+.3g"),
@@ -648,14 +648,14 @@ class _Builder:
     def summary_table(self, x: Experiment, name: str) -> None:
         s = x.summary
         rows = []
-        for gname, sl in st.GROUPS:
+        for gname, sl in LAYOUT.slices:
             block = s["states"][sl]
             big = max((abs(v) for r in block for v in (r["final_mean_error"], r["final_std_across_runs"],
                                                         r["final_sigma_post_mean"]) if v is not None),
                       default=0.0)
             label, _k = st.display_unit(gname, big)
             unit = {"µg": "µg", "mg": "mg", "arcsec": "arcsec", "arcmin": "arcmin", "deg": "deg"}.get(label, label)
-            rows.append([f"**{st.GROUP_TITLES[gname]}** ({label})"] + [""] * 9)
+            rows.append([f"**{LAYOUT.group(gname).title}** ({label})"] + [""] * 9)
             for r in block:
                 n = r["state"]
                 rows.append([PRETTY[n], self.sv(x, f"states.{n}.final_mean_error", unit, "+.3g"),
@@ -688,12 +688,13 @@ class _Builder:
             blocks.append(("anees_diagonal", s["anees_diagonal"]))
         for key, a in blocks:
             label = "full P" if a["method"].startswith("full") else "diagonal"
-            items.append(f"ANEES, 12 states ({label}): final {self.sv(x, key + '.final')}, mean "
+            items.append(f"ANEES, {N_STATES} states ({label}): final {self.sv(x, key + '.final')}, mean "
                          f"{self.sv(x, key + '.mean')}, 95 % band [{self.sv(x, key + '.band95.0', spec='.2f')}, "
                          f"{self.sv(x, key + '.band95.1', spec='.2f')}], inside in "
                          f"{self.sv(x, key + '.fraction_in_band', '%', '.0f')} % of the records")
-        for g in s["groups"]:
-            items.append(f"{st.GROUP_TITLES[g]} (n = 3, diagonal): final {self.sv(x, f'groups.{g}.final')}, "
+        for g, a in s["groups"].items():
+            items.append(f"{LAYOUT.group(g).title} (n = {a['n_states']}, diagonal): final "
+                         f"{self.sv(x, f'groups.{g}.final')}, "
                          f"band [{self.sv(x, f'groups.{g}.band95.0', spec='.2f')}, "
                          f"{self.sv(x, f'groups.{g}.band95.1', spec='.2f')}], inside "
                          f"{self.sv(x, f'groups.{g}.fraction_in_band', '%', '.0f')} %")
@@ -709,19 +710,19 @@ class _Builder:
         out = []
         thr = s["rule"]["inside_3sigma_min"]
         fixed = x.attrs.get("truth_mode") == "fixed"
-        for g, sl in st.GROUPS:
+        for g, sl in LAYOUT.slices:
             names = STATE_NAMES[sl]
-            unit = GROUP_UNIT[g]
+            unit = LAYOUT.group(g).display_unit
             mean = m["error_post_mean"][j0:, sl]
             band = 3.0 * m["sigma_post_mean"][j0:, sl] / math.sqrt(N)
             frac = np.mean(np.abs(mean) <= band, axis=0)
             signs = np.sign(mean)
-            changes = [int(np.count_nonzero(np.diff(signs[:, j][signs[:, j] != 0]) != 0)) for j in range(3)]
+            changes = [int(np.count_nonzero(np.diff(signs[:, j][signs[:, j] != 0]) != 0)) for j in range(len(names))]
             outcome = []
             for j, n in enumerate(names):
                 fr = self.V.put(f"{x.stem}:derived:mean_in_band_fraction.{n}", float(frac[j]), "%", ".0f")
                 ch = self.V.put(f"{x.stem}:derived:mean_sign_changes.{n}", changes[j])
-                final_ok = bool(s["states"][IDX[n]]["mean_within_3sigma_sqrtN"])
+                final_ok = bool(x.state(n)["mean_within_3sigma_sqrtN"])
                 if final_ok and frac[j] >= OSC_BAND_FRACTION and changes[j] >= OSC_MIN_CROSSINGS:
                     word = "**oscillates about 0**"
                 elif final_ok and frac[j] >= OSC_BAND_FRACTION:
@@ -729,10 +730,10 @@ class _Builder:
                 else:
                     word = "**offset outside ±3σ/√N**"
                 outcome.append(f"{PRETTY[n]} {word} (in the band {fr} % of the records, {ch} sign changes)")
-            inside = [s["states"][IDX[n]]["inside_3sigma_fraction"] for n in names]
+            inside = [x.state(n)["inside_3sigma_fraction"] for n in names]
             contained = all(v is not None and v >= thr for v in inside)
-            verdicts = [s["states"][IDX[n]]["verdict"] for n in names]
-            text = (f"**{st.GROUP_TITLES[g].capitalize()}.** Mean error at the end "
+            verdicts = [x.state(n)["verdict"] for n in names]
+            text = (f"**{LAYOUT.group(g).title.capitalize()}.** Mean error at the end "
                     + ", ".join(self.sv(x, f"states.{n}.final_mean_error", unit, "+.3g") for n in names)
                     + f" {unit}; within ±3σ/√N at the end: "
                     + ", ".join(self.sv(x, f"states.{n}.mean_within_3sigma_sqrtN") for n in names)
@@ -764,10 +765,10 @@ class _Builder:
             f"figure: the mean posterior error over the runs (black), ±3σ propagated (prior, orange) and updated "
             f"(posterior, blue), the ±3σ/√N band of the mean (green) and {min(RUNS_SHOWN, x.n)} individual runs "
             "(grey).")
-        for g, _ in st.GROUPS:
-            self.fig(x, g, f"lkf-mc: {st.GROUP_TITLES[g]} — mean error over the runs, ±3σ prior/posterior, "
-                           "±3σ/√N, individual runs")
-        self.fig(x, "consistency", "lkf-mc: ANEES over time with 95 % χ² bands (12 states and per group)")
+        for g in LAYOUT.groups:
+            self.fig(x, g.name, f"lkf-mc: {g.title} — mean error over the runs, ±3σ prior/posterior, "
+                                "±3σ/√N, individual runs")
+        self.fig(x, "consistency", f"lkf-mc: ANEES over time with 95 % χ² bands ({N_STATES} states and per group)")
         d.h(3, "Consistency statistics")
         self.summary_table(x, "lkf-mc-summary")
         self.anees_list(x)
@@ -797,7 +798,7 @@ class _Builder:
         basis = case["unobservable_basis"]
         e0 = -np.asarray(x.an.moments["truth_mean"][0], float)
         if not basis:
-            return np.zeros(12), np.zeros(12)
+            return np.zeros(N_STATES), np.zeros(N_STATES)
         att = case["attitudes_deg"][0]
         cfg = _yaml(x.attrs.get("config_yaml", ""))
         a = cfg.get("attitude", {}) if isinstance(cfg, dict) else {}
@@ -827,7 +828,8 @@ class _Builder:
 
     def einf(self, x: Experiment, ci: int, n: str, unit: str) -> str:
         e = self.null_error(x, ci)
-        return self.V.put(f"{x.stem}:derived:e_inf.{n}", None if e is None else float(e[IDX[n]]), unit, "+.3g")
+        return self.V.put(f"{x.stem}:derived:e_inf.{n}", None if e is None else float(e[LAYOUT.index(n)]), unit,
+                          "+.3g")
 
     def obs_case_text(self, ci: int) -> list[str]:
         c = self.obs["cases"][ci]
@@ -844,8 +846,8 @@ class _Builder:
         if self.obs is not None:
             c = self.obs["cases"][0]
             d.p(f"**Why.** The observability analysis (`{OBSERVABILITY_FILE}`, [section](#observability)) of the "
-                f"velocity-only pair (F, H) gives rank {self.ov('cases.0.rank')} of 12: "
-                f"{12 - c['rank']} combinations of misalignment, bias and drift leave no trace in the velocity "
+                f"velocity-only pair (F, H) gives rank {self.ov('cases.0.rank')} of {N_STATES}: "
+                f"{N_STATES - c['rank']} combinations of misalignment, bias and drift leave no trace in the velocity "
                 "of a vehicle at rest:")
             d.ul(self.obs_case_text(0))
             d.p("At rest the only excitation is gravity and Earth rate: a horizontal accelerometer bias is "
@@ -887,8 +889,9 @@ class _Builder:
             "below gives the error each state keeps.")
         rows = []
         for j in range(6):
-            lab = ("∇_" if j < 3 else "ε_") + NED[j % 3]
-            unit = "mg" if j < 3 else "deg/h"
+            grp = ACCEL_BIAS if j < 3 else GYRO_DRIFT
+            lab = f"{grp.symbol}_{NED[j % 3]}"
+            unit = grp.display_unit
             cells = [lab, self.V.put(f"lkf-mc:derived:truth_ned.{lab}", truth_ned[j], unit, "+.3g")]
             for k, _tl in tp:
                 mean, sd = x.ned_err[k]
@@ -904,10 +907,10 @@ class _Builder:
         # body states at fixed times
         d.h(3, "Body-axis estimates over time")
         rows = []
-        for i in range(6, 12):
+        for i in range(SENSOR.start, SENSOR.stop):
             n = STATE_NAMES[i]
-            unit = GROUP_UNIT[st.group_of(i)]
-            cells = [PRETTY[n], self.V.put(f"lkf-mc:site:truth.{n}", truth_body[i - 6], unit, "+.3g")]
+            unit = LAYOUT.group_of(i).display_unit
+            cells = [PRETTY[n], self.V.put(f"lkf-mc:site:truth.{n}", truth_body[i - SENSOR.start], unit, "+.3g")]
             for k, _ in tp:
                 cells.append(self.mv(x, "error_post_mean", k, n, unit, "+.3g") + " / "
                              + self.mv(x, "sigma_post_mean", k, n, unit))
@@ -927,8 +930,8 @@ class _Builder:
             rows = []
             tm = x.an.moments["truth_mean"]
             for j in range(3):
-                n = STATE_NAMES[3 + j]
-                est_end = tm[k_end, 3 + j] + x.an.moments["error_post_mean"][k_end, 3 + j]
+                n = STATE_NAMES[PSI.start + j]
+                est_end = tm[k_end, PSI.start + j] + x.an.moments["error_post_mean"][k_end, PSI.start + j]
                 rows.append([PRETTY[n], self.sv(x, f"psi_steady_state_rad.{j}", "arcmin", "+.3g"),
                              self.mv(x, "truth_mean", 0, n, "arcmin", "+.3g"),
                              self.mv(x, "truth_mean", k_end, n, "arcmin", "+.3g"),
@@ -959,9 +962,9 @@ class _Builder:
                 "sensor errors that the velocity cannot remove (for the tilts it is close to −Ψ_ss when P(0) of ψ "
                 "is large against the tilt that P(0) of the bias implies).")
             rows = []
-            for i in range(3, 12):
+            for i in range(PSI.start, N_STATES):
                 n = STATE_NAMES[i]
-                unit = GROUP_UNIT[st.group_of(i)]
+                unit = LAYOUT.group_of(i).display_unit
                 rows.append([PRETTY[n], self.V.put(f"lkf-mc:site:P0_sigma.{n}", math.sqrt(x.site['P0'][i, i]), unit),
                              self.V.put(f"lkf-mc:derived:sigma_floor.{n}", floor[i], unit),
                              self.ov(f"cases.0.states.{i}.sigmaT", unit),
@@ -1001,27 +1004,25 @@ class _Builder:
         for x in xs:
             P0 = np.asarray(x.site["P0"])
             sig = np.sqrt(np.diag(P0))
-            corr = np.abs(P0 / np.outer(sig, sig) - np.eye(12)).max() if np.all(sig > 0) else 0.0
-            rows.append([f"`{x.stem}`", str(x.attrs.get("p0_mode")),
-                         self.V.put(f"{x.stem}:site:P0_sigma.psi_N", sig[3], "arcmin"),
-                         self.V.put(f"{x.stem}:site:P0_sigma.psi_D", sig[5], "arcmin"),
-                         self.V.put(f"{x.stem}:site:P0_sigma.bias_x", sig[6], "mg"),
-                         self.V.put(f"{x.stem}:site:P0_sigma.drift_x", sig[9], "deg/h"),
+            corr = np.abs(P0 / np.outer(sig, sig) - np.eye(N_STATES)).max() if np.all(sig > 0) else 0.0
+            rows.append([f"`{x.stem}`", str(x.attrs.get("p0_mode")), *(
+                self.V.put(f"{x.stem}:site:P0_sigma.{n}", sig[LAYOUT.index(n)], LAYOUT.group_of(n).display_unit)
+                for n in ("psi_N", "psi_D", "bias_x", "drift_x")),
                          self.V.put(f"{x.stem}:derived:P0_max_abs_correlation", corr, "1", ".2f"),
                          self.sv(x, "runs_used"), self.sv(x, "anees.final"),
                          self.sv(x, "anees.fraction_in_band", "%", ".0f") + " %",
                          ", ".join(f"{v}: {sum(r['verdict'] == v for r in x.summary['states'])}"
                                    for v in ("consistent", "pessimistic", "optimistic"))])
         d.table(["experiment", "P(0)", "σ ψ_N(0) [′]", "σ ψ_D(0) [′]", "σ ∇_x(0) [mg]", "σ ε_x(0) [°/h]",
-                 "max |corr| in P(0)", "runs", "ANEES end", "ANEES in band", "verdicts (12 states)"], rows,
+                 "max |corr| in P(0)", "runs", "ANEES end", "ANEES in band", f"verdicts ({N_STATES} states)"], rows,
                 align="llrrrrrrrrl", name="p0-overview")
         # per state, fixed times
         tp_all = {x.stem: time_points(x.t) for x in xs}
         tp = tp_all[xs[0].stem]
         rows = []
-        for i in range(3, 12):
+        for i in range(PSI.start, N_STATES):
             n = STATE_NAMES[i]
-            unit = GROUP_UNIT[st.group_of(i)]
+            unit = LAYOUT.group_of(i).display_unit
             for x in xs:
                 floor = self.null_floor(x, 0)
                 cells = [PRETTY[n], f"`{x.stem}`"]
@@ -1074,10 +1075,10 @@ class _Builder:
             if floor is None:
                 continue
             sig = np.array([r["final_sigma_post_mean"] or math.nan for r in x.summary["states"]])
-            bad = [i for i in range(3, 12) if floor[i] > 0 and sig[i] < 0.98 * floor[i]]
+            bad = [i for i in range(PSI.start, N_STATES) if floor[i] > 0 and sig[i] < 0.98 * floor[i]]
             for i in bad:
                 n = STATE_NAMES[i]
-                u = GROUP_UNIT[st.group_of(i)]
+                u = LAYOUT.group_of(i).display_unit
                 below.append(f"`{x.stem}` {PRETTY[n]}: filter σ {self.sv(x, f'states.{n}.final_sigma_post_mean', u)}"
                              f" < floor {self.V.put(f'{x.stem}:derived:sigma_floor.{n}', floor[i], u)} {u}")
         if below:
@@ -1125,8 +1126,8 @@ class _Builder:
             ratio = []
             for k, _tl in tp:
                 kv = int(np.argmin(np.abs(xv.t - xm.t[k])))
-                a = xv.an.moments["sigma_post_mean"][kv, 5]
-                b = xm.an.moments["sigma_post_mean"][k, 5]
+                a = xv.an.moments["sigma_post_mean"][kv, PSI_D]
+                b = xm.an.moments["sigma_post_mean"][k, PSI_D]
                 ratio.append(self.V.put(f"derived:psi_D_sigma_ratio_lkf[{k}]", a / b, "1", ".2f"))
             rows.append(["σ without / σ with (LKF)", ""] + ratio)
             d.table(["ψ_D", "experiment"] + [f"σ / MC std / mean error at {tl}" for _, tl in tp], rows,
@@ -1144,7 +1145,7 @@ class _Builder:
             c1 = self.obs["cases"][1]
             d.p(f"**What limits it.** The magnetometer residual is −ψ × m_NED: a rotation about the field direction "
                 f"itself leaves the measured field unchanged. Together with the velocity the rank rises from "
-                f"{self.ov('cases.0.rank')} to {self.ov('cases.1.rank')} of 12; what stays unobservable is:")
+                f"{self.ov('cases.0.rank')} to {self.ov('cases.1.rank')} of {N_STATES}; what stays unobservable is:")
             d.ul(self.obs_case_text(1))
             basis = c1["unobservable_basis"]
             if basis and basis[0].get("axis_ned") is not None:
@@ -1162,8 +1163,9 @@ class _Builder:
             rows = []
             for label, ci, fl, x in (("velocity only", 0, fl_v, xv), ("velocity + magnetometer", 1, fl_m, xm)):
                 cells = [label, self.ov(f"cases.{ci}.rank"),
-                         self.ov(f"cases.{ci}.states.5.sigmaT", "arcmin"),
-                         "—" if fl is None else self.V.put(f"{x.stem}:derived:sigma_floor.psi_D", fl[5], "arcmin"),
+                         self.ov(f"cases.{ci}.states.{PSI_D}.sigmaT", "arcmin"),
+                         "—" if fl is None else self.V.put(f"{x.stem}:derived:sigma_floor.psi_D", fl[PSI_D],
+                                                           "arcmin"),
                          "—" if x is None else self.sv(x, "states.psi_D.final_sigma_post_mean", "arcmin"),
                          "—" if x is None else self.sv(x, "states.psi_D.final_std_across_runs", "arcmin"),
                          "—" if x is None else self.einf(x, ci, "psi_D", "arcmin"),
@@ -1172,7 +1174,7 @@ class _Builder:
             if self.obs.get("multi_position"):
                 mp = self.obs["multi_position"]
                 rows.append([mp["label"], self.ov("multi_position.rank"),
-                             self.ov("multi_position.states.5.sigmaT", "arcmin"), "0", "", "", "0", ""])
+                             self.ov(f"multi_position.states.{PSI_D}.sigmaT", "arcmin"), "0", "", "", "0", ""])
             d.table(["ψ_D", "rank", f"Riccati σ(T = {self.ov('cases.0.horizon_s', 's', 'g')} s)", "floor σ∞",
                      "filter σ (end)", "MC std (end)", "e∞ (limit)", "mean error (end)"], rows, name="psi-d-limits",
                     caption="arcmin. Riccati σ from the observability analysis (true attitude); the floor σ∞ as "
@@ -1187,13 +1189,13 @@ class _Builder:
                 return
         xe = self.e("ekf")
         xl = self.e("lkf-mc")
-        for g, _ in st.GROUPS:
-            self.fig(xe, g, f"ekf: {st.GROUP_TITLES[g]} after reset")
+        for g in LAYOUT.groups:
+            self.fig(xe, g.name, f"ekf: {g.title} after reset")
         self.fig(xe, "consistency", "ekf: ANEES with 95 % χ² bands")
         if xl is not None:
             rows = []
             for i, n in enumerate(STATE_NAMES):
-                u = GROUP_UNIT[st.group_of(i)]
+                u = LAYOUT.group_of(i).display_unit
                 rows.append([PRETTY[n]] + [c for x in (xl, xe) for c in (
                     self.sv(x, f"states.{n}.final_mean_error", u, "+.3g"),
                     self.sv(x, f"states.{n}.final_std_across_runs", u),
@@ -1206,7 +1208,7 @@ class _Builder:
                     caption="At the last record; columns as in the `align summary` table; e∞ as in "
                             "[Part 1 (b)](#part1b) (the same for both filters: the reset does not change what is "
                             "observable).")
-            d.ul([f"{name}: ANEES (12 states) final {self.sv(x, 'anees.final')} (band "
+            d.ul([f"{name}: ANEES ({N_STATES} states) final {self.sv(x, 'anees.final')} (band "
                   f"[{self.sv(x, 'anees.band95.0', spec='.2f')}, {self.sv(x, 'anees.band95.1', spec='.2f')}]), "
                   f"inside the band in {self.sv(x, 'anees.fraction_in_band', '%', '.0f')} % of the records"
                   for name, x in (("LKF", xl), ("EKF", xe))])
@@ -1220,10 +1222,10 @@ class _Builder:
         items = []
         vel = "velocity: the ZUPT sets the INS velocity to zero after every update, so the stored velocity " \
               "error is −V_INS of the last step: mean V_INS at the end " + \
-              ", ".join(self.mv(xe, "truth_mean", k_end, STATE_NAMES[j], "m/s", "+.3g") for j in range(3)) + " m/s"
+              ", ".join(self.mv(xe, "truth_mean", k_end, n, "m/s", "+.3g") for n in STATE_NAMES[V]) + " m/s"
         if xl is not None:
-            vel += (" (EKF) against " + ", ".join(self.mv(xl, "truth_mean", xl.t.size - 1, STATE_NAMES[j], "m/s",
-                                                          "+.3g") for j in range(3))
+            vel += (" (EKF) against " + ", ".join(self.mv(xl, "truth_mean", xl.t.size - 1, n, "m/s", "+.3g")
+                                                  for n in STATE_NAMES[V])
                     + " m/s for the open-loop INS of the LKF (N, E, D; the LKF's INS velocity grows with ∇_D·t).")
         items.append(vel)
         att = ("attitude: the INS attitude is corrected with ψ̂ every step, so the remaining true misalignment "
@@ -1240,9 +1242,9 @@ class _Builder:
             cal = xe.calibration_mean[-1]
             truth_body = np.concatenate([xe.site["accel_bias_body_mps2"], xe.site["gyro_drift_body_rps"]])
             rows = []
-            for j in range(6):
-                n = STATE_NAMES[6 + j]
-                u = "mg" if j < 3 else "deg/h"
+            for j in range(SENSOR.stop - SENSOR.start):
+                n = STATE_NAMES[SENSOR.start + j]
+                u = LAYOUT.group_of(n).display_unit
                 cells = [PRETTY[n], self.V.put(f"ekf:site:truth.{n}", truth_body[j], u, "+.3g"),
                          self.V.put(f"ekf:runs:calibration_mean_end.{n}", cal[j], u, "+.3g") + " ± "
                          + self.V.put(f"ekf:runs:calibration_std_end.{n}", xe.calibration_std_final[j], u),
@@ -1250,7 +1252,8 @@ class _Builder:
                          self.sv(xe, f"states.{n}.final_mean_error", u, "+.3g")]
                 if xl is not None:
                     kl = xl.t.size - 1
-                    est = xl.an.moments["truth_mean"][kl, 6 + j] + xl.an.moments["error_post_mean"][kl, 6 + j]
+                    est = (xl.an.moments["truth_mean"][kl, SENSOR.start + j]
+                           + xl.an.moments["error_post_mean"][kl, SENSOR.start + j])
                     cells += [self.V.put(f"lkf-mc:derived:estimate_mean_end.{n}", est, u, "+.3g"),
                               self.sv(xl, f"states.{n}.final_mean_error", u, "+.3g")]
                 rows.append(cells + [u])
@@ -1264,7 +1267,7 @@ class _Builder:
             d.table(hdr + ["unit"], rows, name="ekf-calibration")
         if xl is not None:
             items = []
-            for g, sl in st.GROUPS:
+            for g, sl in LAYOUT.slices:
                 r_l = [xl.summary["states"][i]["rms_ratio"] for i in range(sl.start, sl.stop)]
                 r_e = [xe.summary["states"][i]["rms_ratio"] for i in range(sl.start, sl.stop)]
                 sd_l = [xl.summary["states"][i]["final_std_across_runs"] for i in range(sl.start, sl.stop)]
@@ -1275,16 +1278,16 @@ class _Builder:
                 rl = ", ".join(self.sv(xl, f"states.{n}.rms_ratio", "1", ".2f") for n in names)
                 re_ = ", ".join(self.sv(xe, f"states.{n}.rms_ratio", "1", ".2f") for n in names)
                 del r_l, r_e
-                items.append(f"{st.GROUP_TITLES[g]}: MC spread EKF/LKF = {', '.join(ratio)}; RMS/σ LKF {rl} → "
+                items.append(f"{LAYOUT.group(g).title}: MC spread EKF/LKF = {', '.join(ratio)}; RMS/σ LKF {rl} → "
                              f"EKF {re_}")
             d.p("Spread across runs and RMS/σ, EKF against LKF, per group:")
             d.ul(items)
         xm, xem = self.e("lkf-mag"), self.e("ekf-mag")
         if xm is not None and xem is not None:
             rows = []
-            for i in range(3, 12):
+            for i in range(PSI.start, N_STATES):
                 n = STATE_NAMES[i]
-                u = GROUP_UNIT[st.group_of(i)]
+                u = LAYOUT.group_of(i).display_unit
                 rows.append([PRETTY[n]] + [c for x in (xm, xem) for c in (
                     self.sv(x, f"states.{n}.final_mean_error", u, "+.3g"),
                     self.sv(x, f"states.{n}.final_std_across_runs", u),
@@ -1313,7 +1316,7 @@ class _Builder:
         for key, c in cases:
             att = "; ".join(f"roll {a['roll']:g}°, pitch {a['pitch']:g}°, yaw {a['yaw']:g}°"
                             for a in c["attitudes_deg"])
-            d.h(3, f"{c['label']}: rank {self.ov(key + '.rank')} of 12")
+            d.h(3, f"{c['label']}: rank {self.ov(key + '.rank')} of {N_STATES}")
             gap = c.get("gap_ratio")
             d.p(f"Attitude(s): {att}. Gap s_r/s_r+1 = "
                 + ("none (full rank)" if gap is None else self.ov(key + ".gap_ratio", "1", ".3g"))
@@ -1327,7 +1330,7 @@ class _Builder:
                       for j, u in enumerate(c["unobservable_basis"])])
             rows = []
             for i, srow in enumerate(c["states"]):
-                u = GROUP_UNIT[st.group_of(i)]
+                u = LAYOUT.group_of(i).display_unit
                 rows.append([PRETTY[srow["name"]], self.ov(f"{key}.states.{i}.observable"),
                              self.ov(f"{key}.states.{i}.null_weight", "1", ".1g"),
                              self.ov(f"{key}.states.{i}.sigma0", u), self.ov(f"{key}.states.{i}.sigmaT", u),
@@ -1360,7 +1363,7 @@ class _Builder:
             f"{self.sv(x, 'anees.fraction_in_band', '%', '.0f')} % of the records (final "
             f"{self.sv(x, 'anees.final')}, band [{self.sv(x, 'anees.band95.0', spec='.2f')}, "
             f"{self.sv(x, 'anees.band95.1', spec='.2f')}]); "
-            f"{sum(r['verdict'] == 'consistent' for r in x.summary['states'])} of 12 states consistent.")
+            f"{sum(r['verdict'] == 'consistent' for r in x.summary['states'])} of {N_STATES} states consistent.")
         self.fig(x, "consistency", "drawn-triad: ANEES with 95 % χ² bands")
         self.fig(x, "misalignment", "drawn-triad: misalignment")
         self.summary_table(x, "drawn-triad-summary")
@@ -1384,11 +1387,11 @@ class _Builder:
             if floor is None:
                 continue
             below = []
-            for i in range(3, 12):
+            for i in range(PSI.start, N_STATES):
                 n = STATE_NAMES[i]
                 sig = x.state(n)["final_sigma_post_mean"]
                 if sig is not None and floor[i] > 0 and sig < (1.0 - FLOOR_TOLERANCE) * floor[i]:
-                    u = GROUP_UNIT[st.group_of(i)]
+                    u = LAYOUT.group_of(i).display_unit
                     s_txt = self.sv(x, f"states.{n}.final_sigma_post_mean", u)
                     pct = self.V.put(f"{stem}:derived:sigma_below_floor.{n}", 1.0 - sig / floor[i], "%", ".0f")
                     fl_txt = self.V.put(f"{stem}:derived:sigma_floor.{n}", floor[i], u)
@@ -1406,7 +1409,7 @@ class _Builder:
                 continue
             floor, e_inf = lim
             off = []
-            for i in range(3, 12):
+            for i in range(PSI.start, N_STATES):
                 n = STATE_NAMES[i]
                 r = x.state(n)
                 sig, mean, sd = r["final_sigma_post_mean"], r["final_mean_error"], r["final_std_across_runs"]
@@ -1416,7 +1419,7 @@ class _Builder:
                 sig_obs = math.sqrt(max(sig * sig - floor[i] ** 2, 0.0))
                 tol = LIMIT_TOLERANCE * abs(e_inf[i]) + 3.0 * sig_obs + 3.0 * sd / math.sqrt(x.n)
                 if abs(mean - e_inf[i]) > tol:
-                    u = GROUP_UNIT[st.group_of(i)]
+                    u = LAYOUT.group_of(i).display_unit
                     off.append(f"{PRETTY[n]} {self.sv(x, f'states.{n}.final_mean_error', u, '+.3g')} vs e∞ "
                                f"{self.einf(x, ci, n, u)} {u}")
             if off:
@@ -1590,15 +1593,15 @@ def _save(fig, path: Path, dpi: int) -> None:
 def _figure_p0(xs: list[Experiment], path: Path, dpi: int) -> None:
     from . import plots
 
+    states = range(PSI.start, N_STATES)            # misalignment, bias, drift: one row of 3 per group
     fig = plots._new_figure(7.8)
-    axes = fig.subplots(3, 3, sharex=True, gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.93,
+    axes = fig.subplots(len(states) // 3, 3, sharex=True, gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.93,
                                                         "bottom": 0.14, "hspace": 0.32, "wspace": 0.32})
     colors = ["black", "tab:blue", "tab:red", "tab:green"]
     handles = []
-    for j, i in enumerate(range(3, 12)):
+    for j, i in enumerate(states):
         ax = axes[j // 3, j % 3]
-        n = STATE_NAMES[i]
-        unit = GROUP_UNIT[st.group_of(i)]
+        unit = LAYOUT.group_of(i).display_unit
         k = UNIT_FACTOR[unit]
         for x, c in zip(xs, colors, strict=False):
             t, lab = plots._time_axis(x.t)
@@ -1611,8 +1614,8 @@ def _figure_p0(xs: list[Experiment], path: Path, dpi: int) -> None:
         plots._plain_log_axis(ax)
         ax.grid(True, which="both", lw=0.3, alpha=0.5)
         ax.tick_params(labelsize=7)
-        ax.set_title(f"{plots.STATE_TEX[n]} [{unit}]", fontsize=8)
-        if j >= 6:
+        ax.set_title(f"{LAYOUT.tex_labels[i]} [{unit}]", fontsize=8)
+        if j >= len(states) - 3:
             ax.set_xlabel(lab, fontsize=8)
     fig.legend([h for h, _ in handles] + [axes[0, 0].lines[1]], [f"σ, {s}" for _, s in handles]
                + ["dashed: |mean error| (same colour)"], loc="lower center", ncol=3, fontsize=7, frameon=False)
@@ -1630,15 +1633,15 @@ def _figure_psi_d(xs: list[Experiment], path: Path, dpi: int) -> None:
     for x, c in zip(xs, colors, strict=False):
         t, lab = plots._time_axis(x.t)
         m = x.an.moments
-        ax.plot(t[1:], m["sigma_post_mean"][1:, 5] * k, color=c, lw=1.1, label=f"σ, {x.stem}")
-        ax.plot(t[1:], m["error_post_std"][1:, 5] * k, color=c, lw=0.8, ls="--")
-        ax.plot(t[1:], np.abs(m["error_post_mean"][1:, 5]) * k, color=c, lw=0.8, ls=":")
+        ax.plot(t[1:], m["sigma_post_mean"][1:, PSI_D] * k, color=c, lw=1.1, label=f"σ, {x.stem}")
+        ax.plot(t[1:], m["error_post_std"][1:, PSI_D] * k, color=c, lw=0.8, ls="--")
+        ax.plot(t[1:], np.abs(m["error_post_mean"][1:, PSI_D]) * k, color=c, lw=0.8, ls=":")
     ax.set_yscale("log")
     plots._plain_log_axis(ax)
     ax.grid(True, which="both", lw=0.3, alpha=0.5)
     ax.tick_params(labelsize=8)
     ax.set_xlabel(lab, fontsize=9)
-    ax.set_ylabel(r"$\psi_D$ [arcmin]", fontsize=9)
+    ax.set_ylabel(f"{LAYOUT.tex_labels[PSI_D]} [arcmin]", fontsize=9)
     fig.legend(loc="lower center", ncol=2, fontsize=7, frameon=False,
                title="solid σ, dashed MC std, dotted |mean error|", title_fontsize=7)
     fig.suptitle(r"$\psi_D$ with and without the magnetometer", fontsize=10)
@@ -1649,12 +1652,11 @@ def _figure_ekf_lkf(xl: Experiment, xe: Experiment, path: Path, dpi: int) -> Non
     from . import plots
 
     fig = plots._new_figure(8.6)
-    axes = fig.subplots(4, 3, sharex=True, gridspec_kw={"left": 0.1, "right": 0.985, "top": 0.94,
+    axes = fig.subplots(len(LAYOUT.groups), 3, sharex=True, gridspec_kw={"left": 0.1, "right": 0.985, "top": 0.94,
                                                         "bottom": 0.1, "hspace": 0.38, "wspace": 0.32})
-    for i in range(12):
+    for i in range(N_STATES):
         ax = axes[i // 3, i % 3]
-        n = STATE_NAMES[i]
-        unit = GROUP_UNIT[st.group_of(i)]
+        unit = LAYOUT.group_of(i).display_unit
         k = UNIT_FACTOR[unit]
         for x, c in ((xl, "black"), (xe, "tab:red")):
             t, lab = plots._time_axis(x.t)
@@ -1667,8 +1669,8 @@ def _figure_ekf_lkf(xl: Experiment, xe: Experiment, path: Path, dpi: int) -> Non
         plots._plain_log_axis(ax)
         ax.grid(True, which="both", lw=0.3, alpha=0.5)
         ax.tick_params(labelsize=7)
-        ax.set_title(f"{plots.STATE_TEX[n]} [{unit}]", fontsize=8)
-        if i >= 9:
+        ax.set_title(f"{LAYOUT.tex_labels[i]} [{unit}]", fontsize=8)
+        if i >= N_STATES - 3:
             ax.set_xlabel(lab, fontsize=8)
     h, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(h, labels, loc="lower center", ncol=4, fontsize=7, frameon=False)

@@ -47,7 +47,7 @@ class StateGroup:
         return tuple(f"${self.tex}_{{{a}}}$" for a in self.axes)
 
 
-VELOCITY = StateGroup("velocity", "velocity error", "ΔV", r"\delta V", "dV", ("N", "E", "D"), "NED",
+VELOCITY = StateGroup("velocity", "velocity error", "ΔV", r"\Delta V", "dV", ("N", "E", "D"), "NED",
                       "m/s", "m/s", 1.0)
 MISALIGNMENT = StateGroup("misalignment", "misalignment", "ψ", r"\psi", "psi", ("N", "E", "D"), "NED",
                           "rad", "arcmin", 1.0 / units.ARCMIN)

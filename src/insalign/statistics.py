@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .states import BIAS, DRIFT, LAYOUT, MISALIGNMENT, N_STATES, SENSOR, STATE_NAMES
+
 
 def across_run_moments(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and sample standard deviation (ddof = 1; 0 for one run) over the leading run axis."""
@@ -30,14 +32,6 @@ def across_run_moments(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean, std
 
 
-GROUPS = (("velocity", slice(0, 3)), ("misalignment", slice(3, 6)),
-          ("accel_bias", slice(6, 9)), ("gyro_drift", slice(9, 12)))
-#: Human titles of the groups (figures, tables).
-GROUP_TITLES = {"velocity": "velocity error", "misalignment": "misalignment",
-                "accel_bias": "accelerometer bias", "gyro_drift": "gyro drift"}
-#: SI unit of each group (JSON output).
-SI_UNITS = {"velocity": "m/s", "misalignment": "rad", "accel_bias": "m/s^2", "gyro_drift": "rad/s"}
-
 #: Memory bound for one block of run data read from a results file (all arrays of a block).
 READ_BUDGET_BYTES = 64 * 2**20
 #: Confidence of the ANEES / NEES bands shown in plots and tables (two-sided).
@@ -46,13 +40,6 @@ ANEES_LEVEL = 0.95
 VERDICT_LEVEL = 0.99
 #: Containment multiple: the ±kσ envelope that should hold practically all error samples.
 K_SIGMA = 3.0
-
-
-def group_of(state_index: int) -> str:
-    for name, sl in GROUPS:
-        if sl.start <= state_index < sl.stop:
-            return name
-    raise IndexError(state_index)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -161,7 +148,8 @@ def display_unit(group: str, max_abs_si: float) -> tuple[str, float]:
     """Engineer unit for a group given the largest magnitude shown: (label, SI → display factor).
 
     Misalignment per :func:`insalign.units.misalignment_unit`; accelerometer bias in mg, or µg
-    when everything shown is below 0.1 mg; velocity m/s and drift deg/h as in ``units.DISPLAY``.
+    when everything shown is below 0.1 mg; the other groups in their ``display_unit``
+    (:mod:`insalign.states`).
     """
     from . import units
 
@@ -169,7 +157,8 @@ def display_unit(group: str, max_abs_si: float) -> tuple[str, float]:
         return units.misalignment_unit(max_abs_si if np.isfinite(max_abs_si) else 0.0)
     if group == "accel_bias" and np.isfinite(max_abs_si) and max_abs_si < 0.1 * units.MILLI_G:
         return "µg", 1.0 / units.MICRO_G
-    return units.DISPLAY[group]
+    g = LAYOUT.group(group)
+    return g.display_unit, g.display_factor
 
 
 def steady_state_misalignment(site, accel_bias_body=None, gyro_drift_body=None) -> np.ndarray:
@@ -223,7 +212,7 @@ def finished_runs(f) -> np.ndarray:
 
 
 def _time_blocks(K: int, n_rows: int, n_arrays: int, budget: int = READ_BUDGET_BYTES):
-    per_record = max(1, n_rows) * 12 * 8 * max(1, n_arrays)
+    per_record = max(1, n_rows) * N_STATES * 8 * max(1, n_arrays)
     tb = max(1, budget // per_record)
     if tb >= 1024:                                   # whole HDF5 chunks along time
         tb -= tb % 1024
@@ -245,7 +234,7 @@ MOMENT_NAMES = ("error_prior_mean", "error_prior_std", "error_post_mean", "error
 
 
 def read_moments(f, rows: np.ndarray | None = None, budget: int = READ_BUDGET_BYTES) -> dict[str, np.ndarray]:
-    """Across-run moments (K, 12) of the finished runs, SI; names as in ``stats/``.
+    """Across-run moments (K, n) of the finished runs, SI; names as in ``stats/``.
 
     Taken from ``stats/`` when it was computed from exactly these runs (``n_runs`` equals the
     number of finished runs), otherwise recomputed from ``runs/`` block by block.
@@ -259,7 +248,7 @@ def read_moments(f, rows: np.ndarray | None = None, budget: int = READ_BUDGET_BY
             raise _fail(f, "cannot read stats/ (file truncated or corrupt)") from None
     K = f["time_s"].shape[0]
     N = f["runs/done"].shape[0]
-    out = {n: np.empty((K, 12)) for n in MOMENT_NAMES}
+    out = {n: np.empty((K, N_STATES)) for n in MOMENT_NAMES}
     for k0, k1 in _time_blocks(K, N, 1, budget):
         for src in ("error_prior", "error_post", "sigma_prior", "sigma_post", "truth"):
             mean, std = across_run_moments(_read(f, f"runs/{src}", k0, k1, rows, N))
@@ -274,26 +263,26 @@ class Consistency:
     """Normalised-error statistics of the finished runs for ``which`` = ``"post"`` or ``"prior"``.
 
     ``nees_states[k, i]`` is the mean over runs of ``(e/σ)²`` — the per-state ANEES (n = 1);
-    group and 12-state ANEES (diagonal NEES) are sums of its columns. ``anees_full`` is the
-    12-state ANEES of the full-covariance NEES ``eᵀP⁻¹e`` when the file stores it per run
+    group and all-state ANEES (diagonal NEES) are sums of its columns. ``anees_full`` is the
+    all-state ANEES of the full-covariance NEES ``eᵀP⁻¹e`` when the file stores it per run
     (``runs/nees_<which>``), else None. Containment counts ``|e| ≤ kσ`` over runs and records
     ``first_record …``.
     """
 
     which: str
     n_runs: int
-    nees_states: np.ndarray            # (K, 12)
-    inside_counts: np.ndarray          # (12,)
+    nees_states: np.ndarray            # (K, n)
+    inside_counts: np.ndarray          # (n,)
     n_samples: int                     # samples counted per state
-    final_err: np.ndarray              # (N, 12) at the last record
-    final_sigma: np.ndarray            # (N, 12)
+    final_err: np.ndarray              # (N, n) at the last record
+    final_sigma: np.ndarray            # (N, n)
     first_record: int = 1
     k_sigma: float = K_SIGMA
     anees_full: np.ndarray | None = None    # (K,) or None
 
     @property
     def anees(self) -> np.ndarray:
-        """12-state diagonal ANEES, (K,)."""
+        """Diagonal ANEES of all the states, (K,)."""
         return self.nees_states.sum(axis=1)
 
     def anees_group(self, sl: slice) -> np.ndarray:
@@ -318,8 +307,8 @@ def scan_consistency(f, rows: np.ndarray | None = None, which: str = "post", k: 
     K = f["time_s"].shape[0]
     N = f["runs/done"].shape[0]
     first = 1 if K > 1 else 0
-    nees = np.empty((K, 12))
-    counts = np.zeros(12, dtype=np.int64)
+    nees = np.empty((K, N_STATES))
+    counts = np.zeros(N_STATES, dtype=np.int64)
     full_name = f"runs/nees_{which}"
     full = np.empty(K) if full_name in f else None
     e = s = None
@@ -398,9 +387,9 @@ def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
     psi_ss = None
     if not attrs["magnetometer"]:
         t0 = moments["truth_mean"][0]
-        ok = np.all(np.isfinite(t0[6:12]))
+        ok = np.all(np.isfinite(t0[SENSOR]))
         try:
-            psi_ss = steady_state_misalignment(site, t0[6:9] if ok else None, t0[9:12] if ok else None)
+            psi_ss = steady_state_misalignment(site, t0[BIAS] if ok else None, t0[DRIFT] if ok else None)
         except (KeyError, OSError, TypeError, ValueError):
             raise _fail(f, "site/ group incomplete or unreadable") from None
     post = scan_consistency(f, rows, "post", budget=budget)
@@ -419,8 +408,6 @@ def _finite(x):
 
 def summarize(an: Analysis) -> dict:
     """The summary as plain data (SI units; NaN → None), the same content as the table."""
-    from . import STATE_NAMES
-
     N = an.n_runs
     m = an.moments
     post = an.post
@@ -432,9 +419,9 @@ def summarize(an: Analysis) -> dict:
     rlo, rhi = rms_ratio_band(N)
     states = []
     for i, name in enumerate(STATE_NAMES):
-        grp = group_of(i)
+        grp = LAYOUT.group_of(i)
         states.append({
-            "state": name, "group": grp, "unit": SI_UNITS[grp],
+            "state": name, "group": grp.name, "unit": grp.si_unit,
             "final_mean_error": _finite(mean[i]),
             "final_std_across_runs": _finite(std[i]),
             "final_sigma_post_mean": _finite(sig[i]),
@@ -446,30 +433,31 @@ def summarize(an: Analysis) -> dict:
             "verdict": verdict[i],
         })
     groups = {}
-    for name, sl in GROUPS:
+    for name, sl in LAYOUT.slices:
         vals = post.anees_group(sl)
-        lo, hi = chi2_band(3, N)
-        groups[name] = {"n_states": 3, "band95": [lo, hi], "final": _finite(vals[-1]),
+        n_g = sl.stop - sl.start
+        lo, hi = chi2_band(n_g, N)
+        groups[name] = {"n_states": n_g, "band95": [lo, hi], "final": _finite(vals[-1]),
                         "mean": _finite(np.mean(vals[post.first_record:])),
-                        "fraction_in_band": _finite(post.fraction_in_band(vals, 3))}
-    lo, hi = chi2_band(12, N)
-    diag = {"n_states": 12, "method": "diagonal: sum of (e/sigma)^2", "band95": [lo, hi],
+                        "fraction_in_band": _finite(post.fraction_in_band(vals, n_g))}
+    lo, hi = chi2_band(N_STATES, N)
+    diag = {"n_states": N_STATES, "method": "diagonal: sum of (e/sigma)^2", "band95": [lo, hi],
             "final": _finite(post.anees[-1]), "mean": _finite(np.mean(post.anees[post.first_record:])),
-            "fraction_in_band": _finite(post.fraction_in_band(post.anees, 12))}
+            "fraction_in_band": _finite(post.fraction_in_band(post.anees, N_STATES))}
     if post.anees_full is not None:
         a = post.anees_full
-        anees = {"n_states": 12, "method": "full covariance: e^T P^-1 e (runs/nees_post)", "band95": [lo, hi],
-                 "final": _finite(a[-1]), "mean": _finite(np.mean(a[post.first_record:])),
-                 "fraction_in_band": _finite(post.fraction_in_band(a, 12))}
+        anees = {"n_states": N_STATES, "method": "full covariance: e^T P^-1 e (runs/nees_post)",
+                 "band95": [lo, hi], "final": _finite(a[-1]), "mean": _finite(np.mean(a[post.first_record:])),
+                 "fraction_in_band": _finite(post.fraction_in_band(a, N_STATES))}
     else:
         anees = diag
     out = {
         "file": an.path, "name": an.attrs["name"], "filter_kind": an.attrs["filter_kind"],
         "magnetometer": an.attrs["magnetometer"], "runs_planned": an.runs_planned, "runs_used": N,
         "partial": an.partial, "t_final_s": _finite(an.time_s[-1]), "records": int(an.time_s.size),
-        "units": {**SI_UNITS, "time": "s", "ratios, fractions, NEES": "1"},
+        "units": {**{g.name: g.si_unit for g in LAYOUT.groups}, "time": "s", "ratios, fractions, NEES": "1"},
         "nees_note": ("per-state and per-group NEES from sqrt(diag P) only: sum of (e/sigma)^2; equals the "
-                      "true NEES only for diagonal P" + ("; the 12-state anees uses the stored full-P NEES"
+                      "true NEES only for diagonal P" + (f"; the {N_STATES}-state anees uses the stored full-P NEES"
                                                           if post.anees_full is not None else "")),
         "anees": anees,
         "anees_diagonal": diag,
@@ -513,12 +501,12 @@ def summary_table(summary: dict):
     for c in cols:
         t.add_column(c, justify="left" if c in ("state", "verdict") else "right", no_wrap=True)
     states = s["states"]
-    for gname, sl in GROUPS:
+    for gname, sl in LAYOUT.slices:
         block = states[sl]
         big = max((abs(v) for r in block for v in (r["final_mean_error"], r["final_std_across_runs"],
                                                     r["final_sigma_post_mean"]) if v is not None), default=0.0)
         label, k = display_unit(gname, big)
-        t.add_row(f"[bold]{GROUP_TITLES[gname]}[/] ({label})", end_section=False)
+        t.add_row(f"[bold]{LAYOUT.group(gname).title}[/] ({label})", end_section=False)
         for j, r in enumerate(block):
             style = {"optimistic": "red", "pessimistic": "yellow"}.get(r["verdict"], "green")
             t.add_row("  " + r["state"], _fmt(r["final_mean_error"], k, "+.3g"), _fmt(r["final_std_across_runs"], k),
@@ -535,15 +523,16 @@ def _fmt(v, k, spec=".3g") -> str:
 
 
 def anees_lines(summary: dict) -> list[str]:
-    """One line per ANEES (12 states, then per group): final value, band, time share inside."""
+    """One line per ANEES (all states, then per group): final value, band, time share inside."""
     out = []
     both = [("full P", summary["anees"])] if summary["anees"]["method"].startswith("full") else []
     for label, a in [*both, ("diagonal", summary["anees_diagonal"])]:
-        out.append(f"ANEES (12 states, {label}): final {a['final']:.3g}, mean {a['mean']:.3g}, "
+        out.append(f"ANEES ({N_STATES} states, {label}): final {a['final']:.3g}, mean {a['mean']:.3g}, "
                    f"95 % band [{a['band95'][0]:.2f}, {a['band95'][1]:.2f}], "
                    f"inside {100 * a['fraction_in_band']:.0f} % of records")
     for g, d in summary["groups"].items():
-        out.append(f"  {GROUP_TITLES[g]:<20} (n = 3): final {d['final']:.3g}, mean {d['mean']:.3g}, "
+        out.append(f"  {LAYOUT.group(g).title:<20} (n = {d['n_states']}): final {d['final']:.3g}, "
+                   f"mean {d['mean']:.3g}, "
                    f"band [{d['band95'][0]:.2f}, {d['band95'][1]:.2f}], inside {100 * d['fraction_in_band']:.0f} %")
     return out
 
@@ -600,7 +589,7 @@ def write_summary(path, an: Analysis, summary: dict) -> None:
             g.attrs["summary_json"] = json.dumps(summary)
             g["nees_states_post"] = an.post.nees_states
             g["anees_post"] = an.post.anees
-            g["anees_post_groups"] = np.stack([an.post.anees_group(sl) for _, sl in GROUPS], axis=1)
+            g["anees_post_groups"] = np.stack([an.post.anees_group(sl) for _, sl in LAYOUT.slices], axis=1)
             g["inside_3sigma_fraction"] = an.post.inside_fraction
             if an.post.anees_full is not None:
                 g["anees_post_full"] = an.post.anees_full
@@ -616,12 +605,10 @@ def write_summary(path, an: Analysis, summary: dict) -> None:
 
 def final_rows(f) -> list[dict]:
     """Per state at the last record: mean error, its spread across runs, mean posterior σ (SI)."""
-    from insalign import STATE_NAMES
-
     g = f["stats"]
     mean, std, sig = g["error_post_mean"][-1], g["error_post_std"][-1], g["sigma_post_mean"][-1]
-    return [{"state": STATE_NAMES[i], "mean": float(mean[i]), "std": float(std[i]),
-             "sigma": float(sig[i])} for i in range(12)]
+    return [{"state": name, "mean": float(mean[i]), "std": float(std[i]),
+             "sigma": float(sig[i])} for i, name in enumerate(STATE_NAMES)]
 
 
 def print_final_summary(path) -> None:
@@ -639,7 +626,7 @@ def print_final_summary(path) -> None:
     table = Table(title=title)
     for col in ("state", "mean error", "MC std", "filter σ", "unit"):
         table.add_column(col, justify="right" if col != "state" else "left")
-    for name, sl in GROUPS:
+    for name, sl in LAYOUT.slices:
         block = rows[sl]
         label, k = display_unit(name, max(max(abs(r["sigma"]), abs(r["std"])) for r in block))
         for r in block:
@@ -648,12 +635,11 @@ def print_final_summary(path) -> None:
 
 
 def print_covariance(P, title: str = "covariance") -> None:
-    """σ per state (engineer units) and the correlation matrix of a 12×12 covariance."""
-    import numpy as np
+    """σ per state (engineer units; misalignment in deg) and the correlation matrix of a covariance (n×n)."""
     from rich.console import Console
     from rich.table import Table
 
-    from . import STATE_NAMES, units
+    from . import units
 
     sig = np.sqrt(np.diag(P))
     corr = P / np.outer(np.where(sig > 0, sig, 1), np.where(sig > 0, sig, 1))
@@ -662,12 +648,11 @@ def print_covariance(P, title: str = "covariance") -> None:
     table.add_column("σ", justify="right")
     for n in STATE_NAMES:
         table.add_column(n, justify="right")
-    scale = [units.DISPLAY["velocity"]] * 3 + [("deg", 1 / units.DEG)] * 3 + \
-        [units.DISPLAY["accel_bias"]] * 3 + [units.DISPLAY["gyro_drift"]] * 3
     for i, n in enumerate(STATE_NAMES):
-        label, k = scale[i]
+        g = LAYOUT.group_of(i)
+        label, k = ("deg", 1 / units.DEG) if g is MISALIGNMENT else (g.display_unit, g.display_factor)
         cells = [f"{corr[i, j]:+.2f}" if i != j and abs(corr[i, j]) >= 0.005 else ("1" if i == j else "")
-                 for j in range(12)]
+                 for j in range(N_STATES)]
         table.add_row(n, f"{sig[i] * k:.3g} {label}", *cells)
     Console(width=170).print(table)
 
@@ -696,12 +681,12 @@ def subspace_consistency(f) -> dict | None:
         return None
     scenario = scenario_from_dict(yaml.safe_load(f.attrs["config_yaml"]))
     case = observability(scenario).cases[-1]
-    U = np.stack([v.si for v in case.null], axis=1) if case.null else np.zeros((12, 0))
+    U = np.stack([v.si for v in case.null], axis=1) if case.null else np.zeros((N_STATES, 0))
     s = np.sqrt(np.diag(f["site/P0"][...]))
     Ut = U / s[:, None]
-    Q, _ = np.linalg.qr(np.concatenate([Ut, np.eye(12)], axis=1))
+    Q, _ = np.linalg.qr(np.concatenate([Ut, np.eye(N_STATES)], axis=1))
     k = U.shape[1]
-    Uo, Wo = Q[:, :k], Q[:, k:12]
+    Uo, Wo = Q[:, :k], Q[:, k:N_STATES]
     e = f["runs/error_post"][:, -1, :][rows]
     P = f["runs/P_post_final"][...][rows]
     if not (np.all(np.isfinite(P)) and np.all(np.isfinite(e))):

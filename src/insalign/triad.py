@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .states import BIAS, DRIFT, N_STATES, PSI, V
+
 
 def _triad_frame(v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
     """Orthonormal triad [t1 t2 t3] as columns: t1 ∥ v1, t2 ∥ v1×v2, t3 = t1×t2; shape (..., 3, 3)."""
@@ -82,7 +84,7 @@ def error_jacobians(C_body_from_ned: np.ndarray, gravity_ned: np.ndarray, earth_
 def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, drift_var: np.ndarray,
                        accel_noise_var: np.ndarray, gyro_noise_var: np.ndarray, n_window: int,
                        velocity_var: np.ndarray) -> np.ndarray:
-    """Joint 12×12 P(0) of ``[ΔV, ψ0, ∇_b, ε_b]`` after TRIAD over ``n_window`` samples.
+    """Joint n×n P(0) of ``[ΔV, ψ0, ∇_b, ε_b]`` after TRIAD over ``n_window`` samples.
 
     With ``ψ0 = J_f (∇ + n̄_a) + J_w (ε + n̄_g)`` and independent zero-mean ∇, ε and window-mean
     noises (variance σ²/n per axis)::
@@ -93,14 +95,14 @@ def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, d
     The estimate starts at zero, so the error ``x̂0 − x0 = −x0`` has this covariance.
     """
     Sb, Se = np.diag(bias_var), np.diag(drift_var)
-    P = np.zeros((12, 12))
-    P[0:3, 0:3] = np.diag(velocity_var)
-    P[3:6, 3:6] = (J_f @ (Sb + np.diag(accel_noise_var) / n_window) @ J_f.T
+    P = np.zeros((N_STATES, N_STATES))
+    P[V, V] = np.diag(velocity_var)
+    P[PSI, PSI] = (J_f @ (Sb + np.diag(accel_noise_var) / n_window) @ J_f.T
                    + J_w @ (Se + np.diag(gyro_noise_var) / n_window) @ J_w.T)
-    P[3:6, 6:9] = J_f @ Sb
-    P[3:6, 9:12] = J_w @ Se
-    P[6:9, 3:6] = P[3:6, 6:9].T
-    P[9:12, 3:6] = P[3:6, 9:12].T
-    P[6:9, 6:9] = Sb
-    P[9:12, 9:12] = Se
+    P[PSI, BIAS] = J_f @ Sb
+    P[PSI, DRIFT] = J_w @ Se
+    P[BIAS, PSI] = P[PSI, BIAS].T
+    P[DRIFT, PSI] = P[PSI, DRIFT].T
+    P[BIAS, BIAS] = Sb
+    P[DRIFT, DRIFT] = Se
     return P

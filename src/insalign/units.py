@@ -15,14 +15,9 @@ MILLI_G = 1e-3 * STANDARD_GRAVITY     #: mg -> m/s^2
 MICRO_G = 1e-6 * STANDARD_GRAVITY     #: µg -> m/s^2
 NANOTESLA = 1e-9                      #: nT -> T (magnetic field is kept in nT everywhere)
 
-#: How each state group is shown to engineers: (group, unit label, SI → display factor).
-#: Misalignment is chosen per magnitude by :func:`misalignment_unit`.
-DISPLAY = {
-    "velocity": ("m/s", 1.0),
-    "misalignment": ("arcmin", 1.0 / ARCMIN),
-    "accel_bias": ("mg", 1.0 / MILLI_G),
-    "gyro_drift": ("deg/h", 1.0 / DEG_PER_HOUR),
-}
+# How each state group is shown to engineers (unit label, SI → display factor) belongs to the
+# group: ``display_unit`` / ``display_factor`` of the groups of ``insalign.states.LAYOUT``.
+# Misalignment is chosen per magnitude by :func:`misalignment_unit`.
 
 
 def misalignment_unit(max_abs_rad: float) -> tuple[str, float]:
