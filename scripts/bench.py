@@ -77,7 +77,7 @@ CHILD = textwrap.dedent("""
 """)
 
 ROOF = textwrap.dedent("""
-    import json, os, sys, time
+    import json, math, os, sys, time
     import multiprocessing as mp
     import numpy as np
 
@@ -153,13 +153,14 @@ ROOF = textwrap.dedent("""
         cfg = json.loads(sys.argv[1])
         from insalign.config import scenario_from_dict
         from insalign.engine import LANES
+        from insalign.store import RUN_CHUNK
         from insalign.montecarlo import batches
         from insalign.plan import make_plan
         from insalign.resources import choose_batch_size, effective_n_jobs
         os.environ["INSALIGN_ENGINE"] = cfg["engine"]
         plan = make_plan(scenario_from_dict(cfg["scenario"]))
         jobs = effective_n_jobs(cfg["n_jobs"])
-        bs = choose_batch_size(plan, jobs, lanes=LANES)
+        bs = choose_batch_size(plan, jobs, quantum=math.lcm(LANES, RUN_CHUNK))
         tasks = batches(plan.scenario.monte_carlo.runs, bs)
         form = best_predict(bs)
         ctx = mp.get_context("spawn")

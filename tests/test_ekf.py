@@ -7,7 +7,7 @@ from insalign import units
 from insalign.engine import run_batch
 from insalign.error_model import misalignment
 from insalign.plan import make_plan
-from insalign.rotations import C_from_quat, C_from_rotvec, quat_from_rotvec, quat_multiply
+from insalign.rotations import C_from_rotvec, quat_from_rotvec, quat_multiply
 from insalign.strapdown import StrapdownINS
 
 from .conftest import make_scenario

@@ -20,7 +20,7 @@ import pytest
 from insalign import engine
 from insalign.engine import engine_id, engine_name, run_batch
 from insalign.imu import ImuSimulator
-from insalign.kalman import normalised_error_squared
+from insalign.kalman import nees, normalised_error_squared
 from insalign.montecarlo import run_monte_carlo
 from insalign.plan import make_plan
 from insalign.store import ResultsError, ResultsWriter
@@ -80,16 +80,18 @@ def test_imu_stream_does_not_depend_on_the_draw_block(monkeypatch):
     assert ref.equal(run_batch(plan, np.arange(3)))
 
 
-def test_nees_elimination_equals_solve_and_falls_back_per_run(rng):
+def test_nees_elimination_both_forms_equal_solve_and_fall_back_per_run(rng):
     A = rng.standard_normal((6, 12, 12))
     P = A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(12)
     e = rng.standard_normal((6, 12))
     ref = np.array([e[b] @ np.linalg.solve(P[b], e[b]) for b in range(6)])
     assert normalised_error_squared(e, P) == pytest.approx(ref, rel=1e-10)
+    assert nees(e, P) == pytest.approx(ref, rel=1e-10)                 # the compiled form
     P[2] = -P[2]                                                   # not positive definite
-    got = normalised_error_squared(e, P)
-    assert got[2] == pytest.approx(e[2] @ np.linalg.solve(P[2], e[2]), rel=1e-10)
-    assert np.array_equal(got[[0, 1, 3, 4, 5]], normalised_error_squared(e[[0, 1, 3, 4, 5]], P[[0, 1, 3, 4, 5]]))
+    for form in (normalised_error_squared, nees):
+        got = form(e, P)
+        assert got[2] == pytest.approx(e[2] @ np.linalg.solve(P[2], e[2]), rel=1e-10)
+        assert np.array_equal(got[[0, 1, 3, 4, 5]], form(e[[0, 1, 3, 4, 5]], P[[0, 1, 3, 4, 5]]))
 
 
 def test_engine_selection(monkeypatch):

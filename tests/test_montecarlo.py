@@ -4,8 +4,8 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign.seeds import run_seed_sequence
 from insalign.montecarlo import run_monte_carlo
+from insalign.seeds import run_seed_sequence
 from insalign.store import open_results
 
 from .conftest import make_scenario

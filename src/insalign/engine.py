@@ -28,12 +28,13 @@ A run's numbers do not depend on its batch, its lane or the chunk length (tested
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import NamedTuple
 
 import numpy as np
 
-from . import __version__, kalman
+from . import kalman
 from .error_model import Discretisation, misalignment, transition_rows_lanes
 from .imu import ImuSimulator, draw_truth, increments_lanes
 from .jit import ENGINE_ID, kernel
@@ -43,7 +44,7 @@ from .rotations import C_from_rotvec
 from .schema import N_CALIB, BatchResult
 from .seeds import run_streams
 from .states import BIAS, DRIFT, N_NAV, N_STATES, PSI, SENSOR, V
-from .strapdown import Mechanisation, StrapdownINS, reset_lanes, step_lanes
+from .strapdown import StrapdownINS, reset_lanes, step_lanes
 from .triad import triad_from_increments
 
 ENGINES = ("compiled", "reference")
@@ -138,8 +139,7 @@ class _Recorder:
             P = PX[..., :n, :]
             a[f"error_{tag}"][:, j] = e
             a[f"sigma_{tag}"][:, j] = kalman.sigmas(P)
-            a[f"nees_{tag}"][:, j] = kalman.normalised_error_squared(
-                e.reshape(-1, n), P.reshape(-1, n, n)).reshape(e.shape[:-1])
+            a[f"nees_{tag}"][:, j] = kalman.nees(e, P)
         if nu is not None:
             a["innovation"][:, j] = nu
             a["innovation_sigma"][:, j] = np.sqrt(S)
@@ -320,7 +320,7 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         vel = samples["velocity"]
         sens = Sensors(raw, imu.sigma, float(imu.T), none if vel is None else vel,
                        samples.get("magnetometer", none), field)
-        advance(mech, fm, sens, st, raw_rec, B, k, n)
+        advance(fm.direct, fm.ekf)(mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]
         r = len(ks)
@@ -332,101 +332,109 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
     return from_lanes(st.PX, B)[:, :N_STATES].copy()
 
 
-@kernel
-def advance(mech, fm, sens, st, rec, B, k0, n):
-    """Advance every run of the batch by n steps from global step k0 (state ``st`` in place).
+@functools.cache
+def advance(direct: bool, ekf: bool):
+    """The compiled driver of one filter variant: ``direct`` (H = [I₃ 0], velocity only) and
+    ``ekf`` are constants of the closure, so numba prunes the branches a variant does not take:
+    each variant compiles only the code it runs (a short cold start) and is cached on its own."""
 
-    Per recorded step (k ≡ 0 mod record_every, in order) it stores into ``rec`` the prior and
-    posterior ``[P ; xᵀ]``, ν, diag S, the INS attitude and velocity after the step and, for
-    the EKF, the calibration before and after the reset and the attitude after it.
-    """
-    W = st.q.shape[-1]
-    m = fm.R.shape[0]
-    c_cols = fm.Hc.shape[1]
-    a = np.empty((4, 3, W))
-    f = np.empty((4, 3, W))
-    phi = np.empty((3, W))
-    dvb = np.empty((3, W))
-    r4 = np.empty((4, W))
-    M = np.zeros((N_NAV, N_STATES - N_NAV, W))
-    Y = np.empty((N_STATES + 1, N_NAV, W))
-    S = np.empty((m, m, W))
-    Sinv = np.empty((m, m, W))
-    PHT = np.empty((N_STATES + 1, m, W))
-    K = np.empty((N_STATES, m, W))
-    WT = np.empty((m, N_STATES, W))
-    Tm = np.empty((N_STATES, N_STATES, W))
-    work = np.empty((m, 2 * m, W))
-    nu = np.empty((m, W))
-    z = np.empty((m, W))
-    has_mag = sens.mag.shape[1] > 0
-    T = sens.T
-    for blk in range(st.q.shape[0]):
-        b0 = blk * W
-        nb = min(W, B - b0)
-        mean, q, C, v, PX, calib = st.mean[blk], st.q[blk], st.C[blk], st.v[blk], st.PX[blk], st.calib[blk]
-        r_i = 0
-        for i in range(n):
-            k = k0 + i + 1
-            increments_lanes(sens.raw, 4 * i, b0, nb, sens.sigma, mean, T, a, f, W)
-            if fm.ekf:                                     # calibrated increments
-                for s in range(4):
-                    for c in range(3):
-                        for w in range(W):
-                            a[s, c, w] = a[s, c, w] - calib[3 + c, w] * T
-                            f[s, c, w] = f[s, c, w] - calib[c, w] * T
-            transition_rows_lanes(C, fm.Gamma, M, W)       # linearised at D_p,INS,k−1^b
-            step_lanes(mech, a, f, q, C, v, phi, dvb, r4, W)
-            kalman.predict_lanes(PX, fm.PhiA, M, fm.qd, Y, W)
-            velocity_z_lanes(v, sens.vel_noise, i, b0, nb, z, 0, W)
-            if has_mag:
-                magnetometer_z_lanes(C, sens.mag, i, b0, nb, sens.mag_field, z, 3, W)
-            record = k % fm.record_every == 0
-            if record:
-                for w in range(nb):
-                    for s in range(N_STATES + 1):
-                        for t in range(N_STATES):
-                            rec.prior[b0 + w, r_i, s, t] = PX[s, t, w]
+    @kernel
+    def advance_variant(mech, fm, sens, st, rec, B, k0, n):
+        """Advance every run of the batch by n steps from global step k0 (state ``st`` in place).
+
+        Per recorded step (k ≡ 0 mod record_every, in order) it stores into ``rec`` the prior
+        and posterior ``[P ; xᵀ]``, ν, diag S, the INS attitude and velocity after the step and,
+        for the EKF, the calibration before and after the reset and the attitude after it.
+        """
+        W = st.q.shape[-1]
+        m = fm.R.shape[0]
+        c_cols = fm.Hc.shape[1]
+        a = np.empty((4, 3, W))
+        f = np.empty((4, 3, W))
+        phi = np.empty((3, W))
+        dvb = np.empty((3, W))
+        r4 = np.empty((4, W))
+        M = np.zeros((N_NAV, N_STATES - N_NAV, W))
+        Y = np.empty((N_STATES + 1, N_NAV, W))
+        S = np.empty((m, m, W))
+        Sinv = np.empty((m, m, W))
+        PHT = np.empty((N_STATES + 1, m, W))
+        K = np.empty((N_STATES, m, W))
+        WT = np.empty((m, N_STATES, W))
+        Tm = np.empty((N_STATES, N_STATES, W))
+        work = np.empty((m, 2 * m, W))
+        nu = np.empty((m, W))
+        z = np.empty((m, W))
+        has_mag = sens.mag.shape[1] > 0
+        T = sens.T
+        for blk in range(st.q.shape[0]):
+            b0 = blk * W
+            nb = min(W, B - b0)
+            mean, q, C, v, PX, calib = st.mean[blk], st.q[blk], st.C[blk], st.v[blk], st.PX[blk], st.calib[blk]
+            r_i = 0
+            for i in range(n):
+                k = k0 + i + 1
+                increments_lanes(sens.raw, 4 * i, b0, nb, sens.sigma, mean, T, a, f, W)
+                if ekf:                                        # calibrated increments
                     for s in range(4):
-                        rec.q[b0 + w, r_i, s] = q[s, w]
-                    for s in range(3):
-                        rec.v[b0 + w, r_i, s] = v[s, w]
-                    for s in range(N_CALIB):
-                        rec.calib[b0 + w, r_i, s] = calib[s, w]
-            if fm.direct:
-                kalman.update_direct_lanes(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W)
-            else:
-                kalman.update_lanes(PX, z, fm.Hc, c_cols, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W)
-            if fm.ekf and k % fm.reset_every == 0:
-                # reset: velocity, attitude correction, accumulated calibration; x̂ ← 0
-                if not fm.zupt:
+                        for c in range(3):
+                            for w in range(W):
+                                a[s, c, w] = a[s, c, w] - calib[3 + c, w] * T
+                                f[s, c, w] = f[s, c, w] - calib[c, w] * T
+                transition_rows_lanes(C, fm.Gamma, M, W)       # linearised at D_p,INS,k−1^b
+                step_lanes(mech, a, f, q, C, v, phi, dvb, r4, W)
+                kalman.predict_lanes(PX, fm.PhiA, M, fm.qd, Y, W)
+                velocity_z_lanes(v, sens.vel_noise, i, b0, nb, z, 0, W)
+                if has_mag:
+                    magnetometer_z_lanes(C, sens.mag, i, b0, nb, sens.mag_field, z, 3, W)
+                record = k % fm.record_every == 0
+                if record:
+                    for w in range(nb):
+                        for s in range(N_STATES + 1):
+                            for t in range(N_STATES):
+                                rec.prior[b0 + w, r_i, s, t] = PX[s, t, w]
+                        for s in range(4):
+                            rec.q[b0 + w, r_i, s] = q[s, w]
+                        for s in range(3):
+                            rec.v[b0 + w, r_i, s] = v[s, w]
+                        for s in range(N_CALIB):
+                            rec.calib[b0 + w, r_i, s] = calib[s, w]
+                if direct:
+                    kalman.update_direct_lanes(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W)
+                else:
+                    kalman.update_lanes(PX, z, fm.Hc, c_cols, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W)
+                if ekf and k % fm.reset_every == 0:
+                    # reset: velocity, attitude correction, accumulated calibration; x̂ ← 0
+                    if not fm.zupt:
+                        for s in range(3):
+                            for w in range(W):
+                                v[s, w] = v[s, w] - PX[N_STATES, s, w]
                     for s in range(3):
                         for w in range(W):
-                            v[s, w] = v[s, w] - PX[N_STATES, s, w]
-                for s in range(3):
-                    for w in range(W):
-                        phi[s, w] = PX[N_STATES, N_NAV - 3 + s, w]
-                reset_lanes(phi, q, C, r4, W)
-                if fm.zupt:
-                    for s in range(3):
-                        for w in range(W):
-                            v[s, w] = 0.0
-                for s in range(N_CALIB):
-                    for w in range(W):
-                        calib[s, w] = calib[s, w] + PX[N_STATES, N_NAV + s, w]
-                for s in range(N_STATES):
-                    for w in range(W):
-                        PX[N_STATES, s, w] = 0.0
-            if record:
-                for w in range(nb):
-                    for s in range(N_STATES + 1):
-                        for t in range(N_STATES):
-                            rec.post[b0 + w, r_i, s, t] = PX[s, t, w]
-                    for s in range(m):
-                        rec.nu[b0 + w, r_i, s] = nu[s, w]
-                        rec.S[b0 + w, r_i, s] = S[s, s, w]
-                    for s in range(4):
-                        rec.q_post[b0 + w, r_i, s] = q[s, w]
+                            phi[s, w] = PX[N_STATES, N_NAV - 3 + s, w]
+                    reset_lanes(phi, q, C, r4, W)
+                    if fm.zupt:
+                        for s in range(3):
+                            for w in range(W):
+                                v[s, w] = 0.0
                     for s in range(N_CALIB):
-                        rec.calib_post[b0 + w, r_i, s] = calib[s, w]
-                r_i += 1
+                        for w in range(W):
+                            calib[s, w] = calib[s, w] + PX[N_STATES, N_NAV + s, w]
+                    for s in range(N_STATES):
+                        for w in range(W):
+                            PX[N_STATES, s, w] = 0.0
+                if record:
+                    for w in range(nb):
+                        for s in range(N_STATES + 1):
+                            for t in range(N_STATES):
+                                rec.post[b0 + w, r_i, s, t] = PX[s, t, w]
+                        for s in range(m):
+                            rec.nu[b0 + w, r_i, s] = nu[s, w]
+                            rec.S[b0 + w, r_i, s] = S[s, s, w]
+                        for s in range(4):
+                            rec.q_post[b0 + w, r_i, s] = q[s, w]
+                        for s in range(N_CALIB):
+                            rec.calib_post[b0 + w, r_i, s] = calib[s, w]
+                    r_i += 1
+
+    return advance_variant

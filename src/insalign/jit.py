@@ -19,15 +19,19 @@ import hashlib
 import os
 from pathlib import Path
 
-import numba
-from numba import njit
-from numba.core import config as _numba_config
+# LLVM -O2: the kernels run as fast as at numba's default -O3 (measured, docs/performance.md)
+# and compile in two thirds of the time. A user's NUMBA_OPT wins.
+os.environ.setdefault("NUMBA_OPT", "2")
+
+import numba  # noqa: E402
+from numba import njit  # noqa: E402
+from numba.core import config as _numba_config  # noqa: E402
 
 #: The engine that produced a results file (root attribute ``engine``).
 ENGINE_ID = f"numba-{numba.__version__}"
 
 #: Modules whose kernels are compiled together (their sources key the cache folder).
-KERNEL_MODULES = ("jit", "rotations", "imu", "strapdown", "error_model", "kalman", "measurements", "engine")
+KERNEL_MODULES = ("jit", "rotations", "imu", "strapdown", "error_model", "kalman", "measurements", "engine", "store")
 
 OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy", "boundscheck": False}
 
@@ -52,6 +56,11 @@ def cache_dir() -> Path:
     return base / "insalign" / f"numba-{source_hash()}"
 
 
+def _set_opt_level() -> None:
+    if str(_numba_config.OPT) != os.environ["NUMBA_OPT"]:     # numba was imported before us
+        _numba_config.OPT = type(_numba_config.OPT)(int(os.environ["NUMBA_OPT"]))
+
+
 def _set_cache_dir() -> None:
     if os.environ.get("NUMBA_CACHE_DIR"):
         return                                          # numba read it at import
@@ -63,6 +72,7 @@ def _set_cache_dir() -> None:
     _numba_config.CACHE_DIR = str(d)
 
 
+_set_opt_level()
 _set_cache_dir()
 
 

@@ -143,6 +143,46 @@ def normalised_error_squared(e: np.ndarray, P: np.ndarray) -> np.ndarray:
     return out
 
 
+@kernel
+def _nees_rows(e, P, out, ok):
+    """:func:`normalised_error_squared` row by row (same elimination, same order); ok[i] False
+    where a pivot is not positive (the caller solves those rows)."""
+    n = e.shape[1]
+    A = np.empty((n, n + 1))
+    for i in range(e.shape[0]):
+        for r in range(n):
+            for c in range(n):
+                A[r, c] = P[i, r, c]
+            A[r, n] = e[i, r]
+        acc = 0.0
+        good = True
+        for j in range(n):
+            d = A[j, j]
+            good = good and d > 0
+            acc += A[j, n] * A[j, n] / d
+            for r in range(j + 1, n):
+                col = A[r, j] / d
+                for c in range(j + 1, n + 1):
+                    A[r, c] -= col * A[j, c]
+        out[i] = acc
+        ok[i] = good
+
+
+def nees(e: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """:func:`normalised_error_squared` compiled (what the engine records); (…, n), (…, n, n) → (…)."""
+    shp = e.shape[:-1]
+    n = e.shape[-1]
+    e2 = np.ascontiguousarray(e.reshape(-1, n), dtype=float)
+    P2 = np.ascontiguousarray(P.reshape(-1, n, n), dtype=float)
+    out = np.empty(e2.shape[0])
+    ok = np.empty(e2.shape[0], dtype=np.bool_)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        _nees_rows(e2, P2, out, ok)
+    for i in np.flatnonzero(~ok):
+        out[i] = e2[i] @ np.linalg.solve(P2[i], e2[i])
+    return out.reshape(shp)
+
+
 # --- compiled per-lane forms: PX = [P ; xᵀ] (N + 1, N, W) per block of W runs --------------------
 
 @kernel
@@ -279,7 +319,7 @@ def update_direct_lanes(PX, z, R, S, Sinv, K, WT, T, nu, W):
                 S[a, b, w] = PX[a, b, w] + ra
         for w in range(W):
             nu[a, w] = z[a, w] - PX[N, a, w]
-    inverse_spd_lanes(S, 3, Sinv, Sinv, W)
+    inverse_spd_lanes(S, S.shape[0], Sinv, Sinv, W)
     for r in range(N):
         for a in range(3):
             for w in range(W):

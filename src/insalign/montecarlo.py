@@ -8,6 +8,7 @@ bit-identical whatever ``n_jobs`` and ``batch_size``.
 from __future__ import annotations
 
 import contextlib
+import math
 import signal
 import sys
 import threading
@@ -23,7 +24,17 @@ from .engine import LANES, engine_id, run_batch, warm_up
 from .health import check_batch
 from .plan import make_plan
 from .resources import choose_batch_size, effective_n_jobs, tasks_in_flight
-from .store import ResultsWriter
+from .store import RUN_CHUNK, ResultsWriter, encode_batch, fletcher32
+
+
+def compute_batch(plan, runs, compression):
+    """One task, run in a worker: simulate and filter the runs, cut numerically failed ones
+    (:func:`insalign.health.check_batch`) and filter the file's chunks (compression happens here,
+    in parallel, not in the parent). Returns ``(batch, failures)``."""
+    res = run_batch(plan, runs)
+    failures = check_batch(res, plan.record_steps, plan.step_dt_s)
+    encoded = encode_batch(res, plan, compression)
+    return (res if encoded is None else encoded), failures
 
 
 def batches(runs: int, batch_size: int) -> list[np.ndarray]:
@@ -220,14 +231,15 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
     """
     plan = make_plan(scenario)
     warm_up(plan)                                 # compile (or load the cache) once, here, not per worker
+    fletcher32(np.zeros(2, np.uint8))             # likewise the workers' chunk checksum
     mc = scenario.monte_carlo
     target = Path(path or scenario.output.path)
     backend = backend or mc.backend
     scheduler = scheduler or mc.scheduler
-    workers = effective_n_jobs(mc.n_jobs if n_jobs is None else n_jobs)
+    workers = effective_n_jobs(mc.n_jobs if n_jobs is None else n_jobs, plan)
     if backend == "dask":
         workers = max(workers, 1)
-    bs = choose_batch_size(plan, workers, batch_size or mc.batch_size, lanes=LANES)
+    bs = choose_batch_size(plan, workers, batch_size or mc.batch_size, quantum=math.lcm(LANES, RUN_CHUNK))
     t0 = time.perf_counter()
     with ResultsWriter(target, plan, compression=compression, resume=resume, engine=engine_id()) as writer:
         todo = writer.pending_runs()
@@ -235,8 +247,8 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
         try:
             with _stop_on_signals(), _Progress(mc.runs, progress, mc.runs - len(todo)) as bar, \
                     _pool(backend, workers, scheduler) as pool:
-                for res in bounded_map(pool, run_batch, ((plan, idx) for idx in tasks), tasks_in_flight(workers)):
-                    failures = check_batch(res, plan.record_steps, plan.step_dt_s)
+                work = ((plan, idx, compression) for idx in tasks)
+                for res, failures in bounded_map(pool, compute_batch, work, tasks_in_flight(workers)):
                     for fl in failures:
                         warn(fl.message())
                     writer.write_batch(res, failures)

@@ -24,10 +24,22 @@ MAX_BATCH = 1024
 TASKS_PER_WORKER = 4
 
 
-def effective_n_jobs(n_jobs: int) -> int:
-    """Worker processes for ``n_jobs`` (−1: one per CPU), never more than the CPUs."""
+#: A worker process takes about a second to start (interpreter, numpy, numba, h5py, the cached
+#: kernels): with ``n_jobs: -1`` a further worker is started only for at least this many
+#: realisation-steps (≈ 1.5 s of work at ~1 M steps/s per core), so small jobs run in-process.
+MIN_STEPS_PER_WORKER = 1_500_000
+
+
+def effective_n_jobs(n_jobs: int, plan: Plan | None = None) -> int:
+    """Worker processes for ``n_jobs``, never more than the CPUs. −1: as many as pay for their
+    start-up (:data:`MIN_STEPS_PER_WORKER`, when the plan is given), up to one per CPU."""
     cpus = os.cpu_count() or 1
-    return cpus if n_jobs == -1 else max(1, min(int(n_jobs), cpus))
+    if n_jobs != -1:
+        return max(1, min(int(n_jobs), cpus))
+    if plan is None:
+        return cpus
+    steps = plan.scenario.monte_carlo.runs * plan.n_steps
+    return int(max(1, min(cpus, steps // MIN_STEPS_PER_WORKER)))
 
 
 def tasks_in_flight(n_workers: int) -> int:
@@ -52,15 +64,17 @@ def available_memory() -> int:
         return 4 * 2**30
 
 
-def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None, lanes: int = 16) -> int:
-    """Runs per task from the memory budget, the number of workers and the lane block.
+def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None, quantum: int = 16) -> int:
+    """Runs per task from the memory budget, the number of workers and the quantum (the lane
+    block of the kernel and the run chunk of the file: a task of whole chunks is compressed in
+    its worker, see :func:`insalign.store.encode_batch`).
 
     * memory: :func:`tasks_in_flight` task results can be alive at once (being built,
       pickled, written); each may take what RSS_BUDGET_BYTES leaves after the base RSS (at
       least MIN_TASK_BYTES), and at most that share of the available memory;
     * tasks: about TASKS_PER_WORKER tasks per worker (overlap with the parent's writing and
-      balance), with at least one full lane block per task;
-    * the same size for every task, in whole lane blocks when large enough.
+      balance), with at least one quantum per task;
+    * a whole number of quanta (the last task takes the rest).
     """
     runs = plan.scenario.monte_carlo.runs
     if requested:
@@ -69,11 +83,10 @@ def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None, 
     room = RSS_BUDGET_BYTES - BASE_RSS_BYTES["parent"] - n_workers * BASE_RSS_BYTES["worker"]
     budget = min(max(MIN_TASK_BYTES, room // in_flight), available_memory() // in_flight)
     by_memory = max(1, budget // bytes_per_run(plan))
-    by_tasks = max(lanes, math.ceil(runs / (TASKS_PER_WORKER * n_workers)))
+    by_tasks = max(quantum, math.ceil(runs / (TASKS_PER_WORKER * n_workers)))
     cap = int(max(1, min(by_memory, MAX_BATCH, runs)))
     bs = min(cap, by_tasks)
-    bs = math.ceil(runs / math.ceil(runs / bs))           # the same size for every task
-    if lanes <= bs < runs:                                # whole lane blocks, within the cap
-        up = math.ceil(bs / lanes) * lanes
-        bs = up if up <= cap else max(lanes, bs // lanes * lanes)
-    return int(max(1, bs))
+    if bs < runs:                                         # whole quanta, within the cap
+        up = math.ceil(bs / quantum) * quantum
+        bs = up if up <= cap else max(quantum, bs // quantum * quantum)
+    return int(max(1, min(bs, runs)))

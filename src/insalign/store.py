@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import zlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from . import __version__
+from .jit import kernel
 from .plan import Plan
 from .schema import BatchResult, recorded, shape
 from .states import LAYOUT
@@ -27,6 +30,112 @@ RUN_CHUNK = 16
 
 class ResultsError(ValueError):
     """A file that is not a readable insalign results file (one-line message)."""
+
+
+#: Records per HDF5 chunk along the record axis.
+RECORD_CHUNK = 1024
+#: Deflate level of the compressed datasets (1: the fastest; the ratio hardly improves above it).
+GZIP_LEVEL = 1
+
+
+def layout(a, plan: Plan, compression: str | None) -> tuple[tuple[int, ...], tuple[int, ...], bool]:
+    """Shape, chunk shape and whether gzip (+ shuffle) applies, for run array ``a`` of the schema.
+
+    Every dataset carries fletcher32 checksums; the per-record arrays are compressed with
+    ``compression='gzip'``. Shared by the writer and the workers' :func:`encode_batch`.
+    """
+    N, K = plan.scenario.monte_carlo.runs, plan.n_records
+    full = shape(a, N, K, plan.n_meas)
+    chunks = (min(N, RUN_CHUNK),) + tuple(min(n, RECORD_CHUNK) if ax == "record" else n
+                                          for ax, n in zip(a.axes, full[1:], strict=True))
+    return full, chunks, compression == "gzip" and "record" in a.axes
+
+
+@kernel
+def fletcher32(data):
+    """HDF5's Fletcher-32 checksum (``H5_checksum_fletcher32``) of a byte array."""
+    n = data.shape[0]
+    words = n // 2
+    sum1 = np.uint32(0)
+    sum2 = np.uint32(0)
+    i = 0
+    while words > 0:
+        t = min(words, 360)
+        words -= t
+        for _ in range(t):
+            sum1 += (np.uint32(data[i]) << np.uint32(8)) | np.uint32(data[i + 1])
+            i += 2
+            sum2 += sum1
+        sum1 = (sum1 & np.uint32(0xFFFF)) + (sum1 >> np.uint32(16))
+        sum2 = (sum2 & np.uint32(0xFFFF)) + (sum2 >> np.uint32(16))
+    if n % 2:
+        sum1 += np.uint32(data[i]) << np.uint32(8)
+        sum2 += sum1
+        sum1 = (sum1 & np.uint32(0xFFFF)) + (sum1 >> np.uint32(16))
+        sum2 = (sum2 & np.uint32(0xFFFF)) + (sum2 >> np.uint32(16))
+    sum1 = (sum1 & np.uint32(0xFFFF)) + (sum1 >> np.uint32(16))
+    sum2 = (sum2 & np.uint32(0xFFFF)) + (sum2 >> np.uint32(16))
+    return (sum2 << np.uint32(16)) | sum1
+
+
+try:    # ISA-L's deflate: a standard zlib stream (any HDF5 reader inflates it), ~10× faster than zlib
+    from isal.isal_zlib import compress as _deflate
+except ImportError:  # pragma: no cover - isal has wheels for the usual platforms
+    _deflate = zlib.compress
+
+
+def _filtered(chunk: np.ndarray, gzip: bool) -> bytes:
+    """The bytes HDF5 stores for a full chunk: shuffle → deflate (if gzip), then fletcher32."""
+    raw = np.ascontiguousarray(chunk, dtype="<f8")
+    if gzip:
+        data = _deflate(raw.view(np.uint8).reshape(-1, 8).T.tobytes(), GZIP_LEVEL)
+    else:
+        data = raw.tobytes()
+    buf = np.frombuffer(data, dtype=np.uint8)
+    return data + int(fletcher32(buf)).to_bytes(4, "little")
+
+
+@dataclass
+class EncodedBatch:
+    """A batch as the file's chunks, filtered in the worker: ``chunks[name]`` lists
+    ``(chunk offset, stored bytes)``; ``runs`` the batch's (contiguous) run indices."""
+
+    runs: np.ndarray
+    chunks: dict[str, list[tuple[tuple[int, ...], bytes]]]
+
+
+def encode_batch(res: BatchResult, plan: Plan, compression: str | None) -> EncodedBatch | None:
+    """Filter a batch into whole HDF5 chunks, so that the parent only copies bytes to the file.
+
+    Possible when the batch covers whole run chunks (contiguous, starting on a chunk boundary,
+    ending on one or at the last run); otherwise None and the parent writes it as usual.
+    Edge chunks are padded with the datasets' fill value (NaN), as HDF5 stores them.
+    """
+    runs = np.asarray(res.runs)
+    N = plan.scenario.monte_carlo.runs
+    r0, r1 = int(runs[0]), int(runs[-1]) + 1
+    if not (np.array_equal(runs, np.arange(r0, r1)) and r0 % RUN_CHUNK == 0
+            and ((r1 - r0) % RUN_CHUNK == 0 or r1 == N)):
+        return None
+    out = {}
+    for a in recorded(plan.kind):
+        full, cshape, gzip = layout(a, plan, compression)
+        arr = res.arrays[a.name]
+        lst = []
+        for b0 in range(0, r1 - r0, cshape[0]):
+            for k0 in range(0, full[1], cshape[1]) if "record" in a.axes else [None]:
+                block = np.full(cshape, np.nan)
+                if k0 is None:
+                    part = arr[b0:b0 + cshape[0]]
+                    block[: part.shape[0]] = part
+                    offset = (r0 + b0,) + (0,) * (len(full) - 1)
+                else:
+                    part = arr[b0:b0 + cshape[0], k0:k0 + cshape[1]]
+                    block[: part.shape[0], : part.shape[1]] = part
+                    offset = (r0 + b0, k0) + (0,) * (len(full) - 2)
+                lst.append((offset, _filtered(block, gzip)))
+        out[a.name] = lst
+    return EncodedBatch(runs, out)
 
 
 def partial_path(target: Path) -> Path:
@@ -134,24 +243,23 @@ class ResultsWriter:
 
     def _create(self) -> None:
         p, f = self.plan, self.f
-        N, K = p.scenario.monte_carlo.runs, p.n_records
+        N = p.scenario.monte_carlo.runs
         write_header(f, p, runs_planned=N, engine=self.engine)
         f["time_s"] = p.time_s
         runs = f.create_group("runs")
         for a in recorded(p.kind):
-            full = shape(a, N, K, p.n_meas)
-            chunks = (min(N, RUN_CHUNK),) + tuple(min(n, 1024) if ax == "record" else n
-                                                  for ax, n in zip(a.axes, full[1:], strict=True))
+            full, chunks, gzip = layout(a, p, self.compression)
             kw = {"chunks": chunks, "fillvalue": np.nan, "fletcher32": True}
-            if self.compression == "gzip" and "record" in a.axes:
-                kw.update(compression="gzip", compression_opts=1, shuffle=True)
+            if gzip:
+                kw.update(compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True)
             ds = runs.create_dataset(a.name, shape=full, dtype="f8", **kw)
             ds.attrs.update({"axes": ",".join(("run",) + a.axes), "unit": a.unit, "description": a.description})
         runs.create_dataset("failed_record", shape=(N,), dtype="i8", fillvalue=-1)
         runs.create_dataset("done", shape=(N,), dtype=bool, fillvalue=False)
 
-    def write_batch(self, res: BatchResult, failures=()) -> None:
-        """Store the histories of a batch of (not necessarily contiguous) runs.
+    def write_batch(self, res: BatchResult | EncodedBatch, failures=()) -> None:
+        """Store the histories of a batch of (not necessarily contiguous) runs, or the chunks a
+        worker encoded (:func:`encode_batch`: written as they are, no filter runs here).
 
         ``failures`` (:class:`insalign.health.Failure`) are recorded in ``runs/failed_record`` and
         the ``failures`` attribute; those runs are left out of ``stats/``.
@@ -160,6 +268,14 @@ class ResultsWriter:
         for fl in failures:
             runs["failed_record"][fl.run] = fl.record
             self.f.attrs["failures"] = "\n".join(filter(None, [self.f.attrs.get("failures", ""), fl.message()]))
+        if isinstance(res, EncodedBatch):
+            for name, chunks in res.chunks.items():
+                dsid = runs[name].id
+                for offset, data in chunks:
+                    dsid.write_direct_chunk(offset, data, filter_mask=0)
+            runs["done"][int(res.runs[0]):int(res.runs[-1]) + 1] = True
+            self.f.flush()
+            return
         idx = np.asarray(res.runs)
         order = np.argsort(idx)
         idx = idx[order]
