@@ -24,11 +24,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check src tests scripts
 
 ## bench: realisation-steps/s, peak RSS and roofline ratio for 1 and 2 workers, both engines,
-##   LKF/EKF with and without magnetometer (installs the optional numba extra if missing).
-##   The issue-8 target (1000 runs x 1 h): make bench BENCH_ARGS=--target
-BENCH_ARGS ?= --roofline --variants
+##   LKF/EKF with and without magnetometer, and the default scenario's warm and cold start.
+##   The 1000 runs x 1 h target: make bench BENCH_ARGS=--target
+BENCH_ARGS ?= --roofline --variants --start
 bench: $(STAMP)
-	$(BIN)/python -c "import numba" 2>/dev/null || $(BIN)/python -m pip install --quiet -e '.[fast]'
 	$(BIN)/python scripts/bench.py $(BENCH_ARGS)
 
 ## figures: example figures for the docs (docs/figures/*.png) from 20 runs of the default scenario

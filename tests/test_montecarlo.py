@@ -30,10 +30,13 @@ def test_run_seed_sequence_is_the_spawned_child():
 
 
 def test_same_seed_identical_files_for_n_jobs_and_batch_size(tmp_path):
-    s = make_scenario(duration_s=4.0, monte_carlo={"runs": 5, "seed": 7}, output={"record_every": 2})
-    ref = run_monte_carlo(s, tmp_path / "a.h5", n_jobs=1, batch_size=5, progress=False).path
-    other = [run_monte_carlo(s, tmp_path / "b.h5", n_jobs=2, batch_size=2, progress=False).path,
-             run_monte_carlo(s, tmp_path / "c.h5", n_jobs=1, batch_size=1, progress=False).path]
+    """Batches of whole chunks (compressed, with their moments, in the workers) and batches off
+    the chunk grid (written and read back by the parent) give the same file, stats/ included."""
+    s = make_scenario(duration_s=4.0, monte_carlo={"runs": 40, "seed": 7}, output={"record_every": 2})
+    ref = run_monte_carlo(s, tmp_path / "a.h5", n_jobs=1, batch_size=40, progress=False).path
+    other = [run_monte_carlo(s, tmp_path / "b.h5", n_jobs=2, batch_size=16, progress=False).path,
+             run_monte_carlo(s, tmp_path / "c.h5", n_jobs=2, batch_size=7, progress=False).path,
+             run_monte_carlo(s, tmp_path / "d.h5", n_jobs=1, batch_size=1, progress=False).path]
     a = _datasets(ref)
     assert {"runs/error_post", "stats/error_post_mean", "time_s"} <= set(a)
     for p in other:

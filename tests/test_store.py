@@ -75,3 +75,26 @@ def test_a_batch_off_the_chunk_grid_is_left_to_the_parent():
     plan = make_plan(make_scenario(duration_s=1.0, monte_carlo={"runs": 40}))
     res = run_batch(plan, np.arange(3, 19))
     assert encode_batch(res, plan, "gzip") is None
+
+
+def test_streamed_statistics_equal_the_statistics_of_the_stored_runs(tmp_path):
+    """stats/ built from per-chunk moments while writing = recomputed from the file (bit for bit)
+    and = the plain across-run mean and std (to rounding), with a failed run left out."""
+    from insalign.montecarlo import run_monte_carlo
+    from insalign.store import write_statistics
+
+    s = make_scenario(duration_s=2.0, monte_carlo={"runs": 37, "n_jobs": 2, "batch_size": 16},
+                      output={"record_every": 5})
+    path = run_monte_carlo(s, tmp_path / "s.h5", progress=False).path
+    with h5py.File(path, "r+") as f:
+        streamed = {k: f["stats"][k][...] for k in f["stats"]}
+        n_runs = f["stats"].attrs["n_runs"]
+        e = f["runs/error_post"][...]
+        write_statistics(f)
+        again = {k: f["stats"][k][...] for k in f["stats"]}
+    assert n_runs == 37 and streamed.keys() == again.keys()
+    for k in streamed:
+        assert np.array_equal(streamed[k], again[k]), k
+    scale = 1e-12 * np.abs(e).max(axis=(0, 1))                 # rounding of a sum of 37 terms
+    assert np.all(np.abs(streamed["error_post_mean"] - e.mean(axis=0)) <= scale)
+    assert np.all(np.abs(streamed["error_post_std"] - e.std(axis=0, ddof=1)) <= scale)

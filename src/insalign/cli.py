@@ -99,7 +99,8 @@ def run(
         print_final_summary(rep.path)
     typer.echo(f"results: {rep.path}  ({rep.runs} runs × {rep.realisation_steps // rep.runs} steps, "
                f"{rep.wall_s:.1f} s, {rep.steps_per_s:,.0f} realisation-steps/s, "
-               f"{rep.n_jobs} workers, batch {rep.batch_size})")
+               f"{'1 process' if rep.n_jobs == 1 else f'{rep.n_jobs} worker processes'}, batch {rep.batch_size}, "
+               f"engine {rep.engine})")
 
 
 def _check_writable(target: Path) -> None:

@@ -203,7 +203,7 @@ class MonteCarlo(_Strict):
 
     runs: int = Field(50, ge=1, le=1_000_000)
     seed: int = Field(2019, ge=0)
-    n_jobs: int = Field(-1, description="worker processes; -1 = all cores")
+    n_jobs: int = Field(-1, description="worker processes; -1 = as many as pay for their start-up, up to all cores")
     batch_size: int | None = Field(None, ge=1, le=100_000,
                                    description="runs advanced in lock-step per task; null = auto")
     backend: Literal["loky", "dask"] = Field("loky", description="local processes, or a Dask cluster")

@@ -24,17 +24,21 @@ from .engine import LANES, engine_id, run_batch, warm_up
 from .health import check_batch
 from .plan import make_plan
 from .resources import choose_batch_size, effective_n_jobs, tasks_in_flight
-from .store import RUN_CHUNK, ResultsWriter, encode_batch, fletcher32
+from .store import RUN_CHUNK, ResultsWriter, chunk_moments, encode_batch, fletcher32
 
 
 def compute_batch(plan, runs, compression):
     """One task, run in a worker: simulate and filter the runs, cut numerically failed ones
-    (:func:`insalign.health.check_batch`) and filter the file's chunks (compression happens here,
-    in parallel, not in the parent). Returns ``(batch, failures)``."""
+    (:func:`insalign.health.check_batch`), filter the file's chunks and take each chunk's
+    across-run moments — compression and statistics happen here, in parallel, not in the parent.
+    Returns ``(batch, failures, moments)`` (for a batch off the chunk grid: the plain arrays and
+    no moments; the parent writes and reads it back)."""
     res = run_batch(plan, runs)
     failures = check_batch(res, plan.record_steps, plan.step_dt_s)
     encoded = encode_batch(res, plan, compression)
-    return (res if encoded is None else encoded), failures
+    if encoded is None:
+        return res, failures, None
+    return encoded, failures, chunk_moments(res, failures)
 
 
 def batches(runs: int, batch_size: int) -> list[np.ndarray]:
@@ -49,6 +53,7 @@ class RunReport:
     batch_size: int
     wall_s: float
     realisation_steps: int
+    engine: str = ""
 
     @property
     def steps_per_s(self) -> float:
@@ -248,10 +253,10 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
             with _stop_on_signals(), _Progress(mc.runs, progress, mc.runs - len(todo)) as bar, \
                     _pool(backend, workers, scheduler) as pool:
                 work = ((plan, idx, compression) for idx in tasks)
-                for res, failures in bounded_map(pool, compute_batch, work, tasks_in_flight(workers)):
+                for res, failures, moments in bounded_map(pool, compute_batch, work, tasks_in_flight(workers)):
                     for fl in failures:
                         warn(fl.message())
-                    writer.write_batch(res, failures)
+                    writer.write_batch(res, failures, moments)
                     bar.advance(len(res.runs))
                     if _STOP.is_set():
                         raise KeyboardInterrupt
@@ -260,7 +265,7 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
             raise Interrupted(writer.tmp, done, mc.runs) from None
         writer.commit()
     wall = time.perf_counter() - t0
-    return RunReport(target, mc.runs, workers, bs, wall, len(todo) * plan.n_steps)
+    return RunReport(target, mc.runs, workers, bs, wall, len(todo) * plan.n_steps, engine_id())
 
 
 class _Progress:

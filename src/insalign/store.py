@@ -186,6 +186,9 @@ class ResultsWriter:
     def __init__(self, target: str | Path, plan: Plan, compression: str | None = "gzip", resume: bool = False,
                  engine: str = "unknown"):
         self.engine = engine
+        self.moments = Moments()            # of the chunks 0 … next_chunk − 1, combined in order
+        self.next_chunk = 0
+        self._waiting: dict[int, Moments] = {}
         self.target = Path(target)
         self.tmp = partial_path(self.target)
         self.plan = plan
@@ -197,6 +200,7 @@ class ResultsWriter:
         self.target.parent.mkdir(parents=True, exist_ok=True)
         if self.resume:
             self.f = self._open_for_resume()
+            self._advance()                  # the moments of the chunks finished before
         else:
             self.f = h5py.File(self.tmp, "w")
             self._create()
@@ -257,7 +261,20 @@ class ResultsWriter:
         runs.create_dataset("failed_record", shape=(N,), dtype="i8", fillvalue=-1)
         runs.create_dataset("done", shape=(N,), dtype=bool, fillvalue=False)
 
-    def write_batch(self, res: BatchResult | EncodedBatch, failures=()) -> None:
+    def _advance(self) -> None:
+        """Fold the moments of every newly completed chunk, in chunk order, into ``moments``
+        (a chunk without moments from its worker is read back from the file)."""
+        done = self.f["runs/done"][...]
+        n_chunks = -(-done.size // RUN_CHUNK)
+        while self.next_chunk < n_chunks:
+            c = self.next_chunk
+            if not done[c * RUN_CHUNK:(c + 1) * RUN_CHUNK].all():
+                break
+            m = self._waiting.pop(c, None)
+            self.moments = self.moments.combined(_chunk_from_file(self.f, c) if m is None else m)
+            self.next_chunk += 1
+
+    def write_batch(self, res: BatchResult | EncodedBatch, failures=(), moments: dict | None = None) -> None:
         """Store the histories of a batch of (not necessarily contiguous) runs, or the chunks a
         worker encoded (:func:`encode_batch`: written as they are, no filter runs here).
 
@@ -275,6 +292,8 @@ class ResultsWriter:
                     dsid.write_direct_chunk(offset, data, filter_mask=0)
             runs["done"][int(res.runs[0]):int(res.runs[-1]) + 1] = True
             self.f.flush()
+            self._waiting.update(moments or {})
+            self._advance()
             return
         idx = np.asarray(res.runs)
         order = np.argsort(idx)
@@ -285,10 +304,16 @@ class ResultsWriter:
             runs[name][sel] = arr[order]
         runs["done"][sel] = True
         self.f.flush()          # a finished batch survives an interruption
+        self._waiting.update(moments or {})
+        self._advance()
 
     def commit(self) -> Path:
         """Write ``stats/`` from the finished runs and rename the file into place."""
-        write_statistics(self.f)
+        self._advance()
+        m = self.moments
+        for c in range(self.next_chunk, -(-self.f["runs/done"].shape[0] // RUN_CHUNK)):
+            m = m.combined(_chunk_from_file(self.f, c))          # chunks with unfinished runs
+        _write_moments(self.f, m)
         self.f.attrs["runs_done"] = int(np.count_nonzero(self.f["runs/done"][...]))
         self.f.close()
         self.f = None
@@ -313,61 +338,102 @@ def _first_difference(a: str, b: str) -> str:
     return "same keys, different text"
 
 
-#: Runs per block of the statistics pass: fixed, so the sums' order depends only on the file.
-STATS_RUN_BLOCK = 256
+#: stats/ holds, per record, the across-run mean of these arrays and (True) their std (ddof 1).
+MOMENT_ARRAYS = {"error_prior": True, "error_post": True, "truth": True, "sigma_prior": False,
+                 "sigma_post": False, "nees_prior": False, "nees_post": False}
 
 
-def write_statistics(f: h5py.File) -> None:
-    """Across-run mean and standard deviation of errors, mean σ and ANEES at every record.
+class Moments:
+    """Run count, mean and sum of squared deviations M2 per record, of a set of runs.
 
-    Computed by the parent from the stored healthy runs, a time window at a time and, inside
-    it, in fixed blocks of :data:`STATS_RUN_BLOCK` runs in run order (two passes: mean, then
-    squared deviations). Memory is bounded by one block, whatever the number of runs, and the
-    numbers depend only on the stored runs — not on batching or the number of workers.
+    Sets combine exactly as one (Chan, Golub & LeVeque's pairwise update), so the file's
+    statistics are built from per-chunk moments (:data:`RUN_CHUNK` runs, two-pass inside the
+    chunk) combined in chunk order: the same numbers whether a chunk's moments come from its
+    worker or are read back from the file, whatever the batching, workers or resumes.
     """
-    done = f["runs/done"][...]
+
+    def __init__(self, n: int = 0, mean: dict | None = None, m2: dict | None = None):
+        self.n, self.mean, self.m2 = n, mean or {}, m2 or {}
+
+    @classmethod
+    def of_runs(cls, arrays: dict[str, np.ndarray], healthy: np.ndarray) -> Moments:
+        n = int(np.count_nonzero(healthy))
+        if n == 0:
+            return cls()
+        mean, m2 = {}, {}
+        for name, with_std in MOMENT_ARRAYS.items():
+            x = np.ascontiguousarray(arrays[name][healthy])
+            mean[name] = x.sum(axis=0) / n
+            if with_std:
+                m2[name] = np.square(x - mean[name]).sum(axis=0)
+        return cls(n, mean, m2)
+
+    def combined(self, other: Moments) -> Moments:
+        if other.n == 0:
+            return self
+        if self.n == 0:
+            return other
+        n = self.n + other.n
+        mean, m2 = {}, {}
+        for name, with_std in MOMENT_ARRAYS.items():
+            d = other.mean[name] - self.mean[name]
+            mean[name] = self.mean[name] + d * (other.n / n)
+            if with_std:
+                m2[name] = self.m2[name] + other.m2[name] + d * d * (self.n * other.n / n)
+        return Moments(n, mean, m2)
+
+
+def chunk_moments(res: BatchResult, failures=()) -> dict[int, Moments]:
+    """Moments of each whole run chunk of a batch (healthy runs only), keyed by chunk index."""
+    bad = {fl.run for fl in failures}
+    runs = np.asarray(res.runs)
+    out = {}
+    for b0 in range(0, len(runs), RUN_CHUNK):
+        sl = slice(b0, b0 + RUN_CHUNK)
+        healthy = np.array([int(r) not in bad for r in runs[sl]])
+        out[int(runs[b0]) // RUN_CHUNK] = Moments.of_runs({k: res.arrays[k][sl] for k in MOMENT_ARRAYS}, healthy)
+    return out
+
+
+def _chunk_from_file(f: h5py.File, c: int) -> Moments:
+    N = f["runs/done"].shape[0]
+    sl = slice(c * RUN_CHUNK, min(N, (c + 1) * RUN_CHUNK))
+    healthy = f["runs/done"][sl]
     if "failed_record" in f["runs"]:
-        done = done & (f["runs/failed_record"][...] < 0)     # statistics over healthy runs only
+        healthy = healthy & (f["runs/failed_record"][sl] < 0)
+    return Moments.of_runs({k: f["runs"][k][sl] for k in MOMENT_ARRAYS}, healthy)
+
+
+def _write_moments(f: h5py.File, m: Moments) -> None:
     if "stats" in f:
         del f["stats"]
     g = f.create_group("stats")
-    rows = np.flatnonzero(done)
-    N = rows.size
-    g.attrs["n_runs"] = int(N)
+    g.attrs["n_runs"] = int(m.n)
     K = f["time_s"].shape[0]
-    names = {"error_prior": True, "error_post": True, "sigma_prior": False, "sigma_post": False, "truth": True}
-    for n, with_std in names.items():
-        g.create_dataset(f"{n}_mean", shape=(K, LAYOUT.n), dtype="f8")
+    for name, with_std in MOMENT_ARRAYS.items():
+        shape = f["runs"][name].shape[1:] if name in f["runs"] else (K, LAYOUT.n)
+        mean = m.mean[name] if m.n else np.full(shape, np.nan)
+        if name.startswith("nees"):
+            g[f"a{name}"] = mean
+            continue
+        g[f"{name}_mean"] = mean
         if with_std:
-            g.create_dataset(f"{n}_std", shape=(K, LAYOUT.n), dtype="f8")
-    for n in ("nees_prior", "nees_post"):
-        g.create_dataset(f"a{n}", shape=(K,), dtype="f8")
-    blocks = [rows[i:i + STATS_RUN_BLOCK] for i in range(0, N, STATS_RUN_BLOCK)]
-    step = 1024
-    for k0 in range(0, K, step):
-        k1 = min(K, k0 + step)
-        for n, with_std in (*names.items(), ("nees_prior", False), ("nees_post", False)):
-            d = f["runs"][n]
-
-            def read(b, d=d, k0=k0, k1=k1):
-                return d[int(b[0]):int(b[-1]) + 1, k0:k1][b - b[0]]
-
-            if N == 0:
-                mean = np.full(d.shape[1:], np.nan)[k0:k1]
-                std = mean
+            if m.n > 1:
+                g[f"{name}_std"] = np.sqrt(m.m2[name] / (m.n - 1))
             else:
-                total = sum((read(b).sum(axis=0) for b in blocks[1:]), read(blocks[0]).sum(axis=0))
-                mean = total / N
-                if with_std:
-                    ss = sum((((read(b) - mean) ** 2).sum(axis=0) for b in blocks[1:]),
-                             ((read(blocks[0]) - mean) ** 2).sum(axis=0))
-                    std = np.sqrt(ss / (N - 1)) if N > 1 else np.zeros_like(mean)
-            if n.startswith("nees"):
-                g[f"a{n}"][k0:k1] = mean
-            else:
-                g[f"{n}_mean"][k0:k1] = mean
-                if with_std:
-                    g[f"{n}_std"][k0:k1] = std
+                g[f"{name}_std"] = np.zeros(shape) if m.n == 1 else np.full(shape, np.nan)
+
+
+def write_statistics(f: h5py.File) -> None:
+    """``stats/`` from the stored healthy runs of a file, read chunk by chunk (memory: one chunk).
+
+    Across-run mean and standard deviation of errors and truth, mean σ and ANEES at every
+    record; the same numbers as the writer's streaming statistics (:class:`Moments`).
+    """
+    m = Moments()
+    for c in range(-(-f["runs/done"].shape[0] // RUN_CHUNK)):
+        m = m.combined(_chunk_from_file(f, c))
+    _write_moments(f, m)
 
 
 def open_results(path: str | Path) -> h5py.File:
