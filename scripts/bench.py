@@ -160,7 +160,7 @@ ROOF = textwrap.dedent("""
         os.environ["INSALIGN_ENGINE"] = cfg["engine"]
         plan = make_plan(scenario_from_dict(cfg["scenario"]))
         jobs = effective_n_jobs(cfg["n_jobs"])
-        bs = choose_batch_size(plan, jobs, quantum=math.lcm(LANES, RUN_CHUNK))
+        bs = choose_batch_size(plan, jobs, quantum=math.lcm(LANES, RUN_CHUNK), chunk=RUN_CHUNK)
         tasks = batches(plan.scenario.monte_carlo.runs, bs)
         form = best_predict(bs)
         ctx = mp.get_context("spawn")
@@ -254,6 +254,8 @@ def main() -> None:
     print(versions())
     if a.start:
         start_times()
+        if a.runs == 0:
+            return
     print(f"scenario: default site/IMU, {a.runs} runs × {a.duration:g} s ({int(a.duration * 25)} steps/run), "
           f"record_every {a.record_every}, HDF5 gzip; peak RSS = whole process tree")
     head = (f"{'filter':8} {'engine':12} {'jobs':>4} {'batch':>5} {'wall s':>8} {'real.-steps/s':>14} "

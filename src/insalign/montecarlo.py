@@ -244,7 +244,7 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
     workers = effective_n_jobs(mc.n_jobs if n_jobs is None else n_jobs, plan)
     if backend == "dask":
         workers = max(workers, 1)
-    bs = choose_batch_size(plan, workers, batch_size or mc.batch_size, quantum=math.lcm(LANES, RUN_CHUNK))
+    bs = choose_batch_size(plan, workers, batch_size or mc.batch_size, quantum=math.lcm(LANES, RUN_CHUNK), chunk=RUN_CHUNK)
     t0 = time.perf_counter()
     with ResultsWriter(target, plan, compression=compression, resume=resume, engine=engine_id()) as writer:
         todo = writer.pending_runs()

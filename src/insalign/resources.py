@@ -64,17 +64,19 @@ def available_memory() -> int:
         return 4 * 2**30
 
 
-def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None, quantum: int = 16) -> int:
-    """Runs per task from the memory budget, the number of workers and the quantum (the lane
-    block of the kernel and the run chunk of the file: a task of whole chunks is compressed in
-    its worker, see :func:`insalign.store.encode_batch`).
+def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None, quantum: int = 16,
+                      chunk: int = 8) -> int:
+    """Runs per task from the memory budget, the number of workers and the quantum (a multiple of
+    the kernel's lane block and of the file's run chunk); when the memory budget allows less
+    than a quantum, whole run chunks (``chunk``): a task of whole chunks is compressed in its
+    worker (:func:`insalign.store.encode_batch`).
 
     * memory: :func:`tasks_in_flight` task results can be alive at once (being built,
       pickled, written); each may take what RSS_BUDGET_BYTES leaves after the base RSS (at
       least MIN_TASK_BYTES), and at most that share of the available memory;
     * tasks: about TASKS_PER_WORKER tasks per worker (overlap with the parent's writing and
       balance), with at least one quantum per task;
-    * a whole number of quanta (the last task takes the rest).
+    * a whole number of quanta, or of chunks under a tight budget (the last task takes the rest).
     """
     runs = plan.scenario.monte_carlo.runs
     if requested:
@@ -83,10 +85,11 @@ def choose_batch_size(plan: Plan, n_workers: int, requested: int | None = None, 
     room = RSS_BUDGET_BYTES - BASE_RSS_BYTES["parent"] - n_workers * BASE_RSS_BYTES["worker"]
     budget = min(max(MIN_TASK_BYTES, room // in_flight), available_memory() // in_flight)
     by_memory = max(1, budget // bytes_per_run(plan))
-    by_tasks = max(quantum, math.ceil(runs / (TASKS_PER_WORKER * n_workers)))
     cap = int(max(1, min(by_memory, MAX_BATCH, runs)))
+    q = quantum if cap >= quantum else chunk
+    by_tasks = max(q, math.ceil(runs / (TASKS_PER_WORKER * n_workers)))
     bs = min(cap, by_tasks)
     if bs < runs:                                         # whole quanta, within the cap
-        up = math.ceil(bs / quantum) * quantum
-        bs = up if up <= cap else max(quantum, bs // quantum * quantum)
+        up = math.ceil(bs / q) * q
+        bs = up if up <= cap else max(q, bs // q * q)
     return int(max(1, min(bs, runs)))

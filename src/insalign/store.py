@@ -25,7 +25,7 @@ from .states import LAYOUT
 FORMAT = "insalign-results"
 FORMAT_VERSION = 1
 #: Runs per HDF5 chunk along the run axis (also the granularity of the statistics pass).
-RUN_CHUNK = 16
+RUN_CHUNK = 8
 
 
 class ResultsError(ValueError):
