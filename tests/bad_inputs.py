@@ -1,16 +1,53 @@
-"""The catalogue of bad inputs: each gets exit 2, one line naming the field or file, no traceback,
-and leaves every existing file untouched. ``scripts/bad_inputs_table.py`` renders it into
-``docs/bad-inputs.md``; ``tests/test_bad_inputs.py`` runs every row."""
+"""The catalogue of bad inputs: each gets exit 2 (3: a run without a usable run), one line naming
+the field, option or file, no traceback, and leaves every existing file untouched.
+``scripts/bad_inputs_table.py`` renders it into ``docs/bad-inputs.md``; ``tests/test_bad_inputs.py``
+runs every row through the installed ``align`` console script."""
 
 from __future__ import annotations
 
+import functools
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
 import textwrap
+from collections.abc import Callable
+from pathlib import Path
+from typing import NamedTuple
 
 import h5py
 import numpy as np
 import yaml
 
 GOOD = {"name": "t", "duration_s": 2.0, "monte_carlo": {"runs": 2, "n_jobs": 1}}
+#: A case must finish within this many seconds (a FIFO read would hang forever).
+TIMEOUT_S = 120
+
+
+class Case(NamedTuple):
+    id: str
+    description: str
+    text: str | None                    #: scenario YAML written to {cfg}, or None
+    maker: Callable | None              #: makes the results file {res}, or None
+    argv: list[str]                     #: placeholders {cfg} {out} {res} {dir} {fifo} {long}
+    expected: str                       #: a part of the message
+    code: int = 2                       #: exit code
+
+
+def align_command() -> list[str]:
+    """The installed console script beside this interpreter (the venv's), else the one on PATH."""
+    exe = Path(sys.executable).with_name("align")
+    found = str(exe) if exe.exists() else shutil.which("align")
+    assert found, "the align console script is not installed (pip install -e .)"
+    return [found]
+
+
+def run_align(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    """``align ARGV`` (``-q`` added to a run) in ``cwd``, bounded in time."""
+    argv = list(argv) + (["-q"] if argv[:1] == ["run"] else [])
+    return subprocess.run(align_command() + argv, cwd=cwd, capture_output=True, text=True, timeout=TIMEOUT_S,
+                          stdin=subprocess.DEVNULL)
 
 
 def scenario(**dotted) -> str:
@@ -36,6 +73,24 @@ def _h5_newer(path):
         f.attrs["format_version"] = 99
 
 
+@functools.cache
+def _good_results() -> bytes:
+    """The bytes of a real results file of GOOD (computed once per process)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = Path(tmp) / "good.yaml"
+        cfg.write_text(yaml.safe_dump(GOOD))
+        r = run_align(["run", str(cfg), "-o", str(Path(tmp) / "good.h5")], Path(tmp))
+        assert r.returncode == 0, r.stderr
+        return (Path(tmp) / "good.h5").read_bytes()
+
+
+def _with_nan(path):
+    """A real results file with a NaN in a run that is not marked as failed."""
+    path.write_bytes(_good_results())
+    with h5py.File(path, "r+") as f:
+        f["runs/error_post"][0, -1, 0] = np.nan
+
+
 def _truncated(path):
     with h5py.File(path, "w") as f:
         f.attrs["format"] = "insalign-results"
@@ -44,9 +99,11 @@ def _truncated(path):
     path.write_bytes(data[: len(data) // 3])
 
 
-# (id, description, scenario YAML text or None, results-file maker or None, argv template, expected)
-# argv placeholders: {cfg} scenario file, {out} an existing results file, {res} the bad results file
-CASES = [
+RUN = ["run", "{cfg}", "-o", "{out}", "--force"]
+
+# argv placeholders: {cfg} scenario file, {out} an existing results file, {res} the bad results file,
+# {dir} a directory, {fifo} a named pipe, {long} a file name of 300 characters
+CASES = [Case(*c) for c in [
     (
         "yaml-syntax",
         "malformed YAML",
@@ -268,26 +325,99 @@ CASES = [
         ["plot", "{res}", "--out", "{dir}"],
         "not an insalign results file",
     ),
-]
+    # usage errors: the command line itself does not parse
+    ("usage-no-command", "no command at all (the help goes to stdout)", None, None, [], "a command is required"),
+    ("usage-missing-argument", "`align run` without a scenario", None, None, ["run"], "Missing argument"),
+    ("usage-unknown-option", "unknown option", scenario(), None, [*RUN, "--frobnicate"], "No such option"),
+    ("usage-unknown-command", "unknown command", None, None, ["frob"], "No such command 'frob'"),
+    ("usage-not-a-number", "text for an integer option", scenario(), None, [*RUN, "--runs", "abc"], "'--runs'"),
+    # options obey the rules of their scenario keys
+    ("opt-batch-size", "--batch-size -1", scenario(), None, [*RUN, "--batch-size", "-1"],
+     "--batch-size -1: monte_carlo.batch_size"),
+    ("opt-n-jobs-zero", "--n-jobs 0", scenario(), None, [*RUN, "--n-jobs", "0"], "--n-jobs 0: monte_carlo.n_jobs"),
+    ("opt-n-jobs-negative", "--n-jobs -5", scenario(), None, [*RUN, "--n-jobs", "-5"],
+     "--n-jobs -5: monte_carlo.n_jobs"),
+    ("opt-runs", "--runs 0", scenario(), None, [*RUN, "--runs", "0"], "--runs 0: monte_carlo.runs"),
+    ("opt-set-rule", "--set breaking a key's rule", scenario(), None, [*RUN, "--set", "filter.kind=ukf"],
+     "--set filter.kind=ukf: filter.kind"),
+    # scenario files that would crash, hang or exhaust memory
+    ("yaml-deep", "YAML nested 400 deep", scenario() + "x: " + "[" * 400 + "]" * 400 + "\n", None, RUN,
+     "nested more than"),
+    ("yaml-deeper", "YAML nested 100 000 deep", "x: " + "[" * 100_000 + "\n", None, RUN, "nested more than"),
+    ("yaml-huge", "scenario file over 1 MiB", scenario() + "#" + "x" * (1 << 20) + "\n", None, RUN, "larger than"),
+    ("config-fifo", "scenario is a FIFO (`align check`)", None, None, ["check", "{fifo}"], "is a FIFO"),
+    ("config-device", "scenario is a device", None, None, ["check", "/dev/zero"], "is a character device"),
+    ("not-finite", "`.nan` for a number", scenario(duration_s=float("nan")), None, RUN,
+     "duration_s: Input should be a finite number"),
+    ("date-number", "a bare number as date", scenario(site__date=2026), None, RUN, "expects a date YYYY-MM-DD"),
+    ("seed-range", "seed ≥ 2⁶⁴", scenario(monte_carlo__seed=2**64), None, RUN, "monte_carlo.seed: must be ≤ 2**64 − 1"),
+    # physics that cannot work: refused at validation with the reason
+    ("r-tiny", "velocity σ of 1e-300 m/s (singular S)", scenario(filter__velocity_sigma_mps=1e-300), None, RUN,
+     "velocity_sigma_mps"),
+    ("r-huge", "velocity σ of 1e300 m/s (overflow)", scenario(filter__velocity_sigma_mps=1e300), None, RUN,
+     "filter.velocity_sigma_mps: must be ≤ 1000 m/s"),
+    ("p0-overflow", "P(0) σ of 1e300", scenario(filter__p0__accel_bias_mg=1e300), None, RUN, "σ² overflows"),
+    ("mag-field-zero", "magnetometer field of zero", scenario(magnetometer__enabled=True,
+                                                              magnetometer__field_ned_nT=0.0), None, RUN,
+     "magnetometer.field_ned_nT: horizontal intensity H = 0 nT"),
+    ("mag-field-vertical", "purely vertical magnetometer field",
+     scenario(magnetometer__enabled=True, magnetometer__field_ned_nT=[0.0, 0.0, 50000.0]), None, RUN,
+     "horizontal intensity H = 0 nT"),
+    ("mag-blackout", "site at the south magnetic dip pole",
+     scenario(magnetometer__enabled=True, site__latitude_deg=-64.0, site__longitude_deg=136.0), None, RUN,
+     "blackout zone"),
+    ("mag-heading-sigma", "magnetometer heading σ of 1e-300°",
+     scenario(magnetometer__enabled=True, magnetometer__heading_sigma_deg=1e-300), None, RUN,
+     "magnetometer.heading_sigma_deg"),
+    ("mag-date-far", "year 9999 with the magnetometer on",
+     scenario(magnetometer__enabled=True, site__date="9999-12-31"), None, RUN, "WMM2025 is valid 2025.0 to 2030.0"),
+    ("mag-date-check", "date outside the model, `align check`",
+     scenario(magnetometer__enabled=True, site__date="2035-06-01"), None, ["check", "{cfg}"], "site.date: date 2035"),
+    # results paths that cannot be written
+    ("out-proc", "output under /proc", scenario(), None, ["run", "{cfg}", "-o", "/proc/insalign-nope/r.h5"],
+     "cannot create files in /proc"),
+    ("out-long-name", "300-character file name", scenario(), None, ["run", "{cfg}", "-o", "{long}"],
+     "the file system allows"),
+    ("out-fifo", "output is a FIFO, with --force", scenario(), None, ["run", "{cfg}", "-o", "{fifo}", "--force"],
+     "results go to a regular file"),
+    # results files that would crash or hang the readers
+    ("summary-fifo", "results file is a FIFO", None, None, ["summary", "{fifo}"], "is a FIFO"),
+    ("summary-dir", "results path is a directory", None, None, ["summary", "{dir}"], "is a directory"),
+    ("summary-nan", "NaN in a run not marked as failed", None, _with_nan, ["summary", "{res}"],
+     "not marked as failed"),
+    ("plot-fifo", "plot of a FIFO", None, None, ["plot", "{fifo}", "--out", "{dir}"], "is a FIFO"),
+    # a run that finishes without a usable run: exit 3, nothing replaced
+    ("no-usable-run", "every run fails numerically (P(0) σ 1e100 mg)", scenario(filter__p0__accel_bias_mg=1e100),
+     None, RUN, "no usable run: all 2 runs failed numerically (first: run 0", 3),
+]]
 
 
-def materialise(case, tmp_path):
-    """Write the case's files under tmp_path; return (argv, expected, files that must not change)."""
-    cid, _, text, maker, argv, expected = case
-    cfg = tmp_path / f"{cid}.yaml"
-    if text is not None:
-        cfg.write_text(text)
+def materialise(case: Case, tmp_path: Path):
+    """Write the case's files under tmp_path; return (argv, expected, files that must not change:
+    regular files by content, the FIFO by kind)."""
+    cfg = tmp_path / f"{case.id}.yaml"
+    if case.text is not None:
+        cfg.write_text(case.text)
     out = tmp_path / "existing.h5"
     out.write_bytes(b"an existing result")
     res = tmp_path / "results.h5"
-    if maker is not None:
-        maker(res)
+    if case.maker is not None:
+        case.maker(res)
     d = tmp_path / "adir"
     d.mkdir(exist_ok=True)
-    fill = {"cfg": str(cfg), "out": str(out), "res": str(res), "dir": str(d)}
-    argv = [a.format(**fill) for a in argv]
-    protected = [p for p in (out, res, cfg) if p.exists()]
-    return argv, expected.format(**fill), protected
+    fifo = tmp_path / "fifo"
+    if not fifo.exists():
+        os.mkfifo(fifo)
+    fill = {"cfg": str(cfg), "out": str(out), "res": str(res), "dir": str(d), "fifo": str(fifo),
+            "long": str(tmp_path / ("x" * 300 + ".h5"))}
+    argv = [a.format(**fill) for a in case.argv]
+    protected = [p for p in (out, res, cfg) if p.exists()] + [fifo]
+    return argv, case.expected.format(**fill), protected
 
 
-__all__ = ["CASES", "materialise", "scenario", "GOOD", "textwrap"]
+def snapshot(paths: list[Path]) -> dict:
+    """Content of regular files, kind of the others (a FIFO is never read: it would block)."""
+    return {p: p.read_bytes() if p.is_file() else os.stat(p).st_mode for p in paths}
+
+
+__all__ = ["CASES", "Case", "GOOD", "materialise", "run_align", "scenario", "snapshot", "textwrap"]

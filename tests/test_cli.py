@@ -72,3 +72,90 @@ def test_every_shipped_config_is_valid():
     assert len(files) >= 10
     for f in files:
         load_scenario(f)
+
+
+def _align(*argv, cwd=None):
+    from .bad_inputs import align_command
+
+    return subprocess.run(align_command() + list(argv), capture_output=True, text=True, timeout=120, cwd=cwd,
+                          stdin=subprocess.DEVNULL)
+
+
+def test_debug_adds_the_traceback_anywhere_on_the_line(tmp_path):
+    cfg = _write(tmp_path, GOOD)
+    for argv in (["--debug", "run", str(cfg), "--n-jobs", "0"], ["run", str(cfg), "--n-jobs", "0", "--debug"]):
+        r = _align(*argv, cwd=tmp_path)
+        assert r.returncode == 2, r.stderr
+        assert "Traceback" in r.stderr and "ConfigError" in r.stderr
+        assert r.stderr.splitlines()[-1].startswith("error: --n-jobs 0: monte_carlo.n_jobs")
+    r = _align("run", str(cfg), "--n-jobs", "0", cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_bare_align_prints_the_help_and_one_error_line():
+    r = _align()
+    assert r.returncode == 2
+    assert "run" in r.stdout and "summary" in r.stdout                 # the command list
+    assert r.stderr.startswith("error: ") and r.stderr.count("\n") == 1
+
+
+def test_run_options_stay_out_of_the_stored_scenario(tmp_path):
+    """--n-jobs/--batch-size are checked like their keys but change no number: the file's scenario
+    (what --resume compares) is the same with and without them."""
+    import h5py
+
+    cfg = _write(tmp_path, GOOD)
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    assert main(["run", str(cfg), "--out", str(a), "-q"]) == 0
+    assert main(["run", str(cfg), "--out", str(b), "-q", "--n-jobs", "1", "--batch-size", "1"]) == 0
+    with h5py.File(a) as fa, h5py.File(b) as fb:
+        assert fa.attrs["config_yaml"] == fb.attrs["config_yaml"]
+
+
+def test_library_options_follow_the_key_rules_before_any_file(tmp_path):
+    from insalign.config import ConfigError, load_scenario
+    from insalign.montecarlo import run_monte_carlo
+
+    s = load_scenario(_write(tmp_path, GOOD))
+    for kw, field in (({"n_jobs": 0}, "monte_carlo.n_jobs"), ({"batch_size": -1}, "monte_carlo.batch_size"),
+                      ({"backend": "mpi"}, "monte_carlo.backend")):
+        with pytest.raises(ConfigError, match=field):
+            run_monte_carlo(s, tmp_path / "x.h5", progress=False, **kw)
+    assert not list(tmp_path.glob("x.h5*"))
+
+
+def test_failures_are_still_announced_when_some_runs_are_healthy(tmp_path, monkeypatch, capsys):
+    """Failure warnings are held only while no run is healthy (then NoUsableRuns replaces them)."""
+    from insalign import engine, montecarlo
+    from insalign.config import scenario_from_dict
+    from insalign.health import NoUsableRuns
+
+    real = engine.run_batch
+    bad_runs = {1}
+
+    def sabotaged(plan, runs):
+        res = real(plan, runs)
+        for b, r in enumerate(res.runs):
+            if r in bad_runs:
+                res.sigma_prior[b, 3:, 4] = -1.0
+        return res
+
+    monkeypatch.setattr(montecarlo, "run_batch", sabotaged)
+    s = scenario_from_dict({"duration_s": 2.0, "monte_carlo": {"runs": 3, "n_jobs": 1, "batch_size": 1}})
+    montecarlo.run_monte_carlo(s, tmp_path / "h.h5", progress=False)
+    err = capsys.readouterr().err
+    assert err.count("warning: run 1: numerical failure") == 1
+    bad_runs.update({0, 2})
+    target = tmp_path / "all.h5"
+    target.write_bytes(b"previous")
+    with pytest.raises(NoUsableRuns, match=r"all 3 runs failed numerically \(first: run 0: "):
+        montecarlo.run_monte_carlo(s, target, progress=False)
+    assert "warning" not in capsys.readouterr().err
+    assert target.read_bytes() == b"previous" and not (tmp_path / "all.h5.partial").exists()
+
+
+def test_option_overrides_name_the_option_not_the_file(tmp_path, capsys):
+    cfg = _write(tmp_path, GOOD)
+    assert main(["check", str(cfg), "--set", "filter.velocity_sigma_mps=1e-300"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --set filter.velocity_sigma_mps=1e-300: filter: velocity_sigma_mps"), err

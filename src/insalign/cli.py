@@ -1,10 +1,16 @@
 """Command-line interface (thin: parsing, messages, exit codes). The library does the work.
 
-Exit codes: 0 success, 2 bad input (one line on stderr naming the field or file), 130 interrupted.
+Exit codes: 0 success; 2 bad input — a usage error, a scenario or option that breaks a rule, a
+file that cannot be read or written (one line on stderr, ``error: <what>: <why>``, nothing
+touched); 3 the run finished but every run failed numerically (one line naming the first
+failure, nothing written); 130 interrupted. ``align --debug …`` adds the traceback; any other
+exception is a bug and shows its traceback (exit 1).
 """
 
 from __future__ import annotations
 
+import os
+import stat
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -17,14 +23,17 @@ from .states import STATE_NAMES
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="insalign: Monte Carlo alignment and calibration of a stationary strapdown INS.")
 
+#: Exit code of a run that finished without a single usable run.
+EXIT_NO_USABLE_RUN = 3
+
 
 class BadInput(Exception):
     """Raised inside commands for an input problem; printed as one line, exit 2."""
 
 
-def _fail(msg: str, code: int = 2):
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(code)
+@app.callback()
+def _options(debug: Annotated[bool, typer.Option("--debug", help="show the traceback of an error")] = False):
+    """insalign: Monte Carlo alignment and calibration of a stationary strapdown INS."""
 
 
 def _bad_input_types():
@@ -41,10 +50,51 @@ def _bad_input_types():
     return tuple(types)
 
 
-def _load(config: Path, overrides: list[str]):
+def _usage_error_types():
+    """The exceptions of a command line that does not parse. The installed typer (0.29) raises
+    its bundled copy of click's (``typer._click.exceptions.UsageError`` …, all subclasses of the
+    public ``typer.TyperException``), not ``click.ClickException``; an older typer raises click's
+    own, so both are caught."""
+    types = [getattr(typer, "TyperException", None)]
+    try:
+        import click
+
+        types.append(click.exceptions.ClickException)
+    except ImportError:  # pragma: no cover
+        pass
+    return tuple(t for t in types if t is not None)
+
+
+def _load(config: Path, overrides: list[str], **options):
+    """The validated scenario with ``--set`` overrides and options given as ``key=(label, value)``
+    (value None = not given); a bad override names its option, not the file."""
     from .config import load_scenario, parse_override
 
-    return load_scenario(config, dict(parse_override(o) for o in overrides))
+    values, origins = {}, {}
+    for text in overrides:
+        key, value = parse_override(text)
+        values[key], origins[key] = value, f"--set {text}"
+    for key, (label, value) in options.items():
+        if value is not None:
+            values[key], origins[key] = value, f"{label} {value}"
+    return load_scenario(config, values, origins)
+
+
+def _regular_file(path: Path, what: str) -> None:
+    """Refuse a path that exists but is not a regular file (FIFO, device, directory): h5py would
+    block on a FIFO. A missing file is left to the reader ("no such file")."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        return
+    except OSError as err:
+        raise BadInput(f"{path}: {err.strerror or err}") from None
+    if stat.S_ISDIR(mode):
+        raise BadInput(f"{path}: is a directory, expected {what}")
+    if not stat.S_ISREG(mode):
+        from .config import file_kind
+
+        raise BadInput(f"{path}: is {file_kind(mode)}, expected {what} (only regular files are read)")
 
 
 @app.command()
@@ -63,36 +113,55 @@ def run(
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, tcp://HOST:8786")] = None,
 ):
     """Run the Monte Carlo alignment experiment of a scenario and write an HDF5 results file."""
-    from .montecarlo import run_monte_carlo
+    from .config import run_options
 
-    overrides = list(set_) + ([f"monte_carlo.runs={runs}"] if runs is not None else [])
-    scenario = _load(config, overrides)
+    # the options obey the rules of their monte_carlo keys, checked before any file is opened
+    opts = run_options(None, {"n_jobs": f"--n-jobs {n_jobs}", "batch_size": f"--batch-size {batch_size}",
+                              "backend": f"--backend {backend}", "scheduler": f"--scheduler {scheduler}"},
+                       n_jobs=n_jobs, batch_size=batch_size, backend=backend, scheduler=scheduler)
+    scenario = _load(config, list(set_), **{"monte_carlo.runs": ("--runs", runs)})
     if explain_p0:
         from .plan import make_plan
         from .statistics import print_covariance
 
         print_covariance(make_plan(scenario).P0, title=f"P(0) of {scenario.name} ({scenario.filter.p0.from_})")
         return
-    from .montecarlo import Interrupted
     from .store import partial_path
 
-    if backend not in (None, "loky", "dask"):
-        raise BadInput(f"--backend {backend}: must be loky or dask")
     target = out or Path(scenario.output.path)
+    _check_writable(target)
     if target.exists() and target.is_dir():
         raise BadInput(f"{target}: is a directory, expected a file name for the results")
+    if target.exists() and not target.is_file():
+        from .config import file_kind
+
+        raise BadInput(f"{target}: exists and is {file_kind(target.stat().st_mode)}; results go to a regular file "
+                       "(--force replaces only those)")
     if target.exists() and not force:
         raise BadInput(f"{target}: exists; pass --force to overwrite it (it is replaced only on success)")
     partial = partial_path(target)
     if partial.exists() and not resume and not force:
         raise BadInput(f"{partial}: left by an interrupted run; --resume continues it, --force discards it")
-    _check_writable(target)
+    cpus = os.cpu_count() or 1
+    wanted = opts.n_jobs if n_jobs is not None else scenario.monte_carlo.n_jobs
+    if wanted > cpus and (backend or scenario.monte_carlo.backend) == "loky":
+        typer.echo(f"note: n_jobs {wanted}: this machine has {cpus} CPUs; using {cpus} worker processes", err=True)
+    from .health import NoUsableRuns
+    from .montecarlo import Interrupted, run_monte_carlo  # numba: only once the input is known good
+
     try:
         rep = run_monte_carlo(scenario, target, n_jobs=n_jobs, batch_size=batch_size, progress=not quiet,
                               resume=resume, backend=backend, scheduler=scheduler)
     except Interrupted as e:
-        typer.echo(f"{e}; resume with: align run {config} --resume" + (f" --out {out}" if out else ""), err=True)
+        if e.done == 0:       # the writer removed the empty partial file: nothing to resume
+            typer.echo(f"interrupted before the first batch finished; nothing kept, {target} unchanged", err=True)
+        else:
+            typer.echo(f"{e}; resume with: align run {config} --resume" + (f" --out {out}" if out else ""),
+                       err=True)
         raise typer.Exit(130) from None
+    except NoUsableRuns as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(EXIT_NO_USABLE_RUN) from None
     if not quiet:
         from .statistics import print_final_summary
 
@@ -104,16 +173,39 @@ def run(
 
 
 def _check_writable(target: Path) -> None:
-    parent = target.parent if str(target.parent) else Path(".")
-    probe = parent
-    while not probe.exists():
+    """Refuse a results path that cannot be created, before anything is computed: a name too
+    long for the file system (with ``.partial`` appended), a parent that is a file, a directory
+    that refuses new files (read-only, a pseudo-file system such as /proc, no permission)."""
+    import tempfile
+
+    def exists(p: Path) -> bool:
+        try:
+            return p.exists()
+        except OSError:                     # e.g. a component longer than the file system allows
+            return False
+
+    probe = target.parent if str(target.parent) else Path(".")
+    while not exists(probe) and probe != probe.parent:
         probe = probe.parent
     if not probe.is_dir():
         raise BadInput(f"{target}: parent {probe} is not a directory")
-    import os
-
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise BadInput(f"{target}: directory {probe} is not writable")
+    try:
+        name_max = os.pathconf(probe, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    below = target.relative_to(probe).parts if target.is_relative_to(probe) else (target.name,)
+    for i, part in enumerate(below):
+        last = i == len(below) - 1
+        n = len(os.fsencode(part + (".partial" if last else "")))
+        if n > name_max:
+            short = Path(*(q if len(q) <= 40 else f"{q[:20]}…{q[-8:]}" for q in target.parts))
+            raise BadInput(f"{short}: a name of {n} bytes{' with .partial appended' if last else ''}; "
+                           f"the file system allows {name_max}")
+    try:                                    # the only reliable test (root passes os.access)
+        with tempfile.TemporaryFile(dir=probe, prefix=".insalign-probe-"):
+            pass
+    except OSError as err:
+        raise BadInput(f"{target}: cannot create files in {probe} ({err.strerror or err})") from None
 
 
 @app.command()
@@ -135,6 +227,7 @@ def plot(
     """Figures per state group (mean error, ±3σ prior/posterior, ±3σ/√N) and an ANEES consistency figure."""
     from .plots import PlotError, plot_results
 
+    _regular_file(results, "a results file")
     try:
         paths, an = plot_results(results, out, format_, runs_shown=runs, yscale=yscale, dpi=dpi)
     except PlotError as e:
@@ -158,6 +251,7 @@ def summary(
     from . import statistics as st
     from .store import open_results
 
+    _regular_file(results, "a results file")
     with open_results(results) as f:
         if f.attrs.get("mode") == "covariance":
             from .covariance import print_final_sigma
@@ -172,6 +266,7 @@ def summary(
             return
         an = st.analyse(f)
     s = st.summarize(an)
+    _require_finite_anees(results, s)
     if json_:
         typer.echo(json.dumps(s, indent=2, ensure_ascii=False))
     else:
@@ -179,6 +274,16 @@ def summary(
     if write:
         st.write_summary(results, an, s)
         typer.echo(f"wrote stats/consistency to {results}", err=True)
+
+
+def _require_finite_anees(results: Path, s: dict) -> None:
+    """Finished, healthy runs give finite ANEES: a non-finite one means values were altered
+    after the writer checked them (runs/failed_record would have marked a failed run)."""
+    groups = {"all states": s["anees"], **s["groups"]}
+    for name, a in groups.items():
+        if any(a.get(k) is None for k in ("final", "mean", "fraction_in_band")):
+            raise BadInput(f"{results}: NaN or ∞ in runs not marked as failed (ANEES of {name} is not finite); "
+                           "the file was altered or is corrupt")
 
 
 @app.command()
@@ -219,11 +324,16 @@ def covariance(
 
     cases = plan_cases(_load(config, list(set_)), out, sweep)
     for c in cases:
+        _check_writable(c.path)
         if c.path.exists() and c.path.is_dir():
             raise BadInput(f"{c.path}: is a directory, expected a file name for the results")
+        if c.path.exists() and not c.path.is_file():
+            from .config import file_kind
+
+            raise BadInput(f"{c.path}: exists and is {file_kind(c.path.stat().st_mode)}; results go to a "
+                           "regular file")
         if c.path.exists() and not force:
             raise BadInput(f"{c.path}: exists; pass --force to overwrite it")
-        _check_writable(c.path)
     run_cases(cases)
     print_table(cases)
     for c in cases:
@@ -251,29 +361,60 @@ def report(
     typer.echo(f"report: {res.markdown}  {res.html}  ({len(res.figures)} figures in {res.markdown.parent / 'figures'})")
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _usage_message(e) -> str:
+    """``<command>: <what is wrong> (see <command> --help)`` from a click-style exception."""
+    ctx = getattr(e, "ctx", None)
+    why = _one_line(e.format_message()).rstrip(".")
+    if ctx is None:
+        return why
+    path = ctx.command_path
+    return f"{path}: {why} (see {path} --help)"
+
+
+def _os_message(e: OSError) -> str:
+    if isinstance(e, BlockingIOError):       # HDF5's file lock: another process has the file open
+        return f"{_one_line(e)}: the file is in use by another process (another align run on the same target?)"
+    return f"{e.filename}: {e.strerror}" if e.filename and e.strerror else _one_line(e)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``align`` console script."""
+    """Entry point of the ``align`` console script: every error is one line on stderr (exit 2,
+    or 3 for a run without a usable run); ``--debug`` anywhere on the line adds the traceback."""
+    import traceback
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    if debug:                                # accepted anywhere: it belongs to the group, in front
+        args = ["--debug", *[a for a in args if a != "--debug"]]
+
+    def fail(msg: str, code: int = 2) -> int:
+        if debug:
+            traceback.print_exc()
+        typer.echo(f"error: {msg}", err=True)
+        return code
+
     try:
-        rv = app(args=argv, standalone_mode=False)
+        rv = app(args=args, prog_name="align", standalone_mode=False)
         if isinstance(rv, int):            # click returns typer.Exit's code in non-standalone mode
             return rv
     except typer.Exit as e:
         return e.exit_code
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, typer.Abort):
         typer.echo("interrupted", err=True)
         return 130
     except _bad_input_types() as e:
-        typer.echo(f"error: {e}", err=True)
-        return 2
-    except Exception as e:  # click usage errors
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
-            e.show()
-            return 2
-        if isinstance(e, click.exceptions.Abort):
-            return 130
-        raise
+        return fail(_one_line(e))
+    except _usage_error_types() as e:
+        if type(e).__name__ == "NoArgsIsHelpError":   # bare `align`: the help, then the one line
+            typer.echo(e.format_message())
+            return fail("align: a command is required (listed above)")
+        return fail(_usage_message(e))
+    except OSError as e:                      # the file system said no (after our own checks)
+        return fail(_os_message(e))
     return 0
 
 

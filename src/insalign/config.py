@@ -8,6 +8,8 @@ Every numeric field carries its unit in its name (``_deg``, ``_dph`` = deg/h, ``
 from __future__ import annotations
 
 import datetime as _dt
+import os
+import stat
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -24,6 +26,19 @@ from pydantic import (
 
 #: Newest scenario format this version reads.
 FORMAT_VERSION = 1
+#: Largest scenario file, bytes: real ones are a few kB; a huge file would only exhaust memory.
+MAX_FILE_BYTES = 1 << 20
+#: Deepest nesting of a scenario (sections, lists, a vector inside a list): real ones go 4 deep.
+MAX_DEPTH = 16
+#: Largest root seed: SeedSequence takes any size, but the file stores it as an HDF5 uint64.
+MAX_SEED = 2**64 - 1
+#: Horizontal field below which a magnetometer gives no heading: the WMM's "blackout zone", nT.
+MIN_HORIZONTAL_NT = 2000.0
+#: R may not be smaller than this fraction of the prior velocity σ: below ~1e-8 the update
+#: P − K S Kᵀ cancels P's velocity variance to rounding and P loses positive definiteness.
+MIN_R_TO_PRIOR_SIGMA = 1e-6
+#: Largest σ of P(0) or Q_d in any unit: its square (in SI) must not overflow a double.
+MAX_SIGMA = 1e150
 
 
 class ConfigError(ValueError):
@@ -57,7 +72,15 @@ PosVec3 = Annotated[
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # NaN or ∞ is never a valid setting; without this `.nan` is told it breaks a bound
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def _date_not_number(v):
+    """A bare YAML number (``2026``) is not a date; pydantic would read it as a Unix timestamp."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        raise ValueError(f"expects a date YYYY-MM-DD, got the number {v!r}")
+    return v
 
 
 class Site(_Strict):
@@ -67,7 +90,8 @@ class Site(_Strict):
                                 description="geodetic latitude; |λ| ≤ 85° (gyrocompassing needs cos λ ≫ 0)")
     longitude_deg: float = Field(-45.86, ge=-180.0, le=360.0)
     height_m: float = Field(600.0, ge=-500.0, le=20000.0, description="height above the ellipsoid")
-    date: _dt.date = Field(_dt.date(2026, 12, 1), description="date for the geomagnetic model")
+    date: Annotated[_dt.date, BeforeValidator(_date_not_number)] = Field(
+        _dt.date(2026, 12, 1), description="date for the geomagnetic model")
 
 
 class Attitude(_Strict):
@@ -140,7 +164,7 @@ class P0Sigmas(StateSigmas):
     drift σ given here and the window noise; ``misalignment_deg`` is then not used.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False)
 
     from_: Literal["diagonal", "triad"] = Field("diagonal", alias="from")
     velocity_mps: NonNegVec3 = (1e-3,) * 3
@@ -167,7 +191,7 @@ class Filter(_Strict):
     reset_every_n: int = Field(1, ge=1, le=100_000)
     velocity_reset: Literal["zupt", "estimate"] = Field(
         "zupt", description="EKF velocity reset: zero the INS velocity (assignment) or subtract ΔV̂")
-    velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement")
+    velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement, m/s")
     p0: Annotated[P0Sigmas, BeforeValidator(lambda v: {"from": v} if isinstance(v, str) else v)] = P0Sigmas()
     qd: QdSigmas = QdSigmas()
 
@@ -180,11 +204,39 @@ class Filter(_Strict):
             raise ValueError("reset_every_n needs reset: every_n")
         return self
 
+    @field_validator("velocity_sigma_mps")
+    @classmethod
+    def _r_not_huge(cls, v):
+        if v > 1e3:
+            raise ValueError(f"must be ≤ 1000 m/s (got {v:g}): so uncertain a velocity says nothing about a "
+                             "vehicle at rest, and R = σ² overflows beyond 1e154")
+        return v
+
     @model_validator(mode="after")
     def _p0_positive(self):
         for group in ("velocity_mps", "misalignment_deg", "accel_bias_mg", "gyro_drift_dph"):
             if min(getattr(self.p0, group)) <= 0:
                 raise ValueError(f"p0.{group}: every σ must be > 0 (P(0) must be positive definite)")
+        return self
+
+    @model_validator(mode="after")
+    def _sigmas_square(self):
+        for name in ("p0", "qd"):
+            for group in ("velocity_mps", "misalignment_deg", "accel_bias_mg", "gyro_drift_dph"):
+                if max(getattr(getattr(self, name), group)) > MAX_SIGMA:
+                    raise ValueError(f"{name}.{group}: every σ must be ≤ {MAX_SIGMA:g} (σ² overflows a double)")
+        return self
+
+    @model_validator(mode="after")
+    def _r_resolvable(self):
+        # the first update meets the prior P(0) + Q_d: R far below it cancels to rounding
+        prior = max(*self.p0.velocity_mps, *self.qd.velocity_mps)
+        floor = MIN_R_TO_PRIOR_SIGMA * prior
+        if self.velocity_sigma_mps < floor:
+            raise ValueError(
+                f"velocity_sigma_mps: {self.velocity_sigma_mps:g} m/s is below {MIN_R_TO_PRIOR_SIGMA:g} × the prior "
+                f"velocity σ of {prior:g} m/s: so small an R cancels the covariance update to rounding "
+                "(singular S; P loses positive definiteness)")
         return self
 
 
@@ -193,21 +245,36 @@ class Magnetometer(_Strict):
 
     enabled: bool = False
     heading_sigma_deg: float = Field(0.1, gt=0, le=10.0,
-                                     description="noise σ as an angle in the local horizontal plane")
+                                     description="noise σ as an angle in the local horizontal plane, deg")
     model: Literal["wmm"] = "wmm"
     field_ned_nT: Vec3 | None = Field(None, description="override the model's field, NED nT")
+
+    @field_validator("heading_sigma_deg")
+    @classmethod
+    def _heading_sigma(cls, v):
+        if v < 1e-6:
+            raise ValueError(f"must be ≥ 1e-6° (got {v:g}): below that no magnetometer resolves a heading, and "
+                             "R = (H σ)² heads for a singular S")
+        return v
 
 
 class MonteCarlo(_Strict):
     """Independent realisations: run r draws only from SeedSequence(seed).spawn(runs)[r]."""
 
     runs: int = Field(50, ge=1, le=1_000_000)
-    seed: int = Field(2019, ge=0)
+    seed: int = Field(2019, ge=0, description="root seed, 0 … 2**64 − 1")
     n_jobs: int = Field(-1, description="worker processes; -1 = as many as pay for their start-up, up to all cores")
     batch_size: int | None = Field(None, ge=1, le=100_000,
                                    description="runs advanced in lock-step per task; null = auto")
     backend: Literal["loky", "dask"] = Field("loky", description="local processes, or a Dask cluster")
     scheduler: str | None = Field(None, description="Dask scheduler address, e.g. tcp://host:8786")
+
+    @field_validator("seed")
+    @classmethod
+    def _seed(cls, v):
+        if v > MAX_SEED:
+            raise ValueError(f"must be ≤ 2**64 − 1 = {MAX_SEED} (the results file stores it as an HDF5 uint64)")
+        return v
 
     @field_validator("n_jobs")
     @classmethod
@@ -277,6 +344,32 @@ class Scenario(_Strict):
         return self
 
     @model_validator(mode="after")
+    def _magnetic_field(self):
+        """With the magnetometer on: a date the model covers and a horizontal field to steer by."""
+        m = self.magnetometer
+        if not m.enabled:
+            return self
+        if m.field_ned_nT is not None:
+            where, ned = "magnetometer.field_ned_nT", m.field_ned_nT
+        else:
+            from .geomag import GeomagError, geomagnetic_field
+
+            try:
+                f = geomagnetic_field(self.site.latitude_deg, self.site.longitude_deg, self.site.height_m,
+                                      self.site.date, model=m.model)
+            except GeomagError as err:
+                raise ValueError(f"site.date: {err}") from None
+            where = f"site: the {f.model} field at {self.site.latitude_deg:g}°, {self.site.longitude_deg:g}°"
+            ned = tuple(f.ned_nT)
+        horizontal = (ned[0] ** 2 + ned[1] ** 2) ** 0.5
+        if not horizontal >= MIN_HORIZONTAL_NT:
+            raise ValueError(
+                f"{where}: horizontal intensity H = {horizontal:.4g} nT is below {MIN_HORIZONTAL_NT:g} nT (the WMM "
+                "blackout zone): no heading to measure, and the noise σ = H·heading_sigma ≈ 0 (degenerate H, "
+                "singular R)")
+        return self
+
+    @model_validator(mode="after")
     def _rates(self):
         ratio = self.imu.rate_hz / self.ins.output_rate_hz
         if abs(ratio - 4.0) > 1e-9:
@@ -314,6 +407,37 @@ def _format_validation_error(err: ValidationError) -> str:
     return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
 
 
+def _depth(obj) -> int:
+    """Nesting depth of plain YAML data (a scalar is 0), without recursion."""
+    deepest, todo = 0, [(obj, 0)]
+    while todo:
+        node, d = todo.pop()
+        deepest = max(deepest, d)
+        if d > MAX_DEPTH:
+            break
+        if isinstance(node, dict):
+            todo.extend((v, d + 1) for v in node.values())
+        elif isinstance(node, (list, tuple)):
+            todo.extend((v, d + 1) for v in node)
+    return deepest
+
+
+def _check_depth(data, source: str) -> None:
+    if _depth(data) > MAX_DEPTH:
+        raise ConfigError(f"{source}: nested more than {MAX_DEPTH} levels deep (a scenario needs at most 4)")
+
+
+def _source_of(err: ValidationError, source: str, origins: dict[str, str]) -> str:
+    """Who to blame for the first error: the option that set that key, or the file."""
+    loc = ".".join(str(p) for p in err.errors()[0]["loc"] if not isinstance(p, int))
+    for key, label in origins.items():
+        if loc and (loc == key or loc.startswith(key + ".") or key.startswith(loc + ".")):
+            return label
+    if not loc and origins:                       # a rule across keys: the file and the options together
+        return f"{source} with {', '.join(origins.values())}"
+    return source
+
+
 def _set_dotted(data: dict, dotted: str, value) -> None:
     keys = dotted.split(".")
     node = data
@@ -324,17 +448,39 @@ def _set_dotted(data: dict, dotted: str, value) -> None:
     node[keys[-1]] = value
 
 
-def scenario_from_dict(data: dict, overrides: dict[str, object] | None = None, source: str = "scenario") -> Scenario:
-    """Validate a scenario mapping, with optional ``{"a.b.c": value}`` overrides."""
+def scenario_from_dict(data: dict, overrides: dict[str, object] | None = None, source: str = "scenario",
+                       origins: dict[str, str] | None = None) -> Scenario:
+    """Validate a scenario mapping, with optional ``{"a.b.c": value}`` overrides.
+
+    ``origins`` maps an override key to the option that set it (``"--runs 0"``): an error in
+    that key names the option instead of ``source``.
+    """
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: the top level must be a mapping of keys to values")
+    _check_depth(data, source)
     data = yaml.safe_load(yaml.safe_dump(data))  # deep copy, plain types
     for k, v in (overrides or {}).items():
+        _check_depth(v, k)
         _set_dotted(data, k, v)
     try:
         return Scenario.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(f"{source}: {_format_validation_error(err)}") from None
+        raise ConfigError(f"{_source_of(err, source, origins or {})}: {_format_validation_error(err)}") from None
+
+
+def run_options(mc: MonteCarlo | None = None, origins: dict[str, str] | None = None, **options) -> MonteCarlo:
+    """``mc`` (default: the defaults) with the options that are not None (``n_jobs``,
+    ``batch_size``, ``backend``, ``scheduler``) put in, validated by the rules of the
+    ``monte_carlo`` keys — one definition for the YAML keys, the CLI options and the library
+    arguments. ``origins`` maps an option to its label for the message (``"--n-jobs 0"``)."""
+    mc = mc or MonteCarlo()
+    given = {k: v for k, v in options.items() if v is not None}
+    try:
+        return MonteCarlo.model_validate({**mc.model_dump(), **given})
+    except ValidationError as err:
+        field = next((str(p) for p in err.errors()[0]["loc"]), "")
+        label = (origins or {}).get(field) or (f"{field}={given[field]!r}" if field in given else "monte_carlo")
+        raise ConfigError(f"{label}: monte_carlo.{_format_validation_error(err)}") from None
 
 
 def parse_override(text: str) -> tuple[str, object]:
@@ -346,17 +492,56 @@ def parse_override(text: str) -> tuple[str, object]:
         return key.strip(), yaml.safe_load(raw)
     except yaml.YAMLError:
         raise ConfigError(f"--set {text}: value is not valid YAML") from None
+    except RecursionError:
+        raise ConfigError(f"--set {key}: value nested too deeply") from None
 
 
-def _read_yaml(path: Path) -> dict:
+def file_kind(mode: int) -> str:
+    """What a non-regular file is, for the message."""
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def read_regular(path: Path, limit: int, what: str) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes; :class:`ConfigError` otherwise.
+
+    Opened non-blocking and checked on the open descriptor: a FIFO would block ``open`` and a
+    device (``/dev/zero``) would never end, so neither is read.
+    """
     try:
-        text = path.read_text(encoding="utf-8")
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
     except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, expected a YAML scenario file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read ({err.__class__.__name__})") from None
+        raise ConfigError(f"{path}: is a directory, expected {what}") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read ({err.strerror or err.__class__.__name__})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise ConfigError(f"{path}: is a directory, expected {what}")
+        if not stat.S_ISREG(mode):
+            raise ConfigError(f"{path}: is {file_kind(mode)}, expected {what} (only regular files are read)")
+    except BaseException:
+        os.close(fd)
+        raise
+    with os.fdopen(fd, "rb") as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise ConfigError(f"{path}: larger than {limit // 1024} KiB; not {what} (real ones are a few kB)")
+    return data
+
+
+def _read_yaml(path: Path) -> dict:
+    raw = read_regular(path, MAX_FILE_BYTES, "a YAML scenario file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {err.start}); expected a YAML scenario file") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
@@ -364,10 +549,13 @@ def _read_yaml(path: Path) -> dict:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(err, "problem", None) or "malformed YAML"
         raise ConfigError(f"{path}: YAML syntax error{where}: {problem}") from None
+    except RecursionError:       # the YAML composer recurses once per level
+        raise ConfigError(f"{path}: nested more than {MAX_DEPTH} levels deep (a scenario needs at most 4)") from None
     if data is None:
         raise ConfigError(f"{path}: the file is empty")
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: the top level must be a mapping of keys to values")
+    _check_depth(data, str(path))
     return data
 
 
@@ -396,6 +584,8 @@ def read_scenario_data(path: str | Path, _seen: tuple = ()) -> dict:
     return _deep_merge(read_scenario_data(path.parent / base, (*_seen, path.resolve())), data)
 
 
-def load_scenario(path: str | Path, overrides: dict[str, object] | None = None) -> Scenario:
-    """Read and validate a YAML scenario file. Raises :class:`ConfigError` with a one-line message."""
-    return scenario_from_dict(read_scenario_data(path), overrides, source=str(path))
+def load_scenario(path: str | Path, overrides: dict[str, object] | None = None,
+                  origins: dict[str, str] | None = None) -> Scenario:
+    """Read and validate a YAML scenario file. Raises :class:`ConfigError` with a one-line message
+    (naming the option of ``origins`` that set a bad override, else the file)."""
+    return scenario_from_dict(read_scenario_data(path), overrides, source=str(path), origins=origins)

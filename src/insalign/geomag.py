@@ -20,6 +20,7 @@ See ``docs/geomagnetic-model.md``.
 
 from __future__ import annotations
 
+import calendar
 import datetime
 import math
 import threading
@@ -147,7 +148,8 @@ def decimal_year(d: datetime.date) -> float:
         elapsed_days = float((d - datetime.date(d.year, 1, 1)).days)
     else:
         raise TypeError(f"expected datetime.date or datetime.datetime, got {type(d).__name__}")
-    year_days = (datetime.date(d.year + 1, 1, 1) - datetime.date(d.year, 1, 1)).days
+    # not date(year + 1, 1, 1) - date(year, 1, 1): for 9999 that date does not exist
+    year_days = 366 if calendar.isleap(d.year) else 365
     return d.year + elapsed_days / year_days
 
 

@@ -25,9 +25,25 @@ class Failure:
     time_s: float
     what: str
 
+    def where(self) -> str:
+        """Run, step, time and what went wrong, one line."""
+        return f"run {self.run}: numerical failure at step {self.step} (t = {self.time_s:g} s): {self.what}"
+
     def message(self) -> str:
-        return (f"run {self.run}: numerical failure at step {self.step} (t = {self.time_s:g} s): {self.what}; "
-                "the run is cut there and left out of the statistics")
+        return f"{self.where()}; the run is cut there and left out of the statistics"
+
+
+class NoUsableRuns(Exception):
+    """Every finished run of a Monte Carlo failed numerically: there is nothing to keep.
+
+    Raised by :func:`insalign.montecarlo.run_monte_carlo` instead of writing the results file
+    (an existing target is left as it was, the partial file is removed); ``align run`` exits 3.
+    """
+
+    def __init__(self, target, runs: int, first: str):
+        super().__init__(f"{target}: no usable run: all {runs} runs failed numerically (first: {first}); "
+                         "nothing was written")
+        self.target, self.runs, self.first = target, runs, first
 
 
 def check_batch(res, record_steps: np.ndarray, step_dt_s: float) -> list[Failure]:

@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Scenario
+from .config import Scenario, run_options
 from .engine import LANES, engine_id, run_batch, warm_up
-from .health import check_batch
+from .health import NoUsableRuns, check_batch
 from .plan import make_plan
 from .resources import choose_batch_size, effective_n_jobs, tasks_in_flight
-from .store import RUN_CHUNK, ResultsWriter, chunk_moments, encode_batch, fletcher32
+from .store import RUN_CHUNK, ResultsWriter, chunk_moments, encode_batch, fletcher32, partial_path
 
 
 def compute_batch(plan, runs, compression):
@@ -231,39 +231,65 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
 
     Raises
     ------
+    ConfigError
+        If an option breaks the rule of its ``monte_carlo`` key (before any file is opened).
     Interrupted
         On SIGINT/SIGTERM, after closing the partial file with every finished run in it.
+    NoUsableRuns
+        If every run failed numerically: no file is written, the partial file is removed.
     """
+    # the options follow the rules of the monte_carlo keys, but stay out of the scenario stored
+    # in the file: they change no number, and --resume compares that scenario
+    opts = run_options(scenario.monte_carlo, n_jobs=n_jobs, batch_size=batch_size, backend=backend,
+                       scheduler=scheduler)
     plan = make_plan(scenario)
     warm_up(plan)                                 # compile (or load the cache) once, here, not per worker
     fletcher32(np.zeros(2, np.uint8))             # likewise the workers' chunk checksum
     mc = scenario.monte_carlo
     target = Path(path or scenario.output.path)
-    backend = backend or mc.backend
-    scheduler = scheduler or mc.scheduler
-    workers = effective_n_jobs(mc.n_jobs if n_jobs is None else n_jobs, plan)
+    backend, scheduler = opts.backend, opts.scheduler
+    workers = effective_n_jobs(opts.n_jobs, plan)
     if backend == "dask":
         workers = max(workers, 1)
-    bs = choose_batch_size(plan, workers, batch_size or mc.batch_size, quantum=math.lcm(LANES, RUN_CHUNK), chunk=RUN_CHUNK)
+    bs = choose_batch_size(plan, workers, opts.batch_size, quantum=math.lcm(LANES, RUN_CHUNK), chunk=RUN_CHUNK)
     t0 = time.perf_counter()
+    no_usable = None
     with ResultsWriter(target, plan, compression=compression, resume=resume, engine=engine_id()) as writer:
         todo = writer.pending_runs()
         tasks = [todo[i:i + bs] for i in range(0, len(todo), bs)]
+        # failures are announced once a healthy run exists; if none ever does, the one error line
+        # of NoUsableRuns replaces them all
+        usable = int(np.count_nonzero(writer.f["runs/done"][...] & (writer.f["runs/failed_record"][...] < 0)))
+        held = []
         try:
             with _stop_on_signals(), _Progress(mc.runs, progress, mc.runs - len(todo)) as bar, \
                     _pool(backend, workers, scheduler) as pool:
                 work = ((plan, idx, compression) for idx in tasks)
                 for res, failures, moments in bounded_map(pool, compute_batch, work, tasks_in_flight(workers)):
-                    for fl in failures:
-                        warn(fl.message())
+                    usable += len(res.runs) - len(failures)
+                    held.extend(failures)
+                    if usable:
+                        for fl in held:
+                            warn(fl.message())
+                        held.clear()
                     writer.write_batch(res, failures, moments)
                     bar.advance(len(res.runs))
                     if _STOP.is_set():
                         raise KeyboardInterrupt
         except KeyboardInterrupt:
+            for fl in held:
+                warn(fl.message())
             done = int(np.count_nonzero(writer.f["runs/done"][...]))
             raise Interrupted(writer.tmp, done, mc.runs) from None
-        writer.commit()
+        if usable:
+            writer.commit()
+        else:
+            first = (min(held, key=lambda fl: fl.run).where() if held
+                     else str(writer.f.attrs.get("failures", "")).split("\n")[0].split("; the run")[0])
+            no_usable = NoUsableRuns(target, mc.runs, first)
+    if no_usable is not None:
+        partial_path(target).unlink(missing_ok=True)    # only failed runs in it: a resume would fail alike
+        raise no_usable
     wall = time.perf_counter() - t0
     return RunReport(target, mc.runs, workers, bs, wall, len(todo) * plan.n_steps, engine_id())
 
