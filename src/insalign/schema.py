@@ -57,6 +57,14 @@ STATE_ARRAYS = tuple(a.name for a in RUN_ARRAYS if a.per_state)
 #: Length of the EKF calibration axis: accelerometer bias and gyro drift.
 N_CALIB = 6
 
+#: ``stats/``: per record, the across-run mean ``<name>_mean`` of these run arrays and (True)
+#: their std ``<name>_std`` (ddof 1); the NEES means are stored as ``anees_prior``/``anees_post``.
+STATS_MOMENTS = {"error_prior": True, "error_post": True, "truth": True, "sigma_prior": False,
+                 "sigma_post": False, "nees_prior": False, "nees_post": False}
+#: The per-state moment datasets of ``stats/`` (K, n).
+STATS_STATE_MOMENTS = tuple(f"{n}_{m}" for n, with_std in STATS_MOMENTS.items() if not n.startswith("nees")
+                            for m in (("mean", "std") if with_std else ("mean",)))
+
 
 def axis_lengths(n_records: int, n_meas: int) -> dict[str, int]:
     return {"record": n_records, "state": LAYOUT.n, "meas": n_meas, "calib": N_CALIB}

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .schema import STATS_MOMENTS, STATS_STATE_MOMENTS
 from .states import BIAS, DRIFT, LAYOUT, MISALIGNMENT, N_STATES, SENSOR, STATE_NAMES
 
 
@@ -229,8 +230,7 @@ def _read(f, name: str, k0: int, k1: int, rows: np.ndarray, n_total: int) -> np.
     return block if rows.size == n_total else block[rows]
 
 
-MOMENT_NAMES = ("error_prior_mean", "error_prior_std", "error_post_mean", "error_post_std",
-                "sigma_prior_mean", "sigma_post_mean", "truth_mean", "truth_std")
+MOMENT_NAMES = STATS_STATE_MOMENTS
 
 
 def read_moments(f, rows: np.ndarray | None = None, budget: int = READ_BUDGET_BYTES) -> dict[str, np.ndarray]:
@@ -250,7 +250,7 @@ def read_moments(f, rows: np.ndarray | None = None, budget: int = READ_BUDGET_BY
     N = f["runs/done"].shape[0]
     out = {n: np.empty((K, N_STATES)) for n in MOMENT_NAMES}
     for k0, k1 in _time_blocks(K, N, 1, budget):
-        for src in ("error_prior", "error_post", "sigma_prior", "sigma_post", "truth"):
+        for src in (n for n in STATS_MOMENTS if not n.startswith("nees")):
             mean, std = across_run_moments(_read(f, f"runs/{src}", k0, k1, rows, N))
             out[f"{src}_mean"][k0:k1] = mean
             if f"{src}_std" in out:

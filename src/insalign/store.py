@@ -19,7 +19,7 @@ import numpy as np
 from . import __version__
 from .jit import kernel
 from .plan import Plan
-from .schema import BatchResult, recorded, shape
+from .schema import STATS_MOMENTS, BatchResult, recorded, shape
 from .states import LAYOUT
 
 FORMAT = "insalign-results"
@@ -338,9 +338,8 @@ def _first_difference(a: str, b: str) -> str:
     return "same keys, different text"
 
 
-#: stats/ holds, per record, the across-run mean of these arrays and (True) their std (ddof 1).
-MOMENT_ARRAYS = {"error_prior": True, "error_post": True, "truth": True, "sigma_prior": False,
-                 "sigma_post": False, "nees_prior": False, "nees_post": False}
+#: The arrays whose across-run moments ``stats/`` holds (owner: :mod:`insalign.schema`).
+MOMENT_ARRAYS = STATS_MOMENTS
 
 
 class Moments:
