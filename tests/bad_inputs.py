@@ -99,6 +99,21 @@ def _truncated(path):
     path.write_bytes(data[: len(data) // 3])
 
 
+#: Lock files held by this process, standing for a run in progress (kept open: the lock lives with them).
+_HELD: list[int] = []
+
+
+def _in_use(path):
+    """A real results file whose target lock is held, as by an ``align run`` in progress."""
+    import fcntl
+
+    path.write_bytes(_good_results())
+    fd = os.open(path.with_name(path.name + ".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    _HELD.append(fd)
+
+
 RUN = ["run", "{cfg}", "-o", "{out}", "--force"]
 
 # argv placeholders: {cfg} scenario file, {out} an existing results file, {res} the bad results file,
@@ -380,6 +395,14 @@ CASES = [Case(*c) for c in [
      "the file system allows"),
     ("out-fifo", "output is a FIFO, with --force", scenario(), None, ["run", "{cfg}", "-o", "{fifo}", "--force"],
      "results go to a regular file"),
+    ("out-no-space", "file estimated larger than the free disk space (10⁶ runs × 1 day, every step)",
+     scenario(monte_carlo__runs=1_000_000, duration_s=86400.0, output__record_every=1), None, RUN,
+     "the results file would take about"),
+    # another run writes to the same target (its <target>.lock is held)
+    ("out-in-use", "target being written by another run, with --force", scenario(), _in_use,
+     ["run", "{cfg}", "-o", "{res}", "--force"], "{res}: in use by another run (pid"),
+    ("out-in-use-resume", "--resume of a target another run is writing", scenario(), _in_use,
+     ["run", "{cfg}", "-o", "{res}", "--resume", "--force"], "{res}: in use by another run (pid"),
     # results files that would crash or hang the readers
     ("summary-fifo", "results file is a FIFO", None, None, ["summary", "{fifo}"], "is a FIFO"),
     ("summary-dir", "results path is a directory", None, None, ["summary", "{dir}"], "is a directory"),

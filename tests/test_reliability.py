@@ -1,5 +1,6 @@
 """Interruption safety, resume, and determinism across backends."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -111,3 +112,133 @@ def test_signal_handler_is_restored(tmp_path, cfg):
     run_monte_carlo(load_scenario(cfg, {"monte_carlo.runs": 1}), tmp_path / "a.h5", progress=False)
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
     assert os.path.exists(tmp_path / "a.h5")
+
+
+# --- through the installed console script: races, orphans, the last line, disk space -----------
+
+def _align_popen(*argv, cwd, stderr):
+    from .bad_inputs import align_command
+
+    return subprocess.Popen(align_command() + [str(a) for a in argv], cwd=cwd, stdout=subprocess.DEVNULL,
+                            stderr=stderr, stdin=subprocess.DEVNULL)
+
+
+def _align(*argv, cwd):
+    from .bad_inputs import align_command
+
+    return subprocess.run(align_command() + [str(a) for a in argv], cwd=cwd, capture_output=True, text=True,
+                          timeout=120, stdin=subprocess.DEVNULL)
+
+
+def _one_error_line(r, code=2):
+    assert r.returncode == code, r.stderr
+    assert r.stderr.startswith("error: ") and r.stderr.count("\n") == 1, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_a_second_run_to_the_same_target_is_refused_and_the_first_completes(tmp_path, cfg):
+    """The second run gets one line before HDF5 opens (and would truncate) the first one's
+    partial file; the first finishes; the target is a complete file at every moment."""
+    out = tmp_path / "race.h5"
+    out.write_bytes(b"previous result")
+    partial = out.with_name(out.name + ".partial")
+    with open(tmp_path / "first.err", "w") as err:
+        first = _align_popen("run", cfg, "-o", out, "--force", "-q", "--set", "duration_s=400", cwd=tmp_path,
+                             stderr=err)
+        try:
+            t0 = time.time()
+            while not partial.exists() and time.time() - t0 < 60:
+                assert first.poll() is None, (tmp_path / "first.err").read_text()
+                time.sleep(0.05)
+            for extra in (["--force"], ["--resume"], ["--resume", "--force"]):
+                t1 = time.time()
+                r = _align("run", cfg, "-o", out, "-q", "--set", "duration_s=400", *extra, cwd=tmp_path)
+                _one_error_line(r)
+                assert f"{out}: in use by another run (pid {first.pid})" in r.stderr
+                assert time.time() - t1 < 30
+                assert out.read_bytes() == b"previous result"
+            assert first.wait(timeout=120) == 0, (tmp_path / "first.err").read_text()
+        finally:
+            if first.poll() is None:
+                first.kill()
+    with h5py.File(out, "r") as f:                      # complete, with every run of the first one
+        assert f.attrs["runs_done"] == SCENARIO["monte_carlo"]["runs"] and "stats" in f
+    assert not partial.exists() and not out.with_name(out.name + ".lock").exists()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_worker_processes_never_outlive_the_parent(tmp_path, cfg, sig):
+    psutil = pytest.importorskip("psutil")
+    out = tmp_path / "w.h5"
+    # stderr to a file: orphaned workers would hold a pipe open
+    with open(tmp_path / "err", "w") as err:
+        proc = _align_popen("run", cfg, "-o", out, "--force", "-q", "--n-jobs", "2", "--batch-size", "8",
+                            "--set", "duration_s=600", "--set", "monte_carlo.runs=400", cwd=tmp_path, stderr=err)
+    parent = psutil.Process(proc.pid)
+    workers = []
+    try:
+        t0 = time.time()
+        while len(workers) < 2 and time.time() - t0 < 60:
+            assert proc.poll() is None, (tmp_path / "err").read_text()
+            workers = [p for p in parent.children(recursive=True) if "loky" in " ".join(p.cmdline())]
+            time.sleep(0.1)
+        assert len(workers) >= 2
+        time.sleep(0.5)                                  # the workers are busy with batches
+        children = parent.children(recursive=True)
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+        gone, alive = psutil.wait_procs(children, timeout=10)
+        alive = [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
+        assert not alive, [" ".join(p.cmdline())[:80] for p in alive]
+    finally:
+        for p in parent.children(recursive=True) if proc.poll() is None else []:
+            p.kill()
+        if proc.poll() is None:
+            proc.kill()
+        for p in workers:                                # never leave an orphan behind a failed test
+            with contextlib.suppress(psutil.Error):
+                p.kill()
+    if sig == signal.SIGTERM:
+        assert proc.returncode == 130
+        assert "Traceback" not in (tmp_path / "err").read_text()
+
+
+def test_the_last_line_after_resume_counts_this_call_and_the_file(tmp_path, cfg):
+    out = tmp_path / "rel.h5"
+    code, _, partial = _interrupt(cfg, out, signal.SIGINT)
+    assert code == 130
+    with h5py.File(partial, "r") as f:
+        kept = int(f["runs/done"][...].sum())
+    r = _align("run", cfg, "-o", out, "--resume", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    n, steps = SCENARIO["monte_carlo"]["runs"], int(SCENARIO["duration_s"] * 25)
+    line = r.stdout.strip().splitlines()[-1]
+    assert f"({n - kept} runs × {steps} steps computed now, {n} runs in the file, " in line, line
+    wall, rate = (float(x.replace(",", "")) for x in
+                  (line.split(" s, ")[0].split(", ")[-1], line.split(" realisation-steps/s")[0].split(", ")[-1]))
+    assert rate == pytest.approx((n - kept) * steps / wall, rel=0.1), line
+
+
+def test_a_file_too_large_for_the_disk_is_refused_before_any_computation(tmp_path, cfg):
+    out = tmp_path / "big.h5"
+    out.write_bytes(b"previous result")
+    t0 = time.time()
+    r = _align("run", cfg, "-o", out, "--force", "--set", "monte_carlo.runs=1000000", "--set", "duration_s=86400",
+               "--set", "output.record_every=1", cwd=tmp_path)
+    _one_error_line(r)
+    assert "the results file would take about" in r.stderr and "--yes" in r.stderr
+    assert time.time() - t0 < 30
+    assert out.read_bytes() == b"previous result" and sorted(p.name for p in tmp_path.iterdir()) == ["big.h5",
+                                                                                                   "rel.yaml"]
+
+
+def test_yes_skips_the_disk_space_check(tmp_path, cfg, monkeypatch):
+    from insalign import montecarlo
+    from insalign.store import NoSpace
+
+    monkeypatch.setattr(montecarlo, "free_bytes", lambda path: 1000)
+    s = load_scenario(cfg, {"monte_carlo.runs": 2})
+    with pytest.raises(NoSpace, match=r"1\.0 kB are free there"):
+        run_monte_carlo(s, tmp_path / "a.h5", progress=False)
+    assert not list(tmp_path.glob("a.h5*"))
+    assert run_monte_carlo(s, tmp_path / "a.h5", progress=False, check_space=False).path.exists()

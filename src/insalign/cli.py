@@ -111,6 +111,7 @@ def run(
     resume: Annotated[bool, typer.Option("--resume", help="continue the partial file of an interrupted run")] = False,
     backend: Annotated[str | None, typer.Option(help="loky (local processes) or dask")] = None,
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, tcp://HOST:8786")] = None,
+    yes: Annotated[bool, typer.Option("--yes", help="run even if the file may not fit on the disk")] = False,
 ):
     """Run the Monte Carlo alignment experiment of a scenario and write an HDF5 results file."""
     from .config import run_options
@@ -126,7 +127,7 @@ def run(
 
         print_covariance(make_plan(scenario).P0, title=f"P(0) of {scenario.name} ({scenario.filter.p0.from_})")
         return
-    from .store import partial_path
+    from .store import held_by, partial_path
 
     target = out or Path(scenario.output.path)
     _check_writable(target)
@@ -137,6 +138,9 @@ def run(
 
         raise BadInput(f"{target}: exists and is {file_kind(target.stat().st_mode)}; results go to a regular file "
                        "(--force replaces only those)")
+    busy = held_by(target)                  # first: a running run's partial file is not "left by an
+    if busy is not None:                    # interrupted run", and --force would not help
+        raise busy
     if target.exists() and not force:
         raise BadInput(f"{target}: exists; pass --force to overwrite it (it is replaced only on success)")
     partial = partial_path(target)
@@ -151,7 +155,7 @@ def run(
 
     try:
         rep = run_monte_carlo(scenario, target, n_jobs=n_jobs, batch_size=batch_size, progress=not quiet,
-                              resume=resume, backend=backend, scheduler=scheduler)
+                              resume=resume, backend=backend, scheduler=scheduler, check_space=not yes)
     except Interrupted as e:
         if e.done == 0:       # the writer removed the empty partial file: nothing to resume
             typer.echo(f"interrupted before the first batch finished; nothing kept, {target} unchanged", err=True)
@@ -166,7 +170,10 @@ def run(
         from .statistics import print_final_summary
 
         print_final_summary(rep.path)
-    typer.echo(f"results: {rep.path}  ({rep.runs} runs × {rep.realisation_steps // rep.runs} steps, "
+    runs_line = f"{rep.computed} runs × {rep.n_steps} steps"
+    if rep.computed != rep.runs:           # after --resume: this call's share, then the file's
+        runs_line += f" computed now, {rep.runs} runs in the file"
+    typer.echo(f"results: {rep.path}  ({runs_line}, "
                f"{rep.wall_s:.1f} s, {rep.steps_per_s:,.0f} realisation-steps/s, "
                f"{'1 process' if rep.n_jobs == 1 else f'{rep.n_jobs} worker processes'}, batch {rep.batch_size}, "
                f"engine {rep.engine})")

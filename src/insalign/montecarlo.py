@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import signal
 import sys
 import threading
@@ -23,8 +24,15 @@ from .config import Scenario, run_options
 from .engine import LANES, engine_id, run_batch, warm_up
 from .health import NoUsableRuns, check_batch
 from .plan import make_plan
-from .resources import choose_batch_size, effective_n_jobs, tasks_in_flight
-from .store import RUN_CHUNK, ResultsWriter, chunk_moments, encode_batch, fletcher32, partial_path
+from .resources import (
+    choose_batch_size,
+    effective_n_jobs,
+    estimate_file_bytes,
+    free_bytes,
+    human_bytes,
+    tasks_in_flight,
+)
+from .store import RUN_CHUNK, NoSpace, ResultsWriter, chunk_moments, encode_batch, fletcher32, partial_path
 
 
 def compute_batch(plan, runs, compression):
@@ -47,6 +55,9 @@ def batches(runs: int, batch_size: int) -> list[np.ndarray]:
 
 @dataclass
 class RunReport:
+    """What a run did: ``runs`` the file holds, ``computed`` of them in this call (fewer after
+    ``--resume``), ``realisation_steps`` = computed × ``n_steps`` (what the speed counts)."""
+
     path: Path
     runs: int
     n_jobs: int
@@ -54,6 +65,8 @@ class RunReport:
     wall_s: float
     realisation_steps: int
     engine: str = ""
+    computed: int = 0
+    n_steps: int = 0
 
     @property
     def steps_per_s(self) -> float:
@@ -124,13 +137,39 @@ class _Deferred:
         return True
 
 
+def _die_with_parent(parent: int) -> None:
+    """Worker initializer: end this worker when the parent dies, however it dies (SIGKILL
+    included: no handler runs then, and loky's workers ran on for minutes). On Linux the kernel
+    sends the SIGKILL (PR_SET_PDEATHSIG: works even while a numba kernel holds the GIL);
+    elsewhere a daemon thread polls the parent's pid."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            PR_SET_PDEATHSIG = 1
+            if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL) == 0:
+                if os.getppid() != parent:           # it died before the prctl took effect
+                    os._exit(1)
+                return
+        except (OSError, AttributeError):  # pragma: no cover - no libc prctl: poll instead
+            pass
+
+    def watch():  # pragma: no cover - non-Linux fallback
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="insalign-parent-watch", daemon=True).start()
+
+
 class _Loky:
     """Local worker processes (loky, as joblib uses them)."""
 
     def __init__(self, n_workers: int):
         from joblib.externals.loky import get_reusable_executor
 
-        self.ex = get_reusable_executor(max_workers=n_workers, timeout=60)
+        self.ex = get_reusable_executor(max_workers=n_workers, timeout=60, initializer=_die_with_parent,
+                                        initargs=(os.getpid(),))
 
     def submit(self, fn, *args):
         return self.ex.submit(fn, *args)
@@ -214,7 +253,8 @@ def warn(message: str) -> None:
 
 def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_jobs: int | None = None,
                     batch_size: int | None = None, progress: bool = True, compression: str | None = "gzip",
-                    resume: bool = False, backend: str | None = None, scheduler: str | None = None) -> RunReport:
+                    resume: bool = False, backend: str | None = None, scheduler: str | None = None,
+                    check_space: bool = True) -> RunReport:
     """Run every realisation of ``scenario`` and write the results file.
 
     Parameters
@@ -228,6 +268,10 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
     resume : bool
         Continue ``<path>.partial`` (same scenario and insalign version): only the missing runs
         are computed; the datasets equal those of an uninterrupted run.
+    check_space : bool
+        Refuse (:class:`insalign.store.NoSpace`) a file estimated larger than the free space of
+        the target's file system (:func:`insalign.resources.estimate_file_bytes`), before any
+        computation.
 
     Raises
     ------
@@ -235,6 +279,8 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
         If an option breaks the rule of its ``monte_carlo`` key (before any file is opened).
     Interrupted
         On SIGINT/SIGTERM, after closing the partial file with every finished run in it.
+    InUse
+        If another run writes to the same target (its ``<target>.lock``); nothing is touched.
     NoUsableRuns
         If every run failed numerically: no file is written, the partial file is removed.
     """
@@ -243,10 +289,15 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
     opts = run_options(scenario.monte_carlo, n_jobs=n_jobs, batch_size=batch_size, backend=backend,
                        scheduler=scheduler)
     plan = make_plan(scenario)
-    warm_up(plan)                                 # compile (or load the cache) once, here, not per worker
-    fletcher32(np.zeros(2, np.uint8))             # likewise the workers' chunk checksum
     mc = scenario.monte_carlo
     target = Path(path or scenario.output.path)
+    size, free = _room(plan, target, compression, resume)
+    if check_space and size > free:
+        raise NoSpace(f"{target}: the results file would take about {human_bytes(size)} ({mc.runs} runs × "
+                      f"{plan.n_records} records), {human_bytes(free)} are free there; fewer runs, a larger "
+                      "output.record_every or --yes to try anyway")
+    warm_up(plan)                                 # compile (or load the cache) once, here, not per worker
+    fletcher32(np.zeros(2, np.uint8))             # likewise the workers' chunk checksum
     backend, scheduler = opts.backend, opts.scheduler
     workers = effective_n_jobs(opts.n_jobs, plan)
     if backend == "dask":
@@ -256,6 +307,10 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
     no_usable = None
     with ResultsWriter(target, plan, compression=compression, resume=resume, engine=engine_id()) as writer:
         todo = writer.pending_runs()
+        if progress:                     # the start line: what is computed and how big it gets
+            print(f"{target}: {len(todo)}" + (f" of {mc.runs}" if len(todo) < mc.runs else "")
+                  + f" runs × {plan.n_steps} steps, about {human_bytes(size)} to write ({human_bytes(free)} free)",
+                  file=sys.stderr, flush=True)
         tasks = [todo[i:i + bs] for i in range(0, len(todo), bs)]
         # failures are announced once a healthy run exists; if none ever does, the one error line
         # of NoUsableRuns replaces them all
@@ -287,11 +342,22 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
             first = (min(held, key=lambda fl: fl.run).where() if held
                      else str(writer.f.attrs.get("failures", "")).split("\n")[0].split("; the run")[0])
             no_usable = NoUsableRuns(target, mc.runs, first)
+            writer.discard()                 # only failed runs in it: a resume would fail alike
     if no_usable is not None:
-        partial_path(target).unlink(missing_ok=True)    # only failed runs in it: a resume would fail alike
         raise no_usable
     wall = time.perf_counter() - t0
-    return RunReport(target, mc.runs, workers, bs, wall, len(todo) * plan.n_steps, engine_id())
+    return RunReport(target, mc.runs, workers, bs, wall, len(todo) * plan.n_steps, engine_id(),
+                     computed=len(todo), n_steps=plan.n_steps)
+
+
+def _room(plan, target: Path, compression: str | None, resume: bool) -> tuple[int, int]:
+    """(estimated bytes still to be written, free bytes) for the target's file system; a resumed
+    partial file already holds part of the estimate."""
+    size = estimate_file_bytes(plan, compression)
+    partial = partial_path(target)
+    if resume and partial.is_file():
+        size = max(0, size - partial.stat().st_size)
+    return size, free_bytes(target)
 
 
 class _Progress:

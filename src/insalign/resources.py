@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 
 from .plan import Plan
 from .schema import axis_lengths, recorded
@@ -55,6 +56,37 @@ def bytes_per_run(plan: Plan) -> int:
     for a in recorded(plan.kind):
         total += math.prod(lengths[ax] for ax in a.axes)
     return 8 * total
+
+
+#: Typical ratio of gzip (shuffle + deflate 1) on the recorded histories (typically about 1.5×).
+GZIP_RATIO = 1.5
+
+
+def estimate_file_bytes(plan: Plan, compression: str | None = "gzip") -> int:
+    """Expected size of the results file: the runs' histories (compressed by :data:`GZIP_RATIO`)
+    plus the statistics (a few arrays per record, not compressed); an estimate, not a bound."""
+    runs = plan.scenario.monte_carlo.runs
+    histories = runs * bytes_per_run(plan) / (GZIP_RATIO if compression == "gzip" else 1.0)
+    return int(histories + 4 * bytes_per_run(plan) + 2**20)
+
+
+def free_bytes(path) -> int:
+    """Free space for a user on the file system that ``path`` (or its nearest existing parent) is on."""
+    from pathlib import Path
+
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return shutil.disk_usage(p).free
+
+
+def human_bytes(n: float) -> str:
+    """``n`` bytes as ``12.3 MB`` (decimal units, as ``df -H``)."""
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if n < 1000 or unit == "PB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    raise AssertionError  # pragma: no cover
 
 
 def available_memory() -> int:

@@ -8,6 +8,8 @@ under the final name and never touches an existing result.
 from __future__ import annotations
 
 import datetime as _dt
+import errno
+import fcntl
 import os
 import zlib
 from dataclasses import dataclass
@@ -142,6 +144,82 @@ def partial_path(target: Path) -> Path:
     return target.with_name(target.name + ".partial")
 
 
+def lock_path(target: Path) -> Path:
+    return target.with_name(target.name + ".lock")
+
+
+class InUse(ResultsError):
+    """Another run holds the target (its ``<target>.lock``)."""
+
+    def __init__(self, target: Path, pid: int | None):
+        super().__init__(f"{target}: in use by another run" + (f" (pid {pid})" if pid else "")
+                         + "; wait for it to finish or stop it")
+        self.pid = pid
+
+
+class NoSpace(ResultsError):
+    """The results file would not fit on the target's file system."""
+
+
+def _lock_pid(path: Path) -> int | None:
+    try:
+        text = path.read_text().strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+class RunLock:
+    """An exclusive ``flock`` on ``<target>.lock``, held for the whole run, taken before any HDF5
+    file is opened: HDF5 opens ``<target>.partial`` with truncation *before* it takes its own
+    lock, so without this a second run would wipe the first one's partial file. The kernel drops
+    the lock when the holder dies (even by SIGKILL); a leftover lock file is harmless."""
+
+    def __init__(self, target: Path):
+        self.path = lock_path(Path(target))
+        self.target = Path(target)
+        self.fd: int | None = None
+
+    def acquire(self) -> RunLock:
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as err:
+                os.close(fd)
+                if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    raise InUse(self.target, _lock_pid(self.path)) from None
+                raise
+            try:                 # the holder before us may have unlinked the file: lock the live one
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.fd = fd
+        return self
+
+    def release(self) -> None:
+        if self.fd is not None:
+            self.path.unlink(missing_ok=True)           # while still holding it (see acquire)
+            os.close(self.fd)
+            self.fd = None
+
+
+def held_by(target: Path) -> InUse | None:
+    """The :class:`InUse` error if a run holds ``target`` now, else None (the lock is not kept)."""
+    try:
+        RunLock(target).acquire().release()
+    except InUse as e:
+        return e
+    except OSError:                  # no lock file can be made there: the writer will say why
+        return None
+    return None
+
+
 def write_header(f: h5py.File, p: Plan, runs_planned: int, mode: str = "monte_carlo", **attrs) -> None:
     """Root attributes and the ``site/`` group of a results file (shared by every writer)."""
     s = p.scenario
@@ -195,15 +273,24 @@ class ResultsWriter:
         self.compression = compression
         self.resume = resume
         self.f: h5py.File | None = None
+        self.lock = RunLock(self.target)
 
     def __enter__(self) -> ResultsWriter:
         self.target.parent.mkdir(parents=True, exist_ok=True)
-        if self.resume:
-            self.f = self._open_for_resume()
-            self._advance()                  # the moments of the chunks finished before
-        else:
-            self.f = h5py.File(self.tmp, "w")
-            self._create()
+        self.lock.acquire()                  # before h5py touches <target>.partial
+        try:
+            if self.resume:
+                self.f = self._open_for_resume()
+                self._advance()              # the moments of the chunks finished before
+            else:
+                self.f = h5py.File(self.tmp, "w")
+                self._create()
+        except BaseException:
+            if self.f is not None:
+                self.f.close()
+                self.f = None
+            self.lock.release()
+            raise
         return self
 
     def _open_for_resume(self) -> h5py.File:
@@ -237,13 +324,23 @@ class ResultsWriter:
         return np.flatnonzero(~self.f["runs/done"][...])
 
     def __exit__(self, exc_type, exc, tb):
+        try:
+            if self.f is not None:
+                done = int(np.count_nonzero(self.f["runs/done"][...]))
+                self.f.close()
+                self.f = None
+                if exc_type is not None and done == 0 and self.tmp.exists():
+                    self.tmp.unlink()
+        finally:
+            self.lock.release()
+        return False
+
+    def discard(self) -> None:
+        """Close and remove the partial file (still under the lock, so no other run's file)."""
         if self.f is not None:
-            done = int(np.count_nonzero(self.f["runs/done"][...]))
             self.f.close()
             self.f = None
-            if exc_type is not None and done == 0 and self.tmp.exists():
-                self.tmp.unlink()
-        return False
+        self.tmp.unlink(missing_ok=True)
 
     def _create(self) -> None:
         p, f = self.plan, self.f
