@@ -353,6 +353,8 @@ CASES = [Case(*c) for c in [
     ("opt-n-jobs-negative", "--n-jobs -5", scenario(), None, [*RUN, "--n-jobs", "-5"],
      "--n-jobs -5: monte_carlo.n_jobs"),
     ("opt-runs", "--runs 0", scenario(), None, [*RUN, "--runs", "0"], "--runs 0: monte_carlo.runs"),
+    ("opt-dask-unreachable", "a Dask scheduler nobody listens on", scenario(), None,
+     [*RUN, "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
     ("opt-set-rule", "--set breaking a key's rule", scenario(), None, [*RUN, "--set", "filter.kind=ukf"],
      "--set filter.kind=ukf: filter.kind"),
     # scenario files that would crash, hang or exhaust memory

@@ -210,7 +210,13 @@ def _pool(backend: str, n_workers: int, scheduler: str | None):
 
             raise ConfigError("monte_carlo.backend: dask needs the optional extra: "
                               "pip install 'insalign[dask]'") from None
-        with Client(scheduler, set_as_default=False) if scheduler else Client(processes=True) as client:
+        from .config import ConfigError
+
+        try:        # an unreachable scheduler: one line after 10 s, not dask's 30 s
+            client = Client(scheduler, set_as_default=False, timeout="10s") if scheduler else Client(processes=True)
+        except OSError as e:
+            raise ConfigError(f"monte_carlo.scheduler {scheduler}: cannot reach the Dask scheduler ({e})") from None
+        with client:
             yield _Dask(client)
     elif n_workers == 1:
         yield _InProcess()
