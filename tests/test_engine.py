@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import h5py
 import numpy as np
@@ -119,3 +120,16 @@ def test_the_results_file_names_its_engine_and_resume_refuses_another(tmp_path, 
         pass
     with ResultsWriter(target, plan, resume=True, engine=engine_id()) as w:   # same engine: resumes
         assert list(w.pending_runs()) == [2, 3]
+
+
+@pytest.mark.skipif("NUMBA_CACHE_DIR" in os.environ, reason="the user chose numba's cache folder")
+def test_kernels_cache_in_their_own_folder_and_leave_numba_config_alone():
+    """The kernels cache under a folder keyed by their sources; numba's global setting (what the
+    user's own numba code uses) is left at its default."""
+    import numba.core.config as numba_config
+
+    from insalign import jit, kalman
+
+    assert numba_config.CACHE_DIR == ""
+    assert jit.source_hash() in str(jit.cache_dir())
+    assert kalman.predict_lanes._cache._cache_path.startswith(str(jit.cache_dir()))

@@ -11,6 +11,8 @@ kernel of another module would load stale code. The cache therefore lives in a f
 after a hash of all the package's kernel sources and the numba version
 (``$NUMBA_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/insalign/numba-<hash>`` or
 ``~/.cache/...``): only the first run on a machine compiles, and an edited source compiles anew.
+The folder is set for insalign's own kernels only (numba's global setting is left alone). The
+optimisation level is global in numba: ``NUMBA_OPT`` defaults to 2 once insalign is imported.
 """
 
 from __future__ import annotations
@@ -61,21 +63,33 @@ def _set_opt_level() -> None:
         _numba_config.OPT = type(_numba_config.OPT)(int(os.environ["NUMBA_OPT"]))
 
 
-def _set_cache_dir() -> None:
+def _our_cache_dir() -> str | None:
+    """The cache folder for insalign's kernels, created if need be (None: numba's own choice)."""
     if os.environ.get("NUMBA_CACHE_DIR"):
-        return                                          # numba read it at import
+        return None                                     # the user's choice, read by numba at import
     d = cache_dir()
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError:
-        return                                          # numba falls back to its own locations
-    _numba_config.CACHE_DIR = str(d)
+        return None                                     # numba falls back to its own locations
+    return str(d)
 
 
 _set_opt_level()
-_set_cache_dir()
+_CACHE_DIR = _our_cache_dir()
 
 
 def kernel(fn):
-    """Compile ``fn`` with the house options (cached, no fast-math, numpy error model)."""
-    return njit(**OPTIONS)(fn)
+    """Compile ``fn`` with the house options (cached, no fast-math, numpy error model).
+
+    numba picks a function's cache folder when it is decorated, from its global ``CACHE_DIR``:
+    it is pointed at insalign's folder for this decoration only, so numba code of the user's
+    own, in the same process, keeps its cache where it was.
+    """
+    if _CACHE_DIR is None:
+        return njit(**OPTIONS)(fn)
+    saved, _numba_config.CACHE_DIR = _numba_config.CACHE_DIR, _CACHE_DIR
+    try:
+        return njit(**OPTIONS)(fn)
+    finally:
+        _numba_config.CACHE_DIR = saved
