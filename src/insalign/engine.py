@@ -325,9 +325,8 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         ks = steps[steps % re == 0]
         r = len(ks)
         if r:
-            rr = [a[:, :r] for a in raw_rec]
             reset = (ks % plan.reset_every == 0) if fm.ekf else np.zeros(r, bool)
-            rec.write(ks // re, rr[0], rr[1], rr[2], rr[3], rr[4], rr[5], rr[6], rr[7], rr[8], reset)
+            rec.write(ks // re, *(a[:, :r] for a in raw_rec), reset)       # Records' field order
         k += n
     return from_lanes(st.PX, B)[:, :N_STATES].copy()
 
