@@ -170,8 +170,9 @@ def test_filter_kernels_equal_the_plain_predict_and_joseph_update(rng, mag):
         x, P, S_ref = kalman.update(x, P, nu_ref, H, R)
         zl = lanes(z)
         if mag:
-            kalman.update_lanes(PX, zl, np.ascontiguousarray(H[:, :c]), c, R, work["S"], work["Sinv"],
-                                work["PHT"], work["K"], work["WT"], work["T"], work["work"], work["nu"], W)
+            kalman.update_velocity_mag_lanes(PX, zl, np.ascontiguousarray(H[:, :c]), R, work["S"], work["Sinv"],
+                                             work["PHT"], work["K"], work["WT"], work["T"], work["work"],
+                                             work["nu"], W)
         else:
             kalman.update_direct_lanes(PX, zl, R, work["S"], work["Sinv"], work["K"], work["WT"], work["T"],
                                        work["nu"], W)

@@ -7,8 +7,8 @@ accumulated calibration and a reset after the update — in two forms:
   physics module (:func:`~insalign.imu.increments_lanes`,
   :func:`~insalign.error_model.transition_rows_lanes`, :func:`~insalign.strapdown.step_lanes`,
   :func:`~insalign.kalman.predict_lanes`, the measurements' ``*_z_lanes``,
-  :func:`~insalign.kalman.update_lanes`, :func:`~insalign.strapdown.reset_lanes`) over blocks
-  of W runs ("lanes"), a chunk of steps per call;
+  :func:`~insalign.kalman.update_direct_lanes` or ``update_velocity_mag_lanes``,
+  :func:`~insalign.strapdown.reset_lanes`) over blocks of W runs ("lanes"), a chunk of steps per call;
 * ``reference`` (``INSALIGN_ENGINE=reference``, for tests): the same loop in plain numpy with the
   readable forms (:class:`~insalign.strapdown.StrapdownINS`, :meth:`Discretisation.transition`,
   :func:`kalman.predict` / :func:`kalman.update`, :class:`~insalign.measurements.Aiding`).
@@ -291,6 +291,8 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
     c = int(cols.max()) + 1
     m = H.shape[0]
     direct = c == m and bool(np.array_equal(H[:, :c], np.eye(m)))
+    if not direct and m != 6:     # one compiled update per measurement set (kalman.update_*_lanes)
+        raise ValueError(f"no compiled measurement update for {m} measurement rows")
     return FilterModel(setup.disc.Phi_A.copy(), setup.disc.Gamma.copy(), plan.qd_sigma ** 2,
                        np.ascontiguousarray(H[:, :c]), direct, setup.aiding.R, plan.kind == "ekf",
                        int(plan.reset_every), bool(plan.zupt), int(plan.record_every))
@@ -347,7 +349,6 @@ def advance(direct: bool, ekf: bool):
         """
         W = st.q.shape[-1]
         m = fm.R.shape[0]
-        c_cols = fm.Hc.shape[1]
         a = np.empty((4, 3, W))
         f = np.empty((4, 3, W))
         phi = np.empty((3, W))
@@ -401,7 +402,7 @@ def advance(direct: bool, ekf: bool):
                 if direct:
                     kalman.update_direct_lanes(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W)
                 else:
-                    kalman.update_lanes(PX, z, fm.Hc, c_cols, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W)
+                    kalman.update_velocity_mag_lanes(PX, z, fm.Hc, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W)
                 if ekf and k % fm.reset_every == 0:
                     # reset: velocity, attitude correction, accumulated calibration; x̂ ← 0
                     if not fm.zupt:
