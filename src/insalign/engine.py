@@ -287,10 +287,9 @@ def from_lanes(a: np.ndarray, B: int) -> np.ndarray:
 
 def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
     H = setup.aiding.H
-    cols = np.flatnonzero(np.any(H != 0, axis=0))
-    c = int(cols.max()) + 1
+    c = int(np.flatnonzero(np.any(H != 0, axis=0)).max()) + 1       # H = [H_c 0]
     m = H.shape[0]
-    direct = c == m and bool(np.array_equal(H[:, :c], np.eye(m)))
+    direct = kalman.is_direct(H)
     if not direct and m != 6:     # one compiled update per measurement set (kalman.update_*_lanes)
         raise ValueError(f"no compiled measurement update for {m} measurement rows")
     return FilterModel(setup.disc.Phi_A.copy(), setup.disc.Gamma.copy(), plan.qd_sigma ** 2,

@@ -78,7 +78,7 @@ def update(x: np.ndarray, P: np.ndarray, innovation: np.ndarray, H: np.ndarray, 
         Innovation covariance ``H P⁻ Hᵀ + R``.
     """
     m, n = H.shape
-    direct = _is_direct(H)
+    direct = is_direct(H)
     if direct:
         PHT = P[..., :, :m]                                  # (B, n, m)
         S = PHT[..., :m, :].copy()
@@ -98,7 +98,8 @@ def update(x: np.ndarray, P: np.ndarray, innovation: np.ndarray, H: np.ndarray, 
     return x, P, S
 
 
-def _is_direct(H: np.ndarray) -> bool:
+def is_direct(H: np.ndarray) -> bool:
+    """H = [I_m 0]: a direct measurement of the first m states (P Hᵀ is then a slice of P)."""
     m = H.shape[0]
     return bool(np.array_equal(H[:, :m], np.eye(m)) and not np.any(H[:, m:]))
 
