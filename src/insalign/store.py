@@ -435,10 +435,6 @@ def _first_difference(a: str, b: str) -> str:
     return "same keys, different text"
 
 
-#: The arrays whose across-run moments ``stats/`` holds (owner: :mod:`insalign.schema`).
-MOMENT_ARRAYS = STATS_MOMENTS
-
-
 class Moments:
     """Run count, mean and sum of squared deviations M2 per record, of a set of runs.
 
@@ -457,7 +453,7 @@ class Moments:
         if n == 0:
             return cls()
         mean, m2 = {}, {}
-        for name, with_std in MOMENT_ARRAYS.items():
+        for name, with_std in STATS_MOMENTS.items():
             x = np.ascontiguousarray(arrays[name][healthy])
             mean[name] = x.sum(axis=0) / n
             if with_std:
@@ -471,7 +467,7 @@ class Moments:
             return other
         n = self.n + other.n
         mean, m2 = {}, {}
-        for name, with_std in MOMENT_ARRAYS.items():
+        for name, with_std in STATS_MOMENTS.items():
             d = other.mean[name] - self.mean[name]
             mean[name] = self.mean[name] + d * (other.n / n)
             if with_std:
@@ -487,7 +483,7 @@ def chunk_moments(res: BatchResult, failures=()) -> dict[int, Moments]:
     for b0 in range(0, len(runs), RUN_CHUNK):
         sl = slice(b0, b0 + RUN_CHUNK)
         healthy = np.array([int(r) not in bad for r in runs[sl]])
-        out[int(runs[b0]) // RUN_CHUNK] = Moments.of_runs({k: res.arrays[k][sl] for k in MOMENT_ARRAYS}, healthy)
+        out[int(runs[b0]) // RUN_CHUNK] = Moments.of_runs({k: res.arrays[k][sl] for k in STATS_MOMENTS}, healthy)
     return out
 
 
@@ -497,7 +493,7 @@ def _chunk_from_file(f: h5py.File, c: int) -> Moments:
     healthy = f["runs/done"][sl]
     if "failed_record" in f["runs"]:
         healthy = healthy & (f["runs/failed_record"][sl] < 0)
-    return Moments.of_runs({k: f["runs"][k][sl] for k in MOMENT_ARRAYS}, healthy)
+    return Moments.of_runs({k: f["runs"][k][sl] for k in STATS_MOMENTS}, healthy)
 
 
 def _write_moments(f: h5py.File, m: Moments) -> None:
@@ -506,7 +502,7 @@ def _write_moments(f: h5py.File, m: Moments) -> None:
     g = f.create_group("stats")
     g.attrs["n_runs"] = int(m.n)
     K = f["time_s"].shape[0]
-    for name, with_std in MOMENT_ARRAYS.items():
+    for name, with_std in STATS_MOMENTS.items():
         shape = f["runs"][name].shape[1:] if name in f["runs"] else (K, LAYOUT.n)
         mean = m.mean[name] if m.n else np.full(shape, np.nan)
         if name.startswith("nees"):
