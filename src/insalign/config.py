@@ -11,7 +11,7 @@ import datetime as _dt
 import os
 import stat
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 import yaml
 from pydantic import (
@@ -103,17 +103,62 @@ class Attitude(_Strict):
 
 
 class Imu(_Strict):
-    """Inertial sensors. Noise σ is that of the white sequence added to each 100 Hz sample."""
+    """Inertial sensors: the datasheet error model of :mod:`insalign.imu_spec`.
 
+    Noise either as σ of the white sequence added to each sample (``*_noise_*``, the original
+    keys) or as a spectral density (``gyro_arw_deg_rthr``, ``accel_vrw_mps_rthr``); bias
+    instability (first-order Gauss–Markov), rate random walk and scale factor are optional.
+    ``preset`` fills every key it names unless the key is given explicitly.
+    """
+
+    preset: Literal["consumer-mems", "industrial-mems", "tactical", "navigation"] | None = Field(
+        None, description="datasheet class whose values fill the keys not given (docs/imu-model.md)")
     rate_hz: float = Field(100.0, gt=0)
-    gyro_noise_dph: NonNegVec3 = (0.01, 0.01, 0.01)
+    gyro_noise_dph: NonNegVec3 | None = Field(
+        None, description="σ of the white rate noise per sample, deg/h (default 0.01 unless gyro_arw_deg_rthr)")
     gyro_drift_dph: Vec3 = (0.01, -0.01, 0.005)
-    accel_noise_mg: NonNegVec3 = (0.05, 0.05, 0.05)
+    accel_noise_mg: NonNegVec3 | None = Field(
+        None, description="σ of the white specific-force noise per sample, mg (default 0.05 unless accel_vrw)")
     accel_bias_mg: Vec3 = (1.0, -0.5, 0.8)
     accel_bias_sigma_mg: NonNegVec3 | None = Field(
         None, description="draw each run's bias from N(accel_bias_mg, σ²) (drawn-truth mode)")
     gyro_drift_sigma_dph: NonNegVec3 | None = Field(
         None, description="draw each run's drift from N(gyro_drift_dph, σ²) (drawn-truth mode)")
+    gyro_arw_deg_rthr: NonNegVec3 | None = Field(None, description="angle random walk N, deg/√h")
+    accel_vrw_mps_rthr: NonNegVec3 | None = Field(None, description="velocity random walk N, (m/s)/√h")
+    gyro_bias_instability_dph: NonNegVec3 | None = Field(
+        None, description="bias-instability coefficient B (IEEE 952), deg/h: Gauss–Markov σ = 1.076 B")
+    gyro_bias_correlation_s: PosVec3 | None = Field(None, description="Gauss–Markov correlation time τ_c, s")
+    accel_bias_instability_mg: NonNegVec3 | None = Field(None, description="bias-instability coefficient B, mg")
+    accel_bias_correlation_s: PosVec3 | None = Field(None, description="Gauss–Markov correlation time τ_c, s")
+    gyro_rrw_dph_rthr: NonNegVec3 = Field((0.0,) * 3, description="rate random walk K, (deg/h)/√h")
+    accel_rrw_mps2_rthr: NonNegVec3 = Field((0.0,) * 3, description="acceleration random walk K, (m/s²)/√h")
+    gyro_scale_factor_ppm: Vec3 = Field((0.0,) * 3, description="fixed scale-factor error, ppm")
+    gyro_scale_factor_sigma_ppm: NonNegVec3 | None = Field(None, description="per-run draw N(fixed, σ²), ppm")
+    accel_scale_factor_ppm: Vec3 = Field((0.0,) * 3, description="fixed scale-factor error, ppm")
+    accel_scale_factor_sigma_ppm: NonNegVec3 | None = Field(None, description="per-run draw N(fixed, σ²), ppm")
+
+    #: the per-sample σ the original keys default to (deg/h, mg)
+    DEFAULT_GYRO_NOISE_DPH: ClassVar[float] = 0.01
+    DEFAULT_ACCEL_NOISE_MG: ClassVar[float] = 0.05
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data):
+        """A preset's values under the keys given explicitly; a per-sample noise key given
+        explicitly replaces the preset's density of that sensor."""
+        if not isinstance(data, dict) or not isinstance(data.get("preset"), str):
+            return data
+        from .imu_spec import PRESETS
+
+        preset = PRESETS.get(data["preset"])
+        if preset is None:
+            return data                                     # the Literal names the choices
+        values = dict(preset.keys)
+        for legacy, density in (("gyro_noise_dph", "gyro_arw_deg_rthr"), ("accel_noise_mg", "accel_vrw_mps_rthr")):
+            if data.get(legacy) is not None:
+                values.pop(density, None)
+        return {**values, **{k: v for k, v in data.items() if v is not None or k not in values}}
 
     @field_validator("gyro_drift_dph", "accel_bias_mg")
     @classmethod
@@ -123,6 +168,39 @@ class Imu(_Strict):
             unit = "deg/h" if info.field_name == "gyro_drift_dph" else "mg"
             raise ValueError(f"each |value| ≤ 100 {unit} (beyond that the linear error model fails)")
         return v
+
+    @field_validator("gyro_scale_factor_ppm", "accel_scale_factor_ppm")
+    @classmethod
+    def _scale_factor_small(cls, v):
+        if max(abs(x) for x in v) > 1e5:
+            raise ValueError("each |value| ≤ 1e5 ppm (10 %)")
+        return v
+
+    @model_validator(mode="after")
+    def _one_noise_key(self):
+        for legacy, density in (("gyro_noise_dph", "gyro_arw_deg_rthr"), ("accel_noise_mg", "accel_vrw_mps_rthr")):
+            if getattr(self, legacy) is not None and getattr(self, density) is not None:
+                raise ValueError(f"{legacy} and {density} both set the white noise: give one of them")
+        for sensor, unit in (("gyro", "dph"), ("accel", "mg")):
+            b, tau = getattr(self, f"{sensor}_bias_instability_{unit}"), getattr(self, f"{sensor}_bias_correlation_s")
+            if (b is None) != (tau is None):
+                raise ValueError(f"{sensor}_bias_instability_{unit} and {sensor}_bias_correlation_s go together "
+                                 "(a Gauss–Markov bias needs its σ and its correlation time)")
+        return self
+
+    @property
+    def gyro_noise_per_sample_dph(self) -> tuple[float, float, float] | None:
+        """σ of the white rate noise per sample, deg/h, when given by the per-sample keys (None: ARW)."""
+        if self.gyro_arw_deg_rthr is not None:
+            return None
+        return self.gyro_noise_dph if self.gyro_noise_dph is not None else (self.DEFAULT_GYRO_NOISE_DPH,) * 3
+
+    @property
+    def accel_noise_per_sample_mg(self) -> tuple[float, float, float] | None:
+        """σ of the white specific-force noise per sample, mg, when given per sample (None: VRW)."""
+        if self.accel_vrw_mps_rthr is not None:
+            return None
+        return self.accel_noise_mg if self.accel_noise_mg is not None else (self.DEFAULT_ACCEL_NOISE_MG,) * 3
 
 
 class Ins(_Strict):
@@ -167,6 +245,9 @@ class P0Sigmas(StateSigmas):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False)
 
     from_: Literal["diagonal", "triad"] = Field("diagonal", alias="from")
+    biases: Literal["given", "from_imu"] = Field(
+        "given", description="σ of ∇ and ε: the keys here, or the IMU spec's turn-on, Gauss–Markov and "
+                             "scale-factor terms (accel_bias_mg and gyro_drift_dph are then not used)")
     velocity_mps: NonNegVec3 = (1e-3,) * 3
     misalignment_deg: NonNegVec3 = (0.1, 0.1, 0.1)
     accel_bias_mg: NonNegVec3 = (1.0,) * 3
@@ -174,7 +255,15 @@ class P0Sigmas(StateSigmas):
 
 
 class QdSigmas(StateSigmas):
-    """√diag Q_d per 25 Hz step: IMU random walk over 4 samples; bias and drift nearly constant."""
+    """√diag Q_d per 25 Hz step: IMU random walk over 4 samples; bias and drift nearly constant.
+
+    ``from: imu`` (or ``qd: from_imu``) derives the full Q_d from the IMU spec instead (Van Loan,
+    :func:`insalign.imu_spec.process_noise`); the σ given here are then not used.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False)
+
+    from_: Literal["sigmas", "imu"] = Field("sigmas", alias="from")
 
     velocity_mps: NonNegVec3 = (1e-5,) * 3
     misalignment_deg: NonNegVec3 = (6e-8,) * 3
@@ -193,7 +282,10 @@ class Filter(_Strict):
         "zupt", description="EKF velocity reset: zero the INS velocity (assignment) or subtract ΔV̂")
     velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement, m/s")
     p0: Annotated[P0Sigmas, BeforeValidator(lambda v: {"from": v} if isinstance(v, str) else v)] = P0Sigmas()
-    qd: QdSigmas = QdSigmas()
+    qd: Annotated[QdSigmas, BeforeValidator(lambda v: {"from": "imu"} if v == "from_imu" else v)] = QdSigmas()
+    bias_model: Literal["random_constant", "gauss_markov"] = Field(
+        "random_constant", description="sensor states: random constants, or first-order Gauss–Markov with the "
+                                       "IMU spec's correlation times (adds −1/τ to F)")
 
     @model_validator(mode="after")
     def _reset_rules(self):
@@ -230,7 +322,7 @@ class Filter(_Strict):
     @model_validator(mode="after")
     def _r_resolvable(self):
         # the first update meets the prior P(0) + Q_d: R far below it cancels to rounding
-        prior = max(*self.p0.velocity_mps, *self.qd.velocity_mps)
+        prior = max(*self.p0.velocity_mps, *(self.qd.velocity_mps if self.qd.from_ == "sigmas" else ()))
         floor = MIN_R_TO_PRIOR_SIGMA * prior
         if self.velocity_sigma_mps < floor:
             raise ValueError(
@@ -336,6 +428,14 @@ class Scenario(_Strict):
         if v < 1:
             raise ValueError("must be ≥ 1")
         return v
+
+    @model_validator(mode="after")
+    def _gauss_markov_needs_times(self):
+        if self.filter.bias_model == "gauss_markov" and self.imu.gyro_bias_correlation_s is None \
+                and self.imu.accel_bias_correlation_s is None:
+            raise ValueError("filter.bias_model: gauss_markov needs imu.gyro_bias_correlation_s or "
+                             "imu.accel_bias_correlation_s (or an imu.preset) for its time constants")
+        return self
 
     @model_validator(mode="after")
     def _p0_triad_needs_triad(self):

@@ -35,8 +35,14 @@ from typing import NamedTuple
 import numpy as np
 
 from . import kalman
-from .error_model import Discretisation, misalignment, transition_rows_lanes
-from .imu import ImuSimulator, draw_truth, increments_lanes
+from .error_model import (
+    Discretisation,
+    misalignment,
+    scale_states_lanes,
+    transition_rows_gm_lanes,
+    transition_rows_lanes,
+)
+from .imu import ImuSimulator, increments_lanes, make_simulator
 from .jit import ENGINE_ID, kernel
 from .measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
 from .plan import Plan
@@ -85,13 +91,14 @@ class _Setup:
     def __init__(self, plan: Plan, runs: np.ndarray):
         self.plan, self.runs = plan, runs
         self.streams = [run_streams(plan.scenario.monte_carlo.seed, int(r)) for r in runs]
-        self.bias, self.drift = draw_truth(plan, [s["truth"] for s in self.streams])
         n_samples = (plan.n_triad if plan.scenario.ins.alignment != "given" else 0) + plan.n_sub * plan.n_steps
-        self.imu = ImuSimulator(plan, [s["imu"] for s in self.streams], self.bias, self.drift,
-                                total_samples=n_samples)
+        self.imu = make_simulator(plan, self.streams, total_samples=n_samples)
+        # the effective constant sensor errors (turn-on bias + scale factor × true value at rest)
+        self.bias, self.drift = self.imu.bias, self.imu.drift
         self.ins = StrapdownINS(initial_attitude(plan, self.imu), plan.gravity_ned, plan.earth_rate_ned_rps,
                                 plan.step_dt_s)
-        self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
+        self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s,
+                                         bias_rate_rps=plan.bias_rate_rps)
         self.aiding = Aiding.of(plan)
 
 
@@ -109,19 +116,26 @@ class _Recorder:
         s = self.setup
         B = len(s.runs)
         calib0 = np.zeros((B, 1, N_CALIB))
+        sensor = None if s.imu.walk is None else s.imu.current_sensor_errors()[:, None]
         self.write(np.array([0]), PX0[:, None], PX0[:, None], None, None, ins.q_ned_from_body[:, None],
-                   ins.v_ned[:, None], calib0, calib0, ins.q_ned_from_body[:, None], np.array([False]))
+                   ins.v_ned[:, None], calib0, calib0, ins.q_ned_from_body[:, None], np.array([False]), sensor)
 
-    def write(self, j, prior, post, nu, S, q, v, calib, calib_post, q_post, reset) -> None:
+    def write(self, j, prior, post, nu, S, q, v, calib, calib_post, q_post, reset, sensor=None) -> None:
         """Records j (r,) from raw per-record arrays (B, r, …): ``[P ; xᵀ]`` before and after the
         update, ν and diag S (None at record 0), the INS attitude and velocity after the step, the
-        EKF calibration before and after the step's reset, the attitude after it; reset (r,)."""
+        EKF calibration before and after the step's reset, the attitude after it; reset (r,);
+        sensor (B, r, 6): the true sensor errors ``[ε | ∇]`` at the records when they vary in time
+        (:meth:`ImuSimulator.sensor_errors` of the step's last sample), None: the constants."""
         s, res, n = self.setup, self.res, N_STATES
+        if sensor is None:
+            bias, drift = s.bias[:, None], s.drift[:, None]
+        else:
+            bias, drift = sensor[..., 3:6], sensor[..., 0:3]
         truth = np.empty(v.shape[:2] + (n,))
         truth[..., V] = v
         truth[..., PSI] = misalignment(q, self.plan.q_ned_from_body)
-        truth[..., BIAS] = s.bias[:, None] - calib[..., 0:3]
-        truth[..., DRIFT] = s.drift[:, None] - calib[..., 3:6]
+        truth[..., BIAS] = bias - calib[..., 0:3]
+        truth[..., DRIFT] = drift - calib[..., 3:6]
         e_prior = prior[..., n, :] - truth
         e_post = post[..., n, :] - truth
         if self.ekf and reset.any():
@@ -130,8 +144,8 @@ class _Recorder:
             e = e_post[:, reset]
             e[..., V] = -truth[:, reset][..., V]
             e[..., PSI] = -misalignment(q_post[:, reset], self.plan.q_ned_from_body)
-            e[..., BIAS] = calib_post[:, reset][..., 0:3] - s.bias[:, None]
-            e[..., DRIFT] = calib_post[:, reset][..., 3:6] - s.drift[:, None]
+            e[..., BIAS] = calib_post[:, reset][..., 0:3] - (bias if sensor is None else bias[:, reset])
+            e[..., DRIFT] = calib_post[:, reset][..., 3:6] - (drift if sensor is None else drift[:, reset])
             e_post[:, reset] = e
         a = res.arrays
         a["truth"][:, j] = truth
@@ -185,12 +199,14 @@ def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray
     """The time loop with the plain numpy forms, one step at a time. Returns the final P."""
     plan, ins, imu, aiding = setup.plan, setup.ins, setup.imu, setup.aiding
     B, n = len(setup.runs), N_STATES
-    H, R, qd = aiding.H, aiding.R, plan.qd_sigma ** 2
+    H, R = aiding.H, aiding.R
+    qd = plan.process_noise if plan.general_process_model else plan.qd_sigma ** 2
     x, P = PX0[:, n].copy(), PX0[:, :n].copy()
     calib = np.zeros((B, N_CALIB))
     ekf, T = plan.kind == "ekf", plan.imu_dt_s
     for k in range(1, plan.n_steps + 1):
         dtheta, dv = imu.increments(plan.n_sub)
+        sensor = None if imu.last_variation is None else imu.sensor_errors(imu.last_variation[:, -1:])
         samples = [None if s is None else s[:, 0] for s in aiding.simulate(setup.streams, 1)]
         if ekf:                                            # the INS uses the calibrated increments
             dtheta = dtheta - calib[:, None, 3:6] * T
@@ -214,7 +230,7 @@ def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray
             post = np.concatenate([P, x[:, None]], axis=1)
             rec.write(np.array([k // plan.record_every]), prior[:, None], post[:, None], nu[:, None],
                       np.diagonal(S, axis1=1, axis2=2)[:, None], q_pre[:, None], v_pre[:, None],
-                      calib_pre[:, None], calib[:, None], ins.q_ned_from_body[:, None], np.array([reset]))
+                      calib_pre[:, None], calib[:, None], ins.q_ned_from_body[:, None], np.array([reset]), sensor)
     return P
 
 
@@ -233,12 +249,19 @@ class FilterModel(NamedTuple):
     reset_every: int
     zupt: bool
     record_every: int
+    #: general process model (``advance(…, general=True)``): ``Φ = Φ' diag(scale)`` with Φ''s M
+    #: from the per-column Gammas (6, 6, 6) (:meth:`Discretisation.predict_factors`), and Q_off
+    #: (N, N) the off-diagonal of a full Q_d (qd holds its diagonal)
+    scale: np.ndarray
+    Gammas: np.ndarray
+    Q_off: np.ndarray
 
 
 class Sensors(NamedTuple):
     """The raw sensor data of one chunk for the compiled kernel."""
 
     raw: np.ndarray           #: (B, 4n, 6) IMU standard normals
+    var: np.ndarray           #: (B, 4n, 6) time-varying sensor errors, or (B, 0, 6) (constant biases)
     sigma: np.ndarray         #: (6,) IMU σ per sample
     T: float                  #: IMU period, s
     vel_noise: np.ndarray     #: (B, n, 3) velocity-measurement noise, or (B, 0, 3)
@@ -292,9 +315,20 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
     direct = kalman.is_direct(H)
     if not direct and m != 6:     # one compiled update per measurement set (kalman.update_*_lanes)
         raise ValueError(f"no compiled measurement update for {m} measurement rows")
-    return FilterModel(setup.disc.Phi_A.copy(), setup.disc.Gamma.copy(), plan.qd_sigma ** 2,
+    qd = plan.qd_sigma ** 2
+    scale, Gammas, Q_off = np.ones(N_STATES), np.zeros((N_STATES - N_NAV, 6, 6)), np.zeros((N_STATES, N_STATES))
+    if plan.general_process_model:
+        Qd = plan.process_noise
+        qd = np.diag(Qd).copy()
+        Q_off = Qd - np.diag(qd)
+        if setup.disc.decay is None:            # random constants: every column's Γ is Γ
+            Gammas[:] = setup.disc.Gamma
+        else:
+            scale, Gammas = setup.disc.predict_factors()
+    return FilterModel(setup.disc.Phi_A.copy(), setup.disc.Gamma.copy(), qd,
                        np.ascontiguousarray(H[:, :c]), direct, setup.aiding.R, plan.kind == "ekf",
-                       int(plan.reset_every), bool(plan.zupt), int(plan.record_every))
+                       int(plan.reset_every), bool(plan.zupt), int(plan.record_every),
+                       np.ascontiguousarray(scale), np.ascontiguousarray(Gammas), np.ascontiguousarray(Q_off))
 
 
 def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
@@ -309,6 +343,7 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
     mag_part = aiding.part("magnetometer")
     field = np.zeros(3) if mag_part is None else mag_part.field_ned_nT
     none = np.empty((B, 0, 3))
+    no_var = np.empty((B, 0, 6))
     r_max = CHUNK_STEPS // re + 1
     raw_rec = Records(*(np.empty((B, r_max) + tail) for tail in
                         ((N_STATES + 1, N_STATES), (N_STATES + 1, N_STATES), (m,), (m,), (4,), (3,),
@@ -317,26 +352,31 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
     while k < plan.n_steps:
         n = min(CHUNK_STEPS, plan.n_steps - k)
         raw = np.ascontiguousarray(imu.draw(plan.n_sub * n))
+        var = imu.variation(plan.n_sub * n)
         samples = dict(zip((p.name for p in aiding.parts), aiding.simulate(setup.streams, n), strict=True))
         vel = samples["velocity"]
-        sens = Sensors(raw, imu.sigma, float(imu.T), none if vel is None else vel,
+        sens = Sensors(raw, no_var if var is None else var, imu.sigma, float(imu.T), none if vel is None else vel,
                        samples.get("magnetometer", none), field)
-        advance(fm.direct, fm.ekf)(mech, fm, sens, st, raw_rec, B, k, n)
+        advance(fm.direct, fm.ekf, plan.general_process_model)(mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]
         r = len(ks)
         if r:
             reset = (ks % plan.reset_every == 0) if fm.ekf else np.zeros(r, bool)
-            rec.write(ks // re, *(a[:, :r] for a in raw_rec), reset)       # Records' field order
+            # the true sensor errors at the step's last sample
+            sensor = None if var is None else imu.sensor_errors(var[:, plan.n_sub * (ks - k) - 1])
+            rec.write(ks // re, *(a[:, :r] for a in raw_rec), reset, sensor)       # Records' field order
         k += n
     return from_lanes(st.PX, B)[:, :N_STATES].copy()
 
 
 @functools.cache
-def advance(direct: bool, ekf: bool):
-    """The compiled driver of one filter variant: ``direct`` (H = [I₃ 0], velocity only) and
-    ``ekf`` are constants of the closure, so numba prunes the branches a variant does not take:
-    each variant compiles only the code it runs (a short cold start) and is cached on its own."""
+def advance(direct: bool, ekf: bool, general: bool = False):
+    """The compiled driver of one filter variant: ``direct`` (H = [I₃ 0], velocity only),
+    ``ekf`` and ``general`` (full Q_d and/or Gauss–Markov sensor states: :class:`FilterModel`'s
+    scale, Gammas, Q_off) are constants of the closure, so numba prunes the branches a variant
+    does not take: each variant compiles only the code it runs (a short cold start) and is cached
+    on its own."""
 
     @kernel
     def advance_variant(mech, fm, sens, st, rec, B, k0, n):
@@ -373,16 +413,22 @@ def advance(direct: bool, ekf: bool):
             r_i = 0
             for i in range(n):
                 k = k0 + i + 1
-                increments_lanes(sens.raw, 4 * i, b0, nb, sens.sigma, mean, T, a, f, W)
+                increments_lanes(sens.raw, 4 * i, b0, nb, sens.sigma, mean, sens.var, T, a, f, W)
                 if ekf:                                        # calibrated increments
                     for s in range(4):
                         for c in range(3):
                             for w in range(W):
                                 a[s, c, w] = a[s, c, w] - calib[3 + c, w] * T
                                 f[s, c, w] = f[s, c, w] - calib[c, w] * T
-                transition_rows_lanes(C, fm.Gamma, M, W)       # linearised at D_p,INS,k−1^b
+                if general:                                    # Φ = Φ' diag(scale): decay, then Φ'
+                    transition_rows_gm_lanes(C, fm.Gammas, M, W)
+                    scale_states_lanes(PX, fm.scale, W)
+                else:
+                    transition_rows_lanes(C, fm.Gamma, M, W)   # linearised at D_p,INS,k−1^b
                 step_lanes(mech, a, f, q, C, v, phi, dvb, r4, W)
                 kalman.predict_lanes(PX, fm.PhiA, M, fm.qd, Y, W)
+                if general:
+                    kalman.add_off_diagonal_lanes(PX, fm.Q_off, W)
                 velocity_z_lanes(v, sens.vel_noise, i, b0, nb, z, 0, W)
                 if has_mag:
                     magnetometer_z_lanes(C, sens.mag, i, b0, nb, sens.mag_field, z, 3, W)

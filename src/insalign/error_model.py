@@ -57,12 +57,20 @@ def sensor_block(C_ned_from_body: np.ndarray) -> np.ndarray:
     return B
 
 
-def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body) -> np.ndarray:
-    """Continuous-time F (12×12, or (..., 12, 12) for a batch of DCMs)."""
+def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, bias_rate_rps=None) -> np.ndarray:
+    """Continuous-time F (12×12, or (..., 12, 12) for a batch of DCMs).
+
+    ``bias_rate_rps`` (6,): 1/τ of first-order Gauss–Markov sensor states ``[∇ | ε]``
+    (``filter.bias_model: gauss_markov``), put on F's sensor diagonal as −1/τ; None (or 0): random
+    constants.
+    """
     C = np.asarray(C_ned_from_body)
     F = np.zeros(C.shape[:-2] + (N_STATES, N_STATES))
     F[..., :N_NAV, :N_NAV] = navigation_block(earth_rate_ned, gravity_ned)
     F[..., :N_NAV, N_NAV:] = sensor_block(C)
+    if bias_rate_rps is not None:
+        i = np.arange(N_NAV, N_STATES)
+        F[..., i, i] = -np.asarray(bias_rate_rps, float)
     return F
 
 
@@ -76,20 +84,36 @@ class Discretisation:
     T: float
     Phi_A: np.ndarray
     Gamma: np.ndarray
+    #: Gauss–Markov sensor states (``bias_rate_rps`` given): decay ``φ_j = e^{−T/τ_j}`` (6,) and
+    #: per sensor column j ``Γ_j = ∫_0^T e^{A (T−s)} e^{−s/τ_j} ds`` (6, 6, 6); None: random constants
+    decay: np.ndarray | None = None
+    Gammas: np.ndarray | None = None
 
     @classmethod
-    def build(cls, earth_rate_ned, gravity_ned, T: float) -> Discretisation:
+    def build(cls, earth_rate_ned, gravity_ned, T: float, bias_rate_rps=None) -> Discretisation:
         A = navigation_block(earth_rate_ned, gravity_ned)
         # expm([[A, I], [0, 0]] T) = [[e^{AT}, Γ], [0, I]]  (Van Loan)
         M = np.zeros((12, 12))
         M[:6, :6] = A
         M[:6, 6:] = np.eye(6)
         E = expm(M * T)
-        return cls(T=T, Phi_A=E[:6, :6].copy(), Gamma=E[:6, 6:].copy())
+        if bias_rate_rps is None:
+            return cls(T=T, Phi_A=E[:6, :6].copy(), Gamma=E[:6, 6:].copy())
+        # F = [[A, B(D)], [0, −Λ]]: column j of Φ's top-right block is Γ_j B(D)[:, j], with
+        # expm([[A, I], [0, −λ_j I]] T) = [[e^{AT}, Γ_j], [0, e^{−λ_j T} I]]
+        rates = np.asarray(bias_rate_rps, float)
+        Gammas = np.empty((N_STATES - N_NAV, 6, 6))
+        for j, lam in enumerate(rates):
+            Mj = M.copy()
+            Mj[6:, 6:] = -lam * np.eye(6)
+            Gammas[j] = expm(Mj * T)[:6, 6:]
+        return cls(T=T, Phi_A=E[:6, :6].copy(), Gamma=E[:6, 6:].copy(), decay=np.exp(-rates * T), Gammas=Gammas)
 
     def transition(self, C_ned_from_body: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Φ for the INS attitude(s) ``C_ned_from_body`` (..., 3, 3) → (..., 12, 12)."""
         C = np.asarray(C_ned_from_body)
+        if self.decay is not None:
+            return self._transition_gauss_markov(C)
         if out is None:
             out = np.zeros(C.shape[:-2] + (N_STATES, N_STATES))
             out[..., N_NAV:, N_NAV:] = np.eye(N_STATES - N_NAV)
@@ -101,6 +125,24 @@ class Discretisation:
         out[..., PSI, BIAS] = G[PSI, V] @ C
         out[..., PSI, DRIFT] = -(G[PSI, PSI] @ C)
         return out
+
+
+    def _transition_gauss_markov(self, C: np.ndarray) -> np.ndarray:
+        out = np.zeros(C.shape[:-2] + (N_STATES, N_STATES))
+        out[..., :N_NAV, :N_NAV] = self.Phi_A
+        B = sensor_block(C)                                        # (..., 6, 6)
+        for j in range(N_STATES - N_NAV):
+            out[..., :N_NAV, N_NAV + j] = (self.Gammas[j] @ B[..., :, j, None])[..., 0]
+            out[..., N_NAV + j, N_NAV + j] = self.decay[j]
+        return out
+
+    def predict_factors(self) -> tuple[np.ndarray, np.ndarray]:
+        """For the compiled predict with Gauss–Markov states: ``Φ = Φ' Λ̃`` with
+        ``Λ̃ = diag(1, …, 1, φ)`` (n,) and ``Φ' = [[Φ_A, M Λ⁻¹], [0, I]]`` — the random-constant
+        structure — whose M comes from the per-column ``Γ_j/φ_j`` (6, 6, 6) returned here."""
+        scale = np.ones(N_STATES)
+        scale[N_NAV:] = self.decay
+        return scale, self.Gammas / self.decay[:, None, None]
 
 
 def propagate_state(x0: np.ndarray, F: np.ndarray, t: float) -> np.ndarray:
@@ -119,6 +161,42 @@ def misalignment(attitude_ins: np.ndarray, q_ned_from_body_true: np.ndarray) -> 
     q_ins = quat_from_C(att) if att.shape[-2:] == (3, 3) else att
     # D_p^t = D_p^b D_b^t  ↔  q_ins ⊗ q_true*
     return -rotvec_from_quat(quat_multiply(q_ins, quat_conjugate(q_ned_from_body_true)))
+
+
+@kernel
+def transition_rows_gm_lanes(C, Gammas, M, W):
+    """:func:`transition_rows_lanes` with one Γ per sensor column j (Gauss–Markov sensor states):
+    ``M[:, j] = Γ_j B(D)[:, j]`` for the attitudes C (3, 3, W); Gammas (6, 6, 6) as from
+    :meth:`Discretisation.predict_factors` (column j scaled by 1/φ_j). M[3:6, 0:3] is left as the
+    caller's zeros (Γ_j[3:6, 0:3] = 0)."""
+    for bi in range(2):
+        for bj in range(2):
+            if bi == 1 and bj == 0:
+                continue
+            sg = 1.0 if bj == 0 else -1.0
+            for rr in range(3):
+                for c in range(3):
+                    j = 3 * bj + c
+                    g0 = sg * Gammas[j, 3 * bi + rr, 3 * bj + 0]
+                    g1 = sg * Gammas[j, 3 * bi + rr, 3 * bj + 1]
+                    g2 = sg * Gammas[j, 3 * bi + rr, 3 * bj + 2]
+                    for w in range(W):
+                        M[3 * bi + rr, j, w] = g0 * C[0, c, w] + g1 * C[1, c, w] + g2 * C[2, c, w]
+
+
+@kernel
+def scale_states_lanes(PX, scale, W):
+    """``[P ; xᵀ] ← [Λ̃ P Λ̃ ; (Λ̃ x)ᵀ]`` for the diagonal Λ̃ = diag(scale) (n,): the Gauss–Markov
+    decay applied before the random-constant predict (:meth:`Discretisation.predict_factors`).
+    PX (n + 1, n, W) in place; entries with scale 1 are left unchanged."""
+    n = PX.shape[1]
+    for r in range(n + 1):
+        sr = scale[r] if r < n else 1.0
+        for c in range(n):
+            f = sr * scale[c]
+            if f != 1.0:
+                for w in range(W):
+                    PX[r, c, w] = PX[r, c, w] * f
 
 
 @kernel

@@ -38,10 +38,14 @@ N = N_STATES
 
 
 def predict(x: np.ndarray, P: np.ndarray, Phi: np.ndarray, Qd_diag: np.ndarray):
-    """Time update ``x⁻ = Φ x``, ``P⁻ = Φ P Φᵀ + Q_d`` (Q_d diagonal). Returns new arrays."""
+    """Time update ``x⁻ = Φ x``, ``P⁻ = Φ P Φᵀ + Q_d``: ``Qd_diag`` the diagonal (n,) of Q_d, or
+    the full Q_d (n, n). Returns new arrays."""
     x = np.matmul(Phi, x[..., None])[..., 0]
     P = np.matmul(np.matmul(Phi, P), np.swapaxes(Phi, -1, -2))
     n = P.shape[-1]
+    if np.ndim(Qd_diag) == 2:
+        P += Qd_diag
+        return x, P
     P.reshape(P.shape[:-2] + (n * n,))[..., :: n + 1] += Qd_diag
     return x, P
 
@@ -259,6 +263,19 @@ def predict_lanes(PX, PhiA, M, qd, Y, W):
         q = qd[i]
         for w in range(W):
             PX[i, i, w] += q
+
+
+@kernel
+def add_off_diagonal_lanes(PX, Q_off, W):
+    """``P += Q_off`` for a full Q_d whose diagonal :func:`predict_lanes` already added: Q_off (n, n)
+    is Q_d with a zero diagonal (so each element of P gets Q_d's entry once)."""
+    n = PX.shape[1]
+    for r in range(n):
+        for c in range(n):
+            q = Q_off[r, c]
+            if q != 0.0:
+                for w in range(W):
+                    PX[r, c, w] += q
 
 
 @kernel

@@ -10,8 +10,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import earth, units
-from .config import Scenario
+from .config import ConfigError, Scenario
+from .imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
 from .rotations import C_ned_from_body_euler, quat_from_C
+from .states import BIAS, DRIFT, SENSOR
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -66,6 +68,20 @@ class Plan:
 
     accel_bias_sigma: np.ndarray | None = None   #: drawn-truth σ of ∇_b per run, m/s²
     gyro_drift_sigma: np.ndarray | None = None   #: drawn-truth σ of ε_b per run, rad/s
+    sensor_spec: SensorSpec | None = None        #: the IMU error model (SI), :mod:`insalign.imu_spec`
+    Qd_full: np.ndarray | None = None            #: Q_d per step (n×n) from the spec (``qd: from_imu``)
+    bias_rate_rps: np.ndarray | None = None      #: 1/τ of [∇, ε] (``bias_model: gauss_markov``), 1/s
+
+    @property
+    def process_noise(self) -> np.ndarray:
+        """Q_d per filter step (n×n, SI): from the spec, or ``diag(qd_sigma²)``."""
+        return np.diag(self.qd_sigma**2) if self.Qd_full is None else self.Qd_full
+
+    @property
+    def general_process_model(self) -> bool:
+        """The filter's process model has a full Q_d or Gauss–Markov sensor states (the engine's
+        general predict); False keeps the original diagonal-Q_d random-constant path."""
+        return self.Qd_full is not None or self.bias_rate_rps is not None
 
     @property
     def p0_sigma(self) -> np.ndarray:
@@ -74,7 +90,12 @@ class Plan:
 
     @property
     def truth_mode(self) -> str:
-        return "drawn" if self.accel_bias_sigma is not None or self.gyro_drift_sigma is not None else "fixed"
+        """``drawn`` when a run's sensor errors are random (turn-on draws, drawn scale factors,
+        Gauss–Markov or random-walk biases), else ``fixed``."""
+        sp = self.sensor_spec
+        random_sensor = sp is not None and (sp.varies or sp.drawn_scale_factor)
+        drawn = self.accel_bias_sigma is not None or self.gyro_drift_sigma is not None
+        return "drawn" if drawn or random_sensor else "fixed"
 
     @property
     def n_records(self) -> int:
@@ -107,6 +128,9 @@ def make_plan(scenario: Scenario) -> Plan:
         mag_kw = _magnetometer_plan(s)
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
+    spec = spec_from_config(s.imu, imu_dt)
+    gyro_noise, accel_noise = _white_sigmas(s, spec, imu_dt)
+    model = _process_model(s, spec, C_nb, lat, step_dt)
     return Plan(
         scenario=s,
         latitude_rad=lat,
@@ -124,27 +148,70 @@ def make_plan(scenario: Scenario) -> Plan:
         record_every=s.output.record_every,
         accel_bias_body=np.asarray(s.imu.accel_bias_mg, float) * units.MILLI_G,
         gyro_drift_body=np.asarray(s.imu.gyro_drift_dph, float) * units.DEG_PER_HOUR,
-        accel_noise_mps2=np.asarray(s.imu.accel_noise_mg, float) * units.MILLI_G,
-        gyro_noise_rps=np.asarray(s.imu.gyro_noise_dph, float) * units.DEG_PER_HOUR,
+        accel_noise_mps2=accel_noise,
+        gyro_noise_rps=gyro_noise,
         initial_misalignment_rad=psi0,
-        P0=_initial_covariance(s, C_nb.T, lat, imu_dt),
+        P0=_initial_covariance(s, C_nb.T, lat, imu_dt, spec, gyro_noise, accel_noise),
         accel_bias_sigma=(None if s.imu.accel_bias_sigma_mg is None
                           else np.asarray(s.imu.accel_bias_sigma_mg, float) * units.MILLI_G),
         gyro_drift_sigma=(None if s.imu.gyro_drift_sigma_dph is None
                           else np.asarray(s.imu.gyro_drift_sigma_dph, float) * units.DEG_PER_HOUR),
-        qd_sigma=_sigmas_si(s.filter.qd),
+        qd_sigma=_sigmas_si(s.filter.qd) if model["Qd_full"] is None else np.sqrt(np.diag(model["Qd_full"])),
         velocity_sigma_mps=s.filter.velocity_sigma_mps,
         velocity_noise_mps=s.ins.velocity_noise_mps,
         kind=s.filter.kind,
         reset_every=s.filter.reset_every_n if s.filter.reset == "every_n" else 1,
         zupt=s.filter.velocity_reset == "zupt",
+        sensor_spec=spec,
+        **model,
         **mag_kw,
     )
 
 
-def _initial_covariance(s: Scenario, C_body_from_ned: np.ndarray, lat: float, imu_dt: float) -> np.ndarray:
-    """P(0): diagonal from ``filter.p0``, or joint from the linearised TRIAD map (``from: triad``)."""
+def _white_sigmas(s: Scenario, spec: SensorSpec, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """σ per sample of the white gyro (rad/s) and accelerometer (m/s²) noise: the per-sample keys
+    as given (bit for bit the original computation), else N/√T of the densities."""
+    g, a = s.imu.gyro_noise_per_sample_dph, s.imu.accel_noise_per_sample_mg
+    white = spec.white_sigma(T)
+    gyro = white[0:3] if g is None else np.asarray(g, float) * units.DEG_PER_HOUR
+    accel = white[3:6] if a is None else np.asarray(a, float) * units.MILLI_G
+    return gyro, accel
+
+
+def _process_model(s: Scenario, spec: SensorSpec, C_ned_from_body: np.ndarray, lat: float, step_dt: float) -> dict:
+    """``Qd_full`` (``qd: from_imu``) and ``bias_rate_rps`` (``bias_model: gauss_markov``); both
+    None for the original typed diagonal Q_d and random-constant sensor states.
+
+    Q_d is evaluated at the scenario's attitude, the filter's nominal one: it depends on the
+    attitude only through unequal per-axis densities and the O(T²) bias-to-velocity terms, and
+    the INS attitude differs from it by the alignment error (< 1°).
+    """
+    from .error_model import system_matrix
+
+    gm = s.filter.bias_model == "gauss_markov"
+    rates = bias_rates_rps(spec, s.filter.bias_model) if gm else None
+    Qd = None
+    if s.filter.qd.from_ == "imu":
+        F = system_matrix(earth.earth_rate_ned(lat), earth.gravity_ned(lat, s.site.height_m), C_ned_from_body,
+                          bias_rate_rps=rates)
+        Qd = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
+    return {"Qd_full": Qd, "bias_rate_rps": rates}
+
+
+def _initial_covariance(s: Scenario, C_body_from_ned: np.ndarray, lat: float, imu_dt: float,
+                        spec: SensorSpec, gyro_noise: np.ndarray, accel_noise: np.ndarray) -> np.ndarray:
+    """P(0): diagonal from ``filter.p0``, or joint from the linearised TRIAD map (``from: triad``);
+    the bias and drift σ from ``filter.p0`` or, with ``biases: from_imu``, from the spec."""
     sig = _sigmas_si(s.filter.p0)
+    if s.filter.p0.biases == "from_imu":
+        sensed = np.concatenate([C_body_from_ned @ earth.earth_rate_ned(lat),
+                                 C_body_from_ned @ -earth.gravity_ned(lat, s.site.height_m)])
+        var = spec.sensor_error_variance(sensed)                  # [gyro | accel] order
+        sig = sig.copy()
+        sig[BIAS], sig[DRIFT] = np.sqrt(var[3:6]), np.sqrt(var[0:3])
+        if min(sig[SENSOR]) <= 0:
+            raise ConfigError("filter.p0.biases: from_imu: the IMU spec gives a zero σ for a bias or drift "
+                              "(P(0) must be positive definite): set a turn-on σ or a bias instability")
     if s.filter.p0.from_ == "diagonal":
         return np.diag(sig**2)
     from .triad import error_jacobians, initial_covariance
@@ -152,8 +219,8 @@ def _initial_covariance(s: Scenario, C_body_from_ned: np.ndarray, lat: float, im
     J_f, J_w = error_jacobians(C_body_from_ned, earth.gravity_ned(lat, s.site.height_m), earth.earth_rate_ned(lat))
     return initial_covariance(
         J_f, J_w, bias_var=sig[6:9] ** 2, drift_var=sig[9:12] ** 2,
-        accel_noise_var=(np.asarray(s.imu.accel_noise_mg) * units.MILLI_G) ** 2,
-        gyro_noise_var=(np.asarray(s.imu.gyro_noise_dph) * units.DEG_PER_HOUR) ** 2,
+        accel_noise_var=accel_noise ** 2,
+        gyro_noise_var=gyro_noise ** 2,
         n_window=int(round(s.ins.triad_window_s * s.imu.rate_hz)), velocity_var=sig[0:3] ** 2)
 
 
