@@ -368,6 +368,48 @@ def report(
     typer.echo(f"report: {res.markdown}  {res.html}  ({len(res.figures)} figures in {res.markdown.parent / 'figures'})")
 
 
+@app.command()
+def imu(
+    config: Annotated[Path, typer.Argument(help="scenario YAML file")],
+    duration_s: Annotated[float, typer.Option("--duration-s", help="length of the recording from power-on, s")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="HDF5 file of the increments")],
+    csv: Annotated[bool, typer.Option("--csv", help="also write OUT with .csv: time and increments")] = False,
+    allan: Annotated[Path | None, typer.Option("--allan", help="Allan-deviation figure (png, pdf, svg)")] = None,
+    run_: Annotated[int, typer.Option("--run", help="which run of the scenario's seed")] = 0,
+    set_: Annotated[list[str], typer.Option("--set", help="override a key")] = [],  # noqa: B006
+    force: Annotated[bool, typer.Option("--force", help="overwrite existing files")] = False,
+):
+    """One run's raw 100 Hz increments (docs/imu-model.md layout) and their Allan deviation."""
+    from .imu_export import MAX_DURATION_S, allan_figure, simulate_recording, write_recording
+    from .plan import make_plan
+
+    scenario = _load(config, list(set_))
+    n = duration_s * scenario.imu.rate_hz
+    if not (duration_s > 0 and duration_s <= MAX_DURATION_S):
+        raise BadInput(f"--duration-s {duration_s:g}: expected 0 < T ≤ {MAX_DURATION_S:g} s")
+    if n < 2 or abs(n - round(n)) > 1e-6 * n:
+        raise BadInput(f"--duration-s {duration_s:g}: must be a whole number (≥ 2) of samples at "
+                       f"{scenario.imu.rate_hz:g} Hz")
+    if run_ < 0:
+        raise BadInput(f"--run {run_}: expected a run index ≥ 0")
+    targets = [out] + ([out.with_suffix(".csv")] if csv else []) + ([allan] if allan else [])
+    if allan is not None and allan.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise BadInput(f"--allan {allan}: expected a .png, .pdf or .svg file name")
+    for t in targets:
+        _check_writable(t)
+        if t.exists() and not t.is_file():
+            from .config import file_kind
+
+            raise BadInput(f"{t}: exists and is {file_kind(t.stat().st_mode)}; expected a file name")
+        if t.exists() and not force:
+            raise BadInput(f"{t}: exists; pass --force to overwrite it")
+    rec = simulate_recording(make_plan(scenario), float(round(n)) / scenario.imu.rate_hz, run=run_)
+    for p in write_recording(out, rec, csv=csv):
+        typer.echo(f"imu: {p}")
+    if allan is not None:
+        typer.echo(f"allan: {allan_figure(rec, allan)}")
+
+
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 

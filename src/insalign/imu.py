@@ -62,8 +62,9 @@ class ImuSimulator:
         self.w_true = true_angular_rate_body(plan)
         self.bias = np.asarray(accel_bias_body, float)
         self.drift = np.asarray(gyro_drift_body, float)
+        self.scale_factor = None if scale_factor is None else np.asarray(scale_factor, float)
         if scale_factor is not None:                 # at rest: a constant, part of the effective bias
-            sf = np.asarray(scale_factor, float)
+            sf = self.scale_factor
             self.drift = self.drift + sf[:, 0:3] * self.w_true
             self.bias = self.bias + sf[:, 3:6] * self.f_true
         self.walk = walk
