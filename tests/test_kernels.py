@@ -12,8 +12,13 @@ import pytest
 
 from insalign import kalman
 from insalign.engine import from_lanes, to_lanes
-from insalign.error_model import Discretisation, transition_rows_lanes
-from insalign.imu import ImuSimulator, increments_lanes
+from insalign.error_model import (
+    Discretisation,
+    scale_states_lanes,
+    transition_rows_gm_lanes,
+    transition_rows_lanes,
+)
+from insalign.imu import ImuSimulator, increments_lanes, make_simulator
 from insalign.measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
 from insalign.plan import make_plan
 from insalign.rotations import (
@@ -81,7 +86,27 @@ def test_imu_increment_kernel_equals_the_simulator(rng):
     raw = np.ascontiguousarray(imu.draw(8))
     a, f = np.empty((4, 3, W)), np.empty((4, 3, W))
     for step in range(2):
-        increments_lanes(raw, 4 * step, 0, B, imu.sigma, lanes(imu.mean_rate), imu.T, a, f, W)
+        increments_lanes(raw, 4 * step, 0, B, imu.sigma, lanes(imu.mean_rate), np.empty((B, 0, 6)), imu.T, a, f, W)
+        np.testing.assert_allclose(unlanes(a), ref_a[:, 4 * step:4 * step + 4], rtol=4e-16)
+        np.testing.assert_allclose(unlanes(f), ref_f[:, 4 * step:4 * step + 4], rtol=4e-16)
+
+
+def test_imu_increment_kernel_with_time_varying_biases_and_scale_factors_equals_the_simulator():
+    """Gauss–Markov + random-walk biases and drawn scale factors (the IMU spec's terms)."""
+    from insalign.seeds import run_streams
+
+    plan = _plan(imu={"preset": "industrial-mems"}, monte_carlo={"runs": B, "seed": 3})
+    streams = lambda: [run_streams(3, r) for r in range(B)]             # noqa: E731
+    ref = make_simulator(plan, streams())
+    ref_a, ref_f = ref.increments(8)
+    imu = make_simulator(plan, streams())
+    assert imu.walk is not None and imu.scale_factor is not None
+    raw = np.ascontiguousarray(imu.draw(8))
+    var = np.ascontiguousarray(imu.variation(8))
+    np.testing.assert_array_equal(var, ref.last_variation)            # same streams, same walk
+    a, f = np.empty((4, 3, W)), np.empty((4, 3, W))
+    for step in range(2):
+        increments_lanes(raw, 4 * step, 0, B, imu.sigma, lanes(imu.mean_rate), var, imu.T, a, f, W)
         np.testing.assert_allclose(unlanes(a), ref_a[:, 4 * step:4 * step + 4], rtol=4e-16)
         np.testing.assert_allclose(unlanes(f), ref_f[:, 4 * step:4 * step + 4], rtol=4e-16)
 
@@ -129,6 +154,48 @@ def test_transition_rows_kernel_equals_the_transition_matrix(rng):
     np.testing.assert_allclose(unlanes(M), Phi[:, :N_NAV, N_NAV:], rtol=0, atol=1e-16 * np.abs(Phi).max())
     assert np.array_equal(Phi[:, :N_NAV, :N_NAV], np.broadcast_to(disc.Phi_A, (B, N_NAV, N_NAV)))
     assert np.array_equal(Phi[:, N_NAV:, :N_NAV], np.zeros((B, N_STATES - N_NAV, N_NAV)))
+
+
+def test_gauss_markov_transition_rows_kernel_equals_the_transition_matrix(rng):
+    plan = _plan(imu={"preset": "tactical"}, filter={"bias_model": "gauss_markov"})
+    disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s,
+                                bias_rate_rps=plan.bias_rate_rps)
+    scale, Gammas = disc.predict_factors()
+    C = C_from_rotvec(rng.standard_normal((B, 3)))
+    M = np.zeros((N_NAV, N_STATES - N_NAV, W))
+    transition_rows_gm_lanes(lanes(C), Gammas, M, W)
+    Phi = disc.transition(C)
+    # M is Φ's top-right block with column j divided by φ_j
+    np.testing.assert_allclose(unlanes(M) * scale[N_NAV:], Phi[:, :N_NAV, N_NAV:], rtol=0,
+                               atol=1e-16 * np.abs(Phi).max())
+
+
+def test_general_predict_kernels_equal_the_plain_predict_with_full_phi_and_qd(rng):
+    """Gauss–Markov decay (scale), the random-constant predict with Φ' and the off-diagonal of a
+    Van Loan Q_d = kalman.predict with the full Φ and Q_d."""
+    plan = _plan(imu={"preset": "tactical"}, filter={"bias_model": "gauss_markov", "qd": "from_imu"})
+    disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s,
+                                bias_rate_rps=plan.bias_rate_rps)
+    scale, Gammas = disc.predict_factors()
+    Qd = plan.process_noise
+    qd = np.diag(Qd).copy()
+    C = C_from_rotvec(rng.normal(scale=0.5, size=(B, 3)))
+    Phi = disc.transition(C)
+    M = np.zeros((N_NAV, N_STATES - N_NAV, W))
+    transition_rows_gm_lanes(lanes(C), Gammas, M, W)
+    A = rng.standard_normal((B, N_STATES, N_STATES)) * plan.p0_sigma
+    P = A @ np.swapaxes(A, 1, 2) / N_STATES                           # a full, positive-definite P
+    x = rng.standard_normal((B, N_STATES)) * plan.p0_sigma
+    Y = np.empty((N_STATES + 1, N_NAV, W))
+    for _ in range(20):
+        PX = lanes(np.concatenate([P, x[:, None]], axis=1))
+        x, P = kalman.predict(x, P, Phi, Qd)
+        scale_states_lanes(PX, scale, W)
+        kalman.predict_lanes(PX, disc.Phi_A, M, qd, Y, W)
+        kalman.add_off_diagonal_lanes(PX, Qd - np.diag(qd), W)
+        PXb = unlanes(PX)
+        assert _scaled(PXb[:, :N_STATES] - P, P).max() < 1e-12
+        assert np.max(np.abs(PXb[:, N_STATES] - x) / np.sqrt(np.diagonal(P, axis1=1, axis2=2))) < 1e-12
 
 
 def _scaled(A, P):

@@ -1,0 +1,104 @@
+"""The engine with datasheet IMUs: time-varying truth, the general process model (``qd: from_imu``,
+``bias_model: gauss_markov``) in both engines, and the filter's honesty against that truth.
+
+Consistency (CI size; the 100 × 600 s figures are in docs/imu-model.md): with Gauss–Markov
+biases in the truth and the same model in the filter, the 3σ containment of every ψ/∇/ε state
+is above :func:`insalign.statistics.containment_threshold` and the ψ/∇/ε ANEES lies in its χ²
+band (:func:`insalign.statistics.chi2_band`) at ≥ 90 % of the records (the issue's acceptance);
+the same truth with random-constant sensor states is called optimistic by
+:func:`insalign.statistics.assess_arrays` (the verdict of ``align summary``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from insalign import engine
+from insalign import statistics as st
+from insalign.config import scenario_from_dict
+from insalign.engine import run_batch
+from insalign.imu import make_simulator
+from insalign.plan import make_plan
+from insalign.seeds import run_streams
+from insalign.states import LAYOUT
+
+GM_TRUTH = {"preset": "navigation", "gyro_drift_sigma_dph": 0.0, "accel_bias_sigma_mg": 0.0,
+            "gyro_scale_factor_sigma_ppm": 0.0, "accel_scale_factor_sigma_ppm": 0.0}
+FROM_IMU = {"qd": "from_imu", "p0": {"from": "triad", "biases": "from_imu"}}
+VARIANTS = {
+    "lkf-gauss-markov": {"imu": {"preset": "tactical"}, "filter": {**FROM_IMU, "bias_model": "gauss_markov"}},
+    "ekf-random-constant": {"imu": {"preset": "industrial-mems"}, "filter": {**FROM_IMU, "kind": "ekf"}},
+}
+
+
+def _plan(duration_s, runs, record_every, **sections):
+    return make_plan(scenario_from_dict({"duration_s": duration_s, "monte_carlo": {"runs": runs, "seed": 5},
+                                         "output": {"record_every": record_every}, **sections}))
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_compiled_engine_agrees_with_the_reference_engine_for_datasheet_imus(variant):
+    plan = _plan(20.0, 3, 5, **VARIANTS[variant])
+    assert plan.general_process_model and plan.truth_mode == "drawn"
+    ref = run_batch(plan, np.arange(3), engine="reference")
+    got = run_batch(plan, np.arange(3), engine="compiled")
+    ulp = run_batch(dataclasses.replace(plan, P0=plan.P0 * (1 + 2.0 ** -52)), np.arange(3), engine="reference")
+    s = ref.sigma_post
+    for name in ("sigma_post", "error_post"):
+        gap = (np.abs(getattr(got, name) - getattr(ref, name)) / s).max()
+        gap_ulp = (np.abs(getattr(ulp, name) - getattr(ref, name)) / s).max()
+        assert gap <= 10 * gap_ulp + 1e-12, (name, gap, gap_ulp)
+
+
+def test_a_run_with_bias_walks_is_bit_identical_whatever_its_batch_or_chunk(monkeypatch):
+    plan = _plan(3.0, 20, 2, **VARIANTS["lkf-gauss-markov"])
+    full = run_batch(plan, np.arange(20))
+    assert full.rows([17]).equal(run_batch(plan, np.array([17])))
+    monkeypatch.setattr(engine, "LANES", 8)
+    monkeypatch.setattr(engine, "CHUNK_STEPS", 7)
+    assert full.equal(run_batch(plan, np.arange(20)))
+
+
+def test_the_recorded_truth_follows_the_time_varying_bias():
+    """truth ∇, ε at record k = the simulator's total effective bias at the step's last sample
+    (TRIAD window + 4k samples), and it changes along the run."""
+    plan = _plan(20.0, 2, 25, imu={"preset": "consumer-mems"})
+    res = run_batch(plan, np.arange(2))
+    imu = make_simulator(plan, [run_streams(5, r) for r in range(2)])
+    n = plan.n_triad + plan.n_sub * plan.n_steps
+    imu.increments(n)
+    hist = imu.sensor_errors(imu.last_variation)                        # (B, n, 6) [ε | ∇]
+    rows = plan.n_triad + plan.n_sub * plan.record_steps - 1
+    np.testing.assert_array_equal(res.truth[:, :, LAYOUT.slice("accel_bias")], hist[:, rows, 3:6])
+    np.testing.assert_array_equal(res.truth[:, :, LAYOUT.slice("gyro_drift")], hist[:, rows, 0:3])
+    assert np.all(np.ptp(res.truth[:, :, LAYOUT.slice("accel_bias")], axis=1) > 0)
+
+
+def _consistency(model: str, runs: int = 40, duration_s: float = 300.0):
+    plan = _plan(duration_s, runs, 25, imu=GM_TRUTH, filter={**FROM_IMU, "bias_model": model})
+    res = run_batch(plan, np.arange(runs))
+    groups = [LAYOUT.slice(g) for g in ("misalignment", "accel_bias", "gyro_drift")]
+    idx = np.concatenate([np.arange(sl.start, sl.stop) for sl in groups])
+    e, s = res.error_post[..., idx], res.sigma_post[..., idx]
+    inside = st.containment_fraction(e[:, 1:], s[:, 1:])
+    anees = ((e[:, 1:] / s[:, 1:]) ** 2).sum(axis=-1).mean(axis=0)
+    lo, hi = st.chi2_band(len(idx), runs)
+    verdicts = st.assess_arrays(e, s)["verdict"]
+    return inside, np.mean((anees >= lo) & (anees <= hi)), anees, hi, verdicts
+
+
+def test_gauss_markov_filter_is_consistent_with_gauss_markov_biases():
+    runs = 40
+    inside, in_band, _, _, verdicts = _consistency("gauss_markov", runs)
+    assert np.all(inside >= st.containment_threshold(runs)), inside
+    assert in_band >= 0.90, in_band
+    assert "optimistic" not in verdicts, verdicts
+
+
+def test_random_constant_filter_is_flagged_optimistic_by_gauss_markov_biases():
+    _, in_band, anees, hi, verdicts = _consistency("random_constant")
+    assert "optimistic" in verdicts, verdicts
+    assert anees[-1] > hi and in_band < 0.5
