@@ -271,6 +271,15 @@ class QdSigmas(StateSigmas):
     gyro_drift_dph: NonNegVec3 = (1e-6,) * 3
 
 
+def _qd_source(v):
+    """``qd: from_imu`` is ``qd: {from: imu}``; any other word is an error."""
+    if isinstance(v, str):
+        if v == "from_imu":
+            return {"from": "imu"}
+        raise ValueError(f"expects from_imu or a mapping of σ per state group (got {v!r})")
+    return v
+
+
 class Filter(_Strict):
     """Kalman filter: kind, measurement noise, P(0) and Q_d (σ per 25 Hz step)."""
 
@@ -282,7 +291,7 @@ class Filter(_Strict):
         "zupt", description="EKF velocity reset: zero the INS velocity (assignment) or subtract ΔV̂")
     velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement, m/s")
     p0: Annotated[P0Sigmas, BeforeValidator(lambda v: {"from": v} if isinstance(v, str) else v)] = P0Sigmas()
-    qd: Annotated[QdSigmas, BeforeValidator(lambda v: {"from": "imu"} if v == "from_imu" else v)] = QdSigmas()
+    qd: Annotated[QdSigmas, BeforeValidator(_qd_source)] = QdSigmas()
     bias_model: Literal["random_constant", "gauss_markov"] = Field(
         "random_constant", description="sensor states: random constants, or first-order Gauss–Markov with the "
                                        "IMU spec's correlation times (adds −1/τ to F)")
@@ -435,6 +444,24 @@ class Scenario(_Strict):
                 and self.imu.accel_bias_correlation_s is None:
             raise ValueError("filter.bias_model: gauss_markov needs imu.gyro_bias_correlation_s or "
                              "imu.accel_bias_correlation_s (or an imu.preset) for its time constants")
+        return self
+
+    @model_validator(mode="after")
+    def _p0_biases_from_imu(self):
+        """``p0.biases: from_imu`` needs a non-zero σ on every sensor axis from the spec."""
+        if self.filter.p0.biases != "from_imu":
+            return self
+        i = self.imu
+        for sensor, mean, sigma, gm, sf, sf_sigma in (
+                ("gyro", i.gyro_drift_dph, i.gyro_drift_sigma_dph, i.gyro_bias_instability_dph,
+                 i.gyro_scale_factor_ppm, i.gyro_scale_factor_sigma_ppm),
+                ("accel", i.accel_bias_mg, i.accel_bias_sigma_mg, i.accel_bias_instability_mg,
+                 i.accel_scale_factor_ppm, i.accel_scale_factor_sigma_ppm)):
+            for ax in range(3):
+                if not any(v is not None and v[ax] != 0 for v in (mean, sigma, gm, sf, sf_sigma)):
+                    raise ValueError(
+                        f"filter.p0.biases: from_imu: the IMU spec gives {sensor} axis {'xyz'[ax]} no bias term "
+                        "(P(0) must be positive definite): set a turn-on bias or σ, a bias instability or a scale factor")
         return self
 
     @model_validator(mode="after")

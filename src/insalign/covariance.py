@@ -1,8 +1,9 @@
 """Covariance analysis: the filter's Riccati recursion alone, with no simulation.
 
 The recursion is the engine's, step for step (:func:`insalign.engine.run_batch`): the same
-P(0) (``plan.P0``: diagonal, or joint from the TRIAD map), Q_d = diag(σ_q²) per 25 Hz step,
-Φ from :class:`insalign.error_model.Discretisation`,
+P(0) (``plan.P0``: diagonal, or joint from the TRIAD map), Q_d per 25 Hz step (diag(σ_q²), or
+the IMU spec's Van Loan Q_d), Φ from :class:`insalign.error_model.Discretisation` (with the
+Gauss–Markov sensor states of ``bias_model: gauss_markov``),
 H and R from :class:`insalign.measurements.Aiding`, and
 :func:`insalign.kalman.predict` / :func:`insalign.kalman.update` (Joseph form). The only
 difference is the linearisation point: the engine builds Φ at the INS attitude D_p,INS,k−1^b,
@@ -78,10 +79,11 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     if every < 1:
         raise ConfigError(f"record_every must be ≥ 1 (got {every})")
     total = int(sum(int(n) for _, n in schedule))
-    disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
+    disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s,
+                                bias_rate_rps=plan.bias_rate_rps)
     aiding = Aiding.of(plan)
     H, R = aiding.H, aiding.R
-    Qd = plan.qd_sigma ** 2
+    Qd = plan.process_noise if plan.general_process_model else plan.qd_sigma ** 2
     P0 = np.asarray(plan.P0, float)
     P = P0[None].copy()
     x = np.zeros((1, N_STATES))
