@@ -413,7 +413,8 @@ CASES = [Case(*c) for c in [
     ("imu-duration-fraction", "`align imu` length not a whole number of samples", scenario(), None,
      ["imu", "{cfg}", "--duration-s", "1.005", "--out", "{out}"], "must be a whole number (≥ 2) of samples"),
     ("imu-allan-suffix", "`align imu --allan` with an unknown figure format", scenario(), None,
-     ["imu", "{cfg}", "--duration-s", "1", "--out", "{out}", "--allan", "{dir}/a.gif"], "expected a .png, .pdf or .svg"),
+     ["imu", "{cfg}", "--duration-s", "1", "--out", "{out}", "--allan", "{dir}/a.gif"],
+     "expected a .png, .pdf or .svg"),
     ("imu-out-exists", "`align imu` onto an existing file without --force", scenario(), _h5_other,
      ["imu", "{cfg}", "--duration-s", "1", "--out", "{res}"], "exists; pass --force"),
     # results paths that cannot be written

@@ -96,10 +96,12 @@ def test_gauss_markov_allan_variance_has_its_known_limits_and_peak():
     for tau in (1e-4, 1e-2):
         np.testing.assert_allclose(gm_allan_variance(sigma, tc, tau), 2 * sigma**2 / tc * tau / 3, rtol=2e-4)
     np.testing.assert_allclose(gm_allan_variance(sigma, tc, 1e6), 2 * sigma**2 * tc / 1e6, rtol=1e-4)
-    taus = np.linspace(0.5, 5, 20001) * tc
-    adev = np.sqrt(gm_allan_variance(sigma, tc, taus))
-    assert abs(taus[adev.argmax()] / tc - GM_PEAK_TAU_RATIO) < 1e-3
-    np.testing.assert_allclose(adev.max() / sigma, GM_PEAK_RATIO, rtol=1e-9)
+    from scipy.optimize import minimize_scalar
+
+    peak = minimize_scalar(lambda x: -gm_allan_variance(sigma, tc, x * tc), bounds=(0.5, 5.0), method="bounded",
+                           options={"xatol": 1e-10})
+    assert abs(peak.x - GM_PEAK_TAU_RATIO) < 1e-6                   # a flat maximum: x to √ε
+    np.testing.assert_allclose(math.sqrt(-peak.fun) / sigma, GM_PEAK_RATIO, rtol=1e-12)
     # the convention: the bump's peak is the flicker floor 0.664 B of the coefficient B
     B = 3.0
     np.testing.assert_allclose(GM_PEAK_RATIO * gm_sigma_from_bias_instability(B), FLICKER_FLOOR * B, rtol=1e-12)

@@ -461,7 +461,8 @@ class Scenario(_Strict):
                 if not any(v is not None and v[ax] != 0 for v in (mean, sigma, gm, sf, sf_sigma)):
                     raise ValueError(
                         f"filter.p0.biases: from_imu: the IMU spec gives {sensor} axis {'xyz'[ax]} no bias term "
-                        "(P(0) must be positive definite): set a turn-on bias or σ, a bias instability or a scale factor")
+                        "(P(0) must be positive definite): set a turn-on bias or σ, a bias instability or a "
+                        "scale factor")
         return self
 
     @model_validator(mode="after")

@@ -65,16 +65,11 @@ def gm_allan_variance(sigma, tau_c, tau):
         return np.where(np.isfinite(tau_c), 2.0 * sigma**2 * tau_c / tau * bracket, 0.0)
 
 
-def _gm_peak() -> tuple[float, float]:
-    from scipy.optimize import minimize_scalar
-
-    r = minimize_scalar(lambda x: -gm_allan_variance(1.0, 1.0, x), bounds=(0.5, 5.0), method="bounded",
-                        options={"xatol": 1e-10})
-    return float(r.x), float(math.sqrt(gm_allan_variance(1.0, 1.0, r.x)))
-
-
-#: τ/τ_c at the peak of a Gauss–Markov Allan deviation (1.8926) and the peak value / σ_GM (0.6174).
-GM_PEAK_TAU_RATIO, GM_PEAK_RATIO = _gm_peak()
+#: τ/τ_c at the peak of a Gauss–Markov Allan deviation, and the peak value / σ_GM: the maximum of
+#: :func:`gm_allan_variance` (σ = τ_c = 1), found numerically (checked in tests/test_imu_spec.py;
+#: literal here so that importing the module does not import scipy.optimize).
+GM_PEAK_TAU_RATIO = 1.892617680884225
+GM_PEAK_RATIO = 0.6173642831444407
 
 
 def gm_sigma_from_bias_instability(b):
