@@ -265,6 +265,22 @@ CASES = [Case(*c) for c in [
         "apply only to kind: ekf",
     ),
     (
+        "ekf-second-order",
+        "second-order states with the EKF",
+        scenario(filter__kind="ekf", filter__second_order=True),
+        None,
+        ["run", "{cfg}", "-o", "{out}", "--force"],
+        "second_order: true needs kind: lkf",
+    ),
+    (
+        "jacobian-unknown",
+        "an unknown Jacobian choice",
+        scenario(filter__jacobian="last"),
+        None,
+        ["run", "{cfg}", "-o", "{out}", "--force"],
+        "jacobian",
+    ),
+    (
         "mag-date",
         "date outside the geomagnetic model",
         scenario(magnetometer__enabled=True, site__date="2035-06-01"),

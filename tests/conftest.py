@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from insalign.config import scenario_from_dict
+
+#: The repository root (configs/, docs/).
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def make_scenario(**sections):

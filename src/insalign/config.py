@@ -194,6 +194,19 @@ class Filter(_Strict):
     velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement, m/s")
     p0: Annotated[P0Sigmas, BeforeValidator(lambda v: {"from": v} if isinstance(v, str) else v)] = P0Sigmas()
     qd: QdSigmas = QdSigmas()
+    jacobian: Literal["current", "first_estimate"] = Field(
+        "current", description="attitude Φ's B(D) is evaluated at: the current INS attitude (assignment) or the "
+                               "first estimate (TRIAD) for the whole run (keeps the EKF consistent)")
+    second_order: bool = Field(
+        False, description="add the states c = ½[Ψ×]²(−g_NED) (c_N, c_E, c_D): the second-order specific-force "
+                           "term of a large misalignment, a random constant entering ΔV̇ (LKF only)")
+
+    @model_validator(mode="after")
+    def _second_order_lkf(self):
+        if self.second_order and self.kind != "lkf":
+            raise ValueError("second_order: true needs kind: lkf (the EKF's reset removes the misalignment the "
+                             "second-order term comes from)")
+        return self
 
     @model_validator(mode="after")
     def _reset_rules(self):

@@ -36,7 +36,7 @@ from .config import ConfigError, Scenario, scenario_from_dict
 from .error_model import Discretisation
 from .measurements import Aiding
 from .plan import Plan, make_plan
-from .states import LAYOUT, N_STATES
+from .states import layout_for, layout_from_names
 from .store import partial_path, write_header
 
 #: ``mode`` attribute of a covariance-analysis results file.
@@ -78,19 +78,20 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     if every < 1:
         raise ConfigError(f"record_every must be ≥ 1 (got {every})")
     total = int(sum(int(n) for _, n in schedule))
-    disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
+    disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout)
+    n_x = plan.layout.n
     aiding = Aiding.of(plan)
     H, R = aiding.H, aiding.R
     Qd = plan.qd_sigma ** 2
     P0 = np.asarray(plan.P0, float)
     P = P0[None].copy()
-    x = np.zeros((1, N_STATES))
+    x = np.zeros((1, n_x))
     nu = np.zeros((1, plan.n_meas))
     K = total // every + 1
-    prior = np.empty((K, N_STATES))
-    post = np.empty((K, N_STATES))
+    prior = np.empty((K, n_x))
+    post = np.empty((K, n_x))
     prior[0] = post[0] = kalman.sigmas(P)[0]
-    A = np.eye(N_STATES) if track_p0 else None
+    A = np.eye(n_x) if track_p0 else None
     k = 0
     for C, n in schedule:
         Phi = disc.transition(np.asarray(C, float)[None])
@@ -106,7 +107,7 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
                 post[k // every] = kalman.sigmas(P)[0]
             if track_p0:
                 gain = np.linalg.solve(S[0], H @ P_prior[0]).T           # K = P⁻ Hᵀ S⁻¹
-                A = (np.eye(N_STATES) - gain @ H) @ Phi[0] @ A
+                A = (np.eye(n_x) - gain @ H) @ Phi[0] @ A
     share = None
     if track_p0:
         share = A * (A @ P0) / np.diag(P[0])[:, None]
@@ -260,16 +261,18 @@ def print_table(cases: Sequence[CovarianceCase]) -> None:
         for col in ("σ(0)", "σ(T)", "σ(T)/σ(0)"):
             table.add_column(col, justify="right")
     table.add_column("unit")
-    for g in LAYOUT.groups:
+    layout = max((layout_for(c.scenario.filter.second_order) for c in cases), key=lambda lay: lay.n)
+    for g in layout.groups:
         label, k = g.display_unit, g.display_factor
-        for i in range(N_STATES)[LAYOUT.slice(g)]:
+        for i in range(layout.n)[layout.slice(g)]:
             if sweep:
-                cells = [f"{c.history.sigma_post[-1, i] * k:.4g}" for c in cases]
+                cells = [f"{c.history.sigma_post[-1, i] * k:.4g}" if i < c.history.sigma_post.shape[1] else "—"
+                         for c in cases]
             else:
                 h = cases[0].history
                 s0, s1 = h.sigma_post[0, i], h.sigma_post[-1, i]
                 cells = [f"{s0 * k:.4g}", f"{s1 * k:.4g}", f"{s1 / s0:.3g}"]
-            table.add_row(LAYOUT.labels[i], *cells, label)
+            table.add_row(layout.labels[i], *cells, label)
     Console().print(table)
 
 
@@ -283,8 +286,9 @@ def print_final_sigma(f) -> None:
     table = Table(title=f"{f.attrs['name']} (covariance only): posterior σ at t = {float(f['time_s'][-1]):g} s")
     for col in ("state", "σ(0)", "σ(T)", "σ(T)/σ(0)", "unit"):
         table.add_column(col, justify="left" if col == "state" else "right")
-    for g in LAYOUT.groups:
+    layout = layout_from_names(f.attrs["state_names"])
+    for g in layout.groups:
         label, k = g.display_unit, g.display_factor
-        for i in range(N_STATES)[LAYOUT.slice(g)]:
-            table.add_row(LAYOUT.labels[i], f"{s0[i] * k:.4g}", f"{s1[i] * k:.4g}", f"{s1[i] / s0[i]:.3g}", label)
+        for i in range(layout.n)[layout.slice(g)]:
+            table.add_row(layout.labels[i], f"{s0[i] * k:.4g}", f"{s1[i] * k:.4g}", f"{s1[i] / s0[i]:.3g}", label)
     Console().print(table)

@@ -18,10 +18,15 @@ attitude and velocity, the EKF calibration) to :class:`_Recorder`, which turns t
 arrays of :mod:`insalign.schema`:
 
 * ``truth`` — the true error state ``[V_INS, Ψ_k, ∇_b, ε_b]`` (EKF: the bias and drift left
-  after the accumulated calibration); Ψ_k the exact rotation vector of ``D_t^p``;
-* ``error_prior`` / ``error_post`` — estimate minus truth, ``e = x̂ − x``;
+  after the accumulated calibration; V_INS before the reset), with ``filter.second_order``
+  also ``c = ½[Ψ_k×]²(−g_NED)``; Ψ_k the exact rotation vector of ``D_t^p``;
+* ``error_prior`` / ``error_post`` — estimate minus truth, ``e = x̂ − x`` (EKF after a reset:
+  the velocity error ``ΔV̂⁺ − V_INS`` the posterior P describes, and ψ, ∇, ε of the reset INS);
+* ``P0`` — each run's P(0): ``filter.p0: triad`` evaluates TRIAD's error map at the run's own
+  TRIAD attitude (what a real filter knows), not at the true one;
 * ``sigma_*`` ``√diag P``; ``innovation`` / ``innovation_sigma`` ν and ``√diag S``;
-* ``nees_*`` — ``eᵀ P⁻¹ e`` with the full P.
+* ``nees_*`` — ``eᵀ P⁻¹ e`` with the full P; ``nees_hidden_*`` the same over every state but
+  the (directly measured) velocity, with their marginal P.
 
 A run's numbers do not depend on its batch, its lane or the chunk length (tested).
 """
@@ -35,7 +40,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import kalman
-from .error_model import Discretisation, misalignment, transition_rows_lanes
+from .error_model import Discretisation, misalignment, second_order_term, transition_rows_lanes
 from .imu import ImuSimulator, draw_truth, increments_lanes
 from .jit import ENGINE_ID, kernel
 from .measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
@@ -43,7 +48,7 @@ from .plan import Plan
 from .rotations import C_from_rotvec
 from .schema import N_CALIB, BatchResult
 from .seeds import run_streams
-from .states import BIAS, DRIFT, N_NAV, N_STATES, PSI, SENSOR, V
+from .states import BIAS, DRIFT, N_NAV, PSI, SECOND_ORDER, SENSOR, V
 from .strapdown import StrapdownINS, reset_lanes, step_lanes
 from .triad import triad_from_increments
 
@@ -53,6 +58,8 @@ CHUNK_STEPS = 128
 #: Runs per lane block of the compiled kernel (speed only). A block's filter state
 #: ((N + 1) N W doubles and its work arrays) stays in the L1/L2 cache.
 LANES = 16
+#: The velocity block, measured directly: ``nees_hidden_*`` covers the states after it.
+N_MEASURED = V.stop
 
 
 def engine_name(requested: str | None = None) -> str:
@@ -89,10 +96,18 @@ class _Setup:
         n_samples = (plan.n_triad if plan.scenario.ins.alignment != "given" else 0) + plan.n_sub * plan.n_steps
         self.imu = ImuSimulator(plan, [s["imu"] for s in self.streams], self.bias, self.drift,
                                 total_samples=n_samples)
-        self.ins = StrapdownINS(initial_attitude(plan, self.imu), plan.gravity_ned, plan.earth_rate_ned_rps,
-                                plan.step_dt_s)
-        self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
+        C0 = initial_attitude(plan, self.imu)
+        self.ins = StrapdownINS(C0, plan.gravity_ned, plan.earth_rate_ned_rps, plan.step_dt_s)
+        #: the first estimate of the attitude (TRIAD): where ``jacobian: first_estimate`` keeps Φ
+        self.C_first = self.ins.C_ned_from_body.copy()
+        self.layout = plan.layout
+        self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout)
         self.aiding = Aiding.of(plan)
+        n, B = plan.layout.n, len(runs)
+        if plan.p0_per_run:
+            self.P0 = plan.initial_covariance(np.swapaxes(self.C_first, -1, -2))
+        else:
+            self.P0 = np.broadcast_to(plan.P0, (B, n, n)).copy()
 
 
 class _Recorder:
@@ -101,8 +116,10 @@ class _Recorder:
     def __init__(self, setup: _Setup):
         p = setup.plan
         self.plan, self.setup = p, setup
-        self.res = BatchResult.allocate(setup.runs, p.kind, p.n_records, setup.aiding.m)
+        self.res = BatchResult.allocate(setup.runs, p.kind, p.n_records, setup.aiding.m, setup.layout.n)
+        self.res.arrays["P0"][...] = setup.P0
         self.ekf = p.kind == "ekf"
+        self.c = setup.layout.slice(SECOND_ORDER) if setup.layout.has(SECOND_ORDER) else None
 
     def initial(self, PX0: np.ndarray, ins: StrapdownINS) -> None:
         """Record 0: the initial condition (x̂ = 0, P(0))."""
@@ -114,21 +131,23 @@ class _Recorder:
 
     def write(self, j, prior, post, nu, S, q, v, calib, calib_post, q_post, reset) -> None:
         """Records j (r,) from raw per-record arrays (B, r, …): ``[P ; xᵀ]`` before and after the
-        update, ν and diag S (None at record 0), the INS attitude and velocity after the step, the
-        EKF calibration before and after the step's reset, the attitude after it; reset (r,)."""
-        s, res, n = self.setup, self.res, N_STATES
+        update (the posterior before the EKF's reset), ν and diag S (None at record 0), the INS
+        attitude and velocity after the step, the EKF calibration before and after the step's
+        reset, the attitude after it; reset (r,)."""
+        s, res, n = self.setup, self.res, self.setup.layout.n
         truth = np.empty(v.shape[:2] + (n,))
         truth[..., V] = v
         truth[..., PSI] = misalignment(q, self.plan.q_ned_from_body)
         truth[..., BIAS] = s.bias[:, None] - calib[..., 0:3]
         truth[..., DRIFT] = s.drift[:, None] - calib[..., 3:6]
+        if self.c is not None:
+            truth[..., self.c] = second_order_term(truth[..., PSI], -self.plan.gravity_ned)
         e_prior = prior[..., n, :] - truth
         e_post = post[..., n, :] - truth
         if self.ekf and reset.any():
-            # after a reset the estimate is 0: e_ΔV = −V_INS,k, e_ψ of the corrected attitude,
-            # e_∇ = Σ∇̂ − ∇_b, e_ε = Σε̂ − ε_b (assignment Part 2)
+            # after a reset: e_ΔV = ΔV̂⁺ − V_INS,k (the error P describes; the assignment's −V_INS
+            # is −truth_ΔV), e_ψ of the corrected attitude, e_∇ = Σ∇̂ − ∇_b, e_ε = Σε̂ − ε_b
             e = e_post[:, reset]
-            e[..., V] = -truth[:, reset][..., V]
             e[..., PSI] = -misalignment(q_post[:, reset], self.plan.q_ned_from_body)
             e[..., BIAS] = calib_post[:, reset][..., 0:3] - s.bias[:, None]
             e[..., DRIFT] = calib_post[:, reset][..., 3:6] - s.drift[:, None]
@@ -140,6 +159,9 @@ class _Recorder:
             a[f"error_{tag}"][:, j] = e
             a[f"sigma_{tag}"][:, j] = kalman.sigmas(P)
             a[f"nees_{tag}"][:, j] = kalman.nees(e, P)
+            # the velocity is measured directly with a noise-free z and R a regulariser: its σ is
+            # pessimistic by construction; the NEES of the other states judges the filter honestly
+            a[f"nees_hidden_{tag}"][:, j] = kalman.nees(e[..., N_MEASURED:], P[..., N_MEASURED:, N_MEASURED:])
         if nu is not None:
             a["innovation"][:, j] = nu
             a["innovation_sigma"][:, j] = np.sqrt(S)
@@ -160,9 +182,9 @@ def run_batch(plan: Plan, runs, engine: str | None = None) -> BatchResult:
     runs = np.asarray(runs, dtype=np.int64)
     setup = _Setup(plan, runs)
     rec = _Recorder(setup)
-    B = len(runs)
-    PX0 = np.zeros((B, N_STATES + 1, N_STATES))
-    PX0[:, :N_STATES] = plan.P0
+    B, n = len(runs), setup.layout.n
+    PX0 = np.zeros((B, n + 1, n))
+    PX0[:, :n] = setup.P0
     rec.initial(PX0, setup.ins)
     run = _run_reference if engine_name(engine) == "reference" else _run_compiled
     return rec.finish(run(setup, rec, PX0))
@@ -184,8 +206,9 @@ def warm_up(plan: Plan, engine: str | None = None) -> None:
 def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
     """The time loop with the plain numpy forms, one step at a time. Returns the final P."""
     plan, ins, imu, aiding = setup.plan, setup.ins, setup.imu, setup.aiding
-    B, n = len(setup.runs), N_STATES
+    B, n = len(setup.runs), setup.layout.n
     H, R, qd = aiding.H, aiding.R, plan.qd_sigma ** 2
+    fej = plan.jacobian == "first_estimate"
     x, P = PX0[:, n].copy(), PX0[:, :n].copy()
     calib = np.zeros((B, N_CALIB))
     ekf, T = plan.kind == "ekf", plan.imu_dt_s
@@ -195,7 +218,7 @@ def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray
         if ekf:                                            # the INS uses the calibrated increments
             dtheta = dtheta - calib[:, None, 3:6] * T
             dv = dv - calib[:, None, 0:3] * T
-        Phi = setup.disc.transition(ins.C_ned_from_body)   # linearised at D_p,INS,k−1^b
+        Phi = setup.disc.transition(setup.C_first if fej else ins.C_ned_from_body)   # at D_p,INS,k−1^b
         ins.step(dtheta, dv)
         x, P = kalman.predict(x, P, Phi, qd)
         z = aiding.z(ins.v_ned, ins.C_ned_from_body, samples)
@@ -203,6 +226,7 @@ def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray
         prior = np.concatenate([P, x[:, None]], axis=1)
         q_pre, v_pre, calib_pre = ins.q_ned_from_body, ins.v_ned, calib.copy()
         x, P, S = kalman.update(x, P, nu, H, R)
+        post = np.concatenate([P, x[:, None]], axis=1)      # the posterior, before any reset
         reset = ekf and k % plan.reset_every == 0
         if reset:
             if not plan.zupt:
@@ -211,7 +235,6 @@ def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray
             calib = calib + x[:, SENSOR]
             x = np.zeros_like(x)
         if k % plan.record_every == 0:
-            post = np.concatenate([P, x[:, None]], axis=1)
             rec.write(np.array([k // plan.record_every]), prior[:, None], post[:, None], nu[:, None],
                       np.diagonal(S, axis1=1, axis2=2)[:, None], q_pre[:, None], v_pre[:, None],
                       calib_pre[:, None], calib[:, None], ins.q_ned_from_body[:, None], np.array([reset]))
@@ -225,6 +248,7 @@ class FilterModel(NamedTuple):
 
     PhiA: np.ndarray          #: (6, 6) e^{A T}
     Gamma: np.ndarray         #: (6, 6) ∫ e^{A s} ds
+    M0: np.ndarray            #: (6, N − 6) attitude-independent part of Φ's top block row
     qd: np.ndarray            #: (N,) diagonal of Q_d
     Hc: np.ndarray            #: (m, c) non-zero columns of H
     direct: bool              #: H = [I₃ 0]: the update slices P
@@ -252,6 +276,7 @@ class Lanes(NamedTuple):
     mean: np.ndarray          #: (nb, 6, W) noise-free sensed rate and specific force
     q: np.ndarray             #: (nb, 4, W)
     C: np.ndarray             #: (nb, 3, 3, W)
+    C_first: np.ndarray       #: (nb, 3, 3, W) the first estimate (TRIAD attitude)
     v: np.ndarray             #: (nb, 3, W)
     PX: np.ndarray            #: (nb, N + 1, N, W)
     calib: np.ndarray         #: (nb, 6, W) accumulated [Σ∇̂, Σε̂]
@@ -292,7 +317,8 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
     direct = kalman.is_direct(H)
     if not direct and m != 6:     # one compiled update per measurement set (kalman.update_*_lanes)
         raise ValueError(f"no compiled measurement update for {m} measurement rows")
-    return FilterModel(setup.disc.Phi_A.copy(), setup.disc.Gamma.copy(), plan.qd_sigma ** 2,
+    return FilterModel(setup.disc.Phi_A.copy(), setup.disc.Gamma.copy(), setup.disc.constant_rows(),
+                       plan.qd_sigma ** 2,
                        np.ascontiguousarray(H[:, :c]), direct, setup.aiding.R, plan.kind == "ekf",
                        int(plan.reset_every), bool(plan.zupt), int(plan.record_every))
 
@@ -303,7 +329,9 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
     W = LANES if B >= LANES else -(-B // 4) * 4
     ins = setup.ins
     st = Lanes(to_lanes(imu.mean_rate, W), to_lanes(ins.q_ned_from_body, W), to_lanes(ins.C_ned_from_body, W),
-               to_lanes(ins.v_ned, W), to_lanes(PX0, W), np.zeros((-(-B // W), N_CALIB, W)))
+               to_lanes(setup.C_first, W), to_lanes(ins.v_ned, W), to_lanes(PX0, W),
+               np.zeros((-(-B // W), N_CALIB, W)))
+    n_x = setup.layout.n
     fm = _filter_model(plan, setup)
     mech = ins.mech
     mag_part = aiding.part("magnetometer")
@@ -311,7 +339,7 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
     none = np.empty((B, 0, 3))
     r_max = CHUNK_STEPS // re + 1
     raw_rec = Records(*(np.empty((B, r_max) + tail) for tail in
-                        ((N_STATES + 1, N_STATES), (N_STATES + 1, N_STATES), (m,), (m,), (4,), (3,),
+                        ((n_x + 1, n_x), (n_x + 1, n_x), (m,), (m,), (4,), (3,),
                          (N_CALIB,), (N_CALIB,), (4,))))
     k = 0
     while k < plan.n_steps:
@@ -321,7 +349,7 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         vel = samples["velocity"]
         sens = Sensors(raw, imu.sigma, float(imu.T), none if vel is None else vel,
                        samples.get("magnetometer", none), field)
-        advance(fm.direct, fm.ekf)(mech, fm, sens, st, raw_rec, B, k, n)
+        advance(fm.direct, fm.ekf, plan.jacobian == "first_estimate")(mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]
         r = len(ks)
@@ -329,38 +357,46 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
             reset = (ks % plan.reset_every == 0) if fm.ekf else np.zeros(r, bool)
             rec.write(ks // re, *(a[:, :r] for a in raw_rec), reset)       # Records' field order
         k += n
-    return from_lanes(st.PX, B)[:, :N_STATES].copy()
+    return from_lanes(st.PX, B)[:, :n_x].copy()
 
 
 @functools.cache
-def advance(direct: bool, ekf: bool):
-    """The compiled driver of one filter variant: ``direct`` (H = [I₃ 0], velocity only) and
-    ``ekf`` are constants of the closure, so numba prunes the branches a variant does not take:
-    each variant compiles only the code it runs (a short cold start) and is cached on its own."""
+def advance(direct: bool, ekf: bool, first_estimate: bool = False):
+    """The compiled driver of one filter variant: ``direct`` (H = [I₃ 0], velocity only),
+    ``ekf`` and ``first_estimate`` (Φ at the TRIAD attitude throughout) are constants of the
+    closure, so numba prunes the branches a variant does not take: each variant compiles only
+    the code it runs (a short cold start) and is cached on its own. The state size N is the
+    filter's (``PX``'s shape): 12, or 15 with the second-order states."""
 
     @kernel
     def advance_variant(mech, fm, sens, st, rec, B, k0, n):
         """Advance every run of the batch by n steps from global step k0 (state ``st`` in place).
 
         Per recorded step (k ≡ 0 mod record_every, in order) it stores into ``rec`` the prior
-        and posterior ``[P ; xᵀ]``, ν, diag S, the INS attitude and velocity after the step and,
-        for the EKF, the calibration before and after the reset and the attitude after it.
+        and posterior ``[P ; xᵀ]`` (the posterior before the EKF's reset), ν, diag S, the INS
+        attitude and velocity after the step and, for the EKF, the calibration before and after
+        the reset and the attitude after it.
         """
         W = st.q.shape[-1]
+        N = st.PX.shape[2]
         m = fm.R.shape[0]
         a = np.empty((4, 3, W))
         f = np.empty((4, 3, W))
         phi = np.empty((3, W))
         dvb = np.empty((3, W))
         r4 = np.empty((4, W))
-        M = np.zeros((N_NAV, N_STATES - N_NAV, W))
-        Y = np.empty((N_STATES + 1, N_NAV, W))
+        M = np.zeros((N_NAV, N - N_NAV, W))
+        for r in range(N_NAV):
+            for c in range(N - N_NAV):
+                for w in range(W):
+                    M[r, c, w] = fm.M0[r, c]
+        Y = np.empty((N + 1, N_NAV, W))
         S = np.empty((m, m, W))
         Sinv = np.empty((m, m, W))
-        PHT = np.empty((N_STATES + 1, m, W))
-        K = np.empty((N_STATES, m, W))
-        WT = np.empty((m, N_STATES, W))
-        Tm = np.empty((N_STATES, N_STATES, W))
+        PHT = np.empty((N + 1, m, W))
+        K = np.empty((N, m, W))
+        WT = np.empty((m, N, W))
+        Tm = np.empty((N, N, W))
         work = np.empty((m, 2 * m, W))
         nu = np.empty((m, W))
         z = np.empty((m, W))
@@ -371,6 +407,8 @@ def advance(direct: bool, ekf: bool):
             nb = min(W, B - b0)
             mean, q, C, v, PX, calib = st.mean[blk], st.q[blk], st.C[blk], st.v[blk], st.PX[blk], st.calib[blk]
             r_i = 0
+            if first_estimate:
+                transition_rows_lanes(st.C_first[blk], fm.Gamma, M, W)
             for i in range(n):
                 k = k0 + i + 1
                 increments_lanes(sens.raw, 4 * i, b0, nb, sens.sigma, mean, T, a, f, W)
@@ -380,7 +418,8 @@ def advance(direct: bool, ekf: bool):
                             for w in range(W):
                                 a[s, c, w] = a[s, c, w] - calib[3 + c, w] * T
                                 f[s, c, w] = f[s, c, w] - calib[c, w] * T
-                transition_rows_lanes(C, fm.Gamma, M, W)       # linearised at D_p,INS,k−1^b
+                if not first_estimate:
+                    transition_rows_lanes(C, fm.Gamma, M, W)   # linearised at D_p,INS,k−1^b
                 step_lanes(mech, a, f, q, C, v, phi, dvb, r4, W)
                 kalman.predict_lanes(PX, fm.PhiA, M, fm.qd, Y, W)
                 velocity_z_lanes(v, sens.vel_noise, i, b0, nb, z, 0, W)
@@ -389,8 +428,8 @@ def advance(direct: bool, ekf: bool):
                 record = k % fm.record_every == 0
                 if record:
                     for w in range(nb):
-                        for s in range(N_STATES + 1):
-                            for t in range(N_STATES):
+                        for s in range(N + 1):
+                            for t in range(N):
                                 rec.prior[b0 + w, r_i, s, t] = PX[s, t, w]
                         for s in range(4):
                             rec.q[b0 + w, r_i, s] = q[s, w]
@@ -402,15 +441,23 @@ def advance(direct: bool, ekf: bool):
                     kalman.update_direct_lanes(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W)
                 else:
                     kalman.update_velocity_mag_lanes(PX, z, fm.Hc, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W)
+                if record:                                     # the posterior, before the reset
+                    for w in range(nb):
+                        for s in range(N + 1):
+                            for t in range(N):
+                                rec.post[b0 + w, r_i, s, t] = PX[s, t, w]
+                        for s in range(m):
+                            rec.nu[b0 + w, r_i, s] = nu[s, w]
+                            rec.S[b0 + w, r_i, s] = S[s, s, w]
                 if ekf and k % fm.reset_every == 0:
                     # reset: velocity, attitude correction, accumulated calibration; x̂ ← 0
                     if not fm.zupt:
                         for s in range(3):
                             for w in range(W):
-                                v[s, w] = v[s, w] - PX[N_STATES, s, w]
+                                v[s, w] = v[s, w] - PX[N, s, w]
                     for s in range(3):
                         for w in range(W):
-                            phi[s, w] = PX[N_STATES, N_NAV - 3 + s, w]
+                            phi[s, w] = PX[N, N_NAV - 3 + s, w]
                     reset_lanes(phi, q, C, r4, W)
                     if fm.zupt:
                         for s in range(3):
@@ -418,18 +465,12 @@ def advance(direct: bool, ekf: bool):
                                 v[s, w] = 0.0
                     for s in range(N_CALIB):
                         for w in range(W):
-                            calib[s, w] = calib[s, w] + PX[N_STATES, N_NAV + s, w]
-                    for s in range(N_STATES):
+                            calib[s, w] = calib[s, w] + PX[N, N_NAV + s, w]
+                    for s in range(N):
                         for w in range(W):
-                            PX[N_STATES, s, w] = 0.0
+                            PX[N, s, w] = 0.0
                 if record:
                     for w in range(nb):
-                        for s in range(N_STATES + 1):
-                            for t in range(N_STATES):
-                                rec.post[b0 + w, r_i, s, t] = PX[s, t, w]
-                        for s in range(m):
-                            rec.nu[b0 + w, r_i, s] = nu[s, w]
-                            rec.S[b0 + w, r_i, s] = S[s, s, w]
                         for s in range(4):
                             rec.q_post[b0 + w, r_i, s] = q[s, w]
                         for s in range(N_CALIB):

@@ -24,6 +24,14 @@ The compiled engine never forms the 12×12 Φ: it needs only its top block row
 :meth:`Discretisation.transition`) and the structured predict of :func:`insalign.kalman.predict_lanes`.
 A is block upper triangular, so ``Γ21 = 0`` and ``Φ_A,21 = 0`` exactly.
 
+With ``filter.second_order`` the layout (:func:`insalign.states.layout_for`) appends three
+states ``c = ½[Ψ×]²f`` (NED, f = −g_NED), the second-order part of the specific-force error
+``(exp(−[Ψ×]) − I) f ≈ [f×]Ψ + ½[Ψ×]²f``, modelled as random constants entering ``ΔV̇``
+directly: ``F_V,c = I``, so ``Φ_nav,c = Γ[:, V]``, a constant (:func:`constant_rows`).
+Its vertical part ``½ g |Ψ_h|²`` is what the linear model misses once the tilt (≈ |∇_h|/g) is
+large enough for the velocity to resolve it (:func:`second_order_term`,
+:func:`second_order_covariance`).
+
 The misalignment Ψ of a computed attitude is defined here too (:func:`misalignment`).
 """
 
@@ -36,7 +44,7 @@ from scipy.linalg import expm
 
 from .jit import kernel
 from .rotations import quat_conjugate, quat_from_C, quat_multiply, rotvec_from_quat, skew
-from .states import BIAS, DRIFT, N_NAV, N_STATES, PSI, V
+from .states import BIAS, DRIFT, LAYOUT, N_NAV, PSI, SECOND_ORDER, StateLayout, V
 
 
 def navigation_block(earth_rate_ned: np.ndarray, gravity_ned: np.ndarray) -> np.ndarray:
@@ -57,12 +65,15 @@ def sensor_block(C_ned_from_body: np.ndarray) -> np.ndarray:
     return B
 
 
-def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body) -> np.ndarray:
-    """Continuous-time F (12×12, or (..., 12, 12) for a batch of DCMs)."""
+def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, layout: StateLayout = LAYOUT) -> np.ndarray:
+    """Continuous-time F (n×n, or (..., n, n) for a batch of DCMs) of the layout's states."""
     C = np.asarray(C_ned_from_body)
-    F = np.zeros(C.shape[:-2] + (N_STATES, N_STATES))
+    n = layout.n
+    F = np.zeros(C.shape[:-2] + (n, n))
     F[..., :N_NAV, :N_NAV] = navigation_block(earth_rate_ned, gravity_ned)
-    F[..., :N_NAV, N_NAV:] = sensor_block(C)
+    F[..., :N_NAV, N_NAV:DRIFT.stop] = sensor_block(C)
+    if layout.has(SECOND_ORDER):
+        F[..., V, layout.slice(SECOND_ORDER)] = np.eye(3)
     return F
 
 
@@ -76,23 +87,36 @@ class Discretisation:
     T: float
     Phi_A: np.ndarray
     Gamma: np.ndarray
+    layout: StateLayout = LAYOUT
 
     @classmethod
-    def build(cls, earth_rate_ned, gravity_ned, T: float) -> Discretisation:
+    def build(cls, earth_rate_ned, gravity_ned, T: float, layout: StateLayout = LAYOUT) -> Discretisation:
         A = navigation_block(earth_rate_ned, gravity_ned)
         # expm([[A, I], [0, 0]] T) = [[e^{AT}, Γ], [0, I]]  (Van Loan)
         M = np.zeros((12, 12))
         M[:6, :6] = A
         M[:6, 6:] = np.eye(6)
         E = expm(M * T)
-        return cls(T=T, Phi_A=E[:6, :6].copy(), Gamma=E[:6, 6:].copy())
+        return cls(T=T, Phi_A=E[:6, :6].copy(), Gamma=E[:6, 6:].copy(), layout=layout)
+
+    def constant_rows(self) -> np.ndarray:
+        """The attitude-independent part of ``M`` (6, n − 6): zero in the bias and drift columns,
+        ``Γ[:, V]`` in the columns of c (``F_V,c = I``)."""
+        n = self.layout.n
+        M = np.zeros((N_NAV, n - N_NAV))
+        if self.layout.has(SECOND_ORDER):
+            sl = self.layout.slice(SECOND_ORDER)
+            M[:, sl.start - N_NAV:sl.stop - N_NAV] = self.Gamma[:, V]
+        return M
 
     def transition(self, C_ned_from_body: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Φ for the INS attitude(s) ``C_ned_from_body`` (..., 3, 3) → (..., 12, 12)."""
+        """Φ for the INS attitude(s) ``C_ned_from_body`` (..., 3, 3) → (..., n, n)."""
         C = np.asarray(C_ned_from_body)
+        n = self.layout.n
         if out is None:
-            out = np.zeros(C.shape[:-2] + (N_STATES, N_STATES))
-            out[..., N_NAV:, N_NAV:] = np.eye(N_STATES - N_NAV)
+            out = np.zeros(C.shape[:-2] + (n, n))
+            out[..., N_NAV:, N_NAV:] = np.eye(n - N_NAV)
+            out[..., :N_NAV, N_NAV:] = self.constant_rows()
         out[..., :N_NAV, :N_NAV] = self.Phi_A
         G = self.Gamma
         # Γ B(D) = [[Γ11 D, −Γ12 D], [Γ21 D, −Γ22 D]]
@@ -101,6 +125,35 @@ class Discretisation:
         out[..., PSI, BIAS] = G[PSI, V] @ C
         out[..., PSI, DRIFT] = -(G[PSI, PSI] @ C)
         return out
+
+
+def second_order_term(psi: np.ndarray, f_ned: np.ndarray) -> np.ndarray:
+    """``c = ½[Ψ×]²f = ½(Ψ (Ψ·f) − f |Ψ|²)`` (m/s², NED) for misalignments Ψ (..., 3), rad.
+
+    With ``f = −g_NED = (0, 0, −g)``: ``c = (−½ g Ψ_D Ψ_N, −½ g Ψ_D Ψ_E, ½ g (Ψ_N² + Ψ_E²))``.
+    """
+    psi = np.asarray(psi, float)
+    f = np.asarray(f_ned, float)
+    return 0.5 * (psi * (psi @ f)[..., None] - f * np.sum(psi * psi, axis=-1)[..., None])
+
+
+def second_order_covariance(P_psi: np.ndarray, f_ned: np.ndarray) -> np.ndarray:
+    """``E[c cᵀ]`` (3×3, or (..., 3, 3)) of :func:`second_order_term` for Ψ ~ N(0, P_ψψ).
+
+    Each component is a quadratic form ``c_i = Ψᵀ A_i Ψ`` with
+    ``A_i = ½ (sym(e_i fᵀ) − f_i I)``; for a zero-mean Gaussian (Isserlis)
+    ``E[c_i c_j] = tr(A_i P) tr(A_j P) + 2 tr(A_i P A_j P)``. c is uncorrelated with Ψ and with
+    any state jointly Gaussian with it (odd moments vanish). The estimate starts at 0, so this
+    second moment (not the covariance: ``E[c_D] > 0``) is the initial error's.
+    """
+    P = np.asarray(P_psi, float)
+    f = np.asarray(f_ned, float)
+    E = np.eye(3)
+    A = 0.5 * (0.5 * (E[:, :, None] * f[None, None, :] + f[None, :, None] * E[:, None, :]) - f[:, None, None] * E)
+    AP = np.einsum("iab,...bc->...iac", A, P)                     # A_i P
+    tr = np.einsum("...iaa->...i", AP)
+    cross = np.einsum("...iab,...jba->...ij", AP, AP)
+    return tr[..., :, None] * tr[..., None, :] + 2.0 * cross
 
 
 def propagate_state(x0: np.ndarray, F: np.ndarray, t: float) -> np.ndarray:

@@ -46,8 +46,9 @@ class NoUsableRuns(Exception):
         self.target, self.runs, self.first = target, runs, first
 
 
-def check_batch(res, record_steps: np.ndarray, step_dt_s: float) -> list[Failure]:
-    """Find the first bad record of each run of ``res`` (a BatchResult); cut the run there (NaN)."""
+def check_batch(res, record_steps: np.ndarray, step_dt_s: float, state_names=LAYOUT.names) -> list[Failure]:
+    """Find the first bad record of each run of ``res`` (a BatchResult); cut the run there (NaN).
+    ``state_names``: the names of the state axis (the plan's layout)."""
     B, K = res.error_post.shape[:2]
     bad = np.zeros((B, K), dtype=bool)
     culprit = np.full((B, K), -1)
@@ -76,7 +77,7 @@ def check_batch(res, record_steps: np.ndarray, step_dt_s: float) -> list[Failure
             which = ("prior", "posterior")[c - 1000]
             what = f"{which} NEES is not finite (covariance singular or not positive definite)"
         else:
-            arr, state = STATE_ARRAYS[c // 100], LAYOUT.names[c % 100]
+            arr, state = STATE_ARRAYS[c // 100], state_names[c % 100]
             what = f"{arr} of {state} is not finite" + (" or negative" if arr.startswith("sigma") else "")
         step = int(record_steps[j])
         failures.append(Failure(int(res.runs[b]), j, step, step * step_dt_s, what))

@@ -31,10 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from .jit import kernel
-from .states import N_NAV, N_STATES
-
-#: Size of the state the compiled forms are specialised for (N + 1 rows in PX).
-N = N_STATES
+from .states import DRIFT, N_NAV
 
 
 def predict(x: np.ndarray, P: np.ndarray, Phi: np.ndarray, Qd_diag: np.ndarray):
@@ -194,9 +191,11 @@ def predict_lanes(PX, PhiA, M, qd, Y, W):
     PX (N + 1, N, W) = [P ; xᵀ] in place; PhiA (6, 6) and M (6, N − 6, W) from
     :func:`insalign.error_model.transition_rows_lanes`; qd (N,) diagonal of Q_d; Y (N + 1, 6, W)
     work. Specialised for the INS error model: the ψ rows of Φ_A and of M vanish in the velocity
-    and accelerometer-bias columns (A block upper triangular); those exact zeros are skipped,
-    which leaves every sum unchanged.
+    and accelerometer-bias columns (A block upper triangular) and in the columns of states after
+    the drift (second-order terms enter ΔV̇ only); those exact zeros are skipped, which leaves
+    every sum unchanged. The columns after the drift are a second pass (none for N = 12).
     """
+    N = PX.shape[1]
     for r in range(N + 1):
         for c in range(3):
             f0, f1, f2, f3, f4, f5 = PhiA[c, 0], PhiA[c, 1], PhiA[c, 2], PhiA[c, 3], PhiA[c, 4], PhiA[c, 5]
@@ -207,9 +206,12 @@ def predict_lanes(PX, PhiA, M, qd, Y, W):
                 s += PX[r, 3, w] * f3
                 s += PX[r, 4, w] * f4
                 s += PX[r, 5, w] * f5
-                for k in range(N - N_NAV):
+                for k in range(DRIFT.stop - N_NAV):
                     s += PX[r, N_NAV + k, w] * M[c, k, w]
                 Y[r, c, w] = s
+            for k in range(DRIFT.stop, N):
+                for w in range(W):
+                    Y[r, c, w] += PX[r, k, w] * M[c, k - N_NAV, w]
         for c in range(3, 6):
             f3, f4, f5 = PhiA[c, 3], PhiA[c, 4], PhiA[c, 5]
             for w in range(W):
@@ -231,10 +233,14 @@ def predict_lanes(PX, PhiA, M, qd, Y, W):
                 s += g3 * Y[3, c, w]
                 s += g4 * Y[4, c, w]
                 s += g5 * Y[5, c, w]
-                for rr in range(N - N_NAV):
+                for rr in range(DRIFT.stop - N_NAV):
                     s += M[a, rr, w] * Y[N_NAV + rr, c, w]
                 PX[a, c, w] = s
-                PX[c, a, w] = s
+            for rr in range(DRIFT.stop - N_NAV, N - N_NAV):
+                for w in range(W):
+                    PX[a, c, w] += M[a, rr, w] * Y[N_NAV + rr, c, w]
+            for w in range(W):
+                PX[c, a, w] = PX[a, c, w]
     for a in range(3, 6):
         g3, g4, g5 = PhiA[a, 3], PhiA[a, 4], PhiA[a, 5]
         for c in range(a, 6):
@@ -311,6 +317,7 @@ def inverse_spd_lanes(S, m, Sinv, work, W):
 def update_direct_lanes(PX, z, R, S, Sinv, K, WT, T, nu, W):
     """:func:`update` for W runs and H = [I₃ 0] (the INS-velocity measurement):
     P Hᵀ and H P are slices of PX; every reduction has a constant length (vectorised)."""
+    N = PX.shape[1]
     r0, r1, r2 = R[0], R[1], R[2]
     for a in range(3):
         for b in range(3):
@@ -357,6 +364,7 @@ def update_direct_lanes(PX, z, R, S, Sinv, K, WT, T, nu, W):
 
 @kernel
 def symmetrise_lanes(PX, T, W):
+    N = PX.shape[1]
     for r in range(N):
         for k in range(r, N):
             for w in range(W):
@@ -378,6 +386,7 @@ def _joseph_update_lanes(m: int):
 
     @kernel
     def update(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W):
+        N = PX.shape[1]
         c_cols = Hc.shape[1]
         for r in range(N + 1):                    # [P Hᵀ ; (H x)ᵀ]
             for a in range(m):

@@ -102,23 +102,26 @@ class Magnetometer:
 class Aiding:
     """The measurements of a plan, stacked: velocity first, then the magnetometer."""
 
-    def __init__(self, parts):
+    def __init__(self, parts, n_states: int = N_STATES):
         self.parts = tuple(parts)
         self.m = sum(p.m for p in self.parts)
+        self.n_states = n_states          #: the filter's state count (later groups: zero columns)
 
     @classmethod
     def of(cls, plan: Plan) -> Aiding:
         parts = [Velocity(plan.velocity_sigma_mps, plan.velocity_noise_mps)]
         if plan.magnetometer:
             parts.append(Magnetometer(plan.mag_field_ned_nT, plan.mag_sigma_nT, plan.C_body_from_ned))
-        return cls(parts)
+        return cls(parts, plan.layout.n)
 
     def part(self, name: str):
         return next((p for p in self.parts if p.name == name), None)
 
     @property
     def H(self) -> np.ndarray:
-        return np.concatenate([p.H for p in self.parts])
+        H = np.zeros((self.m, self.n_states))
+        H[:, :N_STATES] = np.concatenate([p.H for p in self.parts])
+        return H
 
     @property
     def R(self) -> np.ndarray:

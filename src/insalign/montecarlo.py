@@ -42,7 +42,7 @@ def compute_batch(plan, runs, compression):
     Returns ``(batch, failures, moments)`` (for a batch off the chunk grid: the plain arrays and
     no moments; the parent writes and reads it back)."""
     res = run_batch(plan, runs)
-    failures = check_batch(res, plan.record_steps, plan.step_dt_s)
+    failures = check_batch(res, plan.record_steps, plan.step_dt_s, plan.layout.names)
     encoded = encode_batch(res, plan, compression)
     if encoded is None:
         return res, failures, None

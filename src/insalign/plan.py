@@ -12,6 +12,7 @@ import numpy as np
 from . import earth, units
 from .config import Scenario
 from .rotations import C_ned_from_body_euler, quat_from_C
+from .states import LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -51,8 +52,8 @@ class Plan:
     accel_noise_mps2: np.ndarray            #: σ per sample, m/s²
     gyro_noise_rps: np.ndarray              #: σ per sample, rad/s
     initial_misalignment_rad: np.ndarray | None   #: ψ0 for alignment 'given'
-    P0: np.ndarray                          #: P(0), SI, 12×12 (diagonal or TRIAD-derived)
-    qd_sigma: np.ndarray                    #: √diag Q_d per step, SI, 12
+    P0: np.ndarray                          #: nominal P(0) at the true attitude, SI, n×n (site/P0)
+    qd_sigma: np.ndarray                    #: √diag Q_d per step, SI, n
     velocity_sigma_mps: float               #: measurement σ assumed by the filter (R)
     kind: str                               #: 'lkf' | 'ekf'
     velocity_noise_mps: float = 0.0         #: σ of white noise added to the measured INS velocity
@@ -63,9 +64,24 @@ class Plan:
     mag_sigma_nT: float = 0.0
     mag_info: dict = field(default_factory=dict)
     n_sub: int = 4                          #: increments per step (4-sample algorithm)
+    layout: StateLayout = LAYOUT            #: the filter's states (insalign.states)
+    jacobian: str = "current"               #: Φ's B(D) at the 'current' INS attitude or the 'first_estimate'
 
     accel_bias_sigma: np.ndarray | None = None   #: drawn-truth σ of ∇_b per run, m/s²
     gyro_drift_sigma: np.ndarray | None = None   #: drawn-truth σ of ε_b per run, rad/s
+
+    @property
+    def p0_per_run(self) -> bool:
+        """P(0) depends on the run: TRIAD's error map is evaluated at each run's TRIAD attitude."""
+        return self.scenario.filter.p0.from_ == "triad"
+
+    def initial_covariance(self, C_body_from_ned: np.ndarray) -> np.ndarray:
+        """P(0) (..., n, n) for a filter whose initial attitude is ``C_body_from_ned`` (..., 3, 3).
+
+        ``filter.p0: diagonal`` does not depend on it; ``triad`` evaluates the TRIAD error map at
+        that attitude. With ``second_order`` the block of c is ``E[ccᵀ]`` for Ψ ~ N(0, P_ψψ).
+        """
+        return initial_covariance(self.scenario, self.layout, C_body_from_ned)
 
     @property
     def p0_sigma(self) -> np.ndarray:
@@ -107,6 +123,9 @@ def make_plan(scenario: Scenario) -> Plan:
         mag_kw = _magnetometer_plan(s)
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
+    layout = layout_for(s.filter.second_order)
+    qd = np.zeros(layout.n)
+    qd[:LAYOUT.n] = _sigmas_si(s.filter.qd)          # c: a random constant
     return Plan(
         scenario=s,
         latitude_rad=lat,
@@ -127,12 +146,14 @@ def make_plan(scenario: Scenario) -> Plan:
         accel_noise_mps2=np.asarray(s.imu.accel_noise_mg, float) * units.MILLI_G,
         gyro_noise_rps=np.asarray(s.imu.gyro_noise_dph, float) * units.DEG_PER_HOUR,
         initial_misalignment_rad=psi0,
-        P0=_initial_covariance(s, C_nb.T, lat, imu_dt),
+        P0=initial_covariance(s, layout, C_nb.T),
         accel_bias_sigma=(None if s.imu.accel_bias_sigma_mg is None
                           else np.asarray(s.imu.accel_bias_sigma_mg, float) * units.MILLI_G),
         gyro_drift_sigma=(None if s.imu.gyro_drift_sigma_dph is None
                           else np.asarray(s.imu.gyro_drift_sigma_dph, float) * units.DEG_PER_HOUR),
-        qd_sigma=_sigmas_si(s.filter.qd),
+        qd_sigma=qd,
+        layout=layout,
+        jacobian=s.filter.jacobian,
         velocity_sigma_mps=s.filter.velocity_sigma_mps,
         velocity_noise_mps=s.ins.velocity_noise_mps,
         kind=s.filter.kind,
@@ -142,19 +163,32 @@ def make_plan(scenario: Scenario) -> Plan:
     )
 
 
-def _initial_covariance(s: Scenario, C_body_from_ned: np.ndarray, lat: float, imu_dt: float) -> np.ndarray:
-    """P(0): diagonal from ``filter.p0``, or joint from the linearised TRIAD map (``from: triad``)."""
+def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.ndarray) -> np.ndarray:
+    """P(0) (..., n, n): diagonal from ``filter.p0``, or joint from the linearised TRIAD map
+    (``from: triad``) evaluated at the attitude(s) ``C_body_from_ned`` (..., 3, 3)."""
+    C_bn = np.asarray(C_body_from_ned, float)
     sig = _sigmas_si(s.filter.p0)
+    lat = s.site.latitude_deg * units.DEG
+    g_ned = earth.gravity_ned(lat, s.site.height_m)
+    P = np.zeros(C_bn.shape[:-2] + (layout.n, layout.n))
     if s.filter.p0.from_ == "diagonal":
-        return np.diag(sig**2)
-    from .triad import error_jacobians, initial_covariance
+        P[..., :LAYOUT.n, :LAYOUT.n] = np.diag(sig**2)
+    else:
+        from .triad import error_jacobians
+        from .triad import initial_covariance as triad_covariance
 
-    J_f, J_w = error_jacobians(C_body_from_ned, earth.gravity_ned(lat, s.site.height_m), earth.earth_rate_ned(lat))
-    return initial_covariance(
-        J_f, J_w, bias_var=sig[6:9] ** 2, drift_var=sig[9:12] ** 2,
-        accel_noise_var=(np.asarray(s.imu.accel_noise_mg) * units.MILLI_G) ** 2,
-        gyro_noise_var=(np.asarray(s.imu.gyro_noise_dph) * units.DEG_PER_HOUR) ** 2,
-        n_window=int(round(s.ins.triad_window_s * s.imu.rate_hz)), velocity_var=sig[0:3] ** 2)
+        J_f, J_w = error_jacobians(C_bn, g_ned, earth.earth_rate_ned(lat))
+        P[..., :LAYOUT.n, :LAYOUT.n] = triad_covariance(
+            J_f, J_w, bias_var=sig[6:9] ** 2, drift_var=sig[9:12] ** 2,
+            accel_noise_var=(np.asarray(s.imu.accel_noise_mg) * units.MILLI_G) ** 2,
+            gyro_noise_var=(np.asarray(s.imu.gyro_noise_dph) * units.DEG_PER_HOUR) ** 2,
+            n_window=int(round(s.ins.triad_window_s * s.imu.rate_hz)), velocity_var=sig[0:3] ** 2)
+    if layout.has(SECOND_ORDER):
+        from .error_model import second_order_covariance
+
+        c = layout.slice(SECOND_ORDER)
+        P[..., c, c] = second_order_covariance(P[..., PSI, PSI], -g_ned)
+    return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
 
 
 def _magnetometer_plan(s: Scenario) -> dict:

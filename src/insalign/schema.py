@@ -38,17 +38,25 @@ class RunArray:
 
 RUN_ARRAYS = (
     RunArray("truth", ("record", "state"), "SI per state",
-             "true error state [V_INS, Ψ, ∇_b, ε_b] (EKF: bias and drift left after the calibration)"),
+             "true error state [V_INS, Ψ, ∇_b, ε_b (, c)] (EKF: bias and drift left after the calibration; "
+             "V_INS before the step's reset, so −V_INS is the assignment's EKF velocity error)"),
     RunArray("error_prior", ("record", "state"), "SI per state", "estimate minus truth before the update"),
-    RunArray("error_post", ("record", "state"), "SI per state", "estimate minus truth after the update (and reset)"),
+    RunArray("error_post", ("record", "state"), "SI per state",
+             "estimate minus truth after the update (EKF: ΔV̂⁺ − V_INS before the reset; ψ, ∇, ε after it)"),
     RunArray("sigma_prior", ("record", "state"), "SI per state", "√diag P before the update"),
     RunArray("sigma_post", ("record", "state"), "SI per state", "√diag P after the update"),
     RunArray("innovation", ("record", "meas"), "m/s; nT", "ν = z − H x̂⁻ (NaN at record 0)"),
     RunArray("innovation_sigma", ("record", "meas"), "m/s; nT", "√diag S (NaN at record 0)"),
     RunArray("nees_prior", ("record",), "1", "eᵀ P⁻¹ e before the update (full P)"),
     RunArray("nees_post", ("record",), "1", "eᵀ P⁻¹ e after the update (full P)"),
+    RunArray("nees_hidden_prior", ("record",), "1",
+             "eᵀ P⁻¹ e over the states the velocity does not measure directly (ψ, ∇, ε and any later "
+             "group; their marginal P), before the update"),
+    RunArray("nees_hidden_post", ("record",), "1", "the same after the update"),
     RunArray("calibration", ("record", "calib"), "m/s^2; rad/s",
              "EKF: accumulated [Σ∇̂, Σε̂] after the step's reset", ekf_only=True),
+    RunArray("P0", ("state", "state"), "SI",
+             "the run's P(0) (filter.p0: triad evaluates TRIAD's error map at the run's own TRIAD attitude)"),
     RunArray("P_post_final", ("state", "state"), "SI", "posterior covariance after the last step"),
 )
 BY_NAME = {a.name: a for a in RUN_ARRAYS}
@@ -60,14 +68,15 @@ N_CALIB = 6
 #: ``stats/``: per record, the across-run mean ``<name>_mean`` of these run arrays and (True)
 #: their std ``<name>_std`` (ddof 1); the NEES means are stored as ``anees_prior``/``anees_post``.
 STATS_MOMENTS = {"error_prior": True, "error_post": True, "truth": True, "sigma_prior": False,
-                 "sigma_post": False, "nees_prior": False, "nees_post": False}
+                 "sigma_post": False, "nees_prior": False, "nees_post": False, "nees_hidden_prior": False,
+                 "nees_hidden_post": False}
 #: The per-state moment datasets of ``stats/`` (K, n).
 STATS_STATE_MOMENTS = tuple(f"{n}_{m}" for n, with_std in STATS_MOMENTS.items() if not n.startswith("nees")
                             for m in (("mean", "std") if with_std else ("mean",)))
 
 
-def axis_lengths(n_records: int, n_meas: int) -> dict[str, int]:
-    return {"record": n_records, "state": LAYOUT.n, "meas": n_meas, "calib": N_CALIB}
+def axis_lengths(n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> dict[str, int]:
+    return {"record": n_records, "state": n_states, "meas": n_meas, "calib": N_CALIB}
 
 
 def recorded(kind: str) -> tuple[RunArray, ...]:
@@ -75,8 +84,8 @@ def recorded(kind: str) -> tuple[RunArray, ...]:
     return tuple(a for a in RUN_ARRAYS if kind == "ekf" or not a.ekf_only)
 
 
-def shape(a: RunArray, runs: int, n_records: int, n_meas: int) -> tuple[int, ...]:
-    lengths = axis_lengths(n_records, n_meas)
+def shape(a: RunArray, runs: int, n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> tuple[int, ...]:
+    lengths = axis_lengths(n_records, n_meas, n_states)
     return (runs,) + tuple(lengths[ax] for ax in a.axes)
 
 
@@ -95,10 +104,12 @@ class BatchResult:
         self.arrays = dict(arrays)
 
     @classmethod
-    def allocate(cls, runs: np.ndarray, kind: str, n_records: int, n_meas: int) -> BatchResult:
+    def allocate(cls, runs: np.ndarray, kind: str, n_records: int, n_meas: int,
+                 n_states: int = LAYOUT.n) -> BatchResult:
         """NaN-filled arrays for every array the kind records."""
         B = len(runs)
-        return cls(runs, {a.name: np.full(shape(a, B, n_records, n_meas), np.nan) for a in recorded(kind)})
+        return cls(runs, {a.name: np.full(shape(a, B, n_records, n_meas, n_states), np.nan)
+                          for a in recorded(kind)})
 
     def __getattr__(self, name: str):
         if name in BY_NAME:

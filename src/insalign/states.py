@@ -55,6 +55,12 @@ ACCEL_BIAS = StateGroup("accel_bias", "accelerometer bias", "∇", r"\nabla", "b
                         "m/s^2", "mg", 1.0 / units.MILLI_G)
 GYRO_DRIFT = StateGroup("gyro_drift", "gyro drift", "ε", r"\varepsilon", "drift", ("x", "y", "z"), "body",
                         "rad/s", "deg/h", 1.0 / units.DEG_PER_HOUR)
+#: The second-order specific-force term ``c = ½[Ψ×]²(−g_NED)`` (``filter.second_order``): NED,
+#: entering ``ΔV̇`` directly, modelled as a random constant (see :mod:`insalign.error_model`).
+SECOND_ORDER = StateGroup("second_order", "second-order specific force", "c", "c", "c", ("N", "E", "D"), "NED",
+                          "m/s^2", "µg", 1.0 / units.MICRO_G)
+#: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
+GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER)}
 
 
 @dataclass(frozen=True)
@@ -112,6 +118,14 @@ class StateLayout:
 
         return np.repeat([g.display_factor for g in self.groups], 3)
 
+    def has(self, group: str | StateGroup) -> bool:
+        name = group if isinstance(group, str) else group.name
+        return any(g.name == name for g in self.groups)
+
+    @property
+    def group_names(self) -> tuple[str, ...]:
+        return tuple(g.name for g in self.groups)
+
     def extended(self, *groups: StateGroup) -> StateLayout:
         """This layout with further groups appended (their states follow the existing ones)."""
         taken = {g.name for g in self.groups}
@@ -124,11 +138,37 @@ class StateLayout:
 #: The 12-state error model of the stationary INS (assignment).
 LAYOUT = StateLayout((VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT))
 
+
+def layout_named(group_names) -> StateLayout:
+    """The layout of these groups in this order (e.g. a results file's ``state_groups``)."""
+    try:
+        return StateLayout(tuple(GROUPS[str(n)] for n in group_names))
+    except KeyError as e:
+        raise KeyError(f"unknown state group {e.args[0]!r} (known: {', '.join(GROUPS)})") from None
+
+
+def layout_for(second_order: bool = False) -> StateLayout:
+    """The filter's layout: the 12 assignment states, plus ``c`` with ``filter.second_order``."""
+    return LAYOUT.extended(SECOND_ORDER) if second_order else LAYOUT
+
+
+def layout_from_names(state_names) -> StateLayout:
+    """The layout whose state names are these (a results file's ``state_names``)."""
+    names = tuple(n.decode() if isinstance(n, bytes) else str(n) for n in state_names)
+    by_prefix = {g.names: g for g in GROUPS.values()}
+    groups = []
+    for i in range(0, len(names), 3):
+        g = by_prefix.get(names[i:i + 3])
+        if g is None or len(names) % 3:
+            raise KeyError(f"state names {names} are not a sequence of known state groups")
+        groups.append(g)
+    return StateLayout(tuple(groups))
+
 #: Sizes the compiled kernels are specialised for (module constants are compile-time in numba).
 N_STATES = LAYOUT.n
 #: Navigation block [ΔV, ψ]: its transition depends on the INS attitude (Φ_A, Γ B(D)).
 N_NAV = 6
-#: Slices of the 12-state layout, for code that works on that layout.
+#: Slices of the 12-state layout (the first 12 states of every layout: later groups are appended).
 V, PSI, BIAS, DRIFT = (LAYOUT.slice(g) for g in LAYOUT.groups)
 NAV = slice(0, N_NAV)
 SENSOR = slice(N_NAV, N_STATES)

@@ -22,7 +22,6 @@ from . import __version__
 from .jit import kernel
 from .plan import Plan
 from .schema import STATS_MOMENTS, BatchResult, recorded, shape
-from .states import LAYOUT
 
 FORMAT = "insalign-results"
 FORMAT_VERSION = 1
@@ -47,7 +46,7 @@ def layout(a, plan: Plan, compression: str | None) -> tuple[tuple[int, ...], tup
     ``compression='gzip'``. Shared by the writer and the workers' :func:`encode_batch`.
     """
     N, K = plan.scenario.monte_carlo.runs, plan.n_records
-    full = shape(a, N, K, plan.n_meas)
+    full = shape(a, N, K, plan.n_meas, plan.layout.n)
     chunks = (min(N, RUN_CHUNK),) + tuple(min(n, RECORD_CHUNK) if ax == "record" else n
                                           for ax, n in zip(a.axes, full[1:], strict=True))
     return full, chunks, compression == "gzip" and "record" in a.axes
@@ -230,7 +229,9 @@ def write_header(f: h5py.File, p: Plan, runs_planned: int, mode: str = "monte_ca
         "name": s.name, "filter_kind": p.kind, "magnetometer": bool(p.magnetometer),
         "runs_planned": runs_planned, "seed": s.monte_carlo.seed,
         "truth_mode": p.truth_mode, "p0_mode": s.filter.p0.from_,
-        "state_names": np.array(LAYOUT.names, dtype="S"),
+        "state_names": np.array(p.layout.names, dtype="S"),
+        "state_groups": np.array(p.layout.group_names, dtype="S"),
+        "jacobian": p.jacobian, "second_order": bool(p.layout.has("second_order")),
         "units": "SI: m/s, rad, m/s^2, rad/s; magnetometer nT",
         **attrs,
     })
@@ -503,7 +504,7 @@ def _write_moments(f: h5py.File, m: Moments) -> None:
     g.attrs["n_runs"] = int(m.n)
     K = f["time_s"].shape[0]
     for name, with_std in STATS_MOMENTS.items():
-        shape = f["runs"][name].shape[1:] if name in f["runs"] else (K, LAYOUT.n)
+        shape = f["runs"][name].shape[1:] if name in f["runs"] else (K, len(f.attrs["state_names"]))
         mean = m.mean[name] if m.n else np.full(shape, np.nan)
         if name.startswith("nees"):
             g[f"a{name}"] = mean

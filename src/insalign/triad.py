@@ -52,18 +52,22 @@ def triad_from_increments(dtheta: np.ndarray, dv: np.ndarray, imu_dt_s: float,
 
 def error_jacobians(C_body_from_ned: np.ndarray, gravity_ned: np.ndarray, earth_rate_ned: np.ndarray,
                     ) -> tuple[np.ndarray, np.ndarray]:
-    """First-order TRIAD error map: ``ψ0 ≈ J_f δf_b + J_w δω_b``.
+    """First-order TRIAD error map: ``ψ0 ≈ J_f δf_b + J_w δω_b``, about the attitude(s)
+    ``C_body_from_ned`` (3, 3) or (..., 3, 3) → J_f, J_w of the same leading shape.
 
     ``δf_b`` (m/s²) and ``δω_b`` (rad/s) are the errors of the window-mean specific force and
     angular rate in body axes (bias + mean noise, drift + mean noise); ψ0 (rad, NED) is the
     misalignment of the TRIAD frame, ``D_p^b D_b^t = exp(−[ψ0×])``. Computed by central
-    differences of :func:`triad` about the true vectors (exact to first order at any site); the
-    closed form is ``ψ_N = ∇_E/g, ψ_E = −∇_N/g, ψ_D = ε_E/(Ω cos λ) − tan λ ∇_E/g`` (NED).
+    differences of :func:`triad` about the vectors the attitude would sense (exact to first order
+    at any site); the closed form is ``ψ_N = ∇_E/g, ψ_E = −∇_N/g, ψ_D = ε_E/(Ω cos λ) − tan λ ∇_E/g``.
+
+    A filter evaluates them at the attitude it knows — its own TRIAD result — not at the true
+    one (which would correlate P(0) with an attitude no filter has; docs/algorithms.md).
     """
     from .rotations import rotvec_from_C
 
-    C_bn = np.asarray(C_body_from_ned)
-    f_n, w_n = -np.asarray(gravity_ned), np.asarray(earth_rate_ned)
+    C_bn = np.asarray(C_body_from_ned, float)
+    f_n, w_n = -np.asarray(gravity_ned, float), np.asarray(earth_rate_ned, float)
     f_b, w_b = C_bn @ f_n, C_bn @ w_n
 
     def psi(df, dw):
@@ -71,20 +75,22 @@ def error_jacobians(C_body_from_ned: np.ndarray, gravity_ned: np.ndarray, earth_
         # D_p^t = D_p^b D_b^t = exp(−[ψ×])
         return -rotvec_from_C(C_nb_triad @ C_bn)
 
-    J_f, J_w = np.empty((3, 3)), np.empty((3, 3))
-    hf, hw = 1e-5 * np.linalg.norm(f_b), 1e-5 * np.linalg.norm(w_b)
+    J_f, J_w = np.empty(C_bn.shape), np.empty(C_bn.shape)
+    hf, hw = 1e-5 * np.linalg.norm(f_n), 1e-5 * np.linalg.norm(w_n)
+    zero = np.zeros(3)
     for i in range(3):
         e = np.zeros(3)
         e[i] = 1.0
-        J_f[:, i] = (psi(hf * e, 0 * e) - psi(-hf * e, 0 * e)) / (2 * hf)
-        J_w[:, i] = (psi(0 * e, hw * e) - psi(0 * e, -hw * e)) / (2 * hw)
+        J_f[..., :, i] = (psi(hf * e, zero) - psi(-hf * e, zero)) / (2 * hf)
+        J_w[..., :, i] = (psi(zero, hw * e) - psi(zero, -hw * e)) / (2 * hw)
     return J_f, J_w
 
 
 def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, drift_var: np.ndarray,
                        accel_noise_var: np.ndarray, gyro_noise_var: np.ndarray, n_window: int,
                        velocity_var: np.ndarray) -> np.ndarray:
-    """Joint n×n P(0) of ``[ΔV, ψ0, ∇_b, ε_b]`` after TRIAD over ``n_window`` samples.
+    """Joint 12×12 P(0) (or (..., 12, 12) for stacked Jacobians) of ``[ΔV, ψ0, ∇_b, ε_b]`` after
+    TRIAD over ``n_window`` samples.
 
     With ``ψ0 = J_f (∇ + n̄_a) + J_w (ε + n̄_g)`` and independent zero-mean ∇, ε and window-mean
     noises (variance σ²/n per axis)::
@@ -95,14 +101,16 @@ def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, d
     The estimate starts at zero, so the error ``x̂0 − x0 = −x0`` has this covariance.
     """
     Sb, Se = np.diag(bias_var), np.diag(drift_var)
-    P = np.zeros((N_STATES, N_STATES))
-    P[V, V] = np.diag(velocity_var)
-    P[PSI, PSI] = (J_f @ (Sb + np.diag(accel_noise_var) / n_window) @ J_f.T
-                   + J_w @ (Se + np.diag(gyro_noise_var) / n_window) @ J_w.T)
-    P[PSI, BIAS] = J_f @ Sb
-    P[PSI, DRIFT] = J_w @ Se
-    P[BIAS, PSI] = P[PSI, BIAS].T
-    P[DRIFT, PSI] = P[PSI, DRIFT].T
-    P[BIAS, BIAS] = Sb
-    P[DRIFT, DRIFT] = Se
+    J_f, J_w = np.asarray(J_f, float), np.asarray(J_w, float)
+    JfT, JwT = np.swapaxes(J_f, -1, -2), np.swapaxes(J_w, -1, -2)
+    P = np.zeros(J_f.shape[:-2] + (N_STATES, N_STATES))
+    P[..., V, V] = np.diag(velocity_var)
+    P[..., PSI, PSI] = (J_f @ (Sb + np.diag(accel_noise_var) / n_window) @ JfT
+                        + J_w @ (Se + np.diag(gyro_noise_var) / n_window) @ JwT)
+    P[..., PSI, BIAS] = J_f @ Sb
+    P[..., PSI, DRIFT] = J_w @ Se
+    P[..., BIAS, PSI] = np.swapaxes(P[..., PSI, BIAS], -1, -2)
+    P[..., DRIFT, PSI] = np.swapaxes(P[..., PSI, DRIFT], -1, -2)
+    P[..., BIAS, BIAS] = Sb
+    P[..., DRIFT, DRIFT] = Se
     return P
