@@ -11,12 +11,11 @@ the same truth with random-constant sensor states is called optimistic by
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
 from insalign import engine
+from insalign import plan as plan_module
 from insalign import statistics as st
 from insalign.config import scenario_from_dict
 from insalign.engine import run_batch
@@ -31,6 +30,9 @@ FROM_IMU = {"qd": "from_imu", "p0": {"from": "triad", "biases": "from_imu"}}
 VARIANTS = {
     "lkf-gauss-markov": {"imu": {"preset": "tactical"}, "filter": {**FROM_IMU, "bias_model": "gauss_markov"}},
     "ekf-random-constant": {"imu": {"preset": "industrial-mems"}, "filter": {**FROM_IMU, "kind": "ekf"}},
+    "lkf-second-order-gauss-markov-first-estimate": {
+        "imu": {"preset": "navigation"},
+        "filter": {**FROM_IMU, "bias_model": "gauss_markov", "second_order": True, "jacobian": "first_estimate"}},
 }
 
 
@@ -40,17 +42,28 @@ def _plan(duration_s, runs, record_every, **sections):
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
-def test_compiled_engine_agrees_with_the_reference_engine_for_datasheet_imus(variant):
+def test_compiled_engine_agrees_with_the_reference_engine_for_datasheet_imus(variant, monkeypatch):
+    """Within ten times what a one-ulp change of P(0) does to the reference engine itself."""
     plan = _plan(20.0, 3, 5, **VARIANTS[variant])
-    assert plan.general_process_model and plan.truth_mode == "drawn"
+    assert plan.general_process_model and plan.truth_mode == "drawn" and plan.p0_per_run
     ref = run_batch(plan, np.arange(3), engine="reference")
     got = run_batch(plan, np.arange(3), engine="compiled")
-    ulp = run_batch(dataclasses.replace(plan, P0=plan.P0 * (1 + 2.0 ** -52)), np.arange(3), engine="reference")
+    exact = plan_module.initial_covariance
+    monkeypatch.setattr(plan_module, "initial_covariance", lambda *a: exact(*a) * (1 + 2.0 ** -52))
+    ulp = run_batch(plan, np.arange(3), engine="reference")
     s = ref.sigma_post
+    scale = np.abs(ref.truth).max(axis=(0, 1))
+    # the INS does not see the LKF: its truth agrees to rounding (1e-12 of its size: the c states
+    # are products of ψ, and 20 s of a free INS accumulate the libm differences)
+    if variant.startswith("lkf"):
+        assert (np.abs(got.truth - ref.truth) / scale).max() < 1e-12
+    # the error inherits the truth's rounding, which P(0) does not touch
+    truth_part = 1e-12 * scale / s
     for name in ("sigma_post", "error_post"):
-        gap = (np.abs(getattr(got, name) - getattr(ref, name)) / s).max()
+        gap = np.abs(getattr(got, name) - getattr(ref, name)) / s
         gap_ulp = (np.abs(getattr(ulp, name) - getattr(ref, name)) / s).max()
-        assert gap <= 10 * gap_ulp + 1e-12, (name, gap, gap_ulp)
+        allowed = 10 * gap_ulp + 1e-12 + (truth_part if name == "error_post" else 0.0)
+        assert np.all(gap <= allowed), (name, gap.max(), gap_ulp)
 
 
 def test_a_run_with_bias_walks_is_bit_identical_whatever_its_batch_or_chunk(monkeypatch):

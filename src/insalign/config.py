@@ -295,6 +295,19 @@ class Filter(_Strict):
     bias_model: Literal["random_constant", "gauss_markov"] = Field(
         "random_constant", description="sensor states: random constants, or first-order Gauss–Markov with the "
                                        "IMU spec's correlation times (adds −1/τ to F)")
+    jacobian: Literal["current", "first_estimate"] = Field(
+        "current", description="attitude Φ's B(D) is evaluated at: the current INS attitude (assignment) or the "
+                               "first estimate (TRIAD) for the whole run (keeps the EKF consistent)")
+    second_order: bool = Field(
+        False, description="add the states c = ½[Ψ×]²(−g_NED) (c_N, c_E, c_D): the second-order specific-force "
+                           "term of a large misalignment, a random constant entering ΔV̇ (LKF only)")
+
+    @model_validator(mode="after")
+    def _second_order_lkf(self):
+        if self.second_order and self.kind != "lkf":
+            raise ValueError("second_order: true needs kind: lkf (the EKF's reset removes the misalignment the "
+                             "second-order term comes from)")
+        return self
 
     @model_validator(mode="after")
     def _reset_rules(self):

@@ -10,10 +10,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import earth, units
-from .config import ConfigError, Scenario
+from .config import Scenario
 from .imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
 from .rotations import C_ned_from_body_euler, quat_from_C
-from .states import BIAS, DRIFT, SENSOR
+from .states import BIAS, DRIFT, LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -53,8 +53,8 @@ class Plan:
     accel_noise_mps2: np.ndarray            #: σ per sample, m/s²
     gyro_noise_rps: np.ndarray              #: σ per sample, rad/s
     initial_misalignment_rad: np.ndarray | None   #: ψ0 for alignment 'given'
-    P0: np.ndarray                          #: P(0), SI, 12×12 (diagonal or TRIAD-derived)
-    qd_sigma: np.ndarray                    #: √diag Q_d per step, SI, 12
+    P0: np.ndarray                          #: nominal P(0) at the true attitude, SI, n×n (site/P0)
+    qd_sigma: np.ndarray                    #: √diag Q_d per step, SI, n
     velocity_sigma_mps: float               #: measurement σ assumed by the filter (R)
     kind: str                               #: 'lkf' | 'ekf'
     velocity_noise_mps: float = 0.0         #: σ of white noise added to the measured INS velocity
@@ -65,6 +65,8 @@ class Plan:
     mag_sigma_nT: float = 0.0
     mag_info: dict = field(default_factory=dict)
     n_sub: int = 4                          #: increments per step (4-sample algorithm)
+    layout: StateLayout = LAYOUT            #: the filter's states (insalign.states)
+    jacobian: str = "current"               #: Φ's B(D) at the 'current' INS attitude or the 'first_estimate'
 
     accel_bias_sigma: np.ndarray | None = None   #: drawn-truth σ of ∇_b per run, m/s²
     gyro_drift_sigma: np.ndarray | None = None   #: drawn-truth σ of ε_b per run, rad/s
@@ -82,6 +84,20 @@ class Plan:
         """The filter's process model has a full Q_d or Gauss–Markov sensor states (the engine's
         general predict); False keeps the original diagonal-Q_d random-constant path."""
         return self.Qd_full is not None or self.bias_rate_rps is not None
+
+    @property
+    def p0_per_run(self) -> bool:
+        """P(0) depends on the run: TRIAD's error map (and the scale-factor part of the bias σ
+        from the IMU spec) is evaluated at each run's TRIAD attitude."""
+        return self.scenario.filter.p0.from_ == "triad" or self.scenario.filter.p0.biases == "from_imu"
+
+    def initial_covariance(self, C_body_from_ned: np.ndarray) -> np.ndarray:
+        """P(0) (..., n, n) for a filter whose initial attitude is ``C_body_from_ned`` (..., 3, 3).
+
+        ``filter.p0: diagonal`` does not depend on it; ``triad`` evaluates the TRIAD error map at
+        that attitude. With ``second_order`` the block of c is ``E[ccᵀ]`` for Ψ ~ N(0, P_ψψ).
+        """
+        return initial_covariance(self.scenario, self.layout, C_body_from_ned)
 
     @property
     def p0_sigma(self) -> np.ndarray:
@@ -128,9 +144,14 @@ def make_plan(scenario: Scenario) -> Plan:
         mag_kw = _magnetometer_plan(s)
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
+    layout = layout_for(s.filter.second_order)
     spec = spec_from_config(s.imu, imu_dt)
-    gyro_noise, accel_noise = _white_sigmas(s, spec, imu_dt)
-    model = _process_model(s, spec, C_nb, lat, step_dt)
+    gyro_noise, accel_noise = white_sigmas(s, spec)
+    model = _process_model(s, spec, layout, C_nb, lat, step_dt)
+    qd = np.zeros(layout.n)
+    qd[:LAYOUT.n] = _sigmas_si(s.filter.qd)          # c: a random constant
+    if model["Qd_full"] is not None:
+        qd = np.sqrt(np.diag(model["Qd_full"]))
     return Plan(
         scenario=s,
         latitude_rad=lat,
@@ -151,12 +172,14 @@ def make_plan(scenario: Scenario) -> Plan:
         accel_noise_mps2=accel_noise,
         gyro_noise_rps=gyro_noise,
         initial_misalignment_rad=psi0,
-        P0=_initial_covariance(s, C_nb.T, lat, imu_dt, spec, gyro_noise, accel_noise),
+        P0=initial_covariance(s, layout, C_nb.T),
         accel_bias_sigma=(None if s.imu.accel_bias_sigma_mg is None
                           else np.asarray(s.imu.accel_bias_sigma_mg, float) * units.MILLI_G),
         gyro_drift_sigma=(None if s.imu.gyro_drift_sigma_dph is None
                           else np.asarray(s.imu.gyro_drift_sigma_dph, float) * units.DEG_PER_HOUR),
-        qd_sigma=_sigmas_si(s.filter.qd) if model["Qd_full"] is None else np.sqrt(np.diag(model["Qd_full"])),
+        qd_sigma=qd,
+        layout=layout,
+        jacobian=s.filter.jacobian,
         velocity_sigma_mps=s.filter.velocity_sigma_mps,
         velocity_noise_mps=s.ins.velocity_noise_mps,
         kind=s.filter.kind,
@@ -168,9 +191,11 @@ def make_plan(scenario: Scenario) -> Plan:
     )
 
 
-def _white_sigmas(s: Scenario, spec: SensorSpec, T: float) -> tuple[np.ndarray, np.ndarray]:
+def white_sigmas(s: Scenario, spec: SensorSpec | None = None) -> tuple[np.ndarray, np.ndarray]:
     """σ per sample of the white gyro (rad/s) and accelerometer (m/s²) noise: the per-sample keys
     as given (bit for bit the original computation), else N/√T of the densities."""
+    T = 1.0 / s.imu.rate_hz
+    spec = spec_from_config(s.imu, T) if spec is None else spec
     g, a = s.imu.gyro_noise_per_sample_dph, s.imu.accel_noise_per_sample_mg
     white = spec.white_sigma(T)
     gyro = white[0:3] if g is None else np.asarray(g, float) * units.DEG_PER_HOUR
@@ -178,13 +203,15 @@ def _white_sigmas(s: Scenario, spec: SensorSpec, T: float) -> tuple[np.ndarray, 
     return gyro, accel
 
 
-def _process_model(s: Scenario, spec: SensorSpec, C_ned_from_body: np.ndarray, lat: float, step_dt: float) -> dict:
+def _process_model(s: Scenario, spec: SensorSpec, layout: StateLayout, C_ned_from_body: np.ndarray, lat: float,
+                   step_dt: float) -> dict:
     """``Qd_full`` (``qd: from_imu``) and ``bias_rate_rps`` (``bias_model: gauss_markov``); both
     None for the original typed diagonal Q_d and random-constant sensor states.
 
     Q_d is evaluated at the scenario's attitude, the filter's nominal one: it depends on the
     attitude only through unequal per-axis densities and the O(T²) bias-to-velocity terms, and
-    the INS attitude differs from it by the alignment error (< 1°).
+    the INS attitude differs from it by the alignment error (< 1°). States beyond the 12 (c)
+    are random constants without driving noise: their rows of Q_d are zero.
     """
     from .error_model import system_matrix
 
@@ -194,34 +221,65 @@ def _process_model(s: Scenario, spec: SensorSpec, C_ned_from_body: np.ndarray, l
     if s.filter.qd.from_ == "imu":
         F = system_matrix(earth.earth_rate_ned(lat), earth.gravity_ned(lat, s.site.height_m), C_ned_from_body,
                           bias_rate_rps=rates)
-        Qd = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
+        Qd = np.zeros((layout.n, layout.n))
+        Qd[:LAYOUT.n, :LAYOUT.n] = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
     return {"Qd_full": Qd, "bias_rate_rps": rates}
 
 
-def _initial_covariance(s: Scenario, C_body_from_ned: np.ndarray, lat: float, imu_dt: float,
-                        spec: SensorSpec, gyro_noise: np.ndarray, accel_noise: np.ndarray) -> np.ndarray:
-    """P(0): diagonal from ``filter.p0``, or joint from the linearised TRIAD map (``from: triad``);
-    the bias and drift σ from ``filter.p0`` or, with ``biases: from_imu``, from the spec."""
-    sig = _sigmas_si(s.filter.p0)
-    if s.filter.p0.biases == "from_imu":
-        sensed = np.concatenate([C_body_from_ned @ earth.earth_rate_ned(lat),
-                                 C_body_from_ned @ -earth.gravity_ned(lat, s.site.height_m)])
-        var = spec.sensor_error_variance(sensed)                  # [gyro | accel] order
-        sig = sig.copy()
-        sig[BIAS], sig[DRIFT] = np.sqrt(var[3:6]), np.sqrt(var[0:3])
-        if min(sig[SENSOR]) <= 0:
-            raise ConfigError("filter.p0.biases: from_imu: the IMU spec gives a zero σ for a bias or drift "
-                              "(P(0) must be positive definite): set a turn-on σ or a bias instability")
-    if s.filter.p0.from_ == "diagonal":
-        return np.diag(sig**2)
-    from .triad import error_jacobians, initial_covariance
+def _bias_sigmas_from_imu(s: Scenario, C_bn: np.ndarray) -> np.ndarray:
+    """σ of [∇, ε] (..., 6) from the IMU spec for a filter at the attitude(s) C_bn (..., 3, 3):
+    the second moment of each channel's constant error, with the scale factor acting on what
+    the sensor senses at that attitude (:meth:`SensorSpec.sensor_error_variance`)."""
+    lat = s.site.latitude_deg * units.DEG
+    spec = spec_from_config(s.imu, 1.0 / s.imu.rate_hz)
+    sensed = np.concatenate([C_bn @ earth.earth_rate_ned(lat), C_bn @ -earth.gravity_ned(lat, s.site.height_m)],
+                            axis=-1)
+    var = spec.sensor_error_variance(sensed)                       # [gyro | accel] order
+    return np.sqrt(np.concatenate([var[..., 3:6], var[..., 0:3]], axis=-1))
 
-    J_f, J_w = error_jacobians(C_body_from_ned, earth.gravity_ned(lat, s.site.height_m), earth.earth_rate_ned(lat))
-    return initial_covariance(
-        J_f, J_w, bias_var=sig[6:9] ** 2, drift_var=sig[9:12] ** 2,
-        accel_noise_var=accel_noise ** 2,
-        gyro_noise_var=gyro_noise ** 2,
-        n_window=int(round(s.ins.triad_window_s * s.imu.rate_hz)), velocity_var=sig[0:3] ** 2)
+
+def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.ndarray) -> np.ndarray:
+    """P(0) (..., n, n): diagonal from ``filter.p0``, or joint from the linearised TRIAD map
+    (``from: triad``) evaluated at the attitude(s) ``C_body_from_ned`` (..., 3, 3); the σ of
+    ∇ and ε from ``filter.p0`` or (``biases: from_imu``) from the IMU spec at that attitude."""
+    C_bn = np.asarray(C_body_from_ned, float)
+    sig = _sigmas_si(s.filter.p0)
+    lat = s.site.latitude_deg * units.DEG
+    g_ned = earth.gravity_ned(lat, s.site.height_m)
+    P = np.zeros(C_bn.shape[:-2] + (layout.n, layout.n))
+    if s.filter.p0.biases == "from_imu":        # σ per attitude: (..., 12)
+        sig = np.concatenate([np.broadcast_to(sig[:6], C_bn.shape[:-2] + (6,)), _bias_sigmas_from_imu(s, C_bn)],
+                             axis=-1)
+    if s.filter.p0.from_ == "diagonal":
+        if sig.ndim == 1:
+            P[..., :LAYOUT.n, :LAYOUT.n] = np.diag(sig**2)
+        else:
+            i = np.arange(LAYOUT.n)
+            P[..., i, i] = sig**2
+    else:
+        from .triad import error_jacobians
+        from .triad import initial_covariance as triad_covariance
+
+        gyro_noise, accel_noise = white_sigmas(s)
+        J_f, J_w = error_jacobians(C_bn, g_ned, earth.earth_rate_ned(lat))
+        n_window = int(round(s.ins.triad_window_s * s.imu.rate_hz))
+        if sig.ndim == 1:
+            P[..., :LAYOUT.n, :LAYOUT.n] = triad_covariance(
+                J_f, J_w, bias_var=sig[BIAS] ** 2, drift_var=sig[DRIFT] ** 2,
+                accel_noise_var=accel_noise ** 2, gyro_noise_var=gyro_noise ** 2,
+                n_window=n_window, velocity_var=sig[0:3] ** 2)
+        else:                                    # per-attitude bias σ: one TRIAD map each
+            for idx in np.ndindex(C_bn.shape[:-2]):
+                P[idx + (slice(0, LAYOUT.n), slice(0, LAYOUT.n))] = triad_covariance(
+                    J_f[idx], J_w[idx], bias_var=sig[idx][BIAS] ** 2, drift_var=sig[idx][DRIFT] ** 2,
+                    accel_noise_var=accel_noise ** 2, gyro_noise_var=gyro_noise ** 2,
+                    n_window=n_window, velocity_var=sig[idx][0:3] ** 2)
+    if layout.has(SECOND_ORDER):
+        from .error_model import second_order_covariance
+
+        c = layout.slice(SECOND_ORDER)
+        P[..., c, c] = second_order_covariance(P[..., PSI, PSI], -g_ned)
+    return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
 
 
 def _magnetometer_plan(s: Scenario) -> dict:
