@@ -86,8 +86,8 @@ def consistency(runs: int, duration_s: float) -> None:
           f"containment threshold {st.containment_threshold(runs):.4f}, ANEES band (n = {len(idx)}) "
           f"[{st.chi2_band(len(idx), runs)[0]:.3f}, {st.chi2_band(len(idx), runs)[1]:.3f}]\n")
     print("| filter bias_model | " + " | ".join(f"{n} 3σ" for n in names) + " | ANEES in band | final ANEES | "
-          "optimistic states |")
-    print("|---|" + "---:|" * len(names) + "---:|---:|---|")
+          "full-P ANEES in band | optimistic states |")
+    print("|---|" + "---:|" * len(names) + "---:|---:|---:|---|")
     for model in ("gauss_markov", "random_constant"):
         plan = make_plan(scenario_from_dict({"imu": truth, "duration_s": duration_s,
                                              "filter": {"qd": "from_imu", "bias_model": model,
@@ -100,8 +100,10 @@ def consistency(runs: int, duration_s: float) -> None:
         lo, hi = st.chi2_band(len(idx), runs)
         ver = st.assess_arrays(e, s)["verdict"]
         bad = [n for n, v in zip(names, ver, strict=True) if v == "optimistic"]
+        full = res.nees_hidden_post[:, 1:].mean(axis=0)           # eᵀP⁻¹e over ψ/∇/ε, full marginal P
         print(f"| `{model}` | " + " | ".join(f"{c:.4f}" for c in inside)
-              + f" | {np.mean((anees >= lo) & (anees <= hi)):.1%} | {anees[-1]:.2f} | {', '.join(bad) or '—'} |")
+              + f" | {np.mean((anees >= lo) & (anees <= hi)):.1%} | {anees[-1]:.2f} | "
+              f"{np.mean((full >= lo) & (full <= hi)):.1%} | {', '.join(bad) or '—'} |")
 
 
 def main() -> None:
