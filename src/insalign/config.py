@@ -414,6 +414,58 @@ class Observability(_Strict):
                                     description="time for σ(T)/σ(0) and the position dwell; null = duration_s")
 
 
+class Position(Attitude):
+    """An attitude held for ``dwell_s`` seconds (a whole number of navigation steps)."""
+
+    dwell_s: float = Field(..., gt=0, le=30 * 86400.0, description="time held at this attitude, s")
+
+
+class Motion(_Strict):
+    """Turntable profile (:mod:`insalign.motion`). ``static``: the scenario ``attitude`` for
+    ``duration_s``. ``positions``: the attitudes held in turn, the first one also the TRIAD
+    position; between them a slew about the rotation's own axis at no more than
+    ``slew_rate_dps``. ``attitude`` is then the first position and ``duration_s`` the profile's
+    length (dwells + slews): both are filled in, and must agree if given."""
+
+    kind: Literal["static", "positions"] = "static"
+    slew_rate_dps: float = Field(10.0, gt=0, le=1000.0, description="largest turntable rate of a slew, deg/s")
+    positions: list[Position] = Field(default_factory=list, max_length=24)
+
+    @model_validator(mode="after")
+    def _positions_given(self):
+        if self.kind == "positions" and not self.positions:
+            raise ValueError("kind: positions needs at least one entry in positions")
+        if self.kind == "static" and self.positions:
+            raise ValueError("positions apply only to kind: positions")
+        return self
+
+
+def _profile_defaults(data):
+    """``motion.kind: positions``: ``attitude`` = the first position and ``duration_s`` = the
+    profile's length, filled in when absent (left alone when the input is not yet valid: the
+    field validators then say what is wrong)."""
+    m = data.get("motion") if isinstance(data, dict) else None
+    if not (isinstance(m, dict) and m.get("kind") == "positions" and isinstance(m.get("positions"), list)
+            and m["positions"]):
+        return data
+    try:
+        from .motion import profile_length_s
+
+        first = m["positions"][0]
+        att = {k: float(first[k]) for k in ("roll_deg", "pitch_deg", "yaw_deg") if k in first}
+        rate = float((data.get("ins") or {}).get("output_rate_hz", Ins.model_fields["output_rate_hz"].default))
+        length = profile_length_s(m["positions"], float(m.get("slew_rate_dps", 10.0)), 1.0 / rate)
+    except (TypeError, ValueError, KeyError, AttributeError):
+        return data
+    out = dict(data)
+    if out.get("attitude") is None:
+        out["attitude"] = {**Attitude().model_dump(), **att}
+    if out.get("duration_s") is None:
+        out["duration_s"] = length
+    out["_profile_length_s"] = length
+    return out
+
+
 class Scenario(_Strict):
     """A complete experiment. ``duration_s`` is navigation time after the TRIAD window."""
 
@@ -429,6 +481,50 @@ class Scenario(_Strict):
     monte_carlo: MonteCarlo = MonteCarlo()
     output: Output = Output()
     observability: Observability = Observability()
+    motion: Motion = Motion()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _motion_profile(cls, data):
+        data = _profile_defaults(data)
+        if isinstance(data, dict) and "_profile_length_s" in data:
+            data = dict(data)
+            length = data.pop("_profile_length_s")
+            m = data["motion"]["positions"][0]
+            att = data.get("attitude") or {}
+            for k in ("roll_deg", "pitch_deg", "yaw_deg"):
+                if k in m and k in att and float(att[k]) != float(m[k]):
+                    raise ValueError(f"attitude.{k}: {att[k]} differs from the first motion position's {m[k]} "
+                                     "(with motion.kind: positions the first position is the attitude; leave attitude out)")
+            try:
+                given = float(data["duration_s"])
+            except (TypeError, ValueError):
+                return data
+            if abs(given - length) > 1e-6 * max(1.0, length):
+                raise ValueError(f"duration_s: {given:g} s differs from the motion profile's length {length:g} s "
+                                 "(dwells + slews; leave duration_s out to use it)")
+        return data
+
+    @model_validator(mode="after")
+    def _motion_rules(self):
+        if self.motion.kind != "positions":
+            return self
+        if self.filter.jacobian == "first_estimate":
+            raise ValueError("filter.jacobian: first_estimate assumes one attitude; with motion.kind: positions "
+                             "use current")
+        if self.magnetometer.enabled:
+            raise ValueError("magnetometer.enabled with motion.kind: positions is not supported yet")
+        im = self.imu
+        if (any(im.gyro_scale_factor_ppm) or any(im.accel_scale_factor_ppm) or im.gyro_scale_factor_sigma_ppm
+                or im.accel_scale_factor_sigma_ppm):
+            raise ValueError("imu scale factors with motion.kind: positions are not supported yet (their effect "
+                             "changes with the attitude: they need scale-factor states)")
+        for i, p in enumerate(self.motion.positions):
+            n = p.dwell_s * self.ins.output_rate_hz
+            if abs(n - round(n)) > 1e-6 * max(1.0, n):
+                raise ValueError(f"motion.positions.{i}.dwell_s must be a whole number of steps at "
+                                 f"{self.ins.output_rate_hz:g} Hz (got {p.dwell_s:g} s)")
+        return self
 
     @model_validator(mode="before")
     @classmethod

@@ -65,7 +65,8 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     plan : Plan
     schedule : sequence of (C_ned_from_body, n_steps), optional
         Linearisation attitude(s) and how many 25 Hz steps each is held (piece-wise constant
-        system). Default: the true attitude for ``plan.n_steps`` steps.
+        system). Default: the true attitude over the run (:meth:`Plan.linearisation_schedule`:
+        one piece when static, the dwells and each slew step of a motion profile).
     record_every : int, optional
         Default ``plan.record_every``.
     track_p0 : bool
@@ -74,7 +75,7 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
         ``share[i, j] = A_ij (A P0)_ij / P_ii`` (``= A_ij² P0_jj / P_ii`` for a diagonal P(0)).
     """
     if schedule is None:
-        schedule = [(plan.C_body_from_ned.T, plan.n_steps)]
+        schedule = plan.linearisation_schedule()
     every = plan.record_every if record_every is None else int(record_every)
     if every < 1:
         raise ConfigError(f"record_every must be ≥ 1 (got {every})")

@@ -152,7 +152,8 @@ class _Recorder:
             bias, drift = sensor[..., 3:6], sensor[..., 0:3]
         truth = np.empty(v.shape[:2] + (n,))
         truth[..., V] = v
-        truth[..., PSI] = misalignment(q, self.plan.q_ned_from_body)
+        q_true = self.plan.true_attitude_q(np.asarray(j) * self.plan.record_every)     # (4,) or (r, 4)
+        truth[..., PSI] = misalignment(q, q_true)
         truth[..., BIAS] = bias - calib[..., 0:3]
         truth[..., DRIFT] = drift - calib[..., 3:6]
         if self.c is not None:
@@ -163,7 +164,8 @@ class _Recorder:
             # after a reset: e_ΔV = ΔV̂⁺ − V_INS,k (the error P describes; the assignment's −V_INS
             # is −truth_ΔV), e_ψ of the corrected attitude, e_∇ = Σ∇̂ − ∇_b, e_ε = Σε̂ − ε_b
             e = e_post[:, reset]
-            e[..., PSI] = -misalignment(q_post[:, reset], self.plan.q_ned_from_body)
+            q_t = q_true if q_true.ndim == 1 else q_true[reset]
+            e[..., PSI] = -misalignment(q_post[:, reset], q_t)
             e[..., BIAS] = calib_post[:, reset][..., 0:3] - (bias if sensor is None else bias[:, reset])
             e[..., DRIFT] = calib_post[:, reset][..., 3:6] - (drift if sensor is None else drift[:, reset])
             e_post[:, reset] = e
@@ -382,9 +384,12 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         n = min(CHUNK_STEPS, plan.n_steps - k)
         raw = np.ascontiguousarray(imu.draw(plan.n_sub * n))
         var = imu.variation(plan.n_sub * n)
+        moving = imu.motion_delta(plan.n_sub * n)
+        sensed_var = var if moving is None else (moving[None] if var is None else var + moving)
+        sensed_var = None if sensed_var is None else np.ascontiguousarray(np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
         samples = dict(zip((p.name for p in aiding.parts), aiding.simulate(setup.streams, n), strict=True))
         vel = samples["velocity"]
-        sens = Sensors(raw, no_var if var is None else var, imu.sigma, float(imu.T), none if vel is None else vel,
+        sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T), none if vel is None else vel,
                        samples.get("magnetometer", none), field)
         advance(fm.direct, fm.ekf, plan.jacobian == "first_estimate", plan.general_process_model)(
             mech, fm, sens, st, raw_rec, B, k, n)

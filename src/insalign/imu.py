@@ -68,6 +68,11 @@ class ImuSimulator:
             self.drift = self.drift + sf[:, 0:3] * self.w_true
             self.bias = self.bias + sf[:, 3:6] * self.f_true
         self.walk = walk
+        # turntable motion: the true sensed values change per sample (plan.motion); the sample
+        # count starts with the TRIAD window, spent at the first attitude
+        self.profile = plan.motion
+        self._plan = plan
+        self._nav_sample = -(plan.n_triad if plan.scenario.ins.alignment != "given" else 0)
         #: the time-varying part of the last :meth:`increments` call, (B, n, 6) (None: constant)
         self.last_variation = None
         self.sigma = np.concatenate([plan.gyro_noise_rps, plan.accel_noise_mps2])
@@ -84,6 +89,26 @@ class ImuSimulator:
         """Time-varying sensor errors of the next ``n`` samples, (B, n, 6) ``[ε_v | ∇_v]`` (rad/s,
         m/s²), from the runs' own bias-walk streams; None when the biases are constant."""
         return None if self.walk is None else self.walk.next(n)
+
+    def motion_delta(self, n: int) -> np.ndarray | None:
+        """True sensed ``[ω_ib^b | f^b]`` of the next ``n`` samples minus the first attitude's
+        (n, 6) rad/s, m/s² (:func:`insalign.motion.sensed_rates`), the same for every run;
+        None when static. (Scale factors are refused with motion: no per-run scaling here.)"""
+        if self.profile is None:
+            return None
+        from .motion import sensed_rates
+
+        j0 = self._nav_sample
+        self._nav_sample += n
+        out = np.zeros((n, 6))
+        first = max(0, -j0)                              # samples of the TRIAD window: at rest
+        if first < n:
+            p = self._plan
+            out[first:] = sensed_rates(self.profile, j0 + first, n - first, self.T, p.earth_rate_ned_rps,
+                                       p.gravity_ned)
+            out[first:, 0:3] -= self.w_true
+            out[first:, 3:6] -= self.f_true
+        return out
 
     def sensor_errors(self, variation: np.ndarray | None = None) -> np.ndarray:
         """Total sensor error at rest (sensed minus true) ``[ε | ∇]`` (B, 6), or (B, r, 6) with the
@@ -164,6 +189,9 @@ class ImuSimulator:
         self.last_variation = self.variation(n)
         if self.last_variation is not None:
             rate += self.last_variation
+        moving = self.motion_delta(n)
+        if moving is not None:
+            rate += moving
         rate *= self.T
         return rate[..., :3], rate[..., 3:]
 

@@ -417,9 +417,13 @@ def _C(att) -> np.ndarray:
 
 
 def _positions(scenario: Scenario) -> tuple[list, bool]:
+    """The multi-position attitudes: ``observability.positions``, else the motion profile's held
+    attitudes (``motion.kind: positions``), else the attitude and the same +90° in yaw."""
     pos = list(scenario.observability.positions)
     if pos:
         return pos, False
+    if scenario.motion.kind == "positions" and len(scenario.motion.positions) > 1:
+        return list(scenario.motion.positions), False
     a = scenario.attitude
     yaw = a.yaw_deg + 90.0
     yaw = yaw - 360.0 if yaw > 180.0 else yaw

@@ -13,6 +13,7 @@ from . import earth, units
 from .config import Scenario
 from .imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
 from .rotations import C_ned_from_body_euler, quat_from_C
+from .motion import Profile
 from .states import BIAS, DRIFT, LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
 
 
@@ -73,6 +74,7 @@ class Plan:
     sensor_spec: SensorSpec | None = None        #: the IMU error model (SI), :mod:`insalign.imu_spec`
     Qd_full: np.ndarray | None = None            #: Q_d per step (n×n) from the spec (``qd: from_imu``)
     bias_rate_rps: np.ndarray | None = None      #: 1/τ of [∇, ε] (``bias_model: gauss_markov``), 1/s
+    motion: Profile | None = None                #: turntable profile (``motion.kind: positions``), None: static
 
     @property
     def process_noise(self) -> np.ndarray:
@@ -84,6 +86,19 @@ class Plan:
         """The filter's process model has a full Q_d or Gauss–Markov sensor states (the engine's
         general predict); False keeps the original diagonal-Q_d random-constant path."""
         return self.Qd_full is not None or self.bias_rate_rps is not None
+
+    def true_attitude_q(self, steps) -> np.ndarray:
+        """True ``q_ned_from_body`` after navigation steps ``steps`` (r,) → (r, 4), or (4,) when
+        the vehicle never turns (static)."""
+        if self.motion is None:
+            return self.q_ned_from_body
+        return quat_from_C(self.motion.attitude(np.asarray(steps) * self.step_dt_s))
+
+    def linearisation_schedule(self) -> list:
+        """``(C_ned_from_body, n_steps)`` pieces of the true attitude over the run (covariance mode)."""
+        if self.motion is None:
+            return [(self.C_body_from_ned.T, self.n_steps)]
+        return self.motion.linearisation_schedule()
 
     @property
     def p0_per_run(self) -> bool:
@@ -188,6 +203,7 @@ def make_plan(scenario: Scenario) -> Plan:
         sensor_spec=spec,
         **model,
         **mag_kw,
+        motion=_motion_profile(s, step_dt),
     )
 
 
@@ -280,6 +296,16 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_covariance(P[..., PSI, PSI], -g_ned)
     return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
+
+
+def _motion_profile(s: Scenario, step_dt: float) -> Profile | None:
+    """The turntable profile of ``motion.kind: positions`` (None when static)."""
+    if s.motion.kind != "positions":
+        return None
+    Cs = [C_ned_from_body_euler(p.roll_deg * units.DEG, p.pitch_deg * units.DEG, p.yaw_deg * units.DEG)
+          for p in s.motion.positions]
+    dwell = [int(round(p.dwell_s / step_dt)) for p in s.motion.positions]
+    return Profile.build(Cs, dwell, s.motion.slew_rate_dps * units.DEG, step_dt)
 
 
 def _magnetometer_plan(s: Scenario) -> dict:
