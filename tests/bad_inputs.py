@@ -265,6 +265,25 @@ CASES = [Case(*c) for c in [
         "apply only to kind: ekf",
     ),
     (
+        "profile-length",
+        "duration_s that is not the motion profile's length",
+        scenario(duration_s=100.0, motion__kind="positions", motion__positions=[
+            {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 300.0},
+            {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 150.0, "dwell_s": 300.0}]),
+        None,
+        ["run", "{cfg}", "-o", "{out}", "--force"],
+        "differs from the motion profile's length",
+    ),
+    (
+        "profile-first-estimate",
+        "first-estimate Jacobians on a turning profile",
+        scenario(filter__jacobian="first_estimate", duration_s=300.0, motion__kind="positions", motion__positions=[
+            {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 300.0}]),
+        None,
+        ["run", "{cfg}", "-o", "{out}", "--force"],
+        "first_estimate assumes one attitude",
+    ),
+    (
         "ekf-second-order",
         "second-order states with the EKF",
         scenario(filter__kind="ekf", filter__second_order=True),
