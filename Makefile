@@ -39,7 +39,7 @@ figures: $(STAMP)
 ##   $(ASSIGN_DIR)/report.md (+ .html, figures/). Incremental: a result newer than its config, the
 ##   base and the simulation code is kept; `make -B assignment` recomputes everything.
 ##   Output directories: make assignment ASSIGN_DIR=/tmp/a, make assignment-quick QUICK_DIR=/tmp/q.
-EXPERIMENTS := lkf-single lkf-mc lkf-p0-small lkf-p0-large lkf-p0-triad lkf-mag ekf ekf-first-estimate ekf-mag drawn-triad drawn-1mg-second-order two-position
+EXPERIMENTS := lkf-single lkf-mc lkf-p0-small lkf-p0-large lkf-p0-triad lkf-mag ekf ekf-first-estimate ekf-mag drawn-triad drawn-1mg-second-order two-position six-position
 SRC         := $(filter-out src/insalign/report.py,$(wildcard src/insalign/*.py))
 A_CFG       := configs/assignment
 ASSIGN_DIR  ?= results/assignment

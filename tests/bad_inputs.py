@@ -284,6 +284,15 @@ CASES = [Case(*c) for c in [
         "first_estimate assumes one attitude",
     ),
     (
+        "profile-scale-factor",
+        "IMU scale factors on a turning profile without scale-factor states",
+        scenario(duration_s=300.0, imu__accel_scale_factor_ppm=50.0, motion__kind="positions", motion__positions=[
+            {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 300.0}]),
+        None,
+        ["run", "{cfg}", "-o", "{out}", "--force"],
+        "need filter.estimate_scale_factors",
+    ),
+    (
         "ekf-second-order",
         "second-order states with the EKF",
         scenario(filter__kind="ekf", filter__second_order=True),

@@ -72,9 +72,15 @@ def test_sensed_increments_are_the_exact_integrals_of_the_rotating_rate_and_forc
 
 
 @pytest.mark.parametrize("engine", ["compiled", "reference"])
-def test_perfect_sensors_through_a_90_degree_slew(engine):
-    """Issue 18 acceptance: |V_INS| < 1e-4 m/s and |Ψ| < 1e-7 rad after a 90° slew at 10 °/s."""
-    plan = make_plan(make_scenario(imu=PERFECT_IMU, motion=two_positions(2.0), duration_s=None,
+@pytest.mark.parametrize("turn", ["yaw 90", "roll 180"])
+def test_perfect_sensors_through_a_slew(engine, turn):
+    """Issue 18 acceptance: |V_INS| < 1e-4 m/s and |Ψ| < 1e-7 rad after a 90° slew at 10 °/s;
+    the 180° roll turns the specific force through the body, where the sculling and the
+    second-order rotation term ⅙ θ×(θ×Δv) matter (without the latter: 1.4 mm/s)."""
+    motion = two_positions(2.0) if turn == "yaw 90" else {"kind": "positions", "slew_rate_dps": 10.0, "positions": [
+        {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 2.0},
+        {"roll_deg": 180.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 2.0}]}
+    plan = make_plan(make_scenario(imu=PERFECT_IMU, motion=motion, duration_s=None, attitude=None,
                                    output={"path": "unused.h5", "record_every": 1}))
     res = run_batch(plan, range(1), engine=engine)
     truth = res.truth[0]
@@ -114,6 +120,35 @@ def test_two_positions_separate_tilt_from_bias_and_heading_from_drift():
     assert rep.multi.rank.rank == 12 and not rep.positions_default
 
 
+SIX = [(0, 0, 0), (180, 0, 0), (90, 0, 0), (-90, 0, 0), (0, 80, 0), (0, -80, 90), (0, 0, 0)]
+
+
+def test_six_positions_calibrate_the_scale_factors():
+    """Issue 18 acceptance (CI size: 40 runs, 60 s dwells): with each axis turned up and down
+    and slews about every axis, drawn scale factors (100 ppm) are estimated to ≤ 0.3× their prior
+    σ with 3σ containment (binomial bound), and the 18 ψ/∇/ε/c/s states' ANEES at the end lies in
+    its χ² band."""
+    n = 40
+    imu = {**DRAWN, "accel_scale_factor_sigma_ppm": 100.0, "gyro_scale_factor_sigma_ppm": 100.0}
+    motion = {"kind": "positions", "slew_rate_dps": 10.0, "positions": [
+        {"roll_deg": r, "pitch_deg": p, "yaw_deg": y, "dwell_s": 60.0} for r, p, y in SIX]}
+    plan = make_plan(make_scenario(imu=imu, motion=motion, duration_s=None, attitude=None,
+                                   filter={"p0": "triad", "second_order": True, "estimate_scale_factors": True},
+                                   output={"path": "unused.h5", "record_every": 125},
+                                   monte_carlo={"runs": n, "n_jobs": 1}))
+    assert plan.layout.names[-6:] == ("sfa_x", "sfa_y", "sfa_z", "sfg_x", "sfg_y", "sfg_z")
+    res = run_batch(plan, range(n))
+    sf = slice(plan.layout.n - 6, plan.layout.n)
+    s0, s1 = res.sigma_post[:, 0, sf].mean(axis=0), res.sigma_post[:, -1, sf].mean(axis=0)
+    assert np.all(s1 <= 0.3 * s0), s1 / s0
+    inside = (np.abs(res.error_post[..., 3:]) <= 3 * res.sigma_post[..., 3:]).mean(axis=(0, 1))
+    least = 1.0 - binom.ppf(0.999, n, chi2.sf(9.0, 1)) / n
+    assert inside.min() >= least, dict(zip(plan.layout.names[3:], inside, strict=True))
+    k = plan.layout.n - 3
+    lo, hi = chi2.ppf([0.0005, 0.9995], k * n) / n
+    assert lo <= res.nees_hidden_post[:, -1].mean() <= hi
+
+
 def test_profile_rules():
     with pytest.raises(ConfigError, match="differs from the motion profile's length 609 s"):
         make_scenario(motion=two_positions(300.0), duration_s=100.0)
@@ -121,5 +156,9 @@ def test_profile_rules():
         make_scenario(motion=two_positions(300.0), duration_s=None, filter={"jacobian": "first_estimate"})
     with pytest.raises(ConfigError, match="dwell_s must be a whole number of steps"):
         make_scenario(motion=two_positions(300.01), duration_s=None)
+    with pytest.raises(ConfigError, match="need filter.estimate_scale_factors"):
+        make_scenario(motion=two_positions(300.0), duration_s=None, imu={"accel_scale_factor_ppm": 50.0})
+    with pytest.raises(ConfigError, match="estimate_scale_factors: true needs kind: lkf"):
+        make_scenario(filter={"kind": "ekf", "estimate_scale_factors": True})
     with pytest.raises(ConfigError, match="differs from the first motion position"):
         make_scenario(motion=two_positions(300.0), duration_s=None, attitude={"yaw_deg": 10.0})

@@ -252,6 +252,9 @@ class P0Sigmas(StateSigmas):
     misalignment_deg: NonNegVec3 = (0.1, 0.1, 0.1)
     accel_bias_mg: NonNegVec3 = (1.0,) * 3
     gyro_drift_dph: NonNegVec3 = (0.01,) * 3
+    accel_scale_factor_ppm: NonNegVec3 = Field((100.0,) * 3, description="√diag P(0) of the accelerometer "
+                                               "scale factors (filter.estimate_scale_factors), ppm")
+    gyro_scale_factor_ppm: NonNegVec3 = Field((100.0,) * 3, description="√diag P(0) of the gyro scale factors, ppm")
 
 
 class QdSigmas(StateSigmas):
@@ -301,6 +304,17 @@ class Filter(_Strict):
     second_order: bool = Field(
         False, description="add the states c = ½[Ψ×]²(−g_NED) (c_N, c_E, c_D): the second-order specific-force "
                            "term of a large misalignment, a random constant entering ΔV̇ (LKF only)")
+
+    estimate_scale_factors: bool = Field(
+        False, description="add the accelerometer and gyro scale-factor states (s_a, s_g; LKF only): observable "
+                           "when the specific force and rate change direction in the body (motion.kind: positions)")
+
+    @model_validator(mode="after")
+    def _scale_factors_lkf(self):
+        if self.estimate_scale_factors and self.kind != "lkf":
+            raise ValueError("estimate_scale_factors: true needs kind: lkf (the EKF's reset does not feed scale "
+                             "factors back yet)")
+        return self
 
     @model_validator(mode="after")
     def _second_order_lkf(self):
@@ -507,6 +521,17 @@ class Scenario(_Strict):
         return data
 
     @model_validator(mode="after")
+    def _scale_factor_states_rules(self):
+        if not self.filter.estimate_scale_factors:
+            return self
+        im = self.imu
+        if (self.filter.bias_model != "random_constant" or any(im.gyro_bias_instability_dph or ())
+                or any(im.accel_bias_instability_mg or ()) or any(im.gyro_rrw_dph_rthr) or any(im.accel_rrw_mps2_rthr)):
+            raise ValueError("filter.estimate_scale_factors needs constant biases (no bias instability or random "
+                             "walk, bias_model: random_constant) for now")
+        return self
+
+    @model_validator(mode="after")
     def _motion_rules(self):
         if self.motion.kind != "positions":
             return self
@@ -516,10 +541,11 @@ class Scenario(_Strict):
         if self.magnetometer.enabled:
             raise ValueError("magnetometer.enabled with motion.kind: positions is not supported yet")
         im = self.imu
-        if (any(im.gyro_scale_factor_ppm) or any(im.accel_scale_factor_ppm) or im.gyro_scale_factor_sigma_ppm
+        if not self.filter.estimate_scale_factors and (
+                any(im.gyro_scale_factor_ppm) or any(im.accel_scale_factor_ppm) or im.gyro_scale_factor_sigma_ppm
                 or im.accel_scale_factor_sigma_ppm):
-            raise ValueError("imu scale factors with motion.kind: positions are not supported yet (their effect "
-                             "changes with the attitude: they need scale-factor states)")
+            raise ValueError("imu scale factors with motion.kind: positions need filter.estimate_scale_factors: "
+                             "true (their effect changes with the attitude: a constant bias state cannot hold it)")
         for i, p in enumerate(self.motion.positions):
             n = p.dwell_s * self.ins.output_rate_hz
             if abs(n - round(n)) > 1e-6 * max(1.0, n):

@@ -63,7 +63,7 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     Parameters
     ----------
     plan : Plan
-    schedule : sequence of (C_ned_from_body, n_steps), optional
+    schedule : sequence of (C_ned_from_body, n_steps[, f_body, w_body]), optional
         Linearisation attitude(s) and how many 25 Hz steps each is held (piece-wise constant
         system). Default: the true attitude over the run (:meth:`Plan.linearisation_schedule`:
         one piece when static, the dwells and each slew step of a motion profile).
@@ -79,7 +79,7 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     every = plan.record_every if record_every is None else int(record_every)
     if every < 1:
         raise ConfigError(f"record_every must be ≥ 1 (got {every})")
-    total = int(sum(int(n) for _, n in schedule))
+    total = int(sum(int(piece[1]) for piece in schedule))
     disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
                                 bias_rate_rps=plan.bias_rate_rps)
     n_x = plan.layout.n
@@ -96,8 +96,14 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     prior[0] = post[0] = kalman.sigmas(P)[0]
     A = np.eye(n_x) if track_p0 else None
     k = 0
-    for C, n in schedule:
-        Phi = disc.transition(np.asarray(C, float)[None])
+    for piece in schedule:
+        C, n = piece[0], piece[1]
+        # scale-factor states: the sensed specific force and rate of the piece (default: at rest)
+        f_b, w_b = (piece[2], piece[3]) if len(piece) > 2 else (None, None)
+        C = np.asarray(C, float)
+        if f_b is None:
+            f_b, w_b = C.T @ -plan.gravity_ned, C.T @ plan.earth_rate_ned_rps
+        Phi = disc.transition(C[None], None, np.asarray(f_b, float)[None], np.asarray(w_b, float)[None])
         for _ in range(int(n)):
             k += 1
             x, P = kalman.predict(x, P, Phi, Qd)
@@ -264,7 +270,8 @@ def print_table(cases: Sequence[CovarianceCase]) -> None:
         for col in ("σ(0)", "σ(T)", "σ(T)/σ(0)"):
             table.add_column(col, justify="right")
     table.add_column("unit")
-    layout = max((layout_for(c.scenario.filter.second_order) for c in cases), key=lambda lay: lay.n)
+    layout = max((layout_for(c.scenario.filter.second_order, c.scenario.filter.estimate_scale_factors)
+                  for c in cases), key=lambda lay: lay.n)
     for g in layout.groups:
         label, k = g.display_unit, g.display_factor
         for i in range(layout.n)[layout.slice(g)]:

@@ -43,6 +43,7 @@ from . import kalman
 from .error_model import (
     Discretisation,
     misalignment,
+    scale_factor_rows_lanes,
     scale_states_lanes,
     second_order_term,
     transition_rows_gm_lanes,
@@ -55,7 +56,7 @@ from .plan import Plan
 from .rotations import C_from_rotvec
 from .schema import N_CALIB, BatchResult
 from .seeds import run_streams
-from .states import BIAS, DRIFT, N_NAV, PSI, SECOND_ORDER, SENSOR, V
+from .states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, N_NAV, PSI, SECOND_ORDER, SENSOR, V
 from .strapdown import StrapdownINS, reset_lanes, step_lanes
 from .triad import triad_from_increments
 
@@ -101,8 +102,15 @@ class _Setup:
         self.streams = [run_streams(plan.scenario.monte_carlo.seed, int(r)) for r in runs]
         n_samples = (plan.n_triad if plan.scenario.ins.alignment != "given" else 0) + plan.n_sub * plan.n_steps
         self.imu = make_simulator(plan, self.streams, total_samples=n_samples)
-        # the effective constant sensor errors (turn-on bias + scale factor × true value at rest)
+        # the sensor errors the bias states estimate: at rest the effective constants (turn-on
+        # bias + scale factor × true value); with scale-factor states the turn-on values, and
+        # the scale factors ``[s_a | s_g]`` (state order) are states of their own
         self.bias, self.drift = self.imu.bias, self.imu.drift
+        self.scale = None
+        if plan.layout.has(ACCEL_SCALE):
+            self.bias, self.drift = self.imu.bias_turn_on, self.imu.drift_turn_on
+            sf = np.zeros((len(runs), 6)) if self.imu.scale_factor is None else self.imu.scale_factor
+            self.scale = np.concatenate([sf[:, 3:6], sf[:, 0:3]], axis=1)
         C0 = initial_attitude(plan, self.imu)
         self.ins = StrapdownINS(C0, plan.gravity_ned, plan.earth_rate_ned_rps, plan.step_dt_s)
         #: the first estimate of the attitude (TRIAD): where ``jacobian: first_estimate`` keeps Φ
@@ -158,6 +166,9 @@ class _Recorder:
         truth[..., DRIFT] = drift - calib[..., 3:6]
         if self.c is not None:
             truth[..., self.c] = second_order_term(truth[..., PSI], -self.plan.gravity_ned)
+        if s.scale is not None:
+            sa = s.layout.slice(ACCEL_SCALE)
+            truth[..., sa.start:sa.start + 6] = s.scale[:, None]
         e_prior = prior[..., n, :] - truth
         e_post = post[..., n, :] - truth
         if self.ekf and reset.any():
@@ -227,6 +238,7 @@ def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray
     H, R = aiding.H, aiding.R
     qd = plan.process_noise if plan.general_process_model else plan.qd_sigma ** 2
     fej = plan.jacobian == "first_estimate"
+    midpoint = plan.motion is not None
     x, P = PX0[:, n].copy(), PX0[:, :n].copy()
     calib = np.zeros((B, N_CALIB))
     ekf, T = plan.kind == "ekf", plan.imu_dt_s
@@ -237,8 +249,13 @@ def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray
         if ekf:                                            # the INS uses the calibrated increments
             dtheta = dtheta - calib[:, None, 3:6] * T
             dv = dv - calib[:, None, 0:3] * T
-        Phi = setup.disc.transition(setup.C_first if fej else ins.C_ned_from_body)   # at D_p,INS,k−1^b
+        # linearised at D_p,INS,k−1^b (turning: at the step's mid attitude, ½(D_k−1 + D_k));
+        # scale factors at the step's mean sensed f and ω
+        C_lin = setup.C_first if fej else ins.C_ned_from_body
         ins.step(dtheta, dv)
+        if midpoint:
+            C_lin = 0.5 * (C_lin + ins.C_ned_from_body)
+        Phi = setup.disc.transition(C_lin, None, dv.mean(axis=1) / T, dtheta.mean(axis=1) / T)
         x, P = kalman.predict(x, P, Phi, qd)
         z = aiding.z(ins.v_ned, ins.C_ned_from_body, samples)
         nu = z - (H @ x[..., None])[..., 0]
@@ -282,6 +299,9 @@ class FilterModel(NamedTuple):
     scale: np.ndarray
     Gammas: np.ndarray
     Q_off: np.ndarray
+    #: first state index of the accelerometer / gyro scale factors (−1: not estimated)
+    sa: int
+    sg: int
 
 
 class Sensors(NamedTuple):
@@ -357,7 +377,14 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
     return FilterModel(setup.disc.Phi_A.copy(), setup.disc.Gamma.copy(), setup.disc.constant_rows(), qd,
                        np.ascontiguousarray(H[:, :c]), direct, setup.aiding.R, plan.kind == "ekf",
                        int(plan.reset_every), bool(plan.zupt), int(plan.record_every),
-                       np.ascontiguousarray(scale), np.ascontiguousarray(Gammas), np.ascontiguousarray(Q_off))
+                       np.ascontiguousarray(scale), np.ascontiguousarray(Gammas), np.ascontiguousarray(Q_off),
+                       *_scale_factor_columns(setup.layout))
+
+
+def _scale_factor_columns(layout) -> tuple[int, int]:
+    if not layout.has(ACCEL_SCALE):
+        return -1, -1
+    return layout.slice(ACCEL_SCALE).start, layout.slice(GYRO_SCALE).start
 
 
 def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
@@ -386,7 +413,9 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         var = imu.variation(plan.n_sub * n)
         moving = imu.motion_delta(plan.n_sub * n)
         # the kernel's per-sample additive rate: bias walk and turntable motion (the same for all runs)
-        sensed_var = var if moving is None else (moving[None] if var is None else var + moving)
+        if moving is not None and moving.ndim == 2:
+            moving = moving[None]
+        sensed_var = var if moving is None else (moving if var is None else var + moving)
         if sensed_var is not None:
             sensed_var = np.ascontiguousarray(np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
         samples = dict(zip((p.name for p in aiding.parts), aiding.simulate(setup.streams, n), strict=True))
@@ -394,7 +423,8 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
                        none if vel is None else vel,
                        samples.get("magnetometer", none), field)
-        advance(fm.direct, fm.ekf, plan.jacobian == "first_estimate", plan.general_process_model)(
+        advance(fm.direct, fm.ekf, plan.jacobian == "first_estimate", plan.general_process_model, fm.sa >= 0,
+                plan.motion is not None)(
             mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]
@@ -409,13 +439,17 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
 
 
 @functools.cache
-def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool = False):
+def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool = False,
+            scale_factors: bool = False, midpoint: bool = False):
     """The compiled driver of one filter variant: ``direct`` (H = [I₃ 0], velocity only),
     ``ekf``, ``first_estimate`` (Φ at the TRIAD attitude throughout) and ``general`` (full Q_d
     and/or Gauss–Markov sensor states: :class:`FilterModel`'s scale, Gammas, Q_off) are constants
     of the closure, so numba prunes the branches a variant does not take: each variant compiles only
-    the code it runs (a short cold start) and is cached on its own. The state size N is the
-    filter's (``PX``'s shape): 12, or 15 with the second-order states."""
+    the code it runs (a short cold start) and is cached on its own. ``scale_factors``: Φ's
+    scale-factor columns from the step's mean sensed force and rate; ``midpoint`` (a turning
+    profile): Φ's B(D) at the step's mid attitude ½(D_k−1 + D_k) — at the start attitude it lags
+    a slew by half a step, which the velocity resolves (≈ ½ T |∇| per slew). The state size N is the
+    filter's (``PX``'s shape): 12, 15 with the second-order states, + 6 with scale factors."""
 
     @kernel
     def advance_variant(mech, fm, sens, st, rec, B, k0, n):
@@ -434,6 +468,9 @@ def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool
         phi = np.empty((3, W))
         dvb = np.empty((3, W))
         r4 = np.empty((4, W))
+        fb = np.empty((3, W))
+        wb = np.empty((3, W))
+        Cm = np.empty((3, 3, W))
         M = np.zeros((N_NAV, N - N_NAV, W))
         for r in range(N_NAV):
             for c in range(N - N_NAV):
@@ -470,7 +507,12 @@ def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool
                             for w in range(W):
                                 a[s, c, w] = a[s, c, w] - calib[3 + c, w] * T
                                 f[s, c, w] = f[s, c, w] - calib[c, w] * T
-                if not first_estimate:
+                if midpoint:
+                    for r in range(3):
+                        for c in range(3):
+                            for w in range(W):
+                                Cm[r, c, w] = C[r, c, w]
+                elif not first_estimate:
                     if general:
                         transition_rows_gm_lanes(C, fm.Gammas, M, W)
                     else:
@@ -478,6 +520,21 @@ def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool
                 if general:                                    # Φ = Φ' diag(scale): decay, then Φ'
                     scale_states_lanes(PX, fm.scale, W)
                 step_lanes(mech, a, f, q, C, v, phi, dvb, r4, W)
+                if midpoint:                                   # Φ at ½(D_k−1 + D_k)
+                    for r in range(3):
+                        for c in range(3):
+                            for w in range(W):
+                                Cm[r, c, w] = 0.5 * (Cm[r, c, w] + C[r, c, w])
+                    if general:
+                        transition_rows_gm_lanes(Cm, fm.Gammas, M, W)
+                    else:
+                        transition_rows_lanes(Cm, fm.Gamma, M, W)
+                if scale_factors:                              # the step's mean sensed f, ω
+                    for c in range(3):
+                        for w in range(W):
+                            fb[c, w] = (f[0, c, w] + f[1, c, w] + f[2, c, w] + f[3, c, w]) / (4.0 * T)
+                            wb[c, w] = (a[0, c, w] + a[1, c, w] + a[2, c, w] + a[3, c, w]) / (4.0 * T)
+                    scale_factor_rows_lanes(M, fb, wb, fm.sa, fm.sg, W)
                 kalman.predict_lanes(PX, fm.PhiA, M, fm.qd, Y, W)
                 if general:
                     kalman.add_off_diagonal_lanes(PX, fm.Q_off, W)

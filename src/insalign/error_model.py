@@ -44,7 +44,7 @@ from scipy.linalg import expm
 
 from .jit import kernel
 from .rotations import quat_conjugate, quat_from_C, quat_multiply, rotvec_from_quat, skew
-from .states import BIAS, DRIFT, LAYOUT, N_NAV, PSI, SECOND_ORDER, StateLayout, V
+from .states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, LAYOUT, N_NAV, PSI, SECOND_ORDER, StateLayout, V
 
 
 def navigation_block(earth_rate_ned: np.ndarray, gravity_ned: np.ndarray) -> np.ndarray:
@@ -66,7 +66,7 @@ def sensor_block(C_ned_from_body: np.ndarray) -> np.ndarray:
 
 
 def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, layout: StateLayout = LAYOUT,
-                  bias_rate_rps=None) -> np.ndarray:
+                  bias_rate_rps=None, f_body=None, w_body=None) -> np.ndarray:
     """Continuous-time F (n×n, or (..., n, n) for a batch of DCMs) of the layout's states.
 
     ``bias_rate_rps`` (6,): 1/τ of first-order Gauss–Markov sensor states ``[∇ | ε]``
@@ -83,7 +83,19 @@ def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, layout: StateLay
     if bias_rate_rps is not None:
         i = np.arange(N_NAV, DRIFT.stop)
         F[..., i, i] = -np.asarray(bias_rate_rps, float)
+    if layout.has(ACCEL_SCALE):
+        f_b, w_b = _sensed_default(C, gravity_ned, earth_rate_ned, f_body, w_body)
+        F[..., V, layout.slice(ACCEL_SCALE)] = C * f_b[..., None, :]          # D diag(f_b)
+        F[..., PSI, layout.slice(GYRO_SCALE)] = -C * w_b[..., None, :]       # −D diag(ω_b)
     return F
+
+
+def _sensed_default(C, gravity_ned, earth_rate_ned, f_body, w_body):
+    """The body specific force and rate the scale factors multiply: given, or those at rest."""
+    CT = np.swapaxes(np.asarray(C, float), -1, -2)
+    f_b = CT @ -np.asarray(gravity_ned, float) if f_body is None else np.asarray(f_body, float)
+    w_b = CT @ np.asarray(earth_rate_ned, float) if w_body is None else np.asarray(w_body, float)
+    return f_b, w_b
 
 
 @dataclass(frozen=True)
@@ -134,8 +146,13 @@ class Discretisation:
             M[:, sl.start - N_NAV:sl.stop - N_NAV] = self.Gamma[:, V]
         return M
 
-    def transition(self, C_ned_from_body: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Φ for the INS attitude(s) ``C_ned_from_body`` (..., 3, 3) → (..., n, n)."""
+    def transition(self, C_ned_from_body: np.ndarray, out: np.ndarray | None = None,
+                   f_body=None, w_body=None) -> np.ndarray:
+        """Φ for the INS attitude(s) ``C_ned_from_body`` (..., 3, 3) → (..., n, n).
+
+        With scale-factor states, ``f_body`` / ``w_body`` (..., 3) are the step's mean sensed
+        specific force (m/s²) and rate (rad/s): ``F_V,s_a = D diag(f_b)``, ``F_ψ,s_g = −D diag(ω_b)``,
+        so Φ's columns are the bias and drift columns times diag(f_b), diag(ω_b)."""
         C = np.asarray(C_ned_from_body)
         n = self.layout.n
         if self.decay is not None:
@@ -151,6 +168,10 @@ class Discretisation:
         out[..., V, DRIFT] = -(G[V, PSI] @ C)
         out[..., PSI, BIAS] = G[PSI, V] @ C
         out[..., PSI, DRIFT] = -(G[PSI, PSI] @ C)
+        if self.layout.has(ACCEL_SCALE):
+            sa, sg = self.layout.slice(ACCEL_SCALE), self.layout.slice(GYRO_SCALE)
+            out[..., :N_NAV, sa] = out[..., :N_NAV, BIAS] * np.asarray(f_body, float)[..., None, :]
+            out[..., :N_NAV, sg] = out[..., :N_NAV, DRIFT] * np.asarray(w_body, float)[..., None, :]
         return out
 
 
@@ -257,6 +278,18 @@ def scale_states_lanes(PX, scale, W):
             if f != 1.0:
                 for w in range(W):
                     PX[r, c, w] = PX[r, c, w] * f
+
+
+@kernel
+def scale_factor_rows_lanes(M, fb, wb, sa, sg, W):
+    """The scale-factor columns of M (6, N − 6, W): the bias and drift columns (from
+    :func:`transition_rows_lanes`) times the step's mean sensed specific force fb and rate wb
+    (3, W); sa, sg: the first state index of s_a, s_g (:meth:`Discretisation.transition`)."""
+    for r in range(N_NAV):
+        for c in range(3):
+            for w in range(W):
+                M[r, sa - N_NAV + c, w] = M[r, c, w] * fb[c, w]
+                M[r, sg - N_NAV + c, w] = M[r, 3 + c, w] * wb[c, w]
 
 
 @kernel

@@ -62,6 +62,8 @@ class ImuSimulator:
         self.w_true = true_angular_rate_body(plan)
         self.bias = np.asarray(accel_bias_body, float)
         self.drift = np.asarray(gyro_drift_body, float)
+        #: the turn-on ∇_b, ε_b themselves (what scale-factor states separate from s ⊙ true value)
+        self.bias_turn_on, self.drift_turn_on = self.bias.copy(), self.drift.copy()
         self.scale_factor = None if scale_factor is None else np.asarray(scale_factor, float)
         if scale_factor is not None:                 # at rest: a constant, part of the effective bias
             sf = self.scale_factor
@@ -91,9 +93,10 @@ class ImuSimulator:
         return None if self.walk is None else self.walk.next(n)
 
     def motion_delta(self, n: int) -> np.ndarray | None:
-        """True sensed ``[ω_ib^b | f^b]`` of the next ``n`` samples minus the first attitude's
-        (n, 6) rad/s, m/s² (:func:`insalign.motion.sensed_rates`), the same for every run;
-        None when static. (Scale factors are refused with motion: no per-run scaling here.)"""
+        """What the IMU senses of the motion over the next ``n`` samples beyond the first attitude:
+        ``(1 + s) ⊙ (r_j − r_0)`` with r the true ``[ω_ib^b | f^b]`` (:func:`insalign.motion.sensed_rates`),
+        rad/s and m/s²; (n, 6) without scale factors (the same for every run), else (B, n, 6);
+        None when static."""
         if self.profile is None:
             return None
         from .motion import sensed_rates
@@ -108,6 +111,8 @@ class ImuSimulator:
                                        p.gravity_ned)
             out[first:, 0:3] -= self.w_true
             out[first:, 3:6] -= self.f_true
+        if self.scale_factor is not None:
+            return out[None] * (1.0 + self.scale_factor[:, None, :])
         return out
 
     def sensor_errors(self, variation: np.ndarray | None = None) -> np.ndarray:

@@ -195,9 +195,9 @@ def predict_lanes(PX, PhiA, M, qd, Y, W):
     PX (N + 1, N, W) = [P ; xᵀ] in place; PhiA (6, 6) and M (6, N − 6, W) from
     :func:`insalign.error_model.transition_rows_lanes`; qd (N,) diagonal of Q_d; Y (N + 1, 6, W)
     work. Specialised for the INS error model: the ψ rows of Φ_A and of M vanish in the velocity
-    and accelerometer-bias columns (A block upper triangular) and in the columns of states after
-    the drift (second-order terms enter ΔV̇ only); those exact zeros are skipped, which leaves
-    every sum unchanged. The columns after the drift are a second pass (none for N = 12).
+    and accelerometer-bias columns (A block upper triangular); those exact zeros are skipped,
+    which leaves every sum unchanged. The columns after the drift (second-order terms, scale
+    factors) are a second pass over every row (none for N = 12).
     """
     N = PX.shape[1]
     for r in range(N + 1):
@@ -226,6 +226,9 @@ def predict_lanes(PX, PhiA, M, qd, Y, W):
                 s += PX[r, 10, w] * M[c, 4, w]
                 s += PX[r, 11, w] * M[c, 5, w]
                 Y[r, c, w] = s
+            for k in range(DRIFT.stop, N):                # gyro scale factors; zero for c
+                for w in range(W):
+                    Y[r, c, w] += PX[r, k, w] * M[c, k - N_NAV, w]
     # top-left block G Y_{0:12}: upper triangle, mirrored
     for a in range(3):
         g0, g1, g2, g3, g4, g5 = PhiA[a, 0], PhiA[a, 1], PhiA[a, 2], PhiA[a, 3], PhiA[a, 4], PhiA[a, 5]
@@ -256,7 +259,11 @@ def predict_lanes(PX, PhiA, M, qd, Y, W):
                 s += M[a, 4, w] * Y[10, c, w]
                 s += M[a, 5, w] * Y[11, c, w]
                 PX[a, c, w] = s
-                PX[c, a, w] = s
+            for rr in range(DRIFT.stop - N_NAV, N - N_NAV):
+                for w in range(W):
+                    PX[a, c, w] += M[a, rr, w] * Y[N_NAV + rr, c, w]
+            for w in range(W):
+                PX[c, a, w] = PX[a, c, w]
     for r in range(N_NAV, N + 1):
         for c in range(N_NAV):
             for w in range(W):

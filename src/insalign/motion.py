@@ -92,16 +92,22 @@ class Profile:
             out[idx] = s.C_start @ C_from_rotvec(s.axis_body * s.rate_rps * tau)
         return out.reshape(np.shape(t_s) + (3, 3))
 
-    def linearisation_schedule(self) -> list[tuple[np.ndarray, int]]:
-        """``(C_ned_from_body, n_steps)`` pieces for the covariance recursion: each dwell whole,
-        each slew step by step at the attitude at the step's start (where the INS's Φ is)."""
+    def linearisation_schedule(self, imu_dt_s: float, earth_rate_ned, gravity_ned) -> list[tuple]:
+        """``(C_ned_from_body, n_steps, f_body, w_body)`` pieces for the covariance recursion:
+        each dwell whole, each slew step by step at its mid attitude ½(C_k−1 + C_k) (where the
+        engine's Φ is) with the step's mean sensed specific force and rate (scale factors)."""
         out = []
+        dt = self.step_dt_s
+        n_sub = int(round(dt / imu_dt_s))
         for s in self.segments:
             if s.rate_rps == 0:
-                out.append((s.C_start, s.n_steps))
-            else:
-                t0 = s.start_step * self.step_dt_s
-                out.extend((self.attitude(t0 + i * self.step_dt_s), 1) for i in range(s.n_steps))
+                out.append((s.C_start, s.n_steps, None, None))
+                continue
+            for i in range(s.n_steps):
+                k = s.start_step + i
+                C = 0.5 * (self.attitude(k * dt) + self.attitude((k + 1) * dt))
+                r = sensed_rates(self, k * n_sub, n_sub, imu_dt_s, earth_rate_ned, gravity_ned).mean(axis=0)
+                out.append((C, 1, r[3:6], r[0:3]))
         return out
 
 

@@ -14,7 +14,7 @@ from .config import Scenario
 from .imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
 from .motion import Profile
 from .rotations import C_ned_from_body_euler, quat_from_C
-from .states import BIAS, DRIFT, LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
+from .states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -98,7 +98,7 @@ class Plan:
         """``(C_ned_from_body, n_steps)`` pieces of the true attitude over the run (covariance mode)."""
         if self.motion is None:
             return [(self.C_body_from_ned.T, self.n_steps)]
-        return self.motion.linearisation_schedule()
+        return self.motion.linearisation_schedule(self.imu_dt_s, self.earth_rate_ned_rps, self.gravity_ned)
 
     @property
     def p0_per_run(self) -> bool:
@@ -159,7 +159,7 @@ def make_plan(scenario: Scenario) -> Plan:
         mag_kw = _magnetometer_plan(s)
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
-    layout = layout_for(s.filter.second_order)
+    layout = layout_for(s.filter.second_order, s.filter.estimate_scale_factors)
     spec = spec_from_config(s.imu, imu_dt)
     gyro_noise, accel_noise = white_sigmas(s, spec)
     model = _process_model(s, spec, layout, C_nb, lat, step_dt)
@@ -290,6 +290,24 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
                     J_f[idx], J_w[idx], bias_var=sig[idx][BIAS] ** 2, drift_var=sig[idx][DRIFT] ** 2,
                     accel_noise_var=accel_noise ** 2, gyro_noise_var=gyro_noise ** 2,
                     n_window=n_window, velocity_var=sig[idx][0:3] ** 2)
+    if layout.has(ACCEL_SCALE):
+        # scale factors: random constants; TRIAD sees s ⊙ (true value) as more bias, so with
+        # p0: triad ψ0 gains J_f diag(f_b) s_a + J_w diag(ω_b) s_g (at this attitude)
+        p0 = s.filter.p0
+        Sa = np.diag((np.asarray(p0.accel_scale_factor_ppm, float) * 1e-6) ** 2)
+        Sg = np.diag((np.asarray(p0.gyro_scale_factor_ppm, float) * 1e-6) ** 2)
+        sa, sg = layout.slice(ACCEL_SCALE), layout.slice(GYRO_SCALE)
+        P[..., sa, sa] = Sa
+        P[..., sg, sg] = Sg
+        if s.filter.p0.from_ == "triad":
+            f_b = C_bn @ -g_ned
+            w_b = C_bn @ earth.earth_rate_ned(lat)
+            A_f, A_w = J_f * f_b[..., None, :], J_w * w_b[..., None, :]      # J diag(v)
+            P[..., PSI, PSI] += (A_f @ Sa @ np.swapaxes(A_f, -1, -2) + A_w @ Sg @ np.swapaxes(A_w, -1, -2))
+            P[..., PSI, sa] = A_f @ Sa
+            P[..., PSI, sg] = A_w @ Sg
+            P[..., sa, PSI] = np.swapaxes(P[..., PSI, sa], -1, -2)
+            P[..., sg, PSI] = np.swapaxes(P[..., PSI, sg], -1, -2)
     if layout.has(SECOND_ORDER):
         from .error_model import second_order_covariance
 

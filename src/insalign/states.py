@@ -59,8 +59,15 @@ GYRO_DRIFT = StateGroup("gyro_drift", "gyro drift", "ε", r"\varepsilon", "drift
 #: entering ``ΔV̇`` directly, modelled as a random constant (see :mod:`insalign.error_model`).
 SECOND_ORDER = StateGroup("second_order", "second-order specific force", "c", "c", "c", ("N", "E", "D"), "NED",
                           "m/s^2", "µg", 1.0 / units.MICRO_G)
+#: Scale-factor errors (``filter.estimate_scale_factors``): sensed = (1 + s) ⊙ true + bias, body
+#: axes, random constants; observable once the specific force / rate changes direction in the body.
+ACCEL_SCALE = StateGroup("accel_scale", "accelerometer scale factor", "s_a", r"s_a", "sfa", ("x", "y", "z"),
+                         "body", "1", "ppm", 1e6)
+GYRO_SCALE = StateGroup("gyro_scale", "gyro scale factor", "s_g", r"s_g", "sfg", ("x", "y", "z"),
+                        "body", "1", "ppm", 1e6)
 #: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
-GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER)}
+GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER, ACCEL_SCALE,
+                              GYRO_SCALE)}
 
 
 @dataclass(frozen=True)
@@ -147,9 +154,11 @@ def layout_named(group_names) -> StateLayout:
         raise KeyError(f"unknown state group {e.args[0]!r} (known: {', '.join(GROUPS)})") from None
 
 
-def layout_for(second_order: bool = False) -> StateLayout:
-    """The filter's layout: the 12 assignment states, plus ``c`` with ``filter.second_order``."""
-    return LAYOUT.extended(SECOND_ORDER) if second_order else LAYOUT
+def layout_for(second_order: bool = False, scale_factors: bool = False) -> StateLayout:
+    """The filter's layout: the 12 assignment states, plus ``c`` with ``filter.second_order``, plus
+    the accelerometer and gyro scale factors with ``filter.estimate_scale_factors``."""
+    extra = ((SECOND_ORDER,) if second_order else ()) + ((ACCEL_SCALE, GYRO_SCALE) if scale_factors else ())
+    return LAYOUT.extended(*extra) if extra else LAYOUT
 
 
 def layout_from_names(state_names) -> StateLayout:

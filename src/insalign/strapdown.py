@@ -17,11 +17,15 @@ Each 25 Hz step consumes 4 increments (α_j, Δβ_j), j = 1..4, of the 100 Hz IM
 
 * Velocity (NED, transport rate ρ = 0 because the position is fixed and known)::
 
-      Δv_b = ΣΔβ_j + ½ (Σα_j) × (ΣΔβ_j) + (c·α) × Δβ4 + (c·Δβ) × α4     (rotation + sculling)
+      Δv_b = ΣΔβ + ½ θ × ΣΔβ + ⅙ θ × (θ × ΣΔβ) + (c·α) × Δβ4 + (c·Δβ) × α4   (θ = Σα_j)
       v_k  = v_{k−1} + (I − ½[ζ×]) C_{k−1} Δv_b + (g_NED − 2 Ω_NED × v_{k−1}) Δt
 
   Both the body rotation term ½ θ×Δv and the frame-rotation term −½ ζ× are kept: at rest they
   cancel, while keeping only one would create a false acceleration of ≈ 1.3 µg.
+  The second-order rotation term ⅙ θ×(θ×Δv) (Savage, Strapdown Analytics §7.2) is negligible at
+  rest (θ ≈ 3e-6 rad) but not on a turntable: without it a 180° roll slew at 10 °/s, where the
+  specific force turns in the body, leaves 1.4 mm/s of velocity error (θ = 7e-3 rad per step;
+  ⅙ θ² |Δv| ≈ 3 µm/s per step, always along f); with it, tests/test_motion.py.
 
 Two forms of the same mechanisation: :class:`StrapdownINS` (plain numpy, a batch of runs,
 the readable reference) and :func:`step_lanes` / :func:`reset_lanes` (compiled, a block of W
@@ -76,7 +80,7 @@ def step_increments(dtheta: np.ndarray, dv: np.ndarray, coning: bool = True) -> 
     sub-increments (B, 4, 3) each: the coning and sculling corrections of the module docstring."""
     theta = dtheta[:, 0] + dtheta[:, 1] + dtheta[:, 2] + dtheta[:, 3]
     dvel = dv[:, 0] + dv[:, 1] + dv[:, 2] + dv[:, 3]
-    dv_b = dvel + 0.5 * cross(theta, dvel)
+    dv_b = dvel + 0.5 * cross(theta, dvel) + cross(theta, cross(theta, dvel)) / 6.0
     phi = theta.copy()
     if coning:
         c1, c2, c3 = CONING_4
@@ -166,9 +170,12 @@ def step_lanes(mech, a, f, q, C, v, phi, dv_b, r, W):
         dl0 = f[0, 0, w] + f[1, 0, w] + f[2, 0, w] + f[3, 0, w]
         dl1 = f[0, 1, w] + f[1, 1, w] + f[2, 1, w] + f[3, 1, w]
         dl2 = f[0, 2, w] + f[1, 2, w] + f[2, 2, w] + f[3, 2, w]
-        b0 = dl0 + 0.5 * (th1 * dl2 - th2 * dl1)
-        b1 = dl1 + 0.5 * (th2 * dl0 - th0 * dl2)
-        b2 = dl2 + 0.5 * (th0 * dl1 - th1 * dl0)
+        x0 = th1 * dl2 - th2 * dl1                   # θ × Δv
+        x1 = th2 * dl0 - th0 * dl2
+        x2 = th0 * dl1 - th1 * dl0
+        b0 = dl0 + 0.5 * x0 + (th1 * x2 - th2 * x1) / 6.0
+        b1 = dl1 + 0.5 * x1 + (th2 * x0 - th0 * x2) / 6.0
+        b2 = dl2 + 0.5 * x2 + (th0 * x1 - th1 * x0) / 6.0
         if mech.coning:
             ca0 = c1 * a[0, 0, w] + c2 * a[1, 0, w] + c3 * a[2, 0, w]
             ca1 = c1 * a[0, 1, w] + c2 * a[1, 1, w] + c3 * a[2, 1, w]
