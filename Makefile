@@ -39,13 +39,17 @@ figures: $(STAMP)
 ##   $(ASSIGN_DIR)/report.md (+ .html, figures/). Incremental: a result newer than its config, the
 ##   base and the simulation code is kept; `make -B assignment` recomputes everything.
 ##   Output directories: make assignment ASSIGN_DIR=/tmp/a, make assignment-quick QUICK_DIR=/tmp/q.
-EXPERIMENTS := lkf-single lkf-mc lkf-p0-small lkf-p0-large lkf-p0-triad lkf-mag ekf ekf-mag drawn-triad
-SRC         := $(filter-out src/insalign/report.py,$(wildcard src/insalign/*.py))
+##   The experiments are the scenarios of configs/assignment/ (every *.yaml but base.yaml, the rule
+##   align report --configs applies too): a new file there is a new experiment of both.
 A_CFG       := configs/assignment
+EXPERIMENTS := $(filter-out base,$(basename $(notdir $(wildcard $(A_CFG)/*.yaml))))
+# what the results depend on: everything but the modules that only read them
+SRC         := $(filter-out $(addprefix src/insalign/,report.py render.py plots.py statistics.py),$(wildcard src/insalign/*.py))
 ASSIGN_DIR  ?= results/assignment
 QUICK_DIR   ?= results/assignment-quick
 QUICK_RUNS   = 6
-QUICK_SET    = --set duration_s=60 --set monte_carlo.runs=$(QUICK_RUNS) --set output.record_every=25 --n-jobs 1
+QUICK_S      = 60
+QUICK_SET    = --set duration_s=$(QUICK_S) --set monte_carlo.runs=$(QUICK_RUNS) --set output.record_every=25 --n-jobs 1
 
 assignment: $(EXPERIMENTS:%=$(ASSIGN_DIR)/%.h5) $(ASSIGN_DIR)/observability.json
 	$(BIN)/align report $(ASSIGN_DIR) --configs $(A_CFG)
@@ -57,7 +61,7 @@ $(ASSIGN_DIR)/observability.json: $(A_CFG)/base.yaml $(SRC) | $(STAMP)
 	mkdir -p $(@D)
 	$(BIN)/align observability $< --set magnetometer.enabled=true --json > $@.tmp && mv $@.tmp $@
 
-## assignment-quick: the same sweep with 6 runs × 60 s (lkf-single: 1 run) into $(QUICK_DIR) (< 1 min)
+## assignment-quick: the same sweep with 6 runs × 60 s (lkf-single: 1 run) into $(QUICK_DIR) (about 1 min)
 assignment-quick: $(EXPERIMENTS:%=$(QUICK_DIR)/%.h5) $(QUICK_DIR)/observability.json
 	$(BIN)/align report $(QUICK_DIR) --configs $(A_CFG)
 
@@ -66,9 +70,11 @@ $(QUICK_DIR)/lkf-single.h5: QUICK_RUNS = 1
 $(QUICK_DIR)/%.h5: $(A_CFG)/%.yaml $(A_CFG)/base.yaml $(SRC) | $(STAMP)
 	$(BIN)/align run $< --out $@ --force -q $(QUICK_SET)
 
+# the Riccati horizon of the observability analysis is the runs' duration
 $(QUICK_DIR)/observability.json: $(A_CFG)/base.yaml $(SRC) | $(STAMP)
 	mkdir -p $(@D)
-	$(BIN)/align observability $< --set magnetometer.enabled=true --json > $@.tmp && mv $@.tmp $@
+	$(BIN)/align observability $< --set magnetometer.enabled=true --set duration_s=$(QUICK_S) --json > $@.tmp \
+		&& mv $@.tmp $@
 
 ## docs: regenerate the generated documentation (bad-input table)
 docs: $(STAMP)

@@ -23,6 +23,33 @@ from .states import STATE_NAMES
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="insalign: Monte Carlo alignment and calibration of a stationary strapdown INS.")
 
+
+def _flags_without_type() -> None:
+    """typer (0.29) shows the value type of every option in ``--help``, ``<bool>`` even for flags
+    that take no value (``--force``, ``--help`` itself): flags show none."""
+    try:
+        from typer.core import TyperOption
+    except ImportError:  # pragma: no cover - another typer: its own help format
+        return
+    shown = TyperOption.display_type_rich
+    if getattr(shown, "insalign_flags", False):
+        return
+
+    def display_type_rich(self, ctx):
+        if getattr(self, "is_flag", False) and self.metavar is None:
+            return None
+        return shown(self, ctx)
+
+    display_type_rich.insalign_flags = True
+    TyperOption.display_type_rich = display_type_rich
+
+
+_flags_without_type()
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word if n == 1 else word + 's'}"
+
 #: Exit code of a run that finished without a single usable run.
 EXIT_NO_USABLE_RUN = 3
 
@@ -106,7 +133,8 @@ def run(
     runs: Annotated[int | None, typer.Option(help="override monte_carlo.runs")] = None,
     set_: Annotated[list[str], typer.Option("--set", help="override a key: --set filter.kind=ekf")] = [],  # noqa: B006
     force: Annotated[bool, typer.Option("--force", help="overwrite an existing results file")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or summary")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="print nothing but errors (no progress, summary or "
+                                                                 "results line)")] = False,
     explain_p0: Annotated[bool, typer.Option("--explain-p0", help="print P(0)'s σ and correlations; no run")] = False,
     resume: Annotated[bool, typer.Option("--resume", help="continue the partial file of an interrupted run")] = False,
     backend: Annotated[str | None, typer.Option(help="loky (local processes) or dask")] = None,
@@ -166,17 +194,35 @@ def run(
     except NoUsableRuns as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(EXIT_NO_USABLE_RUN) from None
-    if not quiet:
-        from .statistics import print_final_summary
+    if quiet:
+        return
+    from .statistics import print_final_summary
 
-        print_final_summary(rep.path)
-    runs_line = f"{rep.computed} runs × {rep.n_steps} steps"
+    print_final_summary(rep.path)
+    runs_line = f"{_plural(rep.computed, 'run')} × {rep.n_steps} steps"
     if rep.computed != rep.runs:           # after --resume: this call's share, then the file's
-        runs_line += f" computed now, {rep.runs} runs in the file"
+        runs_line += f" computed now, {_plural(rep.runs, 'run')} in the file"
     typer.echo(f"results: {rep.path}  ({runs_line}, "
                f"{rep.wall_s:.1f} s, {rep.steps_per_s:,.0f} realisation-steps/s, "
                f"{'1 process' if rep.n_jobs == 1 else f'{rep.n_jobs} worker processes'}, batch {rep.batch_size}, "
                f"engine {rep.engine})")
+    typer.echo(_size_line(rep.path, scenario))
+
+
+def _size_line(path: Path, scenario) -> str:
+    """What makes the file as large as it is (the stored records) and how to make it smaller."""
+    from .resources import human_bytes
+
+    size = path.stat().st_size
+    rec = scenario.output.record_every
+    rate = scenario.ins.output_rate_hz / rec
+    n_rec = int(round(scenario.duration_s * scenario.ins.output_rate_hz)) // rec + 1
+    line = (f"file: {human_bytes(size)} — {n_rec} records per run ({rate:g} Hz: every {'' if rec == 1 else f'{rec}th '}"
+            f"{scenario.ins.output_rate_hz:g} Hz step, output.record_every {rec})")
+    if n_rec > 200:
+        line += (f"; --set output.record_every={rec * 5} stores {rate / 5:g} Hz, a file about 5× smaller "
+                 "(coarser histories)")
+    return line
 
 
 def _check_writable(target: Path) -> None:
@@ -217,7 +263,7 @@ def _check_writable(target: Path) -> None:
 
 @app.command()
 def check(config: Annotated[Path, typer.Argument(help="scenario YAML file")],
-          set_: Annotated[list[str], typer.Option("--set")] = []):  # noqa: B006
+          set_: Annotated[list[str], typer.Option("--set", help="override a key: --set filter.kind=ekf")] = []):  # noqa: B006
     """Validate a scenario and print it with every default filled in."""
     typer.echo(_load(config, list(set_)).to_yaml(), nl=False)
 
@@ -350,22 +396,68 @@ def covariance(
 @app.command()
 def report(
     results_dir: Annotated[Path, typer.Argument(help="directory of the assignment results (make assignment)")],
-    configs: Annotated[Path | None, typer.Option("--configs", help="scenario sources, e.g. configs/assignment")]
-    = None,
+    configs: Annotated[Path | None, typer.Option("--configs", help="the sweep's scenario folder (the experiments: "
+                                                    "every *.yaml but base.yaml), e.g. configs/assignment")] = None,
     dpi: Annotated[int, typer.Option("--dpi", help="resolution of the figures")] = 110,
+    self_contained: Annotated[bool, typer.Option("--self-contained", help="embed the figures in report.html "
+                                                                           "(base64; a larger file)")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress")] = False,
 ):
-    """Assignment report DIR/report.md + report.html (figures in DIR/figures) from the sweep's results."""
+    """Assignment report DIR/report.md + report.html + values.json (figures in DIR/figures) from the sweep's results."""
     from .report import ReportError, build_report
 
     if dpi < 20 or dpi > 1200:
         raise BadInput(f"--dpi {dpi}: expected 20…1200")
-    try:
-        res = build_report(results_dir, configs, dpi=dpi)
-    except ReportError as e:
-        raise BadInput(str(e)) from None
+    with _ReportProgress(enabled=not quiet) as bar:
+        try:
+            res = build_report(results_dir, configs, dpi=dpi, self_contained=self_contained, progress=bar.step)
+        except ReportError as e:
+            raise BadInput(str(e)) from None
     for w in res.warnings:
         typer.echo(f"warning: {w}", err=True)
-    typer.echo(f"report: {res.markdown}  {res.html}  ({len(res.figures)} figures in {res.markdown.parent / 'figures'})")
+    size = res.html.stat().st_size
+    typer.echo(f"report: {res.markdown} ({res.lines} lines)  {res.html} ({size / 1e6:.2f} MB"
+               f"{', figures embedded' if self_contained else ''})  {res.values_path.name}  "
+               f"({_plural(len(res.figures), 'figure')} in {res.markdown.parent / 'figures'})")
+
+
+class _ReportProgress:
+    """The step ``align report`` is at, on stderr: a spinner line on a terminal, one line per
+    file read otherwise (figures are counted, not listed)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._status = None
+        self._t0 = 0.0
+
+    def __enter__(self):
+        import time
+
+        self._t0 = time.perf_counter()
+        if self.enabled and sys.stderr.isatty():
+            from rich.console import Console
+
+            self._status = Console(stderr=True).status("report")
+            self._status.__enter__()
+        return self
+
+    def step(self, text: str) -> None:
+        import time
+
+        if not self.enabled:
+            return
+        line = f"report: {text}  [{time.perf_counter() - self._t0:.0f} s]"
+        if self._status is not None:
+            self._status.update(line)
+        elif not text.startswith("figure ") or text.startswith("figure 1/"):
+            typer.echo(line if not text.startswith("figure 1/") else
+                       f"report: drawing {text.split('/', 1)[1].split(':')[0]} figures  "
+                       f"[{time.perf_counter() - self._t0:.0f} s]", err=True)
+
+    def __exit__(self, *exc):
+        if self._status is not None:
+            self._status.__exit__(*exc)
+        return False
 
 
 def _one_line(text: str) -> str:

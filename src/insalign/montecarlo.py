@@ -315,7 +315,8 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
         todo = writer.pending_runs()
         if progress:                     # the start line: what is computed and how big it gets
             print(f"{target}: {len(todo)}" + (f" of {mc.runs}" if len(todo) < mc.runs else "")
-                  + f" runs × {plan.n_steps} steps, about {human_bytes(size)} to write ({human_bytes(free)} free)",
+                  + (" run" if mc.runs == 1 else " runs")
+                  + f" × {plan.n_steps} steps, about {human_bytes(size)} to write ({human_bytes(free)} free)",
                   file=sys.stderr, flush=True)
         tasks = [todo[i:i + bs] for i in range(0, len(todo), bs)]
         # failures are announced once a healthy run exists; if none ever does, the one error line

@@ -1,8 +1,10 @@
-"""Figures of a results file (``align plot``): one per state group and one consistency figure.
+"""Figures of a results file (``align plot``) and the comparison figures of the report.
 
 Rendered with the Agg canvas (no display, no pyplot state). What each figure shows, and the
 choices behind it, are in ``docs/plots-and-statistics.md``. All numbers come from
-:mod:`insalign.statistics`, the same code as ``align summary``.
+:mod:`insalign.statistics`, the same code as ``align summary``. Every legend entry has a style
+of its own (colour, line style, fill) and no text overlaps another panel (tested with
+matplotlib's tight bounding boxes).
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from . import statistics as st
-from .states import LAYOUT
 
 FORMATS = ("png", "pdf", "svg")
 YSCALES = ("linear", "symlog")
@@ -28,7 +29,11 @@ PSI_SS_TEX = (r"$-\Psi_{ss,N} = -\nabla_E/g$", r"$-\Psi_{ss,E} = +\nabla_N/g$",
               r"$-\Psi_{ss,D} = -\varepsilon_E/(\Omega\cos\lambda) + \tan\lambda\,\nabla_E/g$")
 
 COLORS = {"mean": "black", "prior_mean": "tab:purple", "post": "tab:blue", "prior": "tab:orange",
-          "band": "tab:green", "runs": "0.55", "theory": "tab:red"}
+          "band": "tab:green", "runs": "0.55", "theory": "tab:red", "truth": "tab:brown", "one_draw": "0.35"}
+#: Line styles of the curves that share a colour family; one style per legend entry.
+STYLES = {"prior": (0, (4.0, 2.5)), "prior_mean": ":", "theory": "-.", "truth": (0, (7.0, 2.0, 1.5, 2.0))}
+#: Colours of the experiments compared in one figure (report).
+SERIES = ("black", "tab:blue", "tab:red", "tab:green", "tab:purple", "tab:brown")
 
 
 class PlotError(ValueError):
@@ -49,16 +54,22 @@ def safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "results"
 
 
-def figure_names(name: str) -> list[str]:
+def figure_kinds(layout=st.LAYOUT) -> list[str]:
+    """The figures :func:`plot_results` can draw: one per state group, then ``consistency``."""
+    return [g.name for g in layout.groups] + ["consistency"]
+
+
+def figure_names(name: str, layout=st.LAYOUT) -> list[str]:
     """File stems written by :func:`plot_results`, in order."""
-    return [f"{safe_name(name)}_{g.name}" for g in LAYOUT.groups] + [f"{safe_name(name)}_consistency"]
+    return [f"{safe_name(name)}_{k}" for k in figure_kinds(layout)]
 
 
-def _time_axis(t: np.ndarray) -> tuple[np.ndarray, str]:
+def time_axis(t: np.ndarray) -> tuple[np.ndarray, str]:
+    """Time in s, or in min for runs longer than :data:`MINUTES_ABOVE_S`: (values, axis label)."""
     return (t / 60.0, "time [min]") if t[-1] > MINUTES_ABOVE_S else (t, "time [s]")
 
 
-def _new_figure(height_in: float):
+def new_figure(height_in: float):
     """A figure on an Agg canvas; fixed margins (a constrained layout would double the drawing time)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -68,10 +79,27 @@ def _new_figure(height_in: float):
     return fig
 
 
+def save(fig, path: Path, dpi: int, fmt: str = "png") -> Path:
+    """Write a figure (reproducible bytes: no creation date in PDF/SVG)."""
+    meta = {"CreationDate": None} if fmt == "pdf" else ({"Date": None} if fmt == "svg" else None)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        fig.savefig(path, dpi=dpi, format=fmt, metadata=meta)
+    except OSError as err:
+        raise PlotError(f"{path}: cannot write ({err.strerror or err})") from None
+    return path
+
+
 def _style(ax) -> None:
+    from matplotlib.ticker import ScalarFormatter
+
     ax.grid(True, lw=0.4, alpha=0.5)
     ax.tick_params(labelsize=8)
     ax.axhline(0.0, color="0.3", lw=0.5)
+    if ax.get_yscale() == "linear":          # the units are chosen so that no axis multiplier is needed
+        f = ScalarFormatter(useOffset=False)
+        f.set_powerlimits((-4, 5))
+        ax.yaxis.set_major_formatter(f)
 
 
 def _read_runs(f, rows: np.ndarray, k: int) -> np.ndarray | None:
@@ -86,10 +114,12 @@ def _read_runs(f, rows: np.ndarray, k: int) -> np.ndarray | None:
 
 
 def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="png,pdf", runs_shown: int = 0,
-                 yscale: str = "linear", dpi: int = 150) -> tuple[list[Path], st.Analysis]:
+                 yscale: str = "linear", dpi: int = 150, kinds: list[str] | None = None
+                 ) -> tuple[list[Path], st.Analysis]:
     """Write the figures of a results file; returns the paths written and the analysis used.
 
-    Raises :class:`insalign.store.ResultsError` for a file that is not a readable results file and
+    ``kinds`` selects figures of :func:`figure_kinds` (default: all). Raises
+    :class:`insalign.store.ResultsError` for a file that is not a readable results file and
     :class:`PlotError` for bad options.
     """
     from .store import open_results
@@ -104,6 +134,7 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
     path = Path(path)
     out = Path(out_dir) if out_dir is not None else path.parent
     with open_results(path) as f:
+        layout = st.file_layout(f)
         if f.attrs.get("mode") == "covariance":
             env = {"name": str(f.attrs["name"]), "kind": str(f.attrs["filter_kind"]),
                    "mag": bool(f.attrs["magnetometer"]), "time_s": f["time_s"][...],
@@ -111,52 +142,49 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
             an = None
         else:
             an = st.analyse(f)
-            runs = _read_runs(f, an.rows, runs_shown)
+            # one run is already the mean: no separate individual line
+            runs = _read_runs(f, an.rows, runs_shown if an.n_runs > 1 else 0)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise PlotError(f"{out}: cannot create the output directory ({err.strerror or err})") from None
     if an is None:                             # covariance-only file: σ envelopes, no errors
-        makers = [lambda g=g, sl=sl: _envelope_figure(env, g, sl, yscale) for g, sl in LAYOUT.slices]
-        stems = figure_names(env["name"])[: len(makers)]
+        makers = {g: (lambda g=g, sl=sl: _envelope_figure(env, g, sl, yscale, layout)) for g, sl in layout.slices}
+        name = env["name"]
     else:
-        makers = [lambda g=g, sl=sl: _group_figure(an, g, sl, runs, yscale) for g, sl in LAYOUT.slices]
-        makers.append(lambda: _consistency_figure(an))
-        stems = figure_names(an.attrs["name"])
+        makers = {g: (lambda g=g, sl=sl: group_figure(an, g, sl, runs, yscale)) for g, sl in layout.slices}
+        makers["consistency"] = lambda: consistency_figure(an)
+        name = an.attrs["name"]
+    wanted = list(makers) if kinds is None else [k for k in kinds if k in makers]
     written = []
-    for stem, make in zip(stems, makers, strict=True):
-        fig = make()                          # one figure at a time: memory stays that of one figure
+    for kind in wanted:
+        fig = makers[kind]()                  # one figure at a time: memory stays that of one figure
         for ext in fmts:
-            target = out / f"{stem}.{ext}"
-            meta = {"CreationDate": None} if ext == "pdf" else ({"Date": None} if ext == "svg" else None)
-            try:
-                fig.savefig(target, dpi=dpi, format=ext, metadata=meta)
-            except OSError as err:
-                raise PlotError(f"{target}: cannot write ({err.strerror or err})") from None
-            written.append(target)
+            written.append(save(fig, out / f"{safe_name(name)}_{kind}.{ext}", dpi, ext))
     return written, an
 
 
-def _envelope_figure(env: dict, group: str, sl: slice, yscale: str):
+def _envelope_figure(env: dict, group: str, sl: slice, yscale: str, layout):
     """±3σ prior and posterior of a covariance-only file (``align covariance``)."""
-    t, t_label = _time_axis(env["time_s"])
+    t, t_label = time_axis(env["time_s"])
     prior, post = env["prior"][:, sl], env["post"][:, sl]
-    unit, k = st.display_unit(group, float(np.nanmax(prior)))
-    fig = _new_figure(7.0)
+    unit, k = st.display_unit(group, float(np.nanmax(prior)), layout)
+    fig = new_figure(7.0)
     axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.9,
-                                                        "bottom": 0.14, "hspace": 0.09})
+                                                        "bottom": 0.14, "hspace": 0.14})
     for j, ax in enumerate(axes):
         i = sl.start + j
-        hp = ax.plot(t, 3 * prior[:, j] * k, t, -3 * prior[:, j] * k, color=COLORS["prior"], lw=2.6, alpha=0.5)
-        hq = ax.plot(t, 3 * post[:, j] * k, t, -3 * post[:, j] * k, color=COLORS["post"], lw=0.9)
+        hq = ax.plot(t, 3 * post[:, j] * k, t, -3 * post[:, j] * k, color=COLORS["post"], lw=1.0)
+        hp = ax.plot(t, 3 * prior[:, j] * k, t, -3 * prior[:, j] * k, color=COLORS["prior"], lw=1.3,
+                     ls=STYLES["prior"])
         if yscale == "symlog":
             ax.set_yscale("symlog", linthresh=float(np.nanmin(post[:, j][post[:, j] > 0]) * k) if np.any(post[:, j] > 0)
                           else 1.0)
         _style(ax)
-        ax.set_ylabel(f"{LAYOUT.tex_labels[i]} [{unit}]", fontsize=9)
+        ax.set_ylabel(f"{layout.tex_labels[i]} [{unit}]", fontsize=9)
     axes[-1].set_xlabel(t_label, fontsize=9)
     axes[-1].set_xlim(t[0], t[-1])
-    fig.suptitle(f"{LAYOUT.group(group).title} — filter ±3σ (covariance only, linearised at the true attitude)\n"
+    fig.suptitle(f"{layout.group(group).title} — filter ±3σ (covariance only, linearised at the true attitude)\n"
                  f"{env['name']}: {env['kind'].upper()}, magnetometer {'on' if env['mag'] else 'off'}",
                  fontsize=10, y=0.985)
     fig.legend([hp[0], hq[0]], [r"$\pm 3\sigma$ propagated (prior)", r"$\pm 3\sigma$ updated (posterior)"],
@@ -164,48 +192,56 @@ def _envelope_figure(env: dict, group: str, sl: slice, yscale: str):
     return fig
 
 
-def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None, yscale: str):
+def group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None, yscale: str = "linear"):
+    """Three panels (the group's components) of the errors against the filter's ±3σ."""
+    layout = an.layout
     m = an.moments
     N = an.n_runs
-    t, t_label = _time_axis(an.time_s)
+    t, t_label = time_axis(an.time_s)
     sig_post, sig_prior = m["sigma_post_mean"][:, sl], m["sigma_prior_mean"][:, sl]
     mean_post, mean_prior = m["error_post_mean"][:, sl], m["error_prior_mean"][:, sl]
-    big = float(np.nanmax([np.nanmax(np.abs(mean_post)), np.nanmax(sig_post), np.nanmax(sig_prior)]))
-    unit, k = st.display_unit(group, big)
+    k0 = int(np.searchsorted(t, t[0] + TRANSIENT_FRACTION * (t[-1] - t[0]))) if yscale == "linear" else 0
+    k0 = min(k0, t.size - 1)                   # the unit suits what the panel shows (transient clipped)
+    big = float(np.nanmax([np.nanmax(np.abs(mean_post[k0:])), np.nanmax(sig_post[k0:]), np.nanmax(sig_prior[k0:])]))
+    unit, k = st.display_unit(group, big, layout)
     theory = an.psi_ss if group == "misalignment" else None
+    single = N == 1
 
-    fig = _new_figure(7.6)
+    fig = new_figure(7.6)
     axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.905,
-                                                        "bottom": 0.185, "hspace": 0.09})
+                                                        "bottom": 0.2, "hspace": 0.14})
     handles = {}
     for j, ax in enumerate(axes):
         i = sl.start + j
         if runs is not None:
-            lines = ax.plot(t, runs[:, :, i].T * k, color=COLORS["runs"], lw=0.4, alpha=0.45)
-            handles[f"{runs.shape[0]} individual runs (posterior error)"] = lines[0]
+            lines = ax.plot(t, runs[:, :, i].T * k, color=COLORS["runs"], lw=0.4, alpha=0.45, zorder=1)
+            handles[f"{st._plural(runs.shape[0], 'individual run')} (posterior error)"] = lines[0]
         band = 3.0 * sig_post[:, j] * k / math.sqrt(N)
-        handles[r"$\pm 3\sigma/\sqrt{N}$ (band for the mean)"] = ax.fill_between(
-            t, -band, band, color=COLORS["band"], alpha=0.25, lw=0)
-        # prior under the posterior, wide and translucent: both stay visible where they coincide
-        h = ax.plot(t, 3 * sig_prior[:, j] * k, t, -3 * sig_prior[:, j] * k, color=COLORS["prior"], lw=2.6,
-                    alpha=0.5, solid_capstyle="butt")
-        handles[r"$\pm 3\sigma$ propagated (prior)"] = h[0]
-        h = ax.plot(t, 3 * sig_post[:, j] * k, t, -3 * sig_post[:, j] * k, color=COLORS["post"], lw=0.9)
+        if not single:                         # for one run the band of the mean is ±3σ itself
+            handles[r"$\pm 3\sigma/\sqrt{N}$ (band for the mean)"] = ax.fill_between(
+                t, -band, band, facecolor=COLORS["band"], alpha=0.3, lw=0, zorder=2)
+            ax.plot(t, band, t, -band, color=COLORS["band"], lw=0.7, zorder=2)   # edges: visible over the runs
+        # posterior solid under the dashed prior: where the two coincide both colours alternate
+        h = ax.plot(t, 3 * sig_post[:, j] * k, t, -3 * sig_post[:, j] * k, color=COLORS["post"], lw=1.0, zorder=3)
         handles[r"$\pm 3\sigma$ updated (posterior)"] = h[0]
-        handles["mean error, prior"] = ax.plot(t, mean_prior[:, j] * k, color=COLORS["prior_mean"], lw=0.7,
-                                               ls=":")[0]
-        handles[f"mean error over {N} runs, posterior"] = ax.plot(t, mean_post[:, j] * k, color=COLORS["mean"],
-                                                                  lw=1.2)[0]
+        h = ax.plot(t, 3 * sig_prior[:, j] * k, t, -3 * sig_prior[:, j] * k, color=COLORS["prior"], lw=1.3,
+                    ls=STYLES["prior"], zorder=4)
+        handles[r"$\pm 3\sigma$ propagated (prior)"] = h[0]
+        handles["prior error of the run" if single else "mean error, prior"] = ax.plot(
+            t, mean_prior[:, j] * k, color=COLORS["prior_mean"], lw=0.8, ls=STYLES["prior_mean"], zorder=5)[0]
+        handles["posterior error of the run" if single else f"mean error over {N} runs, posterior"] = ax.plot(
+            t, mean_post[:, j] * k, color=COLORS["mean"], lw=1.2, zorder=6)[0]
         if theory is not None:
             y = -theory[j] * k
-            handles[r"theory $-\Psi_{ss}$ (mean error if $\hat{x}$ stays 0 on the unobservable direction)"] = \
-                ax.axhline(y, color=COLORS["theory"], lw=1.0, ls="-.")
-            ax.annotate(PSI_SS_TEX[j] + f" = {y:+.3g} {unit}", xy=(0.99, y), xycoords=("axes fraction", "data"),
-                        ha="right", va="bottom", fontsize=7, color=COLORS["theory"],
-                        bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 0.5})
+            h = ax.axhline(y, color=COLORS["theory"], lw=1.0, ls=STYLES["theory"], zorder=7)
+            handles[r"theory $-\Psi_{ss}$ (the error if $\hat{x}$ stays 0 on the unobservable direction)"] = h
+            # the formula in a small legend of its own, placed by matplotlib where the curves are not
+            leg = ax.legend([h], [PSI_SS_TEX[j] + f" = {y:+.3g} {unit}"], loc="best", fontsize=7, frameon=True,
+                            framealpha=0.85, handlelength=1.8, borderaxespad=0.3)
+            leg.get_frame().set_linewidth(0.0)
             truth = -m["truth_mean"][:, i] * k
-            handles[r"$-\bar\Psi$ (true misalignment, negated)"] = ax.plot(t, truth, color=COLORS["theory"],
-                                                                          lw=0.6, ls=":")[0]
+            handles[r"$-\bar\Psi$ (true misalignment, negated)"] = ax.plot(
+                t, truth, color=COLORS["truth"], lw=0.9, ls=STYLES["truth"], zorder=6)[0]
         if yscale == "symlog":
             pos = band[band > 0]
             lt = 10.0 ** math.floor(math.log10(float(pos.min()))) if pos.size else 1.0
@@ -215,15 +251,14 @@ def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | Non
                                     *(() if runs is None else runs[:, :, i] * k),
                                     *(() if theory is None else [np.full_like(t, theory[j] * k)])], unit)
         _style(ax)
-        ax.set_ylabel(f"{LAYOUT.tex_labels[i]} [{unit}]", fontsize=9)
+        ax.set_ylabel(f"{layout.tex_labels[i]} [{unit}]", fontsize=9)
     axes[-1].set_xlabel(t_label, fontsize=9)
     axes[-1].set_xlim(t[0], t[-1])
-    title = f"{LAYOUT.group(group).title} — estimation error $\\hat{{x}}-x$\n{an.describe()}"
+    title = f"{layout.group(group).title} — estimation error $\\hat{{x}}-x$\n{an.describe()}"
     if an.partial:
         title += " (finished runs only)"
     fig.suptitle(title, fontsize=10, y=0.985)
-    order = [lab for lab in handles]
-    fig.legend([handles[lab] for lab in order], order, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=2,
+    fig.legend(list(handles.values()), list(handles), loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=2,
                fontsize=7, frameon=False)
     if group == "misalignment" and theory is None:
         axes[0].set_title("magnetometer on: no velocity-only steady-state line", fontsize=7, loc="right")
@@ -231,7 +266,7 @@ def _group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | Non
 
 
 #: Linear y-limits ignore the first part of the record when the initial transient would
-#: otherwise squeeze the steady part into a sliver (``--yscale symlog`` shows everything).
+#: otherwise squeeze the steady part into a sliver (``align plot --yscale symlog`` shows it all).
 TRANSIENT_FRACTION = 0.03
 TRANSIENT_RATIO = 2.5
 
@@ -245,38 +280,78 @@ def _clip_transient(ax, t: np.ndarray, curves: list[np.ndarray], unit: str) -> N
     lim = full
     if late > 0 and full > TRANSIENT_RATIO * late:
         lim = late
-        ax.annotate(f"initial transient off scale (up to {full:.3g} {unit}); --yscale symlog shows it",
-                    xy=(0.99, 0.02), xycoords="axes fraction", ha="right", va="bottom", fontsize=6.5,
-                    color="0.35", bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1.0})
+        ax.annotate(f"initial transient off scale (up to {full:.4g} {unit})", xy=(0.99, 0.03),
+                    xycoords="axes fraction", ha="right", va="bottom", fontsize=6.5, color="0.35",
+                    bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1.0}, zorder=10)
     lim = 1.12 * lim if lim > 0 else 1.0
     ax.set_ylim(-lim, lim)
 
 
-def _plain_log_axis(ax) -> None:
-    from matplotlib.ticker import FuncFormatter, LogLocator
+def log_axis(ax, values=None) -> None:
+    """A log y-axis labelled in plain numbers with at least two labelled ticks inside the limits.
 
-    fmt = FuncFormatter(lambda v, _: f"{v:g}")
-    ax.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 3.0, 5.0)))
-    ax.yaxis.set_major_formatter(fmt)
-    ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+    Ticks at 1-2-5 × 10^k; when the data span less than that gives two of, at 1…9 × 10^k; when
+    even that leaves fewer than two, at the limits themselves (rounded to two digits).
+    """
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter, NullLocator
+
+    ax.set_yscale("log")
+    if values is not None:
+        v = np.asarray(values, dtype=float)
+        v = v[np.isfinite(v) & (v > 0)]
+        if v.size:
+            lo, hi = float(v.min()), float(v.max())
+            pad = (hi / lo) ** 0.05 if hi > lo else 1.2
+            ax.set_ylim(lo / pad, hi * pad)
+    lo, hi = ax.get_ylim()
+    ticks: list[float] = []
+    for subs in ((1.0, 2.0, 5.0), tuple(float(s) for s in range(1, 10))):
+        ticks = [s * 10.0 ** e for e in range(math.floor(math.log10(lo)) - 1, math.ceil(math.log10(hi)) + 1)
+                 for s in subs if lo <= s * 10.0 ** e <= hi]
+        if len(ticks) >= 2:
+            break
+    if len(ticks) < 2:
+        ticks = [float(f"{lo * 1.001:.2g}"), float(f"{hi * 0.999:.2g}")]
+        ticks = [x for x in ticks if lo <= x <= hi] or [math.sqrt(lo * hi)]
+    if len(ticks) > 8:                          # a wide span: every other one
+        ticks = ticks[::math.ceil(len(ticks) / 8)]
+    ax.yaxis.set_major_locator(FixedLocator(ticks))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:.3g}"))
+    ax.yaxis.set_minor_locator(NullLocator())
+    ax.yaxis.set_minor_formatter(NullFormatter())
 
 
-def _consistency_figure(an: st.Analysis):
-    from matplotlib.gridspec import GridSpec
-
+def consistency_figure(an: st.Analysis):
+    """ANEES over time: all states (full P when stored) on top, one panel per group below."""
+    layout = an.layout
     post = an.post
     N = an.n_runs
-    t, t_label = _time_axis(an.time_s)
+    t, t_label = time_axis(an.time_s)
     j0 = post.first_record
-    fig = _new_figure(8.0)
-    gs = GridSpec(3, 2, figure=fig, height_ratios=[1.2, 1, 1], left=0.1, right=0.975, top=0.9, bottom=0.2,
-                  hspace=0.62, wspace=0.26)
+    n_groups = len(layout.groups)
+    rows = math.ceil(n_groups / 2)
+    # the layout in inches, top to bottom: title, the all-state panel, the group rows, caption, legend
+    title_in, top_in, row_in, gap_in, foot_in = 0.8, 1.45, 1.2, 0.62, 1.95
+    H = title_in + top_in + rows * (gap_in + row_in) + foot_in
+    fig = new_figure(H)
+    left, right, mid = 0.1, 0.975, 0.1
+
+    def rect(y_top_in: float, height_in: float, col: int | None) -> list[float]:
+        y = 1.0 - (y_top_in + height_in) / H
+        if col is None:
+            return [left, y, right - left, height_in / H]
+        w = (right - left - mid) / 2
+        return [left + col * (w + mid), y, w, height_in / H]
+
     full = post.anees_full
-    top = f"all {LAYOUT.n} states" + (", full-P NEES" if full is not None else "")
-    panels = [(fig.add_subplot(gs[0, :]), top, post.anees if full is None else full, LAYOUT.n)]
-    for n, (g, sl) in enumerate(LAYOUT.slices):
-        panels.append((fig.add_subplot(gs[1 + n // 2, n % 2]), LAYOUT.group(g).title, post.anees_group(sl),
+    top = f"all {layout.n} states" + (", full-P NEES" if full is not None else "")
+    panels = [(fig.add_axes(rect(title_in, top_in, None)), top, post.anees if full is None else full, layout.n)]
+    for n, (g, sl) in enumerate(layout.slices):
+        y = title_in + top_in + gap_in + (n // 2) * (row_in + gap_in)
+        panels.append((fig.add_axes(rect(y, row_in, n % 2)), layout.group(g).title, post.anees_group(sl),
                        sl.stop - sl.start))
+    fixed = an.truth == "fixed" and N > 1
+    diag_line = one = None
     if full is not None:                      # the diagonal version for comparison
         v = post.anees[j0:]
         diag_line, = panels[0][0].plot(t[j0:], np.where(v > 0, v, np.nan), color="0.45", lw=0.8, ls=":")
@@ -284,23 +359,34 @@ def _consistency_figure(an: st.Analysis):
         lo, hi = st.chi2_band(n_states, N)
         band = ax.axhspan(lo, hi, color=COLORS["band"], alpha=0.25, lw=0)
         exp = ax.axhline(n_states, color=COLORS["band"], lw=0.8, ls="--")
+        shown = [lo, hi]
+        if fixed:                             # the band of one draw of the truth, the one that applies
+            lo1, hi1 = st.chi2_band(n_states, 1)
+            one = ax.axhline(lo1, color=COLORS["one_draw"], lw=0.8, ls="-.")
+            ax.axhline(hi1, color=COLORS["one_draw"], lw=0.8, ls="-.")
+            shown += [lo1, hi1]
         v = values[j0:]
         line, = ax.plot(t[j0:], np.where(v > 0, v, np.nan), color=COLORS["mean"], lw=0.9)
-        ax.set_yscale("log")
-        _plain_log_axis(ax)
+        log_axis(ax, np.concatenate([v, shown]) if full is None or ax is not panels[0][0]
+                 else np.concatenate([v, post.anees[j0:], shown]))
         ax.grid(True, which="both", lw=0.3, alpha=0.5)
         ax.tick_params(labelsize=7)
         ax.set_xlim(t[j0], t[-1])
-        frac = post.fraction_in_band(values, n_states)
-        ax.set_title(f"{label} (n = {n_states}): {100 * frac:.0f} % of records in band", fontsize=8)
+        below, inside, above = post.band_shares(values, n_states)
+        where = [f"{100 * inside:.0f} % in band"] + [f"{100 * x:.0f} % {w}" for x, w in ((below, "below"),
+                                                                                       (above, "above")) if x > 0]
+        ax.set_title(f"{label}, n = {n_states}: " + ", ".join(where), fontsize=7.5)
         ax.set_xlabel(t_label, fontsize=8)
         ax.set_ylabel("ANEES", fontsize=8)
     handles = [line, band, exp]
     labels = [f"ANEES of the posterior error over {N} runs" + (" (diagonal NEES)" if full is None else ""),
-              r"95 % $\chi^2$ band: $N\cdot$ANEES $\sim \chi^2(N n)$", "expected value n"]
-    if full is not None:
+              r"95 % $\chi^2$ band of $N$ draws: $N\cdot$ANEES $\sim \chi^2(N n)$", "expected value n"]
+    if one is not None:
+        handles.append(one)
+        labels.append(r"95 % band of one draw, $\chi^2(n)$ (fixed truth)")
+    if diag_line is not None:
         handles.append(diag_line)
-        labels.append(f"{LAYOUT.n} states, diagonal NEES (for comparison)")
+        labels.append(f"{layout.n} states, diagonal NEES (for comparison)")
     fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=7, frameon=False)
     if full is None:
         caption = ("NEES from the stored σ = √diag P only: Σ (e/σ)² over the states of the panel. It equals the\n"
@@ -310,9 +396,133 @@ def _consistency_figure(an: st.Analysis):
         caption = ("Top: full NEES eᵀP⁻¹e stored per run (runs/nees_post); dotted: the diagonal Σ (e/σ)². Group\n"
                    "panels: diagonal NEES from σ = √diag P, equal to the true NEES only when P is diagonal (the\n"
                    "correlations tilt–bias, heading–drift are ignored). Record 0 (P(0)) is not shown.")
-    fig.text(0.1, 0.135, caption, fontsize=7, va="top", ha="left")
+    if fixed:
+        caption += ("\nFixed truth: the runs share one bias and drift, so the N-draw band does not apply; the\n"
+                    "band of one draw does (align summary gives the verdict that applies).")
+    fig.text(left, (foot_in - 0.42) / H, caption, fontsize=7, va="top", ha="left")
     title = f"consistency — ANEES with 95 % χ² bands\n{an.describe()}"
     if an.partial:
         title += " (finished runs only)"
-    fig.suptitle(title, fontsize=10, y=0.985)
+    fig.suptitle(title, fontsize=10, y=1.0 - 0.06 / H)
+    return fig
+
+
+# ============================================================================ comparison figures (report)
+
+def _state_grid(fig, layout, groups, top: float, bottom: float):
+    rows = len(groups)
+    return fig.subplots(rows, 3, sharex=True, squeeze=False, gridspec_kw={
+        "left": 0.1, "right": 0.985, "top": top, "bottom": bottom, "hspace": 0.5, "wspace": 0.36})
+
+
+def p0_figure(items: list[tuple[str, st.Analysis]]):
+    """Filter σ (solid) and |mean error| (dashed) of every group but velocity, one colour per experiment."""
+    from matplotlib.lines import Line2D
+
+    layout = items[0][1].layout
+    groups = st.honest_groups(layout)
+    fig = new_figure(1.2 + 2.05 * len(groups))
+    axes = _state_grid(fig, layout, groups, 1.0 - 0.55 / fig.get_figheight(), 1.05 / fig.get_figheight())
+    handles = []
+    for r, g in enumerate(groups):
+        sl = layout.slice(g)
+        for c in range(3):
+            ax, i = axes[r, c], sl.start + c
+            vals = []
+            big = max(float(np.nanmax(x.moments["sigma_post_mean"][1:, i])) for _, x in items)
+            unit, k = st.display_unit(g.name, big, layout)
+            for (name, x), color in zip(items, SERIES, strict=False):
+                t, lab = time_axis(x.time_s)
+                m = x.moments
+                s_, e_ = m["sigma_post_mean"][1:, i] * k, np.abs(m["error_post_mean"][1:, i]) * k
+                h, = ax.plot(t[1:], s_, color=color, lw=1.0)
+                ax.plot(t[1:], np.where(e_ > 0, e_, np.nan), color=color, lw=0.8, ls="--")
+                vals += [s_, e_]
+                if r == 0 and c == 0:
+                    handles.append((h, f"σ, {name}"))
+            log_axis(ax, np.concatenate(vals))
+            ax.grid(True, which="both", lw=0.3, alpha=0.5)
+            ax.tick_params(labelsize=7)
+            ax.set_title(f"{layout.tex_labels[i]} [{unit}]", fontsize=8)
+            if r == len(groups) - 1:
+                ax.set_xlabel(lab, fontsize=8)
+    dashed = Line2D([], [], color="0.4", lw=0.8, ls="--")
+    fig.legend([h for h, _ in handles] + [dashed], [s for _, s in handles] + ["dashed: |mean error| (same colour)"],
+               loc="lower center", ncol=3, fontsize=7, frameon=False)
+    fig.suptitle("effect of P(0): filter σ (solid) and |mean error| (dashed)", fontsize=10)
+    return fig
+
+
+def state_figure(items: list[tuple[str, st.Analysis]], state: str, title: str):
+    """One state across experiments: mean filter σ (solid), MC std (dashed), |mean error| (dotted)."""
+    from matplotlib.lines import Line2D
+
+    layout = items[0][1].layout
+    i = layout.index(state)
+    g = layout.group_of(i)
+    big = max(float(np.nanmax(x.moments["sigma_post_mean"][1:, i])) for _, x in items)
+    unit, k = st.display_unit(g.name, big, layout)
+    fig = new_figure(4.8)
+    ax = fig.subplots(1, 1, gridspec_kw={"left": 0.11, "right": 0.98, "top": 0.9, "bottom": 0.34})
+    vals, handles = [], []
+    for (name, x), color in zip(items, SERIES, strict=False):
+        t, lab = time_axis(x.time_s)
+        m = x.moments
+        curves = (m["sigma_post_mean"][1:, i], m["error_post_std"][1:, i], np.abs(m["error_post_mean"][1:, i]))
+        for y, ls, lw in zip(curves, ("-", "--", ":"), (1.1, 0.8, 0.9), strict=True):
+            y = y * k
+            h, = ax.plot(t[1:], np.where(y > 0, y, np.nan), color=color, lw=lw, ls=ls)
+            vals.append(y)
+            if ls == "-":
+                handles.append((h, f"σ, {name}"))
+    log_axis(ax, np.concatenate(vals))
+    ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    ax.tick_params(labelsize=8)
+    ax.set_xlabel(lab, fontsize=9)
+    ax.set_ylabel(f"{layout.tex_labels[i]} [{unit}]", fontsize=9)
+    keys = [Line2D([], [], color="0.4", lw=0.8, ls="--"), Line2D([], [], color="0.4", lw=0.9, ls=":")]
+    fig.legend([h for h, _ in handles] + keys, [s for _, s in handles] + ["dashed: MC std (same colour)",
+                                                                          "dotted: |mean error| (same colour)"],
+               loc="lower center", ncol=2, fontsize=7, frameon=False)
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def filters_figure(items: list[tuple[str, st.Analysis]], title: str):
+    """Every state: mean filter σ (solid) and RMS error over the runs (dashed), one colour per experiment."""
+    from matplotlib.lines import Line2D
+
+    layout = items[0][1].layout
+    groups = layout.groups
+    fig = new_figure(1.2 + 1.95 * len(groups))
+    axes = _state_grid(fig, layout, groups, 1.0 - 0.55 / fig.get_figheight(), 1.0 / fig.get_figheight())
+    handles = []
+    for r, g in enumerate(groups):
+        sl = layout.slice(g)
+        for c in range(3):
+            ax, i = axes[r, c], sl.start + c
+            big = max(float(np.nanmax(x.moments["sigma_post_mean"][1:, i])) for _, x in items)
+            unit, k = st.display_unit(g.name, big, layout)
+            vals = []
+            for (name, x), color in zip(items, SERIES, strict=False):
+                t, lab = time_axis(x.time_s)
+                m = x.moments
+                N = x.n_runs
+                rms = np.sqrt(m["error_post_mean"][:, i] ** 2 + m["error_post_std"][:, i] ** 2 * (N - 1) / max(1, N))
+                s_, r_ = m["sigma_post_mean"][1:, i] * k, rms[1:] * k
+                h, = ax.plot(t[1:], s_, color=color, lw=1.0)
+                ax.plot(t[1:], np.where(r_ > 0, r_, np.nan), color=color, lw=0.8, ls="--")
+                vals += [s_, r_]
+                if r == 0 and c == 0:
+                    handles.append((h, f"σ, {name}"))
+            log_axis(ax, np.concatenate(vals))
+            ax.grid(True, which="both", lw=0.3, alpha=0.5)
+            ax.tick_params(labelsize=7)
+            ax.set_title(f"{layout.tex_labels[i]} [{unit}]", fontsize=8)
+            if r == len(groups) - 1:
+                ax.set_xlabel(lab, fontsize=8)
+    dashed = Line2D([], [], color="0.4", lw=0.8, ls="--")
+    fig.legend([h for h, _ in handles] + [dashed], [s for _, s in handles] + ["dashed: RMS error (same colour)"],
+               loc="lower center", ncol=3, fontsize=7, frameon=False)
+    fig.suptitle(title, fontsize=10)
     return fig
