@@ -14,8 +14,11 @@ import pytest
 from insalign.cli import main
 from insalign.config import load_scenario
 from insalign.montecarlo import run_monte_carlo
+from insalign import plots
+from insalign import statistics as st
 from insalign.plots import figure_names
 from insalign.states import N_STATES
+from insalign.store import open_results
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
 GROUP_FILES = ["default_velocity", "default_misalignment", "default_accel_bias", "default_gyro_drift",
@@ -164,3 +167,153 @@ def test_fewer_finished_runs_than_planned(results, tmp_path, capsys):
     assert "2 of 4 planned runs" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == sorted(f"{s}.svg" for s in GROUP_FILES)
     assert "2 of 4 runs finished" in (out / "default_misalignment.svg").read_text()
+
+
+# ---------------------------------------------------------------------------------------------
+# Layout: distinguishable legends, no overlapping text (matplotlib's tight bounding boxes)
+# ---------------------------------------------------------------------------------------------
+
+def _texts(ax) -> list:
+    """The visible, non-empty text artists inside an axes (titles, labels, offset texts,
+    annotations, legends) — what may not overlap each other."""
+    items = [ax.title, ax._left_title, ax._right_title, ax.xaxis.label, ax.yaxis.label,
+             ax.xaxis.get_offset_text(), ax.yaxis.get_offset_text(), *ax.texts]
+    if ax.get_legend() is not None:
+        items.append(ax.get_legend())
+    return [a for a in dict.fromkeys(items)
+            if a.get_visible() and (not hasattr(a, "get_text") or a.get_text())]
+
+
+def layout_problems(fig) -> list[str]:
+    """Overlaps between the panels' tight bounding boxes (ticks, labels, titles, offset texts
+    included), the figure's own texts and legends, and texts inside one panel; anything
+    outside the figure."""
+    import itertools
+
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    boxes = [(f"panel {i} ({ax.get_title() or ax.get_ylabel()})", ax.get_tightbbox(r))
+             for i, ax in enumerate(fig.axes) if ax.get_visible()]
+    own = [t for t in dict.fromkeys(([fig._suptitle] if fig._suptitle else []) + list(fig.texts) + list(fig.legends))
+           if t.get_visible()]
+    boxes += [(f"figure text {getattr(t, 'get_text', lambda: 'legend')()[:25]!r}", t.get_window_extent(r))
+              for t in own]
+    out = [f"{a} overlaps {b}" for (a, ba), (b, bb) in itertools.combinations(boxes, 2) if ba.overlaps(bb)]
+    fb = fig.bbox
+    out += [f"{n} leaves the figure" for n, b in boxes
+            if b.x0 < fb.x0 - 0.5 or b.y0 < fb.y0 - 0.5 or b.x1 > fb.x1 + 0.5 or b.y1 > fb.y1 + 0.5]
+    for i, ax in enumerate(fig.axes):
+        for a, b in itertools.combinations(_texts(ax), 2):
+            if a.get_window_extent(r).overlaps(b.get_window_extent(r)):
+                out.append(f"panel {i}: {a} overlaps {b}")
+    return out
+
+
+def _style_of(h) -> tuple:
+    """What tells a legend entry apart: line colour, dash pattern and marker, or fill colour and hatch."""
+    from matplotlib.colors import to_rgba
+
+    if hasattr(h, "get_linestyle") and hasattr(h, "get_marker"):
+        dashes = getattr(h, "_unscaled_dash_pattern", None)
+        return ("line", to_rgba(h.get_color(), 1.0), h.get_linestyle(), repr(dashes), h.get_marker())
+    fc = h.get_facecolor()
+    fc = fc[0] if np.ndim(fc) > 1 else fc
+    return ("fill", tuple(np.round(to_rgba(fc), 3)), h.get_hatch())
+
+
+def legend_clashes(fig) -> list[str]:
+    """Pairs of entries of one legend drawn in the same style."""
+    out = []
+    legends = list(fig.legends) + [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    for leg in legends:
+        labels = [t.get_text() for t in leg.get_texts()]
+        styles = [_style_of(h) for h in leg.legend_handles]
+        for i in range(len(styles)):
+            for j in range(i + 1, len(styles)):
+                if styles[i] == styles[j]:
+                    out.append(f"{labels[i]!r} and {labels[j]!r} look the same")
+    return out
+
+
+def _analysis(path: Path, runs_shown: int):
+    with open_results(path) as f:
+        an = st.analyse(f)
+        runs = plots._read_runs(f, an.rows, runs_shown if an.n_runs > 1 else 0)
+    return an, runs
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory) -> Path:
+    scenario = load_scenario(CONFIG, {"monte_carlo.runs": 1, "duration_s": 20.0, "monte_carlo.n_jobs": 1})
+    path = tmp_path_factory.mktemp("one") / "one.h5"
+    run_monte_carlo(scenario, path, n_jobs=1, progress=False)
+    return path
+
+
+def _every_figure(results, single):
+    an, runs = _analysis(results, 3)
+    one, _ = _analysis(single, 3)
+    figs = {f"{g}": plots.group_figure(an, g, sl, runs) for g, sl in an.layout.slices}
+    figs.update({f"one run {g}": plots.group_figure(one, g, sl, None) for g, sl in one.layout.slices})
+    figs["symlog velocity"] = plots.group_figure(an, "velocity", an.layout.slice("velocity"), runs, "symlog")
+    figs["consistency"] = plots.consistency_figure(an)
+    figs["one run consistency"] = plots.consistency_figure(one)
+    pair = [("a", an), ("b", one)]
+    figs["p0"] = plots.p0_figure(pair)
+    figs["state psi_D"] = plots.state_figure(pair, "psi_D", r"$\psi_D$")
+    figs["filters"] = plots.filters_figure(pair, "filters")
+    return figs
+
+
+def test_no_text_overlaps_and_every_legend_entry_has_its_own_style(results, single):
+    figs = _every_figure(results, single)
+    problems = {k: layout_problems(f) + legend_clashes(f) for k, f in figs.items()}
+    assert not {k: v for k, v in problems.items() if v}, problems
+    # no axis multiplier anywhere: the units are chosen so that the tick labels say it all
+    offsets = [k for k, f in figs.items() for ax in f.axes if ax.yaxis.get_offset_text().get_text()]
+    assert not offsets
+
+
+def test_the_checks_see_an_overlap_and_a_style_clash():
+    """The two checks above can fail: stacked panels with an axis multiplier and no room for it,
+    two legend entries in the same style."""
+    fig = plots.new_figure(4.0)
+    axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"hspace": 0.05})
+    for ax in axes:
+        ax.plot(np.arange(10), 4e-5 * np.sin(np.arange(10)), color="k")
+    axes[1].plot(np.arange(10), np.zeros(10), color="k")
+    fig.legend(axes[1].get_lines(), ["one", "two"], loc="lower center")
+    assert any("overlaps" in p for p in layout_problems(fig))
+    assert legend_clashes(fig) == ["'one' and 'two' look the same"]
+
+
+def test_log_axes_have_two_labelled_ticks(results, single):
+    figs = _every_figure(results, single)
+    for name, fig in figs.items():
+        fig.canvas.draw()
+        for ax in fig.axes:
+            if ax.get_yscale() != "log":
+                continue
+            lo, hi = ax.get_ylim()
+            shown = [t for t in ax.yaxis.get_major_ticks() if t.label1.get_text() and lo <= t.get_loc() <= hi]
+            assert len(shown) >= 2, (name, ax.get_title(), lo, hi)
+
+
+def test_one_run_has_no_band_of_the_mean_and_says_run(single):
+    one, _ = _analysis(single, 3)
+    fig = plots.group_figure(one, "misalignment", one.layout.slice("misalignment"), None)
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert not any("sqrt{N}" in s or "individual" in s for s in labels)
+    assert "posterior error of the run" in labels
+    assert "1 run," in fig._suptitle.get_text() and "1 runs" not in fig._suptitle.get_text()
+
+
+def test_consistency_titles_say_where_the_records_are(results):
+    an, _ = _analysis(results, 0)
+    fig = plots.consistency_figure(an)
+    titles = [ax.get_title() for ax in fig.axes]
+    for title, (g, sl) in zip(titles[-len(an.layout.groups):], an.layout.slices, strict=True):
+        below, inside, above = an.post.band_shares(an.post.anees_group(sl), 3)
+        assert f"{100 * inside:.0f} % in band" in title
+        if below > 0:
+            assert f"{100 * below:.0f} % below" in title

@@ -178,3 +178,122 @@ def test_time_blocks_cover_every_record_once():
         blocks = st._time_blocks(K, N, 2, budget)
         assert blocks[0][0] == 0 and blocks[-1][1] == K
         assert all(a[1] == b[0] for a, b in zip(blocks, blocks[1:], strict=False))
+
+
+def test_velocity_is_shown_without_an_axis_multiplier():
+    assert st.display_unit("velocity", 4e-5) == ("µm/s", 1e6)
+    assert st.display_unit("velocity", 3e-3) == ("mm/s", 1e3)
+    assert st.display_unit("velocity", 2.0)[0] == "m/s"
+
+
+def _random_spd(rng, n):
+    A = rng.standard_normal((n, n))
+    return A @ A.T + n * np.eye(n)
+
+
+def test_null_space_limits_are_the_prior_conditioned_on_every_observable_functional(rng):
+    """σ∞ and e∞ equal a Kalman update that observes every functional aᵀx with aᵀN = 0 exactly
+    (H spans the annihilator of the null basis N, R = 0)."""
+    n, k = 7, 2
+    P0 = _random_spd(rng, n)
+    N = rng.standard_normal((n, k))
+    u, _, _ = np.linalg.svd(N, full_matrices=True)
+    H = u[:, k:].T                                   # rows ⟂ N: the observable functionals
+    e0 = rng.standard_normal(n)
+    K = P0 @ H.T @ np.linalg.inv(H @ P0 @ H.T)
+    P_post = (np.eye(n) - K @ H) @ P0
+    e_post = (np.eye(n) - K @ H) @ e0
+    floor, e_inf = st.null_space_limits(N, P0, e0)
+    np.testing.assert_allclose(floor, np.sqrt(np.diag(P_post)), rtol=1e-9)
+    np.testing.assert_allclose(e_inf, e_post, rtol=1e-9, atol=1e-12)
+    # what is left lies on the null space: no observable functional of it is non-zero
+    np.testing.assert_allclose(H @ e_inf, 0.0, atol=1e-10)
+    # the basis of the null space, not its scaling or order, sets the limits
+    f2, e2 = st.null_space_limits(N @ np.array([[2.0, 1.0], [0.0, -3.0]]), P0, e0)
+    np.testing.assert_allclose(f2, floor, rtol=1e-9)
+    np.testing.assert_allclose(e2, e_inf, rtol=1e-9, atol=1e-12)
+
+
+def test_null_space_limits_of_an_observable_state_are_exactly_zero():
+    P0 = np.diag([4.0, 1.0, 9.0])
+    floor, e_inf = st.null_space_limits(np.array([[0.0], [1.0], [0.0]]), P0, np.array([1.0, -2.0, 3.0]))
+    np.testing.assert_array_equal(floor, [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(e_inf, [0.0, -2.0, 0.0])
+    floor, e_inf = st.null_space_limits(np.zeros((3, 0)), P0, np.ones(3))
+    assert not floor.any() and not e_inf.any()
+
+
+def test_functional_nees_does_not_depend_on_the_basis_of_the_functionals(rng):
+    N_runs, n, m = 5, 6, 3
+    P = np.stack([_random_spd(rng, n) for _ in range(N_runs)])
+    e = rng.standard_normal((N_runs, n))
+    A = rng.standard_normal((m, n))
+    T = rng.standard_normal((m, m)) + 3 * np.eye(m)
+    np.testing.assert_allclose(st.functional_nees(e, P, T @ A), st.functional_nees(e, P, A), rtol=1e-9)
+    # the identity functionals give the full NEES eᵀ P⁻¹ e
+    full = np.einsum("ri,ri->r", e, np.linalg.solve(P, e[..., None])[..., 0])
+    np.testing.assert_allclose(st.functional_nees(e, P, np.eye(n)), full, rtol=1e-10)
+
+
+def test_band_of_one_draw_contains_the_band_of_n_draws():
+    for n in (1, 3, 6, 9, 12):
+        lo1, hi1 = st.chi2_band(n, 1)
+        for N in (2, 6, 50, 1000):
+            lo, hi = st.chi2_band(n, N)
+            assert lo1 < lo < n < hi < hi1
+
+
+def test_fixed_truth_needs_the_band_of_one_draw():
+    """Runs that share one draw of the truth: e_r = m + d_r, m ~ N(0, C) common to the N runs,
+    d_r ~ N(0, D) per run, filter P = C + D. Over many such experiments the ANEES falls inside
+    the band of one draw in ≥ 95 % of them (binomial tolerance), and far less often inside the
+    χ²(N n) band the independent-runs hypothesis gives."""
+    rng = np.random.default_rng(2019)
+    n, N, trials = 6, 20, 2000
+    C = np.diag([4.0, 2.0, 1.0, 3.0, 0.5, 2.0])          # the part the truth sets
+    D = 0.05 * np.eye(n)                                  # the run-to-run noise
+    P = np.broadcast_to(C + D, (N, n, n))
+    lo1, hi1 = st.chi2_band(n, 1)
+    loN, hiN = st.chi2_band(n, N)
+    inside_one = inside_n = 0
+    for _ in range(trials):
+        m = rng.standard_normal(n) * np.sqrt(np.diag(C))
+        e = m + rng.standard_normal((N, n)) * np.sqrt(np.diag(D))
+        a = st.functional_nees(e, P, np.eye(n)).mean()
+        inside_one += lo1 <= a <= hi1
+        inside_n += loN <= a <= hiN
+    p = 0.95
+    assert inside_one / trials >= p - 3 * math.sqrt(p * (1 - p) / trials)
+    assert inside_n / trials < 0.5
+    assert st.band_verdict(hi1 * 1.01, (lo1, hi1)) == "optimistic"
+    assert st.band_verdict(lo1 * 0.99, (lo1, hi1)) == "pessimistic"
+    assert st.band_verdict(float(n), (lo1, hi1)) == "consistent"
+
+
+def test_honest_groups_are_every_group_but_velocity():
+    from insalign.states import LAYOUT, SECOND_ORDER, VELOCITY, layout_for
+
+    assert VELOCITY not in st.honest_groups(LAYOUT)
+    assert [g.name for g in st.honest_groups(LAYOUT)] == ["misalignment", "accel_bias", "gyro_drift"]
+    wide = layout_for(second_order=True)
+    assert st.honest_groups(wide)[-1] is SECOND_ORDER
+    idx = st.group_indices(wide, st.honest_groups(wide))
+    assert list(idx) == list(range(3, wide.n))
+
+
+def test_file_layout_and_truth_come_from_the_file(tmp_path):
+    from insalign.states import layout_for
+
+    wide = layout_for(second_order=True)
+    with h5py.File(tmp_path / "x.h5", "w") as f:
+        f.attrs["state_names"] = np.array(wide.names, dtype="S")
+        f.attrs["config_yaml"] = "imu: {accel_bias_sigma_mg: 0.1}\n"
+        assert st.file_layout(f) == wide
+        assert st.truth_of(f) == ("drawn", "config_yaml imu.*_sigma keys")
+        f.attrs["truth_mode"] = "fixed"
+        assert st.truth_of(f)[0] == "fixed"
+        f.attrs["state_names"] = np.array(["a", "b", "c"], dtype="S")
+        from insalign.store import ResultsError
+
+        with pytest.raises(ResultsError, match="not a sequence of known state groups"):
+            st.file_layout(f)

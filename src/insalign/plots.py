@@ -310,15 +310,28 @@ def log_axis(ax, values=None) -> None:
                  for s in subs if lo <= s * 10.0 ** e <= hi]
         if len(ticks) >= 2:
             break
-    if len(ticks) < 2:
-        ticks = [float(f"{lo * 1.001:.2g}"), float(f"{hi * 0.999:.2g}")]
-        ticks = [x for x in ticks if lo <= x <= hi] or [math.sqrt(lo * hi)]
+    if len(ticks) < 2:                          # a narrow span: round numbers just inside the limits
+        for digits in (2, 3, 4):
+            step = 10.0 ** (math.floor(math.log10(hi)) - digits + 1)
+            a, b = math.ceil(lo / step) * step, math.floor(hi / step) * step
+            if b > a:
+                ticks = sorted({float(f"{a:.{digits}g}"), float(f"{b:.{digits}g}"), *ticks})
+                break
     if len(ticks) > 8:                          # a wide span: every other one
         ticks = ticks[::math.ceil(len(ticks) / 8)]
     ax.yaxis.set_major_locator(FixedLocator(ticks))
-    ax.yaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:.3g}"))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda x, _: _tick_text(x)))
     ax.yaxis.set_minor_locator(NullLocator())
     ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def _tick_text(x: float) -> str:
+    """``0.005``, ``20``, ``5e−5``: plain numbers where they are short."""
+    s = f"{x:.3g}"
+    if "e" in s:
+        m, e = s.split("e")
+        s = f"{m}e{int(e)}"
+    return s.replace("-", "−")
 
 
 def consistency_figure(an: st.Analysis):
@@ -330,9 +343,11 @@ def consistency_figure(an: st.Analysis):
     j0 = post.first_record
     n_groups = len(layout.groups)
     rows = math.ceil(n_groups / 2)
-    # the layout in inches, top to bottom: title, the all-state panel, the group rows, caption, legend
-    title_in, top_in, row_in, gap_in, foot_in = 0.8, 1.45, 1.2, 0.62, 1.95
-    H = title_in + top_in + rows * (gap_in + row_in) + foot_in
+    hidden = post.anees_hidden
+    wide = 1 if hidden is None else 2         # all states, and the states P describes honestly
+    # the layout in inches, top to bottom: title, the wide panels, the group rows, caption, legend
+    title_in, top_in, row_in, gap_in, foot_in = 0.8, 1.35, 1.2, 0.62, 1.95
+    H = title_in + wide * top_in + (wide - 1) * gap_in + rows * (gap_in + row_in) + foot_in
     fig = new_figure(H)
     left, right, mid = 0.1, 0.975, 0.1
 
@@ -346,8 +361,15 @@ def consistency_figure(an: st.Analysis):
     full = post.anees_full
     top = f"all {layout.n} states" + (", full-P NEES" if full is not None else "")
     panels = [(fig.add_axes(rect(title_in, top_in, None)), top, post.anees if full is None else full, layout.n)]
+    y0 = title_in + top_in
+    if hidden is not None:
+        honest = st.honest_groups(layout)
+        n_h = 3 * len(honest)
+        panels.append((fig.add_axes(rect(y0 + gap_in, top_in, None)),
+                       f"{', '.join(g.symbol for g in honest)} (all but velocity), full-P NEES", hidden, n_h))
+        y0 += gap_in + top_in
     for n, (g, sl) in enumerate(layout.slices):
-        y = title_in + top_in + gap_in + (n // 2) * (row_in + gap_in)
+        y = y0 + gap_in + (n // 2) * (row_in + gap_in)
         panels.append((fig.add_axes(rect(y, row_in, n % 2)), layout.group(g).title, post.anees_group(sl),
                        sl.stop - sl.start))
     fixed = an.truth == "fixed" and N > 1
@@ -393,9 +415,11 @@ def consistency_figure(an: st.Analysis):
                    "true NEES eᵀP⁻¹e only when P is diagonal; the filter's correlations (tilt–bias, heading–drift)\n"
                    "are ignored. Record 0 (the initial condition P(0)) is not shown.")
     else:
-        caption = ("Top: full NEES eᵀP⁻¹e stored per run (runs/nees_post); dotted: the diagonal Σ (e/σ)². Group\n"
-                   "panels: diagonal NEES from σ = √diag P, equal to the true NEES only when P is diagonal (the\n"
-                   "correlations tilt–bias, heading–drift are ignored). Record 0 (P(0)) is not shown.")
+        caption = ("Top: full NEES eᵀP⁻¹e stored per run (runs/nees_post); dotted: the diagonal Σ (e/σ)²"
+                   + (";\nsecond: the same over every state but velocity (runs/nees_hidden_post). "
+                      if hidden is not None else ". ")
+                   + "Group panels: diagonal NEES\nfrom σ = √diag P, equal to the true NEES only when P is diagonal "
+                   "(the correlations tilt–bias,\nheading–drift are ignored). Record 0 (P(0)) is not shown.")
     if fixed:
         caption += ("\nFixed truth: the runs share one bias and drift, so the N-draw band does not apply; the\n"
                     "band of one draw does (align summary gives the verdict that applies).")
@@ -463,7 +487,7 @@ def state_figure(items: list[tuple[str, st.Analysis]], state: str, title: str):
     big = max(float(np.nanmax(x.moments["sigma_post_mean"][1:, i])) for _, x in items)
     unit, k = st.display_unit(g.name, big, layout)
     fig = new_figure(4.8)
-    ax = fig.subplots(1, 1, gridspec_kw={"left": 0.11, "right": 0.98, "top": 0.9, "bottom": 0.34})
+    ax = fig.subplots(1, 1, gridspec_kw={"left": 0.11, "right": 0.98, "top": 0.9, "bottom": 0.3})
     vals, handles = [], []
     for (name, x), color in zip(items, SERIES, strict=False):
         t, lab = time_axis(x.time_s)

@@ -78,7 +78,7 @@ class Spec:
 
 def _title(text: str) -> str:
     """A scenario file's title: its first comment line without ``#``; when the sentence goes on
-    in the next line, cut before an unclosed parenthesis and trailing punctuation."""
+    in the next line, cut at the line's last clause (`` (`` or ``, ``)."""
     lines = [ln.strip() for ln in text.splitlines()]
     for j, line in enumerate(lines):
         if not line.startswith("#"):
@@ -87,11 +87,10 @@ def _title(text: str) -> str:
             continue
         title = line.lstrip("#").strip()
         follows = j + 1 < len(lines) and lines[j + 1].startswith("#") and lines[j + 1].lstrip("#").strip()
-        if follows and not title.endswith("."):
-            if title.count("(") > title.count(")"):
-                title = title[:title.rfind("(")]
-            title = title.rstrip(" ,;:")
-        return title.rstrip(".")
+        if follows and not title.endswith((".", ",", ";")):
+            cut = max(title.rfind(" ("), title.rfind(", "))       # the sentence goes on: end at its last clause
+            title = title[:cut] if cut > 20 else title
+        return title.rstrip(" .,;:")
     return ""
 
 
@@ -190,6 +189,11 @@ class Experiment:
     @property
     def layout(self):
         return self.an.layout
+
+    @property
+    def honest(self):
+        """The groups the verdicts judge (every group but velocity, :func:`insalign.statistics.honest_groups`)."""
+        return st.honest_groups(self.layout)
 
     # ---------------------------------------------------------------- what the template reads
     @property
@@ -598,10 +602,10 @@ def _embed_images(html: str, base: Path) -> str:
 def _context(rdir: Path, cdir: Path | None, xs: dict[str, Experiment], obs: dict | None, obs_problem: str | None,
              figs: Figures) -> dict:
     """Everything the template reads."""
-    from .states import LAYOUT
+    from .states import GROUPS, LAYOUT
 
     ok = [x for x in xs.values() if x.ok]
-    layout = ok[0].layout if ok else LAYOUT
+    layout = LAYOUT                          # the assignment's 12 states; each experiment has its own
     versions = sorted({str(x.attrs.get("insalign_version")) for x in ok})
     horizon = obs["cases"][0]["horizon_s"] if obs else None
     return {
@@ -612,7 +616,7 @@ def _context(rdir: Path, cdir: Path | None, xs: dict[str, Experiment], obs: dict
         "obs_file": OBSERVABILITY_FILE, "values_file": VALUES_FILE,
         "riccati_matches": {x.stem: horizon is not None and abs(float(x.t[-1]) - float(horizon)) < 1e-6 for x in ok},
         "versions": versions, "layout": layout,
-        "labels": dict(zip(layout.names, layout.labels, strict=True)),
+        "labels": {n: lab for g in GROUPS.values() for n, lab in zip(g.names, g.labels, strict=True)},
         "honest": st.honest_groups(layout), "ned": NED,
         "figure": figs.figure, "compare": figs.compare, "checks": checks(xs, obs),
         "observable_directions": lambda key: _directions(obs, key, ok),

@@ -312,14 +312,16 @@ MOMENT_NAMES = STATS_STATE_MOMENTS
 
 
 def file_layout(f) -> StateLayout:
-    """The state layout of a results file (its ``state_names`` attribute, else the default one)."""
+    """The state layout of a results file (its ``state_names`` attribute, else the 12-state one)."""
+    from .states import layout_from_names
+
     names = f.attrs.get("state_names") if hasattr(f, "attrs") else None
     if names is None:
         return LAYOUT
-    names = tuple(n.decode() if isinstance(n, bytes) else str(n) for n in np.asarray(names).tolist())
-    if names == LAYOUT.names:
-        return LAYOUT
-    raise _fail(f, f"state layout {', '.join(names)} is not one this insalign knows")
+    try:
+        return layout_from_names(np.atleast_1d(np.asarray(names)).tolist())
+    except KeyError as err:
+        raise _fail(f, str(err.args[0])) from None
 
 
 def _n_states(f) -> int:
@@ -374,6 +376,7 @@ class Consistency:
     first_record: int = 1
     k_sigma: float = K_SIGMA
     anees_full: np.ndarray | None = None    # (K,) or None
+    anees_hidden: np.ndarray | None = None  # (K,) full-P ANEES of every state but velocity, or None
 
     @property
     def anees(self) -> np.ndarray:
@@ -413,8 +416,9 @@ def scan_consistency(f, rows: np.ndarray | None = None, which: str = "post", k: 
     first = 1 if K > 1 else 0
     nees = np.empty((K, n))
     counts = np.zeros(n, dtype=np.int64)
-    full_name = f"runs/nees_{which}"
+    full_name, hidden_name = f"runs/nees_{which}", f"runs/nees_hidden_{which}"
     full = np.empty(K) if full_name in f else None
+    hidden = np.empty(K) if hidden_name in f else None
     e = s = None
     for k0, k1 in _time_blocks(K, N, 2, budget, n):
         e = _read(f, f"runs/error_{which}", k0, k1, rows, N)
@@ -424,9 +428,12 @@ def scan_consistency(f, rows: np.ndarray | None = None, which: str = "post", k: 
         counts += (np.abs(e[:, j:]) <= k * s[:, j:]).sum(axis=(0, 1))
         if full is not None:
             full[k0:k1] = _read(f, full_name, k0, k1, rows, N).mean(axis=0)
+        if hidden is not None:
+            hidden[k0:k1] = _read(f, hidden_name, k0, k1, rows, N).mean(axis=0)
     return Consistency(which=which, n_runs=int(rows.size), nees_states=nees, inside_counts=counts,
                        n_samples=int(rows.size * (K - first)), final_err=e[:, -1].copy(),
-                       final_sigma=s[:, -1].copy(), first_record=first, k_sigma=k, anees_full=full)
+                       final_sigma=s[:, -1].copy(), first_record=first, k_sigma=k, anees_full=full,
+                       anees_hidden=hidden)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -637,6 +644,14 @@ def final_consistency(f, an: Analysis) -> tuple[dict | None, dict | None, dict |
     nv = _anees_block(functional_nees(e, P, sel), honest.size, draws)
     nv.update({"groups": [g.name for g in honest_groups(layout)], "states": [layout.names[i] for i in honest],
                "method": "full covariance block at the last record (runs/P_post_final)"})
+    hist = an.post.anees_hidden
+    if hist is not None:                 # the same NEES recorded at every record (runs/nees_hidden_post)
+        post = an.post
+        nv["method"] = ("full covariance block, every record (runs/nees_hidden_post); the last record equals "
+                        "the block of runs/P_post_final")
+        nv["mean"] = _finite(np.mean(hist[post.first_record:]))
+        nv["fraction_in_band"] = _finite(post.band_shares(hist, honest.size, draws=draws)[1])
+        nv["fraction_in_band_independent_runs"] = _finite(post.band_shares(hist, honest.size)[1])
     scenario = scenario_from_dict(yaml.safe_load(f.attrs["config_yaml"]))
     U, words = scenario_null_space(scenario)
     P0 = _prior(f, rows)
@@ -765,6 +780,7 @@ def summarize(an: Analysis) -> dict:
         "file": an.path, "name": an.attrs["name"], "filter_kind": an.attrs["filter_kind"],
         "magnetometer": an.attrs["magnetometer"], "runs_planned": an.runs_planned, "runs_used": N,
         "partial": an.partial, "t_final_s": _finite(an.time_s[-1]), "records": int(an.time_s.size),
+        "state_groups": list(layout.group_names),
         "units": {**{g.name: g.si_unit for g in layout.groups}, "time": "s", "ratios, fractions, NEES": "1"},
         "nees_note": ("per-state and per-group NEES from sqrt(diag P) only: sum of (e/sigma)^2; equals the "
                       "true NEES only for diagonal P" + (f"; the {n_all}-state anees uses the stored full-P NEES"
@@ -805,11 +821,19 @@ def summarize(an: Analysis) -> dict:
     return out
 
 
-def summary_context(summary: dict, key_prefix: str = "", layout: StateLayout = LAYOUT) -> dict:
+def summary_layout(summary: dict) -> StateLayout:
+    """The state layout a summary was made with (its ``state_groups``)."""
+    from .states import layout_named
+
+    return layout_named(summary["state_groups"]) if "state_groups" in summary else LAYOUT
+
+
+def summary_context(summary: dict, key_prefix: str = "", layout: StateLayout | None = None) -> dict:
     """The data of the ``summary_intro.j2`` paragraph: the summary as a traced tree, the
     misalignment unit its numbers are shown in and the state labels."""
     from .render import Tree
 
+    layout = summary_layout(summary) if layout is None else layout
     psi = summary.get("psi_offset")
     big = max((abs(v) for v in (psi["minus_psi_ss"] + [x for x in psi["final_mean_error"] if x is not None])),
               default=0.0) if psi else 0.0
@@ -824,12 +848,13 @@ def intro_text(summary: dict) -> str:
     return render("summary_intro.j2", None, **summary_context(summary)).strip()
 
 
-def summary_table(summary: dict, layout: StateLayout = LAYOUT):
+def summary_table(summary: dict, layout: StateLayout | None = None):
     """A rich Table of :func:`summarize`'s output in engineer units (one section per group)."""
     from rich import box
     from rich.table import Table
 
     s = summary
+    layout = summary_layout(summary) if layout is None else layout
     rlo, rhi = s["rule"]["rms_ratio_band99"]
     caption = (f"mean, std (across runs), σ (filter, posterior) at the last record. RMS/σ: RMS over runs of e/σ, "
                f"99 % band [{rlo:.2f}, {rhi:.2f}]. μ≈0: |mean| ≤ 3σ/√N. in ±3σ: all runs and records, expected "
@@ -869,8 +894,9 @@ def _band_text(d: dict) -> str:
     return f"95 % band [{lo:.3g}, {hi:.3g}]"
 
 
-def anees_lines(summary: dict, layout: StateLayout = LAYOUT) -> list[str]:
+def anees_lines(summary: dict, layout: StateLayout | None = None) -> list[str]:
     """One line per ANEES (all states, the honest groups, then per group): final value, band, time share inside."""
+    layout = summary_layout(summary) if layout is None else layout
     out = []
     n = summary["anees"]["n_states"]
     both = [("full P", summary["anees"])] if summary["anees"]["method"].startswith("full") else []
@@ -880,14 +906,17 @@ def anees_lines(summary: dict, layout: StateLayout = LAYOUT) -> list[str]:
                    f"inside {100 * a['fraction_in_band']:.0f} % of records")
     nv = summary.get("anees_without_velocity")
     if nv is not None:
-        line = (f"ANEES without velocity ({summary['experiment']['honest_symbols']}, {nv['dimension']} states, full P "
-                f"at the last record): {nv['anees']:.3g}, 95 % band [{nv['band95_independent_runs'][0]:.2f}, "
-                f"{nv['band95_independent_runs'][1]:.2f}] for {_plural(summary['runs_used'], 'independent draw')}")
+        line = (f"ANEES without velocity ({summary['experiment']['honest_symbols']}, {nv['dimension']} states, "
+                f"full P): final {nv['anees']:.3g}" + (f", mean {nv['mean']:.3g}" if nv.get("mean") is not None else "")
+                + f", 95 % band [{nv['band95_independent_runs'][0]:.2f}, {nv['band95_independent_runs'][1]:.2f}] for "
+                f"{_plural(summary['runs_used'], 'independent draw')}"
+                + (f" (inside {100 * nv['fraction_in_band_independent_runs']:.0f} % of records)"
+                   if nv.get("fraction_in_band_independent_runs") is not None else ""))
         if nv["draws"] != summary["runs_used"]:
-            line += f", [{nv['band95'][0]:.2f}, {nv['band95'][1]:.2f}] for one (fixed truth) → {nv['verdict']}"
-        else:
-            line += f" → {nv['verdict']}"
-        out.append(line)
+            line += (f", [{nv['band95'][0]:.2f}, {nv['band95'][1]:.2f}] for one, fixed truth"
+                     + (f" (inside {100 * nv['fraction_in_band']:.0f} %)" if nv.get("fraction_in_band") is not None
+                        else ""))
+        out.append(line + f" → {nv['verdict']}")
     for g, d in summary["groups"].items():
         out.append(f"  {layout.group(g).title:<20} (n = {d['n_states']}): final {d['final']:.3g}, "
                    f"mean {d['mean']:.3g}, band [{d['band95'][0]:.2f}, {d['band95'][1]:.2f}]: "
@@ -913,10 +942,11 @@ def subspace_lines(summary: dict) -> list[str]:
     return out
 
 
-def print_summary(summary: dict, console=None, layout: StateLayout = LAYOUT) -> None:
+def print_summary(summary: dict, console=None, layout: StateLayout | None = None) -> None:
     """The first paragraph (experiment type, verdicts that apply), the table, the ANEES lines."""
     from rich.console import Console
 
+    layout = summary_layout(summary) if layout is None else layout
     if console is None:
         console = Console()
         if not console.is_terminal:            # piped: do not squeeze the table into 80 columns
