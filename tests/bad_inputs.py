@@ -427,6 +427,12 @@ CASES = [Case(*c) for c in [
     ("summary-nan", "NaN in a run not marked as failed", None, _with_nan, ["summary", "{res}"],
      "not marked as failed"),
     ("plot-fifo", "plot of a FIFO", None, None, ["plot", "{fifo}", "--out", "{dir}"], "is a FIFO"),
+    # the assignment report
+    ("report-empty", "report of a directory without results", None, None, ["report", "{dir}"], "no results files"),
+    ("report-configs-file", "report --configs names a file", None, None,
+     ["report", "{dir}", "--configs", "{out}"], "--configs is not a directory"),
+    ("report-configs-empty", "report --configs of a folder without scenario files", None, None,
+     ["report", "{dir}", "--configs", "{dir}"], "no scenario files"),
     # a run that finishes without a usable run: exit 3, nothing replaced
     ("no-usable-run", "every run fails numerically (P(0) σ 1e100 mg)", scenario(filter__p0__accel_bias_mg=1e100),
      None, RUN, "no usable run: all 2 runs failed numerically (first: run 0", 3),

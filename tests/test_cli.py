@@ -159,3 +159,59 @@ def test_option_overrides_name_the_option_not_the_file(tmp_path, capsys):
     assert main(["check", str(cfg), "--set", "filter.velocity_sigma_mps=1e-300"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: --set filter.velocity_sigma_mps=1e-300: filter: velocity_sigma_mps"), err
+
+
+def _commands() -> list[str]:
+    from insalign.cli import app
+
+    return [c.name or c.callback.__name__ for c in app.registered_commands]
+
+
+def test_help_shows_no_value_type_on_flags(capsys):
+    """Flags take no value: the help shows no `<bool>` (nor for --help itself); options keep theirs."""
+    commands = _commands()
+    assert {"run", "summary", "report", "plot", "check"} <= set(commands)
+    for argv in ([], *([c] for c in commands)):
+        capsys.readouterr()
+        assert main([*argv, "--help"]) == 0
+        out = capsys.readouterr().out
+        assert "<bool>" not in out, argv
+        assert "--help" in out
+    capsys.readouterr()
+    main(["run", "--help"])
+    out = capsys.readouterr().out
+    assert "<int>" in out and "--force" in out            # a valued option still says what it takes
+    main(["check", "--help"])
+    assert "override a key" in capsys.readouterr().out
+
+
+def test_quiet_run_prints_nothing_and_one_run_is_singular(tmp_path, capsys):
+    cfg = _write(tmp_path, GOOD.replace("runs: 2", "runs: 1"))
+    capsys.readouterr()
+    assert main(["run", str(cfg), "--out", str(tmp_path / "q.h5"), "-q"]) == 0
+    printed = capsys.readouterr()
+    assert printed.out == "" and printed.err == ""
+    assert main(["run", str(cfg), "--out", str(tmp_path / "v.h5")]) == 0
+    printed = capsys.readouterr()
+    assert "1 run × " in printed.out and "1 runs" not in printed.out + printed.err
+    # the file size and what sets it
+    line = next(s for s in printed.out.splitlines() if s.startswith("file: "))
+    assert "records per run" in line and "output.record_every" in line
+
+
+def test_summary_of_the_default_file_starts_with_the_experiment_and_its_verdict(tmp_path, capsys):
+    """The default scenario as it ships (fixed truth): the first lines say so, and the verdict that
+    applies — the observable subspace of ψ, ∇, ε with the band of one draw — is consistent."""
+    from pathlib import Path
+
+    cfg = Path(__file__).parents[1] / "configs" / "default.yaml"
+    out = tmp_path / "default.h5"
+    assert main(["run", str(cfg), "--out", str(out), "-q", "--n-jobs", "1"]) == 0
+    capsys.readouterr()
+    assert main(["summary", str(out)]) == 0
+    lines = [s for s in capsys.readouterr().out.splitlines() if s.strip()]
+    assert lines[0].startswith("default: LKF, 50 runs, magnetometer off")
+    assert lines[1].startswith("Experiment: fixed truth")
+    verdict = next(s for s in lines[:8] if s.startswith("Verdict:"))
+    assert "observable subspace of ψ, ∇, ε" in verdict and verdict.rstrip(".").endswith("consistent")
+    assert any(s.startswith("Velocity: pessimistic by construction") for s in lines[:10])

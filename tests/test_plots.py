@@ -11,11 +11,11 @@ import h5py
 import numpy as np
 import pytest
 
+from insalign import plots
+from insalign import statistics as st
 from insalign.cli import main
 from insalign.config import load_scenario
 from insalign.montecarlo import run_monte_carlo
-from insalign import plots
-from insalign import statistics as st
 from insalign.plots import figure_names
 from insalign.states import N_STATES
 from insalign.store import open_results
@@ -312,7 +312,7 @@ def test_consistency_titles_say_where_the_records_are(results):
     an, _ = _analysis(results, 0)
     fig = plots.consistency_figure(an)
     titles = [ax.get_title() for ax in fig.axes]
-    for title, (g, sl) in zip(titles[-len(an.layout.groups):], an.layout.slices, strict=True):
+    for title, (_g, sl) in zip(titles[-len(an.layout.groups):], an.layout.slices, strict=True):
         below, inside, above = an.post.band_shares(an.post.anees_group(sl), 3)
         assert f"{100 * inside:.0f} % in band" in title
         if below > 0:

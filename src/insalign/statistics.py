@@ -951,10 +951,11 @@ def print_summary(summary: dict, console=None, layout: StateLayout | None = None
         console = Console()
         if not console.is_terminal:            # piped: do not squeeze the table into 80 columns
             console = Console(width=120)
-    console.print(intro_text(summary), markup=False, highlight=False)
+    # the prose lines are not cut at a width: the terminal wraps them, a pipe gets whole lines
+    console.print(intro_text(summary), markup=False, highlight=False, soft_wrap=True)
     console.print(summary_table(summary, layout))
     for line in anees_lines(summary, layout) + subspace_lines(summary):
-        console.print(line, markup=False, highlight=False)
+        console.print(line, markup=False, highlight=False, soft_wrap=True)
     if summary["partial"]:
         console.print(f"note: {summary['runs_used']} of {summary['runs_planned']} planned runs finished; "
                       "statistics use the finished runs only", highlight=False)
