@@ -215,3 +215,14 @@ def test_summary_of_the_default_file_starts_with_the_experiment_and_its_verdict(
     verdict = next(s for s in lines[:8] if s.startswith("Verdict:"))
     assert "observable subspace of ψ, ∇, ε" in verdict and verdict.rstrip(".").endswith("consistent")
     assert any(s.startswith("Velocity: pessimistic by construction") for s in lines[:10])
+
+
+def test_explain_p0_uses_the_units_of_every_other_table(tmp_path, capsys):
+    cfg = _write(tmp_path, GOOD)
+    capsys.readouterr()
+    assert main(["run", str(cfg), "--explain-p0"]) == 0
+    out = capsys.readouterr().out
+    import re
+
+    assert re.search(r"psi_N\W+[\d.]+ arcmin", out), out      # P(0) of 0.1° is 6 arcmin, as in the summary
+    assert " deg " not in out
