@@ -209,11 +209,12 @@ def test_the_last_line_after_resume_counts_this_call_and_the_file(tmp_path, cfg)
     assert code == 130
     with h5py.File(partial, "r") as f:
         kept = int(f["runs/done"][...].sum())
-    r = _align("run", cfg, "-o", out, "--resume", "-q", cwd=tmp_path)
+    r = _align("run", cfg, "-o", out, "--resume", cwd=tmp_path)     # -q would print nothing
     assert r.returncode == 0, r.stderr
     n, steps = SCENARIO["monte_carlo"]["runs"], int(SCENARIO["duration_s"] * 25)
-    line = r.stdout.strip().splitlines()[-1]
-    assert f"({n - kept} runs × {steps} steps computed now, {n} runs in the file, " in line, line
+    line = next(s for s in r.stdout.splitlines() if s.startswith("results: "))
+    now = f"{n - kept} run{'' if n - kept == 1 else 's'}"
+    assert f"({now} × {steps} steps computed now, {n} runs in the file, " in line, line
     wall, rate = (float(x.replace(",", "")) for x in
                   (line.split(" s, ")[0].split(", ")[-1], line.split(" realisation-steps/s")[0].split(", ")[-1]))
     assert rate == pytest.approx((n - kept) * steps / wall, rel=0.1), line

@@ -47,8 +47,9 @@ def _flags_without_type() -> None:
 _flags_without_type()
 
 
-def _plural(n: int, word: str) -> str:
-    return f"{n} {word if n == 1 else word + 's'}"
+def _plural(n: int, word: str, words: str | None = None) -> str:
+    """``1 run``, ``2 runs``; ``words`` for another plural (``worker processes``)."""
+    return f"{n} {word if n == 1 else (words or word + 's')}"
 
 #: Exit code of a run that finished without a single usable run.
 EXIT_NO_USABLE_RUN = 3
@@ -177,7 +178,8 @@ def run(
     cpus = os.cpu_count() or 1
     wanted = opts.n_jobs if n_jobs is not None else scenario.monte_carlo.n_jobs
     if wanted > cpus and (backend or scenario.monte_carlo.backend) == "loky":
-        typer.echo(f"note: n_jobs {wanted}: this machine has {cpus} CPUs; using {cpus} worker processes", err=True)
+        typer.echo(f"note: n_jobs {wanted}: this machine has {_plural(cpus, 'CPU')}; using "
+                   f"{_plural(cpus, 'worker process', 'worker processes')}", err=True)
     from .health import NoUsableRuns
     from .montecarlo import Interrupted, run_monte_carlo  # numba: only once the input is known good
 
