@@ -238,7 +238,7 @@ def legend_clashes(fig) -> list[str]:
 def _analysis(path: Path, runs_shown: int):
     with open_results(path) as f:
         an = st.analyse(f)
-        runs = plots._read_runs(f, an.rows, runs_shown if an.n_runs > 1 else 0)
+        runs = plots.read_runs(f, an.rows, runs_shown if an.n_runs > 1 else 0)
     return an, runs
 
 

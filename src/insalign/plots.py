@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import statistics as st
+from .render import plural
 
 FORMATS = ("png", "pdf", "svg")
 YSCALES = ("linear", "symlog")
@@ -102,7 +103,7 @@ def _style(ax) -> None:
         ax.yaxis.set_major_formatter(f)
 
 
-def _read_runs(f, rows: np.ndarray, k: int) -> np.ndarray | None:
+def read_runs(f, rows: np.ndarray, k: int) -> np.ndarray | None:
     """Posterior errors of the first ``k`` finished runs, (k, K, n), or None."""
     if k <= 0:
         return None
@@ -110,7 +111,7 @@ def _read_runs(f, rows: np.ndarray, k: int) -> np.ndarray | None:
     try:
         return np.asarray(f["runs/error_post"][sel, :, :])
     except OSError:
-        raise st._fail(f, "cannot read runs/error_post (file truncated or corrupt)") from None
+        raise st.file_error(f, "cannot read runs/error_post (file truncated or corrupt)") from None
 
 
 def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="png,pdf", runs_shown: int = 0,
@@ -143,7 +144,7 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
         else:
             an = st.analyse(f)
             # one run is already the mean: no separate individual line
-            runs = _read_runs(f, an.rows, runs_shown if an.n_runs > 1 else 0)
+            runs = read_runs(f, an.rows, runs_shown if an.n_runs > 1 else 0)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -215,7 +216,7 @@ def group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None
         i = sl.start + j
         if runs is not None:
             lines = ax.plot(t, runs[:, :, i].T * k, color=COLORS["runs"], lw=0.4, alpha=0.45, zorder=1)
-            handles[f"{st._plural(runs.shape[0], 'individual run')} (posterior error)"] = lines[0]
+            handles[f"{plural(runs.shape[0], 'individual run')} (posterior error)"] = lines[0]
         band = 3.0 * sig_post[:, j] * k / math.sqrt(N)
         if not single:                         # for one run the band of the mean is ±3σ itself
             handles[r"$\pm 3\sigma/\sqrt{N}$ (band for the mean)"] = ax.fill_between(

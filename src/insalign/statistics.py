@@ -269,7 +269,8 @@ def observable_directions(null_parts: np.ndarray, tol: float = 1e-9) -> list[np.
 # Reading a results file
 # ---------------------------------------------------------------------------------------------
 
-def _fail(f, what: str):
+def file_error(f, what: str):
+    """A :class:`insalign.store.ResultsError` naming the file: ``<file>: <what>``."""
     from .store import ResultsError
 
     return ResultsError(f"{getattr(f, 'filename', 'results file')}: {what}")
@@ -283,10 +284,10 @@ def finished_runs(f) -> np.ndarray:
         if "failed_record" in f["runs"]:
             done &= np.asarray(f["runs/failed_record"][...]) < 0
     except (KeyError, OSError):
-        raise _fail(f, "no readable runs/done dataset (not a complete insalign results file?)") from None
+        raise file_error(f, "no readable runs/done dataset (not a complete insalign results file?)") from None
     rows = np.flatnonzero(done)
     if rows.size == 0:
-        raise _fail(f, "holds no finished runs (runs/done is all false)")
+        raise file_error(f, "holds no finished runs (runs/done is all false)")
     return rows
 
 
@@ -302,9 +303,9 @@ def _read(f, name: str, k0: int, k1: int, rows: np.ndarray, n_total: int) -> np.
     try:
         block = f[name][:, k0:k1]
     except KeyError:
-        raise _fail(f, f"missing dataset {name}") from None
+        raise file_error(f, f"missing dataset {name}") from None
     except OSError:
-        raise _fail(f, f"cannot read {name} (file truncated or corrupt)") from None
+        raise file_error(f, f"cannot read {name} (file truncated or corrupt)") from None
     return block if rows.size == n_total else block[rows]
 
 
@@ -321,7 +322,7 @@ def file_layout(f) -> StateLayout:
     try:
         return layout_from_names(np.atleast_1d(np.asarray(names)).tolist())
     except KeyError as err:
-        raise _fail(f, str(err.args[0])) from None
+        raise file_error(f, str(err.args[0])) from None
 
 
 def _n_states(f) -> int:
@@ -341,7 +342,7 @@ def read_moments(f, rows: np.ndarray | None = None, budget: int = READ_BUDGET_BY
         try:
             return {n: np.asarray(g[n][...]) for n in MOMENT_NAMES}
         except OSError:
-            raise _fail(f, "cannot read stats/ (file truncated or corrupt)") from None
+            raise file_error(f, "cannot read stats/ (file truncated or corrupt)") from None
     K = f["time_s"].shape[0]
     N = f["runs/done"].shape[0]
     n = _n_states(f)
@@ -529,7 +530,7 @@ def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
     except (KeyError, OSError, TypeError, ValueError) as err:
         if isinstance(err, ResultsError):
             raise
-        raise _fail(f, f"incomplete or corrupt results file ({err.__class__.__name__}: {err})") from None
+        raise file_error(f, f"incomplete or corrupt results file ({err.__class__.__name__}: {err})") from None
     layout = file_layout(f)
     config = stored_scenario(f)
     truth, truth_from = truth_of(f, config)
@@ -542,7 +543,7 @@ def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
         try:
             psi_ss = steady_state_misalignment(site, bias if ok else None, drift if ok else None)
         except (KeyError, OSError, TypeError, ValueError):
-            raise _fail(f, "site/ group incomplete or unreadable") from None
+            raise file_error(f, "site/ group incomplete or unreadable") from None
     post = scan_consistency(f, rows, "post", budget=budget)
     an = Analysis(path=str(getattr(f, "filename", "")), attrs=attrs, time_s=time_s, rows=rows,
                   runs_planned=planned, moments=moments, post=post, psi_ss=psi_ss, layout=layout, truth=truth,
