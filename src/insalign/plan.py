@@ -11,8 +11,9 @@ import numpy as np
 
 from . import earth, units
 from .config import Scenario
+from .imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
 from .rotations import C_ned_from_body_euler, quat_from_C
-from .states import LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
+from .states import BIAS, DRIFT, LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -69,11 +70,26 @@ class Plan:
 
     accel_bias_sigma: np.ndarray | None = None   #: drawn-truth σ of ∇_b per run, m/s²
     gyro_drift_sigma: np.ndarray | None = None   #: drawn-truth σ of ε_b per run, rad/s
+    sensor_spec: SensorSpec | None = None        #: the IMU error model (SI), :mod:`insalign.imu_spec`
+    Qd_full: np.ndarray | None = None            #: Q_d per step (n×n) from the spec (``qd: from_imu``)
+    bias_rate_rps: np.ndarray | None = None      #: 1/τ of [∇, ε] (``bias_model: gauss_markov``), 1/s
+
+    @property
+    def process_noise(self) -> np.ndarray:
+        """Q_d per filter step (n×n, SI): from the spec, or ``diag(qd_sigma²)``."""
+        return np.diag(self.qd_sigma**2) if self.Qd_full is None else self.Qd_full
+
+    @property
+    def general_process_model(self) -> bool:
+        """The filter's process model has a full Q_d or Gauss–Markov sensor states (the engine's
+        general predict); False keeps the original diagonal-Q_d random-constant path."""
+        return self.Qd_full is not None or self.bias_rate_rps is not None
 
     @property
     def p0_per_run(self) -> bool:
-        """P(0) depends on the run: TRIAD's error map is evaluated at each run's TRIAD attitude."""
-        return self.scenario.filter.p0.from_ == "triad"
+        """P(0) depends on the run: TRIAD's error map (and the scale-factor part of the bias σ
+        from the IMU spec) is evaluated at each run's TRIAD attitude."""
+        return self.scenario.filter.p0.from_ == "triad" or self.scenario.filter.p0.biases == "from_imu"
 
     def initial_covariance(self, C_body_from_ned: np.ndarray) -> np.ndarray:
         """P(0) (..., n, n) for a filter whose initial attitude is ``C_body_from_ned`` (..., 3, 3).
@@ -90,7 +106,12 @@ class Plan:
 
     @property
     def truth_mode(self) -> str:
-        return "drawn" if self.accel_bias_sigma is not None or self.gyro_drift_sigma is not None else "fixed"
+        """``drawn`` when a run's sensor errors are random (turn-on draws, drawn scale factors,
+        Gauss–Markov or random-walk biases), else ``fixed``."""
+        sp = self.sensor_spec
+        random_sensor = sp is not None and (sp.varies or sp.drawn_scale_factor)
+        drawn = self.accel_bias_sigma is not None or self.gyro_drift_sigma is not None
+        return "drawn" if drawn or random_sensor else "fixed"
 
     @property
     def n_records(self) -> int:
@@ -124,8 +145,13 @@ def make_plan(scenario: Scenario) -> Plan:
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
     layout = layout_for(s.filter.second_order)
+    spec = spec_from_config(s.imu, imu_dt)
+    gyro_noise, accel_noise = white_sigmas(s, spec)
+    model = _process_model(s, spec, layout, C_nb, lat, step_dt)
     qd = np.zeros(layout.n)
     qd[:LAYOUT.n] = _sigmas_si(s.filter.qd)          # c: a random constant
+    if model["Qd_full"] is not None:
+        qd = np.sqrt(np.diag(model["Qd_full"]))
     return Plan(
         scenario=s,
         latitude_rad=lat,
@@ -143,8 +169,8 @@ def make_plan(scenario: Scenario) -> Plan:
         record_every=s.output.record_every,
         accel_bias_body=np.asarray(s.imu.accel_bias_mg, float) * units.MILLI_G,
         gyro_drift_body=np.asarray(s.imu.gyro_drift_dph, float) * units.DEG_PER_HOUR,
-        accel_noise_mps2=np.asarray(s.imu.accel_noise_mg, float) * units.MILLI_G,
-        gyro_noise_rps=np.asarray(s.imu.gyro_noise_dph, float) * units.DEG_PER_HOUR,
+        accel_noise_mps2=accel_noise,
+        gyro_noise_rps=gyro_noise,
         initial_misalignment_rad=psi0,
         P0=initial_covariance(s, layout, C_nb.T),
         accel_bias_sigma=(None if s.imu.accel_bias_sigma_mg is None
@@ -159,30 +185,95 @@ def make_plan(scenario: Scenario) -> Plan:
         kind=s.filter.kind,
         reset_every=s.filter.reset_every_n if s.filter.reset == "every_n" else 1,
         zupt=s.filter.velocity_reset == "zupt",
+        sensor_spec=spec,
+        **model,
         **mag_kw,
     )
 
 
+def white_sigmas(s: Scenario, spec: SensorSpec | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """σ per sample of the white gyro (rad/s) and accelerometer (m/s²) noise: the per-sample keys
+    as given (bit for bit the original computation), else N/√T of the densities."""
+    T = 1.0 / s.imu.rate_hz
+    spec = spec_from_config(s.imu, T) if spec is None else spec
+    g, a = s.imu.gyro_noise_per_sample_dph, s.imu.accel_noise_per_sample_mg
+    white = spec.white_sigma(T)
+    gyro = white[0:3] if g is None else np.asarray(g, float) * units.DEG_PER_HOUR
+    accel = white[3:6] if a is None else np.asarray(a, float) * units.MILLI_G
+    return gyro, accel
+
+
+def _process_model(s: Scenario, spec: SensorSpec, layout: StateLayout, C_ned_from_body: np.ndarray, lat: float,
+                   step_dt: float) -> dict:
+    """``Qd_full`` (``qd: from_imu``) and ``bias_rate_rps`` (``bias_model: gauss_markov``); both
+    None for the original typed diagonal Q_d and random-constant sensor states.
+
+    Q_d is evaluated at the scenario's attitude, the filter's nominal one: it depends on the
+    attitude only through unequal per-axis densities and the O(T²) bias-to-velocity terms, and
+    the INS attitude differs from it by the alignment error (< 1°). States beyond the 12 (c)
+    are random constants without driving noise: their rows of Q_d are zero.
+    """
+    from .error_model import system_matrix
+
+    gm = s.filter.bias_model == "gauss_markov"
+    rates = bias_rates_rps(spec, s.filter.bias_model) if gm else None
+    Qd = None
+    if s.filter.qd.from_ == "imu":
+        F = system_matrix(earth.earth_rate_ned(lat), earth.gravity_ned(lat, s.site.height_m), C_ned_from_body,
+                          bias_rate_rps=rates)
+        Qd = np.zeros((layout.n, layout.n))
+        Qd[:LAYOUT.n, :LAYOUT.n] = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
+    return {"Qd_full": Qd, "bias_rate_rps": rates}
+
+
+def _bias_sigmas_from_imu(s: Scenario, C_bn: np.ndarray) -> np.ndarray:
+    """σ of [∇, ε] (..., 6) from the IMU spec for a filter at the attitude(s) C_bn (..., 3, 3):
+    the second moment of each channel's constant error, with the scale factor acting on what
+    the sensor senses at that attitude (:meth:`SensorSpec.sensor_error_variance`)."""
+    lat = s.site.latitude_deg * units.DEG
+    spec = spec_from_config(s.imu, 1.0 / s.imu.rate_hz)
+    sensed = np.concatenate([C_bn @ earth.earth_rate_ned(lat), C_bn @ -earth.gravity_ned(lat, s.site.height_m)],
+                            axis=-1)
+    var = spec.sensor_error_variance(sensed)                       # [gyro | accel] order
+    return np.sqrt(np.concatenate([var[..., 3:6], var[..., 0:3]], axis=-1))
+
+
 def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.ndarray) -> np.ndarray:
     """P(0) (..., n, n): diagonal from ``filter.p0``, or joint from the linearised TRIAD map
-    (``from: triad``) evaluated at the attitude(s) ``C_body_from_ned`` (..., 3, 3)."""
+    (``from: triad``) evaluated at the attitude(s) ``C_body_from_ned`` (..., 3, 3); the σ of
+    ∇ and ε from ``filter.p0`` or (``biases: from_imu``) from the IMU spec at that attitude."""
     C_bn = np.asarray(C_body_from_ned, float)
     sig = _sigmas_si(s.filter.p0)
     lat = s.site.latitude_deg * units.DEG
     g_ned = earth.gravity_ned(lat, s.site.height_m)
     P = np.zeros(C_bn.shape[:-2] + (layout.n, layout.n))
+    if s.filter.p0.biases == "from_imu":        # σ per attitude: (..., 12)
+        sig = np.concatenate([np.broadcast_to(sig[:6], C_bn.shape[:-2] + (6,)), _bias_sigmas_from_imu(s, C_bn)],
+                             axis=-1)
     if s.filter.p0.from_ == "diagonal":
-        P[..., :LAYOUT.n, :LAYOUT.n] = np.diag(sig**2)
+        if sig.ndim == 1:
+            P[..., :LAYOUT.n, :LAYOUT.n] = np.diag(sig**2)
+        else:
+            i = np.arange(LAYOUT.n)
+            P[..., i, i] = sig**2
     else:
         from .triad import error_jacobians
         from .triad import initial_covariance as triad_covariance
 
+        gyro_noise, accel_noise = white_sigmas(s)
         J_f, J_w = error_jacobians(C_bn, g_ned, earth.earth_rate_ned(lat))
-        P[..., :LAYOUT.n, :LAYOUT.n] = triad_covariance(
-            J_f, J_w, bias_var=sig[6:9] ** 2, drift_var=sig[9:12] ** 2,
-            accel_noise_var=(np.asarray(s.imu.accel_noise_mg) * units.MILLI_G) ** 2,
-            gyro_noise_var=(np.asarray(s.imu.gyro_noise_dph) * units.DEG_PER_HOUR) ** 2,
-            n_window=int(round(s.ins.triad_window_s * s.imu.rate_hz)), velocity_var=sig[0:3] ** 2)
+        n_window = int(round(s.ins.triad_window_s * s.imu.rate_hz))
+        if sig.ndim == 1:
+            P[..., :LAYOUT.n, :LAYOUT.n] = triad_covariance(
+                J_f, J_w, bias_var=sig[BIAS] ** 2, drift_var=sig[DRIFT] ** 2,
+                accel_noise_var=accel_noise ** 2, gyro_noise_var=gyro_noise ** 2,
+                n_window=n_window, velocity_var=sig[0:3] ** 2)
+        else:                                    # per-attitude bias σ: one TRIAD map each
+            for idx in np.ndindex(C_bn.shape[:-2]):
+                P[idx + (slice(0, LAYOUT.n), slice(0, LAYOUT.n))] = triad_covariance(
+                    J_f[idx], J_w[idx], bias_var=sig[idx][BIAS] ** 2, drift_var=sig[idx][DRIFT] ** 2,
+                    accel_noise_var=accel_noise ** 2, gyro_noise_var=gyro_noise ** 2,
+                    n_window=n_window, velocity_var=sig[idx][0:3] ** 2)
     if layout.has(SECOND_ORDER):
         from .error_model import second_order_covariance
 
