@@ -265,8 +265,14 @@ def _every_figure(results, single):
     return figs
 
 
-def test_no_text_overlaps_and_every_legend_entry_has_its_own_style(results, single):
-    figs = _every_figure(results, single)
+@pytest.fixture(scope="module")
+def every_figure(results, single) -> dict:
+    """Every kind of figure, drawn once for the layout tests."""
+    return _every_figure(results, single)
+
+
+def test_no_text_overlaps_and_every_legend_entry_has_its_own_style(every_figure):
+    figs = every_figure
     problems = {k: layout_problems(f) + legend_clashes(f) for k, f in figs.items()}
     assert not {k: v for k, v in problems.items() if v}, problems
     # no axis multiplier anywhere: the units are chosen so that the tick labels say it all
@@ -287,9 +293,8 @@ def test_the_checks_see_an_overlap_and_a_style_clash():
     assert legend_clashes(fig) == ["'one' and 'two' look the same"]
 
 
-def test_log_axes_have_two_labelled_ticks(results, single):
-    figs = _every_figure(results, single)
-    for name, fig in figs.items():
+def test_log_axes_have_two_labelled_ticks(every_figure):
+    for name, fig in every_figure.items():
         fig.canvas.draw()
         for ax in fig.axes:
             if ax.get_yscale() != "log":
