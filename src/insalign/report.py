@@ -219,6 +219,12 @@ class Experiment:
         return Num(f"{self.stem}:moments:{moment}[{k}].{state}",
                    float(self.an.moments[moment][k, self.layout.index(state)]))
 
+    def limit(self, kind: str, state: str) -> Num:
+        """``sigma_floor`` or ``mean_error_limit`` of a state from the summary's ``limits`` (shown as
+        "—" for a file without the final covariance they need)."""
+        lim = (self.summary.get("limits") or {}).get(kind, {})
+        return Num(f"{self.stem}:summary:limits.{kind}.{state}", lim.get(state))
+
     def unit(self, group: str) -> str:
         """The group's unit in this file's tables, by the magnitude shown (as ``align summary``)."""
         rows = [r for r in self.summary["states"] if r["group"] == group]
