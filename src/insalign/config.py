@@ -495,7 +495,8 @@ class Scenario(_Strict):
             for k in ("roll_deg", "pitch_deg", "yaw_deg"):
                 if k in m and k in att and float(att[k]) != float(m[k]):
                     raise ValueError(f"attitude.{k}: {att[k]} differs from the first motion position's {m[k]} "
-                                     "(with motion.kind: positions the first position is the attitude; leave attitude out)")
+                                     "(with motion.kind: positions the first position is the attitude; "
+                                     "leave attitude out)")
             try:
                 given = float(data["duration_s"])
             except (TypeError, ValueError):

@@ -386,11 +386,12 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         var = imu.variation(plan.n_sub * n)
         moving = imu.motion_delta(plan.n_sub * n)
         sensed_var = var if moving is None else (moving[None] if var is None else var + moving)
-        sensed_var = None if sensed_var is None else np.ascontiguousarray(np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
+        sensed_var = None if sensed_var is None else np.ascontiguousarray(
+            np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
         samples = dict(zip((p.name for p in aiding.parts), aiding.simulate(setup.streams, n), strict=True))
         vel = samples["velocity"]
-        sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T), none if vel is None else vel,
-                       samples.get("magnetometer", none), field)
+        sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
+                       none if vel is None else vel, samples.get("magnetometer", none), field)
         advance(fm.direct, fm.ekf, plan.jacobian == "first_estimate", plan.general_process_model)(
             mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)

@@ -166,7 +166,7 @@ def profile_length_s(positions, slew_rate_dps: float, step_dt_s: float) -> float
     Cs = [C_ned_from_body_euler(*(float(p.get(k, 0.0)) * DEG for k in ("roll_deg", "pitch_deg", "yaw_deg")))
           for p in positions]
     steps = sum(int(round(float(p["dwell_s"]) / step_dt_s)) for p in positions)
-    for a, b in zip(Cs, Cs[1:]):
+    for a, b in zip(Cs, Cs[1:], strict=False):
         theta = float(np.linalg.norm(rotvec_from_C(a.T @ b)))
         if theta > 0:
             steps += slew_steps(theta, slew_rate_dps * DEG, step_dt_s)

@@ -12,8 +12,8 @@ import numpy as np
 from . import earth, units
 from .config import Scenario
 from .imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
-from .rotations import C_ned_from_body_euler, quat_from_C
 from .motion import Profile
+from .rotations import C_ned_from_body_euler, quat_from_C
 from .states import BIAS, DRIFT, LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
 
 
