@@ -536,7 +536,7 @@ def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
     truth, truth_from = truth_of(f, config)
     moments = read_moments(f, rows, budget)
     psi_ss = None
-    if not attrs["magnetometer"]:
+    if not attrs["magnetometer"] and not _moving(config):       # the one-attitude theory of Ψ_ss
         t0 = moments["truth_mean"][0]
         bias, drift = t0[layout.slice("accel_bias")], t0[layout.slice("gyro_drift")]
         ok = np.all(np.isfinite(bias)) and np.all(np.isfinite(drift))
@@ -599,10 +599,22 @@ def scenario_null_space(scenario) -> tuple[np.ndarray, list[str]]:
     step = 1.0 / scenario.ins.output_rate_hz
     quick = scenario.model_copy(update={"observability": scenario.observability.model_copy(
         update={"horizon_s": step})})
-    case = observability(quick).cases[-1]
+    rep = observability(quick)
+    # a turntable profile (motion.kind: positions) is judged on the null space of all its positions
+    case = rep.multi if _moving(scenario) and rep.multi is not None else rep.cases[-1]
     n = len(case.states)
     U = np.stack([v.si for v in case.null], axis=1) if case.null else np.zeros((n, 0))
     return U, [v.relation or v.words for v in case.null]
+
+
+def _moving(scenario_or_config) -> bool:
+    """Several attitudes held in turn (``motion.kind: positions``): no single-attitude steady state."""
+    m = scenario_or_config.get("motion") if isinstance(scenario_or_config, dict) else \
+        getattr(scenario_or_config, "motion", None)
+    if m is None:
+        return False
+    kind, pos = (m.get("kind"), m.get("positions") or []) if isinstance(m, dict) else (m.kind, m.positions)
+    return kind == "positions" and len(pos) > 1
 
 
 def _prior(f, rows) -> np.ndarray:
