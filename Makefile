@@ -49,7 +49,9 @@ ASSIGN_DIR  ?= results/assignment
 QUICK_DIR   ?= results/assignment-quick
 QUICK_RUNS   = 6
 QUICK_S      = 60
-QUICK_SET    = --set duration_s=$(QUICK_S) --set monte_carlo.runs=$(QUICK_RUNS) --set output.record_every=25 --n-jobs 1
+# a turntable profile (motion.kind: positions) sets its own length; the quick sweep keeps it
+QUICK_LEN    = $(if $(shell grep -l 'kind: positions' $<),,--set duration_s=$(QUICK_S))
+QUICK_SET    = $(QUICK_LEN) --set monte_carlo.runs=$(QUICK_RUNS) --set output.record_every=25 --n-jobs 1
 
 assignment: $(EXPERIMENTS:%=$(ASSIGN_DIR)/%.h5) $(ASSIGN_DIR)/observability.json
 	$(BIN)/align report $(ASSIGN_DIR) --configs $(A_CFG)

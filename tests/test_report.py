@@ -39,8 +39,11 @@ MAX_MD_LINES, MAX_HTML_BYTES = 600, 1_000_000
 
 
 def _quick_overrides(stem: str) -> dict:
-    return {"duration_s": DURATION_S, "monte_carlo.runs": 1 if stem == "lkf-single" else 4,
-            "output.record_every": 25, "monte_carlo.n_jobs": 1}
+    """As the Makefile's QUICK_SET: a turntable profile (motion.kind: positions) keeps its own length."""
+    out = {"monte_carlo.runs": 1 if stem == "lkf-single" else 4, "output.record_every": 25, "monte_carlo.n_jobs": 1}
+    if load_scenario(CONFIGS / f"{stem}.yaml").motion.kind != "positions":
+        out["duration_s"] = DURATION_S
+    return out
 
 
 def _run(argv: list[str]) -> tuple[int, str, str]:
