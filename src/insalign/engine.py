@@ -52,7 +52,7 @@ from .imu import ImuSimulator, increments_lanes, make_simulator
 from .jit import ENGINE_ID, kernel
 from .measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
 from .plan import Plan
-from .rotations import C_from_rotvec
+from .rotations import C_from_quat, C_from_rotvec, euler_from_C_ned_from_body, quat_from_rotvec, quat_multiply
 from .schema import N_CALIB, BatchResult
 from .seeds import run_streams
 from .states import BIAS, DRIFT, N_NAV, PSI, SECOND_ORDER, SENSOR, V
@@ -94,13 +94,22 @@ def initial_attitude(plan: Plan, imu: ImuSimulator) -> np.ndarray:
 
 
 class _Setup:
-    """Everything a batch starts from: streams, truth, IMU, initial INS state, models."""
+    """Everything a batch starts from: streams, truth, IMU, initial INS state, models.
 
-    def __init__(self, plan: Plan, runs: np.ndarray):
+    ``imu``: an IMU source with the :class:`ImuSimulator` interface to use instead of the
+    simulator (``align process``: :class:`insalign.recorded.RecordedImu`, one run, ``mode =
+    "recorded"``); its ``has_truth`` says whether errors can be recorded and its
+    ``q_true_ned_from_body`` is then the true attitude (a simulator's is the plan's).
+    """
+
+    def __init__(self, plan: Plan, runs: np.ndarray, imu=None):
         self.plan, self.runs = plan, runs
         self.streams = [run_streams(plan.scenario.monte_carlo.seed, int(r)) for r in runs]
         n_samples = (plan.n_triad if plan.scenario.ins.alignment != "given" else 0) + plan.n_sub * plan.n_steps
-        self.imu = make_simulator(plan, self.streams, total_samples=n_samples)
+        self.mode = "monte_carlo" if imu is None else "recorded"
+        self.imu = make_simulator(plan, self.streams, total_samples=n_samples) if imu is None else imu
+        self.truth = bool(self.imu.has_truth)
+        self.q_true = plan.q_ned_from_body if imu is None else imu.q_true_ned_from_body
         # the effective constant sensor errors (turn-on bias + scale factor × true value at rest)
         self.bias, self.drift = self.imu.bias, self.imu.drift
         C0 = initial_attitude(plan, self.imu)
@@ -124,17 +133,19 @@ class _Recorder:
     def __init__(self, setup: _Setup):
         p = setup.plan
         self.plan, self.setup = p, setup
-        self.res = BatchResult.allocate(setup.runs, p.kind, p.n_records, setup.aiding.m, setup.layout.n)
+        self.res = BatchResult.allocate(setup.runs, p.kind, p.n_records, setup.aiding.m, setup.layout.n,
+                                        mode=setup.mode, truth=setup.truth)
         self.res.arrays["P0"][...] = setup.P0
         self.ekf = p.kind == "ekf"
         self.c = setup.layout.slice(SECOND_ORDER) if setup.layout.has(SECOND_ORDER) else None
+        self.estimates = setup.mode == "recorded"
 
     def initial(self, PX0: np.ndarray, ins: StrapdownINS) -> None:
         """Record 0: the initial condition (x̂ = 0, P(0))."""
         s = self.setup
         B = len(s.runs)
         calib0 = np.zeros((B, 1, N_CALIB))
-        sensor = None if s.imu.walk is None else s.imu.current_sensor_errors()[:, None]
+        sensor = None if s.imu.walk is None or not s.truth else s.imu.current_sensor_errors()[:, None]
         self.write(np.array([0]), PX0[:, None], PX0[:, None], None, None, ins.q_ned_from_body[:, None],
                    ins.v_ned[:, None], calib0, calib0, ins.q_ned_from_body[:, None], np.array([False]), sensor)
 
@@ -146,13 +157,42 @@ class _Recorder:
         ``[ε | ∇]`` at the records when they vary in time (:meth:`ImuSimulator.sensor_errors` of
         the step's last sample), None: the constants."""
         s, res, n = self.setup, self.res, self.setup.layout.n
+        a = res.arrays
+        for tag, PX in (("prior", prior), ("post", post)):
+            a[f"sigma_{tag}"][:, j] = kalman.sigmas(PX[..., :n, :])
+        if nu is not None:
+            a["innovation"][:, j] = nu
+            a["innovation_sigma"][:, j] = np.sqrt(S)
+        if self.ekf:
+            a["calibration"][:, j] = calib_post
+        if self.estimates:
+            self._estimates(j, prior, post, q, calib)
+        if s.truth:
+            self._errors(j, prior, post, q, v, calib, calib_post, q_post, reset, sensor)
+
+    def _estimates(self, j, prior, post, q, calib) -> None:
+        """The estimates themselves (``mode = "recorded"``): x̂ with the sensor states as the total
+        estimate, and the attitude estimate exp([ψ̂⁺×]) D_p^b (what the EKF's reset makes) with σ."""
+        a, n = self.res.arrays, self.setup.layout.n
+        for tag, PX in (("prior", prior), ("post", post)):
+            x = PX[..., n, :].copy()
+            x[..., SENSOR] += calib
+            a[f"estimate_{tag}"][:, j] = x
+        psi = post[..., n, PSI]
+        att, sig = attitude_estimate(q, psi, post[..., PSI, PSI])
+        a["attitude_post"][:, j] = att
+        a["attitude_sigma_post"][:, j] = sig
+
+    def _errors(self, j, prior, post, q, v, calib, calib_post, q_post, reset, sensor) -> None:
+        """Estimate minus truth, the truth and the NEES."""
+        s, res, n = self.setup, self.res, self.setup.layout.n
         if sensor is None:
             bias, drift = s.bias[:, None], s.drift[:, None]
         else:
             bias, drift = sensor[..., 3:6], sensor[..., 0:3]
         truth = np.empty(v.shape[:2] + (n,))
         truth[..., V] = v
-        truth[..., PSI] = misalignment(q, self.plan.q_ned_from_body)
+        truth[..., PSI] = misalignment(q, s.q_true)
         truth[..., BIAS] = bias - calib[..., 0:3]
         truth[..., DRIFT] = drift - calib[..., 3:6]
         if self.c is not None:
@@ -163,7 +203,7 @@ class _Recorder:
             # after a reset: e_ΔV = ΔV̂⁺ − V_INS,k (the error P describes; the assignment's −V_INS
             # is −truth_ΔV), e_ψ of the corrected attitude, e_∇ = Σ∇̂ − ∇_b, e_ε = Σε̂ − ε_b
             e = e_post[:, reset]
-            e[..., PSI] = -misalignment(q_post[:, reset], self.plan.q_ned_from_body)
+            e[..., PSI] = -misalignment(q_post[:, reset], s.q_true)
             e[..., BIAS] = calib_post[:, reset][..., 0:3] - (bias if sensor is None else bias[:, reset])
             e[..., DRIFT] = calib_post[:, reset][..., 3:6] - (drift if sensor is None else drift[:, reset])
             e_post[:, reset] = e
@@ -172,30 +212,45 @@ class _Recorder:
         for tag, PX, e in (("prior", prior, e_prior), ("post", post, e_post)):
             P = PX[..., :n, :]
             a[f"error_{tag}"][:, j] = e
-            a[f"sigma_{tag}"][:, j] = kalman.sigmas(P)
             a[f"nees_{tag}"][:, j] = kalman.nees(e, P)
             # the velocity is measured directly with a noise-free z and R a regulariser: its σ is
             # pessimistic by construction; the NEES of the other states judges the filter honestly
             a[f"nees_hidden_{tag}"][:, j] = kalman.nees(e[..., N_MEASURED:], P[..., N_MEASURED:, N_MEASURED:])
-        if nu is not None:
-            a["innovation"][:, j] = nu
-            a["innovation_sigma"][:, j] = np.sqrt(S)
-        if self.ekf:
-            a["calibration"][:, j] = calib_post
 
     def finish(self, P_final: np.ndarray) -> BatchResult:
         self.res.arrays["P_post_final"][...] = P_final
         return self.res
 
 
-def run_batch(plan: Plan, runs, engine: str | None = None) -> BatchResult:
+def attitude_estimate(q_ned_from_body: np.ndarray, psi_hat: np.ndarray, P_psi: np.ndarray):
+    """Roll, pitch, yaw (..., 3) rad of the INS attitude ``q_ned_from_body`` (..., 4) corrected with
+    the estimated misalignment ψ̂ (..., 3) (``D ← exp([ψ̂×]) D``, the EKF's reset), and their σ
+    (..., 3) from the misalignment covariance ``P_psi`` (..., 3, 3) through the Euler angles'
+    Jacobian in ψ (central differences of 1 µrad; yaw wrapped)."""
+    q = quat_multiply(quat_from_rotvec(psi_hat), q_ned_from_body)
+    C = C_from_quat(q / np.linalg.norm(q, axis=-1, keepdims=True))
+    att = euler_from_C_ned_from_body(C)
+    h = 1e-6
+    J = np.empty(att.shape + (3,))
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = h
+        diff = euler_from_C_ned_from_body(C_from_rotvec(d) @ C) - euler_from_C_ned_from_body(C_from_rotvec(-d) @ C)
+        J[..., i] = (diff + np.pi) % (2 * np.pi) - np.pi
+    J /= 2 * h
+    cov = J @ P_psi @ np.swapaxes(J, -1, -2)
+    return att, np.sqrt(np.maximum(np.diagonal(cov, axis1=-2, axis2=-1), 0.0))
+
+
+def run_batch(plan: Plan, runs, engine: str | None = None, imu=None) -> BatchResult:
     """Simulate and filter the runs ``runs`` (global indices) together.
 
     ``engine``: ``compiled`` (default) or ``reference`` (see the module docstring; also
     ``$INSALIGN_ENGINE``). The engines agree to rounding; each is bit-identical whatever the batch.
+    ``imu``: a recorded IMU source instead of the simulator (:class:`_Setup`; one run).
     """
     runs = np.asarray(runs, dtype=np.int64)
-    setup = _Setup(plan, runs)
+    setup = _Setup(plan, runs, imu)
     rec = _Recorder(setup)
     B, n = len(runs), setup.layout.n
     PX0 = np.zeros((B, n + 1, n))
@@ -230,7 +285,7 @@ def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray
     ekf, T = plan.kind == "ekf", plan.imu_dt_s
     for k in range(1, plan.n_steps + 1):
         dtheta, dv = imu.increments(plan.n_sub)
-        sensor = None if imu.last_variation is None else imu.sensor_errors(imu.last_variation[:, -1:])
+        sensor = imu.step_sensor_errors(imu.last_variation, [-1])
         samples = [None if s is None else s[:, 0] for s in aiding.simulate(setup.streams, 1)]
         if ekf:                                            # the INS uses the calibrated increments
             dtheta = dtheta - calib[:, None, 3:6] * T
@@ -394,7 +449,7 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         if r:
             reset = (ks % plan.reset_every == 0) if fm.ekf else np.zeros(r, bool)
             # the true sensor errors at the step's last sample
-            sensor = None if var is None else imu.sensor_errors(var[:, plan.n_sub * (ks - k) - 1])
+            sensor = imu.step_sensor_errors(var, plan.n_sub * (ks - k) - 1)
             rec.write(ks // re, *(a[:, :r] for a in raw_rec), reset, sensor)       # Records' field order
         k += n
     return from_lanes(st.PX, B)[:, :n_x].copy()

@@ -49,11 +49,13 @@ class NoUsableRuns(Exception):
 def check_batch(res, record_steps: np.ndarray, step_dt_s: float, state_names=LAYOUT.names) -> list[Failure]:
     """Find the first bad record of each run of ``res`` (a BatchResult); cut the run there (NaN).
     ``state_names``: the names of the state axis (the plan's layout)."""
-    B, K = res.error_post.shape[:2]
+    B, K = res.sigma_post.shape[:2]
     bad = np.zeros((B, K), dtype=bool)
     culprit = np.full((B, K), -1)
     for name in STATE_ARRAYS:
         a = getattr(res, name)
+        if a is None:                       # not recorded (no truth; no estimates in a Monte Carlo file)
+            continue
         nf = ~np.isfinite(a)
         if name.startswith("sigma"):
             nf |= a < 0

@@ -92,6 +92,14 @@ class ImuSimulator:
                                 np.broadcast_to(self.bias, (len(self.generators), 3))], axis=1)
         return const if variation is None else const[:, None] + variation
 
+    #: a simulator knows its sensor errors and attitude (a recorded log may not)
+    has_truth = True
+
+    def step_sensor_errors(self, variation: np.ndarray | None, rows) -> np.ndarray | None:
+        """:meth:`sensor_errors` (B, r, 6) at the chosen ``rows`` of the chunk ``variation`` of the
+        last :meth:`variation` (or :meth:`increments`) call; None when the errors are constant."""
+        return None if variation is None else self.sensor_errors(variation[:, rows])
+
     def current_sensor_errors(self) -> np.ndarray:
         """:meth:`sensor_errors` (B, 6) of the last sample drawn (before any: the initial state)."""
         if self.walk is None:

@@ -8,7 +8,11 @@ creates and writes the datasets from :data:`RUN_ARRAYS`, :mod:`insalign.health` 
 Axes: ``run``; ``record`` (``time_s``, every ``record_every``-th step, record 0 = end of the
 TRIAD window); ``state`` (:data:`insalign.states.LAYOUT`, SI units of each state);
 ``meas`` (the stacked aiding measurements of :class:`insalign.measurements.Aiding`);
-``calib`` (the EKF's accumulated accelerometer-bias and gyro-drift estimates, SI).
+``calib`` (the EKF's accumulated accelerometer-bias and gyro-drift estimates, SI);
+``euler`` (roll, pitch, yaw of ``C_ned_from_body``, 3-2-1).
+
+Files of ``align process`` (root ``mode = "recorded"``, one run) also hold the ``recorded_only``
+arrays (the estimates themselves); without a truth in the input they have no ``needs_truth`` array.
 """
 
 from __future__ import annotations
@@ -29,6 +33,10 @@ class RunArray:
     unit: str
     description: str
     ekf_only: bool = False
+    #: computed from the true state: absent from a recording without truth
+    needs_truth: bool = False
+    #: only in ``mode = "recorded"`` files (a Monte Carlo file gets the estimate as error + truth)
+    recorded_only: bool = False
 
     @property
     def per_state(self) -> bool:
@@ -39,25 +47,38 @@ class RunArray:
 RUN_ARRAYS = (
     RunArray("truth", ("record", "state"), "SI per state",
              "true error state [V_INS, Ψ, ∇_b, ε_b (, c)] (EKF: bias and drift left after the calibration; "
-             "V_INS before the step's reset, so −V_INS is the assignment's EKF velocity error)"),
-    RunArray("error_prior", ("record", "state"), "SI per state", "estimate minus truth before the update"),
+             "V_INS before the step's reset, so −V_INS is the assignment's EKF velocity error)", needs_truth=True),
+    RunArray("error_prior", ("record", "state"), "SI per state", "estimate minus truth before the update",
+             needs_truth=True),
     RunArray("error_post", ("record", "state"), "SI per state",
-             "estimate minus truth after the update (EKF: ΔV̂⁺ − V_INS before the reset; ψ, ∇, ε after it)"),
+             "estimate minus truth after the update (EKF: ΔV̂⁺ − V_INS before the reset; ψ, ∇, ε after it)",
+             needs_truth=True),
     RunArray("sigma_prior", ("record", "state"), "SI per state", "√diag P before the update"),
     RunArray("sigma_post", ("record", "state"), "SI per state", "√diag P after the update"),
     RunArray("innovation", ("record", "meas"), "m/s; nT", "ν = z − H x̂⁻ (NaN at record 0)"),
     RunArray("innovation_sigma", ("record", "meas"), "m/s; nT", "√diag S (NaN at record 0)"),
-    RunArray("nees_prior", ("record",), "1", "eᵀ P⁻¹ e before the update (full P)"),
-    RunArray("nees_post", ("record",), "1", "eᵀ P⁻¹ e after the update (full P)"),
+    RunArray("nees_prior", ("record",), "1", "eᵀ P⁻¹ e before the update (full P)", needs_truth=True),
+    RunArray("nees_post", ("record",), "1", "eᵀ P⁻¹ e after the update (full P)", needs_truth=True),
     RunArray("nees_hidden_prior", ("record",), "1",
              "eᵀ P⁻¹ e over the states the velocity does not measure directly (ψ, ∇, ε and any later "
-             "group; their marginal P), before the update"),
-    RunArray("nees_hidden_post", ("record",), "1", "the same after the update"),
+             "group; their marginal P), before the update", needs_truth=True),
+    RunArray("nees_hidden_post", ("record",), "1", "the same after the update", needs_truth=True),
     RunArray("calibration", ("record", "calib"), "m/s^2; rad/s",
              "EKF: accumulated [Σ∇̂, Σε̂] after the step's reset", ekf_only=True),
     RunArray("P0", ("state", "state"), "SI",
              "the run's P(0) (filter.p0: triad evaluates TRIAD's error map at the run's own TRIAD attitude)"),
     RunArray("P_post_final", ("state", "state"), "SI", "posterior covariance after the last step"),
+    RunArray("estimate_prior", ("record", "state"), "SI per state",
+             "x̂ before the update: ΔV̂ and ψ̂ as the filter holds them (relative to the INS), the sensor states "
+             "as the total estimate (EKF: the accumulated calibration plus x̂)", recorded_only=True),
+    RunArray("estimate_post", ("record", "state"), "SI per state",
+             "the same after the update (EKF: before the reset, so its sensor states are the calibration after it)",
+             recorded_only=True),
+    RunArray("attitude_post", ("record", "euler"), "rad",
+             "roll, pitch, yaw (3-2-1) of the INS attitude corrected with ψ̂⁺: the attitude estimate",
+             recorded_only=True),
+    RunArray("attitude_sigma_post", ("record", "euler"), "rad",
+             "σ of roll, pitch, yaw: J P_ψψ Jᵀ with J the Euler angles' Jacobian in ψ", recorded_only=True),
 )
 BY_NAME = {a.name: a for a in RUN_ARRAYS}
 #: Arrays with a state axis per record (what the health check reads for non-finite values).
@@ -76,12 +97,14 @@ STATS_STATE_MOMENTS = tuple(f"{n}_{m}" for n, with_std in STATS_MOMENTS.items() 
 
 
 def axis_lengths(n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> dict[str, int]:
-    return {"record": n_records, "state": n_states, "meas": n_meas, "calib": N_CALIB}
+    return {"record": n_records, "state": n_states, "meas": n_meas, "calib": N_CALIB, "euler": 3}
 
 
-def recorded(kind: str) -> tuple[RunArray, ...]:
-    """The arrays a filter of this kind ('lkf' | 'ekf') records."""
-    return tuple(a for a in RUN_ARRAYS if kind == "ekf" or not a.ekf_only)
+def recorded(kind: str, mode: str = "monte_carlo", truth: bool = True) -> tuple[RunArray, ...]:
+    """The arrays a filter of this kind ('lkf' | 'ekf') records in a file of this ``mode``
+    ('monte_carlo' | 'recorded'), with or without a truth to compare with."""
+    return tuple(a for a in RUN_ARRAYS if (kind == "ekf" or not a.ekf_only) and (truth or not a.needs_truth)
+                 and (mode == "recorded" or not a.recorded_only))
 
 
 def shape(a: RunArray, runs: int, n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> tuple[int, ...]:
@@ -105,11 +128,11 @@ class BatchResult:
 
     @classmethod
     def allocate(cls, runs: np.ndarray, kind: str, n_records: int, n_meas: int,
-                 n_states: int = LAYOUT.n) -> BatchResult:
-        """NaN-filled arrays for every array the kind records."""
+                 n_states: int = LAYOUT.n, mode: str = "monte_carlo", truth: bool = True) -> BatchResult:
+        """NaN-filled arrays for every array the kind records (:func:`recorded`)."""
         B = len(runs)
         return cls(runs, {a.name: np.full(shape(a, B, n_records, n_meas, n_states), np.nan)
-                          for a in recorded(kind)})
+                          for a in recorded(kind, mode, truth)})
 
     def __getattr__(self, name: str):
         if name in BY_NAME:

@@ -263,8 +263,12 @@ class ResultsWriter:
     """
 
     def __init__(self, target: str | Path, plan: Plan, compression: str | None = "gzip", resume: bool = False,
-                 engine: str = "unknown"):
+                 engine: str = "unknown", mode: str = "monte_carlo", truth: bool = True,
+                 header: dict | None = None):
         self.engine = engine
+        #: the file's ``mode`` and arrays (:func:`insalign.schema.recorded`); ``stats/`` needs a truth
+        self.mode, self.truth, self.header = mode, truth, dict(header or {})
+        self.arrays = recorded(plan.kind, mode, truth)
         self.moments = Moments()            # of the chunks 0 … next_chunk − 1, combined in order
         self.next_chunk = 0
         self._waiting: dict[int, Moments] = {}
@@ -346,10 +350,10 @@ class ResultsWriter:
     def _create(self) -> None:
         p, f = self.plan, self.f
         N = p.scenario.monte_carlo.runs
-        write_header(f, p, runs_planned=N, engine=self.engine)
+        write_header(f, p, runs_planned=N, mode=self.mode, engine=self.engine, **self.header)
         f["time_s"] = p.time_s
         runs = f.create_group("runs")
-        for a in recorded(p.kind):
+        for a in self.arrays:
             full, chunks, gzip = layout(a, p, self.compression)
             kw = {"chunks": chunks, "fillvalue": np.nan, "fletcher32": True}
             if gzip:
@@ -362,6 +366,8 @@ class ResultsWriter:
     def _advance(self) -> None:
         """Fold the moments of every newly completed chunk, in chunk order, into ``moments``
         (a chunk without moments from its worker is read back from the file)."""
+        if not self.truth:                   # no errors: no across-run statistics
+            return
         done = self.f["runs/done"][...]
         n_chunks = -(-done.size // RUN_CHUNK)
         while self.next_chunk < n_chunks:
@@ -408,10 +414,11 @@ class ResultsWriter:
     def commit(self) -> Path:
         """Write ``stats/`` from the finished runs and rename the file into place."""
         self._advance()
-        m = self.moments
-        for c in range(self.next_chunk, -(-self.f["runs/done"].shape[0] // RUN_CHUNK)):
-            m = m.combined(_chunk_from_file(self.f, c))          # chunks with unfinished runs
-        _write_moments(self.f, m)
+        if self.truth:
+            m = self.moments
+            for c in range(self.next_chunk, -(-self.f["runs/done"].shape[0] // RUN_CHUNK)):
+                m = m.combined(_chunk_from_file(self.f, c))      # chunks with unfinished runs
+            _write_moments(self.f, m)
         self.f.attrs["runs_done"] = int(np.count_nonzero(self.f["runs/done"][...]))
         self.f.close()
         self.f = None
