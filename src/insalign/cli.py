@@ -38,9 +38,10 @@ def _options(debug: Annotated[bool, typer.Option("--debug", help="show the trace
 
 def _bad_input_types():
     from .config import ConfigError
+    from .recorded import DataError
     from .store import ResultsError
 
-    types = [ConfigError, ResultsError, BadInput]
+    types = [ConfigError, ResultsError, BadInput, DataError]
     try:
         from .geomag import GeomagError
 
@@ -260,6 +261,12 @@ def summary(
 
     _regular_file(results, "a results file")
     with open_results(results) as f:
+        if f.attrs.get("mode") == "recorded":
+            from .recorded import print_recorded_summary, recorded_summary
+
+            rs = recorded_summary(f)
+            typer.echo(json.dumps(rs, indent=2, ensure_ascii=False)) if json_ else print_recorded_summary(rs)
+            return
         if f.attrs.get("mode") == "covariance":
             from .covariance import print_final_sigma
 
@@ -408,6 +415,49 @@ def imu(
         typer.echo(f"imu: {p}")
     if allan is not None:
         typer.echo(f"allan: {allan_figure(rec, allan)}")
+
+
+@app.command()
+def process(
+    data: Annotated[Path, typer.Argument(help="IMU log: the HDF5 of align imu, or a CSV (docs/process.md)")],
+    scenario_path: Annotated[Path, typer.Option("--scenario", help="scenario YAML: site, IMU spec, filter")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="results file (default: DATA.aligned.h5)")] = None,
+    gyro_unit: Annotated[str | None, typer.Option("--gyro-unit", help="unit of bare CSV gyro columns")] = None,
+    accel_unit: Annotated[str | None, typer.Option("--accel-unit", help="unit of bare CSV accel columns")] = None,
+    set_: Annotated[list[str], typer.Option("--set", help="override a scenario key")] = [],  # noqa: B006
+    force: Annotated[bool, typer.Option("--force", help="overwrite an existing results file")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no summary table")] = False,
+):
+    """Align and calibrate from a recorded static IMU log: TRIAD, INS and filter as in align run, one run."""
+    from .health import NoUsableRuns
+    from .recorded import print_recorded_summary, process, read_log, recorded_summary
+    from .store import held_by, open_results
+
+    scenario = _load(scenario_path, list(set_))
+    _regular_file(data, "an IMU log (HDF5 or CSV)")
+    target = out or data.with_name(data.stem + ".aligned.h5")
+    _check_writable(target)
+    if target.exists() and not target.is_file():
+        from .config import file_kind
+
+        raise BadInput(f"{target}: exists and is {file_kind(target.stat().st_mode)}; results go to a regular file")
+    busy = held_by(target)
+    if busy is not None:
+        raise busy
+    if target.exists() and not force:
+        raise BadInput(f"{target}: exists; pass --force to overwrite it (it is replaced only on success)")
+    log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
+    try:
+        res = process(log, scenario, target)
+    except NoUsableRuns as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(EXIT_NO_USABLE_RUN) from None
+    for w in res.warnings:
+        typer.echo(f"warning: {w}", err=True)
+    if not quiet:
+        with open_results(res.path) as f:
+            print_recorded_summary(recorded_summary(f))
+    typer.echo(f"results: {res.path}  ({log.n} samples, {log.kind}; align summary / align plot read it)")
 
 
 def _one_line(text: str) -> str:

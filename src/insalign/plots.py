@@ -104,7 +104,11 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
     path = Path(path)
     out = Path(out_dir) if out_dir is not None else path.parent
     with open_results(path) as f:
-        if f.attrs.get("mode") == "covariance":
+        recorded = f.attrs.get("mode") == "recorded"
+        if recorded:                           # align process: estimates ± 3σ and innovations, no errors
+            rec = _read_recorded(f)
+            an = None
+        elif f.attrs.get("mode") == "covariance":
             env = {"name": str(f.attrs["name"]), "kind": str(f.attrs["filter_kind"]),
                    "mag": bool(f.attrs["magnetometer"]), "time_s": f["time_s"][...],
                    "prior": f["stats/sigma_prior_mean"][...], "post": f["stats/sigma_post_mean"][...]}
@@ -116,7 +120,12 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise PlotError(f"{out}: cannot create the output directory ({err.strerror or err})") from None
-    if an is None:                             # covariance-only file: σ envelopes, no errors
+    if recorded:
+        makers = [lambda g=g, sl=sl: _estimate_figure(rec, g, sl) for g, sl in LAYOUT.slices]
+        makers.append(lambda: _innovation_figure(rec))
+        stem = safe_name(rec["name"])
+        stems = [f"{stem}_{g.name}" for g in LAYOUT.groups] + [f"{stem}_innovations"]
+    elif an is None:                           # covariance-only file: σ envelopes, no errors
         makers = [lambda g=g, sl=sl: _envelope_figure(env, g, sl, yscale) for g, sl in LAYOUT.slices]
         stems = figure_names(env["name"])[: len(makers)]
     else:
@@ -315,4 +324,110 @@ def _consistency_figure(an: st.Analysis):
     if an.partial:
         title += " (finished runs only)"
     fig.suptitle(title, fontsize=10, y=0.985)
+    return fig
+
+
+# --- recorded data (align process, mode = "recorded") ------------------------------------------
+
+def _read_recorded(f) -> dict:
+    """The single run of a ``mode = "recorded"`` file (SI), and the innovation tests of
+    :mod:`insalign.recorded`."""
+    from . import recorded as rc
+
+    r = f["runs"]
+    out = {"name": str(f.attrs["name"]), "kind": str(f.attrs["filter_kind"]),
+           "input": str(f.attrs.get("input_path", "")), "time_s": f["time_s"][...]}
+    for k in ("estimate_post", "sigma_post", "attitude_post", "attitude_sigma_post", "innovation", "innovation_sigma",
+              "error_post"):
+        out[k] = r[k][0] if k in r else None
+    out["true_attitude"] = (np.radians([f.attrs["true_roll_deg"], f.attrs["true_pitch_deg"], f.attrs["true_yaw_deg"]])
+                            if "true_roll_deg" in f.attrs else None)
+    out["moved"] = rc.moved_spans(out["time_s"], out["innovation"], out["innovation_sigma"])
+    out["test"] = rc.innovation_test(out["innovation"], out["innovation_sigma"])
+    return out
+
+
+def _estimate_figure(rec: dict, group: str, sl: slice):
+    """Estimate ± 3σ of one group (misalignment: roll, pitch, heading about their final values)."""
+    t, t_label = _time_axis(rec["time_s"])
+    att = group == "misalignment"
+    if att:
+        est = rec["attitude_post"].copy()
+        est[:, 2] = np.unwrap(est[:, 2])
+        est -= est[-1]
+        sig = rec["attitude_sigma_post"]
+        labels = ("roll", "pitch", "heading")
+        truth = None if rec["true_attitude"] is None else (
+            (rec["true_attitude"] - rec["attitude_post"][-1] + np.pi) % (2 * np.pi) - np.pi)
+    else:
+        est, sig = rec["estimate_post"][:, sl], rec["sigma_post"][:, sl]
+        labels = LAYOUT.tex_labels[sl]
+        truth = None
+        if rec["error_post"] is not None and group != "velocity":
+            truth = est[-1] - rec["error_post"][-1, sl]
+    unit, k = st.display_unit(group, float(np.nanmax(np.abs(est) + 3 * sig)))
+    fig = _new_figure(7.0)
+    axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.14, "right": 0.975, "top": 0.9,
+                                                        "bottom": 0.14, "hspace": 0.09})
+    for j, ax in enumerate(axes):
+        band = ax.fill_between(t, (est[:, j] - 3 * sig[:, j]) * k, (est[:, j] + 3 * sig[:, j]) * k,
+                               color=COLORS["post"], alpha=0.2, lw=0)
+        line, = ax.plot(t, est[:, j] * k, color=COLORS["mean"], lw=1.0)
+        handles, names = [line, band], ["estimate (posterior)", r"estimate $\pm 3\sigma$"]
+        if truth is not None:
+            handles.append(ax.axhline(truth[j] * k, color=COLORS["theory"], lw=0.9, ls="--"))
+            names.append("true value (from the file)")
+        _style(ax)
+        name = labels[j] + (" − final" if att else "")
+        ax.set_ylabel(f"{name} [{unit}]", fontsize=9)
+    axes[-1].set_xlabel(t_label, fontsize=9)
+    axes[-1].set_xlim(t[0], t[-1])
+    what = "attitude estimate about its final value" if att else "estimate"
+    fig.suptitle(f"{LAYOUT.group(group).title} — {what} ± 3σ (recorded data)\n{rec['name']}: {rec['kind'].upper()}, "
+                 f"{rec['input']}", fontsize=10, y=0.985)
+    fig.legend(handles, names, loc="lower center", ncol=3, fontsize=7, frameon=False)
+    return fig
+
+
+def _innovation_figure(rec: dict):
+    """Normalised innovations ν/√S per component, and their sliding-window χ² with its bound."""
+    from . import recorded as rc
+
+    t, t_label = _time_axis(rec["time_s"])
+    z = rc.normalised_innovations(rec["innovation"], rec["innovation_sigma"])
+    fig = _new_figure(6.5)
+    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"left": 0.12, "right": 0.975, "top": 0.88,
+                                                                "bottom": 0.12, "hspace": 0.12})
+    for c in range(z.shape[1]):
+        top.plot(t, z[:, c], ".", ms=1.5, label=f"component {c}")
+    for y in (-3, 3):
+        top.axhline(y, color=COLORS["theory"], lw=0.8, ls="--")
+    _style(top)
+    top.set_ylabel(r"$\nu/\sqrt{S}$", fontsize=9)
+    test = rec["test"]
+    top.set_title(f"mean (ν/σ)² = {test['mean_nis']:.3g}, {test['level']:.0%} band [{test['band'][0]:.3g}, "
+                  f"{test['band'][1]:.3g}]: {test['verdict'].split(' (')[0]}", fontsize=8)
+    dt = float(rec["time_s"][1] - rec["time_s"][0]) if len(rec["time_s"]) > 1 else 1.0
+    W = max(1, int(round(rc.MOVED_WINDOW_S / dt)))
+    q = np.nan_to_num(z[1:] ** 2).sum(axis=1)
+    if len(q) >= W:
+        c = np.concatenate([[0.0], np.cumsum(q)])
+        m = z.shape[1]
+        bottom.plot(t[1:][W - 1:], (c[W:] - c[:-W]) / (W * m), color=COLORS["mean"], lw=0.9)
+        from scipy.stats import chi2
+
+        bound = chi2.ppf(1 - rc.MOVED_ALPHA / max(1, len(q) // W), W * m) / (W * m)
+        bottom.axhline(bound, color=COLORS["theory"], lw=0.9, ls="--")
+    per = 60.0 if rec["time_s"][-1] > MINUTES_ABOVE_S else 1.0          # the time axis' unit (_time_axis)
+    for t0, t1, *_ in rec["moved"]:
+        bottom.axvspan(t0 / per, t1 / per, color=COLORS["theory"], alpha=0.2, lw=0)
+    bottom.axhline(1.0, color=COLORS["band"], lw=0.8)
+    bottom.set_yscale("log")
+    _plain_log_axis(bottom)
+    bottom.grid(True, which="both", lw=0.3, alpha=0.5)
+    bottom.set_ylabel(f"χ²/dof over {rc.MOVED_WINDOW_S:g} s", fontsize=9)
+    bottom.set_xlabel(t_label, fontsize=9)
+    bottom.set_xlim(t[0], t[-1])
+    fig.suptitle(f"innovations (recorded data): ν/√S and the sliding-window χ² test (dashed: its bound; "
+                 f"shaded: moved)\n{rec['name']}: {rec['kind'].upper()}, {rec['input']}", fontsize=9, y=0.985)
     return fig
