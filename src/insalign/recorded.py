@@ -28,6 +28,7 @@ import yaml
 
 from . import units
 from .plan import Plan, make_plan
+from .states import DRIFT
 
 #: ``mode`` attribute of a results file written by ``align process``.
 MODE = "recorded"
@@ -386,8 +387,9 @@ def _check_units(log: ImuLog, p: Plan) -> None:
     w = float(np.linalg.norm(log.dtheta_rad.mean(axis=0))) / T
     omega = float(np.linalg.norm(p.earth_rate_ned_rps))
     sp = p.sensor_spec
-    bias = np.abs(sp.turn_on_mean[:3]) + 5 * sp.turn_on_sigma[:3] + 5 * sp.gm_sigma[:3] + np.abs(
-        sp.scale_factor[:3] + 5 * sp.scale_factor_sigma[:3]) * omega
+    # what the spec and the filter's P(0) allow for the drift (5σ each), the scale factor at Ω
+    bias = np.abs(sp.turn_on_mean[:3]) + 5 * np.maximum(sp.turn_on_sigma[:3], p.p0_sigma[DRIFT]) + 5 * sp.gm_sigma[
+        :3] + np.abs(sp.scale_factor[:3] + 5 * sp.scale_factor_sigma[:3]) * omega
     bound = GYRO_MARGIN * float(np.linalg.norm(bias)) + 5 * float(np.linalg.norm(p.gyro_noise_rps)) / math.sqrt(log.n)
     lo, hi = max(0.0, omega - bound), omega + bound
     if not lo <= w <= hi:
@@ -513,12 +515,13 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
     failures = check_batch(res, plan.record_steps, plan.step_dt_s, plan.layout.names)
     if failures:
         raise NoUsableRuns(target, 1, failures[0].where())
-    warnings = [moved_message(log.path, *span) for span in
+    t0 = float(log.time_s[plan.n_triad - 1])             # the log's time stamp of the plan's t = 0
+    warnings = [moved_message(log.path, a + t0, b + t0, c, d) for a, b, c, d in
                 moved_spans(plan.time_s, res.innovation[0], res.innovation_sigma[0])]
     header = {"input_path": str(log.path), "input_format": log.kind, "input_columns": log.columns,
               "input_sha256": log.sha256(), "input_samples": log.n,
               "samples_used": plan.n_triad + plan.n_sub * plan.n_steps,
-              "has_truth": log.truth is not None, "warnings": "\n".join(warnings),
+              "has_truth": log.truth is not None, "warnings": "\n".join(warnings), "log_time_offset_s": t0,
               "nominal_attitude": "TRIAD's estimate of the first window (attitude in config_yaml)"}
     if log.truth is not None:
         header.update({f"true_{k}_deg": float(v / units.DEG) for k, v in zip(("roll", "pitch", "yaw"),
@@ -551,7 +554,8 @@ def innovation_test(innovation: np.ndarray, innovation_sigma: np.ndarray, level:
     a = (1.0 - level) / 2.0
     lo, hi = (float(chi2.ppf(a, dof) / dof), float(chi2.ppf(1 - a, dof) / dof)) if dof else (math.nan, math.nan)
     verdict = ("consistent" if lo <= mean_sq <= hi else "too large (the data do not fit the model: noise above "
-               "the spec, or motion)" if mean_sq > hi else "too small (the spec's noise is pessimistic)")
+               "the spec, or motion)" if mean_sq > hi else
+               "too small (S is pessimistic: R = filter.velocity_sigma_mps² or Q_d larger than the data need)")
     return {"records": int(z.shape[0]), "dof": int(dof), "mean_nis": mean_sq, "band": [lo, hi], "level": level,
             "mean": z.mean(axis=0).tolist() if dof else [], "rms": np.sqrt((z**2).mean(axis=0)).tolist() if dof else [],
             "verdict": verdict}
@@ -590,8 +594,9 @@ def moved_spans(time_s: np.ndarray, innovation: np.ndarray, innovation_sigma: np
 
 
 def moved_message(path, t0: float, t1: float, ratio: float, bound: float) -> str:
-    return (f"{path}: the vehicle moved (or the data leave the model) between t = {t0:.6g} s and {t1:.6g} s after "
-            f"the TRIAD window: normalised innovation χ²/dof = {ratio:.3g} over {MOVED_WINDOW_S:g} s, "
+    """The warning of one span; ``t0``, ``t1`` in the log's own time stamps, s."""
+    return (f"{path}: the vehicle moved (or the data leave the model) between t = {t0:.6g} s and {t1:.6g} s "
+            f"(log time): normalised innovation χ²/dof = {ratio:.3g} over {MOVED_WINDOW_S:g} s, "
             f"bound {bound:.3g} ({1 - MOVED_ALPHA:.1%}); the alignment assumes the vehicle at rest")
 
 
@@ -623,7 +628,8 @@ def recorded_summary(f) -> dict:
                 row["error_si"] = float(r["error_post"][0, -1, i])
             out["states"].append(row)
     out["innovations"] = innovation_test(r["innovation"][0], r["innovation_sigma"][0])
-    out["moved"] = [{"t0_s": a, "t1_s": b, "chi2_per_dof": c, "bound_per_dof": d}
+    off = float(f.attrs.get("log_time_offset_s", 0.0))      # moved spans in the log's time stamps
+    out["moved"] = [{"t0_s": a + off, "t1_s": b + off, "chi2_per_dof": c, "bound_per_dof": d}
                     for a, b, c, d in moved_spans(t, r["innovation"][0], r["innovation_sigma"][0])]
     if "true_roll_deg" in f.attrs:
         true = np.array([f.attrs["true_roll_deg"], f.attrs["true_pitch_deg"], f.attrs["true_yaw_deg"]]) * units.DEG
