@@ -114,10 +114,116 @@ def _in_use(path):
     _HELD.append(fd)
 
 
+# --- IMU logs for `align process` (written to {log}) ---
+
+#: 12 s at 100 Hz: the TRIAD window of GOOD (10 s) and a few filter steps
+LOG_SECONDS = 12.0
+RATE_HEADER = "time_s,gyro_x_rps,gyro_y_rps,gyro_z_rps,accel_x_mps2,accel_y_mps2,accel_z_mps2"
+
+
+def _static_log(seconds: float = LOG_SECONDS, rate_hz: float = 100.0):
+    """A level static log at GOOD's site (default −23.2°): time (s), rate (rad/s), specific force (m/s²)
+    with GOOD's white noise (0.01 deg/h, 0.05 mg per sample)."""
+    import math
+
+    from insalign.seeds import run_streams
+
+    rng = run_streams(99, 0)["imu"]
+    n = int(round(seconds * rate_hz))
+    lat, omega, g = math.radians(-23.2), 7.292115e-5, 9.7876
+    w = np.array([omega * math.cos(lat), 0.0, -omega * math.sin(lat)]) + rng.standard_normal((n, 3)) * 4.85e-8
+    f = np.array([0.0, 0.0, -g]) + rng.standard_normal((n, 3)) * 4.9e-4
+    return np.arange(1, n + 1) / rate_hz, w, f
+
+
+def _csv(path, t, w, f, header=RATE_HEADER):
+    np.savetxt(path.with_name("log.csv"), np.column_stack([t, w, f]), delimiter=",", header=header, comments="",
+               fmt="%.17g")
+
+
+def _log_backwards(path):
+    t, w, f = _static_log()
+    t[600], t[601] = t[601], t[600]
+    _csv(path, t, w, f)
+
+
+def _log_gap(path):
+    t, w, f = _static_log()
+    keep = np.r_[0:500, 550:len(t)]
+    _csv(path, t[keep], w[keep], f[keep])
+
+
+def _log_200hz(path):
+    t, w, f = _static_log(seconds=LOG_SECONDS, rate_hz=200.0)
+    _csv(path, t, w, f)
+
+
+def _log_stuck(path):
+    t, w, f = _static_log()
+    w[300:500, 0] = w[299, 0]
+    _csv(path, t, w, f)
+
+
+def _log_saturated(path):
+    t, w, f = _static_log()
+    f[300:500, 2] = f[:, 2].max() + 1e-3             # clipped: the channel's extreme, held
+    _csv(path, t, w, f)
+
+
+def _log_nan(path):
+    t, w, f = _static_log()
+    f[700, 1] = np.nan
+    _csv(path, t, w, f)
+
+
+def _log_in_g(path):
+    t, w, f = _static_log()
+    _csv(path, t, w, f / 9.80665)                    # the header still says m/s²
+
+
+def _log_in_dps(path):
+    t, w, f = _static_log()
+    _csv(path, t, np.degrees(w), f)                 # the header still says rad/s
+
+
+def _log_short(path):
+    t, w, f = _static_log(seconds=5.0)
+    _csv(path, t, w, f)
+
+
+def _log_bad_unit(path):
+    t, w, f = _static_log()
+    _csv(path, t, w, f, header=RATE_HEADER.replace("gyro_y_rps", "gyro_y_furlongs"))
+
+
+def _log_bare(path):
+    t, w, f = _static_log()
+    _csv(path, t, w, f, header=RATE_HEADER.replace("_rps", ""))
+
+
+def _log_good(path):
+    _csv(path, *_static_log())
+
+
+def _export_elsewhere(path):
+    """An `align imu` export of GOOD recorded at latitude 10° (the scenario says −23.2°)."""
+    from insalign.config import scenario_from_dict
+    from insalign.imu_export import simulate_recording, write_recording
+    from insalign.plan import make_plan
+
+    plan = make_plan(scenario_from_dict(dict(GOOD), {"site.latitude_deg": 10.0}))
+    write_recording(path.with_name("log.csv"), simulate_recording(plan, LOG_SECONDS))
+
+
+def _h5_log_other(path):
+    _h5_other(path.with_name("log.csv"))
+
+
 RUN = ["run", "{cfg}", "-o", "{out}", "--force"]
+PROCESS = ["process", "{log}", "--scenario", "{cfg}", "--out", "{out}", "--force"]
 
 # argv placeholders: {cfg} scenario file, {out} an existing results file, {res} the bad results file,
-# {dir} a directory, {fifo} a named pipe, {long} a file name of 300 characters
+# {dir} a directory, {fifo} a named pipe, {long} a file name of 300 characters, {log} the IMU log a maker wrote
 CASES = [Case(*c) for c in [
     (
         "yaml-syntax",
@@ -454,6 +560,38 @@ CASES = [Case(*c) for c in [
     ("summary-nan", "NaN in a run not marked as failed", None, _with_nan, ["summary", "{res}"],
      "not marked as failed"),
     ("plot-fifo", "plot of a FIFO", None, None, ["plot", "{fifo}", "--out", "{dir}"], "is a FIFO"),
+    # `align process`: recorded logs that cannot be aligned as they are
+    ("process-time-backwards", "log time stamps not increasing", scenario(), _log_backwards, PROCESS,
+     "{log}: time stamps not increasing: sample 601"),
+    ("process-gap", "50 samples missing from a log", scenario(), _log_gap, PROCESS,
+     "{log}: gap in the time stamps: 0.51 s from t = 5 s (≈ 50 samples missing"),
+    ("process-rate", "log at 200 Hz, scenario at 100 Hz", scenario(), _log_200hz, PROCESS,
+     "sampled at 200 Hz, the scenario's imu.rate_hz is 100 Hz (4 × ins.output_rate_hz = 25 Hz): sum each 2 "
+     "consecutive increments"),
+    ("process-stuck", "a gyro channel stuck for 2 s", scenario(), _log_stuck, PROCESS,
+     "{log}: gyro x stuck: the same value"),
+    ("process-saturated", "an accelerometer channel clipped for 2 s", scenario(), _log_saturated, PROCESS,
+     "{log}: accelerometer z saturated: the same value"),
+    ("process-nan", "a NaN in a log", scenario(), _log_nan, PROCESS,
+     "{log}: sample 700: accel y is nan: every value must be a finite number"),
+    ("process-accel-in-g", "specific force in g under a m/s² header", scenario(), _log_in_g, PROCESS,
+     "the accelerometer looks to be in g: declare it (a header column accel_x_g"),
+    ("process-gyro-in-dps", "rates in deg/s under a rad/s header", scenario(), _log_in_dps, PROCESS,
+     "the gyro looks to be in deg/s: declare it (a header column gyro_x_dps"),
+    ("process-short", "a log shorter than the TRIAD window", scenario(), _log_short, PROCESS,
+     "{log}: 5 s of data; the TRIAD window alone takes 10 s"),
+    ("process-column-unit", "a CSV column with an unknown unit", scenario(), _log_bad_unit, PROCESS,
+     "header: column gyro_y_furlongs: unit 'furlongs' is not one of rps, dps, dph"),
+    ("process-column-no-unit", "bare CSV column names without --gyro-unit", scenario(), _log_bare, PROCESS,
+     "header: column gyro_x has no unit (name it gyro_x_<unit> or pass --gyro-unit)"),
+    ("process-unit-option", "`--gyro-unit furlong`", scenario(), _log_good, PROCESS + ["--gyro-unit", "furlong"],
+     "--gyro-unit furlong: unknown unit"),
+    ("process-site", "an `align imu` export from another site", scenario(), _export_elsewhere, PROCESS,
+     "site.latitude_deg: the log was recorded at 10, the scenario says -23.2 (--set site.latitude_deg=10)"),
+    ("process-magnetometer", "`align process` with the magnetometer on", scenario(magnetometer__enabled=True),
+     _log_good, PROCESS, "magnetometer.enabled: align process reads no magnetometer samples"),
+    ("process-not-a-log", "an HDF5 file that is not an `align imu` log", scenario(), _h5_log_other, PROCESS,
+     "{log}: not an insalign IMU log (no format='insalign-imu' attribute"),
     # a run that finishes without a usable run: exit 3, nothing replaced
     ("no-usable-run", "every run fails numerically (P(0) σ 1e100 mg)", scenario(filter__p0__accel_bias_mg=1e100),
      None, RUN, "no usable run: all 2 runs failed numerically (first: run 0", 3),
@@ -476,10 +614,11 @@ def materialise(case: Case, tmp_path: Path):
     fifo = tmp_path / "fifo"
     if not fifo.exists():
         os.mkfifo(fifo)
+    log = tmp_path / "log.csv"                       # a maker may write an IMU log there instead
     fill = {"cfg": str(cfg), "out": str(out), "res": str(res), "dir": str(d), "fifo": str(fifo),
-            "long": str(tmp_path / ("x" * 300 + ".h5"))}
+            "long": str(tmp_path / ("x" * 300 + ".h5")), "log": str(log)}
     argv = [a.format(**fill) for a in case.argv]
-    protected = [p for p in (out, res, cfg) if p.exists()] + [fifo]
+    protected = [p for p in (out, res, cfg, log) if p.exists()] + [fifo]
     return argv, case.expected.format(**fill), protected
 
 

@@ -197,13 +197,14 @@ def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuL
         raise DataError(f"{path}: header: expected one time column time_s (or time_ms, time_us), got "
                         f"{', '.join(names)}")
     found: dict[str, dict] = {"gyro": {}, "accel": {}}
+    ignored = []
     for i, c in enumerate(names):
         m = _COLUMN.match(c)
         if i == time_col[0] or not c:
             continue
-        if m is None:
-            raise DataError(f"{path}: header: column {c!r} is none of time_s, dtheta_<axis>_<unit>, "
-                            "gyro_<axis>_<unit>, dv_<axis>_<unit>, accel_<axis>_<unit>")
+        if m is None:                          # temperature, counters …: not ours
+            ignored.append(c)
+            continue
         prefix, axis, unit = m.groups()
         quantity, table, incr = COLUMN_KINDS[prefix]
         declared = gyro_unit if quantity == "gyro" else accel_unit
@@ -243,7 +244,8 @@ def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuL
         out[quantity + "_unit"] = next(iter(cols.values()))[2]
     return ImuLog(path, "csv", t, out["gyro"], out["accel"],
                   f"gyro as {'increments' if out['gyro_incr'] else 'rates'} in {out['gyro_unit']}, accelerometer as "
-                  f"{'increments' if out['accel_incr'] else 'specific force'} in {out['accel_unit']}",
+                  f"{'increments' if out['accel_incr'] else 'specific force'} in {out['accel_unit']}"
+                  + (f"; ignored columns {', '.join(ignored)}" if ignored else ""),
                   gyro_kind=found["gyro"]["x"][1], gyro_unit=out["gyro_unit"],
                   accel_kind=found["accel"]["x"][1], accel_unit=out["accel_unit"],
                   rates_pending=not (out["gyro_incr"] and out["accel_incr"]))
@@ -370,7 +372,8 @@ def _declare_hint(log: ImuLog, sensor: str, guess: str) -> str:
     kind = log.gyro_kind if sensor == "gyro" else log.accel_kind
     if log.kind == "hdf5":
         return f"the log's {kind} looks to be in {UNIT_LABELS[guess]}, not SI: convert it"
-    return (f"the {sensor} looks to be in {UNIT_LABELS[guess]}: declare it (a header column {kind}_x_{guess}, "
+    return (f"the {'gyro' if sensor == 'gyro' else 'accelerometer'} looks to be in {UNIT_LABELS[guess]}: declare it "
+            f"(a header column {kind}_x_{guess}, "
             f"or --{sensor}-unit {guess} with bare column names)")
 
 
