@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -59,9 +60,32 @@ def test_an_align_imu_export_reproduces_the_monte_carlo_run_of_the_same_seed(exp
     # the estimates (x̂ = error + truth in the Monte Carlo run) to rounding, relative to σ
     x_mc = mc.error_post[0] + mc.truth[0]
     assert np.nanmax(np.abs(r["estimate_post"] - x_mc) / sig) < 1e-6
-    np.testing.assert_allclose(r["error_post"], mc.error_post[0], rtol=1e-6, atol=1e-6 * float(np.nanmin(sig)))
+    assert np.nanmax(np.abs(r["error_post"] - mc.error_post[0]) / sig) < 1e-6
     np.testing.assert_allclose(r["innovation"][1:], mc.innovation[0][1:], rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(r["nees_post"][1:], mc.nees_post[0][1:], rtol=1e-6)
+
+
+def test_an_ekf_with_time_varying_biases_reproduces_its_monte_carlo_run(tmp_path):
+    """The tactical preset (Gauss–Markov biases: the file's bias history is the truth; Q_d from the
+    spec at the nominal attitude, TRIAD's here and the scenario's in the Monte Carlo run)."""
+    cfg = tmp_path / "tac.yaml"
+    root = Path(__file__).parents[1]
+    cfg.write_text(yaml.safe_dump({"base": str(root / "configs" / "imu" / "tactical.yaml"), "name": "tac",
+                                   "filter": {"kind": "ekf"}, "duration_s": 30.0,
+                                   "monte_carlo": {"runs": 2, "seed": 5, "n_jobs": 1}}))
+    s = load_scenario(cfg)
+    assert main(["imu", str(cfg), "--duration-s", f"{s.ins.triad_window_s + s.duration_s:g}", "--run", "1",
+                 "--out", str(tmp_path / "imu.h5")]) == 0
+    mc = run_batch(make_plan(s), [1])
+    out = process(read_log(tmp_path / "imu.h5"), s, tmp_path / "rec.h5")
+    with h5py.File(out.path) as f:
+        assert f["runs/truth"].shape == mc.truth.shape
+        sig = mc.sigma_post[0]
+        assert np.nanmax(np.abs(f["runs/sigma_post"][0] / sig - 1)) < 1e-8
+        assert np.nanmax(np.abs(f["runs/error_post"][0] - mc.error_post[0]) / sig) < 1e-6
+        # the EKF's sensor estimate is its accumulated calibration
+        est = f["runs/estimate_post"][0]
+        assert np.nanmax(np.abs(est[:, 6:12] - mc.calibration[0]) / sig[:, 6:12]) < 1e-6
 
 
 def test_the_reference_engine_processes_a_log_as_the_compiled_one(export, monkeypatch):

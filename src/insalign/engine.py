@@ -29,6 +29,10 @@ arrays of :mod:`insalign.schema`:
   the (directly measured) velocity, with their marginal P.
 
 A run's numbers do not depend on its batch, its lane or the chunk length (tested).
+
+``run_batch(…, imu=source)`` replays a recorded log (:class:`insalign.recorded.RecordedImu`,
+``align process``) through the same loop: the file's ``mode = "recorded"`` adds the estimates
+(``estimate_*``, ``attitude_*``) and, without a truth, leaves out ``truth``/``error_*``/``nees_*``.
 """
 
 from __future__ import annotations
