@@ -265,7 +265,10 @@ def summary(
             from .recorded import print_recorded_summary, recorded_summary
 
             rs = recorded_summary(f)
-            typer.echo(json.dumps(rs, indent=2, ensure_ascii=False)) if json_ else print_recorded_summary(rs)
+            if json_:
+                typer.echo(json.dumps(rs, indent=2, ensure_ascii=False))
+            else:
+                print_recorded_summary(rs)
             return
         if f.attrs.get("mode") == "covariance":
             from .covariance import print_final_sigma

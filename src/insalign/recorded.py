@@ -312,7 +312,7 @@ def check_log(log: ImuLog, plan: Plan) -> None:
         ratio = rate / want
         if abs(ratio - round(ratio)) < 1e-3 and round(ratio) >= 2:
             k = int(round(ratio))
-            how = (f"sum each {k} consecutive increments into one (100 Hz → {rate / k:g} Hz), or set "
+            how = (f"sum each {k} consecutive increments into one ({rate:g} Hz → {rate / k:g} Hz), or set "
                    f"imu.rate_hz: {rate:g} and ins.output_rate_hz: {rate / 4:g}")
         else:
             how = (f"set imu.rate_hz: {rate:.6g} and ins.output_rate_hz: {rate / 4:.6g} (the 4-sample algorithm "
