@@ -371,6 +371,25 @@ CASES = [Case(*c) for c in [
         "apply only to kind: ekf",
     ),
     (
+        "profile-length",
+        "duration_s that is not the motion profile's length",
+        scenario(duration_s=100.0, motion__kind="positions", motion__positions=[
+            {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 300.0},
+            {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 150.0, "dwell_s": 300.0}]),
+        None,
+        ["run", "{cfg}", "-o", "{out}", "--force"],
+        "differs from the motion profile's length",
+    ),
+    (
+        "profile-first-estimate",
+        "first-estimate Jacobians on a turning profile",
+        scenario(filter__jacobian="first_estimate", duration_s=300.0, motion__kind="positions", motion__positions=[
+            {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 300.0}]),
+        None,
+        ["run", "{cfg}", "-o", "{out}", "--force"],
+        "first_estimate assumes one attitude",
+    ),
+    (
         "ekf-second-order",
         "second-order states with the EKF",
         scenario(filter__kind="ekf", filter__second_order=True),
@@ -590,6 +609,10 @@ CASES = [Case(*c) for c in [
      "site.latitude_deg: the log was recorded at 10, the scenario says -23.2 (--set site.latitude_deg=10)"),
     ("process-magnetometer", "`align process` with the magnetometer on", scenario(magnetometer__enabled=True),
      _log_good, PROCESS, "magnetometer.enabled: align process reads no magnetometer samples"),
+    ("process-motion", "`align process` with a turntable motion profile",
+     scenario(duration_s=2.0, motion__kind="positions",
+              motion__positions=[{"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 2.0}]),
+     _log_good, PROCESS, "motion.kind: positions simulates a turntable; align process takes a static log"),
     ("process-not-a-log", "an HDF5 file that is not an `align imu` log", scenario(), _h5_log_other, PROCESS,
      "{log}: not an insalign IMU log (no format='insalign-imu' attribute"),
     # a run that finishes without a usable run: exit 3, nothing replaced

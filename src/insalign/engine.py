@@ -103,7 +103,8 @@ class _Setup:
     ``imu``: an IMU source with the :class:`ImuSimulator` interface to use instead of the
     simulator (``align process``: :class:`insalign.recorded.RecordedImu`, one run, ``mode =
     "recorded"``); its ``has_truth`` says whether errors can be recorded and its
-    ``q_true_ned_from_body`` is then the true attitude (a simulator's is the plan's).
+    ``q_true_ned_from_body`` is then the true attitude (a simulator's is the plan's,
+    :meth:`Plan.true_attitude_q`).
     """
 
     def __init__(self, plan: Plan, runs: np.ndarray, imu=None):
@@ -113,7 +114,7 @@ class _Setup:
         self.mode = "monte_carlo" if imu is None else "recorded"
         self.imu = make_simulator(plan, self.streams, total_samples=n_samples) if imu is None else imu
         self.truth = bool(self.imu.has_truth)
-        self.q_true = plan.q_ned_from_body if imu is None else imu.q_true_ned_from_body
+        self.q_true = None if imu is None else imu.q_true_ned_from_body      # None: the plan's
         # the effective constant sensor errors (turn-on bias + scale factor × true value at rest)
         self.bias, self.drift = self.imu.bias, self.imu.drift
         C0 = initial_attitude(plan, self.imu)
@@ -196,7 +197,9 @@ class _Recorder:
             bias, drift = sensor[..., 3:6], sensor[..., 0:3]
         truth = np.empty(v.shape[:2] + (n,))
         truth[..., V] = v
-        truth[..., PSI] = misalignment(q, s.q_true)
+        # the plan's true attitude (per record with a motion profile), or a recording's own
+        q_true = self.plan.true_attitude_q(np.asarray(j) * self.plan.record_every) if s.q_true is None else s.q_true
+        truth[..., PSI] = misalignment(q, q_true)
         truth[..., BIAS] = bias - calib[..., 0:3]
         truth[..., DRIFT] = drift - calib[..., 3:6]
         if self.c is not None:
@@ -207,7 +210,8 @@ class _Recorder:
             # after a reset: e_ΔV = ΔV̂⁺ − V_INS,k (the error P describes; the assignment's −V_INS
             # is −truth_ΔV), e_ψ of the corrected attitude, e_∇ = Σ∇̂ − ∇_b, e_ε = Σε̂ − ε_b
             e = e_post[:, reset]
-            e[..., PSI] = -misalignment(q_post[:, reset], s.q_true)
+            q_t = q_true if q_true.ndim == 1 else q_true[reset]
+            e[..., PSI] = -misalignment(q_post[:, reset], q_t)
             e[..., BIAS] = calib_post[:, reset][..., 0:3] - (bias if sensor is None else bias[:, reset])
             e[..., DRIFT] = calib_post[:, reset][..., 3:6] - (drift if sensor is None else drift[:, reset])
             e_post[:, reset] = e
@@ -441,9 +445,15 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         n = min(CHUNK_STEPS, plan.n_steps - k)
         raw = np.ascontiguousarray(imu.draw(plan.n_sub * n))
         var = imu.variation(plan.n_sub * n)
+        moving = imu.motion_delta(plan.n_sub * n)
+        # the kernel's per-sample additive rate: bias walk and turntable motion (the same for all runs)
+        sensed_var = var if moving is None else (moving[None] if var is None else var + moving)
+        if sensed_var is not None:
+            sensed_var = np.ascontiguousarray(np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
         samples = dict(zip((p.name for p in aiding.parts), aiding.simulate(setup.streams, n), strict=True))
         vel = samples["velocity"]
-        sens = Sensors(raw, no_var if var is None else var, imu.sigma, float(imu.T), none if vel is None else vel,
+        sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
+                       none if vel is None else vel,
                        samples.get("magnetometer", none), field)
         advance(fm.direct, fm.ekf, plan.jacobian == "first_estimate", plan.general_process_model)(
             mech, fm, sens, st, raw_rec, B, k, n)

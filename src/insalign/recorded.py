@@ -273,6 +273,9 @@ def check_scenario(plan: Plan) -> None:
         raise ConfigError("magnetometer.enabled: align process reads no magnetometer samples; set it to false")
     if s.ins.alignment != "triad":
         raise ConfigError("ins.alignment: given needs the true attitude; align process aligns with TRIAD")
+    if plan.motion is not None:
+        raise ConfigError(f"motion.kind: {s.motion.kind} simulates a turntable; align process takes a static log "
+                          "(motion.kind: static)")
     if s.ins.velocity_noise_mps > 0:
         raise ConfigError("ins.velocity_noise_mps: simulates noise on the zero-velocity measurement; "
                           "a recording needs none (set 0)")
@@ -441,6 +444,10 @@ class RecordedImu:
 
     def draw(self, n: int) -> np.ndarray:
         return np.zeros((1, n, 6))
+
+    def motion_delta(self, n: int) -> None:
+        """No simulated motion: whatever the vehicle did is in the recording."""
+        return None
 
     def _take(self, n: int) -> slice:
         if self._pos + n > self._rate.shape[1]:
