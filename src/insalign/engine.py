@@ -29,6 +29,10 @@ arrays of :mod:`insalign.schema`:
   the (directly measured) velocity, with their marginal P.
 
 A run's numbers do not depend on its batch, its lane or the chunk length (tested).
+
+``run_batch(…, imu=source)`` replays a recorded log (:class:`insalign.recorded.RecordedImu`,
+``align process``) through the same loop: the file's ``mode = "recorded"`` adds the estimates
+(``estimate_*``, ``attitude_*``) and, without a truth, leaves out ``truth``/``error_*``/``nees_*``.
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ from .imu import ImuSimulator, increments_lanes, make_simulator
 from .jit import ENGINE_ID, kernel
 from .measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
 from .plan import Plan
-from .rotations import C_from_rotvec
+from .rotations import C_from_quat, C_from_rotvec, euler_from_C_ned_from_body, quat_from_rotvec, quat_multiply
 from .schema import N_CALIB, BatchResult
 from .seeds import run_streams
 from .states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, N_NAV, PSI, SECOND_ORDER, SENSOR, V
@@ -95,13 +99,23 @@ def initial_attitude(plan: Plan, imu: ImuSimulator) -> np.ndarray:
 
 
 class _Setup:
-    """Everything a batch starts from: streams, truth, IMU, initial INS state, models."""
+    """Everything a batch starts from: streams, truth, IMU, initial INS state, models.
 
-    def __init__(self, plan: Plan, runs: np.ndarray):
+    ``imu``: an IMU source with the :class:`ImuSimulator` interface to use instead of the
+    simulator (``align process``: :class:`insalign.recorded.RecordedImu`, one run, ``mode =
+    "recorded"``); its ``has_truth`` says whether errors can be recorded and its
+    ``q_true_ned_from_body`` is then the true attitude (a simulator's is the plan's,
+    :meth:`Plan.true_attitude_q`).
+    """
+
+    def __init__(self, plan: Plan, runs: np.ndarray, imu=None):
         self.plan, self.runs = plan, runs
         self.streams = [run_streams(plan.scenario.monte_carlo.seed, int(r)) for r in runs]
         n_samples = (plan.n_triad if plan.scenario.ins.alignment != "given" else 0) + plan.n_sub * plan.n_steps
-        self.imu = make_simulator(plan, self.streams, total_samples=n_samples)
+        self.mode = "monte_carlo" if imu is None else "recorded"
+        self.imu = make_simulator(plan, self.streams, total_samples=n_samples) if imu is None else imu
+        self.truth = bool(self.imu.has_truth)
+        self.q_true = None if imu is None else imu.q_true_ned_from_body      # None: the plan's
         # the sensor errors the bias states estimate: at rest the effective constants (turn-on
         # bias + scale factor × true value); with scale-factor states the turn-on values, and
         # the scale factors ``[s_a | s_g]`` (state order) are states of their own
@@ -132,17 +146,19 @@ class _Recorder:
     def __init__(self, setup: _Setup):
         p = setup.plan
         self.plan, self.setup = p, setup
-        self.res = BatchResult.allocate(setup.runs, p.kind, p.n_records, setup.aiding.m, setup.layout.n)
+        self.res = BatchResult.allocate(setup.runs, p.kind, p.n_records, setup.aiding.m, setup.layout.n,
+                                        mode=setup.mode, truth=setup.truth)
         self.res.arrays["P0"][...] = setup.P0
         self.ekf = p.kind == "ekf"
         self.c = setup.layout.slice(SECOND_ORDER) if setup.layout.has(SECOND_ORDER) else None
+        self.estimates = setup.mode == "recorded"
 
     def initial(self, PX0: np.ndarray, ins: StrapdownINS) -> None:
         """Record 0: the initial condition (x̂ = 0, P(0))."""
         s = self.setup
         B = len(s.runs)
         calib0 = np.zeros((B, 1, N_CALIB))
-        sensor = None if s.imu.walk is None else s.imu.current_sensor_errors()[:, None]
+        sensor = None if s.imu.walk is None or not s.truth else s.imu.current_sensor_errors()[:, None]
         self.write(np.array([0]), PX0[:, None], PX0[:, None], None, None, ins.q_ned_from_body[:, None],
                    ins.v_ned[:, None], calib0, calib0, ins.q_ned_from_body[:, None], np.array([False]), sensor)
 
@@ -154,13 +170,43 @@ class _Recorder:
         ``[ε | ∇]`` at the records when they vary in time (:meth:`ImuSimulator.sensor_errors` of
         the step's last sample), None: the constants."""
         s, res, n = self.setup, self.res, self.setup.layout.n
+        a = res.arrays
+        for tag, PX in (("prior", prior), ("post", post)):
+            a[f"sigma_{tag}"][:, j] = kalman.sigmas(PX[..., :n, :])
+        if nu is not None:
+            a["innovation"][:, j] = nu
+            a["innovation_sigma"][:, j] = np.sqrt(S)
+        if self.ekf:
+            a["calibration"][:, j] = calib_post
+        if self.estimates:
+            self._estimates(j, prior, post, q, calib)
+        if s.truth:
+            self._errors(j, prior, post, q, v, calib, calib_post, q_post, reset, sensor)
+
+    def _estimates(self, j, prior, post, q, calib) -> None:
+        """The estimates themselves (``mode = "recorded"``): x̂ with the sensor states as the total
+        estimate, and the attitude estimate exp([ψ̂⁺×]) D_p^b (what the EKF's reset makes) with σ."""
+        a, n = self.res.arrays, self.setup.layout.n
+        for tag, PX in (("prior", prior), ("post", post)):
+            x = PX[..., n, :].copy()
+            x[..., SENSOR] += calib
+            a[f"estimate_{tag}"][:, j] = x
+        psi = post[..., n, PSI]
+        att, sig = attitude_estimate(q, psi, post[..., PSI, PSI])
+        a["attitude_post"][:, j] = att
+        a["attitude_sigma_post"][:, j] = sig
+
+    def _errors(self, j, prior, post, q, v, calib, calib_post, q_post, reset, sensor) -> None:
+        """Estimate minus truth, the truth and the NEES."""
+        s, res, n = self.setup, self.res, self.setup.layout.n
         if sensor is None:
             bias, drift = s.bias[:, None], s.drift[:, None]
         else:
             bias, drift = sensor[..., 3:6], sensor[..., 0:3]
         truth = np.empty(v.shape[:2] + (n,))
         truth[..., V] = v
-        q_true = self.plan.true_attitude_q(np.asarray(j) * self.plan.record_every)     # (4,) or (r, 4)
+        # the plan's true attitude (per record with a motion profile), or a recording's own
+        q_true = self.plan.true_attitude_q(np.asarray(j) * self.plan.record_every) if s.q_true is None else s.q_true
         truth[..., PSI] = misalignment(q, q_true)
         truth[..., BIAS] = bias - calib[..., 0:3]
         truth[..., DRIFT] = drift - calib[..., 3:6]
@@ -185,30 +231,45 @@ class _Recorder:
         for tag, PX, e in (("prior", prior, e_prior), ("post", post, e_post)):
             P = PX[..., :n, :]
             a[f"error_{tag}"][:, j] = e
-            a[f"sigma_{tag}"][:, j] = kalman.sigmas(P)
             a[f"nees_{tag}"][:, j] = kalman.nees(e, P)
             # the velocity is measured directly with a noise-free z and R a regulariser: its σ is
             # pessimistic by construction; the NEES of the other states judges the filter honestly
             a[f"nees_hidden_{tag}"][:, j] = kalman.nees(e[..., N_MEASURED:], P[..., N_MEASURED:, N_MEASURED:])
-        if nu is not None:
-            a["innovation"][:, j] = nu
-            a["innovation_sigma"][:, j] = np.sqrt(S)
-        if self.ekf:
-            a["calibration"][:, j] = calib_post
 
     def finish(self, P_final: np.ndarray) -> BatchResult:
         self.res.arrays["P_post_final"][...] = P_final
         return self.res
 
 
-def run_batch(plan: Plan, runs, engine: str | None = None) -> BatchResult:
+def attitude_estimate(q_ned_from_body: np.ndarray, psi_hat: np.ndarray, P_psi: np.ndarray):
+    """Roll, pitch, yaw (..., 3) rad of the INS attitude ``q_ned_from_body`` (..., 4) corrected with
+    the estimated misalignment ψ̂ (..., 3) (``D ← exp([ψ̂×]) D``, the EKF's reset), and their σ
+    (..., 3) from the misalignment covariance ``P_psi`` (..., 3, 3) through the Euler angles'
+    Jacobian in ψ (central differences of 1 µrad; yaw wrapped)."""
+    q = quat_multiply(quat_from_rotvec(psi_hat), q_ned_from_body)
+    C = C_from_quat(q / np.linalg.norm(q, axis=-1, keepdims=True))
+    att = euler_from_C_ned_from_body(C)
+    h = 1e-6
+    J = np.empty(att.shape + (3,))
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = h
+        diff = euler_from_C_ned_from_body(C_from_rotvec(d) @ C) - euler_from_C_ned_from_body(C_from_rotvec(-d) @ C)
+        J[..., i] = (diff + np.pi) % (2 * np.pi) - np.pi
+    J /= 2 * h
+    cov = J @ P_psi @ np.swapaxes(J, -1, -2)
+    return att, np.sqrt(np.maximum(np.diagonal(cov, axis1=-2, axis2=-1), 0.0))
+
+
+def run_batch(plan: Plan, runs, engine: str | None = None, imu=None) -> BatchResult:
     """Simulate and filter the runs ``runs`` (global indices) together.
 
     ``engine``: ``compiled`` (default) or ``reference`` (see the module docstring; also
     ``$INSALIGN_ENGINE``). The engines agree to rounding; each is bit-identical whatever the batch.
+    ``imu``: a recorded IMU source instead of the simulator (:class:`_Setup`; one run).
     """
     runs = np.asarray(runs, dtype=np.int64)
-    setup = _Setup(plan, runs)
+    setup = _Setup(plan, runs, imu)
     rec = _Recorder(setup)
     B, n = len(runs), setup.layout.n
     PX0 = np.zeros((B, n + 1, n))
@@ -244,7 +305,7 @@ def _run_reference(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray
     ekf, T = plan.kind == "ekf", plan.imu_dt_s
     for k in range(1, plan.n_steps + 1):
         dtheta, dv = imu.increments(plan.n_sub)
-        sensor = None if imu.last_variation is None else imu.sensor_errors(imu.last_variation[:, -1:])
+        sensor = imu.step_sensor_errors(imu.last_variation, [-1])
         samples = [None if s is None else s[:, 0] for s in aiding.simulate(setup.streams, 1)]
         if ekf:                                            # the INS uses the calibrated increments
             dtheta = dtheta - calib[:, None, 3:6] * T
@@ -432,7 +493,7 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
         if r:
             reset = (ks % plan.reset_every == 0) if fm.ekf else np.zeros(r, bool)
             # the true sensor errors at the step's last sample
-            sensor = None if var is None else imu.sensor_errors(var[:, plan.n_sub * (ks - k) - 1])
+            sensor = imu.step_sensor_errors(var, plan.n_sub * (ks - k) - 1)
             rec.write(ks // re, *(a[:, :r] for a in raw_rec), reset, sensor)       # Records' field order
         k += n
     return from_lanes(st.PX, B)[:, :n_x].copy()
