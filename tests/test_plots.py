@@ -250,6 +250,34 @@ def single(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope="module")
+def turning(tmp_path_factory) -> Path:
+    """A two-position turntable run (issue 18): the figures carry the true attitude on top."""
+    motion = {"kind": "positions", "slew_rate_dps": 10.0, "positions": [
+        {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 20.0},
+        {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 150.0, "dwell_s": 20.0}]}
+    scenario = load_scenario(CONFIG, {"monte_carlo.runs": 4, "duration_s": None, "monte_carlo.n_jobs": 1,
+                                      "motion": motion, "output.record_every": 5})
+    path = tmp_path_factory.mktemp("turn") / "turn.h5"
+    run_monte_carlo(scenario, path, n_jobs=1, progress=False)
+    return path
+
+
+def test_a_turntable_profile_is_drawn_above_the_errors(turning, results):
+    an, runs = _analysis(turning, 2)
+    angles = plots.profile_angles_deg(an)
+    # the yaw goes from 60° to 150° during the slew (20 s … 29 s), roll and pitch stay
+    t = an.time_s
+    assert abs(angles[t <= 20.0, 2] - 60.0).max() < 1e-9 and abs(angles[t >= 29.0, 2] - 150.0).max() < 1e-9
+    assert np.ptp(angles[:, 0]) < 1e-9 and np.ptp(angles[:, 1]) < 1e-9
+    fig = plots.group_figure(an, "misalignment", an.layout.slice("misalignment"), runs)
+    assert len(fig.axes) == 4 and "attitude" in fig.axes[0].get_ylabel()
+    assert not layout_problems(fig) and not legend_clashes(fig)
+    static, _ = _analysis(results, 0)
+    assert plots.profile_angles_deg(static) is None
+    assert len(plots.group_figure(static, "misalignment", static.layout.slice("misalignment"), None).axes) == 3
+
+
 def _every_figure(results, single):
     an, runs = _analysis(results, 3)
     one, _ = _analysis(single, 3)

@@ -216,9 +216,22 @@ def group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None
     theory = an.psi_ss if group == "misalignment" else None
     single = N == 1
 
-    fig = new_figure(7.6)
-    axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.905,
-                                                        "bottom": 0.2, "hspace": 0.14})
+    profile = profile_angles_deg(an)
+    if profile is None:
+        fig = new_figure(7.6)
+        axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.905,
+                                                            "bottom": 0.2, "hspace": 0.14})
+    else:                                      # a turntable profile: the true attitude above the errors
+        fig = new_figure(9.2)
+        top, *axes = fig.subplots(4, 1, sharex=True, gridspec_kw={
+            "left": 0.125, "right": 0.975, "top": 0.92, "bottom": 0.17, "hspace": 0.14,
+            "height_ratios": [0.8, 1, 1, 1]})
+        for j, (lab, col, ls) in enumerate(zip(("roll", "pitch", "yaw"), ("tab:cyan", "tab:olive", "tab:pink"),
+                                               ("-", "--", ":"), strict=True)):
+            top.plot(t, profile[:, j], color=col, ls=ls, lw=1.1, label=lab)
+        top.set_ylabel("true attitude [deg]", fontsize=9)
+        top.legend(loc="best", fontsize=7, ncol=3, frameon=True, framealpha=0.85)
+        _style(top)
     handles = {}
     for j, ax in enumerate(axes):
         i = sl.start + j
@@ -272,6 +285,26 @@ def group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None
     if group == "misalignment" and theory is None:
         axes[0].set_title("magnetometer on: no velocity-only steady-state line", fontsize=7, loc="right")
     return fig
+
+
+def profile_angles_deg(an: st.Analysis) -> np.ndarray | None:
+    """True roll, pitch, yaw (deg, yaw unwrapped) at the records of a turntable-profile file
+    (``motion.kind: positions``), from its stored scenario; None for a static one."""
+    if (an.config.get("motion") or {}).get("kind") != "positions":
+        return None
+    from .config import scenario_from_dict
+    from .motion import Profile
+    from .rotations import C_ned_from_body_euler, euler_from_C_ned_from_body
+
+    sc = scenario_from_dict(an.config)
+    step = 1.0 / sc.ins.output_rate_hz
+    rad = np.pi / 180.0
+    Cs = [C_ned_from_body_euler(p.roll_deg * rad, p.pitch_deg * rad, p.yaw_deg * rad) for p in sc.motion.positions]
+    prof = Profile.build(Cs, [round(p.dwell_s / step) for p in sc.motion.positions], sc.motion.slew_rate_dps * rad,
+                         step)
+    eul = np.degrees(euler_from_C_ned_from_body(prof.attitude(np.asarray(an.time_s, float))))
+    eul[:, 2] = np.degrees(np.unwrap(np.radians(eul[:, 2])))
+    return eul
 
 
 #: Linear y-limits ignore the first part of the record when the initial transient would
