@@ -483,40 +483,11 @@ def _state_grid(fig, layout, groups, top: float, bottom: float):
 
 def p0_figure(items: list[tuple[str, st.Analysis]]):
     """Filter σ (solid) and |mean error| (dashed) of every group but velocity, one colour per experiment."""
-    from matplotlib.lines import Line2D
-
     layout = items[0][1].layout
-    groups = st.honest_groups(layout)
-    fig = new_figure(1.2 + 2.05 * len(groups))
-    axes = _state_grid(fig, layout, groups, 1.0 - 0.55 / fig.get_figheight(), 1.05 / fig.get_figheight())
-    handles = []
-    for r, g in enumerate(groups):
-        sl = layout.slice(g)
-        for c in range(3):
-            ax, i = axes[r, c], sl.start + c
-            vals = []
-            big = max(float(np.nanmax(x.moments["sigma_post_mean"][1:, i])) for _, x in items)
-            unit, k = st.display_unit(g.name, big, layout)
-            for (name, x), color in zip(items, SERIES, strict=False):
-                t, lab = time_axis(x.time_s)
-                m = x.moments
-                s_, e_ = m["sigma_post_mean"][1:, i] * k, np.abs(m["error_post_mean"][1:, i]) * k
-                h, = ax.plot(t[1:], s_, color=color, lw=1.0)
-                ax.plot(t[1:], np.where(e_ > 0, e_, np.nan), color=color, lw=0.8, ls="--")
-                vals += [s_, e_]
-                if r == 0 and c == 0:
-                    handles.append((h, f"σ, {name}"))
-            log_axis(ax, np.concatenate(vals))
-            ax.grid(True, which="both", lw=0.3, alpha=0.5)
-            ax.tick_params(labelsize=7)
-            ax.set_title(f"{layout.tex_labels[i]} [{unit}]", fontsize=8)
-            if r == len(groups) - 1:
-                ax.set_xlabel(lab, fontsize=8)
-    dashed = Line2D([], [], color="0.4", lw=0.8, ls="--")
-    fig.legend([h for h, _ in handles] + [dashed], [s for _, s in handles] + ["dashed: |mean error| (same colour)"],
-               loc="lower center", ncol=3, fontsize=7, frameon=False)
-    fig.suptitle("effect of P(0): filter σ (solid) and |mean error| (dashed)", fontsize=10)
-    return fig
+    return _sigma_and_error_figure(
+        items, st.honest_groups(layout), lambda x, i: np.abs(x.moments["error_post_mean"][:, i]),
+        "dashed: |mean error| (same colour)", "effect of P(0): filter σ (solid) and |mean error| (dashed)",
+        2.05, 1.05)
 
 
 def state_figure(items: list[tuple[str, st.Analysis]], state: str, title: str):
@@ -556,12 +527,26 @@ def state_figure(items: list[tuple[str, st.Analysis]], state: str, title: str):
 
 def filters_figure(items: list[tuple[str, st.Analysis]], title: str):
     """Every state: mean filter σ (solid) and RMS error over the runs (dashed), one colour per experiment."""
+    layout = items[0][1].layout
+    return _sigma_and_error_figure(items, layout.groups, _rms_error, "dashed: RMS error (same colour)", title,
+                                   1.95, 1.0)
+
+
+def _rms_error(x: st.Analysis, i: int) -> np.ndarray:
+    """RMS over the runs of state i's posterior error: √(mean² + std² (N − 1)/N)."""
+    m, N = x.moments, x.n_runs
+    return np.sqrt(m["error_post_mean"][:, i] ** 2 + m["error_post_std"][:, i] ** 2 * (N - 1) / max(1, N))
+
+
+def _sigma_and_error_figure(items, groups, error_of, dashed_label: str, title: str, row_in: float,
+                            bottom_in: float):
+    """One panel per state of ``groups``: each experiment's mean filter σ (solid) and
+    ``error_of(analysis, i)`` (dashed) in its colour, log axes."""
     from matplotlib.lines import Line2D
 
     layout = items[0][1].layout
-    groups = layout.groups
-    fig = new_figure(1.2 + 1.95 * len(groups))
-    axes = _state_grid(fig, layout, groups, 1.0 - 0.55 / fig.get_figheight(), 1.0 / fig.get_figheight())
+    fig = new_figure(1.2 + row_in * len(groups))
+    axes = _state_grid(fig, layout, groups, 1.0 - 0.55 / fig.get_figheight(), bottom_in / fig.get_figheight())
     handles = []
     for r, g in enumerate(groups):
         sl = layout.slice(g)
@@ -572,13 +557,10 @@ def filters_figure(items: list[tuple[str, st.Analysis]], title: str):
             vals = []
             for (name, x), color in zip(items, SERIES, strict=False):
                 t, lab = time_axis(x.time_s)
-                m = x.moments
-                N = x.n_runs
-                rms = np.sqrt(m["error_post_mean"][:, i] ** 2 + m["error_post_std"][:, i] ** 2 * (N - 1) / max(1, N))
-                s_, r_ = m["sigma_post_mean"][1:, i] * k, rms[1:] * k
+                s_, e_ = x.moments["sigma_post_mean"][1:, i] * k, error_of(x, i)[1:] * k
                 h, = ax.plot(t[1:], s_, color=color, lw=1.0)
-                ax.plot(t[1:], np.where(r_ > 0, r_, np.nan), color=color, lw=0.8, ls="--")
-                vals += [s_, r_]
+                ax.plot(t[1:], np.where(e_ > 0, e_, np.nan), color=color, lw=0.8, ls="--")
+                vals += [s_, e_]
                 if r == 0 and c == 0:
                     handles.append((h, f"σ, {name}"))
             log_axis(ax, np.concatenate(vals))
@@ -588,7 +570,7 @@ def filters_figure(items: list[tuple[str, st.Analysis]], title: str):
             if r == len(groups) - 1:
                 ax.set_xlabel(lab, fontsize=8)
     dashed = Line2D([], [], color="0.4", lw=0.8, ls="--")
-    fig.legend([h for h, _ in handles] + [dashed], [s for _, s in handles] + ["dashed: RMS error (same colour)"],
+    fig.legend([h for h, _ in handles] + [dashed], [s for _, s in handles] + [dashed_label],
                loc="lower center", ncol=3, fontsize=7, frameon=False)
     fig.suptitle(title, fontsize=10)
     return fig
