@@ -93,6 +93,13 @@ def test_nees_elimination_both_forms_equal_solve_and_fall_back_per_run(rng):
         got = form(e, P)
         assert got[2] == pytest.approx(e[2] @ np.linalg.solve(P[2], e[2]), rel=1e-10)
         assert np.array_equal(got[[0, 1, 3, 4, 5]], form(e[[0, 1, 3, 4, 5]], P[[0, 1, 3, 4, 5]]))
+    # the NEES of the states 3… alone (their marginal P) from the same elimination, reordered
+    P[2] = -P[2]
+    full, part = nees(e, P, first=3)
+    assert full == pytest.approx(ref, rel=1e-10)
+    h = slice(3, 12)
+    assert part == pytest.approx([e[b, h] @ np.linalg.solve(P[b, h, h], e[b, h]) for b in range(6)], rel=1e-10)
+    assert np.all(part < full)                     # a marginal explains less: fewer terms, all ≥ 0
 
 
 def test_engine_selection(monkeypatch):

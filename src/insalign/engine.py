@@ -231,10 +231,9 @@ class _Recorder:
         for tag, PX, e in (("prior", prior, e_prior), ("post", post, e_post)):
             P = PX[..., :n, :]
             a[f"error_{tag}"][:, j] = e
-            a[f"nees_{tag}"][:, j] = kalman.nees(e, P)
             # the velocity is measured directly with a noise-free z and R a regulariser: its σ is
             # pessimistic by construction; the NEES of the other states judges the filter honestly
-            a[f"nees_hidden_{tag}"][:, j] = kalman.nees(e[..., N_MEASURED:], P[..., N_MEASURED:, N_MEASURED:])
+            a[f"nees_{tag}"][:, j], a[f"nees_hidden_{tag}"][:, j] = kalman.nees(e, P, first=N_MEASURED)
 
     def finish(self, P_final: np.ndarray) -> BatchResult:
         self.res.arrays["P_post_final"][...] = P_final

@@ -147,22 +147,31 @@ def normalised_error_squared(e: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 
 @kernel
-def _nees_rows(e, P, out, ok):
-    """:func:`normalised_error_squared` row by row (same elimination, same order); ok[i] False
-    where a pivot is not positive (the caller solves those rows)."""
+def _nees_rows(e, P, first, out, part, ok):
+    """:func:`normalised_error_squared` row by row, eliminating the states ``first … n − 1`` before
+    ``0 … first − 1``: after the first n − first pivots the running sum is the NEES of those
+    states alone with their marginal P (Gaussian elimination of a leading block is the Schur
+    complement), stored in ``part``; ``out`` gets the full NEES. ok[i] False where a pivot is not
+    positive (the caller solves those rows)."""
     n = e.shape[1]
     A = np.empty((n, n + 1))
+    perm = np.empty(n, dtype=np.int64)
+    for r in range(n):
+        perm[r] = (first + r) % n
+    k = n - first
     for i in range(e.shape[0]):
         for r in range(n):
             for c in range(n):
-                A[r, c] = P[i, r, c]
-            A[r, n] = e[i, r]
+                A[r, c] = P[i, perm[r], perm[c]]
+            A[r, n] = e[i, perm[r]]
         acc = 0.0
         good = True
         for j in range(n):
             d = A[j, j]
             good = good and d > 0
             acc += A[j, n] * A[j, n] / d
+            if j == k - 1:
+                part[i] = acc
             for r in range(j + 1, n):
                 col = A[r, j] / d
                 for c in range(j + 1, n + 1):
@@ -171,18 +180,26 @@ def _nees_rows(e, P, out, ok):
         ok[i] = good
 
 
-def nees(e: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """:func:`normalised_error_squared` compiled (what the engine records); (…, n), (…, n, n) → (…)."""
+def nees(e: np.ndarray, P: np.ndarray, first: int = 0):
+    """:func:`normalised_error_squared` compiled (what the engine records); (…, n), (…, n, n) → (…).
+
+    ``first > 0``: also the NEES of the states ``first …`` alone (their marginal P), from the same
+    elimination — returns ``(full, part)``."""
     shp = e.shape[:-1]
     n = e.shape[-1]
     e2 = np.ascontiguousarray(e.reshape(-1, n), dtype=float)
     P2 = np.ascontiguousarray(P.reshape(-1, n, n), dtype=float)
     out = np.empty(e2.shape[0])
+    part = np.empty(e2.shape[0])
     ok = np.empty(e2.shape[0], dtype=np.bool_)
     with np.errstate(divide="ignore", invalid="ignore"):
-        _nees_rows(e2, P2, out, ok)
+        _nees_rows(e2, P2, int(first), out, part, ok)
     for i in np.flatnonzero(~ok):
         out[i] = e2[i] @ np.linalg.solve(P2[i], e2[i])
+        h = slice(first, n)
+        part[i] = e2[i, h] @ np.linalg.solve(P2[i, h, h], e2[i, h])
+    if first:
+        return out.reshape(shp), part.reshape(shp)
     return out.reshape(shp)
 
 
