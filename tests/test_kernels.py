@@ -191,7 +191,7 @@ def test_general_predict_kernels_equal_the_plain_predict_with_full_phi_and_qd(rn
         PX = lanes(np.concatenate([P, x[:, None]], axis=1))
         x, P = kalman.predict(x, P, Phi, Qd)
         scale_states_lanes(PX, scale, W)
-        kalman.predict_lanes(PX, disc.Phi_A, M, qd, Y, W)
+        kalman.predict_lanes(PX, disc.Phi_A, M, qd, Y, W, PX.shape[1])
         kalman.add_off_diagonal_lanes(PX, Qd - np.diag(qd), W)
         PXb = unlanes(PX)
         assert _scaled(PXb[:, :N_STATES] - P, P).max() < 1e-12
@@ -226,7 +226,7 @@ def test_filter_kernels_equal_the_plain_predict_and_joseph_update(rng, mag):
     for _ in range(40):          # along a converging trajectory, each step from the same inputs
         PX = lanes(np.concatenate([P, x[:, None]], axis=1))
         x, P = kalman.predict(x, P, Phi, qd)
-        kalman.predict_lanes(PX, disc.Phi_A, M, qd, work["Y"], W)
+        kalman.predict_lanes(PX, disc.Phi_A, M, qd, work["Y"], W, PX.shape[1])
         PXb = unlanes(PX)
         assert _scaled(PXb[:, :N_STATES] - P, P).max() < 1e-12
         assert np.max(np.abs(PXb[:, N_STATES] - x) / plan.p0_sigma) < 1e-15
@@ -239,10 +239,10 @@ def test_filter_kernels_equal_the_plain_predict_and_joseph_update(rng, mag):
         if mag:
             kalman.update_velocity_mag_lanes(PX, zl, np.ascontiguousarray(H[:, :c]), R, work["S"], work["Sinv"],
                                              work["PHT"], work["K"], work["WT"], work["T"], work["work"],
-                                             work["nu"], W)
+                                             work["nu"], W, PX.shape[1])
         else:
             kalman.update_direct_lanes(PX, zl, R, work["S"], work["Sinv"], work["K"], work["WT"], work["T"],
-                                       work["nu"], W)
+                                       work["nu"], W, PX.shape[1])
         PXb = unlanes(PX)
         Pk = PXb[:, :N_STATES]
         assert np.array_equal(Pk, np.swapaxes(Pk, 1, 2))                 # symmetrised

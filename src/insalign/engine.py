@@ -484,7 +484,7 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
                        none if vel is None else vel,
                        samples.get("magnetometer", none), field)
         advance(fm.direct, fm.ekf, plan.jacobian == "first_estimate", plan.general_process_model, fm.sa >= 0,
-                plan.motion is not None)(
+                plan.motion is not None, n_x)(
             mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]
@@ -500,7 +500,7 @@ def _run_compiled(setup: _Setup, rec: _Recorder, PX0: np.ndarray) -> np.ndarray:
 
 @functools.cache
 def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool = False,
-            scale_factors: bool = False, midpoint: bool = False):
+            scale_factors: bool = False, midpoint: bool = False, n_states: int = 12):
     """The compiled driver of one filter variant: ``direct`` (H = [I₃ 0], velocity only),
     ``ekf``, ``first_estimate`` (Φ at the TRIAD attitude throughout) and ``general`` (full Q_d
     and/or Gauss–Markov sensor states: :class:`FilterModel`'s scale, Gammas, Q_off) are constants
@@ -509,7 +509,8 @@ def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool
     scale-factor columns from the step's mean sensed force and rate; ``midpoint`` (a turning
     profile): Φ's B(D) at the step's mid attitude ½(D_k−1 + D_k) — at the start attitude it lags
     a slew by half a step, which the velocity resolves (≈ ½ T |∇| per slew). The state size N is the
-    filter's (``PX``'s shape): 12, 15 with the second-order states, + 6 with scale factors."""
+    filter's ``n_states``: 12, 15 with the second-order states, + 6 with scale factors — a constant
+    of the closure too, passed on to the kernels that loop over the states."""
 
     @kernel
     def advance_variant(mech, fm, sens, st, rec, B, k0, n):
@@ -521,7 +522,7 @@ def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool
         the reset and the attitude after it.
         """
         W = st.q.shape[-1]
-        N = st.PX.shape[2]
+        N = n_states
         m = fm.R.shape[0]
         a = np.empty((4, 3, W))
         f = np.empty((4, 3, W))
@@ -595,7 +596,7 @@ def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool
                             fb[c, w] = (f[0, c, w] + f[1, c, w] + f[2, c, w] + f[3, c, w]) / (4.0 * T)
                             wb[c, w] = (a[0, c, w] + a[1, c, w] + a[2, c, w] + a[3, c, w]) / (4.0 * T)
                     scale_factor_rows_lanes(M, fb, wb, fm.sa, fm.sg, W)
-                kalman.predict_lanes(PX, fm.PhiA, M, fm.qd, Y, W)
+                kalman.predict_lanes(PX, fm.PhiA, M, fm.qd, Y, W, N)
                 if general:
                     kalman.add_off_diagonal_lanes(PX, fm.Q_off, W)
                 velocity_z_lanes(v, sens.vel_noise, i, b0, nb, z, 0, W)
@@ -614,9 +615,9 @@ def advance(direct: bool, ekf: bool, first_estimate: bool = False, general: bool
                         for s in range(N_CALIB):
                             rec.calib[b0 + w, r_i, s] = calib[s, w]
                 if direct:
-                    kalman.update_direct_lanes(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W)
+                    kalman.update_direct_lanes(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W, N)
                 else:
-                    kalman.update_velocity_mag_lanes(PX, z, fm.Hc, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W)
+                    kalman.update_velocity_mag_lanes(PX, z, fm.Hc, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W, N)
                 if record:                                     # the posterior, before the reset
                     for w in range(nb):
                         for s in range(N + 1):

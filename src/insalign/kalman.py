@@ -29,6 +29,7 @@ their own, so a run's numbers never depend on the batch.
 from __future__ import annotations
 
 import numpy as np
+from numba import literally
 
 from .jit import kernel
 from .states import DRIFT, N_NAV
@@ -204,9 +205,12 @@ def nees(e: np.ndarray, P: np.ndarray, first: int = 0):
 
 
 # --- compiled per-lane forms: PX = [P ; xᵀ] (N + 1, N, W) per block of W runs --------------------
+# N, the filter's state count, is an argument numba compiles ``literally`` (one specialisation per
+# layout: 12, 15, 18, 21): every loop over the states has a constant length (≈ 4 % faster than N
+# read from the array).
 
 @kernel
-def predict_lanes(PX, PhiA, M, qd, Y, W):
+def predict_lanes(PX, PhiA, M, qd, Y, W, N):
     """:func:`predict` for W runs: ``P ← Φ P Φᵀ + Q_d``, ``x ← Φ x`` with ``Φ = [[Φ_A, M], [0, I]]``.
 
     PX (N + 1, N, W) = [P ; xᵀ] in place; PhiA (6, 6) and M (6, N − 6, W) from
@@ -216,7 +220,7 @@ def predict_lanes(PX, PhiA, M, qd, Y, W):
     which leaves every sum unchanged. The columns after the drift (second-order terms, scale
     factors) are a second pass over every row (none for N = 12).
     """
-    N = PX.shape[1]
+    literally(N)
     for r in range(N + 1):
         for c in range(3):
             f0, f1, f2, f3, f4, f5 = PhiA[c, 0], PhiA[c, 1], PhiA[c, 2], PhiA[c, 3], PhiA[c, 4], PhiA[c, 5]
@@ -355,10 +359,10 @@ def inverse_spd_lanes(S, m, Sinv, work, W):
 
 
 @kernel
-def update_direct_lanes(PX, z, R, S, Sinv, K, WT, T, nu, W):
+def update_direct_lanes(PX, z, R, S, Sinv, K, WT, T, nu, W, N):
     """:func:`update` for W runs and H = [I₃ 0] (the INS-velocity measurement):
     P Hᵀ and H P are slices of PX; every reduction has a constant length (vectorised)."""
-    N = PX.shape[1]
+    literally(N)
     r0, r1, r2 = R[0], R[1], R[2]
     for a in range(3):
         for b in range(3):
@@ -400,12 +404,12 @@ def update_direct_lanes(PX, z, R, S, Sinv, K, WT, T, nu, W):
             s += -nu[1, w] * K[k, 1, w]
             s += -nu[2, w] * K[k, 2, w]
             PX[N, k, w] -= s
-    symmetrise_lanes(PX, T, W)
+    symmetrise_lanes(PX, T, W, N)
 
 
 @kernel
-def symmetrise_lanes(PX, T, W):
-    N = PX.shape[1]
+def symmetrise_lanes(PX, T, W, N):
+    literally(N)
     for r in range(N):
         for k in range(r, N):
             for w in range(W):
@@ -426,8 +430,8 @@ def _joseph_update_lanes(m: int):
     """
 
     @kernel
-    def update(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W):
-        N = PX.shape[1]
+    def update(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N):
+        literally(N)
         c_cols = Hc.shape[1]
         for r in range(N + 1):                    # [P Hᵀ ; (H x)ᵀ]
             for a in range(m):
@@ -482,7 +486,7 @@ def _joseph_update_lanes(m: int):
                 for a in range(1, m):
                     s += -nu[a, w] * K[k, a, w]
                 PX[N, k, w] -= s
-        symmetrise_lanes(PX, T, W)
+        symmetrise_lanes(PX, T, W, N)
 
     return update
 
