@@ -293,15 +293,10 @@ def profile_angles_deg(an: st.Analysis) -> np.ndarray | None:
     if (an.config.get("motion") or {}).get("kind") != "positions":
         return None
     from .config import scenario_from_dict
-    from .motion import Profile
-    from .rotations import C_ned_from_body_euler, euler_from_C_ned_from_body
+    from .plan import make_plan
+    from .rotations import euler_from_C_ned_from_body
 
-    sc = scenario_from_dict(an.config)
-    step = 1.0 / sc.ins.output_rate_hz
-    rad = np.pi / 180.0
-    Cs = [C_ned_from_body_euler(p.roll_deg * rad, p.pitch_deg * rad, p.yaw_deg * rad) for p in sc.motion.positions]
-    prof = Profile.build(Cs, [round(p.dwell_s / step) for p in sc.motion.positions], sc.motion.slew_rate_dps * rad,
-                         step)
+    prof = make_plan(scenario_from_dict(an.config)).motion       # the plan owns the profile
     eul = np.degrees(euler_from_C_ned_from_body(prof.attitude(np.asarray(an.time_s, float))))
     eul[:, 2] = np.degrees(np.unwrap(np.radians(eul[:, 2])))
     return eul
