@@ -58,9 +58,9 @@ CHILD = textwrap.dedent("""
         th.start()
     except ImportError:
         th = None
-    from insalign.config import scenario_from_dict
-    from insalign.montecarlo import run_monte_carlo
-    from insalign.engine import engine_id as engine_name
+    from insalign.scenario.config import scenario_from_dict
+    from insalign.engine.montecarlo import run_monte_carlo
+    from insalign.engine.batch import engine_id as engine_name
     s = scenario_from_dict(cfg["scenario"])
     t = time.perf_counter()
     rep = run_monte_carlo(s, cfg["path"], n_jobs=cfg["n_jobs"], progress=False)
@@ -108,10 +108,10 @@ ROOF = textwrap.dedent("""
         return name
 
     def worker(cfg, batches, form, q):
-        from insalign.seeds import run_streams
-        from insalign.config import scenario_from_dict
-        from insalign.error_model import Discretisation
-        from insalign.plan import make_plan
+        from insalign.core.seeds import run_streams
+        from insalign.scenario.config import scenario_from_dict
+        from insalign.physics.error_model import Discretisation
+        from insalign.scenario.plan import make_plan
         plan = make_plan(scenario_from_dict(cfg["scenario"]))
         disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
         Phi0 = disc.transition(plan.C_body_from_ned.T)
@@ -151,12 +151,12 @@ ROOF = textwrap.dedent("""
 
     if __name__ == "__main__":
         cfg = json.loads(sys.argv[1])
-        from insalign.config import scenario_from_dict
-        from insalign.engine import LANES
-        from insalign.store import RUN_CHUNK
-        from insalign.montecarlo import batches
-        from insalign.plan import make_plan
-        from insalign.resources import choose_batch_size, effective_n_jobs
+        from insalign.scenario.config import scenario_from_dict
+        from insalign.engine.batch import LANES
+        from insalign.io.store import RUN_CHUNK
+        from insalign.engine.montecarlo import batches
+        from insalign.scenario.plan import make_plan
+        from insalign.engine.resources import choose_batch_size, effective_n_jobs
         os.environ["INSALIGN_ENGINE"] = cfg["engine"]
         plan = make_plan(scenario_from_dict(cfg["scenario"]))
         jobs = effective_n_jobs(cfg["n_jobs"])

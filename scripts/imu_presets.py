@@ -18,12 +18,12 @@ import numpy as np
 
 from insalign import statistics as st
 from insalign import units
-from insalign.config import load_scenario, scenario_from_dict
-from insalign.covariance import riccati
-from insalign.imu_export import adev_interval, allan_figure, overlapping_adev, simulate_recording
-from insalign.imu_spec import PRESETS
-from insalign.plan import make_plan
-from insalign.states import LAYOUT
+from insalign.scenario.config import load_scenario, scenario_from_dict
+from insalign.engine.covariance import riccati
+from insalign.io.imu_export import adev_interval, allan_figure, overlapping_adev, simulate_recording
+from insalign.physics.imu_spec import PRESETS
+from insalign.scenario.plan import make_plan
+from insalign.core.states import LAYOUT
 
 ROOT = Path(__file__).resolve().parent.parent
 #: beyond this heading σ the small-angle error model (and so the number) means nothing
@@ -75,7 +75,7 @@ def allan(hours: float, figures: Path | None) -> None:
 
 
 def consistency(runs: int, duration_s: float) -> None:
-    from insalign.engine import run_batch
+    from insalign.engine.batch import run_batch
 
     truth = {"preset": "navigation", "gyro_drift_sigma_dph": 0.0, "accel_bias_sigma_mg": 0.0,
              "gyro_scale_factor_sigma_ppm": 0.0, "accel_scale_factor_sigma_ppm": 0.0}

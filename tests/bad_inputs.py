@@ -126,7 +126,7 @@ def _static_log(seconds: float = LOG_SECONDS, rate_hz: float = 100.0):
     with GOOD's white noise (0.01 deg/h, 0.05 mg per sample)."""
     import math
 
-    from insalign.seeds import run_streams
+    from insalign.core.seeds import run_streams
 
     rng = run_streams(99, 0)["imu"]
     n = int(round(seconds * rate_hz))
@@ -207,9 +207,9 @@ def _log_good(path):
 
 def _export_elsewhere(path):
     """An `align imu` export of GOOD recorded at latitude 10° (the scenario says −23.2°)."""
-    from insalign.config import scenario_from_dict
-    from insalign.imu_export import simulate_recording, write_recording
-    from insalign.plan import make_plan
+    from insalign.scenario.config import scenario_from_dict
+    from insalign.io.imu_export import simulate_recording, write_recording
+    from insalign.scenario.plan import make_plan
 
     plan = make_plan(scenario_from_dict(dict(GOOD), {"site.latitude_deg": 10.0}))
     write_recording(path.with_name("log.csv"), simulate_recording(plan, LOG_SECONDS))

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from insalign.config import scenario_from_dict
+from insalign.scenario.config import scenario_from_dict
 
 #: The repository root (configs/, docs/).
 ROOT = Path(__file__).resolve().parents[1]

@@ -49,7 +49,7 @@ def test_console_script_has_no_traceback_on_bad_input(tmp_path):
 
 
 def test_base_key_merges_section_by_section_and_rejects_cycles(tmp_path):
-    from insalign.config import ConfigError, load_scenario
+    from insalign.scenario.config import ConfigError, load_scenario
 
     (tmp_path / "base.yaml").write_text("name: b\nimu: {accel_bias_mg: 2.0, gyro_noise_dph: 0.0}\nduration_s: 8\n")
     (tmp_path / "child.yaml").write_text("base: base.yaml\nname: c\nimu: {accel_bias_mg: 3.0}\n")
@@ -65,7 +65,7 @@ def test_base_key_merges_section_by_section_and_rejects_cycles(tmp_path):
 def test_every_shipped_config_is_valid():
     from pathlib import Path
 
-    from insalign.config import load_scenario
+    from insalign.scenario.config import load_scenario
 
     root = Path(__file__).parents[1] / "configs"
     files = sorted(root.rglob("*.yaml"))
@@ -113,8 +113,8 @@ def test_run_options_stay_out_of_the_stored_scenario(tmp_path):
 
 
 def test_library_options_follow_the_key_rules_before_any_file(tmp_path):
-    from insalign.config import ConfigError, load_scenario
-    from insalign.montecarlo import run_monte_carlo
+    from insalign.scenario.config import ConfigError, load_scenario
+    from insalign.engine.montecarlo import run_monte_carlo
 
     s = load_scenario(_write(tmp_path, GOOD))
     for kw, field in (({"n_jobs": 0}, "monte_carlo.n_jobs"), ({"batch_size": -1}, "monte_carlo.batch_size"),
@@ -127,8 +127,8 @@ def test_library_options_follow_the_key_rules_before_any_file(tmp_path):
 def test_failures_are_still_announced_when_some_runs_are_healthy(tmp_path, monkeypatch, capsys):
     """Failure warnings are held only while no run is healthy (then NoUsableRuns replaces them)."""
     from insalign import engine, montecarlo
-    from insalign.config import scenario_from_dict
-    from insalign.health import NoUsableRuns
+    from insalign.scenario.config import scenario_from_dict
+    from insalign.engine.health import NoUsableRuns
 
     real = engine.run_batch
     bad_runs = {1}

@@ -13,13 +13,13 @@ import pytest
 import yaml
 from scipy.stats import binom, chi2
 
-from insalign.config import scenario_from_dict
-from insalign.covariance import riccati
-from insalign.engine import run_batch
-from insalign.error_model import second_order_covariance, second_order_term
-from insalign.kalman import nees
-from insalign.plan import make_plan
-from insalign.states import BIAS, DRIFT, PSI, SECOND_ORDER, layout_for
+from insalign.scenario.config import scenario_from_dict
+from insalign.engine.covariance import riccati
+from insalign.engine.batch import run_batch
+from insalign.physics.error_model import second_order_covariance, second_order_term
+from insalign.filter.kalman import nees
+from insalign.scenario.plan import make_plan
+from insalign.core.states import BIAS, DRIFT, PSI, SECOND_ORDER, layout_for
 
 from .conftest import ROOT, make_scenario
 
@@ -133,7 +133,7 @@ def test_second_order_truth_and_its_initial_second_moment(rng):
     np.testing.assert_allclose(c[:, 1], -0.5 * g * psi[:, 2] * psi[:, 1], rtol=1e-14)
     np.testing.assert_allclose(c[:, 2], 0.5 * g * (psi[:, 0] ** 2 + psi[:, 1] ** 2), rtol=1e-14)
     # against the exact rotation: (exp(−[Ψ×]) − I) f − [f×]Ψ = c + O(|Ψ|³)
-    from insalign.rotations import C_from_rotvec, skew
+    from insalign.core.rotations import C_from_rotvec, skew
 
     exact = np.einsum("bij,j->bi", C_from_rotvec(-psi) - np.eye(3), f) - (skew(f) @ psi.T).T
     np.testing.assert_allclose(exact, c, atol=10 * g * 1e-9 * 27)

@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 
 from insalign import engine
-from insalign.engine import engine_id, engine_name, run_batch
-from insalign.imu import ImuSimulator
-from insalign.kalman import nees, normalised_error_squared
-from insalign.montecarlo import run_monte_carlo
-from insalign.plan import make_plan
-from insalign.store import ResultsError, ResultsWriter
+from insalign.engine.batch import engine_id, engine_name, run_batch
+from insalign.physics.imu import ImuSimulator
+from insalign.filter.kalman import nees, normalised_error_squared
+from insalign.engine.montecarlo import run_monte_carlo
+from insalign.scenario.plan import make_plan
+from insalign.io.store import ResultsError, ResultsWriter
 
 from .conftest import make_scenario
 

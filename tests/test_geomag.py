@@ -1,4 +1,4 @@
-"""Tests for insalign.geomag (WMM via pygeomag): official test values, default site, validity."""
+"""Tests for insalign.physics.geomag (WMM via pygeomag): official test values, default site, validity."""
 
 import datetime
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from insalign.geomag import (
+from insalign.physics.geomag import (
     GeomagError,
     GeomagneticField,
     decimal_year,

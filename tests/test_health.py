@@ -4,8 +4,8 @@ import h5py
 import numpy as np
 
 from insalign import engine, montecarlo
-from insalign.health import check_batch
-from insalign.plan import make_plan
+from insalign.engine.health import check_batch
+from insalign.scenario.plan import make_plan
 
 from .conftest import make_scenario
 

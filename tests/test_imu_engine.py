@@ -3,10 +3,10 @@
 
 Consistency (CI size; the 100 × 600 s figures are in docs/imu-model.md): with Gauss–Markov
 biases in the truth and the same model in the filter, the 3σ containment of every ψ/∇/ε state
-is above :func:`insalign.statistics.containment_threshold` and the ψ/∇/ε ANEES lies in its χ²
-band (:func:`insalign.statistics.chi2_band`) at ≥ 90 % of the records (the issue's acceptance);
+is above :func:`insalign.analysis.statistics.containment_threshold` and the ψ/∇/ε ANEES lies in its χ²
+band (:func:`insalign.analysis.statistics.chi2_band`) at ≥ 90 % of the records (the issue's acceptance);
 the same truth with random-constant sensor states is called optimistic by
-:func:`insalign.statistics.assess_arrays` (the verdict of ``align summary``).
+:func:`insalign.analysis.statistics.assess_arrays` (the verdict of ``align summary``).
 """
 
 from __future__ import annotations
@@ -17,12 +17,12 @@ import pytest
 from insalign import engine
 from insalign import plan as plan_module
 from insalign import statistics as st
-from insalign.config import scenario_from_dict
-from insalign.engine import run_batch
-from insalign.imu import make_simulator
-from insalign.plan import make_plan
-from insalign.seeds import run_streams
-from insalign.states import LAYOUT
+from insalign.scenario.config import scenario_from_dict
+from insalign.engine.batch import run_batch
+from insalign.physics.imu import make_simulator
+from insalign.scenario.plan import make_plan
+from insalign.core.seeds import run_streams
+from insalign.core.states import LAYOUT
 
 GM_TRUTH = {"preset": "navigation", "gyro_drift_sigma_dph": 0.0, "accel_bias_sigma_mg": 0.0,
             "gyro_scale_factor_sigma_ppm": 0.0, "accel_scale_factor_sigma_ppm": 0.0}

@@ -16,10 +16,10 @@ import pytest
 from scipy.linalg import expm
 
 from insalign import units
-from insalign.config import ConfigError, scenario_from_dict
-from insalign.error_model import Discretisation, sensor_block, system_matrix
-from insalign.imu_export import adev_interval, overlapping_adev, simulate_recording
-from insalign.imu_spec import (
+from insalign.scenario.config import ConfigError, scenario_from_dict
+from insalign.physics.error_model import Discretisation, sensor_block, system_matrix
+from insalign.io.imu_export import adev_interval, overlapping_adev, simulate_recording
+from insalign.physics.imu_spec import (
     FLICKER_FLOOR,
     GM_PEAK_RATIO,
     GM_PEAK_TAU_RATIO,
@@ -28,7 +28,7 @@ from insalign.imu_spec import (
     gm_sigma_from_bias_instability,
     van_loan,
 )
-from insalign.plan import make_plan
+from insalign.scenario.plan import make_plan
 
 FAMILY_ALPHA = 1e-3
 
@@ -127,7 +127,7 @@ def test_gauss_markov_transition_is_the_zero_order_hold_of_its_F(rng):
     plan = _plan({"preset": "industrial-mems"}, filter={"bias_model": "gauss_markov"})
     rates = plan.bias_rate_rps
     disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, bias_rate_rps=rates)
-    from insalign.rotations import C_from_rotvec
+    from insalign.core.rotations import C_from_rotvec
 
     C = C_from_rotvec(rng.standard_normal((3, 3)))
     Phi = disc.transition(C)

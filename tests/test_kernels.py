@@ -11,17 +11,17 @@ import numpy as np
 import pytest
 
 from insalign import kalman
-from insalign.engine import from_lanes, to_lanes
-from insalign.error_model import (
+from insalign.engine.batch import from_lanes, to_lanes
+from insalign.physics.error_model import (
     Discretisation,
     scale_states_lanes,
     transition_rows_gm_lanes,
     transition_rows_lanes,
 )
-from insalign.imu import ImuSimulator, increments_lanes, make_simulator
-from insalign.measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
-from insalign.plan import make_plan
-from insalign.rotations import (
+from insalign.physics.imu import ImuSimulator, increments_lanes, make_simulator
+from insalign.physics.measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
+from insalign.scenario.plan import make_plan
+from insalign.core.rotations import (
     C_from_quat,
     C_from_quat_lanes,
     C_from_rotvec,
@@ -30,8 +30,8 @@ from insalign.rotations import (
     quat_multiply,
     quat_multiply_lanes,
 )
-from insalign.states import N_NAV, N_STATES
-from insalign.strapdown import StrapdownINS, reset_lanes, step_lanes
+from insalign.core.states import N_NAV, N_STATES
+from insalign.physics.strapdown import StrapdownINS, reset_lanes, step_lanes
 
 from .conftest import make_scenario
 
@@ -93,7 +93,7 @@ def test_imu_increment_kernel_equals_the_simulator(rng):
 
 def test_imu_increment_kernel_with_time_varying_biases_and_scale_factors_equals_the_simulator():
     """Gauss–Markov + random-walk biases and drawn scale factors (the IMU spec's terms)."""
-    from insalign.seeds import run_streams
+    from insalign.core.seeds import run_streams
 
     plan = _plan(imu={"preset": "industrial-mems"}, monte_carlo={"runs": B, "seed": 3})
     streams = lambda: [run_streams(3, r) for r in range(B)]             # noqa: E731

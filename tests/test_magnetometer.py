@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 from insalign import error_model, units
-from insalign.engine import run_batch
-from insalign.measurements import Aiding
-from insalign.montecarlo import run_monte_carlo
-from insalign.plan import make_plan
-from insalign.rotations import C_from_rotvec
+from insalign.engine.batch import run_batch
+from insalign.physics.measurements import Aiding
+from insalign.engine.montecarlo import run_monte_carlo
+from insalign.scenario.plan import make_plan
+from insalign.core.rotations import C_from_rotvec
 
 from .conftest import make_scenario
 

@@ -4,9 +4,9 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign.montecarlo import run_monte_carlo
-from insalign.seeds import run_seed_sequence
-from insalign.store import open_results
+from insalign.engine.montecarlo import run_monte_carlo
+from insalign.core.seeds import run_seed_sequence
+from insalign.io.store import open_results
 
 from .conftest import make_scenario
 

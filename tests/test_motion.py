@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from scipy.stats import binom, chi2
 
-from insalign.config import ConfigError
-from insalign.covariance import riccati
-from insalign.engine import run_batch
-from insalign.motion import rotation_integral, sensed_rates
-from insalign.plan import make_plan
-from insalign.rotations import C_from_rotvec, C_ned_from_body_euler
-from insalign.units import DEG
+from insalign.scenario.config import ConfigError
+from insalign.engine.covariance import riccati
+from insalign.engine.batch import run_batch
+from insalign.physics.motion import rotation_integral, sensed_rates
+from insalign.scenario.plan import make_plan
+from insalign.core.rotations import C_from_rotvec, C_ned_from_body_euler
+from insalign.core.units import DEG
 
 from .conftest import PERFECT_IMU, make_scenario
 
@@ -114,7 +114,7 @@ def test_two_positions_separate_tilt_from_bias_and_heading_from_drift():
     least = 1.0 - binom.ppf(0.999, n, chi2.sf(9.0, 1)) / n
     assert inside.min() >= least, dict(zip(names[hidden], inside, strict=True))
     # one position: ∇_x, ∇_y are tied to the tilt; rank 12 with the second attitude
-    from insalign.observability import analyse
+    from insalign.engine.observability import analyse
 
     rep = analyse(make_scenario(motion=two_positions(300.0), duration_s=None))
     assert rep.multi.rank.rank == 12 and not rep.positions_default

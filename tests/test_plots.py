@@ -14,11 +14,11 @@ import pytest
 from insalign import plots
 from insalign import statistics as st
 from insalign.cli import main
-from insalign.config import load_scenario
-from insalign.montecarlo import run_monte_carlo
-from insalign.plots import figure_names
-from insalign.states import N_STATES
-from insalign.store import open_results
+from insalign.scenario.config import load_scenario
+from insalign.engine.montecarlo import run_monte_carlo
+from insalign.report.plots import figure_names
+from insalign.core.states import N_STATES
+from insalign.io.store import open_results
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
 GROUP_FILES = ["default_velocity", "default_misalignment", "default_accel_bias", "default_gyro_drift",
@@ -70,7 +70,7 @@ def test_plot_writes_png_and_pdf_per_group(plotted):
 
 
 def test_plot_images_change_with_the_data(results, plotted, tmp_path):
-    from insalign.store import write_statistics
+    from insalign.io.store import write_statistics
 
     changed = tmp_path / "changed.h5"
     shutil.copyfile(results, changed)

@@ -13,8 +13,8 @@ import pytest
 import yaml
 
 from insalign.cli import main
-from insalign.config import load_scenario
-from insalign.montecarlo import run_monte_carlo
+from insalign.scenario.config import load_scenario
+from insalign.engine.montecarlo import run_monte_carlo
 
 SCENARIO = {"name": "rel", "duration_s": 40.0, "monte_carlo": {"runs": 30, "n_jobs": 1, "batch_size": 1, "seed": 5},
             "output": {"record_every": 10}}
@@ -235,7 +235,7 @@ def test_a_file_too_large_for_the_disk_is_refused_before_any_computation(tmp_pat
 
 def test_yes_skips_the_disk_space_check(tmp_path, cfg, monkeypatch):
     from insalign import montecarlo
-    from insalign.store import NoSpace
+    from insalign.io.store import NoSpace
 
     monkeypatch.setattr(montecarlo, "free_bytes", lambda path: 1000)
     s = load_scenario(cfg, {"monte_carlo.runs": 2})

@@ -1,7 +1,7 @@
 """``align report``: the assignment report built end to end from a small sweep.
 
 The sweep is the one of ``make assignment-quick`` — every experiment of ``configs/assignment``
-(:func:`insalign.report.experiments`, the Makefile's list) with ``QUICK_SET``-like overrides —
+(:func:`insalign.report.report.experiments`, the Makefile's list) with ``QUICK_SET``-like overrides —
 smaller still: 4 runs × 30 s (lkf-single 1 run), run through the Python API, plus
 ``observability.json`` as the Makefile writes it (horizon = the runs' duration).
 """
@@ -23,11 +23,11 @@ import pytest
 
 from insalign import statistics as st
 from insalign.cli import main
-from insalign.config import load_scenario
-from insalign.montecarlo import run_monte_carlo
-from insalign.observability import analyse
-from insalign.render import fmt
-from insalign.report import OBSERVABILITY_FILE, VALUES_FILE, experiments
+from insalign.scenario.config import load_scenario
+from insalign.engine.montecarlo import run_monte_carlo
+from insalign.engine.observability import analyse
+from insalign.report.render import fmt
+from insalign.report.report import OBSERVABILITY_FILE, VALUES_FILE, experiments
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs" / "assignment"

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from insalign import statistics as st
-from insalign.states import N_STATES
+from insalign.core.states import N_STATES
 
 
 def test_nees_and_anees_hand_computed():
@@ -166,7 +166,7 @@ def test_full_covariance_nees_is_used_when_stored(tmp_path):
 
 
 def test_no_finished_runs_is_a_results_error(tmp_path):
-    from insalign.store import ResultsError
+    from insalign.io.store import ResultsError
 
     _fake_results(tmp_path / "x.h5", done=np.zeros(7, bool))
     with h5py.File(tmp_path / "x.h5", "r") as f, pytest.raises(ResultsError, match="no finished runs"):
@@ -271,7 +271,7 @@ def test_fixed_truth_needs_the_band_of_one_draw():
 
 
 def test_honest_groups_are_every_group_but_velocity():
-    from insalign.states import LAYOUT, SECOND_ORDER, VELOCITY, layout_for
+    from insalign.core.states import LAYOUT, SECOND_ORDER, VELOCITY, layout_for
 
     assert VELOCITY not in st.honest_groups(LAYOUT)
     assert [g.name for g in st.honest_groups(LAYOUT)] == ["misalignment", "accel_bias", "gyro_drift"]
@@ -282,7 +282,7 @@ def test_honest_groups_are_every_group_but_velocity():
 
 
 def test_file_layout_and_truth_come_from_the_file(tmp_path):
-    from insalign.states import layout_for
+    from insalign.core.states import layout_for
 
     wide = layout_for(second_order=True)
     with h5py.File(tmp_path / "x.h5", "w") as f:
@@ -293,7 +293,7 @@ def test_file_layout_and_truth_come_from_the_file(tmp_path):
         f.attrs["truth_mode"] = "fixed"
         assert st.truth_of(f)[0] == "fixed"
         f.attrs["state_names"] = np.array(["a", "b", "c"], dtype="S")
-        from insalign.store import ResultsError
+        from insalign.io.store import ResultsError
 
         with pytest.raises(ResultsError, match="not a sequence of known state groups"):
             st.file_layout(f)

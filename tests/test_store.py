@@ -9,9 +9,9 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign.engine import run_batch
-from insalign.plan import make_plan
-from insalign.store import RUN_CHUNK, ResultsWriter, encode_batch, fletcher32
+from insalign.engine.batch import run_batch
+from insalign.scenario.plan import make_plan
+from insalign.io.store import RUN_CHUNK, ResultsWriter, encode_batch, fletcher32
 
 from .conftest import make_scenario
 
@@ -80,8 +80,8 @@ def test_a_batch_off_the_chunk_grid_is_left_to_the_parent():
 def test_streamed_statistics_equal_the_statistics_of_the_stored_runs(tmp_path):
     """stats/ built from per-chunk moments while writing = recomputed from the file (bit for bit)
     and = the plain across-run mean and std (to rounding), with a failed run left out."""
-    from insalign.montecarlo import run_monte_carlo
-    from insalign.store import write_statistics
+    from insalign.engine.montecarlo import run_monte_carlo
+    from insalign.io.store import write_statistics
 
     s = make_scenario(duration_s=2.0, monte_carlo={"runs": 37, "n_jobs": 2, "batch_size": 16},
                       output={"record_every": 5})

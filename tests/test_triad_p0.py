@@ -5,13 +5,13 @@ import pytest
 from scipy.stats import chi2
 
 from insalign import units
-from insalign.engine import initial_attitude, run_batch
-from insalign.error_model import misalignment
-from insalign.imu import ImuSimulator, draw_truth
-from insalign.plan import make_plan
-from insalign.seeds import run_streams
-from insalign.states import BIAS, DRIFT, N_STATES, PSI, V
-from insalign.triad import error_jacobians
+from insalign.engine.batch import initial_attitude, run_batch
+from insalign.physics.error_model import misalignment
+from insalign.physics.imu import ImuSimulator, draw_truth
+from insalign.scenario.plan import make_plan
+from insalign.core.seeds import run_streams
+from insalign.core.states import BIAS, DRIFT, N_STATES, PSI, V
+from insalign.physics.triad import error_jacobians
 
 from .conftest import make_scenario
 

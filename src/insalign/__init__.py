@@ -10,4 +10,4 @@ try:
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
-from .states import STATE_NAMES as STATE_NAMES  # noqa: E402  (owner: insalign.states)
+from insalign.core.states import STATE_NAMES as STATE_NAMES  # noqa: E402  (owner: insalign.core.states)

@@ -17,8 +17,8 @@ from typing import Annotated
 
 import typer
 
-from . import __version__
-from .states import STATE_NAMES
+from insalign import __version__
+from insalign.core.states import STATE_NAMES
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="insalign: Monte Carlo alignment and calibration of a stationary strapdown INS.")
@@ -65,13 +65,13 @@ def _options(debug: Annotated[bool, typer.Option("--debug", help="show the trace
 
 
 def _bad_input_types():
-    from .config import ConfigError
-    from .recorded import DataError
-    from .store import ResultsError
+    from insalign.scenario.config import ConfigError
+    from insalign.io.recorded import DataError
+    from insalign.io.store import ResultsError
 
     types = [ConfigError, ResultsError, BadInput, DataError]
     try:
-        from .geomag import GeomagError
+        from insalign.physics.geomag import GeomagError
 
         types.append(GeomagError)
     except ImportError:  # pragma: no cover
@@ -97,7 +97,7 @@ def _usage_error_types():
 def _load(config: Path, overrides: list[str], **options):
     """The validated scenario with ``--set`` overrides and options given as ``key=(label, value)``
     (value None = not given); a bad override names its option, not the file."""
-    from .config import load_scenario, parse_override
+    from insalign.scenario.config import load_scenario, parse_override
 
     values, origins = {}, {}
     for text in overrides:
@@ -121,7 +121,7 @@ def _regular_file(path: Path, what: str) -> None:
     if stat.S_ISDIR(mode):
         raise BadInput(f"{path}: is a directory, expected {what}")
     if not stat.S_ISREG(mode):
-        from .config import file_kind
+        from insalign.scenario.config import file_kind
 
         raise BadInput(f"{path}: is {file_kind(mode)}, expected {what} (only regular files are read)")
 
@@ -144,7 +144,7 @@ def run(
     yes: Annotated[bool, typer.Option("--yes", help="run even if the file may not fit on the disk")] = False,
 ):
     """Run the Monte Carlo alignment experiment of a scenario and write an HDF5 results file."""
-    from .config import run_options
+    from insalign.scenario.config import run_options
 
     # the options obey the rules of their monte_carlo keys, checked before any file is opened
     opts = run_options(None, {"n_jobs": f"--n-jobs {n_jobs}", "batch_size": f"--batch-size {batch_size}",
@@ -152,19 +152,19 @@ def run(
                        n_jobs=n_jobs, batch_size=batch_size, backend=backend, scheduler=scheduler)
     scenario = _load(config, list(set_), **{"monte_carlo.runs": ("--runs", runs)})
     if explain_p0:
-        from .plan import make_plan
-        from .statistics import print_covariance
+        from insalign.scenario.plan import make_plan
+        from insalign.analysis.statistics import print_covariance
 
         print_covariance(make_plan(scenario).P0, title=f"P(0) of {scenario.name} ({scenario.filter.p0.from_})")
         return
-    from .store import held_by, partial_path
+    from insalign.io.store import held_by, partial_path
 
     target = out or Path(scenario.output.path)
     _check_writable(target)
     if target.exists() and target.is_dir():
         raise BadInput(f"{target}: is a directory, expected a file name for the results")
     if target.exists() and not target.is_file():
-        from .config import file_kind
+        from insalign.scenario.config import file_kind
 
         raise BadInput(f"{target}: exists and is {file_kind(target.stat().st_mode)}; results go to a regular file "
                        "(--force replaces only those)")
@@ -181,8 +181,8 @@ def run(
     if wanted > cpus and (backend or scenario.monte_carlo.backend) == "loky":
         typer.echo(f"note: n_jobs {wanted}: this machine has {_plural(cpus, 'CPU')}; using "
                    f"{_plural(cpus, 'worker process', 'worker processes')}", err=True)
-    from .health import NoUsableRuns
-    from .montecarlo import Interrupted, run_monte_carlo  # numba: only once the input is known good
+    from insalign.engine.health import NoUsableRuns
+    from insalign.engine.montecarlo import Interrupted, run_monte_carlo  # numba: only once the input is known good
 
     try:
         rep = run_monte_carlo(scenario, target, n_jobs=n_jobs, batch_size=batch_size, progress=not quiet,
@@ -199,7 +199,7 @@ def run(
         raise typer.Exit(EXIT_NO_USABLE_RUN) from None
     if quiet:
         return
-    from .statistics import print_final_summary
+    from insalign.analysis.statistics import print_final_summary
 
     print_final_summary(rep.path)
     runs_line = f"{_plural(rep.computed, 'run')} × {rep.n_steps} steps"
@@ -214,7 +214,7 @@ def run(
 
 def _size_line(path: Path, scenario) -> str:
     """What makes the file as large as it is (the stored records) and how to make it smaller."""
-    from .resources import human_bytes
+    from insalign.engine.resources import human_bytes
 
     size = path.stat().st_size
     rec = scenario.output.record_every
@@ -281,7 +281,7 @@ def plot(
     dpi: Annotated[int, typer.Option("--dpi", help="resolution of raster formats")] = 150,
 ):
     """Figures per state group (mean error, ±3σ prior/posterior, ±3σ/√N) and an ANEES consistency figure."""
-    from .plots import PlotError, plot_results
+    from insalign.report.plots import PlotError, plot_results
 
     _regular_file(results, "a results file")
     try:
@@ -304,13 +304,13 @@ def summary(
     """Per-state consistency table: final errors, σ, 3σ containment, ANEES bands, verdict."""
     import json
 
-    from . import statistics as st
-    from .store import open_results
+    from insalign.analysis import statistics as st
+    from insalign.io.store import open_results
 
     _regular_file(results, "a results file")
     with open_results(results) as f:
         if f.attrs.get("mode") == "recorded":
-            from .recorded import print_recorded_summary, recorded_summary
+            from insalign.io.recorded import print_recorded_summary, recorded_summary
 
             rs = recorded_summary(f)
             if json_:
@@ -319,7 +319,7 @@ def summary(
                 print_recorded_summary(rs)
             return
         if f.attrs.get("mode") == "covariance":
-            from .covariance import print_final_sigma
+            from insalign.engine.covariance import print_final_sigma
 
             if json_:
                 typer.echo(json.dumps({"mode": "covariance", "time_s": float(f["time_s"][-1]),
@@ -364,7 +364,7 @@ def observability(
     set_: Annotated[list[str], typer.Option("--set", help="override a key")] = [],  # noqa: B006
 ):
     """Observability of the error model: rank, unobservable combinations, per-state degree, multi-position."""
-    from .observability import analyse, print_report
+    from insalign.engine.observability import analyse, print_report
 
     rep = analyse(_load(config, list(set_)))
     if json_:
@@ -385,7 +385,7 @@ def covariance(
     force: Annotated[bool, typer.Option("--force", help="overwrite existing files")] = False,
 ):
     """Riccati recursion alone (no simulation): σ histories in the results layout, mode=covariance."""
-    from .covariance import plan_cases, print_table, run_cases
+    from insalign.engine.covariance import plan_cases, print_table, run_cases
 
     cases = plan_cases(_load(config, list(set_)), out, sweep)
     for c in cases:
@@ -393,7 +393,7 @@ def covariance(
         if c.path.exists() and c.path.is_dir():
             raise BadInput(f"{c.path}: is a directory, expected a file name for the results")
         if c.path.exists() and not c.path.is_file():
-            from .config import file_kind
+            from insalign.scenario.config import file_kind
 
             raise BadInput(f"{c.path}: exists and is {file_kind(c.path.stat().st_mode)}; results go to a "
                            "regular file")
@@ -416,7 +416,7 @@ def report(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress")] = False,
 ):
     """Assignment report DIR/report.md + report.html + values.json (figures in DIR/figures) from the sweep's results."""
-    from .report import ReportError, build_report
+    from insalign.report.report import ReportError, build_report
 
     if dpi < 20 or dpi > 1200:
         raise BadInput(f"--dpi {dpi}: expected 20…1200")
@@ -484,8 +484,8 @@ def imu(
     force: Annotated[bool, typer.Option("--force", help="overwrite existing files")] = False,
 ):
     """One run's raw 100 Hz increments (docs/imu-model.md layout) and their Allan deviation."""
-    from .imu_export import MAX_DURATION_S, allan_figure, simulate_recording, write_recording
-    from .plan import make_plan
+    from insalign.io.imu_export import MAX_DURATION_S, allan_figure, simulate_recording, write_recording
+    from insalign.scenario.plan import make_plan
 
     scenario = _load(config, list(set_))
     n = duration_s * scenario.imu.rate_hz
@@ -502,7 +502,7 @@ def imu(
     for t in targets:
         _check_writable(t)
         if t.exists() and not t.is_file():
-            from .config import file_kind
+            from insalign.scenario.config import file_kind
 
             raise BadInput(f"{t}: exists and is {file_kind(t.stat().st_mode)}; expected a file name")
         if t.exists() and not force:
@@ -526,16 +526,16 @@ def process(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no summary table")] = False,
 ):
     """Align and calibrate from a recorded static IMU log: TRIAD, INS and filter as in align run, one run."""
-    from .health import NoUsableRuns
-    from .recorded import print_recorded_summary, process, read_log, recorded_summary
-    from .store import held_by, open_results
+    from insalign.engine.health import NoUsableRuns
+    from insalign.io.recorded import print_recorded_summary, process, read_log, recorded_summary
+    from insalign.io.store import held_by, open_results
 
     scenario = _load(scenario_path, list(set_))
     _regular_file(data, "an IMU log (HDF5 or CSV)")
     target = out or data.with_name(data.stem + ".aligned.h5")
     _check_writable(target)
     if target.exists() and not target.is_file():
-        from .config import file_kind
+        from insalign.scenario.config import file_kind
 
         raise BadInput(f"{target}: exists and is {file_kind(target.stat().st_mode)}; results go to a regular file")
     busy = held_by(target)

@@ -1,0 +1,1 @@
+"""Analysis of results files: consistency statistics, verdicts, summaries (pure functions, no printing)."""

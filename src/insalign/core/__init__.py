@@ -1,0 +1,1 @@
+"""Core facts: units, the Earth model, rotations, the state layout, the results schema, seeds, the kernel compiler settings."""

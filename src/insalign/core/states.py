@@ -1,0 +1,184 @@
+"""The error-state layout: the one owner of state names, groups, slices, units and labels.
+
+Every array with a state axis (files, filters, plots, tables) uses the order of :data:`LAYOUT`::
+
+    Δx = [ΔV_N, ΔV_E, ΔV_D | ψ_N, ψ_E, ψ_D | ∇_x, ∇_y, ∇_z | ε_x, ε_y, ε_z]
+
+The first :data:`N_NAV` states (velocity error, misalignment; NED) are the navigation block whose
+dynamics depend on the INS attitude; the rest are sensor errors (body axes) that the filter
+models as random constants. Modules ask this one for sizes and slices instead of writing
+numbers; a new block (second-order terms, Gauss–Markov biases, scale factors) is one more
+:class:`StateGroup` in a layout built with :meth:`StateLayout.extended`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from insalign.core import units
+
+
+@dataclass(frozen=True)
+class StateGroup:
+    """Three components of one physical error, resolved in one frame."""
+
+    name: str                      #: key used in files, JSON and file names: ``accel_bias``
+    title: str                     #: human title: ``accelerometer bias``
+    symbol: str                    #: Unicode symbol for tables: ``∇``
+    tex: str                       #: matplotlib mathtext symbol: ``\nabla``
+    state_prefix: str              #: ``bias`` → state names ``bias_x`` …
+    axes: tuple[str, str, str]     #: component names: ``("N", "E", "D")`` or ``("x", "y", "z")``
+    frame: str                     #: ``NED`` (computed navigation frame) or ``body``
+    si_unit: str                   #: unit of the numbers in every array: ``m/s^2``
+    display_unit: str              #: unit shown to engineers: ``mg``
+    display_factor: float          #: SI × factor = display value
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(f"{self.state_prefix}_{a}" for a in self.axes)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """Unicode labels of the components: ``∇_x`` …"""
+        return tuple(f"{self.symbol}_{a}" for a in self.axes)
+
+    @property
+    def tex_labels(self) -> tuple[str, ...]:
+        return tuple(f"${self.tex}_{{{a}}}$" for a in self.axes)
+
+
+VELOCITY = StateGroup("velocity", "velocity error", "ΔV", r"\Delta V", "dV", ("N", "E", "D"), "NED",
+                      "m/s", "m/s", 1.0)
+MISALIGNMENT = StateGroup("misalignment", "misalignment", "ψ", r"\psi", "psi", ("N", "E", "D"), "NED",
+                          "rad", "arcmin", 1.0 / units.ARCMIN)
+ACCEL_BIAS = StateGroup("accel_bias", "accelerometer bias", "∇", r"\nabla", "bias", ("x", "y", "z"), "body",
+                        "m/s^2", "mg", 1.0 / units.MILLI_G)
+GYRO_DRIFT = StateGroup("gyro_drift", "gyro drift", "ε", r"\varepsilon", "drift", ("x", "y", "z"), "body",
+                        "rad/s", "deg/h", 1.0 / units.DEG_PER_HOUR)
+#: The second-order specific-force term ``c = ½[Ψ×]²(−g_NED)`` (``filter.second_order``): NED,
+#: entering ``ΔV̇`` directly, modelled as a random constant (see :mod:`insalign.physics.error_model`).
+SECOND_ORDER = StateGroup("second_order", "second-order specific force", "c", "c", "c", ("N", "E", "D"), "NED",
+                          "m/s^2", "µg", 1.0 / units.MICRO_G)
+#: Scale-factor errors (``filter.estimate_scale_factors``): sensed = (1 + s) ⊙ true + bias, body
+#: axes, random constants; observable once the specific force / rate changes direction in the body.
+ACCEL_SCALE = StateGroup("accel_scale", "accelerometer scale factor", "s_a", r"s_a", "sfa", ("x", "y", "z"),
+                         "body", "1", "ppm", 1e6)
+GYRO_SCALE = StateGroup("gyro_scale", "gyro scale factor", "s_g", r"s_g", "sfg", ("x", "y", "z"),
+                        "body", "1", "ppm", 1e6)
+#: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
+GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER, ACCEL_SCALE,
+                              GYRO_SCALE)}
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """An ordered set of state groups and everything derived from it."""
+
+    groups: tuple[StateGroup, ...]
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return 3 * len(self.groups)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(name for g in self.groups for name in g.names)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return tuple(lab for g in self.groups for lab in g.labels)
+
+    @property
+    def tex_labels(self) -> tuple[str, ...]:
+        return tuple(lab for g in self.groups for lab in g.tex_labels)
+
+    def slice(self, group: str | StateGroup) -> slice:
+        """Slice of a group's three states in the state vector."""
+        name = group if isinstance(group, str) else group.name
+        for i, g in enumerate(self.groups):
+            if g.name == name:
+                return slice(3 * i, 3 * i + 3)
+        raise KeyError(f"no state group {name!r} in this layout")
+
+    def group(self, name: str) -> StateGroup:
+        return self.groups[self.slice(name).start // 3]
+
+    def group_of(self, state: int | str) -> StateGroup:
+        """The group a state (index or name) belongs to."""
+        i = self.names.index(state) if isinstance(state, str) else int(state)
+        if not 0 <= i < self.n:
+            raise IndexError(state)
+        return self.groups[i // 3]
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    @property
+    def slices(self) -> tuple[tuple[str, slice], ...]:
+        """``(group name, slice)`` pairs in order."""
+        return tuple((g.name, self.slice(g)) for g in self.groups)
+
+    def display_factors(self):
+        """SI → display factor of every state, (n,) array."""
+        import numpy as np
+
+        return np.repeat([g.display_factor for g in self.groups], 3)
+
+    def has(self, group: str | StateGroup) -> bool:
+        name = group if isinstance(group, str) else group.name
+        return any(g.name == name for g in self.groups)
+
+    @property
+    def group_names(self) -> tuple[str, ...]:
+        return tuple(g.name for g in self.groups)
+
+    def extended(self, *groups: StateGroup) -> StateLayout:
+        """This layout with further groups appended (their states follow the existing ones)."""
+        taken = {g.name for g in self.groups}
+        clash = [g.name for g in groups if g.name in taken]
+        if clash:
+            raise ValueError(f"state groups already in the layout: {clash}")
+        return StateLayout(self.groups + tuple(groups))
+
+
+#: The 12-state error model of the stationary INS (assignment).
+LAYOUT = StateLayout((VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT))
+
+
+def layout_named(group_names) -> StateLayout:
+    """The layout of these groups in this order (e.g. a results file's ``state_groups``)."""
+    try:
+        return StateLayout(tuple(GROUPS[str(n)] for n in group_names))
+    except KeyError as e:
+        raise KeyError(f"unknown state group {e.args[0]!r} (known: {', '.join(GROUPS)})") from None
+
+
+def layout_for(second_order: bool = False, scale_factors: bool = False) -> StateLayout:
+    """The filter's layout: the 12 assignment states, plus ``c`` with ``filter.second_order``, plus
+    the accelerometer and gyro scale factors with ``filter.estimate_scale_factors``."""
+    extra = ((SECOND_ORDER,) if second_order else ()) + ((ACCEL_SCALE, GYRO_SCALE) if scale_factors else ())
+    return LAYOUT.extended(*extra) if extra else LAYOUT
+
+
+def layout_from_names(state_names) -> StateLayout:
+    """The layout whose state names are these (a results file's ``state_names``)."""
+    names = tuple(n.decode() if isinstance(n, bytes) else str(n) for n in state_names)
+    by_prefix = {g.names: g for g in GROUPS.values()}
+    groups = []
+    for i in range(0, len(names), 3):
+        g = by_prefix.get(names[i:i + 3])
+        if g is None or len(names) % 3:
+            raise KeyError(f"state names {names} are not a sequence of known state groups")
+        groups.append(g)
+    return StateLayout(tuple(groups))
+
+#: Sizes the compiled kernels are specialised for (module constants are compile-time in numba).
+N_STATES = LAYOUT.n
+#: Navigation block [ΔV, ψ]: its transition depends on the INS attitude (Φ_A, Γ B(D)).
+N_NAV = 6
+#: Slices of the 12-state layout (the first 12 states of every layout: later groups are appended).
+V, PSI, BIAS, DRIFT = (LAYOUT.slice(g) for g in LAYOUT.groups)
+NAV = slice(0, N_NAV)
+SENSOR = slice(N_NAV, N_STATES)
+STATE_NAMES = LAYOUT.names

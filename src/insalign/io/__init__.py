@@ -1,0 +1,1 @@
+"""Files: the results store, recorded IMU logs (readers, checks, the IMU source), exports."""

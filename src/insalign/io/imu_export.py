@@ -1,0 +1,234 @@
+"""``align imu``: one run's raw IMU increments as a self-describing HDF5 file (and CSV), and the
+Allan-deviation figure of the exported data against the spec's theory.
+
+File layout (``format = "insalign-imu"``, ``docs/imu-model.md``), every array SI, body axes::
+
+    /                    attrs: format, format_version, insalign_version, scenario (YAML), seed, run,
+                                rate_hz, dt_s, n_samples, duration_s, time_convention, frames
+    /imu/time_s          (T,)   end time of each increment interval, (j + 1) T
+    /imu/dtheta_rad      (T, 3) angular increments α_j
+    /imu/dv_mps          (T, 3) velocity increments Δβ_j
+    /site                attrs: latitude_deg, longitude_deg, height_m, gravity_mps2;
+                         datasets gravity_ned_mps2 (3,), earth_rate_ned_rps (3,)
+    /truth               attrs: roll_deg, pitch_deg, yaw_deg, varies (bool);
+                         C_ned_from_body (3, 3), q_ned_from_body (4,),
+                         true_rate_body_rps (3,), true_specific_force_body_mps2 (3,),
+                         gyro_turn_on_bias_rps (3,), accel_turn_on_bias_mps2 (3,),
+                         gyro_scale_factor (3,), accel_scale_factor (3,),
+                         gyro_bias_rps (3,), accel_bias_mps2 (3,)   effective constant errors at rest
+                         [when varies] gyro_bias_history_rps (T, 3), accel_bias_history_mps2 (T, 3):
+                         the total effective bias of each sample (constant + Gauss–Markov + random walk)
+    /spec                the SI error model (imu_spec.SensorSpec), arrays (6,) [gyro xyz | accel xyz]
+
+The noise-free model of each sample is ``α_j = (ω + ε_j) T``, ``Δβ_j = (f + ∇_j) T`` with the
+history's ε_j, ∇_j; the white noise is the rest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from insalign import __version__
+from insalign.physics.imu import make_simulator, true_angular_rate_body, true_specific_force_body
+from insalign.physics.imu_spec import SensorSpec, gm_allan_variance
+from insalign.scenario.plan import Plan
+from insalign.core.seeds import run_streams
+
+FORMAT = "insalign-imu"
+FORMAT_VERSION = 1
+#: samples simulated per block (bounds the memory of a long export)
+BLOCK = 1 << 16
+#: longest export, s: 24 h at 100 Hz is 8.6 M samples, ≈ 0.4 GB of increments and truth
+MAX_DURATION_S = 86400.0
+
+
+@dataclass
+class ImuRecording:
+    """One run's increments and its truth (SI, body axes)."""
+
+    plan: Plan
+    run: int
+    time_s: np.ndarray            #: (T,)
+    dtheta_rad: np.ndarray        #: (T, 3)
+    dv_mps: np.ndarray            #: (T, 3)
+    gyro_bias_rps: np.ndarray     #: (3,) effective constant gyro error at rest
+    accel_bias_mps2: np.ndarray   #: (3,)
+    scale_factor: np.ndarray      #: (6,) [gyro | accel]
+    bias_history: np.ndarray | None   #: (T, 6) [ε | ∇] total effective bias per sample, or None
+
+    @property
+    def rate(self) -> np.ndarray:
+        """Sensed rate and specific force (T, 6) ``[α/T | Δβ/T]`` (rad/s, m/s²)."""
+        T = self.plan.imu_dt_s
+        return np.concatenate([self.dtheta_rad, self.dv_mps], axis=1) / T
+
+
+def simulate_recording(plan: Plan, duration_s: float, run: int = 0) -> ImuRecording:
+    """Simulate run ``run`` of the scenario's seed for ``duration_s`` from t = 0 (no TRIAD window
+    or filter: the raw sensor output), block by block."""
+    n = int(round(duration_s / plan.imu_dt_s))
+    streams = [run_streams(plan.scenario.monte_carlo.seed, int(run))]
+    imu = make_simulator(plan, streams, total_samples=n)
+    dth, dv = np.empty((n, 3)), np.empty((n, 3))
+    hist = np.empty((n, 6)) if imu.walk is not None else None
+    for j0 in range(0, n, BLOCK):
+        m = min(BLOCK, n - j0)
+        a, f = imu.increments(m)
+        dth[j0:j0 + m], dv[j0:j0 + m] = a[0], f[0]
+        if hist is not None:
+            hist[j0:j0 + m] = imu.sensor_errors(imu.last_variation)[0]
+    const = imu.sensor_errors()[0]
+    scale = np.zeros(6) if imu.scale_factor is None else np.asarray(imu.scale_factor, float)[0]
+    return ImuRecording(plan=plan, run=int(run), time_s=np.arange(1, n + 1) * plan.imu_dt_s,
+                        dtheta_rad=dth, dv_mps=dv, gyro_bias_rps=const[0:3], accel_bias_mps2=const[3:6],
+                        scale_factor=scale, bias_history=hist)
+
+
+def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> list[Path]:
+    """Write the HDF5 file of the module docstring (and, with ``csv``, ``<path>.csv`` with the
+    columns ``time_s, dtheta_x_rad … dv_z_mps``). Returns the files written."""
+    import h5py
+
+    p, s = rec.plan, rec.plan.scenario
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial")
+    with h5py.File(tmp, "w") as f:
+        f.attrs.update({
+            "format": FORMAT, "format_version": FORMAT_VERSION, "insalign_version": __version__,
+            "scenario": s.to_yaml(), "scenario_name": s.name, "seed": np.uint64(s.monte_carlo.seed),
+            "run": rec.run, "rate_hz": 1.0 / p.imu_dt_s, "dt_s": p.imu_dt_s, "n_samples": len(rec.time_s),
+            "duration_s": len(rec.time_s) * p.imu_dt_s,
+            "time_convention": "time_s[j] = (j + 1) dt_s, the end of increment j's interval; t = 0 at power-on",
+            "frames": "increments in body axes; site vectors in the true local-level NED frame; "
+                      "C_ned_from_body is the true attitude (v_ned = C v_body)",
+        })
+        g = f.create_group("imu")
+        for name, data, unit in (("time_s", rec.time_s, "s"), ("dtheta_rad", rec.dtheta_rad, "rad"),
+                                 ("dv_mps", rec.dv_mps, "m/s")):
+            d = g.create_dataset(name, data=data, chunks=True)
+            d.attrs["unit"] = unit
+        g["dtheta_rad"].attrs["axes"] = g["dv_mps"].attrs["axes"] = "sample, body axis x/y/z"
+        site = f.create_group("site")
+        site.attrs.update({"latitude_deg": s.site.latitude_deg, "longitude_deg": s.site.longitude_deg,
+                           "height_m": s.site.height_m, "gravity_mps2": p.gravity_mps2})
+        site["gravity_ned_mps2"] = p.gravity_ned
+        site["earth_rate_ned_rps"] = p.earth_rate_ned_rps
+        t = f.create_group("truth")
+        t.attrs.update({"roll_deg": s.attitude.roll_deg, "pitch_deg": s.attitude.pitch_deg,
+                        "yaw_deg": s.attitude.yaw_deg, "varies": rec.bias_history is not None})
+        sp = p.sensor_spec
+        t["C_ned_from_body"] = p.C_body_from_ned.T
+        t["q_ned_from_body"] = p.q_ned_from_body
+        t["true_rate_body_rps"] = true_angular_rate_body(p)
+        t["true_specific_force_body_mps2"] = true_specific_force_body(p)
+        t["gyro_bias_rps"] = rec.gyro_bias_rps
+        t["accel_bias_mps2"] = rec.accel_bias_mps2
+        t["gyro_scale_factor"] = rec.scale_factor[0:3]
+        t["accel_scale_factor"] = rec.scale_factor[3:6]
+        t["gyro_turn_on_bias_rps"] = rec.gyro_bias_rps - rec.scale_factor[0:3] * true_angular_rate_body(p)
+        t["accel_turn_on_bias_mps2"] = rec.accel_bias_mps2 - rec.scale_factor[3:6] * true_specific_force_body(p)
+        if rec.bias_history is not None:
+            t.create_dataset("gyro_bias_history_rps", data=rec.bias_history[:, 0:3], chunks=True)
+            t.create_dataset("accel_bias_history_mps2", data=rec.bias_history[:, 3:6], chunks=True)
+        spec = f.create_group("spec")
+        spec.attrs["order"] = "gyro x, y, z (rad/s) | accel x, y, z (m/s^2)"
+        spec.attrs["units"] = ("white: rad/s^0.5 | (m/s)/s^0.5; gm_sigma: rad/s | m/s^2; gm_tau_s: s (inf: none); "
+                               "rrw: rad/s^1.5 | m/s^2.5; turn_on_*: rad/s | m/s^2; scale_factor*: 1")
+        for fld in fields(SensorSpec):
+            spec[fld.name] = getattr(sp, fld.name)
+    written = [path]
+    tmp.replace(path)
+    if csv:
+        cpath = path.with_suffix(".csv")
+        data = np.column_stack([rec.time_s, rec.dtheta_rad, rec.dv_mps])
+        header = "time_s,dtheta_x_rad,dtheta_y_rad,dtheta_z_rad,dv_x_mps,dv_y_mps,dv_z_mps"
+        np.savetxt(cpath, data, delimiter=",", header=header, comments="", fmt="%.17g")
+        written.append(cpath)
+    return written
+
+
+def read_spec(group) -> SensorSpec:
+    """The :class:`SensorSpec` stored in a file's ``/spec`` group."""
+    return SensorSpec(**{fld.name: np.asarray(group[fld.name][...], float) for fld in fields(SensorSpec)})
+
+
+# --- Allan deviation ---------------------------------------------------------------------------
+
+def octave_taus(dt_s: float, n: int, per_octave: int = 4) -> np.ndarray:
+    """Averaging times m·dt from 1 sample to n/10 samples, ``per_octave`` per factor of 2 (s)."""
+    m_max = max(1, n // 10)
+    m = np.unique(np.round(2.0 ** np.arange(0, math.log2(m_max) + 1e-9, 1.0 / per_octave)).astype(int))
+    return m * dt_s
+
+
+def overlapping_adev(rate: np.ndarray, dt_s: float, taus) -> tuple[np.ndarray, np.ndarray]:
+    """Overlapping Allan deviation (allantools ``oadev``) of each column of ``rate`` (T, k) at
+    the averaging times ``taus`` (s). Returns (taus used, adev (len, k))."""
+    import allantools
+
+    out, used = [], None
+    for c in range(rate.shape[1]):
+        t, dev, _, _ = allantools.oadev(rate[:, c], rate=1.0 / dt_s, data_type="freq", taus=np.asarray(taus, float))
+        used = t if used is None else used
+        out.append(dev)
+    return np.asarray(used), np.column_stack(out)
+
+
+def adev_interval(tau_s: float, dt_s: float, n: int, alpha: int, level: float) -> tuple[float, float]:
+    """Two-sided ``level`` confidence interval of ``σ̂/σ`` of the overlapping ADEV at τ from n
+    samples, for power-law noise α (0 white FM = ARW/VRW, −1 flicker ≈ a bias-instability bump,
+    −2 random-walk FM = RRW): ``edf σ̂²/σ² ~ χ²(edf)`` with Greenhall's equivalent degrees of
+    freedom (allantools ``edf_greenhall``; Greenhall & Riley, PTTI 2003)."""
+    import allantools
+    from scipy.stats import chi2
+
+    m = int(round(tau_s / dt_s))
+    edf = float(allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=n, overlapping=True, modified=False))
+    a = (1.0 - level) / 2.0
+    return math.sqrt(chi2.ppf(a, edf) / edf), math.sqrt(chi2.ppf(1.0 - a, edf) / edf)
+
+
+def allan_figure(rec: ImuRecording, path: str | Path, dpi: int = 120) -> Path:
+    """Overlapping ADEV per axis of the recording with the spec's theoretical curve (and each
+    term) overlaid: gyros in deg/h, accelerometers in mg."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from insalign.core import units
+
+    p = rec.plan
+    n = len(rec.time_s)
+    taus, adev = overlapping_adev(rec.rate, p.imu_dt_s, octave_taus(p.imu_dt_s, n))
+    sp = p.sensor_spec
+    theory = sp.allan_deviation(taus)
+    fig, axes = plt.subplots(2, 3, figsize=(12, 7), sharex=True, constrained_layout=True)
+    for c in range(6):
+        ax = axes[c // 3, c % 3]
+        scale = 1.0 / units.DEG_PER_HOUR if c < 3 else 1.0 / units.MILLI_G
+        unit = "deg/h" if c < 3 else "mg"
+        ax.loglog(taus, adev[:, c] * scale, "o", ms=3, label="simulated (overlapping ADEV)")
+        ax.loglog(taus, theory[:, c] * scale, "k-", lw=1.2, label="spec: total")
+        for term, val, style in (("white", sp.white[c] / np.sqrt(taus), ":"),
+                                 ("Gauss–Markov", np.sqrt(gm_allan_variance(sp.gm_sigma[c], sp.gm_tau_s[c], taus)),
+                                  "--"),
+                                 ("rate random walk", sp.rrw[c] * np.sqrt(taus / 3.0), "-.")):
+            if np.any(val > 0):
+                ax.loglog(taus, val * scale, style, lw=0.9, label=f"spec: {term}")
+        name = ("gyro " if c < 3 else "accel ") + "xyz"[c % 3]
+        ax.set_title(name)
+        ax.set_ylabel(f"Allan deviation, {unit}")
+        ax.grid(True, which="both", alpha=0.3)
+        if c >= 3:
+            ax.set_xlabel("averaging time τ, s")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{p.scenario.name}: {n * p.imu_dt_s:g} s at {1 / p.imu_dt_s:g} Hz, run {rec.run}")
+    path = Path(path)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path

@@ -1,0 +1,314 @@
+"""The 12-state error model of the stationary INS and its zero-order-hold discretisation.
+
+State (SI), the same order everywhere::
+
+    Δx = [ΔV_N, ΔV_E, ΔV_D | ψ_N, ψ_E, ψ_D | ∇_x, ∇_y, ∇_z | ε_x, ε_y, ε_z]
+
+Continuous dynamics (assignment; ρ = 0, ``D_p^b A_sp,b = −g_NED``), with ``D = D_p^b`` the INS
+attitude (body→computed NED)::
+
+    F = [ −[2Ω×]   [f×]     D     0 ]        f = −g_NED
+        [   0     −[Ω×]     0    −D ]
+        [   0       0       0     0 ]
+        [   0       0       0     0 ]
+
+Because ``F = [[A, B(D)], [0, 0]]`` with a constant 6×6 ``A``, the exact ZOH transition matrix
+(what MATLAB's ``c2d`` gives, ``Φ = expm(F T)``) is::
+
+    Φ = [[e^{A T}, Γ B(D)], [0, I]],   Γ = ∫_0^T e^{A s} ds,   B(D) = blockdiag(D, −D)
+
+so Φ is assembled per step from two constant matrices and the current DCM, with no ``expm``.
+
+The compiled engine never forms the 12×12 Φ: it needs only its top block row
+``G = [Φ_A  M]`` with ``M = Γ B(D)`` (:func:`transition_rows_lanes`, tested against
+:meth:`Discretisation.transition`) and the structured predict of :func:`insalign.filter.kalman.predict_lanes`.
+A is block upper triangular, so ``Γ21 = 0`` and ``Φ_A,21 = 0`` exactly.
+
+With ``filter.second_order`` the layout (:func:`insalign.core.states.layout_for`) appends three
+states ``c = ½[Ψ×]²f`` (NED, f = −g_NED), the second-order part of the specific-force error
+``(exp(−[Ψ×]) − I) f ≈ [f×]Ψ + ½[Ψ×]²f``, modelled as random constants entering ``ΔV̇``
+directly: ``F_V,c = I``, so ``Φ_nav,c = Γ[:, V]``, a constant (:func:`constant_rows`).
+Its vertical part ``½ g |Ψ_h|²`` is what the linear model misses once the tilt (≈ |∇_h|/g) is
+large enough for the velocity to resolve it (:func:`second_order_term`,
+:func:`second_order_covariance`).
+
+The misalignment Ψ of a computed attitude is defined here too (:func:`misalignment`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from insalign.core.jit import kernel
+from insalign.core.rotations import quat_conjugate, quat_from_C, quat_multiply, rotvec_from_quat, skew
+from insalign.core.states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, LAYOUT, N_NAV, PSI, SECOND_ORDER, StateLayout, V
+
+
+def navigation_block(earth_rate_ned: np.ndarray, gravity_ned: np.ndarray) -> np.ndarray:
+    """The constant 6×6 block ``A`` of F acting on [ΔV, ψ]."""
+    A = np.zeros((6, 6))
+    A[0:3, 0:3] = -skew(2.0 * np.asarray(earth_rate_ned))
+    A[0:3, 3:6] = skew(-np.asarray(gravity_ned))
+    A[3:6, 3:6] = -skew(np.asarray(earth_rate_ned))
+    return A
+
+
+def sensor_block(C_ned_from_body: np.ndarray) -> np.ndarray:
+    """The block ``B(D) = blockdiag(D, −D)`` of F mapping [∇_b, ε_b] into [ΔV̇, ψ̇]; (..., 6, 6)."""
+    C = np.asarray(C_ned_from_body)
+    B = np.zeros(C.shape[:-2] + (6, 6))
+    B[..., 0:3, 0:3] = C
+    B[..., 3:6, 3:6] = -C
+    return B
+
+
+def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, layout: StateLayout = LAYOUT,
+                  bias_rate_rps=None, f_body=None, w_body=None) -> np.ndarray:
+    """Continuous-time F (n×n, or (..., n, n) for a batch of DCMs) of the layout's states.
+
+    ``bias_rate_rps`` (6,): 1/τ of first-order Gauss–Markov sensor states ``[∇ | ε]``
+    (``filter.bias_model: gauss_markov``), put on F's sensor diagonal as −1/τ; None (or 0): random
+    constants.
+    """
+    C = np.asarray(C_ned_from_body)
+    n = layout.n
+    F = np.zeros(C.shape[:-2] + (n, n))
+    F[..., :N_NAV, :N_NAV] = navigation_block(earth_rate_ned, gravity_ned)
+    F[..., :N_NAV, N_NAV:DRIFT.stop] = sensor_block(C)
+    if layout.has(SECOND_ORDER):
+        F[..., V, layout.slice(SECOND_ORDER)] = np.eye(3)
+    if bias_rate_rps is not None:
+        i = np.arange(N_NAV, DRIFT.stop)
+        F[..., i, i] = -np.asarray(bias_rate_rps, float)
+    if layout.has(ACCEL_SCALE):
+        f_b, w_b = _sensed_default(C, gravity_ned, earth_rate_ned, f_body, w_body)
+        F[..., V, layout.slice(ACCEL_SCALE)] = C * f_b[..., None, :]          # D diag(f_b)
+        F[..., PSI, layout.slice(GYRO_SCALE)] = -C * w_b[..., None, :]       # −D diag(ω_b)
+    return F
+
+
+def _sensed_default(C, gravity_ned, earth_rate_ned, f_body, w_body):
+    """The body specific force and rate the scale factors multiply: given, or those at rest."""
+    CT = np.swapaxes(np.asarray(C, float), -1, -2)
+    f_b = CT @ -np.asarray(gravity_ned, float) if f_body is None else np.asarray(f_body, float)
+    w_b = CT @ np.asarray(earth_rate_ned, float) if w_body is None else np.asarray(w_body, float)
+    return f_b, w_b
+
+
+@dataclass(frozen=True)
+class Discretisation:
+    """Constant parts of the ZOH transition matrix for a step ``T``.
+
+    ``Phi_A = e^{A T}`` (6×6) and ``Gamma = ∫_0^T e^{A s} ds`` (6×6).
+    """
+
+    T: float
+    Phi_A: np.ndarray
+    Gamma: np.ndarray
+    layout: StateLayout = LAYOUT
+    #: Gauss–Markov sensor states (``bias_rate_rps`` given): decay ``φ_j = e^{−T/τ_j}`` (6,) and
+    #: per sensor column j ``Γ_j = ∫_0^T e^{A (T−s)} e^{−s/τ_j} ds`` (6, 6, 6); None: random constants
+    decay: np.ndarray | None = None
+    Gammas: np.ndarray | None = None
+
+    @classmethod
+    def build(cls, earth_rate_ned, gravity_ned, T: float, layout: StateLayout = LAYOUT,
+              bias_rate_rps=None) -> Discretisation:
+        A = navigation_block(earth_rate_ned, gravity_ned)
+        # expm([[A, I], [0, 0]] T) = [[e^{AT}, Γ], [0, I]]  (Van Loan)
+        M = np.zeros((12, 12))
+        M[:6, :6] = A
+        M[:6, 6:] = np.eye(6)
+        E = expm(M * T)
+        if bias_rate_rps is None:
+            return cls(T=T, Phi_A=E[:6, :6].copy(), Gamma=E[:6, 6:].copy(), layout=layout)
+        # F = [[A, B(D)], [0, −Λ]]: column j of Φ's top-right block is Γ_j B(D)[:, j], with
+        # expm([[A, I], [0, −λ_j I]] T) = [[e^{AT}, Γ_j], [0, e^{−λ_j T} I]]
+        rates = np.asarray(bias_rate_rps, float)
+        Gammas = np.empty((DRIFT.stop - N_NAV, 6, 6))
+        for j, lam in enumerate(rates):
+            Mj = M.copy()
+            Mj[6:, 6:] = -lam * np.eye(6)
+            Gammas[j] = expm(Mj * T)[:6, 6:]
+        return cls(T=T, Phi_A=E[:6, :6].copy(), Gamma=E[:6, 6:].copy(), layout=layout,
+                   decay=np.exp(-rates * T), Gammas=Gammas)
+
+    def constant_rows(self) -> np.ndarray:
+        """The attitude-independent part of ``M`` (6, n − 6): zero in the bias and drift columns,
+        ``Γ[:, V]`` in the columns of c (``F_V,c = I``)."""
+        n = self.layout.n
+        M = np.zeros((N_NAV, n - N_NAV))
+        if self.layout.has(SECOND_ORDER):
+            sl = self.layout.slice(SECOND_ORDER)
+            M[:, sl.start - N_NAV:sl.stop - N_NAV] = self.Gamma[:, V]
+        return M
+
+    def transition(self, C_ned_from_body: np.ndarray, out: np.ndarray | None = None,
+                   f_body=None, w_body=None) -> np.ndarray:
+        """Φ for the INS attitude(s) ``C_ned_from_body`` (..., 3, 3) → (..., n, n).
+
+        With scale-factor states, ``f_body`` / ``w_body`` (..., 3) are the step's mean sensed
+        specific force (m/s²) and rate (rad/s): ``F_V,s_a = D diag(f_b)``, ``F_ψ,s_g = −D diag(ω_b)``,
+        so Φ's columns are the bias and drift columns times diag(f_b), diag(ω_b)."""
+        C = np.asarray(C_ned_from_body)
+        n = self.layout.n
+        if self.decay is not None:
+            return self._transition_gauss_markov(C)
+        if out is None:
+            out = np.zeros(C.shape[:-2] + (n, n))
+            out[..., N_NAV:, N_NAV:] = np.eye(n - N_NAV)
+            out[..., :N_NAV, N_NAV:] = self.constant_rows()
+        out[..., :N_NAV, :N_NAV] = self.Phi_A
+        G = self.Gamma
+        # Γ B(D) = [[Γ11 D, −Γ12 D], [Γ21 D, −Γ22 D]]
+        out[..., V, BIAS] = G[V, V] @ C
+        out[..., V, DRIFT] = -(G[V, PSI] @ C)
+        out[..., PSI, BIAS] = G[PSI, V] @ C
+        out[..., PSI, DRIFT] = -(G[PSI, PSI] @ C)
+        if self.layout.has(ACCEL_SCALE):
+            sa, sg = self.layout.slice(ACCEL_SCALE), self.layout.slice(GYRO_SCALE)
+            out[..., :N_NAV, sa] = out[..., :N_NAV, BIAS] * np.asarray(f_body, float)[..., None, :]
+            out[..., :N_NAV, sg] = out[..., :N_NAV, DRIFT] * np.asarray(w_body, float)[..., None, :]
+        return out
+
+
+    def _transition_gauss_markov(self, C: np.ndarray) -> np.ndarray:
+        n = self.layout.n
+        out = np.zeros(C.shape[:-2] + (n, n))
+        out[..., N_NAV:, N_NAV:] = np.eye(n - N_NAV)
+        out[..., :N_NAV, N_NAV:] = self.constant_rows()
+        out[..., :N_NAV, :N_NAV] = self.Phi_A
+        B = sensor_block(C)                                        # (..., 6, 6)
+        for j in range(DRIFT.stop - N_NAV):
+            out[..., :N_NAV, N_NAV + j] = (self.Gammas[j] @ B[..., :, j, None])[..., 0]
+            out[..., N_NAV + j, N_NAV + j] = self.decay[j]
+        return out
+
+    def predict_factors(self) -> tuple[np.ndarray, np.ndarray]:
+        """For the compiled predict with Gauss–Markov states: ``Φ = Φ' Λ̃`` with
+        ``Λ̃ = diag(1, …, 1, φ, 1, …)`` (n,: φ on ∇, ε) and ``Φ' = [[Φ_A, M Λ⁻¹], [0, I]]`` — the
+        random-constant structure — whose M comes from the per-column ``Γ_j/φ_j`` (6, 6, 6)
+        returned here (the constant columns of c are unchanged: their scale is 1)."""
+        scale = np.ones(self.layout.n)
+        scale[N_NAV:DRIFT.stop] = self.decay
+        return scale, self.Gammas / self.decay[:, None, None]
+
+
+def second_order_term(psi: np.ndarray, f_ned: np.ndarray) -> np.ndarray:
+    """``c = ½[Ψ×]²f = ½(Ψ (Ψ·f) − f |Ψ|²)`` (m/s², NED) for misalignments Ψ (..., 3), rad.
+
+    With ``f = −g_NED = (0, 0, −g)``: ``c = (−½ g Ψ_D Ψ_N, −½ g Ψ_D Ψ_E, ½ g (Ψ_N² + Ψ_E²))``.
+    """
+    psi = np.asarray(psi, float)
+    f = np.asarray(f_ned, float)
+    return 0.5 * (psi * (psi @ f)[..., None] - f * np.sum(psi * psi, axis=-1)[..., None])
+
+
+def second_order_covariance(P_psi: np.ndarray, f_ned: np.ndarray) -> np.ndarray:
+    """``E[c cᵀ]`` (3×3, or (..., 3, 3)) of :func:`second_order_term` for Ψ ~ N(0, P_ψψ).
+
+    Each component is a quadratic form ``c_i = Ψᵀ A_i Ψ`` with
+    ``A_i = ½ (sym(e_i fᵀ) − f_i I)``; for a zero-mean Gaussian (Isserlis)
+    ``E[c_i c_j] = tr(A_i P) tr(A_j P) + 2 tr(A_i P A_j P)``. c is uncorrelated with Ψ and with
+    any state jointly Gaussian with it (odd moments vanish). The estimate starts at 0, so this
+    second moment (not the covariance: ``E[c_D] > 0``) is the initial error's.
+    """
+    P = np.asarray(P_psi, float)
+    f = np.asarray(f_ned, float)
+    E = np.eye(3)
+    A = 0.5 * (0.5 * (E[:, :, None] * f[None, None, :] + f[None, :, None] * E[:, None, :]) - f[:, None, None] * E)
+    AP = np.einsum("iab,...bc->...iac", A, P)                     # A_i P
+    tr = np.einsum("...iaa->...i", AP)
+    cross = np.einsum("...iab,...jba->...ij", AP, AP)
+    return tr[..., :, None] * tr[..., None, :] + 2.0 * cross
+
+
+def propagate_state(x0: np.ndarray, F: np.ndarray, t: float) -> np.ndarray:
+    """Reference solution ``expm(F t) x0`` of the error model (used by tests and analyses)."""
+    return expm(F * t) @ x0
+
+
+def misalignment(attitude_ins: np.ndarray, q_ned_from_body_true: np.ndarray) -> np.ndarray:
+    """Ψ (rad, NED) of a computed attitude, shape (..., 3): ``D_p^b D_b^t = exp(−[Ψ×])``
+    (the exact rotation vector; ``≈ I − [Ψ×]`` for small Ψ).
+
+    ``attitude_ins``: the INS attitude as quaternions ``q_ned_from_body`` (..., 4) or DCMs
+    ``C_ned_from_body`` (..., 3, 3).
+    """
+    att = np.asarray(attitude_ins, float)
+    q_ins = quat_from_C(att) if att.shape[-2:] == (3, 3) else att
+    # D_p^t = D_p^b D_b^t  ↔  q_ins ⊗ q_true*
+    return -rotvec_from_quat(quat_multiply(q_ins, quat_conjugate(q_ned_from_body_true)))
+
+
+@kernel
+def transition_rows_gm_lanes(C, Gammas, M, W):
+    """:func:`transition_rows_lanes` with one Γ per sensor column j (Gauss–Markov sensor states):
+    ``M[:, j] = Γ_j B(D)[:, j]`` for the attitudes C (3, 3, W); Gammas (6, 6, 6) as from
+    :meth:`Discretisation.predict_factors` (column j scaled by 1/φ_j). M[3:6, 0:3] is left as the
+    caller's zeros (Γ_j[3:6, 0:3] = 0)."""
+    for bi in range(2):
+        for bj in range(2):
+            if bi == 1 and bj == 0:
+                continue
+            sg = 1.0 if bj == 0 else -1.0
+            for rr in range(3):
+                for c in range(3):
+                    j = 3 * bj + c
+                    g0 = sg * Gammas[j, 3 * bi + rr, 3 * bj + 0]
+                    g1 = sg * Gammas[j, 3 * bi + rr, 3 * bj + 1]
+                    g2 = sg * Gammas[j, 3 * bi + rr, 3 * bj + 2]
+                    for w in range(W):
+                        M[3 * bi + rr, j, w] = g0 * C[0, c, w] + g1 * C[1, c, w] + g2 * C[2, c, w]
+
+
+@kernel
+def scale_states_lanes(PX, scale, W):
+    """``[P ; xᵀ] ← [Λ̃ P Λ̃ ; (Λ̃ x)ᵀ]`` for the diagonal Λ̃ = diag(scale) (n,): the Gauss–Markov
+    decay applied before the random-constant predict (:meth:`Discretisation.predict_factors`).
+    PX (n + 1, n, W) in place; entries with scale 1 are left unchanged."""
+    n = PX.shape[1]
+    for r in range(n + 1):
+        sr = scale[r] if r < n else 1.0
+        for c in range(n):
+            f = sr * scale[c]
+            if f != 1.0:
+                for w in range(W):
+                    PX[r, c, w] = PX[r, c, w] * f
+
+
+@kernel
+def scale_factor_rows_lanes(M, fb, wb, sa, sg, W):
+    """The scale-factor columns of M (6, N − 6, W): the bias and drift columns (from
+    :func:`transition_rows_lanes`) times the step's mean sensed specific force fb and rate wb
+    (3, W); sa, sg: the first state index of s_a, s_g (:meth:`Discretisation.transition`)."""
+    for r in range(N_NAV):
+        for c in range(3):
+            for w in range(W):
+                M[r, sa - N_NAV + c, w] = M[r, c, w] * fb[c, w]
+                M[r, sg - N_NAV + c, w] = M[r, 3 + c, w] * wb[c, w]
+
+
+@kernel
+def transition_rows_lanes(C, Gamma, M, W):
+    """``M = Γ B(D)`` (6, 6, W) for the INS attitudes C (3, 3, W): the part of the top block row
+    ``[Φ_A  M]`` of :meth:`Discretisation.transition` that depends on the attitude.
+
+    ``B(D) = blockdiag(D, −D)``; the block Γ21 is exactly zero (A block upper triangular), so
+    M[3:6, 0:3] is left as the caller's zeros.
+    """
+    for bi in range(2):
+        for bj in range(2):
+            if bi == 1 and bj == 0:
+                continue
+            sg = 1.0 if bj == 0 else -1.0
+            for rr in range(3):
+                g0 = sg * Gamma[3 * bi + rr, 3 * bj + 0]
+                g1 = sg * Gamma[3 * bi + rr, 3 * bj + 1]
+                g2 = sg * Gamma[3 * bi + rr, 3 * bj + 2]
+                for c in range(3):
+                    for w in range(W):
+                        M[3 * bi + rr, 3 * bj + c, w] = g0 * C[0, c, w] + g1 * C[1, c, w] + g2 * C[2, c, w]

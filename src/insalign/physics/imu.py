@@ -1,0 +1,318 @@
+"""Stationary IMU simulator: angular and velocity increments at the IMU rate, body axes.
+
+For a vehicle at rest at a known position (assignment, "Simulação")::
+
+    f_b = (1 + s_a) ⊙ D_b^t (−g_NED) + ∇_b + ∇_v(t) + n_a ,   Δβ_j = f_b T
+    ω_b = (1 + s_g) ⊙ D_b^t Ω_NED    + ε_b + ε_v(t) + n_g ,   α_j  = ω_b T
+
+``n_a``, ``n_g`` are white Gaussian sequences with σ per sample (per axis); ``s`` the scale-factor
+errors and ``∇_v``, ``ε_v`` the time-varying biases (first-order Gauss–Markov bias instability
+plus rate random walk, :class:`BiasWalk`) of the IMU spec (:mod:`insalign.physics.imu_spec`); both are
+absent unless the scenario sets them. At rest the scale factor adds a constant, so
+``∇_b + s_a ⊙ f`` and ``ε_b + s_g ⊙ ω`` are the *effective* constant biases (:attr:`ImuSimulator.bias`,
+:attr:`ImuSimulator.drift`), what the filter's bias states estimate. Each run draws from its own
+:class:`numpy.random.Generator`; the draw order of one run never depends on the batch.
+
+:meth:`ImuSimulator.increments` is the plain form; :func:`increments_lanes` the compiled
+per-lane form the engine uses (same arithmetic, from the same raw draws :meth:`ImuSimulator.draw`
+and the same :meth:`ImuSimulator.variation`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from insalign.core.jit import kernel
+from insalign.scenario.plan import Plan
+
+
+def true_specific_force_body(plan: Plan) -> np.ndarray:
+    """Specific force the accelerometers sense at rest, body axes, m/s²: ``D_b^t (−g_NED)``."""
+    return plan.C_body_from_ned @ (-plan.gravity_ned)
+
+
+def true_angular_rate_body(plan: Plan) -> np.ndarray:
+    """Angular rate the gyros sense at rest (Earth rate), body axes, rad/s: ``D_b^t Ω_NED``."""
+    return plan.C_body_from_ned @ plan.earth_rate_ned_rps
+
+
+class ImuSimulator:
+    """Increments for a batch of runs, drawn chunk by chunk.
+
+    Parameters
+    ----------
+    plan : Plan
+    generators : list of numpy.random.Generator
+        One stream per run (leading axis of every output).
+    accel_bias_body, gyro_drift_body : ndarray, shape (B, 3)
+        True turn-on ∇_b (m/s²) and ε_b (rad/s) of each run.
+    scale_factor : ndarray, shape (B, 6), optional
+        Scale-factor errors ``[s_g | s_a]`` of each run (1); None: none.
+    walk : BiasWalk, optional
+        The time-varying biases; None: constant biases.
+    """
+
+    def __init__(self, plan: Plan, generators, accel_bias_body, gyro_drift_body, total_samples: int | None = None,
+                 scale_factor=None, walk: BiasWalk | None = None):
+        self.T = plan.imu_dt_s
+        self.generators = list(generators)
+        self.f_true = true_specific_force_body(plan)
+        self.w_true = true_angular_rate_body(plan)
+        self.bias = np.asarray(accel_bias_body, float)
+        self.drift = np.asarray(gyro_drift_body, float)
+        #: the turn-on ∇_b, ε_b themselves (what scale-factor states separate from s ⊙ true value)
+        self.bias_turn_on, self.drift_turn_on = self.bias.copy(), self.drift.copy()
+        self.scale_factor = None if scale_factor is None else np.asarray(scale_factor, float)
+        if scale_factor is not None:                 # at rest: a constant, part of the effective bias
+            sf = self.scale_factor
+            self.drift = self.drift + sf[:, 0:3] * self.w_true
+            self.bias = self.bias + sf[:, 3:6] * self.f_true
+        self.walk = walk
+        # turntable motion: the true sensed values change per sample (plan.motion); the sample
+        # count starts with the TRIAD window, spent at the first attitude
+        self.profile = plan.motion
+        self._plan = plan
+        self._nav_sample = -(plan.n_triad if plan.scenario.ins.alignment != "given" else 0)
+        #: the time-varying part of the last :meth:`increments` call, (B, n, 6) (None: constant)
+        self.last_variation = None
+        self.sigma = np.concatenate([plan.gyro_noise_rps, plan.accel_noise_mps2])
+        self.noisy = bool(np.any(self.sigma > 0))
+        self._left = total_samples                  # samples still to be used (None: unknown)
+        self._buf = np.empty((len(self.generators), 0, 6))
+        self._pos = 0
+
+    #: Samples drawn per run and Generator call (amortises the call; a Generator's normal stream
+    #: does not depend on how it is split into calls, so this has no effect on the numbers).
+    DRAW_BLOCK = 512
+
+    def variation(self, n: int) -> np.ndarray | None:
+        """Time-varying sensor errors of the next ``n`` samples, (B, n, 6) ``[ε_v | ∇_v]`` (rad/s,
+        m/s²), from the runs' own bias-walk streams; None when the biases are constant."""
+        return None if self.walk is None else self.walk.next(n)
+
+    def motion_delta(self, n: int) -> np.ndarray | None:
+        """What the IMU senses of the motion over the next ``n`` samples beyond the first attitude:
+        ``(1 + s) ⊙ (r_j − r_0)`` with r the true ``[ω_ib^b | f^b]`` (:func:`insalign.physics.motion.sensed_rates`),
+        rad/s and m/s²; (n, 6) without scale factors (the same for every run), else (B, n, 6);
+        None when static."""
+        if self.profile is None:
+            return None
+        from insalign.physics.motion import sensed_rates
+
+        j0 = self._nav_sample
+        self._nav_sample += n
+        out = np.zeros((n, 6))
+        first = max(0, -j0)                              # samples of the TRIAD window: at rest
+        if first < n:
+            p = self._plan
+            out[first:] = sensed_rates(self.profile, j0 + first, n - first, self.T, p.earth_rate_ned_rps,
+                                       p.gravity_ned)
+            out[first:, 0:3] -= self.w_true
+            out[first:, 3:6] -= self.f_true
+        if self.scale_factor is not None:
+            return out[None] * (1.0 + self.scale_factor[:, None, :])
+        return out
+
+    def sensor_errors(self, variation: np.ndarray | None = None) -> np.ndarray:
+        """Total sensor error at rest (sensed minus true) ``[ε | ∇]`` (B, 6), or (B, r, 6) with the
+        time-varying part ``variation`` (B, r, 6) of r chosen samples added."""
+        const = np.concatenate([np.broadcast_to(self.drift, (len(self.generators), 3)),
+                                np.broadcast_to(self.bias, (len(self.generators), 3))], axis=1)
+        return const if variation is None else const[:, None] + variation
+
+    #: a simulator knows its sensor errors and attitude (a recorded log may not)
+    has_truth = True
+
+    def step_sensor_errors(self, variation: np.ndarray | None, rows) -> np.ndarray | None:
+        """:meth:`sensor_errors` (B, r, 6) at the chosen ``rows`` of the chunk ``variation`` of the
+        last :meth:`variation` (or :meth:`increments`) call; None when the errors are constant."""
+        return None if variation is None else self.sensor_errors(variation[:, rows])
+
+    def current_sensor_errors(self) -> np.ndarray:
+        """:meth:`sensor_errors` (B, 6) of the last sample drawn (before any: the initial state)."""
+        if self.walk is None:
+            return self.sensor_errors()
+        return self.sensor_errors() + (self.walk.gm + self.walk.rw)
+
+    @property
+    def mean_rate(self) -> np.ndarray:
+        """Noise-free sensed values of each run (B, 6): ``[ω_b + ε_b | f_b + ∇_b]`` (rad/s, m/s²)."""
+        B = len(self.generators)
+        out = np.empty((B, 6))
+        out[:, 0:3] = self.w_true + np.broadcast_to(self.drift, (B, 3))
+        out[:, 3:6] = self.f_true + np.broadcast_to(self.bias, (B, 3))
+        return out
+
+    def draw(self, n: int) -> np.ndarray:
+        """Next ``n`` samples of every run, (B, n, 6) [rate | specific force], before the scaling
+        (possibly a view of the draw buffer)."""
+        B = len(self.generators)
+        if not self.noisy:
+            return np.zeros((B, n, 6))
+        if self._pos + n <= self._buf.shape[1]:
+            out = self._buf[:, self._pos : self._pos + n]
+            self._pos += n
+            return out
+        if self._pos == self._buf.shape[1]:
+            self._refill(n)
+            if self._buf.shape[1] == n:                 # exactly the request: no copy
+                self._pos = n
+                return self._buf
+            self._pos = n
+            return self._buf[:, :n]
+        out = np.empty((B, n, 6))
+        got = 0
+        while got < n:
+            if self._pos == self._buf.shape[1]:
+                self._refill(n - got)
+            take = min(n - got, self._buf.shape[1] - self._pos)
+            out[:, got : got + take] = self._buf[:, self._pos : self._pos + take]
+            self._pos += take
+            got += take
+        return out
+
+    def _refill(self, need: int) -> None:
+        size = max(need, self.DRAW_BLOCK)
+        if self._left is not None:
+            size = max(need, min(size, self._left))
+            self._left -= size
+        if self._buf.shape[1] != size:
+            self._buf = np.empty((len(self.generators), size, 6))
+        # one (size, 6) draw per run keeps each run's stream independent of the batch layout
+        for b, g in enumerate(self.generators):
+            g.standard_normal((size, 6), out=self._buf[b])
+        self._pos = 0
+
+    def increments(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Next ``n`` increments of every run.
+
+        Returns
+        -------
+        dtheta : ndarray, shape (B, n, 3)
+            Angular increments α_j, rad.
+        dv : ndarray, shape (B, n, 3)
+            Velocity increments Δβ_j, m/s.
+        """
+        rate = self.draw(n).copy()
+        if self.noisy:
+            rate *= self.sigma
+        rate += self.mean_rate[:, None, :]
+        self.last_variation = self.variation(n)
+        if self.last_variation is not None:
+            rate += self.last_variation
+        moving = self.motion_delta(n)
+        if moving is not None:
+            rate += moving
+        rate *= self.T
+        return rate[..., :3], rate[..., 3:]
+
+
+class BiasWalk:
+    """Time-varying sensor biases of a batch, sample by sample at the IMU period T: per channel
+    ``[gyro x, y, z | accel x, y, z]`` the sum of
+
+    * a first-order Gauss–Markov process, the exact AR(1) ``g_j = φ g_{j−1} + σ_GM √(1 − φ²) w_j``,
+      ``φ = e^{−T/τ_c}``, whose state before the first sample is drawn from its stationary
+      N(0, σ_GM²) (:func:`draw_sensor_constants`), and
+    * a random walk ``r_j = r_{j−1} + K √T w'_j`` from ``r_0 = 0`` (rate random walk K),
+
+    with w, w' standard normals, 12 per sample and run from the run's own ``bias_walk`` stream
+    (one (n, 12) draw per call: a Generator's stream does not depend on how it is split into
+    calls, and the recursions carry their state across calls, so the numbers do not depend on
+    the chunking).
+    """
+
+    def __init__(self, spec, T: float, generators, gm_initial_normals):
+        self.generators = list(generators)
+        self.phi = spec.gm_phi(T)
+        gm = np.where(np.isfinite(spec.gm_tau_s), spec.gm_sigma, 0.0)
+        self.c = gm * np.sqrt(1.0 - self.phi**2)
+        self.k = spec.rrw * math.sqrt(T)
+        self.gm = np.asarray(gm_initial_normals, float) * gm            # (B, 6), state before sample 1
+        self.rw = np.zeros_like(self.gm)
+
+    def next(self, n: int) -> np.ndarray:
+        """The next ``n`` samples' biases (B, n, 6), rad/s and m/s²."""
+        from scipy.signal import lfilter
+
+        B = len(self.generators)
+        w = np.empty((B, n, 12))
+        for b, g in enumerate(self.generators):
+            g.standard_normal((n, 12), out=w[b])
+        out = np.empty((B, n, 6))
+        for ch in range(6):
+            # y_j = c w_j + φ y_{j−1}: lfilter's recursion with the carried state zi = φ y_prev
+            gm, _ = lfilter([1.0], [1.0, -self.phi[ch]], self.c[ch] * w[:, :, ch], axis=1,
+                            zi=(self.phi[ch] * self.gm[:, ch])[:, None])
+            rw, _ = lfilter([1.0], [1.0, -1.0], self.k[ch] * w[:, :, 6 + ch], axis=1, zi=self.rw[:, ch, None])
+            self.gm[:, ch], self.rw[:, ch] = gm[:, -1], rw[:, -1]
+            out[:, :, ch] = gm + rw
+        return out
+
+
+def draw_sensor_constants(plan: Plan, generators) -> tuple[np.ndarray, np.ndarray]:
+    """Per-run constants of the IMU spec from each run's ``sensor`` stream (12 normals per run,
+    always, whichever terms are set): scale factors ``[s_g | s_a]`` (B, 6) = fixed + σ z, and the
+    standard normals (B, 6) of the Gauss–Markov initial states (scaled by :class:`BiasWalk`)."""
+    sp = plan.sensor_spec
+    z = np.stack([g.standard_normal(12) for g in generators]) if len(generators) else np.zeros((0, 12))
+    return sp.scale_factor + sp.scale_factor_sigma * z[:, 0:6], z[:, 6:12]
+
+
+def make_simulator(plan: Plan, streams, total_samples: int | None = None) -> ImuSimulator:
+    """The :class:`ImuSimulator` of a batch from its runs' streams (``seeds.run_streams``): the
+    truth draws, and the spec's scale factors and bias walk where the scenario sets them."""
+    bias, drift = draw_truth(plan, [s["truth"] for s in streams])
+    sp = plan.sensor_spec
+    scale, walk = None, None
+    if sp is not None and (sp.varies or np.any(sp.scale_factor != 0) or sp.drawn_scale_factor):
+        scale, gm0 = draw_sensor_constants(plan, [s["sensor"] for s in streams])
+        if sp.varies:
+            walk = BiasWalk(sp, plan.imu_dt_s, [s["bias_walk"] for s in streams], gm0)
+    return ImuSimulator(plan, [s["imu"] for s in streams], bias, drift, total_samples=total_samples,
+                        scale_factor=scale, walk=walk)
+
+
+def draw_truth(plan: Plan, generators) -> tuple[np.ndarray, np.ndarray]:
+    """True ∇_b (m/s²) and ε_b (rad/s) of each run, (B, 3) each: the scenario's fixed values, plus
+    a Gaussian draw from the run's own truth stream in drawn-truth mode (``imu.*_sigma_*``)."""
+    B = len(generators)
+    bias = np.broadcast_to(plan.accel_bias_body, (B, 3)).copy()
+    drift = np.broadcast_to(plan.gyro_drift_body, (B, 3)).copy()
+    if plan.truth_mode == "drawn":
+        z = np.stack([g.standard_normal(6) for g in generators])   # same 6 draws per run always
+        if plan.accel_bias_sigma is not None:
+            bias += plan.accel_bias_sigma * z[:, 0:3]
+        if plan.gyro_drift_sigma is not None:
+            drift += plan.gyro_drift_sigma * z[:, 3:6]
+    return bias, drift
+
+
+@kernel
+def increments_lanes(raw, row0, b0, nb, sigma, mean, var, T, a, f, W):
+    """:meth:`ImuSimulator.increments` of one step for the W runs ``b0 … b0 + W − 1`` of a batch.
+
+    raw (B, rows, 6): standard normals from :meth:`ImuSimulator.draw`, the step's four samples
+    at rows ``row0 … row0 + 3``; lanes ≥ nb repeat run ``b0 + nb − 1`` (computed, never stored).
+    sigma (6,): σ per sample; mean (6, W): :attr:`ImuSimulator.mean_rate` of the lanes;
+    var (B, rows, 6): :meth:`ImuSimulator.variation` of the same rows, or (B, 0, 6) for constant
+    biases. Out: a, f (4, 3, W) angular (rad) and velocity (m/s) increments.
+    """
+    if var.shape[1] > 0:
+        for s in range(4):
+            for c in range(3):
+                sa, sf = sigma[c], sigma[3 + c]
+                for w in range(W):
+                    bb = b0 + min(w, nb - 1)
+                    a[s, c, w] = (raw[bb, row0 + s, c] * sa + mean[c, w] + var[bb, row0 + s, c]) * T
+                    f[s, c, w] = (raw[bb, row0 + s, 3 + c] * sf + mean[3 + c, w] + var[bb, row0 + s, 3 + c]) * T
+        return
+    for s in range(4):
+        for c in range(3):
+            sa, sf = sigma[c], sigma[3 + c]
+            for w in range(W):
+                bb = b0 + min(w, nb - 1)
+                a[s, c, w] = (raw[bb, row0 + s, c] * sa + mean[c, w]) * T
+                f[s, c, w] = (raw[bb, row0 + s, 3 + c] * sf + mean[3 + c, w]) * T

@@ -1,0 +1,116 @@
+"""TRIAD coarse alignment from window-averaged accelerometer and gyro outputs.
+
+Reference vectors in NED: specific force ``−g_NED`` (primary, trusted fully) and Earth rate
+``Ω_NED``; body vectors: the window means of the measured specific force and angular rate.
+With perfect sensors the result is exact. To first order its error (ψ of the computed frame)
+is ``ψ_N = ∇_E/g, ψ_E = −∇_N/g, ψ_D = ε_E/(Ω cos λ) − tan λ ∇_E/g`` (∇, ε resolved in NED).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from insalign.core.states import BIAS, DRIFT, N_STATES, PSI, V
+
+
+def _triad_frame(v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
+    """Orthonormal triad [t1 t2 t3] as columns: t1 ∥ v1, t2 ∥ v1×v2, t3 = t1×t2; shape (..., 3, 3)."""
+    t1 = v1 / np.linalg.norm(v1, axis=-1, keepdims=True)
+    t2 = np.cross(v1, v2)
+    t2 /= np.linalg.norm(t2, axis=-1, keepdims=True)
+    t3 = np.cross(t1, t2)
+    return np.stack([t1, t2, t3], axis=-1)
+
+
+def triad(f_body: np.ndarray, w_body: np.ndarray, f_ned: np.ndarray, w_ned: np.ndarray) -> np.ndarray:
+    """Body-to-NED DCM ``C_ned_from_body`` (the INS's initial ``D_p^b``) from two vector pairs.
+
+    Parameters
+    ----------
+    f_body, w_body : ndarray, shape (..., 3)
+        Mean specific force (m/s²) and angular rate (rad/s) measured in body axes.
+    f_ned, w_ned : ndarray, shape (3,)
+        The same vectors in NED: ``−g_NED`` and ``Ω_NED``.
+    """
+    Mb = _triad_frame(f_body, w_body)
+    Mn = _triad_frame(np.broadcast_to(f_ned, np.shape(f_body)), np.broadcast_to(w_ned, np.shape(w_body)))
+    return Mn @ np.swapaxes(Mb, -1, -2)
+
+
+def triad_from_increments(dtheta: np.ndarray, dv: np.ndarray, imu_dt_s: float,
+                          gravity_ned: np.ndarray, earth_rate_ned: np.ndarray) -> np.ndarray:
+    """TRIAD over a window of increments, shape (B, n, 3) each; returns (B, 3, 3) ``C_ned_from_body``."""
+    n = dtheta.shape[-2]
+    f_b, w_b = np.zeros(dv.shape[:-2] + (3,)), np.zeros(dtheta.shape[:-2] + (3,))
+    for j in range(n):  # sequential sums: the same bits for a run whatever the batch layout
+        f_b += dv[..., j, :]
+        w_b += dtheta[..., j, :]
+    f_b /= n * imu_dt_s
+    w_b /= n * imu_dt_s
+    return triad(f_b, w_b, -np.asarray(gravity_ned), np.asarray(earth_rate_ned))
+
+
+def error_jacobians(C_body_from_ned: np.ndarray, gravity_ned: np.ndarray, earth_rate_ned: np.ndarray,
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """First-order TRIAD error map: ``ψ0 ≈ J_f δf_b + J_w δω_b``, about the attitude(s)
+    ``C_body_from_ned`` (3, 3) or (..., 3, 3) → J_f, J_w of the same leading shape.
+
+    ``δf_b`` (m/s²) and ``δω_b`` (rad/s) are the errors of the window-mean specific force and
+    angular rate in body axes (bias + mean noise, drift + mean noise); ψ0 (rad, NED) is the
+    misalignment of the TRIAD frame, ``D_p^b D_b^t = exp(−[ψ0×])``. Computed by central
+    differences of :func:`triad` about the vectors the attitude would sense (exact to first order
+    at any site); the closed form is ``ψ_N = ∇_E/g, ψ_E = −∇_N/g, ψ_D = ε_E/(Ω cos λ) − tan λ ∇_E/g``.
+
+    A filter evaluates them at the attitude it knows — its own TRIAD result — not at the true
+    one (which would correlate P(0) with an attitude no filter has; docs/algorithms.md).
+    """
+    from insalign.core.rotations import rotvec_from_C
+
+    C_bn = np.asarray(C_body_from_ned, float)
+    f_n, w_n = -np.asarray(gravity_ned, float), np.asarray(earth_rate_ned, float)
+    f_b, w_b = C_bn @ f_n, C_bn @ w_n
+
+    def psi(df, dw):
+        C_nb_triad = triad(f_b + df, w_b + dw, f_n, w_n)
+        # D_p^t = D_p^b D_b^t = exp(−[ψ×])
+        return -rotvec_from_C(C_nb_triad @ C_bn)
+
+    J_f, J_w = np.empty(C_bn.shape), np.empty(C_bn.shape)
+    hf, hw = 1e-5 * np.linalg.norm(f_n), 1e-5 * np.linalg.norm(w_n)
+    zero = np.zeros(3)
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = 1.0
+        J_f[..., :, i] = (psi(hf * e, zero) - psi(-hf * e, zero)) / (2 * hf)
+        J_w[..., :, i] = (psi(zero, hw * e) - psi(zero, -hw * e)) / (2 * hw)
+    return J_f, J_w
+
+
+def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, drift_var: np.ndarray,
+                       accel_noise_var: np.ndarray, gyro_noise_var: np.ndarray, n_window: int,
+                       velocity_var: np.ndarray) -> np.ndarray:
+    """Joint 12×12 P(0) (or (..., 12, 12) for stacked Jacobians) of ``[ΔV, ψ0, ∇_b, ε_b]`` after
+    TRIAD over ``n_window`` samples.
+
+    With ``ψ0 = J_f (∇ + n̄_a) + J_w (ε + n̄_g)`` and independent zero-mean ∇, ε and window-mean
+    noises (variance σ²/n per axis)::
+
+        P_ψψ = J_f (Σ_∇ + Σ_a/n) J_fᵀ + J_w (Σ_ε + Σ_g/n) J_wᵀ
+        P_ψ∇ = J_f Σ_∇ ,  P_ψε = J_w Σ_ε ,  P_∇∇ = Σ_∇ ,  P_εε = Σ_ε ,  P_VV = diag(σ_V²)
+
+    The estimate starts at zero, so the error ``x̂0 − x0 = −x0`` has this covariance.
+    """
+    Sb, Se = np.diag(bias_var), np.diag(drift_var)
+    J_f, J_w = np.asarray(J_f, float), np.asarray(J_w, float)
+    JfT, JwT = np.swapaxes(J_f, -1, -2), np.swapaxes(J_w, -1, -2)
+    P = np.zeros(J_f.shape[:-2] + (N_STATES, N_STATES))
+    P[..., V, V] = np.diag(velocity_var)
+    P[..., PSI, PSI] = (J_f @ (Sb + np.diag(accel_noise_var) / n_window) @ JfT
+                        + J_w @ (Se + np.diag(gyro_noise_var) / n_window) @ JwT)
+    P[..., PSI, BIAS] = J_f @ Sb
+    P[..., PSI, DRIFT] = J_w @ Se
+    P[..., BIAS, PSI] = np.swapaxes(P[..., PSI, BIAS], -1, -2)
+    P[..., DRIFT, PSI] = np.swapaxes(P[..., PSI, DRIFT], -1, -2)
+    P[..., BIAS, BIAS] = Sb
+    P[..., DRIFT, DRIFT] = Se
+    return P

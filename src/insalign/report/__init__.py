@@ -1,0 +1,1 @@
+"""What a person reads: figures, the assignment report, the templates and their renderer."""

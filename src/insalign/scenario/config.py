@@ -1,0 +1,855 @@
+"""Scenario files: YAML → validated pydantic model, in the units engineers use.
+
+Every numeric field carries its unit in its name (``_deg``, ``_dph`` = deg/h, ``_mg``,
+``_mps``, ``_hz``, ``_s``, ``_m``, ``_nT``). Conversion to SI happens once, in
+:mod:`insalign.scenario.plan`. Unknown keys are rejected (``extra="forbid"``).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import stat
+from pathlib import Path
+from typing import Annotated, ClassVar, Literal
+
+import yaml
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+#: Newest scenario format this version reads.
+FORMAT_VERSION = 1
+#: Largest scenario file, bytes: real ones are a few kB; a huge file would only exhaust memory.
+MAX_FILE_BYTES = 1 << 20
+#: Deepest nesting of a scenario (sections, lists, a vector inside a list): real ones go 4 deep.
+MAX_DEPTH = 16
+#: Largest root seed: SeedSequence takes any size, but the file stores it as an HDF5 uint64.
+MAX_SEED = 2**64 - 1
+#: Horizontal field below which a magnetometer gives no heading: the WMM's "blackout zone", nT.
+MIN_HORIZONTAL_NT = 2000.0
+#: R may not be smaller than this fraction of the prior velocity σ: below ~1e-8 the update
+#: P − K S Kᵀ cancels P's velocity variance to rounding and P loses positive definiteness.
+MIN_R_TO_PRIOR_SIGMA = 1e-6
+#: Largest σ of P(0) or Q_d in any unit: its square (in SI) must not overflow a double.
+MAX_SIGMA = 1e150
+
+
+class ConfigError(ValueError):
+    """A scenario that cannot be used; ``str(err)`` is one line naming the field and the rule."""
+
+
+def _to_vec3(v):
+    """Accept a scalar (same value on the three axes) or a list of three numbers.
+
+    YAML 1.1 reads ``1e-6`` (no dot) as a string; such numeric strings are accepted as numbers.
+    """
+    if isinstance(v, str):
+        try:
+            v = float(v)
+        except ValueError:
+            return v
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return (float(v),) * 3
+    return v
+
+
+Vec3 = Annotated[tuple[float, float, float], BeforeValidator(_to_vec3)]
+NonNegVec3 = Annotated[
+    tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]],
+    BeforeValidator(_to_vec3),
+]
+PosVec3 = Annotated[
+    tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]],
+    BeforeValidator(_to_vec3),
+]
+
+
+class _Strict(BaseModel):
+    # NaN or ∞ is never a valid setting; without this `.nan` is told it breaks a bound
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def _date_not_number(v):
+    """A bare YAML number (``2026``) is not a date; pydantic would read it as a Unix timestamp."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        raise ValueError(f"expects a date YYYY-MM-DD, got the number {v!r}")
+    return v
+
+
+class Site(_Strict):
+    """Known position of the stationary vehicle (WGS-84 geodetic) and the date of the run."""
+
+    latitude_deg: float = Field(-23.2, ge=-85.0, le=85.0,
+                                description="geodetic latitude; |λ| ≤ 85° (gyrocompassing needs cos λ ≫ 0)")
+    longitude_deg: float = Field(-45.86, ge=-180.0, le=360.0)
+    height_m: float = Field(600.0, ge=-500.0, le=20000.0, description="height above the ellipsoid")
+    date: Annotated[_dt.date, BeforeValidator(_date_not_number)] = Field(
+        _dt.date(2026, 12, 1), description="date for the geomagnetic model")
+
+
+class Attitude(_Strict):
+    """True attitude D_b^t: body axes turned from NED by yaw, pitch, roll (3-2-1)."""
+
+    roll_deg: float = Field(2.0, ge=-180.0, le=180.0)
+    pitch_deg: float = Field(-3.0, gt=-90.0, lt=90.0)
+    yaw_deg: float = Field(60.0, ge=-360.0, le=360.0)
+
+
+class Imu(_Strict):
+    """Inertial sensors: the datasheet error model of :mod:`insalign.physics.imu_spec`.
+
+    Noise either as σ of the white sequence added to each sample (``*_noise_*``, the original
+    keys) or as a spectral density (``gyro_arw_deg_rthr``, ``accel_vrw_mps_rthr``); bias
+    instability (first-order Gauss–Markov), rate random walk and scale factor are optional.
+    ``preset`` fills every key it names unless the key is given explicitly.
+    """
+
+    preset: Literal["consumer-mems", "industrial-mems", "tactical", "navigation"] | None = Field(
+        None, description="datasheet class whose values fill the keys not given (docs/imu-model.md)")
+    rate_hz: float = Field(100.0, gt=0)
+    gyro_noise_dph: NonNegVec3 | None = Field(
+        None, description="σ of the white rate noise per sample, deg/h (default 0.01 unless gyro_arw_deg_rthr)")
+    gyro_drift_dph: Vec3 = (0.01, -0.01, 0.005)
+    accel_noise_mg: NonNegVec3 | None = Field(
+        None, description="σ of the white specific-force noise per sample, mg (default 0.05 unless accel_vrw)")
+    accel_bias_mg: Vec3 = (1.0, -0.5, 0.8)
+    accel_bias_sigma_mg: NonNegVec3 | None = Field(
+        None, description="draw each run's bias from N(accel_bias_mg, σ²) (drawn-truth mode)")
+    gyro_drift_sigma_dph: NonNegVec3 | None = Field(
+        None, description="draw each run's drift from N(gyro_drift_dph, σ²) (drawn-truth mode)")
+    gyro_arw_deg_rthr: NonNegVec3 | None = Field(None, description="angle random walk N, deg/√h")
+    accel_vrw_mps_rthr: NonNegVec3 | None = Field(None, description="velocity random walk N, (m/s)/√h")
+    gyro_bias_instability_dph: NonNegVec3 | None = Field(
+        None, description="bias-instability coefficient B (IEEE 952), deg/h: Gauss–Markov σ = 1.076 B")
+    gyro_bias_correlation_s: PosVec3 | None = Field(None, description="Gauss–Markov correlation time τ_c, s")
+    accel_bias_instability_mg: NonNegVec3 | None = Field(None, description="bias-instability coefficient B, mg")
+    accel_bias_correlation_s: PosVec3 | None = Field(None, description="Gauss–Markov correlation time τ_c, s")
+    gyro_rrw_dph_rthr: NonNegVec3 = Field((0.0,) * 3, description="rate random walk K, (deg/h)/√h")
+    accel_rrw_mps2_rthr: NonNegVec3 = Field((0.0,) * 3, description="acceleration random walk K, (m/s²)/√h")
+    gyro_scale_factor_ppm: Vec3 = Field((0.0,) * 3, description="fixed scale-factor error, ppm")
+    gyro_scale_factor_sigma_ppm: NonNegVec3 | None = Field(None, description="per-run draw N(fixed, σ²), ppm")
+    accel_scale_factor_ppm: Vec3 = Field((0.0,) * 3, description="fixed scale-factor error, ppm")
+    accel_scale_factor_sigma_ppm: NonNegVec3 | None = Field(None, description="per-run draw N(fixed, σ²), ppm")
+
+    #: the per-sample σ the original keys default to (deg/h, mg)
+    DEFAULT_GYRO_NOISE_DPH: ClassVar[float] = 0.01
+    DEFAULT_ACCEL_NOISE_MG: ClassVar[float] = 0.05
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data):
+        """A preset's values under the keys given explicitly; a per-sample noise key given
+        explicitly replaces the preset's density of that sensor."""
+        if not isinstance(data, dict) or not isinstance(data.get("preset"), str):
+            return data
+        from insalign.physics.imu_spec import PRESETS
+
+        preset = PRESETS.get(data["preset"])
+        if preset is None:
+            return data                                     # the Literal names the choices
+        values = dict(preset.keys)
+        for legacy, density in (("gyro_noise_dph", "gyro_arw_deg_rthr"), ("accel_noise_mg", "accel_vrw_mps_rthr")):
+            if data.get(legacy) is not None:
+                values.pop(density, None)
+        return {**values, **{k: v for k, v in data.items() if v is not None or k not in values}}
+
+    @field_validator("gyro_drift_dph", "accel_bias_mg")
+    @classmethod
+    def _small_enough(cls, v, info):
+        # beyond 100 deg/h or 100 mg the small-misalignment error model fails within seconds
+        if max(abs(x) for x in v) > 100.0:
+            unit = "deg/h" if info.field_name == "gyro_drift_dph" else "mg"
+            raise ValueError(f"each |value| ≤ 100 {unit} (beyond that the linear error model fails)")
+        return v
+
+    @field_validator("gyro_scale_factor_ppm", "accel_scale_factor_ppm")
+    @classmethod
+    def _scale_factor_small(cls, v):
+        if max(abs(x) for x in v) > 1e5:
+            raise ValueError("each |value| ≤ 1e5 ppm (10 %)")
+        return v
+
+    @model_validator(mode="after")
+    def _one_noise_key(self):
+        for legacy, density in (("gyro_noise_dph", "gyro_arw_deg_rthr"), ("accel_noise_mg", "accel_vrw_mps_rthr")):
+            if getattr(self, legacy) is not None and getattr(self, density) is not None:
+                raise ValueError(f"{legacy} and {density} both set the white noise: give one of them")
+        for sensor, unit in (("gyro", "dph"), ("accel", "mg")):
+            b, tau = getattr(self, f"{sensor}_bias_instability_{unit}"), getattr(self, f"{sensor}_bias_correlation_s")
+            if (b is None) != (tau is None):
+                raise ValueError(f"{sensor}_bias_instability_{unit} and {sensor}_bias_correlation_s go together "
+                                 "(a Gauss–Markov bias needs its σ and its correlation time)")
+        return self
+
+    @property
+    def gyro_noise_per_sample_dph(self) -> tuple[float, float, float] | None:
+        """σ of the white rate noise per sample, deg/h, when given by the per-sample keys (None: ARW)."""
+        if self.gyro_arw_deg_rthr is not None:
+            return None
+        return self.gyro_noise_dph if self.gyro_noise_dph is not None else (self.DEFAULT_GYRO_NOISE_DPH,) * 3
+
+    @property
+    def accel_noise_per_sample_mg(self) -> tuple[float, float, float] | None:
+        """σ of the white specific-force noise per sample, mg, when given per sample (None: VRW)."""
+        if self.accel_vrw_mps_rthr is not None:
+            return None
+        return self.accel_noise_mg if self.accel_noise_mg is not None else (self.DEFAULT_ACCEL_NOISE_MG,) * 3
+
+
+class Ins(_Strict):
+    """Strapdown INS and its initialisation."""
+
+    output_rate_hz: float = Field(25.0, gt=0)
+    triad_window_s: float = Field(10.0, gt=0, le=3600.0)
+    alignment: Literal["triad", "given"] = "triad"
+    velocity_noise_mps: float = Field(
+        0.0, ge=0, le=10.0, description="σ of white noise added to the INS velocity the filter measures")
+    initial_misalignment_deg: Vec3 | None = Field(
+        None, description="ψ0 [N, E, D] of the computed frame; required with alignment: given")
+
+    @model_validator(mode="after")
+    def _given_needs_psi0(self):
+        if self.alignment == "given" and self.initial_misalignment_deg is None:
+            raise ValueError("initial_misalignment_deg is required when alignment is 'given'")
+        if self.alignment == "triad" and self.initial_misalignment_deg is not None:
+            raise ValueError("initial_misalignment_deg is only used with alignment: given")
+        if self.initial_misalignment_deg is not None and max(map(abs, self.initial_misalignment_deg)) > 30:
+            raise ValueError("initial_misalignment_deg: each component must be within ±30°")
+        return self
+
+
+class StateSigmas(_Strict):
+    """One standard deviation per state group (scalar or per axis)."""
+
+    velocity_mps: NonNegVec3
+    misalignment_deg: NonNegVec3
+    accel_bias_mg: NonNegVec3
+    gyro_drift_dph: NonNegVec3
+
+
+class P0Sigmas(StateSigmas):
+    """√diag P(0). TRIAD leaves tilt ≈ ∇/g (1 mg → 0.06°) and heading ≈ ε_E/(Ω cos λ).
+
+    ``from: triad`` builds the joint 12×12 P(0) from the linearised TRIAD map instead: the
+    misalignment block and its cross-covariances with bias and drift follow from the bias and
+    drift σ given here and the window noise; ``misalignment_deg`` is then not used.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False)
+
+    from_: Literal["diagonal", "triad"] = Field("diagonal", alias="from")
+    biases: Literal["given", "from_imu"] = Field(
+        "given", description="σ of ∇ and ε: the keys here, or the IMU spec's turn-on, Gauss–Markov and "
+                             "scale-factor terms (accel_bias_mg and gyro_drift_dph are then not used)")
+    velocity_mps: NonNegVec3 = (1e-3,) * 3
+    misalignment_deg: NonNegVec3 = (0.1, 0.1, 0.1)
+    accel_bias_mg: NonNegVec3 = (1.0,) * 3
+    gyro_drift_dph: NonNegVec3 = (0.01,) * 3
+    accel_scale_factor_ppm: NonNegVec3 = Field((100.0,) * 3, description="√diag P(0) of the accelerometer "
+                                               "scale factors (filter.estimate_scale_factors), ppm")
+    gyro_scale_factor_ppm: NonNegVec3 = Field((100.0,) * 3, description="√diag P(0) of the gyro scale factors, ppm")
+
+
+class QdSigmas(StateSigmas):
+    """√diag Q_d per 25 Hz step: IMU random walk over 4 samples; bias and drift nearly constant.
+
+    ``from: imu`` (or ``qd: from_imu``) derives the full Q_d from the IMU spec instead (Van Loan,
+    :func:`insalign.physics.imu_spec.process_noise`); the σ given here are then not used.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False)
+
+    from_: Literal["sigmas", "imu"] = Field("sigmas", alias="from")
+
+    velocity_mps: NonNegVec3 = (1e-5,) * 3
+    misalignment_deg: NonNegVec3 = (6e-8,) * 3
+    accel_bias_mg: NonNegVec3 = (1e-6,) * 3
+    gyro_drift_dph: NonNegVec3 = (1e-6,) * 3
+
+
+def _qd_source(v):
+    """``qd: from_imu`` is ``qd: {from: imu}``; any other word is an error."""
+    if isinstance(v, str):
+        if v == "from_imu":
+            return {"from": "imu"}
+        raise ValueError(f"expects from_imu or a mapping of σ per state group (got {v!r})")
+    return v
+
+
+class Filter(_Strict):
+    """Kalman filter: kind, measurement noise, P(0) and Q_d (σ per 25 Hz step)."""
+
+    kind: Literal["lkf", "ekf"] = "lkf"
+    reset: Literal["every_step", "every_n"] = Field(
+        "every_step", description="EKF: reset after every update, or after every n-th (reset_every_n)")
+    reset_every_n: int = Field(1, ge=1, le=100_000)
+    velocity_reset: Literal["zupt", "estimate"] = Field(
+        "zupt", description="EKF velocity reset: zero the INS velocity (assignment) or subtract ΔV̂")
+    velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement, m/s")
+    p0: Annotated[P0Sigmas, BeforeValidator(lambda v: {"from": v} if isinstance(v, str) else v)] = P0Sigmas()
+    qd: Annotated[QdSigmas, BeforeValidator(_qd_source)] = QdSigmas()
+    bias_model: Literal["random_constant", "gauss_markov"] = Field(
+        "random_constant", description="sensor states: random constants, or first-order Gauss–Markov with the "
+                                       "IMU spec's correlation times (adds −1/τ to F)")
+    jacobian: Literal["current", "first_estimate"] = Field(
+        "current", description="attitude Φ's B(D) is evaluated at: the current INS attitude (assignment) or the "
+                               "first estimate (TRIAD) for the whole run (keeps the EKF consistent)")
+    second_order: bool = Field(
+        False, description="add the states c = ½[Ψ×]²(−g_NED) (c_N, c_E, c_D): the second-order specific-force "
+                           "term of a large misalignment, a random constant entering ΔV̇ (LKF only)")
+
+    estimate_scale_factors: bool = Field(
+        False, description="add the accelerometer and gyro scale-factor states (s_a, s_g; LKF only): observable "
+                           "when the specific force and rate change direction in the body (motion.kind: positions)")
+
+    @model_validator(mode="after")
+    def _scale_factors_lkf(self):
+        if self.estimate_scale_factors and self.kind != "lkf":
+            raise ValueError("estimate_scale_factors: true needs kind: lkf (the EKF's reset does not feed scale "
+                             "factors back yet)")
+        return self
+
+    @model_validator(mode="after")
+    def _second_order_lkf(self):
+        if self.second_order and self.kind != "lkf":
+            raise ValueError("second_order: true needs kind: lkf (the EKF's reset removes the misalignment the "
+                             "second-order term comes from)")
+        return self
+
+    @model_validator(mode="after")
+    def _reset_rules(self):
+        if self.kind == "lkf" and (self.reset != "every_step" or self.reset_every_n != 1
+                                   or self.velocity_reset != "zupt"):
+            raise ValueError("reset, reset_every_n and velocity_reset apply only to kind: ekf (the LKF never resets)")
+        if self.reset == "every_step" and self.reset_every_n != 1:
+            raise ValueError("reset_every_n needs reset: every_n")
+        return self
+
+    @field_validator("velocity_sigma_mps")
+    @classmethod
+    def _r_not_huge(cls, v):
+        if v > 1e3:
+            raise ValueError(f"must be ≤ 1000 m/s (got {v:g}): so uncertain a velocity says nothing about a "
+                             "vehicle at rest, and R = σ² overflows beyond 1e154")
+        return v
+
+    @model_validator(mode="after")
+    def _p0_positive(self):
+        for group in ("velocity_mps", "misalignment_deg", "accel_bias_mg", "gyro_drift_dph"):
+            if min(getattr(self.p0, group)) <= 0:
+                raise ValueError(f"p0.{group}: every σ must be > 0 (P(0) must be positive definite)")
+        return self
+
+    @model_validator(mode="after")
+    def _sigmas_square(self):
+        for name in ("p0", "qd"):
+            for group in ("velocity_mps", "misalignment_deg", "accel_bias_mg", "gyro_drift_dph"):
+                if max(getattr(getattr(self, name), group)) > MAX_SIGMA:
+                    raise ValueError(f"{name}.{group}: every σ must be ≤ {MAX_SIGMA:g} (σ² overflows a double)")
+        return self
+
+    @model_validator(mode="after")
+    def _r_resolvable(self):
+        # the first update meets the prior P(0) + Q_d: R far below it cancels to rounding
+        prior = max(*self.p0.velocity_mps, *(self.qd.velocity_mps if self.qd.from_ == "sigmas" else ()))
+        floor = MIN_R_TO_PRIOR_SIGMA * prior
+        if self.velocity_sigma_mps < floor:
+            raise ValueError(
+                f"velocity_sigma_mps: {self.velocity_sigma_mps:g} m/s is below {MIN_R_TO_PRIOR_SIGMA:g} × the prior "
+                f"velocity σ of {prior:g} m/s: so small an R cancels the covariance update to rounding "
+                "(singular S; P loses positive definiteness)")
+        return self
+
+
+class Magnetometer(_Strict):
+    """Three-axis magnetometer aiding (assignment Part 1 c)."""
+
+    enabled: bool = False
+    heading_sigma_deg: float = Field(0.1, gt=0, le=10.0,
+                                     description="noise σ as an angle in the local horizontal plane, deg")
+    model: Literal["wmm"] = "wmm"
+    field_ned_nT: Vec3 | None = Field(None, description="override the model's field, NED nT")
+
+    @field_validator("heading_sigma_deg")
+    @classmethod
+    def _heading_sigma(cls, v):
+        if v < 1e-6:
+            raise ValueError(f"must be ≥ 1e-6° (got {v:g}): below that no magnetometer resolves a heading, and "
+                             "R = (H σ)² heads for a singular S")
+        return v
+
+
+class MonteCarlo(_Strict):
+    """Independent realisations: run r draws only from SeedSequence(seed).spawn(runs)[r]."""
+
+    runs: int = Field(50, ge=1, le=1_000_000)
+    seed: int = Field(2019, ge=0, description="root seed, 0 … 2**64 − 1")
+    n_jobs: int = Field(-1, description="worker processes; -1 = as many as pay for their start-up, up to all cores")
+    batch_size: int | None = Field(None, ge=1, le=100_000,
+                                   description="runs advanced in lock-step per task; null = auto")
+    backend: Literal["loky", "dask"] = Field("loky", description="local processes, or a Dask cluster")
+    scheduler: str | None = Field(None, description="Dask scheduler address, e.g. tcp://host:8786")
+
+    @field_validator("seed")
+    @classmethod
+    def _seed(cls, v):
+        if v > MAX_SEED:
+            raise ValueError(f"must be ≤ 2**64 − 1 = {MAX_SEED} (the results file stores it as an HDF5 uint64)")
+        return v
+
+    @field_validator("n_jobs")
+    @classmethod
+    def _n_jobs(cls, v):
+        if v == 0 or v < -1:
+            raise ValueError("n_jobs must be ≥ 1, or -1 for all cores")
+        return v
+
+
+class Output(_Strict):
+    path: str = "results/default.h5"
+    record_every: int = Field(1, ge=1, description="store every n-th 25 Hz step (n ≥ 1)")
+
+
+class Observability(_Strict):
+    """``align observability``: attitudes of a multi-position analysis and the horizon of the
+    degree-of-observability figure. Angles omitted in a position take the scenario's own
+    ``attitude``. No positions: the scenario attitude and the same attitude turned 90° in yaw."""
+
+    positions: list[Attitude] = Field(default_factory=list, max_length=24,
+                                      description="true attitudes held in turn (piece-wise constant system)")
+    horizon_s: float | None = Field(None, gt=0, le=30 * 86400.0,
+                                    description="time for σ(T)/σ(0) and the position dwell; null = duration_s")
+
+
+class Position(Attitude):
+    """An attitude held for ``dwell_s`` seconds (a whole number of navigation steps)."""
+
+    dwell_s: float = Field(..., gt=0, le=30 * 86400.0, description="time held at this attitude, s")
+
+
+class Motion(_Strict):
+    """Turntable profile (:mod:`insalign.physics.motion`). ``static``: the scenario ``attitude`` for
+    ``duration_s``. ``positions``: the attitudes held in turn, the first one also the TRIAD
+    position; between them a slew about the rotation's own axis at no more than
+    ``slew_rate_dps``. ``attitude`` is then the first position and ``duration_s`` the profile's
+    length (dwells + slews): both are filled in, and must agree if given."""
+
+    kind: Literal["static", "positions"] = "static"
+    slew_rate_dps: float = Field(10.0, gt=0, le=1000.0, description="largest turntable rate of a slew, deg/s")
+    positions: list[Position] = Field(default_factory=list, max_length=24)
+
+    @model_validator(mode="after")
+    def _positions_given(self):
+        if self.kind == "positions" and not self.positions:
+            raise ValueError("kind: positions needs at least one entry in positions")
+        if self.kind == "static" and self.positions:
+            raise ValueError("positions apply only to kind: positions")
+        return self
+
+
+def _profile_defaults(data):
+    """``motion.kind: positions``: ``attitude`` = the first position and ``duration_s`` = the
+    profile's length, filled in when absent (left alone when the input is not yet valid: the
+    field validators then say what is wrong)."""
+    m = data.get("motion") if isinstance(data, dict) else None
+    if not (isinstance(m, dict) and m.get("kind") == "positions" and isinstance(m.get("positions"), list)
+            and m["positions"]):
+        return data
+    try:
+        from insalign.physics.motion import profile_length_s
+
+        first = m["positions"][0]
+        att = {k: float(first[k]) for k in ("roll_deg", "pitch_deg", "yaw_deg") if k in first}
+        rate = float((data.get("ins") or {}).get("output_rate_hz", Ins.model_fields["output_rate_hz"].default))
+        length = profile_length_s(m["positions"], float(m.get("slew_rate_dps", 10.0)), 1.0 / rate)
+    except (TypeError, ValueError, KeyError, AttributeError):
+        return data
+    out = dict(data)
+    if out.get("attitude") is None:
+        out["attitude"] = {**Attitude().model_dump(), **att}
+    if out.get("duration_s") is None:
+        out["duration_s"] = length
+    out["_profile_length_s"] = length
+    return out
+
+
+class Scenario(_Strict):
+    """A complete experiment. ``duration_s`` is navigation time after the TRIAD window."""
+
+    format_version: int = FORMAT_VERSION
+    name: str = Field("default", min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.\-]+$")
+    site: Site = Site()
+    attitude: Attitude = Attitude()
+    imu: Imu = Imu()
+    ins: Ins = Ins()
+    filter: Filter = Filter()
+    magnetometer: Magnetometer = Magnetometer()
+    duration_s: float = Field(600.0, gt=0, le=30 * 86400.0)
+    monte_carlo: MonteCarlo = MonteCarlo()
+    output: Output = Output()
+    observability: Observability = Observability()
+    motion: Motion = Motion()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _motion_profile(cls, data):
+        data = _profile_defaults(data)
+        if isinstance(data, dict) and "_profile_length_s" in data:
+            data = dict(data)
+            length = data.pop("_profile_length_s")
+            m = data["motion"]["positions"][0]
+            att = data.get("attitude") or {}
+            for k in ("roll_deg", "pitch_deg", "yaw_deg"):
+                if k in m and k in att and float(att[k]) != float(m[k]):
+                    raise ValueError(f"attitude.{k}: {att[k]} differs from the first motion position's {m[k]} "
+                                     "(with motion.kind: positions the first position is the attitude; "
+                                     "leave attitude out)")
+            try:
+                given = float(data["duration_s"])
+            except (TypeError, ValueError):
+                return data
+            if abs(given - length) > 1e-6 * max(1.0, length):
+                raise ValueError(f"duration_s: {given:g} s differs from the motion profile's length {length:g} s "
+                                 "(dwells + slews; leave duration_s out to use it)")
+        return data
+
+    @model_validator(mode="after")
+    def _scale_factor_states_rules(self):
+        if not self.filter.estimate_scale_factors:
+            return self
+        im = self.imu
+        if (self.filter.bias_model != "random_constant" or any(im.gyro_bias_instability_dph or ())
+                or any(im.accel_bias_instability_mg or ()) or any(im.gyro_rrw_dph_rthr) or any(im.accel_rrw_mps2_rthr)):
+            raise ValueError("filter.estimate_scale_factors needs constant biases (no bias instability or random "
+                             "walk, bias_model: random_constant) for now")
+        return self
+
+    @model_validator(mode="after")
+    def _motion_rules(self):
+        if self.motion.kind != "positions":
+            return self
+        if self.filter.jacobian == "first_estimate":
+            raise ValueError("filter.jacobian: first_estimate assumes one attitude; with motion.kind: positions "
+                             "use current")
+        if self.magnetometer.enabled:
+            raise ValueError("magnetometer.enabled with motion.kind: positions is not supported yet")
+        im = self.imu
+        if not self.filter.estimate_scale_factors and (
+                any(im.gyro_scale_factor_ppm) or any(im.accel_scale_factor_ppm) or im.gyro_scale_factor_sigma_ppm
+                or im.accel_scale_factor_sigma_ppm):
+            raise ValueError("imu scale factors with motion.kind: positions need filter.estimate_scale_factors: "
+                             "true (their effect changes with the attitude: a constant bias state cannot hold it)")
+        for i, p in enumerate(self.motion.positions):
+            n = p.dwell_s * self.ins.output_rate_hz
+            if abs(n - round(n)) > 1e-6 * max(1.0, n):
+                raise ValueError(f"motion.positions.{i}.dwell_s must be a whole number of steps at "
+                                 f"{self.ins.output_rate_hz:g} Hz (got {p.dwell_s:g} s)")
+        return self
+
+    @model_validator(mode="before")
+    @classmethod
+    def _positions_inherit_attitude(cls, data):
+        """An angle left out of an observability position is the scenario attitude's angle."""
+        obs = data.get("observability") if isinstance(data, dict) else None
+        if isinstance(obs, dict) and isinstance(obs.get("positions"), list):
+            att = data.get("attitude") if isinstance(data.get("attitude"), dict) else {}
+            obs = dict(obs, positions=[{**att, **p} if isinstance(p, dict) else p for p in obs["positions"]])
+            data = dict(data, observability=obs)
+        return data
+
+    @field_validator("format_version")
+    @classmethod
+    def _version(cls, v):
+        if v > FORMAT_VERSION:
+            raise ValueError(f"this scenario is format {v}; this insalign reads up to {FORMAT_VERSION} "
+                             "(upgrade insalign)")
+        if v < 1:
+            raise ValueError("must be ≥ 1")
+        return v
+
+    @model_validator(mode="after")
+    def _gauss_markov_needs_times(self):
+        if self.filter.bias_model == "gauss_markov" and self.imu.gyro_bias_correlation_s is None \
+                and self.imu.accel_bias_correlation_s is None:
+            raise ValueError("filter.bias_model: gauss_markov needs imu.gyro_bias_correlation_s or "
+                             "imu.accel_bias_correlation_s (or an imu.preset) for its time constants")
+        return self
+
+    @model_validator(mode="after")
+    def _p0_biases_from_imu(self):
+        """``p0.biases: from_imu`` needs a non-zero σ on every sensor axis from the spec."""
+        if self.filter.p0.biases != "from_imu":
+            return self
+        i = self.imu
+        for sensor, mean, sigma, gm, sf, sf_sigma in (
+                ("gyro", i.gyro_drift_dph, i.gyro_drift_sigma_dph, i.gyro_bias_instability_dph,
+                 i.gyro_scale_factor_ppm, i.gyro_scale_factor_sigma_ppm),
+                ("accel", i.accel_bias_mg, i.accel_bias_sigma_mg, i.accel_bias_instability_mg,
+                 i.accel_scale_factor_ppm, i.accel_scale_factor_sigma_ppm)):
+            for ax in range(3):
+                if not any(v is not None and v[ax] != 0 for v in (mean, sigma, gm, sf, sf_sigma)):
+                    raise ValueError(
+                        f"filter.p0.biases: from_imu: the IMU spec gives {sensor} axis {'xyz'[ax]} no bias term "
+                        "(P(0) must be positive definite): set a turn-on bias or σ, a bias instability or a "
+                        "scale factor")
+        return self
+
+    @model_validator(mode="after")
+    def _p0_triad_needs_triad(self):
+        if self.filter.p0.from_ == "triad" and self.ins.alignment != "triad":
+            raise ValueError("filter.p0.from: triad needs ins.alignment: triad (P(0) is TRIAD's error model)")
+        return self
+
+    @model_validator(mode="after")
+    def _magnetic_field(self):
+        """With the magnetometer on: a date the model covers and a horizontal field to steer by."""
+        m = self.magnetometer
+        if not m.enabled:
+            return self
+        if m.field_ned_nT is not None:
+            where, ned = "magnetometer.field_ned_nT", m.field_ned_nT
+        else:
+            from insalign.physics.geomag import GeomagError, geomagnetic_field
+
+            try:
+                f = geomagnetic_field(self.site.latitude_deg, self.site.longitude_deg, self.site.height_m,
+                                      self.site.date, model=m.model)
+            except GeomagError as err:
+                raise ValueError(f"site.date: {err}") from None
+            where = f"site: the {f.model} field at {self.site.latitude_deg:g}°, {self.site.longitude_deg:g}°"
+            ned = tuple(f.ned_nT)
+        horizontal = (ned[0] ** 2 + ned[1] ** 2) ** 0.5
+        if not horizontal >= MIN_HORIZONTAL_NT:
+            raise ValueError(
+                f"{where}: horizontal intensity H = {horizontal:.4g} nT is below {MIN_HORIZONTAL_NT:g} nT (the WMM "
+                "blackout zone): no heading to measure, and the noise σ = H·heading_sigma ≈ 0 (degenerate H, "
+                "singular R)")
+        return self
+
+    @model_validator(mode="after")
+    def _rates(self):
+        ratio = self.imu.rate_hz / self.ins.output_rate_hz
+        if abs(ratio - 4.0) > 1e-9:
+            raise ValueError(
+                f"imu.rate_hz must be 4 × ins.output_rate_hz for the 4-sample algorithm "
+                f"(got {self.imu.rate_hz:g} Hz and {self.ins.output_rate_hz:g} Hz)")
+        for label, value, rate in (("ins.triad_window_s", self.ins.triad_window_s, self.imu.rate_hz),
+                                   ("duration_s", self.duration_s, self.ins.output_rate_hz)):
+            n = value * rate
+            if abs(n - round(n)) > 1e-6 * max(1.0, n):
+                raise ValueError(f"{label} must be a whole number of samples at {rate:g} Hz (got {value:g} s)")
+        return self
+
+    def to_yaml(self) -> str:
+        """The validated scenario as YAML (every default filled in)."""
+        return yaml.safe_dump(self.model_dump(mode="json", by_alias=True), sort_keys=False)
+
+
+def _format_validation_error(err: ValidationError) -> str:
+    """One line: the dotted field name and the rule it breaks (first error, count of the rest)."""
+    errors = err.errors()
+    e = errors[0]
+    names = [str(p) for p in e["loc"] if not isinstance(p, int)]
+    loc = ".".join(names)
+    msg = e["msg"].removeprefix("Value error, ")
+    if e["type"] == "extra_forbidden":
+        msg = "unknown key (check the spelling; see docs/scenario.md for the keys)"
+    elif any(isinstance(p, int) for p in e["loc"]) and e["type"] in ("missing", "too_long", "too_short", "tuple_type"):
+        msg = "expects one number or a list of 3 numbers [x, y, z]"
+    elif any(isinstance(p, int) for p in e["loc"]):
+        msg = f"each value: {msg}"
+    # the other errors of the same field are the same complaint about other axes
+    others = len({tuple(x["loc"][:len(e["loc"]) - 1]) for x in errors[1:]} - {tuple(e["loc"][:-1])})
+    more = f" (+{others} more)" if others else ""
+    return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
+
+
+def _depth(obj) -> int:
+    """Nesting depth of plain YAML data (a scalar is 0), without recursion."""
+    deepest, todo = 0, [(obj, 0)]
+    while todo:
+        node, d = todo.pop()
+        deepest = max(deepest, d)
+        if d > MAX_DEPTH:
+            break
+        if isinstance(node, dict):
+            todo.extend((v, d + 1) for v in node.values())
+        elif isinstance(node, (list, tuple)):
+            todo.extend((v, d + 1) for v in node)
+    return deepest
+
+
+def _check_depth(data, source: str) -> None:
+    if _depth(data) > MAX_DEPTH:
+        raise ConfigError(f"{source}: nested more than {MAX_DEPTH} levels deep (a scenario needs at most 4)")
+
+
+def _source_of(err: ValidationError, source: str, origins: dict[str, str]) -> str:
+    """Who to blame for the first error: the option that set that key, or the file."""
+    loc = ".".join(str(p) for p in err.errors()[0]["loc"] if not isinstance(p, int))
+    for key, label in origins.items():
+        if loc and (loc == key or loc.startswith(key + ".") or key.startswith(loc + ".")):
+            return label
+    if not loc and origins:                       # a rule across keys: the file and the options together
+        return f"{source} with {', '.join(origins.values())}"
+    return source
+
+
+def _set_dotted(data: dict, dotted: str, value) -> None:
+    keys = dotted.split(".")
+    node = data
+    for k in keys[:-1]:
+        node = node.setdefault(k, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{dotted}: '{k}' is not a section")
+    node[keys[-1]] = value
+
+
+def scenario_from_dict(data: dict, overrides: dict[str, object] | None = None, source: str = "scenario",
+                       origins: dict[str, str] | None = None) -> Scenario:
+    """Validate a scenario mapping, with optional ``{"a.b.c": value}`` overrides.
+
+    ``origins`` maps an override key to the option that set it (``"--runs 0"``): an error in
+    that key names the option instead of ``source``.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: the top level must be a mapping of keys to values")
+    _check_depth(data, source)
+    data = yaml.safe_load(yaml.safe_dump(data))  # deep copy, plain types
+    for k, v in (overrides or {}).items():
+        _check_depth(v, k)
+        _set_dotted(data, k, v)
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(f"{_source_of(err, source, origins or {})}: {_format_validation_error(err)}") from None
+
+
+def run_options(mc: MonteCarlo | None = None, origins: dict[str, str] | None = None, **options) -> MonteCarlo:
+    """``mc`` (default: the defaults) with the options that are not None (``n_jobs``,
+    ``batch_size``, ``backend``, ``scheduler``) put in, validated by the rules of the
+    ``monte_carlo`` keys — one definition for the YAML keys, the CLI options and the library
+    arguments. ``origins`` maps an option to its label for the message (``"--n-jobs 0"``)."""
+    mc = mc or MonteCarlo()
+    given = {k: v for k, v in options.items() if v is not None}
+    try:
+        return MonteCarlo.model_validate({**mc.model_dump(), **given})
+    except ValidationError as err:
+        field = next((str(p) for p in err.errors()[0]["loc"]), "")
+        label = (origins or {}).get(field) or (f"{field}={given[field]!r}" if field in given else "monte_carlo")
+        raise ConfigError(f"{label}: monte_carlo.{_format_validation_error(err)}") from None
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """``"filter.p0.misalignment_deg=[0.1,0.1,1]"`` → ``("filter.p0.misalignment_deg", [0.1, 0.1, 1])``."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text}: expected KEY=VALUE")
+    key, raw = text.split("=", 1)
+    try:
+        return key.strip(), yaml.safe_load(raw)
+    except yaml.YAMLError:
+        raise ConfigError(f"--set {text}: value is not valid YAML") from None
+    except RecursionError:
+        raise ConfigError(f"--set {key}: value nested too deeply") from None
+
+
+def file_kind(mode: int) -> str:
+    """What a non-regular file is, for the message."""
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def read_regular(path: Path, limit: int, what: str) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes; :class:`ConfigError` otherwise.
+
+    Opened non-blocking and checked on the open descriptor: a FIFO would block ``open`` and a
+    device (``/dev/zero``) would never end, so neither is read.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, expected {what}") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read ({err.strerror or err.__class__.__name__})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise ConfigError(f"{path}: is a directory, expected {what}")
+        if not stat.S_ISREG(mode):
+            raise ConfigError(f"{path}: is {file_kind(mode)}, expected {what} (only regular files are read)")
+    except BaseException:
+        os.close(fd)
+        raise
+    with os.fdopen(fd, "rb") as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise ConfigError(f"{path}: larger than {limit // 1024} KiB; not {what} (real ones are a few kB)")
+    return data
+
+
+def _read_yaml(path: Path) -> dict:
+    raw = read_regular(path, MAX_FILE_BYTES, "a YAML scenario file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {err.start}); expected a YAML scenario file") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(err, "problem", None) or "malformed YAML"
+        raise ConfigError(f"{path}: YAML syntax error{where}: {problem}") from None
+    except RecursionError:       # the YAML composer recurses once per level
+        raise ConfigError(f"{path}: nested more than {MAX_DEPTH} levels deep (a scenario needs at most 4)") from None
+    if data is None:
+        raise ConfigError(f"{path}: the file is empty")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of keys to values")
+    _check_depth(data, str(path))
+    return data
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def read_scenario_data(path: str | Path, _seen: tuple = ()) -> dict:
+    """The scenario mapping of a file, with ``base: other.yaml`` resolved.
+
+    ``base`` names a scenario file (relative to the including file) whose keys this file
+    overrides, section by section; bases may themselves have a base.
+    """
+    path = Path(path)
+    if path.resolve() in _seen:
+        raise ConfigError(f"{path}: base: files include each other in a cycle")
+    data = _read_yaml(path)
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: base: must be a file name")
+    return _deep_merge(read_scenario_data(path.parent / base, (*_seen, path.resolve())), data)
+
+
+def load_scenario(path: str | Path, overrides: dict[str, object] | None = None,
+                  origins: dict[str, str] | None = None) -> Scenario:
+    """Read and validate a YAML scenario file. Raises :class:`ConfigError` with a one-line message
+    (naming the option of ``origins`` that set a bad override, else the file)."""
+    return scenario_from_dict(read_scenario_data(path), overrides, source=str(path), origins=origins)

@@ -1,0 +1,349 @@
+"""The derived plan: a validated scenario turned into SI numbers the engine consumes.
+
+Data flow: :mod:`config` (engineer units) → :class:`Plan` (SI, frames explicit) → engine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from insalign.core import earth
+from insalign.core import units
+from insalign.scenario.config import Scenario
+from insalign.physics.imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
+from insalign.physics.motion import Profile
+from insalign.core.rotations import C_ned_from_body_euler, quat_from_C
+from insalign.core.states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
+
+
+def _sigmas_si(s) -> np.ndarray:
+    """σ per state group in engineer units → 12-vector in SI (m/s, rad, m/s², rad/s)."""
+    return np.concatenate([
+        np.asarray(s.velocity_mps, float),
+        np.asarray(s.misalignment_deg, float) * units.DEG,
+        np.asarray(s.accel_bias_mg, float) * units.MILLI_G,
+        np.asarray(s.gyro_drift_dph, float) * units.DEG_PER_HOUR,
+    ])
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything the batched engine needs, in SI units.
+
+    Attributes named ``C_a_from_b`` are DCMs ``v_a = C v_b``; ``*_ned`` vectors are resolved in
+    the true local-level NED frame, ``*_body`` in body axes.
+    """
+
+    scenario: Scenario
+    latitude_rad: float
+    longitude_rad: float
+    height_m: float
+    gravity_mps2: float                     #: normal gravity magnitude γ, m/s²
+    gravity_ned: np.ndarray                 #: (0, 0, γ), m/s²
+    earth_rate_ned_rps: np.ndarray          #: Ω_NED, rad/s
+    C_body_from_ned: np.ndarray             #: true attitude D_b^t
+    q_ned_from_body: np.ndarray             #: quaternion of D_t^b = (D_b^t)ᵀ
+    imu_dt_s: float                         #: T, increment period, s
+    step_dt_s: float                        #: filter/INS output period, s (4 T)
+    n_triad: int                            #: increments in the TRIAD window
+    n_steps: int                            #: navigation steps after the window
+    record_every: int
+    accel_bias_body: np.ndarray             #: ∇_b, m/s²
+    gyro_drift_body: np.ndarray             #: ε_b, rad/s
+    accel_noise_mps2: np.ndarray            #: σ per sample, m/s²
+    gyro_noise_rps: np.ndarray              #: σ per sample, rad/s
+    initial_misalignment_rad: np.ndarray | None   #: ψ0 for alignment 'given'
+    P0: np.ndarray                          #: nominal P(0) at the true attitude, SI, n×n (site/P0)
+    qd_sigma: np.ndarray                    #: √diag Q_d per step, SI, n
+    velocity_sigma_mps: float               #: measurement σ assumed by the filter (R)
+    kind: str                               #: 'lkf' | 'ekf'
+    velocity_noise_mps: float = 0.0         #: σ of white noise added to the measured INS velocity
+    reset_every: int = 1                    #: EKF: reset after every n-th update
+    zupt: bool = True                       #: EKF: velocity reset zeroes V_INS (else V_INS −= ΔV̂)
+    magnetometer: bool = False
+    mag_field_ned_nT: np.ndarray | None = None
+    mag_sigma_nT: float = 0.0
+    mag_info: dict = field(default_factory=dict)
+    n_sub: int = 4                          #: increments per step (4-sample algorithm)
+    layout: StateLayout = LAYOUT            #: the filter's states (insalign.core.states)
+    jacobian: str = "current"               #: Φ's B(D) at the 'current' INS attitude or the 'first_estimate'
+
+    accel_bias_sigma: np.ndarray | None = None   #: drawn-truth σ of ∇_b per run, m/s²
+    gyro_drift_sigma: np.ndarray | None = None   #: drawn-truth σ of ε_b per run, rad/s
+    sensor_spec: SensorSpec | None = None        #: the IMU error model (SI), :mod:`insalign.physics.imu_spec`
+    Qd_full: np.ndarray | None = None            #: Q_d per step (n×n) from the spec (``qd: from_imu``)
+    bias_rate_rps: np.ndarray | None = None      #: 1/τ of [∇, ε] (``bias_model: gauss_markov``), 1/s
+    motion: Profile | None = None                #: turntable profile (``motion.kind: positions``), None: static
+
+    @property
+    def process_noise(self) -> np.ndarray:
+        """Q_d per filter step (n×n, SI): from the spec, or ``diag(qd_sigma²)``."""
+        return np.diag(self.qd_sigma**2) if self.Qd_full is None else self.Qd_full
+
+    @property
+    def general_process_model(self) -> bool:
+        """The filter's process model has a full Q_d or Gauss–Markov sensor states (the engine's
+        general predict); False keeps the original diagonal-Q_d random-constant path."""
+        return self.Qd_full is not None or self.bias_rate_rps is not None
+
+    def true_attitude_q(self, steps) -> np.ndarray:
+        """True ``q_ned_from_body`` after navigation steps ``steps`` (r,) → (r, 4), or (4,) when
+        the vehicle never turns (static)."""
+        if self.motion is None:
+            return self.q_ned_from_body
+        return quat_from_C(self.motion.attitude(np.asarray(steps) * self.step_dt_s))
+
+    def linearisation_schedule(self) -> list:
+        """``(C_ned_from_body, n_steps)`` pieces of the true attitude over the run (covariance mode)."""
+        if self.motion is None:
+            return [(self.C_body_from_ned.T, self.n_steps)]
+        return self.motion.linearisation_schedule(self.imu_dt_s, self.earth_rate_ned_rps, self.gravity_ned)
+
+    @property
+    def p0_per_run(self) -> bool:
+        """P(0) depends on the run: TRIAD's error map (and the scale-factor part of the bias σ
+        from the IMU spec) is evaluated at each run's TRIAD attitude."""
+        return self.scenario.filter.p0.from_ == "triad" or self.scenario.filter.p0.biases == "from_imu"
+
+    def initial_covariance(self, C_body_from_ned: np.ndarray) -> np.ndarray:
+        """P(0) (..., n, n) for a filter whose initial attitude is ``C_body_from_ned`` (..., 3, 3).
+
+        ``filter.p0: diagonal`` does not depend on it; ``triad`` evaluates the TRIAD error map at
+        that attitude. With ``second_order`` the block of c is ``E[ccᵀ]`` for Ψ ~ N(0, P_ψψ).
+        """
+        return initial_covariance(self.scenario, self.layout, C_body_from_ned)
+
+    @property
+    def p0_sigma(self) -> np.ndarray:
+        """√diag P(0), SI."""
+        return np.sqrt(np.diag(self.P0))
+
+    @property
+    def truth_mode(self) -> str:
+        """``drawn`` when a run's sensor errors are random (turn-on draws, drawn scale factors,
+        Gauss–Markov or random-walk biases), else ``fixed``."""
+        sp = self.sensor_spec
+        random_sensor = sp is not None and (sp.varies or sp.drawn_scale_factor)
+        drawn = self.accel_bias_sigma is not None or self.gyro_drift_sigma is not None
+        return "drawn" if drawn or random_sensor else "fixed"
+
+    @property
+    def n_records(self) -> int:
+        return self.n_steps // self.record_every + 1
+
+    @property
+    def record_steps(self) -> np.ndarray:
+        """Indices k (0 = end of the TRIAD window) of the stored records."""
+        return np.arange(self.n_records) * self.record_every
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return self.record_steps * self.step_dt_s
+
+    @property
+    def n_meas(self) -> int:
+        return 6 if self.magnetometer else 3
+
+
+def make_plan(scenario: Scenario) -> Plan:
+    """Derive the SI plan from a validated scenario (geomagnetic model evaluated here)."""
+    s = scenario
+    lat = s.site.latitude_deg * units.DEG
+    C_nb = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
+                                 s.attitude.yaw_deg * units.DEG)
+    imu_dt = 1.0 / s.imu.rate_hz
+    step_dt = 1.0 / s.ins.output_rate_hz
+    mag_kw = {}
+    if s.magnetometer.enabled:
+        mag_kw = _magnetometer_plan(s)
+    psi0 = (None if s.ins.initial_misalignment_deg is None
+            else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
+    layout = layout_for(s.filter.second_order, s.filter.estimate_scale_factors)
+    spec = spec_from_config(s.imu, imu_dt)
+    gyro_noise, accel_noise = white_sigmas(s, spec)
+    model = _process_model(s, spec, layout, C_nb, lat, step_dt)
+    qd = np.zeros(layout.n)
+    qd[:LAYOUT.n] = _sigmas_si(s.filter.qd)          # c: a random constant
+    if model["Qd_full"] is not None:
+        qd = np.sqrt(np.diag(model["Qd_full"]))
+    return Plan(
+        scenario=s,
+        latitude_rad=lat,
+        longitude_rad=s.site.longitude_deg * units.DEG,
+        height_m=s.site.height_m,
+        gravity_mps2=earth.normal_gravity(lat, s.site.height_m),
+        gravity_ned=earth.gravity_ned(lat, s.site.height_m),
+        earth_rate_ned_rps=earth.earth_rate_ned(lat),
+        C_body_from_ned=C_nb.T.copy(),
+        q_ned_from_body=quat_from_C(C_nb),
+        imu_dt_s=imu_dt,
+        step_dt_s=step_dt,
+        n_triad=int(round(s.ins.triad_window_s * s.imu.rate_hz)),
+        n_steps=int(round(s.duration_s * s.ins.output_rate_hz)),
+        record_every=s.output.record_every,
+        accel_bias_body=np.asarray(s.imu.accel_bias_mg, float) * units.MILLI_G,
+        gyro_drift_body=np.asarray(s.imu.gyro_drift_dph, float) * units.DEG_PER_HOUR,
+        accel_noise_mps2=accel_noise,
+        gyro_noise_rps=gyro_noise,
+        initial_misalignment_rad=psi0,
+        P0=initial_covariance(s, layout, C_nb.T),
+        accel_bias_sigma=(None if s.imu.accel_bias_sigma_mg is None
+                          else np.asarray(s.imu.accel_bias_sigma_mg, float) * units.MILLI_G),
+        gyro_drift_sigma=(None if s.imu.gyro_drift_sigma_dph is None
+                          else np.asarray(s.imu.gyro_drift_sigma_dph, float) * units.DEG_PER_HOUR),
+        qd_sigma=qd,
+        layout=layout,
+        jacobian=s.filter.jacobian,
+        velocity_sigma_mps=s.filter.velocity_sigma_mps,
+        velocity_noise_mps=s.ins.velocity_noise_mps,
+        kind=s.filter.kind,
+        reset_every=s.filter.reset_every_n if s.filter.reset == "every_n" else 1,
+        zupt=s.filter.velocity_reset == "zupt",
+        sensor_spec=spec,
+        **model,
+        **mag_kw,
+        motion=_motion_profile(s, step_dt),
+    )
+
+
+def white_sigmas(s: Scenario, spec: SensorSpec | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """σ per sample of the white gyro (rad/s) and accelerometer (m/s²) noise: the per-sample keys
+    as given (bit for bit the original computation), else N/√T of the densities."""
+    T = 1.0 / s.imu.rate_hz
+    spec = spec_from_config(s.imu, T) if spec is None else spec
+    g, a = s.imu.gyro_noise_per_sample_dph, s.imu.accel_noise_per_sample_mg
+    white = spec.white_sigma(T)
+    gyro = white[0:3] if g is None else np.asarray(g, float) * units.DEG_PER_HOUR
+    accel = white[3:6] if a is None else np.asarray(a, float) * units.MILLI_G
+    return gyro, accel
+
+
+def _process_model(s: Scenario, spec: SensorSpec, layout: StateLayout, C_ned_from_body: np.ndarray, lat: float,
+                   step_dt: float) -> dict:
+    """``Qd_full`` (``qd: from_imu``) and ``bias_rate_rps`` (``bias_model: gauss_markov``); both
+    None for the original typed diagonal Q_d and random-constant sensor states.
+
+    Q_d is evaluated at the scenario's attitude, the filter's nominal one: it depends on the
+    attitude only through unequal per-axis densities and the O(T²) bias-to-velocity terms, and
+    the INS attitude differs from it by the alignment error (< 1°). States beyond the 12 (c)
+    are random constants without driving noise: their rows of Q_d are zero.
+    """
+    from insalign.physics.error_model import system_matrix
+
+    gm = s.filter.bias_model == "gauss_markov"
+    rates = bias_rates_rps(spec, s.filter.bias_model) if gm else None
+    Qd = None
+    if s.filter.qd.from_ == "imu":
+        F = system_matrix(earth.earth_rate_ned(lat), earth.gravity_ned(lat, s.site.height_m), C_ned_from_body,
+                          bias_rate_rps=rates)
+        Qd = np.zeros((layout.n, layout.n))
+        Qd[:LAYOUT.n, :LAYOUT.n] = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
+    return {"Qd_full": Qd, "bias_rate_rps": rates}
+
+
+def _bias_sigmas_from_imu(s: Scenario, C_bn: np.ndarray) -> np.ndarray:
+    """σ of [∇, ε] (..., 6) from the IMU spec for a filter at the attitude(s) C_bn (..., 3, 3):
+    the second moment of each channel's constant error, with the scale factor acting on what
+    the sensor senses at that attitude (:meth:`SensorSpec.sensor_error_variance`)."""
+    lat = s.site.latitude_deg * units.DEG
+    spec = spec_from_config(s.imu, 1.0 / s.imu.rate_hz)
+    sensed = np.concatenate([C_bn @ earth.earth_rate_ned(lat), C_bn @ -earth.gravity_ned(lat, s.site.height_m)],
+                            axis=-1)
+    var = spec.sensor_error_variance(sensed)                       # [gyro | accel] order
+    return np.sqrt(np.concatenate([var[..., 3:6], var[..., 0:3]], axis=-1))
+
+
+def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.ndarray) -> np.ndarray:
+    """P(0) (..., n, n): diagonal from ``filter.p0``, or joint from the linearised TRIAD map
+    (``from: triad``) evaluated at the attitude(s) ``C_body_from_ned`` (..., 3, 3); the σ of
+    ∇ and ε from ``filter.p0`` or (``biases: from_imu``) from the IMU spec at that attitude."""
+    C_bn = np.asarray(C_body_from_ned, float)
+    sig = _sigmas_si(s.filter.p0)
+    lat = s.site.latitude_deg * units.DEG
+    g_ned = earth.gravity_ned(lat, s.site.height_m)
+    P = np.zeros(C_bn.shape[:-2] + (layout.n, layout.n))
+    if s.filter.p0.biases == "from_imu":        # σ per attitude: (..., 12)
+        sig = np.concatenate([np.broadcast_to(sig[:6], C_bn.shape[:-2] + (6,)), _bias_sigmas_from_imu(s, C_bn)],
+                             axis=-1)
+    if s.filter.p0.from_ == "diagonal":
+        if sig.ndim == 1:
+            P[..., :LAYOUT.n, :LAYOUT.n] = np.diag(sig**2)
+        else:
+            i = np.arange(LAYOUT.n)
+            P[..., i, i] = sig**2
+    else:
+        from insalign.physics.triad import error_jacobians
+        from insalign.physics.triad import initial_covariance as triad_covariance
+
+        gyro_noise, accel_noise = white_sigmas(s)
+        J_f, J_w = error_jacobians(C_bn, g_ned, earth.earth_rate_ned(lat))
+        n_window = int(round(s.ins.triad_window_s * s.imu.rate_hz))
+        if sig.ndim == 1:
+            P[..., :LAYOUT.n, :LAYOUT.n] = triad_covariance(
+                J_f, J_w, bias_var=sig[BIAS] ** 2, drift_var=sig[DRIFT] ** 2,
+                accel_noise_var=accel_noise ** 2, gyro_noise_var=gyro_noise ** 2,
+                n_window=n_window, velocity_var=sig[0:3] ** 2)
+        else:                                    # per-attitude bias σ: one TRIAD map each
+            for idx in np.ndindex(C_bn.shape[:-2]):
+                P[idx + (slice(0, LAYOUT.n), slice(0, LAYOUT.n))] = triad_covariance(
+                    J_f[idx], J_w[idx], bias_var=sig[idx][BIAS] ** 2, drift_var=sig[idx][DRIFT] ** 2,
+                    accel_noise_var=accel_noise ** 2, gyro_noise_var=gyro_noise ** 2,
+                    n_window=n_window, velocity_var=sig[idx][0:3] ** 2)
+    if layout.has(ACCEL_SCALE):
+        # scale factors: random constants; TRIAD sees s ⊙ (true value) as more bias, so with
+        # p0: triad ψ0 gains J_f diag(f_b) s_a + J_w diag(ω_b) s_g (at this attitude)
+        p0 = s.filter.p0
+        Sa = np.diag((np.asarray(p0.accel_scale_factor_ppm, float) * 1e-6) ** 2)
+        Sg = np.diag((np.asarray(p0.gyro_scale_factor_ppm, float) * 1e-6) ** 2)
+        sa, sg = layout.slice(ACCEL_SCALE), layout.slice(GYRO_SCALE)
+        P[..., sa, sa] = Sa
+        P[..., sg, sg] = Sg
+        if s.filter.p0.from_ == "triad":
+            f_b = C_bn @ -g_ned
+            w_b = C_bn @ earth.earth_rate_ned(lat)
+            A_f, A_w = J_f * f_b[..., None, :], J_w * w_b[..., None, :]      # J diag(v)
+            P[..., PSI, PSI] += (A_f @ Sa @ np.swapaxes(A_f, -1, -2) + A_w @ Sg @ np.swapaxes(A_w, -1, -2))
+            P[..., PSI, sa] = A_f @ Sa
+            P[..., PSI, sg] = A_w @ Sg
+            P[..., sa, PSI] = np.swapaxes(P[..., PSI, sa], -1, -2)
+            P[..., sg, PSI] = np.swapaxes(P[..., PSI, sg], -1, -2)
+    if layout.has(SECOND_ORDER):
+        from insalign.physics.error_model import second_order_covariance
+
+        c = layout.slice(SECOND_ORDER)
+        P[..., c, c] = second_order_covariance(P[..., PSI, PSI], -g_ned)
+    return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
+
+
+def _motion_profile(s: Scenario, step_dt: float) -> Profile | None:
+    """The turntable profile of ``motion.kind: positions`` (None when static)."""
+    if s.motion.kind != "positions":
+        return None
+    Cs = [C_ned_from_body_euler(p.roll_deg * units.DEG, p.pitch_deg * units.DEG, p.yaw_deg * units.DEG)
+          for p in s.motion.positions]
+    dwell = [int(round(p.dwell_s / step_dt)) for p in s.motion.positions]
+    return Profile.build(Cs, dwell, s.motion.slew_rate_dps * units.DEG, step_dt)
+
+
+def _magnetometer_plan(s: Scenario) -> dict:
+    """True field (model or override) and the per-axis noise σ = H · σ_heading (nT)."""
+    m = s.magnetometer
+    if m.field_ned_nT is not None:
+        ned = np.asarray(m.field_ned_nT, float)
+        info = {"model": "user", "epoch": float("nan")}
+    else:
+        from insalign.physics.geomag import geomagnetic_field
+
+        f = geomagnetic_field(s.site.latitude_deg, s.site.longitude_deg, s.site.height_m,
+                              s.site.date, model=m.model)
+        ned = np.asarray(f.ned_nT, float)
+        info = {"model": f.model, "epoch": float(f.epoch)}
+    horizontal = float(np.hypot(ned[0], ned[1]))
+    return {
+        "magnetometer": True,
+        "mag_field_ned_nT": ned,
+        "mag_sigma_nT": horizontal * m.heading_sigma_deg * units.DEG,
+        "mag_info": info,
+    }
