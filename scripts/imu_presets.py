@@ -18,12 +18,12 @@ import numpy as np
 
 from insalign import statistics as st
 from insalign import units
-from insalign.scenario.config import load_scenario, scenario_from_dict
+from insalign.core.states import LAYOUT
 from insalign.engine.covariance import riccati
 from insalign.io.imu_export import adev_interval, allan_figure, overlapping_adev, simulate_recording
 from insalign.physics.imu_spec import PRESETS
+from insalign.scenario.config import load_scenario, scenario_from_dict
 from insalign.scenario.plan import make_plan
-from insalign.core.states import LAYOUT
 
 ROOT = Path(__file__).resolve().parent.parent
 #: beyond this heading σ the small-angle error model (and so the number) means nothing

@@ -207,8 +207,8 @@ def _log_good(path):
 
 def _export_elsewhere(path):
     """An `align imu` export of GOOD recorded at latitude 10° (the scenario says −23.2°)."""
-    from insalign.scenario.config import scenario_from_dict
     from insalign.io.imu_export import simulate_recording, write_recording
+    from insalign.scenario.config import scenario_from_dict
     from insalign.scenario.plan import make_plan
 
     plan = make_plan(scenario_from_dict(dict(GOOD), {"site.latitude_deg": 10.0}))

@@ -113,8 +113,8 @@ def test_run_options_stay_out_of_the_stored_scenario(tmp_path):
 
 
 def test_library_options_follow_the_key_rules_before_any_file(tmp_path):
-    from insalign.scenario.config import ConfigError, load_scenario
     from insalign.engine.montecarlo import run_monte_carlo
+    from insalign.scenario.config import ConfigError, load_scenario
 
     s = load_scenario(_write(tmp_path, GOOD))
     for kw, field in (({"n_jobs": 0}, "monte_carlo.n_jobs"), ({"batch_size": -1}, "monte_carlo.batch_size"),
@@ -127,8 +127,8 @@ def test_library_options_follow_the_key_rules_before_any_file(tmp_path):
 def test_failures_are_still_announced_when_some_runs_are_healthy(tmp_path, monkeypatch, capsys):
     """Failure warnings are held only while no run is healthy (then NoUsableRuns replaces them)."""
     from insalign import engine, montecarlo
-    from insalign.scenario.config import scenario_from_dict
     from insalign.engine.health import NoUsableRuns
+    from insalign.scenario.config import scenario_from_dict
 
     real = engine.run_batch
     bad_runs = {1}

@@ -13,13 +13,13 @@ import pytest
 import yaml
 from scipy.stats import binom, chi2
 
-from insalign.scenario.config import scenario_from_dict
-from insalign.engine.covariance import riccati
-from insalign.engine.batch import run_batch
-from insalign.physics.error_model import second_order_covariance, second_order_term
-from insalign.filter.kalman import nees
-from insalign.scenario.plan import make_plan
 from insalign.core.states import BIAS, DRIFT, PSI, SECOND_ORDER, layout_for
+from insalign.engine.batch import run_batch
+from insalign.engine.covariance import riccati
+from insalign.filter.kalman import nees
+from insalign.physics.error_model import second_order_covariance, second_order_term
+from insalign.scenario.config import scenario_from_dict
+from insalign.scenario.plan import make_plan
 
 from .conftest import ROOT, make_scenario
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from insalign.physics.error_model import misalignment
 from insalign.core.rotations import C_from_rotvec, C_ned_from_body_euler, euler_from_C_ned_from_body, quat_from_C
+from insalign.physics.error_model import misalignment
 
 
 @pytest.mark.parametrize("yaw_deg", [0.0, 60.0, -135.0])

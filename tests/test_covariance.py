@@ -9,11 +9,11 @@ import yaml
 
 from insalign import cli
 from insalign import covariance as cov
-from insalign.scenario.config import ConfigError, load_scenario, scenario_from_dict
-from insalign.engine.montecarlo import run_monte_carlo
-from insalign.scenario.plan import make_plan
 from insalign.core.states import N_STATES
+from insalign.engine.montecarlo import run_monte_carlo
 from insalign.io.store import open_results
+from insalign.scenario.config import ConfigError, load_scenario, scenario_from_dict
+from insalign.scenario.plan import make_plan
 
 PERFECT = {
     "imu": {"gyro_noise_dph": 0.0, "gyro_drift_dph": 0.0, "accel_noise_mg": 0.0, "accel_bias_mg": 0.0},
@@ -147,8 +147,8 @@ def test_plot_and_summary_read_a_covariance_file(tmp_path):
     import json
 
     from insalign.cli import main
-    from insalign.scenario.config import scenario_from_dict
     from insalign.engine.covariance import plan_cases, run_cases
+    from insalign.scenario.config import scenario_from_dict
 
     s = scenario_from_dict({"duration_s": 20.0, "output": {"record_every": 25}})
     cases = plan_cases(s, tmp_path / "c.h5", None)

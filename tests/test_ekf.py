@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from insalign import units
+from insalign.core.rotations import C_from_rotvec, quat_from_rotvec, quat_multiply
 from insalign.engine.batch import run_batch
 from insalign.physics.error_model import misalignment
-from insalign.scenario.plan import make_plan
-from insalign.core.rotations import C_from_rotvec, quat_from_rotvec, quat_multiply
 from insalign.physics.strapdown import StrapdownINS
+from insalign.scenario.plan import make_plan
 
 from .conftest import make_scenario
 

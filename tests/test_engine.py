@@ -20,11 +20,11 @@ import pytest
 
 from insalign import engine
 from insalign.engine.batch import engine_id, engine_name, run_batch
-from insalign.physics.imu import ImuSimulator
-from insalign.filter.kalman import nees, normalised_error_squared
 from insalign.engine.montecarlo import run_monte_carlo
-from insalign.scenario.plan import make_plan
+from insalign.filter.kalman import nees, normalised_error_squared
 from insalign.io.store import ResultsError, ResultsWriter
+from insalign.physics.imu import ImuSimulator
+from insalign.scenario.plan import make_plan
 
 from .conftest import make_scenario
 

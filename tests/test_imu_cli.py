@@ -11,8 +11,8 @@ import yaml
 from scipy.stats import chi2
 
 from insalign.cli import main
-from insalign.scenario.config import scenario_from_dict
 from insalign.io.imu_export import FORMAT, read_spec
+from insalign.scenario.config import scenario_from_dict
 
 ALPHA = 1e-3
 

@@ -17,12 +17,12 @@ import pytest
 from insalign import engine
 from insalign import plan as plan_module
 from insalign import statistics as st
-from insalign.scenario.config import scenario_from_dict
-from insalign.engine.batch import run_batch
-from insalign.physics.imu import make_simulator
-from insalign.scenario.plan import make_plan
 from insalign.core.seeds import run_streams
 from insalign.core.states import LAYOUT
+from insalign.engine.batch import run_batch
+from insalign.physics.imu import make_simulator
+from insalign.scenario.config import scenario_from_dict
+from insalign.scenario.plan import make_plan
 
 GM_TRUTH = {"preset": "navigation", "gyro_drift_sigma_dph": 0.0, "accel_bias_sigma_mg": 0.0,
             "gyro_scale_factor_sigma_ppm": 0.0, "accel_scale_factor_sigma_ppm": 0.0}

@@ -16,9 +16,8 @@ import pytest
 from scipy.linalg import expm
 
 from insalign import units
-from insalign.scenario.config import ConfigError, scenario_from_dict
-from insalign.physics.error_model import Discretisation, sensor_block, system_matrix
 from insalign.io.imu_export import adev_interval, overlapping_adev, simulate_recording
+from insalign.physics.error_model import Discretisation, sensor_block, system_matrix
 from insalign.physics.imu_spec import (
     FLICKER_FLOOR,
     GM_PEAK_RATIO,
@@ -28,6 +27,7 @@ from insalign.physics.imu_spec import (
     gm_sigma_from_bias_instability,
     van_loan,
 )
+from insalign.scenario.config import ConfigError, scenario_from_dict
 from insalign.scenario.plan import make_plan
 
 FAMILY_ALPHA = 1e-3

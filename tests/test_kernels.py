@@ -11,16 +11,6 @@ import numpy as np
 import pytest
 
 from insalign import kalman
-from insalign.engine.batch import from_lanes, to_lanes
-from insalign.physics.error_model import (
-    Discretisation,
-    scale_states_lanes,
-    transition_rows_gm_lanes,
-    transition_rows_lanes,
-)
-from insalign.physics.imu import ImuSimulator, increments_lanes, make_simulator
-from insalign.physics.measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
-from insalign.scenario.plan import make_plan
 from insalign.core.rotations import (
     C_from_quat,
     C_from_quat_lanes,
@@ -31,7 +21,17 @@ from insalign.core.rotations import (
     quat_multiply_lanes,
 )
 from insalign.core.states import N_NAV, N_STATES
+from insalign.engine.batch import from_lanes, to_lanes
+from insalign.physics.error_model import (
+    Discretisation,
+    scale_states_lanes,
+    transition_rows_gm_lanes,
+    transition_rows_lanes,
+)
+from insalign.physics.imu import ImuSimulator, increments_lanes, make_simulator
+from insalign.physics.measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
 from insalign.physics.strapdown import StrapdownINS, reset_lanes, step_lanes
+from insalign.scenario.plan import make_plan
 
 from .conftest import make_scenario
 

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 from insalign import error_model, units
-from insalign.engine.batch import run_batch
-from insalign.physics.measurements import Aiding
-from insalign.engine.montecarlo import run_monte_carlo
-from insalign.scenario.plan import make_plan
 from insalign.core.rotations import C_from_rotvec
+from insalign.engine.batch import run_batch
+from insalign.engine.montecarlo import run_monte_carlo
+from insalign.physics.measurements import Aiding
+from insalign.scenario.plan import make_plan
 
 from .conftest import make_scenario
 

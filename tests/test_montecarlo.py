@@ -4,8 +4,8 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign.engine.montecarlo import run_monte_carlo
 from insalign.core.seeds import run_seed_sequence
+from insalign.engine.montecarlo import run_monte_carlo
 from insalign.io.store import open_results
 
 from .conftest import make_scenario

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from scipy.stats import binom, chi2
 
-from insalign.scenario.config import ConfigError
-from insalign.engine.covariance import riccati
-from insalign.engine.batch import run_batch
-from insalign.physics.motion import rotation_integral, sensed_rates
-from insalign.scenario.plan import make_plan
 from insalign.core.rotations import C_from_rotvec, C_ned_from_body_euler
 from insalign.core.units import DEG
+from insalign.engine.batch import run_batch
+from insalign.engine.covariance import riccati
+from insalign.physics.motion import rotation_integral, sensed_rates
+from insalign.scenario.config import ConfigError
+from insalign.scenario.plan import make_plan
 
 from .conftest import PERFECT_IMU, make_scenario
 

@@ -11,12 +11,12 @@ from scipy.linalg import subspace_angles
 
 from insalign import cli
 from insalign import observability as obs
-from insalign.scenario.config import scenario_from_dict
-from insalign.physics.error_model import system_matrix
-from insalign.physics.measurements import Aiding
-from insalign.scenario.plan import make_plan
 from insalign.core.rotations import C_ned_from_body_euler
 from insalign.core.states import N_STATES, SECOND_ORDER
+from insalign.physics.error_model import system_matrix
+from insalign.physics.measurements import Aiding
+from insalign.scenario.config import scenario_from_dict
+from insalign.scenario.plan import make_plan
 
 FIELD_NT = [15900.0, -6500.0, -15100.0]          # São José dos Campos, 2026 (physics notes), NED nT
 TILTED = {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0}

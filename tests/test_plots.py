@@ -14,11 +14,11 @@ import pytest
 from insalign import plots
 from insalign import statistics as st
 from insalign.cli import main
-from insalign.scenario.config import load_scenario
-from insalign.engine.montecarlo import run_monte_carlo
-from insalign.report.plots import figure_names
 from insalign.core.states import N_STATES
+from insalign.engine.montecarlo import run_monte_carlo
 from insalign.io.store import open_results
+from insalign.report.plots import figure_names
+from insalign.scenario.config import load_scenario
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
 GROUP_FILES = ["default_velocity", "default_misalignment", "default_accel_bias", "default_gyro_drift",

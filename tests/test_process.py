@@ -21,12 +21,12 @@ from scipy.stats import chi2
 
 from insalign import units
 from insalign.cli import main
-from insalign.scenario.config import load_scenario
-from insalign.engine.batch import attitude_estimate, run_batch
-from insalign.scenario.plan import make_plan
-from insalign.io.recorded import innovation_test, moved_spans, process, read_log
 from insalign.core.seeds import run_streams
 from insalign.core.states import BIAS, DRIFT, PSI
+from insalign.engine.batch import attitude_estimate, run_batch
+from insalign.io.recorded import innovation_test, moved_spans, process, read_log
+from insalign.scenario.config import load_scenario
+from insalign.scenario.plan import make_plan
 
 SCENARIO = {"name": "rec", "duration_s": 40.0, "monte_carlo": {"runs": 3, "seed": 11, "n_jobs": 1},
             "output": {"record_every": 5}}

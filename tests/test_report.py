@@ -23,11 +23,11 @@ import pytest
 
 from insalign import statistics as st
 from insalign.cli import main
-from insalign.scenario.config import load_scenario
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.engine.observability import analyse
 from insalign.report.render import fmt
 from insalign.report.report import OBSERVABILITY_FILE, VALUES_FILE, experiments
+from insalign.scenario.config import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs" / "assignment"

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from insalign.engine.batch import run_batch
-from insalign.scenario.plan import make_plan
 from insalign.io.store import RUN_CHUNK, ResultsWriter, encode_batch, fletcher32
+from insalign.scenario.plan import make_plan
 
 from .conftest import make_scenario
 

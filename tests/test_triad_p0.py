@@ -5,13 +5,13 @@ import pytest
 from scipy.stats import chi2
 
 from insalign import units
+from insalign.core.seeds import run_streams
+from insalign.core.states import BIAS, DRIFT, N_STATES, PSI, V
 from insalign.engine.batch import initial_attitude, run_batch
 from insalign.physics.error_model import misalignment
 from insalign.physics.imu import ImuSimulator, draw_truth
-from insalign.scenario.plan import make_plan
-from insalign.core.seeds import run_streams
-from insalign.core.states import BIAS, DRIFT, N_STATES, PSI, V
 from insalign.physics.triad import error_jacobians
+from insalign.scenario.plan import make_plan
 
 from .conftest import make_scenario
 

@@ -65,9 +65,9 @@ def _options(debug: Annotated[bool, typer.Option("--debug", help="show the trace
 
 
 def _bad_input_types():
-    from insalign.scenario.config import ConfigError
     from insalign.io.recorded import DataError
     from insalign.io.store import ResultsError
+    from insalign.scenario.config import ConfigError
 
     types = [ConfigError, ResultsError, BadInput, DataError]
     try:
@@ -152,8 +152,8 @@ def run(
                        n_jobs=n_jobs, batch_size=batch_size, backend=backend, scheduler=scheduler)
     scenario = _load(config, list(set_), **{"monte_carlo.runs": ("--runs", runs)})
     if explain_p0:
-        from insalign.scenario.plan import make_plan
         from insalign.analysis.statistics import print_covariance
+        from insalign.scenario.plan import make_plan
 
         print_covariance(make_plan(scenario).P0, title=f"P(0) of {scenario.name} ({scenario.filter.p0.from_})")
         return

@@ -43,6 +43,17 @@ from typing import NamedTuple
 
 import numpy as np
 
+from insalign.core.jit import ENGINE_ID, kernel
+from insalign.core.rotations import (
+    C_from_quat,
+    C_from_rotvec,
+    euler_from_C_ned_from_body,
+    quat_from_rotvec,
+    quat_multiply,
+)
+from insalign.core.schema import N_CALIB, BatchResult
+from insalign.core.seeds import run_streams
+from insalign.core.states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, N_NAV, PSI, SECOND_ORDER, SENSOR, V
 from insalign.filter import kalman
 from insalign.physics.error_model import (
     Discretisation,
@@ -54,15 +65,10 @@ from insalign.physics.error_model import (
     transition_rows_lanes,
 )
 from insalign.physics.imu import ImuSimulator, increments_lanes, make_simulator
-from insalign.core.jit import ENGINE_ID, kernel
 from insalign.physics.measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
-from insalign.scenario.plan import Plan
-from insalign.core.rotations import C_from_quat, C_from_rotvec, euler_from_C_ned_from_body, quat_from_rotvec, quat_multiply
-from insalign.core.schema import N_CALIB, BatchResult
-from insalign.core.seeds import run_streams
-from insalign.core.states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, N_NAV, PSI, SECOND_ORDER, SENSOR, V
 from insalign.physics.strapdown import StrapdownINS, reset_lanes, step_lanes
 from insalign.physics.triad import triad_from_increments
+from insalign.scenario.plan import Plan
 
 ENGINES = ("compiled", "reference")
 #: Steps advanced per call of the compiled kernel (speed only: no effect on the numbers).

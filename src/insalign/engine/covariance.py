@@ -32,13 +32,13 @@ import h5py
 import numpy as np
 import yaml
 
+from insalign.core.states import layout_for, layout_from_names
 from insalign.filter import kalman
-from insalign.scenario.config import ConfigError, Scenario, scenario_from_dict
+from insalign.io.store import partial_path, write_header
 from insalign.physics.error_model import Discretisation
 from insalign.physics.measurements import Aiding
+from insalign.scenario.config import ConfigError, Scenario, scenario_from_dict
 from insalign.scenario.plan import Plan, make_plan
-from insalign.core.states import layout_for, layout_from_names
-from insalign.io.store import partial_path, write_header
 
 #: ``mode`` attribute of a covariance-analysis results file.
 MODE = "covariance"

@@ -20,10 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from insalign.scenario.config import Scenario, run_options
 from insalign.engine.batch import LANES, engine_id, run_batch, warm_up
 from insalign.engine.health import NoUsableRuns, check_batch
-from insalign.scenario.plan import make_plan
 from insalign.engine.resources import (
     choose_batch_size,
     effective_n_jobs,
@@ -33,6 +31,8 @@ from insalign.engine.resources import (
     tasks_in_flight,
 )
 from insalign.io.store import RUN_CHUNK, NoSpace, ResultsWriter, chunk_moments, encode_batch, fletcher32, partial_path
+from insalign.scenario.config import Scenario, run_options
+from insalign.scenario.plan import make_plan
 
 
 def compute_batch(plan, runs, compression):

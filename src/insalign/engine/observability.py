@@ -37,14 +37,14 @@ import numpy as np
 from scipy.linalg import expm
 
 from insalign.core import units
-from insalign.scenario.config import Attitude, Scenario
-from insalign.engine.covariance import riccati
 from insalign.core.earth import OMEGA_IE
-from insalign.physics.error_model import system_matrix
-from insalign.physics.measurements import Aiding
-from insalign.scenario.plan import Plan, make_plan
 from insalign.core.rotations import C_ned_from_body_euler
 from insalign.core.states import LAYOUT, MISALIGNMENT, SECOND_ORDER, VELOCITY, StateGroup, StateLayout
+from insalign.engine.covariance import riccati
+from insalign.physics.error_model import system_matrix
+from insalign.physics.measurements import Aiding
+from insalign.scenario.config import Attitude, Scenario
+from insalign.scenario.plan import Plan, make_plan
 
 #: Singular values below REL_FLOOR · s_max are numerically zero. With the scaling above the
 #: smallest observable singular value of this model is ≳ 1e-6 s_max and the zero ones ≲ 1e-16 s_max.

@@ -10,8 +10,8 @@ import math
 import os
 import shutil
 
-from insalign.scenario.plan import Plan
 from insalign.core.schema import axis_lengths, recorded
+from insalign.scenario.plan import Plan
 
 #: Peak RSS of a whole run (parent + workers) to stay within.
 RSS_BUDGET_BYTES = 768 * 2**20

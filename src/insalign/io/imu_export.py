@@ -33,10 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from insalign import __version__
+from insalign.core.seeds import run_streams
 from insalign.physics.imu import make_simulator, true_angular_rate_body, true_specific_force_body
 from insalign.physics.imu_spec import SensorSpec, gm_allan_variance
 from insalign.scenario.plan import Plan
-from insalign.core.seeds import run_streams
 
 FORMAT = "insalign-imu"
 FORMAT_VERSION = 1

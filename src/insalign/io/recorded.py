@@ -27,8 +27,8 @@ import numpy as np
 import yaml
 
 from insalign.core import units
-from insalign.scenario.plan import Plan, make_plan
 from insalign.core.states import DRIFT
+from insalign.scenario.plan import Plan, make_plan
 
 #: ``mode`` attribute of a results file written by ``align process``.
 MODE = "recorded"
@@ -496,9 +496,9 @@ def recorded_plan(log: ImuLog, scenario) -> Plan:
     """The plan of a log: the scenario with one run over the whole log (the samples after the
     TRIAD window, whole 4-sample steps; fewer than 4 left over are not used) and TRIAD's
     attitude of the first window as the nominal attitude. Runs the data checks."""
-    from insalign.scenario.config import scenario_from_dict
     from insalign.core.rotations import euler_from_C_ned_from_body
     from insalign.physics.triad import triad_from_increments
+    from insalign.scenario.config import scenario_from_dict
 
     base = yaml.safe_load(scenario.to_yaml())
     plan0 = make_plan(scenario_from_dict(base, {"monte_carlo.runs": 1}, source="align process"))

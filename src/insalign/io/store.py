@@ -20,8 +20,8 @@ import numpy as np
 
 from insalign import __version__
 from insalign.core.jit import kernel
-from insalign.scenario.plan import Plan
 from insalign.core.schema import STATS_MOMENTS, BatchResult, recorded, shape
+from insalign.scenario.plan import Plan
 
 FORMAT = "insalign-results"
 FORMAT_VERSION = 1

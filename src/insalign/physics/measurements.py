@@ -18,9 +18,9 @@ from __future__ import annotations
 import numpy as np
 
 from insalign.core.jit import kernel
-from insalign.scenario.plan import Plan
 from insalign.core.rotations import skew
 from insalign.core.states import N_STATES, PSI, V
+from insalign.scenario.plan import Plan
 
 
 def _draw(generators, n: int) -> np.ndarray:

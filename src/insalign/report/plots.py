@@ -292,9 +292,9 @@ def profile_angles_deg(an: st.Analysis) -> np.ndarray | None:
     (``motion.kind: positions``), from its stored scenario; None for a static one."""
     if (an.config.get("motion") or {}).get("kind") != "positions":
         return None
+    from insalign.core.rotations import euler_from_C_ned_from_body
     from insalign.scenario.config import scenario_from_dict
     from insalign.scenario.plan import make_plan
-    from insalign.core.rotations import euler_from_C_ned_from_body
 
     prof = make_plan(scenario_from_dict(an.config)).motion       # the plan owns the profile
     eul = np.degrees(euler_from_C_ned_from_body(prof.attitude(np.asarray(an.time_s, float))))

@@ -179,7 +179,7 @@ def environment():
     """The Jinja2 environment of ``insalign/report/templates`` (StrictUndefined: a missing key is an error)."""
     import jinja2
 
-    env = jinja2.Environment(loader=jinja2.PackageLoader("insalign.report.report", "templates"), undefined=jinja2.StrictUndefined,
+    env = jinja2.Environment(loader=jinja2.PackageLoader("insalign.report", "templates"), undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,
                              autoescape=False, finalize=_finalize)
     env.filters["u"] = _show
@@ -216,7 +216,7 @@ def render(template: str, values: Values | None = None, **context) -> str:
 
 
 def template_text(name: str) -> str:
-    return resources.files("insalign.report.report").joinpath("templates", name).read_text(encoding="utf-8")
+    return resources.files("insalign.report").joinpath("templates", name).read_text(encoding="utf-8")
 
 
 # ============================================================================ Markdown → HTML

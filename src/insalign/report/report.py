@@ -192,7 +192,7 @@ class Experiment:
 
     @property
     def honest(self):
-        """The groups the verdicts judge (every group but velocity, :func:`insalign.analysis.statistics.honest_groups`)."""
+        """The groups the verdicts judge (all but velocity, :func:`~insalign.analysis.statistics.honest_groups`)."""
         return st.honest_groups(self.layout)
 
     # ---------------------------------------------------------------- what the template reads

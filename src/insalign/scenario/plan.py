@@ -9,13 +9,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from insalign.core import earth
-from insalign.core import units
-from insalign.scenario.config import Scenario
+from insalign.core import earth, units
+from insalign.core.rotations import C_ned_from_body_euler, quat_from_C
+from insalign.core.states import (
+    ACCEL_SCALE,
+    BIAS,
+    DRIFT,
+    GYRO_SCALE,
+    LAYOUT,
+    PSI,
+    SECOND_ORDER,
+    StateLayout,
+    layout_for,
+)
 from insalign.physics.imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
 from insalign.physics.motion import Profile
-from insalign.core.rotations import C_ned_from_body_euler, quat_from_C
-from insalign.core.states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, LAYOUT, PSI, SECOND_ORDER, StateLayout, layout_for
+from insalign.scenario.config import Scenario
 
 
 def _sigmas_si(s) -> np.ndarray:
