@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from insalign import statistics as st
-from insalign import units
+from insalign.analysis import statistics as st
+from insalign.core import units
 from insalign.core.states import LAYOUT
 from insalign.engine.covariance import riccati
 from insalign.io.imu_export import adev_interval, allan_figure, overlapping_adev, simulate_recording

@@ -8,8 +8,8 @@ import pytest
 import yaml
 
 from insalign import cli
-from insalign import covariance as cov
 from insalign.core.states import N_STATES
+from insalign.engine import covariance as cov
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.io.store import open_results
 from insalign.scenario.config import ConfigError, load_scenario, scenario_from_dict

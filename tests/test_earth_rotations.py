@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from insalign import earth, rotations, units
+from insalign.core import earth, rotations, units
 
 
 def test_somigliana_gravity_matches_reference_numbers():

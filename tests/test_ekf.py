@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from insalign import units
+from insalign.core import units
 from insalign.core.rotations import C_from_rotvec, quat_from_rotvec, quat_multiply
 from insalign.engine.batch import run_batch
 from insalign.physics.error_model import misalignment

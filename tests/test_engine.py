@@ -18,7 +18,7 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign import engine
+from insalign.engine import batch as engine
 from insalign.engine.batch import engine_id, engine_name, run_batch
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.filter.kalman import nees, normalised_error_squared
@@ -135,7 +135,8 @@ def test_kernels_cache_in_their_own_folder_and_leave_numba_config_alone():
     user's own numba code uses) is left at its default."""
     import numba.core.config as numba_config
 
-    from insalign import jit, kalman
+    from insalign.core import jit
+    from insalign.filter import kalman
 
     assert numba_config.CACHE_DIR == ""
     assert jit.source_hash() in str(jit.cache_dir())

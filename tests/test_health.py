@@ -3,7 +3,8 @@
 import h5py
 import numpy as np
 
-from insalign import engine, montecarlo
+from insalign.engine import batch as engine
+from insalign.engine import montecarlo
 from insalign.engine.health import check_batch
 from insalign.scenario.plan import make_plan
 

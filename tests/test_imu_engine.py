@@ -14,13 +14,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from insalign import engine
-from insalign import plan as plan_module
-from insalign import statistics as st
+from insalign.analysis import statistics as st
 from insalign.core.seeds import run_streams
 from insalign.core.states import LAYOUT
+from insalign.engine import batch as engine
 from insalign.engine.batch import run_batch
 from insalign.physics.imu import make_simulator
+from insalign.scenario import plan as plan_module
 from insalign.scenario.config import scenario_from_dict
 from insalign.scenario.plan import make_plan
 

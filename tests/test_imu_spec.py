@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from insalign import units
+from insalign.core import units
 from insalign.io.imu_export import adev_interval, overlapping_adev, simulate_recording
 from insalign.physics.error_model import Discretisation, sensor_block, system_matrix
 from insalign.physics.imu_spec import (

@@ -5,9 +5,10 @@ import pytest
 from scipy.linalg import expm
 from scipy.signal import cont2discrete
 
-from insalign import error_model, units
+from insalign.core import units
 from insalign.core.rotations import C_from_quat, quat_conjugate, quat_multiply, rotvec_from_quat
 from insalign.engine.batch import initial_attitude
+from insalign.physics import error_model
 from insalign.physics.error_model import misalignment
 from insalign.physics.imu import ImuSimulator, true_angular_rate_body, true_specific_force_body
 from insalign.physics.strapdown import StrapdownINS

@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from insalign import kalman
 from insalign.core.rotations import (
     C_from_quat,
     C_from_quat_lanes,
@@ -22,6 +21,7 @@ from insalign.core.rotations import (
 )
 from insalign.core.states import N_NAV, N_STATES
 from insalign.engine.batch import from_lanes, to_lanes
+from insalign.filter import kalman
 from insalign.physics.error_model import (
     Discretisation,
     scale_states_lanes,

@@ -4,10 +4,11 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign import error_model, units
+from insalign.core import units
 from insalign.core.rotations import C_from_rotvec
 from insalign.engine.batch import run_batch
 from insalign.engine.montecarlo import run_monte_carlo
+from insalign.physics import error_model
 from insalign.physics.measurements import Aiding
 from insalign.scenario.plan import make_plan
 

@@ -10,9 +10,9 @@ import yaml
 from scipy.linalg import subspace_angles
 
 from insalign import cli
-from insalign import observability as obs
 from insalign.core.rotations import C_ned_from_body_euler
 from insalign.core.states import N_STATES, SECOND_ORDER
+from insalign.engine import observability as obs
 from insalign.physics.error_model import system_matrix
 from insalign.physics.measurements import Aiding
 from insalign.scenario.config import scenario_from_dict

@@ -11,12 +11,12 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign import plots
-from insalign import statistics as st
+from insalign.analysis import statistics as st
 from insalign.cli import main
 from insalign.core.states import N_STATES
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.io.store import open_results
+from insalign.report import plots
 from insalign.report.plots import figure_names
 from insalign.scenario.config import load_scenario
 

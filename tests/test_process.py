@@ -19,8 +19,8 @@ import pytest
 import yaml
 from scipy.stats import chi2
 
-from insalign import units
 from insalign.cli import main
+from insalign.core import units
 from insalign.core.seeds import run_streams
 from insalign.core.states import BIAS, DRIFT, PSI
 from insalign.engine.batch import attitude_estimate, run_batch

@@ -234,7 +234,7 @@ def test_a_file_too_large_for_the_disk_is_refused_before_any_computation(tmp_pat
 
 
 def test_yes_skips_the_disk_space_check(tmp_path, cfg, monkeypatch):
-    from insalign import montecarlo
+    from insalign.engine import montecarlo
     from insalign.io.store import NoSpace
 
     monkeypatch.setattr(montecarlo, "free_bytes", lambda path: 1000)

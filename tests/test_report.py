@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign import statistics as st
+from insalign.analysis import statistics as st
 from insalign.cli import main
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.engine.observability import analyse

@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign import statistics as st
+from insalign.analysis import statistics as st
 from insalign.core.states import N_STATES
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from insalign import units
+from insalign.core import units
 from insalign.core.seeds import run_streams
 from insalign.core.states import BIAS, DRIFT, N_STATES, PSI, V
 from insalign.engine.batch import initial_attitude, run_batch

@@ -179,7 +179,8 @@ def environment():
     """The Jinja2 environment of ``insalign/report/templates`` (StrictUndefined: a missing key is an error)."""
     import jinja2
 
-    env = jinja2.Environment(loader=jinja2.PackageLoader("insalign.report", "templates"), undefined=jinja2.StrictUndefined,
+    env = jinja2.Environment(loader=jinja2.PackageLoader("insalign.report", "templates"),
+                             undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,
                              autoescape=False, finalize=_finalize)
     env.filters["u"] = _show
