@@ -494,3 +494,56 @@ def _joseph_update_lanes(m: int):
 #: Velocity and magnetometer: H = [[I₃ 0 0 0], [0 [m_NED×] 0 0]] (m = 6). (The velocity alone,
 #: H = [I₃ 0], has its own unrolled form, :func:`update_direct_lanes`.)
 update_velocity_mag_lanes = _joseph_update_lanes(6)
+
+
+# --- plain twins of the per-lane forms (the reference engine's phases; same signatures) ----------
+# Each splits PX = [P ; xᵀ] (N + 1, N, W) into x (W, N) and P (W, N, N), calls the readable form
+# (:func:`predict`, :func:`update`) and writes the result back in place.
+
+def _split(PX):
+    P = np.moveaxis(PX[:-1], -1, 0)
+    x = np.moveaxis(PX[-1], -1, 0)
+    return x, P
+
+
+def _join(PX, x, P):
+    PX[:-1] = np.moveaxis(P, 0, -1)
+    PX[-1] = np.moveaxis(x, 0, -1)
+
+
+def predict_lanes_numpy(PX, PhiA, M, qd, Y, W, N):
+    """Plain twin of :func:`predict_lanes`: Φ = [[Φ_A, M], [0, I]] built whole, then :func:`predict`."""
+    Phi = np.zeros((W, N, N))
+    Phi[:, :N_NAV, :N_NAV] = PhiA
+    Phi[:, :N_NAV, N_NAV:] = np.moveaxis(M, -1, 0)
+    Phi[:, N_NAV:, N_NAV:] = np.eye(N - N_NAV)
+    x, P = predict(*_split(PX), Phi, qd)
+    _join(PX, x, P)
+
+
+def add_off_diagonal_lanes_numpy(PX, Q_off, W):
+    """Plain twin of :func:`add_off_diagonal_lanes`."""
+    PX[:-1] += Q_off[..., None]
+
+
+def _update_numpy(PX, z, H, R, S, nu):
+    x, P = _split(PX)
+    innovation = np.moveaxis(z, -1, 0) - (H @ x[..., None])[..., 0]
+    x, P, S_b = update(x, P, innovation, H, R)
+    _join(PX, x, P)
+    S[...] = np.moveaxis(S_b, 0, -1)
+    nu[...] = np.moveaxis(innovation, 0, -1)
+
+
+def update_direct_lanes_numpy(PX, z, R, S, Sinv, K, WT, T, nu, W, N):
+    """Plain twin of :func:`update_direct_lanes`: :func:`update` with H = [I₃ 0]."""
+    H = np.zeros((3, N))
+    H[:, :3] = np.eye(3)
+    _update_numpy(PX, z, H, R, S, nu)
+
+
+def update_velocity_mag_lanes_numpy(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N):
+    """Plain twin of :data:`update_velocity_mag_lanes`: :func:`update` with H = [H_c 0]."""
+    H = np.zeros((Hc.shape[0], N))
+    H[:, :Hc.shape[1]] = Hc
+    _update_numpy(PX, z, H, R, S, nu)

@@ -312,3 +312,58 @@ def transition_rows_lanes(C, Gamma, M, W):
                 for c in range(3):
                     for w in range(W):
                         M[3 * bi + rr, 3 * bj + c, w] = g0 * C[0, c, w] + g1 * C[1, c, w] + g2 * C[2, c, w]
+
+
+# --- plain twins of the per-lane forms (the reference engine's phases; same signatures) ----------
+
+def transition_rows_lanes_numpy(C, Gamma, M, W):
+    """Plain twin of :func:`transition_rows_lanes`: ``M[:, 0:6] = Γ B(D)`` from :func:`sensor_block`."""
+    GB = Gamma @ sensor_block(np.moveaxis(C, -1, 0))                 # (W, 6, 6)
+    M[:, 0:6] = np.moveaxis(GB, 0, -1)
+
+
+def transition_rows_gm_lanes_numpy(C, Gammas, M, W):
+    """Plain twin of :func:`transition_rows_gm_lanes`: column j of ``Γ_j B(D)``."""
+    B = sensor_block(np.moveaxis(C, -1, 0))                          # (W, 6, 6)
+    for j in range(6):
+        M[:, j] = np.moveaxis(Gammas[j] @ B[:, :, j, None], 0, -1)[:, 0]
+
+
+def scale_states_lanes_numpy(PX, scale, W):
+    """Plain twin of :func:`scale_states_lanes`."""
+    PX *= (np.append(scale, 1.0)[:, None] * scale[None, :])[..., None]
+
+
+def scale_factor_rows_lanes_numpy(M, fb, wb, sa, sg, W):
+    """Plain twin of :func:`scale_factor_rows_lanes`."""
+    M[:, sa - N_NAV:sa - N_NAV + 3] = M[:, 0:3] * fb[None]
+    M[:, sg - N_NAV:sg - N_NAV + 3] = M[:, 3:6] * wb[None]
+
+
+@kernel
+def hold_attitude_lanes(C, Cm, W):
+    """``Cm ← C`` (3, 3, W): the attitude at the start of a step, for :func:`mid_attitude_lanes`."""
+    for r in range(3):
+        for c in range(3):
+            for w in range(W):
+                Cm[r, c, w] = C[r, c, w]
+
+
+def hold_attitude_lanes_numpy(C, Cm, W):
+    """Plain twin of :func:`hold_attitude_lanes`."""
+    Cm[...] = C
+
+
+@kernel
+def mid_attitude_lanes(Cm, C, W):
+    """``Cm ← ½ (Cm + C)``: the step's mid attitude where Φ's B(D) is taken while turning (at the
+    start attitude it lags a slew by half a step, which the velocity resolves)."""
+    for r in range(3):
+        for c in range(3):
+            for w in range(W):
+                Cm[r, c, w] = 0.5 * (Cm[r, c, w] + C[r, c, w])
+
+
+def mid_attitude_lanes_numpy(Cm, C, W):
+    """Plain twin of :func:`mid_attitude_lanes`."""
+    Cm[...] = 0.5 * (Cm + C)

@@ -316,3 +316,48 @@ def increments_lanes(raw, row0, b0, nb, sigma, mean, var, T, a, f, W):
                 bb = b0 + min(w, nb - 1)
                 a[s, c, w] = (raw[bb, row0 + s, c] * sa + mean[c, w]) * T
                 f[s, c, w] = (raw[bb, row0 + s, 3 + c] * sf + mean[3 + c, w]) * T
+
+
+def increments_lanes_numpy(raw, row0, b0, nb, sigma, mean, var, T, a, f, W):
+    """Plain twin of :func:`increments_lanes` (the same arithmetic, numpy over the lanes)."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    rows = raw[bb, row0:row0 + 4] * sigma + np.swapaxes(mean, 0, 1)[:, None, :]      # (W, 4, 6)
+    if var.shape[1] > 0:
+        rows = rows + var[bb, row0:row0 + 4]
+    rows = rows * T
+    a[...] = np.moveaxis(rows[..., 0:3], 0, -1)
+    f[...] = np.moveaxis(rows[..., 3:6], 0, -1)
+
+
+@kernel
+def compensate_lanes(a, f, calib, T, W):
+    """Sensor compensation with the EKF's accumulated calibration ``calib = [Σ∇̂ | Σε̂]`` (6, W)
+    (state order, m/s², rad/s): ``α ← α − Σε̂ T``, ``Δβ ← Δβ − Σ∇̂ T`` for the step's four samples
+    a, f (4, 3, W) in place."""
+    for s in range(4):
+        for c in range(3):
+            for w in range(W):
+                a[s, c, w] = a[s, c, w] - calib[3 + c, w] * T
+                f[s, c, w] = f[s, c, w] - calib[c, w] * T
+
+
+def compensate_lanes_numpy(a, f, calib, T, W):
+    """Plain twin of :func:`compensate_lanes`."""
+    a -= (calib[3:6] * T)[None]
+    f -= (calib[0:3] * T)[None]
+
+
+@kernel
+def mean_sensed_lanes(a, f, T, fb, wb, W):
+    """The step's mean sensed specific force fb (m/s²) and rate wb (rad/s), (3, W), from its four
+    increments a, f (4, 3, W) (where the scale-factor columns of Φ are evaluated)."""
+    for c in range(3):
+        for w in range(W):
+            fb[c, w] = (f[0, c, w] + f[1, c, w] + f[2, c, w] + f[3, c, w]) / (4.0 * T)
+            wb[c, w] = (a[0, c, w] + a[1, c, w] + a[2, c, w] + a[3, c, w]) / (4.0 * T)
+
+
+def mean_sensed_lanes_numpy(a, f, T, fb, wb, W):
+    """Plain twin of :func:`mean_sensed_lanes`."""
+    fb[...] = f.mean(axis=0) / T
+    wb[...] = a.mean(axis=0) / T

@@ -162,3 +162,16 @@ def magnetometer_z_lanes(C, sample, i, b0, nb, field, z, row0, W):
             bb = b0 + min(w, nb - 1)
             s = C[r, 0, w] * sample[bb, i, 0] + C[r, 1, w] * sample[bb, i, 1] + C[r, 2, w] * sample[bb, i, 2]
             z[row0 + r, w] = s - field[r]
+
+
+def velocity_z_lanes_numpy(v, noise, i, b0, nb, z, row0, W):
+    """Plain twin of :func:`velocity_z_lanes` (:meth:`Velocity.z`)."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    z[row0:row0 + 3] = v if noise.shape[1] == 0 else v + np.moveaxis(noise[bb, i], 0, -1)
+
+
+def magnetometer_z_lanes_numpy(C, sample, i, b0, nb, field, z, row0, W):
+    """Plain twin of :func:`magnetometer_z_lanes`: ``D_p^b m̃_b − m_NED`` (:meth:`Magnetometer.z`)."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    Cb = np.moveaxis(C, -1, 0)
+    z[row0:row0 + 3] = np.moveaxis((Cb @ sample[bb, i][..., None])[..., 0] - field, 0, -1)

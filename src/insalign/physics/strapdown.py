@@ -91,6 +91,29 @@ def step_increments(dtheta: np.ndarray, dv: np.ndarray, coning: bool = True) -> 
     return phi, dv_b
 
 
+def mechanise(mech: Mechanisation, q, C, v, dtheta, dv):
+    """One output step of the mechanisation (plain form): the state ``q_ned_from_body`` (B, 4),
+    ``C_ned_from_body`` (B, 3, 3) (the attitude at the start of the step) and ``v_ned`` (B, 3)
+    m/s, with the step's four sub-increments dtheta, dv (B, 4, 3) rad, m/s. Returns new q, C, v."""
+    phi, dv_b = step_increments(dtheta, dv, mech.coning)
+    q = quat_multiply(mech.q_frame, quat_multiply(q, quat_from_rotvec(phi)))
+    q /= np.sqrt((q * q).sum(axis=-1))[:, None]
+    # velocity with the attitude at the start of the step, then the frame-rotation term −½[ζ×]
+    dv_n = (C @ dv_b[..., None])[..., 0]
+    dv_n -= 0.5 * cross(np.broadcast_to(mech.zeta, dv_n.shape), dv_n)
+    coriolis = cross(np.broadcast_to(mech.two_omega, v.shape), v)
+    v = v + ((mech.g_ned - coriolis) * mech.dt + dv_n)
+    return q, C_from_quat(q), v
+
+
+def rotate_navigation_side(q, psi):
+    """``D_p^b ← exp([ψ×]) D_p^b`` for q_ned_from_body (B, 4) and ψ (B, 3) rad: the EKF's attitude
+    reset (rotation on the navigation side, the left of body→NED), renormalised."""
+    q = quat_multiply(quat_from_rotvec(psi), q)
+    q /= np.sqrt((q * q).sum(axis=-1))[:, None]
+    return q
+
+
 class StrapdownINS:
     """Batched attitude/velocity mechanisation in the local NED frame at a fixed position.
 
@@ -124,17 +147,8 @@ class StrapdownINS:
             raise ValueError("the strapdown algorithm takes 4 sub-increments per step")
         B = self.v_ned.shape[0]
         dtheta, dv = np.broadcast_to(dtheta, (B, 4, 3)), np.broadcast_to(dv, (B, 4, 3))
-        m = self.mech
-        phi, dv_b = step_increments(dtheta, dv, m.coning)
-        q = quat_multiply(m.q_frame, quat_multiply(self.q_ned_from_body, quat_from_rotvec(phi)))
-        q /= np.sqrt((q * q).sum(axis=-1))[:, None]
-        # velocity with the attitude at the start of the step, then the frame-rotation term −½[ζ×]
-        dv_n = (self.C_ned_from_body @ dv_b[..., None])[..., 0]
-        dv_n -= 0.5 * cross(np.broadcast_to(m.zeta, dv_n.shape), dv_n)
-        coriolis = cross(np.broadcast_to(m.two_omega, self.v_ned.shape), self.v_ned)
-        self.v_ned = self.v_ned + ((m.g_ned - coriolis) * m.dt + dv_n)
-        self.q_ned_from_body = q
-        self.C_ned_from_body = C_from_quat(q)
+        self.q_ned_from_body, self.C_ned_from_body, self.v_ned = mechanise(
+            self.mech, self.q_ned_from_body, self.C_ned_from_body, self.v_ned, dtheta, dv)
 
     def reset(self, misalignment_ned: np.ndarray | None = None, zero_velocity: bool = False) -> None:
         """EKF reset: remove an estimated misalignment ψ̂ (rad, NED) and/or zero the velocity.
@@ -144,10 +158,8 @@ class StrapdownINS:
         """
         if misalignment_ned is not None:
             psi = np.broadcast_to(np.asarray(misalignment_ned, float), self.v_ned.shape)
-            q = quat_multiply(quat_from_rotvec(psi), self.q_ned_from_body)
-            q /= np.sqrt((q * q).sum(axis=-1))[:, None]
-            self.q_ned_from_body = q
-            self.C_ned_from_body = C_from_quat(q)
+            self.q_ned_from_body = rotate_navigation_side(self.q_ned_from_body, psi)
+            self.C_ned_from_body = C_from_quat(self.q_ned_from_body)
         if zero_velocity:
             self.v_ned = np.zeros_like(self.v_ned)
 
@@ -235,3 +247,16 @@ def reset_lanes(psi, q, C, r, W):
     quat_multiply_lanes(r, q, q, W)
     quat_normalise_lanes(q, W)
     C_from_quat_lanes(q, C, W)
+
+
+def step_lanes_numpy(mech, a, f, q, C, v, phi, dv_b, r, W):
+    """Plain twin of :func:`step_lanes`: :func:`mechanise` over the lanes."""
+    qn, Cn, vn = mechanise(mech, np.moveaxis(q, -1, 0), np.moveaxis(C, -1, 0), np.moveaxis(v, -1, 0),
+                           np.moveaxis(a, -1, 0), np.moveaxis(f, -1, 0))
+    q[...], C[...], v[...] = np.moveaxis(qn, 0, -1), np.moveaxis(Cn, 0, -1), np.moveaxis(vn, 0, -1)
+
+
+def reset_lanes_numpy(psi, q, C, r, W):
+    """Plain twin of :func:`reset_lanes`: :func:`rotate_navigation_side` over the lanes."""
+    qn = rotate_navigation_side(np.moveaxis(q, -1, 0), np.moveaxis(psi, -1, 0))
+    q[...], C[...] = np.moveaxis(qn, 0, -1), np.moveaxis(C_from_quat(qn), 0, -1)

@@ -1,0 +1,53 @@
+"""The loop's phases, compiled: one name per phase, bound to its numba kernel.
+
+:mod:`insalign.filter.plain` binds the same names to the plain numpy twins; the time loop
+(:mod:`insalign.filter.loop`) is written once against these names (the way
+``scipy.spatial.transform`` pairs a compiled and a plain module with one set of names).
+"""
+
+from insalign.filter.kalman import add_off_diagonal_lanes as add_off_diagonal
+from insalign.filter.kalman import predict_lanes as predict
+from insalign.filter.kalman import update_direct_lanes as update_direct
+from insalign.filter.kalman import update_velocity_mag_lanes as update_velocity_mag
+from insalign.filter.phases import constant_rows_lanes as constant_rows
+from insalign.filter.phases import ekf_reset_lanes as ekf_reset
+from insalign.filter.phases import record_post_lanes as record_post
+from insalign.filter.phases import record_prior_lanes as record_prior
+from insalign.filter.phases import record_reset_lanes as record_reset
+from insalign.physics.error_model import hold_attitude_lanes as hold_attitude
+from insalign.physics.error_model import mid_attitude_lanes as mid_attitude
+from insalign.physics.error_model import scale_factor_rows_lanes as scale_factor_rows
+from insalign.physics.error_model import scale_states_lanes as scale_states
+from insalign.physics.error_model import transition_rows_gm_lanes as transition_rows_gm
+from insalign.physics.error_model import transition_rows_lanes as transition_rows
+from insalign.physics.imu import compensate_lanes as compensate
+from insalign.physics.imu import increments_lanes as increments
+from insalign.physics.imu import mean_sensed_lanes as mean_sensed
+from insalign.physics.measurements import magnetometer_z_lanes as magnetometer_z
+from insalign.physics.measurements import velocity_z_lanes as velocity_z
+from insalign.physics.strapdown import step_lanes as mechanise
+
+#: the phase names, the same in both backends (tests/test_loop.py checks the signatures agree)
+__all__ = [
+    "add_off_diagonal",
+    "compensate",
+    "constant_rows",
+    "ekf_reset",
+    "hold_attitude",
+    "increments",
+    "magnetometer_z",
+    "mean_sensed",
+    "mechanise",
+    "mid_attitude",
+    "predict",
+    "record_post",
+    "record_prior",
+    "record_reset",
+    "scale_factor_rows",
+    "scale_states",
+    "transition_rows",
+    "transition_rows_gm",
+    "update_direct",
+    "update_velocity_mag",
+    "velocity_z",
+]

@@ -1,0 +1,239 @@
+"""The one time loop: calibrate, mechanise, linearise, propagate, measure, update, reset, record.
+
+The loop is written once, :func:`_loop`, against the phase names of :mod:`insalign.filter.kernels`
+(``ph``). :func:`advance` returns it for one :class:`Variant` in one of two backends:
+
+* ``compiled``: the function numba compiles, the phases bound to their kernels; the variant's
+  flags are constants of the closure, so numba prunes the branches a variant does not take
+  (each variant compiles only what it runs and is cached on its own, keyed on the flags);
+* ``reference``: the same code object run by Python with ``ph`` bound to
+  :mod:`insalign.filter.plain`, the numpy twins (readable forms: :func:`kalman.predict` with a whole
+  Φ, :func:`kalman.update`, :func:`strapdown.mechanise`…): one sequence, two backends.
+
+State lives in lane blocks (:class:`Lanes`: the LAST axis a block of W runs); a chunk of n steps
+per call; per recorded step the kernel fills :class:`Records` (B, r, …).
+"""
+
+from __future__ import annotations
+
+import functools
+import types
+from typing import NamedTuple
+
+import numpy as np
+
+from insalign.core.jit import kernel
+from insalign.core.states import N_NAV
+from insalign.filter import kernels as ph
+from insalign.filter import plain
+
+#: Steps advanced per call (speed only: no effect on the numbers).
+CHUNK_STEPS = 128
+#: Runs per lane block (speed only). A block's filter state ((N + 1) N W doubles and its work
+#: arrays) stays in the L1/L2 cache.
+LANES = 16
+BACKENDS = ("compiled", "reference")
+
+
+class Variant(NamedTuple):
+    """Which phases the loop runs (hashable; built once from the plan)."""
+
+    direct: bool              #: H = [I₃ 0] (velocity only): the sliced update
+    ekf: bool                 #: sensor compensation with the accumulated calibration, and resets
+    first_estimate: bool      #: Φ at the first (TRIAD) attitude throughout
+    general: bool             #: full Q_d and/or Gauss–Markov sensor states (FilterModel.scale…)
+    scale_factors: bool       #: Φ's scale-factor columns from the step's mean sensed f, ω
+    midpoint: bool            #: a turning profile: Φ's B(D) at the step's mid attitude
+    n_states: int             #: N: 12, 15 with the second-order states, + 6 with scale factors
+
+
+class FilterModel(NamedTuple):
+    """Constants of the filter (SI)."""
+
+    PhiA: np.ndarray          #: (6, 6) e^{A T}
+    Gamma: np.ndarray         #: (6, 6) ∫ e^{A s} ds
+    M0: np.ndarray            #: (6, N − 6) attitude-independent part of Φ's top block row
+    qd: np.ndarray            #: (N,) diagonal of Q_d
+    Hc: np.ndarray            #: (m, c) non-zero columns of H
+    R: np.ndarray             #: (m,) measurement variances
+    reset_every: int
+    zupt: bool
+    record_every: int
+    #: general process model: ``Φ = Φ' diag(scale)`` with Φ''s M from the per-column Gammas
+    #: (6, 6, 6) (:meth:`Discretisation.predict_factors`), and Q_off (N, N) the off-diagonal of a
+    #: full Q_d (qd holds its diagonal)
+    scale: np.ndarray
+    Gammas: np.ndarray
+    Q_off: np.ndarray
+    #: first state index of the accelerometer / gyro scale factors (−1: not estimated)
+    sa: int
+    sg: int
+
+
+class Sensors(NamedTuple):
+    """The raw sensor data of one chunk."""
+
+    raw: np.ndarray           #: (B, 4n, 6) IMU standard normals [gyro | accel]
+    var: np.ndarray           #: (B, 4n, 6) time-varying sensed additions (bias walk, motion), or (B, 0, 6)
+    sigma: np.ndarray         #: (6,) IMU σ per sample [gyro | accel]
+    T: float                  #: IMU period, s
+    vel_noise: np.ndarray     #: (B, n, 3) velocity-measurement noise, or (B, 0, 3)
+    mag: np.ndarray           #: (B, n, 3) magnetometer samples, or (B, 0, 3)
+    mag_field: np.ndarray     #: (3,) m_NED, nT (zeros without magnetometer)
+
+
+class Lanes(NamedTuple):
+    """Per-run state in lane blocks: (blocks, …, W); lanes past the last run repeat it."""
+
+    mean: np.ndarray          #: (nb, 6, W) noise-free sensed rate and specific force [gyro | accel]
+    q: np.ndarray             #: (nb, 4, W)
+    C: np.ndarray             #: (nb, 3, 3, W)
+    C_first: np.ndarray       #: (nb, 3, 3, W) the first estimate (TRIAD attitude)
+    v: np.ndarray             #: (nb, 3, W)
+    PX: np.ndarray            #: (nb, N + 1, N, W)
+    calib: np.ndarray         #: (nb, 6, W) accumulated [Σ∇̂ | Σε̂] (state order)
+
+
+class Records(NamedTuple):
+    """Raw records of one chunk (B, r, …), filled by the loop's record phases."""
+
+    prior: np.ndarray         #: [P ; xᵀ] before the update
+    post: np.ndarray          #: [P ; xᵀ] after the update, before the EKF's reset
+    nu: np.ndarray            #: innovation ν (m,)
+    S: np.ndarray             #: diag S (m,)
+    q: np.ndarray             #: INS attitude after the step, before the reset
+    v: np.ndarray             #: INS velocity after the step, before the reset
+    calib: np.ndarray         #: accumulated calibration before the reset
+    calib_post: np.ndarray    #: … after it
+    q_post: np.ndarray        #: INS attitude after the reset
+
+    @classmethod
+    def allocate(cls, B: int, r: int, n: int, m: int, n_calib: int) -> Records:
+        shapes = ((n + 1, n), (n + 1, n), (m,), (m,), (4,), (3,), (n_calib,), (n_calib,), (4,))
+        return cls(*(np.empty((B, r) + tail) for tail in shapes))
+
+    def head(self, r: int) -> Records:
+        """The first r records of the chunk."""
+        return Records(*(a[:, :r] for a in self))
+
+
+def to_lanes(a: np.ndarray, W: int) -> np.ndarray:
+    """(B, …) → (ceil(B/W), …, W), padding with copies of the last run."""
+    B = a.shape[0]
+    nb = -(-B // W)
+    idx = np.minimum(np.arange(nb * W), B - 1)
+    pad = a[idx].reshape((nb, W) + a.shape[1:])
+    return np.ascontiguousarray(np.moveaxis(pad, 1, -1))
+
+
+def from_lanes(a: np.ndarray, B: int) -> np.ndarray:
+    """Inverse of :func:`to_lanes`: (blocks, …, W) → (B, …)."""
+    return np.moveaxis(a, -1, 1).reshape((-1,) + a.shape[1:-1])[:B]
+
+
+def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_states):
+    """The loop of one variant (the flags are the closure's constants)."""
+
+    def advance(mech, fm, sens, st, rec, B, k0, n):
+        """Advance every run of the batch by n steps from global step k0 (``st`` in place); per
+        recorded step (k ≡ 0 mod record_every, in order) fill ``rec`` (:class:`Records`)."""
+        W = st.q.shape[-1]
+        N = n_states
+        m = fm.R.shape[0]
+        a = np.empty((4, 3, W))
+        f = np.empty((4, 3, W))
+        phi = np.empty((3, W))
+        dvb = np.empty((3, W))
+        r4 = np.empty((4, W))
+        fb = np.empty((3, W))
+        wb = np.empty((3, W))
+        Cm = np.empty((3, 3, W))
+        M = np.zeros((N_NAV, N - N_NAV, W))
+        ph.constant_rows(fm.M0, M, W)
+        Y = np.empty((N + 1, N_NAV, W))
+        S = np.empty((m, m, W))
+        Sinv = np.empty((m, m, W))
+        PHT = np.empty((N + 1, m, W))
+        K = np.empty((N, m, W))
+        WT = np.empty((m, N, W))
+        Tm = np.empty((N, N, W))
+        work = np.empty((m, 2 * m, W))
+        nu = np.empty((m, W))
+        z = np.empty((m, W))
+        has_mag = sens.mag.shape[1] > 0
+        T = sens.T
+        for blk in range(st.q.shape[0]):
+            b0 = blk * W
+            nb = min(W, B - b0)
+            mean, q, C, v, PX, calib = st.mean[blk], st.q[blk], st.C[blk], st.v[blk], st.PX[blk], st.calib[blk]
+            r_i = 0
+            if first_estimate:                                 # linearise once, at the TRIAD attitude
+                if general:
+                    ph.transition_rows_gm(st.C_first[blk], fm.Gammas, M, W)
+                else:
+                    ph.transition_rows(st.C_first[blk], fm.Gamma, M, W)
+            for i in range(n):
+                k = k0 + i + 1
+                # calibrate: the step's four increments, compensated with the EKF's calibration
+                ph.increments(sens.raw, 4 * i, b0, nb, sens.sigma, mean, sens.var, T, a, f, W)
+                if ekf:
+                    ph.compensate(a, f, calib, T, W)
+                # linearise at D_p,INS,k−1^b (turning: at the step's mid attitude)
+                if midpoint:
+                    ph.hold_attitude(C, Cm, W)
+                elif not first_estimate:
+                    if general:
+                        ph.transition_rows_gm(C, fm.Gammas, M, W)
+                    else:
+                        ph.transition_rows(C, fm.Gamma, M, W)
+                if general:                                    # Φ = Φ' diag(scale): decay, then Φ'
+                    ph.scale_states(PX, fm.scale, W)
+                ph.mechanise(mech, a, f, q, C, v, phi, dvb, r4, W)
+                if midpoint:
+                    ph.mid_attitude(Cm, C, W)
+                    if general:
+                        ph.transition_rows_gm(Cm, fm.Gammas, M, W)
+                    else:
+                        ph.transition_rows(Cm, fm.Gamma, M, W)
+                if scale_factors:
+                    ph.mean_sensed(a, f, T, fb, wb, W)
+                    ph.scale_factor_rows(M, fb, wb, fm.sa, fm.sg, W)
+                # propagate
+                ph.predict(PX, fm.PhiA, M, fm.qd, Y, W, N)
+                if general:
+                    ph.add_off_diagonal(PX, fm.Q_off, W)
+                # measure (rows in the order of insalign.physics.measurements.Aiding)
+                ph.velocity_z(v, sens.vel_noise, i, b0, nb, z, 0, W)
+                if has_mag:
+                    ph.magnetometer_z(C, sens.mag, i, b0, nb, sens.mag_field, z, 3, W)
+                record = k % fm.record_every == 0
+                if record:
+                    ph.record_prior(rec, r_i, b0, nb, PX, q, v, calib, N)
+                # update
+                if direct:
+                    ph.update_direct(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W, N)
+                else:
+                    ph.update_velocity_mag(PX, z, fm.Hc, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W, N)
+                if record:
+                    ph.record_post(rec, r_i, b0, nb, PX, nu, S, N)
+                # reset
+                if ekf and k % fm.reset_every == 0:
+                    ph.ekf_reset(PX, v, q, C, calib, phi, r4, fm.zupt, W, N)
+                if record:
+                    ph.record_reset(rec, r_i, b0, nb, q, calib)
+                    r_i += 1
+
+    return advance
+
+
+@functools.cache
+def advance(variant: Variant, backend: str = "compiled"):
+    """The loop of ``variant`` in ``backend`` (``compiled`` | ``reference``), called as
+    ``advance(variant, backend)(mech, fm, sens, st, rec, B, k0, n)``."""
+    fn = _loop(*variant)
+    if backend == "compiled":
+        return kernel(fn)
+    if backend != "reference":
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
+    # the same code object with the phases bound to the plain twins
+    return types.FunctionType(fn.__code__, {**fn.__globals__, "ph": plain}, fn.__name__, None, fn.__closure__)

@@ -1,0 +1,124 @@
+"""The loop's own phases: what the time loop does besides physics — start the Φ rows, copy the
+records out, and the EKF reset — each a kernel with its plain twin (``*_numpy``) beside it.
+
+Records (:class:`insalign.filter.loop.Records`, (B, r, …) per chunk) are written for run
+``b0 + w`` of lane w < nb only (the lanes past the last run repeat it and are never stored).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import literally
+
+from insalign.core.jit import kernel
+from insalign.core.schema import N_CALIB
+from insalign.core.states import N_NAV
+from insalign.physics.strapdown import reset_lanes, reset_lanes_numpy
+
+
+@kernel
+def constant_rows_lanes(M0, M, W):
+    """``M[:, :, w] ← M0`` (6, N − 6): the attitude-independent part of Φ's top block row."""
+    for r in range(M0.shape[0]):
+        for c in range(M0.shape[1]):
+            for w in range(W):
+                M[r, c, w] = M0[r, c]
+
+
+def constant_rows_lanes_numpy(M0, M, W):
+    M[...] = M0[..., None]
+
+
+@kernel
+def record_prior_lanes(rec, r_i, b0, nb, PX, q, v, calib, N):
+    """Record r_i: the prior ``[P ; xᵀ]``, the INS attitude and velocity after the step and the
+    EKF's accumulated calibration before the step's reset."""
+    literally(N)
+    for w in range(nb):
+        for s in range(N + 1):
+            for t in range(N):
+                rec.prior[b0 + w, r_i, s, t] = PX[s, t, w]
+        for s in range(4):
+            rec.q[b0 + w, r_i, s] = q[s, w]
+        for s in range(3):
+            rec.v[b0 + w, r_i, s] = v[s, w]
+        for s in range(N_CALIB):
+            rec.calib[b0 + w, r_i, s] = calib[s, w]
+
+
+def record_prior_lanes_numpy(rec, r_i, b0, nb, PX, q, v, calib, N):
+    rec.prior[b0:b0 + nb, r_i] = np.moveaxis(PX[..., :nb], -1, 0)
+    rec.q[b0:b0 + nb, r_i] = q[:, :nb].T
+    rec.v[b0:b0 + nb, r_i] = v[:, :nb].T
+    rec.calib[b0:b0 + nb, r_i] = calib[:, :nb].T
+
+
+@kernel
+def record_post_lanes(rec, r_i, b0, nb, PX, nu, S, N):
+    """Record r_i: the posterior ``[P ; xᵀ]`` (before the EKF's reset), ν and diag S."""
+    literally(N)
+    m = nu.shape[0]
+    for w in range(nb):
+        for s in range(N + 1):
+            for t in range(N):
+                rec.post[b0 + w, r_i, s, t] = PX[s, t, w]
+        for s in range(m):
+            rec.nu[b0 + w, r_i, s] = nu[s, w]
+            rec.S[b0 + w, r_i, s] = S[s, s, w]
+
+
+def record_post_lanes_numpy(rec, r_i, b0, nb, PX, nu, S, N):
+    rec.post[b0:b0 + nb, r_i] = np.moveaxis(PX[..., :nb], -1, 0)
+    rec.nu[b0:b0 + nb, r_i] = nu[:, :nb].T
+    rec.S[b0:b0 + nb, r_i] = np.diagonal(S, axis1=0, axis2=1)[:nb]
+
+
+@kernel
+def record_reset_lanes(rec, r_i, b0, nb, q, calib):
+    """Record r_i: the attitude and the accumulated calibration after the step's reset."""
+    for w in range(nb):
+        for s in range(4):
+            rec.q_post[b0 + w, r_i, s] = q[s, w]
+        for s in range(N_CALIB):
+            rec.calib_post[b0 + w, r_i, s] = calib[s, w]
+
+
+def record_reset_lanes_numpy(rec, r_i, b0, nb, q, calib):
+    rec.q_post[b0:b0 + nb, r_i] = q[:, :nb].T
+    rec.calib_post[b0:b0 + nb, r_i] = calib[:, :nb].T
+
+
+@kernel
+def ekf_reset_lanes(PX, v, q, C, calib, phi, r4, zupt, W, N):
+    """The EKF's reset after an update: the velocity (``V ← V − ΔV̂``, or zero with ``zupt``), the
+    attitude (``D ← exp([ψ̂×]) D``), the accumulated calibration (``Σ ← Σ + [∇̂ | ε̂]``), x̂ ← 0."""
+    literally(N)
+    if not zupt:
+        for s in range(3):
+            for w in range(W):
+                v[s, w] = v[s, w] - PX[N, s, w]
+    for s in range(3):
+        for w in range(W):
+            phi[s, w] = PX[N, N_NAV - 3 + s, w]
+    reset_lanes(phi, q, C, r4, W)
+    if zupt:
+        for s in range(3):
+            for w in range(W):
+                v[s, w] = 0.0
+    for s in range(N_CALIB):
+        for w in range(W):
+            calib[s, w] = calib[s, w] + PX[N, N_NAV + s, w]
+    for s in range(N):
+        for w in range(W):
+            PX[N, s, w] = 0.0
+
+
+def ekf_reset_lanes_numpy(PX, v, q, C, calib, phi, r4, zupt, W, N):
+    if not zupt:
+        v -= PX[N, 0:3]
+    phi[...] = PX[N, N_NAV - 3:N_NAV]
+    reset_lanes_numpy(phi, q, C, r4, W)
+    if zupt:
+        v[...] = 0.0
+    calib += PX[N, N_NAV:N_NAV + N_CALIB]
+    PX[N] = 0.0

@@ -1,0 +1,51 @@
+"""The loop's phases, plain: the names of :mod:`insalign.filter.kernels`, bound to the numpy twins.
+
+The reference engine runs the one time loop (:mod:`insalign.filter.loop`) with these: the readable
+forms beside each kernel, their test oracle.
+"""
+
+from insalign.filter.kalman import add_off_diagonal_lanes_numpy as add_off_diagonal
+from insalign.filter.kalman import predict_lanes_numpy as predict
+from insalign.filter.kalman import update_direct_lanes_numpy as update_direct
+from insalign.filter.kalman import update_velocity_mag_lanes_numpy as update_velocity_mag
+from insalign.filter.phases import constant_rows_lanes_numpy as constant_rows
+from insalign.filter.phases import ekf_reset_lanes_numpy as ekf_reset
+from insalign.filter.phases import record_post_lanes_numpy as record_post
+from insalign.filter.phases import record_prior_lanes_numpy as record_prior
+from insalign.filter.phases import record_reset_lanes_numpy as record_reset
+from insalign.physics.error_model import hold_attitude_lanes_numpy as hold_attitude
+from insalign.physics.error_model import mid_attitude_lanes_numpy as mid_attitude
+from insalign.physics.error_model import scale_factor_rows_lanes_numpy as scale_factor_rows
+from insalign.physics.error_model import scale_states_lanes_numpy as scale_states
+from insalign.physics.error_model import transition_rows_gm_lanes_numpy as transition_rows_gm
+from insalign.physics.error_model import transition_rows_lanes_numpy as transition_rows
+from insalign.physics.imu import compensate_lanes_numpy as compensate
+from insalign.physics.imu import increments_lanes_numpy as increments
+from insalign.physics.imu import mean_sensed_lanes_numpy as mean_sensed
+from insalign.physics.measurements import magnetometer_z_lanes_numpy as magnetometer_z
+from insalign.physics.measurements import velocity_z_lanes_numpy as velocity_z
+from insalign.physics.strapdown import step_lanes_numpy as mechanise
+
+__all__ = [
+    "add_off_diagonal",
+    "compensate",
+    "constant_rows",
+    "ekf_reset",
+    "hold_attitude",
+    "increments",
+    "magnetometer_z",
+    "mean_sensed",
+    "mechanise",
+    "mid_attitude",
+    "predict",
+    "record_post",
+    "record_prior",
+    "record_reset",
+    "scale_factor_rows",
+    "scale_states",
+    "transition_rows",
+    "transition_rows_gm",
+    "update_direct",
+    "update_velocity_mag",
+    "velocity_z",
+]
