@@ -35,13 +35,27 @@ VARIANTS = {
                                        "reset_every_n": 3}},
     "lkf+mag+vnoise": {"filter": {"kind": "lkf"}, "ins": {"velocity_noise_mps": 1e-4},
                        "magnetometer": {"enabled": True, "field_ned_nT": [16000.0, -6500.0, -15000.0]}},
+    # a turntable profile (Φ at the mid attitude while slewing) with second-order and scale-factor
+    # states (Φ's scale-factor columns from the step's mean sensed f, ω)
+    "lkf-turntable-scale-factors": {
+        "filter": {"kind": "lkf", "second_order": True, "estimate_scale_factors": True},
+        "imu": {"accel_scale_factor_sigma_ppm": 100.0, "gyro_scale_factor_sigma_ppm": 100.0},
+        "duration_s": None, "attitude": None,
+        "motion": {"kind": "positions", "slew_rate_dps": 30.0, "positions": [
+            {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 12.0},
+            {"roll_deg": 90.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 12.0}]}},
+    "ekf-turntable": {
+        "filter": {"kind": "ekf"}, "duration_s": None,
+        "motion": {"kind": "positions", "slew_rate_dps": 30.0, "positions": [
+            {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 12.0},
+            {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 150.0, "dwell_s": 12.0}]}},
 }
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_compiled_engine_agrees_with_the_reference_engine(variant):
-    plan = make_plan(make_scenario(duration_s=40.0, monte_carlo={"runs": 3, "seed": 5}, output={"record_every": 5},
-                                   **VARIANTS[variant]))
+    kw = {"duration_s": 40.0, **VARIANTS[variant]}
+    plan = make_plan(make_scenario(monte_carlo={"runs": 3, "seed": 5}, output={"record_every": 5}, **kw))
     ref = run_batch(plan, np.arange(3), engine="reference")
     got = run_batch(plan, np.arange(3), engine="compiled")
     ulp = run_batch(dataclasses.replace(plan, P0=plan.P0 * (1 + 2.0 ** -52)), np.arange(3), engine="reference")

@@ -1,5 +1,8 @@
 """Command-line interface (thin: parsing, messages, exit codes). The library does the work.
 
+Long because: one typer command per verb (run, check, plot, summary, observability, covariance,
+report, imu, process, version), each its options with their help text; no physics lives here.
+
 Exit codes: 0 success; 2 bad input — a usage error, a scenario or option that breaks a rule, a
 file that cannot be read or written (one line on stderr, ``error: <what>: <why>``, nothing
 touched); 3 the run finished but every run failed numerically (one line naming the first

@@ -87,12 +87,6 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
     return out
 
 
-def quat_left_matrix(p: np.ndarray) -> np.ndarray:
-    """4×4 matrix ``L(p)`` with ``L(p) @ q == p ⊗ q`` for one quaternion p."""
-    w, x, y, z = p
-    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
-
-
 def _half_angle_terms(a2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``sin(a/2)/a`` and ``cos(a/2)`` from ``a² = |φ|²``, by series where a² < 1e-6 rad².
 
@@ -197,12 +191,6 @@ def rotvec_from_C(C: np.ndarray) -> np.ndarray:
 def C_from_rotvec(phi: np.ndarray) -> np.ndarray:
     """DCM ``exp([φ×])`` of a rotation vector (rad)."""
     return C_from_quat(quat_from_rotvec(phi))
-
-
-def orthonormalize(C: np.ndarray) -> np.ndarray:
-    """Nearest proper orthogonal matrix (polar decomposition via SVD), batched."""
-    U, _, Vt = np.linalg.svd(C)
-    return U @ Vt
 
 
 # --- compiled per-lane forms (components first, W runs last) ------------------------------------

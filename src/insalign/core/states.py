@@ -173,7 +173,8 @@ def layout_from_names(state_names) -> StateLayout:
         groups.append(g)
     return StateLayout(tuple(groups))
 
-#: Sizes the compiled kernels are specialised for (module constants are compile-time in numba).
+#: The 12-state core (every layout starts with it; a layout's own size N reaches the kernels as a
+#: ``numba.literally`` argument, :class:`insalign.filter.loop.Variant`).
 N_STATES = LAYOUT.n
 #: Navigation block [ΔV, ψ]: its transition depends on the INS attitude (Φ_A, Γ B(D)).
 N_NAV = 6
@@ -182,3 +183,8 @@ V, PSI, BIAS, DRIFT = (LAYOUT.slice(g) for g in LAYOUT.groups)
 NAV = slice(0, N_NAV)
 SENSOR = slice(N_NAV, N_STATES)
 STATE_NAMES = LAYOUT.names
+#: The two orders of sensor 6-vectors, named once: IMU samples, spec values and scale factors are
+#: ``[gyro | accel]`` (what an IMU outputs); states and the EKF calibration are ``[accel | gyro]``
+#: (∇ before ε, the state order). Slice with these, never with bare 0:3 / 3:6.
+IMU_GYRO, IMU_ACCEL = slice(0, 3), slice(3, 6)
+CAL_BIAS, CAL_DRIFT = slice(0, 3), slice(3, 6)

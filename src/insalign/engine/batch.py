@@ -49,7 +49,20 @@ from insalign.core.rotations import (
 )
 from insalign.core.schema import N_CALIB, BatchResult
 from insalign.core.seeds import run_streams
-from insalign.core.states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, PSI, SECOND_ORDER, SENSOR, V
+from insalign.core.states import (
+    ACCEL_SCALE,
+    BIAS,
+    CAL_BIAS,
+    CAL_DRIFT,
+    DRIFT,
+    GYRO_SCALE,
+    IMU_ACCEL,
+    IMU_GYRO,
+    PSI,
+    SECOND_ORDER,
+    SENSOR,
+    V,
+)
 from insalign.filter import kalman
 from insalign.filter.loop import (
     BACKENDS,
@@ -126,7 +139,7 @@ class _Setup:
         if plan.layout.has(ACCEL_SCALE):
             self.bias, self.drift = self.imu.bias_turn_on, self.imu.drift_turn_on
             sf = np.zeros((len(runs), 6)) if self.imu.scale_factor is None else self.imu.scale_factor
-            self.scale = np.concatenate([sf[:, 3:6], sf[:, 0:3]], axis=1)
+            self.scale = np.concatenate([sf[:, IMU_ACCEL], sf[:, IMU_GYRO]], axis=1)   # → state order
         C0 = initial_attitude(plan, self.imu)
         self.ins = StrapdownINS(C0, plan.gravity_ned, plan.earth_rate_ned_rps, plan.step_dt_s)
         #: the first estimate of the attitude (TRIAD): where ``jacobian: first_estimate`` keeps Φ
@@ -205,14 +218,14 @@ class _Recorder:
         if sensor is None:
             bias, drift = s.bias[:, None], s.drift[:, None]
         else:
-            bias, drift = sensor[..., 3:6], sensor[..., 0:3]
+            bias, drift = sensor[..., IMU_ACCEL], sensor[..., IMU_GYRO]
         truth = np.empty(v.shape[:2] + (n,))
         truth[..., V] = v
         # the plan's true attitude (per record with a motion profile), or a recording's own
         q_true = self.plan.true_attitude_q(np.asarray(j) * self.plan.record_every) if s.q_true is None else s.q_true
         truth[..., PSI] = misalignment(q, q_true)
-        truth[..., BIAS] = bias - calib[..., 0:3]
-        truth[..., DRIFT] = drift - calib[..., 3:6]
+        truth[..., BIAS] = bias - calib[..., CAL_BIAS]
+        truth[..., DRIFT] = drift - calib[..., CAL_DRIFT]
         if self.c is not None:
             truth[..., self.c] = second_order_term(truth[..., PSI], -self.plan.gravity_ned)
         if s.scale is not None:
@@ -226,8 +239,8 @@ class _Recorder:
             e = e_post[:, reset]
             q_t = q_true if q_true.ndim == 1 else q_true[reset]
             e[..., PSI] = -misalignment(q_post[:, reset], q_t)
-            e[..., BIAS] = calib_post[:, reset][..., 0:3] - (bias if sensor is None else bias[:, reset])
-            e[..., DRIFT] = calib_post[:, reset][..., 3:6] - (drift if sensor is None else drift[:, reset])
+            e[..., BIAS] = calib_post[:, reset][..., CAL_BIAS] - (bias if sensor is None else bias[:, reset])
+            e[..., DRIFT] = calib_post[:, reset][..., CAL_DRIFT] - (drift if sensor is None else drift[:, reset])
             e_post[:, reset] = e
         a = res.arrays
         a["truth"][:, j] = truth

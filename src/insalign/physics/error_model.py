@@ -226,11 +226,6 @@ def second_order_covariance(P_psi: np.ndarray, f_ned: np.ndarray) -> np.ndarray:
     return tr[..., :, None] * tr[..., None, :] + 2.0 * cross
 
 
-def propagate_state(x0: np.ndarray, F: np.ndarray, t: float) -> np.ndarray:
-    """Reference solution ``expm(F t) x0`` of the error model (used by tests and analyses)."""
-    return expm(F * t) @ x0
-
-
 def misalignment(attitude_ins: np.ndarray, q_ned_from_body_true: np.ndarray) -> np.ndarray:
     """Ψ (rad, NED) of a computed attitude, shape (..., 3): ``D_p^b D_b^t = exp(−[Ψ×])``
     (the exact rotation vector; ``≈ I − [Ψ×]`` for small Ψ).

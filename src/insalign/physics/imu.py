@@ -21,11 +21,14 @@ and the same :meth:`ImuSimulator.variation`).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from insalign.core.jit import kernel
-from insalign.scenario.plan import Plan
+
+if TYPE_CHECKING:        # the plan is only a type here: physics does not import the layer above
+    from insalign.scenario.plan import Plan
 
 
 def true_specific_force_body(plan: Plan) -> np.ndarray:

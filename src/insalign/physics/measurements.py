@@ -15,12 +15,16 @@ A new aiding sensor is one more class here (and one line in the engine's measure
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from insalign.core.jit import kernel
 from insalign.core.rotations import skew
 from insalign.core.states import N_STATES, PSI, V
-from insalign.scenario.plan import Plan
+
+if TYPE_CHECKING:        # the plan is only a type here: physics does not import the layer above
+    from insalign.scenario.plan import Plan
 
 
 def _draw(generators, n: int) -> np.ndarray:

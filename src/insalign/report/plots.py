@@ -1,5 +1,8 @@
 """Figures of a results file (``align plot``) and the comparison figures of the report.
 
+Long because: one function per figure kind (state groups, ANEES, NEES histograms, profiles,
+recorded logs, the report's comparisons) sharing one panel grid; each is short.
+
 Rendered with the Agg canvas (no display, no pyplot state). What each figure shows, and the
 choices behind it, are in ``docs/plots-and-statistics.md``. All numbers come from
 :mod:`insalign.analysis.statistics`, the same code as ``align summary``. Every legend entry has a style

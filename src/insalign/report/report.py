@@ -1,5 +1,8 @@
 """The assignment report (``align report DIR``): ``report.md``, ``report.html``, ``values.json``, ``figures/``.
 
+Long because: it answers the assignment part by part, each part's numbers gathered for its
+template section; the prose itself is in templates/report.md.j2.
+
 Built from the results of the assignment sweep (``make assignment``): one HDF5 file per
 experiment and ``observability.json``. The experiments are the scenarios of the configs folder
 (:func:`experiments`: every ``*.yaml`` but ``base.yaml``, the same rule as the Makefile's);

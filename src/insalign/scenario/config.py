@@ -1,5 +1,8 @@
 """Scenario files: YAML → validated pydantic model, in the units engineers use.
 
+Long because: it is the scenario file's schema, one pydantic model per section with the rule
+and message of each key (the bad-input catalogue's source); splitting it would scatter one contract.
+
 Every numeric field carries its unit in its name (``_deg``, ``_dph`` = deg/h, ``_mg``,
 ``_mps``, ``_hz``, ``_s``, ``_m``, ``_nT``). Conversion to SI happens once, in
 :mod:`insalign.scenario.plan`. Unknown keys are rejected (``extra="forbid"``).

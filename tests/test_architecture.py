@@ -1,0 +1,88 @@
+"""The house: the layers hold (import-linter's layers contract, pyproject.toml), an upward import
+breaks the build, and modules and signatures stay readable."""
+
+from __future__ import annotations
+
+import ast
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "src" / "insalign"
+LINT = Path(sys.executable).with_name("lint-imports")
+#: a module longer than this says at its top why (a line "Long because: …" in its docstring)
+MAX_LINES = 600
+#: positional parameters a function may take; the per-lane kernels and their plain twins take
+#: their work arrays positionally (numba passes no keyword structs cheaply) and are exempt
+MAX_POSITIONAL = 8
+
+
+def _lint(cwd: Path, pythonpath: Path) -> subprocess.CompletedProcess:
+    env = {"PYTHONPATH": str(pythonpath), "PATH": "/usr/bin:/bin"}
+    return subprocess.run([str(LINT), "--no-cache"], cwd=cwd, env=env, capture_output=True, text=True, timeout=120)
+
+
+def test_the_layers_contract_is_kept():
+    r = _lint(ROOT, ROOT / "src")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "1 kept, 0 broken" in r.stdout
+
+
+@pytest.mark.parametrize(("module", "upward"), [("core/units.py", "insalign.physics.imu"),
+                                                ("physics/triad.py", "insalign.engine.batch"),
+                                                ("analysis/__init__.py", "insalign.report.render")])
+def test_an_upward_import_breaks_the_contract(tmp_path, module, upward):
+    src = tmp_path / "src"
+    shutil.copytree(PKG, src / "insalign", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    target = src / "insalign" / module
+    target.write_text(target.read_text() + f"\nimport {upward}  # noqa: E402,F401\n")
+    r = _lint(tmp_path, src)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "BROKEN" in r.stdout and upward in r.stdout
+
+
+def _modules():
+    return sorted(p for p in PKG.rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def test_no_long_module_without_its_reason():
+    long = []
+    for p in _modules():
+        text = p.read_text()
+        if text.count("\n") > MAX_LINES and "Long because:" not in (ast.get_docstring(ast.parse(text)) or ""):
+            long.append(f"{p.relative_to(PKG)}: {text.count(chr(10))} lines")
+    assert not long, long
+
+
+def _decorators(fn: ast.FunctionDef) -> set:
+    return {getattr(d.func if isinstance(d, ast.Call) else d, "id", None) or
+            getattr(d.func if isinstance(d, ast.Call) else d, "attr", None) for d in fn.decorator_list}
+
+
+def _is_kernel_like(fn: ast.FunctionDef) -> bool:
+    decorated = "kernel" in _decorators(fn)
+    return decorated or fn.name.endswith(("_lanes", "_lanes_numpy")) or fn.name.startswith("_update_numpy")
+
+
+def test_no_function_takes_more_than_eight_positional_parameters_outside_the_kernels():
+    offenders = []
+    for p in _modules():
+        tree = ast.parse(p.read_text())
+        kernels = {id(n) for f in ast.walk(tree) if isinstance(f, ast.FunctionDef) and _is_kernel_like(f)
+                   for n in ast.walk(f)}
+        for fn in ast.walk(tree):
+            if not isinstance(fn, ast.FunctionDef) or id(fn) in kernels and not _is_kernel_like(fn):
+                continue
+            if _is_kernel_like(fn) or fn.name == "advance":      # the loop's own signature is the kernels'
+                continue
+            if "command" in _decorators(fn):     # a typer command: its options are named on the command line
+                continue
+            pos = [a.arg for a in fn.args.posonlyargs + fn.args.args if a.arg not in ("self", "cls")]
+            if len(pos) > MAX_POSITIONAL:
+                offenders.append(f"{p.relative_to(PKG)}:{fn.lineno} {fn.name} ({len(pos)})")
+    assert not offenders, offenders
