@@ -19,12 +19,15 @@ import pytest
 import yaml
 from scipy.stats import chi2
 
+from insalign.analysis.innovations import innovation_test
 from insalign.cli import main
 from insalign.core import units
 from insalign.core.seeds import run_streams
 from insalign.core.states import BIAS, DRIFT, PSI
 from insalign.engine.batch import attitude_estimate, run_batch
-from insalign.io.recorded import innovation_test, moved_spans, process, read_log
+from insalign.engine.moved import moved_spans
+from insalign.engine.process import process
+from insalign.io.logs import read_log
 from insalign.scenario.config import load_scenario
 from insalign.scenario.plan import make_plan
 

@@ -65,7 +65,7 @@ def _options(debug: Annotated[bool, typer.Option("--debug", help="show the trace
 
 
 def _bad_input_types():
-    from insalign.io.recorded import DataError
+    from insalign.io.logs import DataError
     from insalign.io.store import ResultsError
     from insalign.scenario.config import ConfigError
 
@@ -310,7 +310,8 @@ def summary(
     _regular_file(results, "a results file")
     with open_results(results) as f:
         if f.attrs.get("mode") == "recorded":
-            from insalign.io.recorded import print_recorded_summary, recorded_summary
+            from insalign.analysis.innovations import recorded_summary
+            from insalign.report.recorded_text import print_recorded_summary
 
             rs = recorded_summary(f)
             if json_:
@@ -526,9 +527,12 @@ def process(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no summary table")] = False,
 ):
     """Align and calibrate from a recorded static IMU log: TRIAD, INS and filter as in align run, one run."""
+    from insalign.analysis.innovations import recorded_summary
     from insalign.engine.health import NoUsableRuns
-    from insalign.io.recorded import print_recorded_summary, process, read_log, recorded_summary
+    from insalign.engine.process import process  # numba: only once the command runs
+    from insalign.io.logs import read_log
     from insalign.io.store import held_by, open_results
+    from insalign.report.recorded_text import print_recorded_summary
 
     scenario = _load(scenario_path, list(set_))
     _regular_file(data, "an IMU log (HDF5 or CSV)")

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from insalign.analysis import statistics as st
+from insalign.analysis.innovations import innovation_test
+from insalign.engine.moved import MOVED_ALPHA, MOVED_WINDOW_S, moved_spans, normalised_innovations
 from insalign.report.render import plural
 
 FORMATS = ("png", "pdf", "svg")
@@ -575,9 +577,7 @@ def _sigma_and_error_figure(items, groups, error_of, dashed_label: str, title: s
 
 def _read_recorded(f) -> dict:
     """The single run of a ``mode = "recorded"`` file (SI), and the innovation tests of
-    :mod:`insalign.io.recorded`."""
-    from insalign.io import recorded as rc
-
+    :mod:`insalign.analysis.innovations` and :mod:`insalign.engine.moved`."""
     r = f["runs"]
     out = {"name": str(f.attrs["name"]), "kind": str(f.attrs["filter_kind"]),
            "input": str(f.attrs.get("input_path", "")), "time_s": f["time_s"][...], "layout": st.file_layout(f)}
@@ -586,8 +586,8 @@ def _read_recorded(f) -> dict:
         out[k] = r[k][0] if k in r else None
     out["true_attitude"] = (np.radians([f.attrs["true_roll_deg"], f.attrs["true_pitch_deg"], f.attrs["true_yaw_deg"]])
                             if "true_roll_deg" in f.attrs else None)
-    out["moved"] = rc.moved_spans(out["time_s"], out["innovation"], out["innovation_sigma"])
-    out["test"] = rc.innovation_test(out["innovation"], out["innovation_sigma"])
+    out["moved"] = moved_spans(out["time_s"], out["innovation"], out["innovation_sigma"])
+    out["test"] = innovation_test(out["innovation"], out["innovation_sigma"])
     return out
 
 
@@ -636,10 +636,8 @@ def _estimate_figure(rec: dict, group: str, sl: slice):
 
 def _innovation_figure(rec: dict):
     """Normalised innovations ν/√S per component, and their sliding-window χ² with its bound."""
-    from insalign.io import recorded as rc
-
     t, t_label = time_axis(rec["time_s"])
-    z = rc.normalised_innovations(rec["innovation"], rec["innovation_sigma"])
+    z = normalised_innovations(rec["innovation"], rec["innovation_sigma"])
     fig = new_figure(6.5)
     top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"left": 0.12, "right": 0.975, "top": 0.88,
                                                                 "bottom": 0.12, "hspace": 0.12})
@@ -653,7 +651,7 @@ def _innovation_figure(rec: dict):
     top.set_title(f"mean (ν/σ)² = {test['mean_nis']:.3g}, {test['level']:.0%} band [{test['band'][0]:.3g}, "
                   f"{test['band'][1]:.3g}]: {test['verdict'].split(' (')[0]}", fontsize=8)
     dt = float(rec["time_s"][1] - rec["time_s"][0]) if len(rec["time_s"]) > 1 else 1.0
-    W = max(1, int(round(rc.MOVED_WINDOW_S / dt)))
+    W = max(1, int(round(MOVED_WINDOW_S / dt)))
     q = np.nan_to_num(z[1:] ** 2).sum(axis=1)
     if len(q) >= W:
         c = np.concatenate([[0.0], np.cumsum(q)])
@@ -661,7 +659,7 @@ def _innovation_figure(rec: dict):
         bottom.plot(t[1:][W - 1:], (c[W:] - c[:-W]) / (W * m), color=COLORS["mean"], lw=0.9)
         from scipy.stats import chi2
 
-        bound = chi2.ppf(1 - rc.MOVED_ALPHA / max(1, len(q) // W), W * m) / (W * m)
+        bound = chi2.ppf(1 - MOVED_ALPHA / max(1, len(q) // W), W * m) / (W * m)
         bottom.axhline(bound, color=COLORS["theory"], lw=0.9, ls="--")
     per = 60.0 if rec["time_s"][-1] > MINUTES_ABOVE_S else 1.0          # the time axis' unit (_time_axis)
     for t0, t1, *_ in rec["moved"]:
@@ -670,7 +668,7 @@ def _innovation_figure(rec: dict):
     bottom.set_yscale("log")
     log_axis(bottom)
     bottom.grid(True, which="both", lw=0.3, alpha=0.5)
-    bottom.set_ylabel(f"χ²/dof over {rc.MOVED_WINDOW_S:g} s", fontsize=9)
+    bottom.set_ylabel(f"χ²/dof over {MOVED_WINDOW_S:g} s", fontsize=9)
     bottom.set_xlabel(t_label, fontsize=9)
     bottom.set_xlim(t[0], t[-1])
     fig.suptitle(f"innovations (recorded data): ν/√S and the sliding-window χ² test (dashed: its bound; "

@@ -1,0 +1,58 @@
+"""Where the innovations of a recorded log say the vehicle moved (``align process`` warns).
+
+Under the filter's model the normalised innovations ``ν/√S`` of a log at rest are white and
+standard normal: a window whose sum of ``(ν/σ)²`` exceeds its χ² bound is motion (or data that
+leave the model). The pipeline (:mod:`insalign.engine.process`) runs it before it writes the
+file; :mod:`insalign.analysis.innovations` and the plots read the same numbers back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2
+
+#: Sliding window of the "vehicle moved" test, s, and its false-alarm probability per log.
+MOVED_WINDOW_S = 10.0
+MOVED_ALPHA = 1e-3
+
+
+def normalised_innovations(innovation: np.ndarray, innovation_sigma: np.ndarray) -> np.ndarray:
+    """ν/√S (K, m) per record and component; NaN at record 0 (no update)."""
+    return np.asarray(innovation, float) / np.asarray(innovation_sigma, float)
+
+
+def moved_spans(time_s: np.ndarray, innovation: np.ndarray, innovation_sigma: np.ndarray,
+                window_s: float = MOVED_WINDOW_S, alpha: float = MOVED_ALPHA) -> list[tuple]:
+    """Where the vehicle seems to have moved: sliding windows of ``window_s`` whose sum of
+    ``(ν/σ)²`` exceeds its χ²(W m) bound at ``alpha`` shared (Bonferroni) over the log's
+    disjoint windows. Returns merged spans ``(t0, t1, largest window χ²/dof, bound/dof)``, s."""
+    z2 = normalised_innovations(innovation, innovation_sigma)[1:] ** 2
+    t = np.asarray(time_s)[1:]
+    if len(t) < 2:
+        return []
+    dt = float(t[1] - t[0])
+    W = max(1, int(round(window_s / dt)))
+    if len(t) < W:
+        W = len(t)
+    m = z2.shape[1]
+    q = np.nan_to_num(z2, nan=0.0).sum(axis=1)
+    c = np.concatenate([[0.0], np.cumsum(q)])
+    win = c[W:] - c[:-W]                                   # window ending at record i + W − 1
+    n_windows = max(1, len(t) // W)
+    bound = float(chi2.ppf(1.0 - alpha / n_windows, W * m))
+    hits = np.flatnonzero(win > bound)
+    spans = []
+    for i in hits:
+        t0, t1 = float(t[i] - dt), float(t[i + W - 1])
+        if spans and t0 <= spans[-1][1]:
+            spans[-1] = (spans[-1][0], t1, max(spans[-1][2], float(win[i] / (W * m))), spans[-1][3])
+        else:
+            spans.append((t0, t1, float(win[i] / (W * m)), bound / (W * m)))
+    return spans
+
+
+def moved_message(path, t0: float, t1: float, ratio: float, bound: float) -> str:
+    """The warning of one span; ``t0``, ``t1`` in the log's own time stamps, s."""
+    return (f"{path}: the vehicle moved (or the data leave the model) between t = {t0:.6g} s and {t1:.6g} s "
+            f"(log time): normalised innovation χ²/dof = {ratio:.3g} over {MOVED_WINDOW_S:g} s, "
+            f"bound {bound:.3g} ({1 - MOVED_ALPHA:.1%}); the alignment assumes the vehicle at rest")

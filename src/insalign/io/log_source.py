@@ -1,0 +1,85 @@
+"""A recorded log as an IMU source of the engine (:class:`RecordedImu`).
+
+The engine's IMU kernel computes each increment as ``(raw·σ + mean + var)·T``; a recording is
+exactly ``σ = 0``, ``mean = 0``, ``var`` = the recorded rates ``α/T, Δβ/T``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from insalign.io.logs import ImuLog
+
+
+class RecordedImu:
+    """A recorded log as an IMU source for :func:`insalign.engine.batch.run_batch` (one run, B = 1).
+
+    :meth:`draw` gives zeros and ``sigma`` is 0 (no simulated noise), ``mean_rate`` is 0, and
+    :meth:`variation` hands out the recorded rates ``[α/T | Δβ/T]`` of the next samples, so the
+    compiled kernel's ``(raw·σ + mean + var)·T`` is the recorded increment (to rounding);
+    :meth:`increments` gives the recorded increments themselves (TRIAD, the reference engine).
+    With a truth, ``bias``/``drift`` and :meth:`step_sensor_errors` are the recorded ones.
+    """
+
+    def __init__(self, log: ImuLog, T: float):
+        self.T = float(T)
+        self.generators = [None]                       # one run; no random stream
+        self.sigma = np.zeros(6)
+        self.noisy = False
+        self.scale_factor = None
+        self._dtheta, self._dv = log.dtheta_rad[None], log.dv_mps[None]
+        self._rate = np.concatenate([log.dtheta_rad, log.dv_mps], axis=1)[None] / self.T
+        self._pos = 0
+        self._chunk0 = 0
+        self.last_variation = None
+        t = log.truth
+        self.has_truth = t is not None
+        self.q_true_ned_from_body = None if t is None else t.q_ned_from_body
+        self.bias = None if t is None else t.accel_bias_mps2[None]
+        self.drift = None if t is None else t.gyro_bias_rps[None]
+        self._history = None if t is None else t.history
+        #: the recorder asks ``walk is None`` for constant sensor errors
+        self.walk = None if self._history is None else "recorded"
+
+    @property
+    def mean_rate(self) -> np.ndarray:
+        return np.zeros((1, 6))
+
+    def draw(self, n: int) -> np.ndarray:
+        return np.zeros((1, n, 6))
+
+    def motion_delta(self, n: int) -> None:
+        """No simulated motion: whatever the vehicle did is in the recording."""
+        return None
+
+    def _take(self, n: int) -> slice:
+        if self._pos + n > self._rate.shape[1]:
+            raise IndexError(f"the log has {self._rate.shape[1]} samples; asked for {self._pos + n}")
+        sl = slice(self._pos, self._pos + n)
+        self._chunk0 = self._pos
+        self._pos += n
+        self.last_variation = self._rate[:, sl]
+        return sl
+
+    def variation(self, n: int) -> np.ndarray:
+        """The recorded rates of the next ``n`` samples (1, n, 6), rad/s and m/s²."""
+        return self._rate[:, self._take(n)]
+
+    def increments(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        sl = self._take(n)
+        return self._dtheta[:, sl], self._dv[:, sl]
+
+    def sensor_errors(self, variation=None) -> np.ndarray:
+        return np.concatenate([self.drift, self.bias], axis=1)
+
+    def step_sensor_errors(self, variation, rows) -> np.ndarray | None:
+        """The recorded sensor errors (1, r, 6) at ``rows`` of the last chunk, None if constant."""
+        if self._history is None or variation is None:
+            return None
+        idx = self._chunk0 + np.asarray(rows) % variation.shape[1]
+        return self._history[None, np.atleast_1d(idx)]
+
+    def current_sensor_errors(self) -> np.ndarray:
+        if self._history is None:
+            return self.sensor_errors()
+        return self._history[None, max(self._pos - 1, 0)]

@@ -1,0 +1,258 @@
+"""Recorded IMU logs: reading an ``align imu`` HDF5 file or a CSV log into an :class:`ImuLog`.
+
+The HDF5 layout is that of ``align imu`` (``docs/imu-model.md`` §5); a CSV has the header of
+``docs/process.md`` (column names carry the unit, or ``--gyro-unit`` / ``--accel-unit`` declare
+it). Everything is SI and body axes once read. The unit options, and the guess of a plausible
+unit for a wrong one (:func:`unit_suggestion`, :func:`declare_hint`, for the data checks of
+:mod:`insalign.io.log_checks`), are here too.
+
+A log that cannot be read raises :class:`DataError` with one line ``<file>: <what>: <why>``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from insalign.core import units
+
+#: ``mode`` attribute of a results file written by ``align process``.
+MODE = "recorded"
+#: The ``align imu`` file format this reads.
+IMU_FORMAT = "insalign-imu"
+
+#: CSV column units: suffix → SI factor, per quantity.
+ANGLE_UNITS = {"rad": 1.0, "mrad": 1e-3, "urad": 1e-6, "deg": units.DEG}
+VELOCITY_UNITS = {"mps": 1.0, "ftps": 0.3048}
+RATE_UNITS = {"rps": 1.0, "dps": units.DEG, "dph": units.DEG_PER_HOUR}
+ACCEL_UNITS = {"mps2": 1.0, "g": units.STANDARD_GRAVITY, "mg": units.MILLI_G, "ftps2": 0.3048}
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+#: What the options ``--gyro-unit`` / ``--accel-unit`` accept besides the suffixes.
+UNIT_ALIASES = {"rad/s": "rps", "deg/s": "dps", "deg/h": "dph", "m/s^2": "mps2", "m/s2": "mps2", "ft/s^2": "ftps2",
+                "ft/s2": "ftps2", "m/s": "mps", "ft/s": "ftps", "µrad": "urad"}
+#: The column kinds of a CSV: name prefix → (quantity, units, is an increment).
+COLUMN_KINDS = {"dtheta": ("gyro", ANGLE_UNITS, True), "gyro": ("gyro", RATE_UNITS, False),
+                "dv": ("accel", VELOCITY_UNITS, True), "accel": ("accel", ACCEL_UNITS, False)}
+UNIT_LABELS = {"rps": "rad/s", "dps": "deg/s", "dph": "deg/h", "mps2": "m/s²", "g": "g", "mg": "mg",
+               "ftps2": "ft/s²", "rad": "rad", "mrad": "mrad", "urad": "µrad", "deg": "deg", "mps": "m/s",
+               "ftps": "ft/s"}
+
+
+class DataError(ValueError):
+    """A log that cannot be processed as it is: one line, ``<file>: <what>: <why>``."""
+
+
+@dataclass
+class LogTruth:
+    """The truth an ``align imu`` export carries (SI, body axes)."""
+
+    q_ned_from_body: np.ndarray       #: (4,) true attitude
+    euler_rad: np.ndarray             #: (3,) true roll, pitch, yaw
+    gyro_bias_rps: np.ndarray         #: (3,) effective constant gyro error at rest
+    accel_bias_mps2: np.ndarray       #: (3,)
+    history: np.ndarray | None        #: (n, 6) [ε | ∇] of every sample, or None (constant)
+
+
+@dataclass
+class ImuLog:
+    """A recorded log: increments at the end-of-interval times ``time_s`` (SI, body axes)."""
+
+    path: Path
+    kind: str                         #: "hdf5" | "csv"
+    time_s: np.ndarray                #: (n,)
+    dtheta_rad: np.ndarray            #: (n, 3)
+    dv_mps: np.ndarray                #: (n, 3)
+    columns: str                      #: how the input gave gyro and accelerometer (for messages and the file)
+    truth: LogTruth | None = None
+    site: dict | None = None          #: latitude_deg, longitude_deg, height_m of an HDF5 file
+    #: the column kind (``dtheta``/``gyro``, ``dv``/``accel``) and unit suffix of each sensor
+    gyro_kind: str = "dtheta"
+    gyro_unit: str = "rad"
+    accel_kind: str = "dv"
+    accel_unit: str = "mps"
+    #: a CSV of rates / specific force: ``dtheta_rad``/``dv_mps`` hold rad/s, m/s² until
+    #: :func:`~insalign.io.log_checks.check_log` knows the period (then increments = rate × T)
+    rates_pending: bool = False
+
+    @property
+    def n(self) -> int:
+        return len(self.time_s)
+
+    def sha256(self) -> str:
+        return hashlib.sha256(self.path.read_bytes()).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------- reading
+
+def read_log(path: str | Path, gyro_unit: str | None = None, accel_unit: str | None = None) -> ImuLog:
+    """Read an ``align imu`` HDF5 file or a CSV log (by content: HDF5's signature, else CSV)."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: no such file")
+    with open(path, "rb") as fh:
+        hdf5 = fh.read(8) == b"\x89HDF\r\n\x1a\n"
+    if hdf5:
+        if gyro_unit or accel_unit:
+            raise DataError(f"{path}: --gyro-unit/--accel-unit: an HDF5 log is in SI (rad, m/s) by its layout")
+        return _read_hdf5(path)
+    return _read_csv(path, _unit_option(gyro_unit, "--gyro-unit"), _unit_option(accel_unit, "--accel-unit"))
+
+
+def _unit_option(text: str | None, option: str) -> str | None:
+    if text is None:
+        return None
+    u = UNIT_ALIASES.get(text.strip(), text.strip())
+    known = set(ANGLE_UNITS) | set(RATE_UNITS) | set(ACCEL_UNITS) | set(VELOCITY_UNITS)
+    if u not in known:
+        raise DataError(f"{option} {text}: unknown unit (expected one of {', '.join(sorted(known))} "
+                        "or rad/s, deg/s, deg/h, m/s^2, ft/s^2, m/s, ft/s)")
+    return u
+
+
+def _read_hdf5(path: Path) -> ImuLog:
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise DataError(f"{path}: not a readable HDF5 file (truncated or corrupt)") from None
+    with f:
+        if f.attrs.get("format") != IMU_FORMAT:
+            raise DataError(f"{path}: not an insalign IMU log (no format='{IMU_FORMAT}' attribute; "
+                            "see docs/imu-model.md §5, or give a CSV)")
+        arrays = {}
+        for name, cols in (("time_s", None), ("dtheta_rad", 3), ("dv_mps", 3)):
+            if f"imu/{name}" not in f:
+                raise DataError(f"{path}: imu/{name}: missing")
+            a = np.asarray(f[f"imu/{name}"][...], float)
+            if (cols is None and a.ndim != 1) or (cols is not None and (a.ndim != 2 or a.shape[1] != cols)):
+                raise DataError(f"{path}: imu/{name}: shape {a.shape}, expected (n,{'' if cols is None else ' 3'})")
+            arrays[name] = a
+        n = len(arrays["time_s"])
+        for name in ("dtheta_rad", "dv_mps"):
+            if len(arrays[name]) != n:
+                raise DataError(f"{path}: imu/{name}: {len(arrays[name])} samples, imu/time_s has {n}")
+        site = None
+        if "site" in f and "latitude_deg" in f["site"].attrs:
+            site = {k: float(f["site"].attrs[k]) for k in ("latitude_deg", "longitude_deg", "height_m")}
+        truth = None
+        if "truth" in f and "q_ned_from_body" in f["truth"]:
+            t = f["truth"]
+            hist = None
+            if "gyro_bias_history_rps" in t:
+                hist = np.concatenate([t["gyro_bias_history_rps"][...], t["accel_bias_history_mps2"][...]], axis=1)
+            truth = LogTruth(np.asarray(t["q_ned_from_body"][...], float),
+                             np.array([t.attrs["roll_deg"], t.attrs["pitch_deg"], t.attrs["yaw_deg"]], float)
+                             * units.DEG,
+                             np.asarray(t["gyro_bias_rps"][...], float), np.asarray(t["accel_bias_mps2"][...], float),
+                             hist)
+    return ImuLog(path, "hdf5", arrays["time_s"], arrays["dtheta_rad"], arrays["dv_mps"],
+                  "increments dtheta_rad, dv_mps", truth=truth, site=site)
+
+
+_COLUMN = re.compile(r"^(dtheta|gyro|dv|accel)_([xyz])(?:_([a-z0-9]+))?$")
+
+
+def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuLog:
+    """CSV: ``#`` comment lines, one header line of column names, then numbers (``docs/process.md``)."""
+    try:
+        lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
+    except UnicodeDecodeError:
+        raise DataError(f"{path}: neither HDF5 nor a text CSV file") from None
+    skip = 0
+    while skip < len(lines) and (not lines[skip].strip() or lines[skip].lstrip().startswith("#")):
+        skip += 1
+    if skip == len(lines):
+        raise DataError(f"{path}: empty CSV (no header line)")
+    names = [c.strip().lower() for c in lines[skip].split(",")]
+    time_col = [i for i, c in enumerate(names) if re.fullmatch(r"time_(s|ms|us)", c)]
+    if len(time_col) != 1:
+        raise DataError(f"{path}: header: expected one time column time_s (or time_ms, time_us), got "
+                        f"{', '.join(names)}")
+    found: dict[str, dict] = {"gyro": {}, "accel": {}}
+    ignored = []
+    for i, c in enumerate(names):
+        m = _COLUMN.match(c)
+        if i == time_col[0] or not c:
+            continue
+        if m is None:                          # temperature, counters …: not ours
+            ignored.append(c)
+            continue
+        prefix, axis, unit = m.groups()
+        quantity, table, incr = COLUMN_KINDS[prefix]
+        declared = gyro_unit if quantity == "gyro" else accel_unit
+        option = "--gyro-unit" if quantity == "gyro" else "--accel-unit"
+        if unit is not None and declared is not None and unit != declared:
+            raise DataError(f"{path}: {option} {declared}: the header declares {c}")
+        unit = unit or declared
+        if unit is None:
+            raise DataError(f"{path}: header: column {c} has no unit (name it {prefix}_{axis}_<unit> or pass {option})")
+        if unit not in table:
+            raise DataError(f"{path}: header: column {c}: unit {unit!r} is not one of {', '.join(table)} "
+                            f"for {'increments' if incr else 'rates'} ({prefix}_*)")
+        if axis in found[quantity]:
+            raise DataError(f"{path}: header: two {quantity} columns for axis {axis}")
+        found[quantity][axis] = (i, prefix, unit, table[unit], incr)
+    for quantity in ("gyro", "accel"):
+        cols = found[quantity]
+        if sorted(cols) != ["x", "y", "z"]:
+            raise DataError(f"{path}: header: {quantity} columns for axes {', '.join(sorted(cols)) or 'none'}; "
+                            "expected x, y and z")
+        if len({(c[1], c[2]) for c in cols.values()}) != 1:
+            raise DataError(f"{path}: header: the three {quantity} columns must have the same kind and unit")
+    try:
+        data = np.loadtxt(lines[skip + 1:], delimiter=",", ndmin=2, comments="#")
+    except ValueError as e:
+        raise DataError(f"{path}: not a table of numbers below the header ({' '.join(str(e).split())})") from None
+    if data.shape[0] == 0:
+        raise DataError(f"{path}: no data below the header")
+    if data.shape[1] != len(names):
+        raise DataError(f"{path}: {data.shape[1]} columns of numbers, the header names {len(names)}")
+    t = data[:, time_col[0]] * TIME_UNITS[names[time_col[0]].split("_")[1]]
+    out = {}
+    for quantity in ("gyro", "accel"):
+        cols = found[quantity]
+        out[quantity] = np.column_stack([data[:, cols[a][0]] * cols[a][3] for a in "xyz"])
+        out[quantity + "_incr"] = next(iter(cols.values()))[4]
+        out[quantity + "_unit"] = next(iter(cols.values()))[2]
+    return ImuLog(path, "csv", t, out["gyro"], out["accel"],
+                  f"gyro as {'increments' if out['gyro_incr'] else 'rates'} in {out['gyro_unit']}, accelerometer as "
+                  f"{'increments' if out['accel_incr'] else 'specific force'} in {out['accel_unit']}"
+                  + (f"; ignored columns {', '.join(ignored)}" if ignored else ""),
+                  gyro_kind=found["gyro"]["x"][1], gyro_unit=out["gyro_unit"],
+                  accel_kind=found["accel"]["x"][1], accel_unit=out["accel_unit"],
+                  rates_pending=not (out["gyro_incr"] and out["accel_incr"]))
+
+
+def to_increments(log: ImuLog, dt_s: float) -> None:
+    """A CSV of rates / specific force: the increment of each interval is rate × dt."""
+    if not log.rates_pending:
+        return
+    if log.gyro_kind == "gyro":
+        log.dtheta_rad = log.dtheta_rad * dt_s
+    if log.accel_kind == "accel":
+        log.dv_mps = log.dv_mps * dt_s
+    log.rates_pending = False
+
+
+# --------------------------------------------------------------------------------------------- units
+
+def unit_suggestion(value_si: float, kind: str, unit: str, ok) -> str | None:
+    """The unit of this column kind under which a mean ``value_si`` (read as ``unit``) is plausible."""
+    table = COLUMN_KINDS[kind][1]
+    for name, k in table.items():
+        if name != unit and ok(value_si / table[unit] * k):
+            return name
+    return None
+
+
+def declare_hint(log: ImuLog, sensor: str, guess: str) -> str:
+    kind = log.gyro_kind if sensor == "gyro" else log.accel_kind
+    if log.kind == "hdf5":
+        return f"the log's {kind} looks to be in {UNIT_LABELS[guess]}, not SI: convert it"
+    return (f"the {'gyro' if sensor == 'gyro' else 'accelerometer'} looks to be in {UNIT_LABELS[guess]}: declare it "
+            f"(a header column {kind}_x_{guess}, "
+            f"or --{sensor}-unit {guess} with bare column names)")
