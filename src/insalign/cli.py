@@ -18,6 +18,7 @@ from typing import Annotated
 import typer
 
 from insalign import __version__
+from insalign.core.files import check_target, file_kind, partial_path
 from insalign.core.states import STATE_NAMES
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -65,11 +66,12 @@ def _options(debug: Annotated[bool, typer.Option("--debug", help="show the trace
 
 
 def _bad_input_types():
+    from insalign.core.files import TargetError
     from insalign.io.logs import DataError
     from insalign.io.store import ResultsError
     from insalign.scenario.config import ConfigError
 
-    types = [ConfigError, ResultsError, BadInput, DataError]
+    types = [ConfigError, ResultsError, BadInput, DataError, TargetError]
     try:
         from insalign.physics.geomag import GeomagError
 
@@ -121,8 +123,6 @@ def _regular_file(path: Path, what: str) -> None:
     if stat.S_ISDIR(mode):
         raise BadInput(f"{path}: is a directory, expected {what}")
     if not stat.S_ISREG(mode):
-        from insalign.scenario.config import file_kind
-
         raise BadInput(f"{path}: is {file_kind(mode)}, expected {what} (only regular files are read)")
 
 
@@ -157,22 +157,14 @@ def run(
 
         print_covariance(make_plan(scenario).P0, title=f"P(0) of {scenario.name} ({scenario.filter.p0.from_})")
         return
-    from insalign.io.store import held_by, partial_path
+    from insalign.io.store import held_by
 
     target = out or Path(scenario.output.path)
     _check_writable(target)
-    if target.exists() and target.is_dir():
-        raise BadInput(f"{target}: is a directory, expected a file name for the results")
-    if target.exists() and not target.is_file():
-        from insalign.scenario.config import file_kind
-
-        raise BadInput(f"{target}: exists and is {file_kind(target.stat().st_mode)}; results go to a regular file "
-                       "(--force replaces only those)")
-    busy = held_by(target)                  # first: a running run's partial file is not "left by an
-    if busy is not None:                    # interrupted run", and --force would not help
-        raise busy
-    if target.exists() and not force:
-        raise BadInput(f"{target}: exists; pass --force to overwrite it (it is replaced only on success)")
+    # busy first: a running run's partial file is not "left by an interrupted run", and --force
+    # would not help
+    check_target(target, force, "results go to a regular file (--force replaces only those)",
+                 directory="expected a file name for the results", replaced_on_success=True, busy=held_by)
     partial = partial_path(target)
     if partial.exists() and not resume and not force:
         raise BadInput(f"{partial}: left by an interrupted run; --resume continues it, --force discards it")
@@ -391,15 +383,7 @@ def covariance(
     cases = plan_cases(_load(config, list(set_)), out, sweep)
     for c in cases:
         _check_writable(c.path)
-        if c.path.exists() and c.path.is_dir():
-            raise BadInput(f"{c.path}: is a directory, expected a file name for the results")
-        if c.path.exists() and not c.path.is_file():
-            from insalign.scenario.config import file_kind
-
-            raise BadInput(f"{c.path}: exists and is {file_kind(c.path.stat().st_mode)}; results go to a "
-                           "regular file")
-        if c.path.exists() and not force:
-            raise BadInput(f"{c.path}: exists; pass --force to overwrite it")
+        check_target(c.path, force, "results go to a regular file", directory="expected a file name for the results")
     run_cases(cases)
     print_table(cases)
     for c in cases:
@@ -502,12 +486,7 @@ def imu(
         raise BadInput(f"--allan {allan}: expected a .png, .pdf or .svg file name")
     for t in targets:
         _check_writable(t)
-        if t.exists() and not t.is_file():
-            from insalign.scenario.config import file_kind
-
-            raise BadInput(f"{t}: exists and is {file_kind(t.stat().st_mode)}; expected a file name")
-        if t.exists() and not force:
-            raise BadInput(f"{t}: exists; pass --force to overwrite it")
+        check_target(t, force, "expected a file name")
     rec = simulate_recording(make_plan(scenario), float(round(n)) / scenario.imu.rate_hz, run=run_)
     for p in write_recording(out, rec, csv=csv):
         typer.echo(f"imu: {p}")
@@ -538,15 +517,7 @@ def process(
     _regular_file(data, "an IMU log (HDF5 or CSV)")
     target = out or data.with_name(data.stem + ".aligned.h5")
     _check_writable(target)
-    if target.exists() and not target.is_file():
-        from insalign.scenario.config import file_kind
-
-        raise BadInput(f"{target}: exists and is {file_kind(target.stat().st_mode)}; results go to a regular file")
-    busy = held_by(target)
-    if busy is not None:
-        raise busy
-    if target.exists() and not force:
-        raise BadInput(f"{target}: exists; pass --force to overwrite it (it is replaced only on success)")
+    check_target(target, force, "results go to a regular file", replaced_on_success=True, busy=held_by)
     log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
     try:
         res = process(log, scenario, target)

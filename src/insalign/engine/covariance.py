@@ -22,7 +22,6 @@ group. See ``docs/observability.md``.
 
 from __future__ import annotations
 
-import os
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,9 +31,10 @@ import h5py
 import numpy as np
 import yaml
 
+from insalign.core.files import atomic_write
 from insalign.core.states import layout_for, layout_from_names
 from insalign.filter import kalman
-from insalign.io.store import partial_path, write_header
+from insalign.io.store import write_header
 from insalign.physics.error_model import Discretisation
 from insalign.physics.measurements import Aiding
 from insalign.scenario.config import ConfigError, Scenario, scenario_from_dict
@@ -131,22 +131,15 @@ def write_covariance_file(target: str | Path, plan: Plan, hist: CovarianceHistor
     """Write ``hist`` in the results layout (``mode="covariance"``), atomically via ``.partial``."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = partial_path(target)
-    try:
-        with h5py.File(tmp, "w") as f:
-            write_header(f, plan, runs_planned=0, mode=MODE, runs_done=0,
-                         linearisation="true attitude D_t^b", **(extra_attrs or {}))
-            f["time_s"] = hist.time_s
-            g = f.create_group("stats")
-            g.attrs["n_runs"] = 0
-            g["sigma_prior_mean"] = hist.sigma_prior
-            g["sigma_post_mean"] = hist.sigma_post
-            g["P_post_final"] = hist.P_post_final
-        os.replace(tmp, target)
-    except BaseException:
-        if tmp.exists():
-            tmp.unlink()
-        raise
+    with atomic_write(target) as tmp, h5py.File(tmp, "w") as f:
+        write_header(f, plan, runs_planned=0, mode=MODE, runs_done=0,
+                     linearisation="true attitude D_t^b", **(extra_attrs or {}))
+        f["time_s"] = hist.time_s
+        g = f.create_group("stats")
+        g.attrs["n_runs"] = 0
+        g["sigma_prior_mean"] = hist.sigma_prior
+        g["sigma_post_mean"] = hist.sigma_post
+        g["P_post_final"] = hist.P_post_final
     return target
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from insalign.core.files import partial_path
 from insalign.engine.batch import LANES, engine_id, run_batch, warm_up
 from insalign.engine.health import NoUsableRuns, check_batch
 from insalign.engine.resources import (
@@ -30,7 +31,7 @@ from insalign.engine.resources import (
     human_bytes,
     tasks_in_flight,
 )
-from insalign.io.store import RUN_CHUNK, NoSpace, ResultsWriter, chunk_moments, encode_batch, fletcher32, partial_path
+from insalign.io.store import RUN_CHUNK, NoSpace, ResultsWriter, chunk_moments, encode_batch, fletcher32
 from insalign.scenario.config import Scenario, run_options
 from insalign.scenario.plan import make_plan
 

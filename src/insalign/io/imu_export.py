@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from insalign import __version__
+from insalign.core.files import atomic_write
 from insalign.core.seeds import run_streams
 from insalign.physics.imu import make_simulator, true_angular_rate_body, true_specific_force_body
 from insalign.physics.imu_spec import SensorSpec, gm_allan_variance
@@ -95,8 +96,7 @@ def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> l
 
     p, s = rec.plan, rec.plan.scenario
     path = Path(path)
-    tmp = path.with_name(path.name + ".partial")
-    with h5py.File(tmp, "w") as f:
+    with atomic_write(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs.update({
             "format": FORMAT, "format_version": FORMAT_VERSION, "insalign_version": __version__,
             "scenario": s.to_yaml(), "scenario_name": s.name, "seed": np.uint64(s.monte_carlo.seed),
@@ -141,7 +141,6 @@ def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> l
         for fld in fields(SensorSpec):
             spec[fld.name] = getattr(sp, fld.name)
     written = [path]
-    tmp.replace(path)
     if csv:
         cpath = path.with_suffix(".csv")
         data = np.column_stack([rec.time_s, rec.dtheta_rad, rec.dv_mps])

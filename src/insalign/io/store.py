@@ -19,6 +19,7 @@ import h5py
 import numpy as np
 
 from insalign import __version__
+from insalign.core.files import partial_path
 from insalign.core.jit import kernel
 from insalign.core.schema import STATS_MOMENTS, BatchResult, recorded, shape
 from insalign.scenario.plan import Plan
@@ -137,10 +138,6 @@ def encode_batch(res: BatchResult, plan: Plan, compression: str | None) -> Encod
                 lst.append((offset, _filtered(block, gzip)))
         out[a.name] = lst
     return EncodedBatch(runs, out)
-
-
-def partial_path(target: Path) -> Path:
-    return target.with_name(target.name + ".partial")
 
 
 def lock_path(target: Path) -> Path:

@@ -24,6 +24,8 @@ from pydantic import (
     model_validator,
 )
 
+from insalign.core.files import file_kind
+
 #: Newest scenario format this version reads.
 FORMAT_VERSION = 1
 #: Largest scenario file, bytes: real ones are a few kB; a huge file would only exhaust memory.
@@ -758,16 +760,6 @@ def parse_override(text: str) -> tuple[str, object]:
         raise ConfigError(f"--set {text}: value is not valid YAML") from None
     except RecursionError:
         raise ConfigError(f"--set {key}: value nested too deeply") from None
-
-
-def file_kind(mode: int) -> str:
-    """What a non-regular file is, for the message."""
-    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
-                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-                       (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a regular file"
 
 
 def read_regular(path: Path, limit: int, what: str) -> bytes:
