@@ -9,20 +9,28 @@ from __future__ import annotations
 import numpy as np
 
 from insalign.io.logs import ImuLog
+from insalign.physics.imu_source import ImuSource
 
 
-class RecordedImu:
-    """A recorded log as an IMU source for :func:`insalign.engine.batch.run_batch` (one run, B = 1).
+class RecordedImu(ImuSource):
+    """A recorded log as an :class:`~insalign.physics.imu_source.ImuSource` for
+    :func:`insalign.engine.batch.run_batch` (one run, B = 1).
 
     :meth:`draw` gives zeros and ``sigma`` is 0 (no simulated noise), ``mean_rate`` is 0, and
     :meth:`variation` hands out the recorded rates ``[α/T | Δβ/T]`` of the next samples, so the
     compiled kernel's ``(raw·σ + mean + var)·T`` is the recorded increment (to rounding);
     :meth:`increments` gives the recorded increments themselves (TRIAD, the reference engine).
     With a truth, ``bias``/``drift`` and :meth:`step_sensor_errors` are the recorded ones.
+
+    The turn-on values and scale factors of a recording are not known apart: with a truth,
+    ``bias_turn_on``/``drift_turn_on`` are the truth's effective constants and ``scale_factor``
+    is None (zero) — the same sensed values at rest, so the truth of scale-factor states is 0;
+    without a truth all of them are None.
     """
 
     def __init__(self, log: ImuLog, T: float):
         self.T = float(T)
+        self.n_runs = 1
         self.generators = [None]                       # one run; no random stream
         self.sigma = np.zeros(6)
         self.noisy = False
@@ -37,8 +45,12 @@ class RecordedImu:
         self.q_true_ned_from_body = None if t is None else t.q_ned_from_body
         self.bias = None if t is None else t.accel_bias_mps2[None]
         self.drift = None if t is None else t.gyro_bias_rps[None]
+        self.bias_turn_on = None if t is None else self.bias.copy()
+        self.drift_turn_on = None if t is None else self.drift.copy()
         self._history = None if t is None else t.history
-        #: the recorder asks ``walk is None`` for constant sensor errors
+        #: the truth has a per-sample history of the sensor errors: record them per step
+        self.time_varying_errors = self._history is not None
+        #: transitional (engine/batch.py asks ``walk is None``): None exactly when the errors are constant
         self.walk = None if self._history is None else "recorded"
 
     @property

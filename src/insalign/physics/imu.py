@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from insalign.core.jit import kernel
+from insalign.physics.imu_source import ImuSource
 from insalign.scenario.plan import Plan
 
 
@@ -38,8 +39,9 @@ def true_angular_rate_body(plan: Plan) -> np.ndarray:
     return plan.C_body_from_ned @ plan.earth_rate_ned_rps
 
 
-class ImuSimulator:
-    """Increments for a batch of runs, drawn chunk by chunk.
+class ImuSimulator(ImuSource):
+    """Increments for a batch of runs, drawn chunk by chunk: the engine's
+    :class:`~insalign.physics.imu_source.ImuSource` of a Monte Carlo batch.
 
     Parameters
     ----------
@@ -58,6 +60,8 @@ class ImuSimulator:
                  scale_factor=None, walk: BiasWalk | None = None):
         self.T = plan.imu_dt_s
         self.generators = list(generators)
+        #: B, the number of runs
+        self.n_runs = len(self.generators)
         self.f_true = true_specific_force_body(plan)
         self.w_true = true_angular_rate_body(plan)
         self.bias = np.asarray(accel_bias_body, float)
@@ -70,6 +74,8 @@ class ImuSimulator:
             self.drift = self.drift + sf[:, 0:3] * self.w_true
             self.bias = self.bias + sf[:, 3:6] * self.f_true
         self.walk = walk
+        #: the biases vary in time (a bias walk): the engine records them per step
+        self.time_varying_errors = walk is not None
         # turntable motion: the true sensed values change per sample (plan.motion); the sample
         # count starts with the TRIAD window, spent at the first attitude
         self.profile = plan.motion
@@ -124,6 +130,8 @@ class ImuSimulator:
 
     #: a simulator knows its sensor errors and attitude (a recorded log may not)
     has_truth = True
+    #: the true attitude is the plan's (:meth:`insalign.scenario.plan.Plan.true_attitude_q`)
+    q_true_ned_from_body = None
 
     def step_sensor_errors(self, variation: np.ndarray | None, rows) -> np.ndarray | None:
         """:meth:`sensor_errors` (B, r, 6) at the chosen ``rows`` of the chunk ``variation`` of the
