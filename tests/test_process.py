@@ -217,6 +217,27 @@ def _quat_of(C):
 
 # --- motion ------------------------------------------------------------------------------------
 
+@pytest.mark.parametrize("name", ["imu.h5", "imu.csv"])
+def test_scale_factor_states_with_a_recording(export, name):
+    """``--set filter.estimate_scale_factors=true``: a recording knows no turn-on values apart from
+    its scale factors; with a truth the bias states' truth is the effective constant and the
+    scale factors' truth 0 (the same sensed values at rest)."""
+    d, cfg, s = export
+    out = d / f"sf-{name}.h5"
+    assert main(["process", str(d / name), "--scenario", str(cfg), "--set", "filter.estimate_scale_factors=true",
+                 "--out", str(out), "-q"]) == 0
+    with h5py.File(out) as f:
+        names = [str(n) for n in f.attrs["state_names"]]
+        assert len(names) == 18 and f.attrs["has_truth"] == (name == "imu.h5")
+        if name == "imu.h5":
+            truth = f["runs/truth"][0]
+            np.testing.assert_array_equal(truth[:, 12:18], 0.0)
+            assert f.attrs["filter_kind"] == "lkf"                 # no calibration taken off the truth
+            with h5py.File(d / "imu.h5") as g:
+                bias = g["truth/accel_bias_mps2"][...]
+            np.testing.assert_array_equal(truth[:, BIAS], np.broadcast_to(bias, (len(truth), 3)))
+
+
 def test_a_vehicle_that_moved_is_reported_with_the_time_span(export, capsys):
     d, cfg, s = export
     log = read_log(d / "imu.h5")
