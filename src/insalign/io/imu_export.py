@@ -75,7 +75,7 @@ def simulate_recording(plan: Plan, duration_s: float, run: int = 0) -> ImuRecord
     streams = [run_streams(plan.scenario.monte_carlo.seed, int(run))]
     imu = make_simulator(plan, streams, total_samples=n)
     dth, dv = np.empty((n, 3)), np.empty((n, 3))
-    hist = np.empty((n, 6)) if imu.walk is not None else None
+    hist = np.empty((n, 6)) if imu.time_varying_errors else None
     for j0 in range(0, n, BLOCK):
         m = min(BLOCK, n - j0)
         a, f = imu.increments(m)
