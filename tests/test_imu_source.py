@@ -22,7 +22,7 @@ T = 0.01
 
 #: every member the engine reads (engine/batch.py); the protocol must name each one
 MEMBERS = ("T", "sigma", "n_runs", "mean_rate", "draw", "variation", "motion_delta", "increments",
-           "step_sensor_errors", "current_sensor_errors", "last_variation", "has_truth", "q_true_ned_from_body",
+           "step_sensor_errors", "current_sensor_errors", "has_truth", "q_true_ned_from_body",
            "bias", "drift", "bias_turn_on", "drift_turn_on", "scale_factor", "time_varying_errors", "walk",
            "generators")
 

@@ -3,18 +3,18 @@
 Two sources satisfy it: the simulator of a Monte Carlo batch
 (:class:`insalign.physics.imu.ImuSimulator`, B runs) and a recorded log
 (:class:`insalign.io.log_source.RecordedImu`, one run, ``align process``). The engine
-(:mod:`insalign.engine.batch`: ``initial_attitude``, ``_Setup``, ``_Recorder.initial``,
-``_run_compiled``, ``_run_reference``) uses exactly these members and no others.
+(:mod:`insalign.engine.batch`: ``initial_attitude``, ``_Setup``, ``_Recorder.initial``, ``_run``)
+uses exactly these members and no others.
 
 Conventions: B is the number of runs (:attr:`ImuSource.n_runs`), n a number of IMU samples;
 SI units; body axes; every 6-vector is ``[gyro x, y, z | accel x, y, z]`` (rad/s | m/s², or
-rad | m/s for increments, 1 for scale factors). The compiled kernel forms each increment as
-``(raw·σ + mean + var + motion)·T`` from :meth:`ImuSource.draw`, :attr:`ImuSource.sigma`,
-:attr:`ImuSource.mean_rate`, :meth:`ImuSource.variation` and :meth:`ImuSource.motion_delta`;
-:meth:`ImuSource.increments` is the same sum in plain numpy (TRIAD, the reference engine).
-Every call of ``draw``/``variation``/``motion_delta``/``increments`` advances the source by n
-samples; the engine calls ``draw``, ``variation`` and ``motion_delta`` once each per chunk,
-with the same n, or ``increments`` alone.
+rad | m/s for increments, 1 for scale factors). The time loop (:mod:`insalign.filter.loop`, both
+backends) forms each increment as ``(raw·σ + mean + var + motion)·T`` from
+:meth:`ImuSource.draw`, :attr:`ImuSource.sigma`, :attr:`ImuSource.mean_rate`,
+:meth:`ImuSource.variation` and :meth:`ImuSource.motion_delta`; :meth:`ImuSource.increments` is
+the same sum in one call (the TRIAD window). Every call of ``draw``/``variation``/
+``motion_delta``/``increments`` advances the source by n samples; the engine calls ``draw``,
+``variation`` and ``motion_delta`` once each per chunk, with the same n, or ``increments`` alone.
 """
 
 from __future__ import annotations
@@ -36,11 +36,6 @@ class ImuSource(Protocol):
 
     n_runs: int
     """B, the number of runs (the leading axis of every per-run array)."""
-
-    last_variation: np.ndarray | None
-    """(B, n, 6) ``[gyro | accel]`` rad/s, m/s²: the :meth:`variation` part of the last
-    :meth:`increments` call (a recording: of its last ``variation`` or ``increments`` call); None
-    when nothing varies (or before any call)."""
 
     has_truth: bool
     """The source knows its true sensor errors and attitude: the engine records errors, truth
@@ -108,13 +103,13 @@ class ImuSource(Protocol):
 
     def increments(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The next n increments: angular α (B, n, 3) rad and velocity Δβ (B, n, 3) m/s, body axes
-        (``[dθ | dv]``); sets :attr:`last_variation`."""
+        (``[dθ | dv]``)."""
         ...
 
     def step_sensor_errors(self, variation: np.ndarray | None, rows) -> np.ndarray | None:
         """(B, r, 6) the true total sensor errors ``[ε | ∇]`` (rad/s, m/s²) at the sample ``rows`` (r,)
-        of the chunk of the last :meth:`variation` (or :meth:`increments`) call, whose
-        time-varying part is ``variation``; None when the errors are constant (or unknown)."""
+        of the chunk of the last :meth:`variation` call, whose time-varying part is ``variation``
+        (its return value); None when the errors are constant (or unknown)."""
         ...
 
     def current_sensor_errors(self) -> np.ndarray:
