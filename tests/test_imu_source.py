@@ -20,13 +20,6 @@ from tests.conftest import make_scenario
 B = 3
 T = 0.01
 
-#: every member the engine reads (engine/batch.py); the protocol must name each one
-MEMBERS = ("T", "sigma", "n_runs", "mean_rate", "draw", "variation", "motion_delta", "increments",
-           "step_sensor_errors", "current_sensor_errors", "has_truth", "q_true_ned_from_body",
-           "bias", "drift", "bias_turn_on", "drift_turn_on", "scale_factor", "time_varying_errors", "walk",
-           "generators")
-
-
 def _simulator(**imu) -> tuple[ImuSimulator, object]:
     plan = make_plan(make_scenario(imu=imu))
     streams = [run_streams(7, r) for r in range(B)]
@@ -44,7 +37,7 @@ def constant():
 def walking():
     """A datasheet IMU with bias instability: time-varying sensor errors."""
     imu, plan = _simulator(preset="tactical")
-    assert imu.walk is not None
+    assert imu.time_varying_errors
     return imu, plan
 
 
@@ -59,18 +52,46 @@ def _log(n=40, truth=False, history=False, seed=3) -> ImuLog:
     return ImuLog(Path("log.csv"), "csv", np.arange(1, n + 1) * T, dth, dv, "test", truth=t)
 
 
-def test_the_protocol_names_every_member_the_engine_reads():
-    for name in MEMBERS:
-        assert hasattr(ImuSource, name) or name in ImuSource.__annotations__, name
+def _protocol_members() -> set:
+    names = set(ImuSource.__annotations__)
+    names |= {k for k, v in vars(ImuSource).items()
+              if not k.startswith("_") and (callable(v) or isinstance(v, property))}
+    return names
+
+
+class _Spy:
+    """An IMU source that forwards to another and notes every attribute the engine reads."""
+
+    def __init__(self, inner):
+        object.__setattr__(self, "_inner", inner)
+        object.__setattr__(self, "seen", set())
+
+    def __getattr__(self, name):
+        self.seen.add(name)
+        return getattr(self._inner, name)
+
+
+@pytest.mark.parametrize("preset", [None, "tactical"])
+def test_the_engine_reads_only_what_the_protocol_declares(preset):
+    """Run a batch through both engines with a spying source: every member read is declared."""
+    from insalign.engine.batch import run_batch
+    plan = make_plan(make_scenario(duration_s=2.0, imu={"preset": preset} if preset else {}))
+    for engine in ("compiled", "reference"):
+        imu = make_simulator(plan, [run_streams(7, r) for r in range(2)])
+        spy = _Spy(imu)
+        run_batch(plan, [0, 1], engine=engine, imu=spy)
+        assert spy.seen, "the spy saw nothing"
+        assert spy.seen <= _protocol_members(), spy.seen - _protocol_members()
+    for name in _protocol_members():                         # and every declared member is documented
         member = getattr(ImuSource, name, None)
-        doc = member.__doc__ if callable(member) or isinstance(member, property) else None
-        assert doc is None or doc.strip(), name
+        if callable(member) or isinstance(member, property):
+            assert (member.__doc__ or "").strip(), name
 
 
 def test_both_sources_satisfy_the_protocol(constant, walking):
     for src in (constant[0], walking[0], RecordedImu(_log(), T), RecordedImu(_log(truth=True, history=True), T)):
         assert isinstance(src, ImuSource)
-        for name in MEMBERS:
+        for name in _protocol_members():
             assert hasattr(src, name), (type(src).__name__, name)
 
 
@@ -86,7 +107,7 @@ def test_a_class_missing_a_member_does_not_satisfy_it():
 def test_simulator_sizes_period_and_noise(constant):
     imu, plan = constant
     assert imu.T == plan.imu_dt_s
-    assert imu.n_runs == B == len(imu.generators)
+    assert imu.n_runs == B
     np.testing.assert_array_equal(imu.sigma, np.concatenate([plan.gyro_noise_rps, plan.accel_noise_mps2]))
     assert imu.sigma.shape == (6,) and np.all(imu.sigma > 0)
 
@@ -134,7 +155,7 @@ def test_simulator_increments_average_to_the_mean_rate_within_the_noise(constant
 
 def test_constant_simulator_has_no_time_varying_part(constant):
     imu, _ = constant
-    assert imu.time_varying_errors is False and imu.walk is None
+    assert imu.time_varying_errors is False
     assert imu.variation(4) is None and imu.motion_delta(4) is None
     imu.increments(4)
     assert imu.last_variation is None
@@ -160,7 +181,7 @@ def test_walking_simulator_records_its_errors_per_step(walking):
 
 def test_recording_is_one_run_without_simulated_noise_or_mean():
     imu = RecordedImu(_log(), T)
-    assert imu.T == T and imu.n_runs == 1 == len(imu.generators)
+    assert imu.T == T and imu.n_runs == 1
     np.testing.assert_array_equal(imu.sigma, np.zeros(6))
     np.testing.assert_array_equal(imu.mean_rate, np.zeros((1, 6)))
     np.testing.assert_array_equal(imu.draw(5), np.zeros((1, 5, 6)))
@@ -195,7 +216,7 @@ def test_recording_variation_is_the_recorded_rate_the_kernel_turns_back_into_inc
 
 def test_recording_without_truth_knows_no_errors():
     imu = RecordedImu(_log(), T)
-    assert imu.has_truth is False and imu.time_varying_errors is False and imu.walk is None
+    assert imu.has_truth is False and imu.time_varying_errors is False
     for a in (imu.q_true_ned_from_body, imu.bias, imu.drift, imu.bias_turn_on, imu.drift_turn_on, imu.scale_factor):
         assert a is None
     assert imu.step_sensor_errors(imu.variation(4), [-1]) is None
@@ -204,7 +225,7 @@ def test_recording_without_truth_knows_no_errors():
 def test_recording_with_constant_truth():
     log = _log(truth=True)
     imu = RecordedImu(log, T)
-    assert imu.has_truth is True and imu.time_varying_errors is False and imu.walk is None
+    assert imu.has_truth is True and imu.time_varying_errors is False
     np.testing.assert_array_equal(imu.q_true_ned_from_body, log.truth.q_ned_from_body)
     np.testing.assert_array_equal(imu.bias, log.truth.accel_bias_mps2[None])
     np.testing.assert_array_equal(imu.drift, log.truth.gyro_bias_rps[None])
@@ -218,7 +239,7 @@ def test_recording_with_constant_truth():
 def test_recording_with_an_error_history_gives_it_per_step():
     log = _log(truth=True, history=True)
     imu = RecordedImu(log, T)
-    assert imu.time_varying_errors is True and imu.walk is not None
+    assert imu.time_varying_errors is True
     imu.increments(4)
     var = imu.variation(8)                                       # samples 4 … 11
     np.testing.assert_array_equal(imu.step_sensor_errors(var, [0, 3, 7]), log.truth.history[None, [4, 7, 11]])

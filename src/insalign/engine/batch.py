@@ -28,7 +28,7 @@ arrays of :mod:`insalign.core.schema`:
 
 A run's numbers do not depend on its batch, its lane or the chunk length (tested).
 
-``run_batch(…, imu=source)`` replays a recorded log (:class:`insalign.io.recorded.RecordedImu`,
+``run_batch(…, imu=source)`` replays a recorded log (:class:`insalign.io.log_source.RecordedImu`,
 ``align process``) through the same loop: the file's ``mode = "recorded"`` adds the estimates
 (``estimate_*``, ``attitude_*``) and, without a truth, leaves out ``truth``/``error_*``/``nees_*``.
 """
@@ -78,7 +78,8 @@ from insalign.filter.loop import (
     to_lanes,
 )
 from insalign.physics.error_model import Discretisation, misalignment, second_order_term
-from insalign.physics.imu import ImuSimulator, make_simulator
+from insalign.physics.imu import make_simulator
+from insalign.physics.imu_source import ImuSource
 from insalign.physics.measurements import Aiding
 from insalign.physics.strapdown import StrapdownINS
 from insalign.physics.triad import triad_from_increments
@@ -102,9 +103,9 @@ def engine_id(requested: str | None = None) -> str:
     return ENGINE_ID if engine_name(requested) == "compiled" else f"reference-numpy-{np.__version__}"
 
 
-def initial_attitude(plan: Plan, imu: ImuSimulator) -> np.ndarray:
+def initial_attitude(plan: Plan, imu: ImuSource) -> np.ndarray:
     """Initial INS attitude ``C_ned_from_body`` (B, 3, 3): TRIAD over the window, or given ψ0."""
-    B = len(imu.generators)
+    B = imu.n_runs
     C_true = plan.C_body_from_ned.T
     if plan.scenario.ins.alignment == "given":
         # D_p^b = D_p^t D_t^b with D_p^t = exp(−[ψ0×])
@@ -116,14 +117,14 @@ def initial_attitude(plan: Plan, imu: ImuSimulator) -> np.ndarray:
 class _Setup:
     """Everything a batch starts from: streams, truth, IMU, initial INS state, models.
 
-    ``imu``: an IMU source with the :class:`ImuSimulator` interface to use instead of the
-    simulator (``align process``: :class:`insalign.io.recorded.RecordedImu`, one run, ``mode =
+    ``imu``: an IMU source (:class:`~insalign.physics.imu_source.ImuSource`) to use instead of the
+    simulator (``align process``: :class:`insalign.io.log_source.RecordedImu`, one run, ``mode =
     "recorded"``); its ``has_truth`` says whether errors can be recorded and its
     ``q_true_ned_from_body`` is then the true attitude (a simulator's is the plan's,
     :meth:`Plan.true_attitude_q`).
     """
 
-    def __init__(self, plan: Plan, runs: np.ndarray, imu=None):
+    def __init__(self, plan: Plan, runs: np.ndarray, imu: ImuSource | None = None):
         self.plan, self.runs = plan, runs
         self.streams = [run_streams(plan.scenario.monte_carlo.seed, int(r)) for r in runs]
         n_samples = (plan.n_triad if plan.scenario.ins.alignment != "given" else 0) + plan.n_sub * plan.n_steps
@@ -173,7 +174,7 @@ class _Recorder:
         s = self.setup
         B = len(s.runs)
         calib0 = np.zeros((B, 1, N_CALIB))
-        sensor = None if s.imu.walk is None or not s.truth else s.imu.current_sensor_errors()[:, None]
+        sensor = None if not s.imu.time_varying_errors or not s.truth else s.imu.current_sensor_errors()[:, None]
         q0, v0 = ins.q_ned_from_body[:, None], ins.v_ned[:, None]
         self.write(np.array([0]), Records(PX0[:, None], PX0[:, None], None, None, q0, v0, calib0, calib0, q0),
                    np.array([False]), sensor)
@@ -276,7 +277,7 @@ def attitude_estimate(q_ned_from_body: np.ndarray, psi_hat: np.ndarray, P_psi: n
     return att, np.sqrt(np.maximum(np.diagonal(cov, axis1=-2, axis2=-1), 0.0))
 
 
-def run_batch(plan: Plan, runs, engine: str | None = None, imu=None) -> BatchResult:
+def run_batch(plan: Plan, runs, engine: str | None = None, imu: ImuSource | None = None) -> BatchResult:
     """Simulate and filter the runs ``runs`` (global indices) together.
 
     ``engine``: ``compiled`` (default) or ``reference`` (see the module docstring; also

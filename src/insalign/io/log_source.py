@@ -31,7 +31,6 @@ class RecordedImu(ImuSource):
     def __init__(self, log: ImuLog, T: float):
         self.T = float(T)
         self.n_runs = 1
-        self.generators = [None]                       # one run; no random stream
         self.sigma = np.zeros(6)
         self.noisy = False
         self.scale_factor = None
@@ -50,8 +49,6 @@ class RecordedImu(ImuSource):
         self._history = None if t is None else t.history
         #: the truth has a per-sample history of the sensor errors: record them per step
         self.time_varying_errors = self._history is not None
-        #: transitional (engine/batch.py asks ``walk is None``): None exactly when the errors are constant
-        self.walk = None if self._history is None else "recorded"
 
     @property
     def mean_rate(self) -> np.ndarray:

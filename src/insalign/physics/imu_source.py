@@ -69,16 +69,6 @@ class ImuSource(Protocol):
     history): the engine records them per step (:meth:`step_sensor_errors`,
     :meth:`current_sensor_errors`) instead of the constants :attr:`bias`, :attr:`drift`."""
 
-    walk: object | None
-    """Transitional: None exactly when :attr:`time_varying_errors` is False (the engine's
-    ``_Recorder.initial`` still asks ``walk is None``); a simulator's
-    :class:`~insalign.physics.imu.BiasWalk`. Remove once the engine reads :attr:`time_varying_errors`."""
-
-    generators: list
-    """Transitional: one entry per run (a simulator's :class:`numpy.random.Generator` of the IMU
-    noise; ``[None]`` for a recording); the engine's ``initial_attitude`` still takes B from its
-    length. Remove once the engine reads :attr:`n_runs`."""
-
     @property
     def mean_rate(self) -> np.ndarray:
         """(B, 6) the noise-free sensed ``[ω_b + ε_b | f_b + ∇_b]`` at the first attitude, rad/s and
