@@ -29,7 +29,13 @@ from insalign.physics.error_model import (
     transition_rows_lanes,
 )
 from insalign.physics.imu import ImuSimulator, increments_lanes, make_simulator
-from insalign.physics.measurements import Aiding, magnetometer_z_lanes, velocity_z_lanes
+from insalign.physics.measurements import (
+    Aiding,
+    aiding_z_lanes,
+    aiding_z_lanes_numpy,
+    magnetometer_z_lanes,
+    velocity_z_lanes,
+)
 from insalign.physics.strapdown import StrapdownINS, reset_lanes, step_lanes
 from insalign.scenario.plan import make_plan
 
@@ -237,9 +243,9 @@ def test_filter_kernels_equal_the_plain_predict_and_joseph_update(rng, mag):
         x, P, S_ref = kalman.update(x, P, nu_ref, H, R)
         zl = lanes(z)
         if mag:
-            kalman.update_velocity_mag_lanes(PX, zl, np.ascontiguousarray(H[:, :c]), R, work["S"], work["Sinv"],
-                                             work["PHT"], work["K"], work["WT"], work["T"], work["work"],
-                                             work["nu"], W, PX.shape[1])
+            kalman.update_joseph_lanes(PX, zl, np.ascontiguousarray(H[:, :c]), R, work["S"], work["Sinv"],
+                                       work["PHT"], work["K"], work["WT"], work["T"], work["work"],
+                                       work["nu"], W, PX.shape[1], H.shape[0])
         else:
             kalman.update_direct_lanes(PX, zl, R, work["S"], work["Sinv"], work["K"], work["WT"], work["T"],
                                        work["nu"], W, PX.shape[1])
@@ -263,10 +269,22 @@ def test_measurement_kernels_equal_the_measurement_objects(rng):
     C = C_from_rotvec(rng.standard_normal((B, 3)) * 1e-3) @ plan.C_body_from_ned.T
     i = 3
     ref = aid.z(v, C, [vel[:, i], mag[:, i]])
+    samples = np.concatenate([vel, mag], axis=-1)                          # Aiding.samples' layout
     z = np.empty((aid.m, W))
-    velocity_z_lanes(lanes(v), vel, i, 0, B, z, 0, W)
-    magnetometer_z_lanes(lanes(C), mag, i, 0, B, aid.part("magnetometer").field_ned_nT, z, 3, W)
+    velocity_z_lanes(lanes(v), samples, 0, i, 0, B, z, 0, W)
+    magnetometer_z_lanes(lanes(C), samples, 3, i, 0, B, aid.constants, z, 3, W)
     np.testing.assert_allclose(unlanes(z), ref, rtol=0, atol=1e-11)   # nT residuals of ~1e4 nT fields
+    # the measure phase runs each part on its rows: the same z, compiled and plain
+    z2, z3 = np.empty((aid.m, W)), np.empty((aid.m, W))
+    aiding_z_lanes(aid.layout, lanes(v), lanes(C), samples, aid.constants, i, 0, B, z2, W)
+    aiding_z_lanes_numpy(aid.layout, lanes(v), lanes(C), samples, aid.constants, i, 0, B, z3, W)
+    np.testing.assert_array_equal(z2, z)
+    np.testing.assert_allclose(unlanes(z3), ref, rtol=0, atol=1e-11)
+    # Aiding.samples lays the parts side by side from their own streams (zeros where none is drawn)
+    fresh = [{"velocity": np.random.default_rng(i), "mag": np.random.default_rng(100 + i)} for i in range(B)]
+    np.testing.assert_array_equal(aid.samples(fresh, 5, B), samples)
+    quiet = Aiding.of(_plan(magnetometer={"enabled": True, "field_ned_nT": FIELD}))
+    assert not quiet.samples(fresh, 5, B)[..., :3].any()
     # at the true attitude and without noise the magnetometer residual vanishes
     assert np.allclose(aid.part("magnetometer").z(v, np.broadcast_to(plan.C_body_from_ned.T, (B, 3, 3)),
                                                   np.broadcast_to(aid.part("magnetometer").field_body_nT, (B, 3))),

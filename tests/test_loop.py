@@ -31,7 +31,7 @@ def test_both_backends_name_the_same_phases_with_the_same_signatures():
 
 def test_the_reference_loop_is_the_compiled_loops_own_code():
     v = Variant(direct=True, ekf=True, first_estimate=False, general=False, scale_factors=False, midpoint=False,
-                n_states=12)
+                n_states=12, n_meas=3)
     comp, ref = advance(v, "compiled"), advance(v, "reference")
     assert ref.__code__ is comp.py_func.__code__
     assert ref.__globals__["ph"] is plain and comp.py_func.__globals__["ph"] is kernels

@@ -310,9 +310,6 @@ def warm_up(plan: Plan, engine: str | None = None) -> None:
 def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
     H = setup.aiding.H
     c = int(np.flatnonzero(np.any(H != 0, axis=0)).max()) + 1       # H = [H_c 0]
-    m = H.shape[0]
-    if not kalman.is_direct(H) and m != 6:     # one compiled update per measurement set (kalman.update_*_lanes)
-        raise ValueError(f"no compiled measurement update for {m} measurement rows")
     n = setup.layout.n
     qd = plan.qd_sigma ** 2
     scale, Gammas, Q_off = np.ones(n), np.zeros((6, 6, 6)), np.zeros((n, n))
@@ -337,7 +334,7 @@ def variant_of(plan: Plan, setup: _Setup) -> Variant:
     return Variant(direct=kalman.is_direct(setup.aiding.H), ekf=plan.kind == "ekf",
                    first_estimate=plan.jacobian == "first_estimate", general=bool(plan.general_process_model),
                    scale_factors=setup.layout.has(ACCEL_SCALE), midpoint=plan.motion is not None,
-                   n_states=setup.layout.n)
+                   n_states=setup.layout.n, n_meas=setup.aiding.m)
 
 
 def _scale_factor_columns(layout) -> tuple[int, int]:
@@ -360,9 +357,7 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
     fm = _filter_model(plan, setup)
     loop = advance(variant_of(plan, setup), backend)
     mech = ins.mech
-    mag_part = aiding.part("magnetometer")
-    field = np.zeros(3) if mag_part is None else mag_part.field_ned_nT
-    none = np.empty((B, 0, 3))
+    parts, consts = aiding.layout, aiding.constants
     no_var = np.empty((B, 0, 6))
     raw_rec = Records.allocate(B, CHUNK_STEPS // re + 1, n_x, m, N_CALIB)
     k = 0
@@ -377,11 +372,8 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
         sensed_var = var if moving is None else (moving if var is None else var + moving)
         if sensed_var is not None:
             sensed_var = np.ascontiguousarray(np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
-        samples = dict(zip((p.name for p in aiding.parts), aiding.simulate(setup.streams, n), strict=True))
-        vel = samples["velocity"]
         sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
-                       none if vel is None else vel,
-                       samples.get("magnetometer", none), field)
+                       parts, aiding.samples(setup.streams, n, B), consts)
         loop(mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]

@@ -7,7 +7,7 @@ with the structure of H (no n×n products with dense I − K H).
 
 :func:`predict` / :func:`update` are the plain reference forms. The engine uses their compiled
 per-lane forms :func:`predict_lanes`, :func:`update_direct_lanes` (velocity) and
-``update_velocity_mag_lanes``, which keep ``PX = [P ; xᵀ]`` as one (n + 1, n, W) array per
+``update_joseph_lanes``, which keep ``PX = [P ; xᵀ]`` as one (n + 1, n, W) array per
 block of W runs and exploit ``Φ = [[Φ_A, M], [0, I]]`` and
 ``H = [H_c 0]``; ``tests/test_kernels.py`` holds them equal to the plain forms.
 
@@ -418,82 +418,75 @@ def symmetrise_lanes(PX, T, W, N):
                 PX[k, r, w] = s
 
 
-def _joseph_update_lanes(m: int):
-    """:func:`update` for W runs and a general ``H = [H_c 0]`` with m rows, as a kernel
-    specialised on m (a constant of the closure): every reduction over the measurement axis has
-    a constant length, unrolled inside the lane loop and vectorised over the lanes (24 % faster
-    than a runtime m for the magnetometer's m = 6).
+@kernel
+def update_joseph_lanes(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N, m):
+    """:func:`update` for W runs and a general ``H = [H_c 0]`` with m rows (any measurement set):
+    m, like N, is compiled ``literally`` (one specialisation per size), so every reduction over
+    the measurement axis has a constant length, unrolled inside the lane loop and vectorised over
+    the lanes (24 % faster than a runtime m for the magnetometer's m = 6).
 
     ``[P ; xᵀ] −= [[P Hᵀ, K], [−νᵀ, 0]] [Kᵀ ; Wᵀ]`` with ``Wᵀ = H P − S Kᵀ`` (module docstring),
     then ``P ← ½ (P + Pᵀ)``. Work arrays: S, Sinv (m, m, W), PHT (N + 1, m, W), K (N, m, W),
     WT (m, N, W), T (N, N, W), work (m, 2m, W), nu (m, W).
     """
-
-    @kernel
-    def update(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N):
-        literally(N)
-        c_cols = Hc.shape[1]
-        for r in range(N + 1):                    # [P Hᵀ ; (H x)ᵀ]
-            for a in range(m):
-                for w in range(W):
-                    PHT[r, a, w] = 0.0
-                for k in range(c_cols):
-                    h = Hc[a, k]
-                    if h != 0.0:
-                        for w in range(W):
-                            PHT[r, a, w] += PX[r, k, w] * h
+    literally(N)
+    literally(m)
+    c_cols = Hc.shape[1]
+    for r in range(N + 1):                    # [P Hᵀ ; (H x)ᵀ]
         for a in range(m):
-            for b in range(m):
-                for w in range(W):
-                    S[a, b, w] = 0.0
-                for k in range(c_cols):
-                    h = Hc[a, k]
-                    if h != 0.0:
-                        for w in range(W):
-                            S[a, b, w] += h * PHT[k, b, w]
-                if a == b:
-                    for w in range(W):
-                        S[a, b, w] += R[a]
             for w in range(W):
-                nu[a, w] = z[a, w] - PHT[N, a, w]
-        inverse_spd_lanes(S, m, Sinv, work, W)
-        for r in range(N):
-            for a in range(m):
+                PHT[r, a, w] = 0.0
+            for k in range(c_cols):
+                h = Hc[a, k]
+                if h != 0.0:
+                    for w in range(W):
+                        PHT[r, a, w] += PX[r, k, w] * h
+    for a in range(m):
+        for b in range(m):
+            for w in range(W):
+                S[a, b, w] = 0.0
+            for k in range(c_cols):
+                h = Hc[a, k]
+                if h != 0.0:
+                    for w in range(W):
+                        S[a, b, w] += h * PHT[k, b, w]
+            if a == b:
                 for w in range(W):
-                    s = PHT[r, 0, w] * Sinv[0, a, w]
-                    for b in range(1, m):
-                        s += PHT[r, b, w] * Sinv[b, a, w]
-                    K[r, a, w] = s
-        for k in range(N):                        # Wᵀ = H P − S Kᵀ  (H P = (P Hᵀ)ᵀ)
-            for a in range(m):
-                for w in range(W):
-                    s = S[a, 0, w] * K[k, 0, w]
-                    for b in range(1, m):
-                        s += S[a, b, w] * K[k, b, w]
-                    WT[a, k, w] = PHT[k, a, w] - s
-        for r in range(N):
-            for k in range(N):
-                for w in range(W):
-                    s = PHT[r, 0, w] * K[k, 0, w]
-                    for a in range(1, m):
-                        s += PHT[r, a, w] * K[k, a, w]
-                    for a in range(m):
-                        s += K[r, a, w] * WT[a, k, w]
-                    T[r, k, w] = PX[r, k, w] - s
+                    S[a, b, w] += R[a]
+        for w in range(W):
+            nu[a, w] = z[a, w] - PHT[N, a, w]
+    inverse_spd_lanes(S, m, Sinv, work, W)
+    for r in range(N):
+        for a in range(m):
+            for w in range(W):
+                s = PHT[r, 0, w] * Sinv[0, a, w]
+                for b in range(1, m):
+                    s += PHT[r, b, w] * Sinv[b, a, w]
+                K[r, a, w] = s
+    for k in range(N):                        # Wᵀ = H P − S Kᵀ  (H P = (P Hᵀ)ᵀ)
+        for a in range(m):
+            for w in range(W):
+                s = S[a, 0, w] * K[k, 0, w]
+                for b in range(1, m):
+                    s += S[a, b, w] * K[k, b, w]
+                WT[a, k, w] = PHT[k, a, w] - s
+    for r in range(N):
         for k in range(N):
             for w in range(W):
-                s = -nu[0, w] * K[k, 0, w]
+                s = PHT[r, 0, w] * K[k, 0, w]
                 for a in range(1, m):
-                    s += -nu[a, w] * K[k, a, w]
-                PX[N, k, w] -= s
-        symmetrise_lanes(PX, T, W, N)
+                    s += PHT[r, a, w] * K[k, a, w]
+                for a in range(m):
+                    s += K[r, a, w] * WT[a, k, w]
+                T[r, k, w] = PX[r, k, w] - s
+    for k in range(N):
+        for w in range(W):
+            s = -nu[0, w] * K[k, 0, w]
+            for a in range(1, m):
+                s += -nu[a, w] * K[k, a, w]
+            PX[N, k, w] -= s
+    symmetrise_lanes(PX, T, W, N)
 
-    return update
-
-
-#: Velocity and magnetometer: H = [[I₃ 0 0 0], [0 [m_NED×] 0 0]] (m = 6). (The velocity alone,
-#: H = [I₃ 0], has its own unrolled form, :func:`update_direct_lanes`.)
-update_velocity_mag_lanes = _joseph_update_lanes(6)
 
 
 # --- plain twins of the per-lane forms (the reference engine's phases; same signatures) ----------
@@ -542,8 +535,8 @@ def update_direct_lanes_numpy(PX, z, R, S, Sinv, K, WT, T, nu, W, N):
     _update_numpy(PX, z, H, R, S, nu)
 
 
-def update_velocity_mag_lanes_numpy(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N):
-    """Plain twin of :data:`update_velocity_mag_lanes`: :func:`update` with H = [H_c 0]."""
+def update_joseph_lanes_numpy(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N, m):
+    """Plain twin of :func:`update_joseph_lanes`: :func:`update` with H = [H_c 0]."""
     H = np.zeros((Hc.shape[0], N))
     H[:, :Hc.shape[1]] = Hc
     _update_numpy(PX, z, H, R, S, nu)

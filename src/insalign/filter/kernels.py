@@ -8,7 +8,7 @@
 from insalign.filter.kalman import add_off_diagonal_lanes as add_off_diagonal
 from insalign.filter.kalman import predict_lanes as predict
 from insalign.filter.kalman import update_direct_lanes as update_direct
-from insalign.filter.kalman import update_velocity_mag_lanes as update_velocity_mag
+from insalign.filter.kalman import update_joseph_lanes as update_joseph
 from insalign.filter.phases import constant_rows_lanes as constant_rows
 from insalign.filter.phases import ekf_reset_lanes as ekf_reset
 from insalign.filter.phases import record_post_lanes as record_post
@@ -23,8 +23,7 @@ from insalign.physics.error_model import transition_rows_lanes as transition_row
 from insalign.physics.imu import compensate_lanes as compensate
 from insalign.physics.imu import increments_lanes as increments
 from insalign.physics.imu import mean_sensed_lanes as mean_sensed
-from insalign.physics.measurements import magnetometer_z_lanes as magnetometer_z
-from insalign.physics.measurements import velocity_z_lanes as velocity_z
+from insalign.physics.measurements import aiding_z_lanes as measure
 from insalign.physics.strapdown import step_lanes as mechanise
 
 #: the phase names, the same in both backends (tests/test_loop.py checks the signatures agree)
@@ -35,7 +34,7 @@ __all__ = [
     "ekf_reset",
     "hold_attitude",
     "increments",
-    "magnetometer_z",
+    "measure",
     "mean_sensed",
     "mechanise",
     "mid_attitude",
@@ -48,6 +47,5 @@ __all__ = [
     "transition_rows",
     "transition_rows_gm",
     "update_direct",
-    "update_velocity_mag",
-    "velocity_z",
+    "update_joseph",
 ]

@@ -45,6 +45,7 @@ class Variant(NamedTuple):
     scale_factors: bool       #: Φ's scale-factor columns from the step's mean sensed f, ω
     midpoint: bool            #: a turning profile: Φ's B(D) at the step's mid attitude
     n_states: int             #: N: 12, 15 with the second-order states, + 6 with scale factors
+    n_meas: int               #: m, the measurement rows (compiled literally, as N)
 
 
 class FilterModel(NamedTuple):
@@ -77,9 +78,9 @@ class Sensors(NamedTuple):
     var: np.ndarray           #: (B, 4n, 6) time-varying sensed additions (bias walk, motion), or (B, 0, 6)
     sigma: np.ndarray         #: (6,) IMU σ per sample [gyro | accel]
     T: float                  #: IMU period, s
-    vel_noise: np.ndarray     #: (B, n, 3) velocity-measurement noise, or (B, 0, 3)
-    mag: np.ndarray           #: (B, n, 3) magnetometer samples, or (B, 0, 3)
-    mag_field: np.ndarray     #: (3,) m_NED, nT (zeros without magnetometer)
+    parts: np.ndarray         #: (k, 2) int: each measurement's kind and first row (Aiding.layout)
+    meas: np.ndarray          #: (B, n, m) the measurements' samples side by side (Aiding.samples)
+    meas_const: np.ndarray    #: (m,) their constants (Aiding.constants; the magnetometer's m_NED, nT)
 
 
 class Lanes(NamedTuple):
@@ -131,7 +132,7 @@ def from_lanes(a: np.ndarray, B: int) -> np.ndarray:
     return np.moveaxis(a, -1, 1).reshape((-1,) + a.shape[1:-1])[:B]
 
 
-def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_states):
+def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_states, n_meas):
     """The loop of one variant (the flags are the closure's constants)."""
 
     def advance(mech, fm, sens, st, rec, B, k0, n):
@@ -139,7 +140,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
         recorded step (k ≡ 0 mod record_every, in order) fill ``rec`` (:class:`Records`)."""
         W = st.q.shape[-1]
         N = n_states
-        m = fm.R.shape[0]
+        m = n_meas
         a = np.empty((4, 3, W))
         f = np.empty((4, 3, W))
         phi = np.empty((3, W))
@@ -160,7 +161,6 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
         work = np.empty((m, 2 * m, W))
         nu = np.empty((m, W))
         z = np.empty((m, W))
-        has_mag = sens.mag.shape[1] > 0
         T = sens.T
         for blk in range(st.q.shape[0]):
             b0 = blk * W
@@ -202,10 +202,8 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                 ph.predict(PX, fm.PhiA, M, fm.qd, Y, W, N)
                 if general:
                     ph.add_off_diagonal(PX, fm.Q_off, W)
-                # measure (rows in the order of insalign.physics.measurements.Aiding)
-                ph.velocity_z(v, sens.vel_noise, i, b0, nb, z, 0, W)
-                if has_mag:
-                    ph.magnetometer_z(C, sens.mag, i, b0, nb, sens.mag_field, z, 3, W)
+                # measure: each part of the aiding set on its rows
+                ph.measure(sens.parts, v, C, sens.meas, sens.meas_const, i, b0, nb, z, W)
                 record = k % fm.record_every == 0
                 if record:
                     ph.record_prior(rec, r_i, b0, nb, PX, q, v, calib, N)
@@ -213,7 +211,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                 if direct:
                     ph.update_direct(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W, N)
                 else:
-                    ph.update_velocity_mag(PX, z, fm.Hc, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W, N)
+                    ph.update_joseph(PX, z, fm.Hc, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W, N, m)
                 if record:
                     ph.record_post(rec, r_i, b0, nb, PX, nu, S, N)
                 # reset

@@ -7,7 +7,7 @@ forms beside each kernel, their test oracle.
 from insalign.filter.kalman import add_off_diagonal_lanes_numpy as add_off_diagonal
 from insalign.filter.kalman import predict_lanes_numpy as predict
 from insalign.filter.kalman import update_direct_lanes_numpy as update_direct
-from insalign.filter.kalman import update_velocity_mag_lanes_numpy as update_velocity_mag
+from insalign.filter.kalman import update_joseph_lanes_numpy as update_joseph
 from insalign.filter.phases import constant_rows_lanes_numpy as constant_rows
 from insalign.filter.phases import ekf_reset_lanes_numpy as ekf_reset
 from insalign.filter.phases import record_post_lanes_numpy as record_post
@@ -22,8 +22,7 @@ from insalign.physics.error_model import transition_rows_lanes_numpy as transiti
 from insalign.physics.imu import compensate_lanes_numpy as compensate
 from insalign.physics.imu import increments_lanes_numpy as increments
 from insalign.physics.imu import mean_sensed_lanes_numpy as mean_sensed
-from insalign.physics.measurements import magnetometer_z_lanes_numpy as magnetometer_z
-from insalign.physics.measurements import velocity_z_lanes_numpy as velocity_z
+from insalign.physics.measurements import aiding_z_lanes_numpy as measure
 from insalign.physics.strapdown import step_lanes_numpy as mechanise
 
 __all__ = [
@@ -33,7 +32,7 @@ __all__ = [
     "ekf_reset",
     "hold_attitude",
     "increments",
-    "magnetometer_z",
+    "measure",
     "mean_sensed",
     "mechanise",
     "mid_attitude",
@@ -46,6 +45,5 @@ __all__ = [
     "transition_rows",
     "transition_rows_gm",
     "update_direct",
-    "update_velocity_mag",
-    "velocity_z",
+    "update_joseph",
 ]

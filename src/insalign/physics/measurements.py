@@ -2,9 +2,12 @@
 
 A measurement is simulated from its own seed stream (:meth:`simulate`: the sensor's samples
 for the next n steps of every run), turned into a filter measurement by :meth:`z` (plain numpy)
-or its compiled per-lane form (``*_z_lanes``, what the engine calls), and modelled by a row
-block ``H`` (m, N) and variances ``R`` (m,). :class:`Aiding` stacks the measurements of a plan.
-A new aiding sensor is one more class here (and one line in the engine's measurement step).
+or its compiled per-lane form (``*_z_lanes``, with its plain twin ``*_z_lanes_numpy``), and
+modelled by a row block ``H`` (m, N) and variances ``R`` (m,): the :class:`Measurement`
+protocol. :class:`Aiding` stacks the measurements of a plan; the time loop's *measure* phase is
+:func:`aiding_z_lanes`, which runs each part's kernel on its rows. A new aiding sensor is one
+class here, its kernel and twin, and its branch in :func:`aiding_z_lanes` (and its twin): the
+engine and the loop do not change.
 
 * :class:`Velocity` — the vehicle is at rest, so the INS velocity is the velocity error:
   ``z = V_INS (+ white noise if simulated)``, ``H = [I 0 0 0]``.
@@ -15,7 +18,7 @@ A new aiding sensor is one more class here (and one line in the engine's measure
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -25,6 +28,38 @@ from insalign.core.states import N_STATES, PSI, V
 
 if TYPE_CHECKING:        # the plan is only a type here: physics does not import the layer above
     from insalign.scenario.plan import Plan
+
+
+#: The kinds the compiled measure phase (:func:`aiding_z_lanes`) dispatches on.
+VELOCITY, MAGNETOMETER = 0, 1
+
+
+@runtime_checkable
+class Measurement(Protocol):
+    """One aiding measurement of the filter (z, H, R), simulated from its own seed stream."""
+
+    name: str       #: what it is called in results and options
+    stream: str     #: the run's seed stream it draws from (:func:`insalign.core.seeds.run_streams`)
+    m: int          #: its rows
+    kind: int       #: its branch of :func:`aiding_z_lanes`
+
+    @property
+    def H(self) -> np.ndarray:
+        """(m, 12) its rows of the measurement matrix over the 12-state core."""
+
+    @property
+    def R(self) -> np.ndarray:
+        """(m,) its measurement variances (SI)."""
+
+    @property
+    def constants(self) -> np.ndarray:
+        """(m,) what its z kernel needs besides the samples (SI; e.g. the magnetometer's m_NED)."""
+
+    def simulate(self, generators, n: int) -> np.ndarray | None:
+        """Its samples for the next n steps of every run (B, n, m), or None when nothing is drawn."""
+
+    def z(self, v_ned: np.ndarray, C_ned_from_body: np.ndarray, sample: np.ndarray | None) -> np.ndarray:
+        """z (B, m) after a step from the INS velocity (B, 3) m/s, attitude (B, 3, 3) and the sample."""
 
 
 def _draw(generators, n: int) -> np.ndarray:
@@ -41,6 +76,8 @@ class Velocity:
     name = "velocity"
     stream = "velocity"
     m = 3
+    kind = VELOCITY
+    constants = np.zeros(3)
 
     def __init__(self, sigma_mps: float, noise_mps: float = 0.0):
         self.sigma_mps = float(sigma_mps)            #: σ the filter assumes (R)
@@ -75,11 +112,16 @@ class Magnetometer:
     name = "magnetometer"
     stream = "mag"
     m = 3
+    kind = MAGNETOMETER
 
     def __init__(self, field_ned_nT: np.ndarray, sigma_nT: float, C_body_from_ned: np.ndarray):
         self.field_ned_nT = np.asarray(field_ned_nT, float)
         self.sigma_nT = float(sigma_nT)
         self.field_body_nT = np.asarray(C_body_from_ned, float) @ self.field_ned_nT   #: true m_b
+
+    @property
+    def constants(self) -> np.ndarray:
+        return self.field_ned_nT
 
     @property
     def H(self) -> np.ndarray:
@@ -135,6 +177,28 @@ class Aiding:
         """Samples of every part for the next n steps (each (B, n, 3) or None)."""
         return [p.simulate([s[p.stream] for s in streams], n) for p in self.parts]
 
+    @property
+    def layout(self) -> np.ndarray:
+        """(k, 2) int: each part's kind and first row (what :func:`aiding_z_lanes` reads)."""
+        rows = np.cumsum([0] + [p.m for p in self.parts])[:-1]
+        return np.array([[p.kind, r] for p, r in zip(self.parts, rows, strict=True)], dtype=np.int64).reshape(-1, 2)
+
+    @property
+    def constants(self) -> np.ndarray:
+        """(m,) the parts' constants side by side."""
+        return np.concatenate([np.asarray(p.constants, float) for p in self.parts])
+
+    def samples(self, streams, n: int, B: int) -> np.ndarray:
+        """(B, n, m) every part's samples side by side for the next n steps (zeros for a part that
+        draws none: its z kernel then adds exact zeros)."""
+        out = np.zeros((B, n, self.m))
+        r = 0
+        for p, x in zip(self.parts, self.simulate(streams, n), strict=True):
+            if x is not None:
+                out[:, :, r:r + p.m] = x
+            r += p.m
+        return out
+
     def z(self, v_ned, C_ned_from_body, samples) -> np.ndarray:
         """Stacked z (B, m) from the INS state after a step and each part's sample of that step."""
         return np.concatenate([p.z(v_ned, C_ned_from_body, s) for p, s in zip(self.parts, samples, strict=True)],
@@ -144,38 +208,59 @@ class Aiding:
 # --- compiled per-lane forms -------------------------------------------------------------------
 
 @kernel
-def velocity_z_lanes(v, noise, i, b0, nb, z, row0, W):
-    """:meth:`Velocity.z` into rows row0..row0+2 of z (m, W); noise (B, n, 3) at step i of the
-    chunk, or an empty (B, 0, 3) array for none; lanes ≥ nb repeat run b0 + nb − 1."""
-    if noise.shape[1] == 0:
-        for s in range(3):
-            for w in range(W):
-                z[row0 + s, w] = v[s, w]
-        return
+def velocity_z_lanes(v, samples, col0, i, b0, nb, z, row0, W):
+    """:meth:`Velocity.z` into rows row0..row0+2 of z (m, W): ``V_INS`` plus the noise in columns
+    col0..col0+2 of samples (B, n, m) at step i of the chunk (zeros when none is simulated);
+    lanes ≥ nb repeat run b0 + nb − 1."""
     for s in range(3):
         for w in range(W):
-            z[row0 + s, w] = v[s, w] + noise[b0 + min(w, nb - 1), i, s]
+            z[row0 + s, w] = v[s, w] + samples[b0 + min(w, nb - 1), i, col0 + s]
+
+
+def velocity_z_lanes_numpy(v, samples, col0, i, b0, nb, z, row0, W):
+    """Plain twin of :func:`velocity_z_lanes`."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    z[row0:row0 + 3] = v + np.moveaxis(samples[bb, i, col0:col0 + 3], 0, -1)
 
 
 @kernel
-def magnetometer_z_lanes(C, sample, i, b0, nb, field, z, row0, W):
+def magnetometer_z_lanes(C, samples, col0, i, b0, nb, consts, z, row0, W):
     """:meth:`Magnetometer.z` into rows row0..row0+2 of z (m, W) from the INS attitudes
-    C (3, 3, W) and the samples (B, n, 3) nT at step i of the chunk."""
+    C (3, 3, W), the samples m̃_b (nT) in columns col0..col0+2 of samples (B, n, m) at step i
+    of the chunk, and m_NED in consts[row0:row0 + 3]."""
     for r in range(3):
         for w in range(W):
             bb = b0 + min(w, nb - 1)
-            s = C[r, 0, w] * sample[bb, i, 0] + C[r, 1, w] * sample[bb, i, 1] + C[r, 2, w] * sample[bb, i, 2]
-            z[row0 + r, w] = s - field[r]
+            s = (C[r, 0, w] * samples[bb, i, col0] + C[r, 1, w] * samples[bb, i, col0 + 1]
+                 + C[r, 2, w] * samples[bb, i, col0 + 2])
+            z[row0 + r, w] = s - consts[row0 + r]
 
 
-def velocity_z_lanes_numpy(v, noise, i, b0, nb, z, row0, W):
-    """Plain twin of :func:`velocity_z_lanes` (:meth:`Velocity.z`)."""
-    bb = b0 + np.minimum(np.arange(W), nb - 1)
-    z[row0:row0 + 3] = v if noise.shape[1] == 0 else v + np.moveaxis(noise[bb, i], 0, -1)
-
-
-def magnetometer_z_lanes_numpy(C, sample, i, b0, nb, field, z, row0, W):
-    """Plain twin of :func:`magnetometer_z_lanes`: ``D_p^b m̃_b − m_NED`` (:meth:`Magnetometer.z`)."""
+def magnetometer_z_lanes_numpy(C, samples, col0, i, b0, nb, consts, z, row0, W):
+    """Plain twin of :func:`magnetometer_z_lanes`: ``D_p^b m̃_b − m_NED``."""
     bb = b0 + np.minimum(np.arange(W), nb - 1)
     Cb = np.moveaxis(C, -1, 0)
-    z[row0:row0 + 3] = np.moveaxis((Cb @ sample[bb, i][..., None])[..., 0] - field, 0, -1)
+    zb = (Cb @ samples[bb, i, col0:col0 + 3][..., None])[..., 0] - consts[row0:row0 + 3]
+    z[row0:row0 + 3] = np.moveaxis(zb, 0, -1)
+
+
+@kernel
+def aiding_z_lanes(parts, v, C, samples, consts, i, b0, nb, z, W):
+    """The loop's *measure* phase: z (m, W) of the aiding set after step i of the chunk, each part
+    (``parts`` (k, 2): kind, first row; :attr:`Aiding.layout`) on its rows, from its columns of
+    samples (B, n, m) and consts (m,) (:meth:`Aiding.samples`, :attr:`Aiding.constants`)."""
+    for j in range(parts.shape[0]):
+        kind, r0 = parts[j, 0], parts[j, 1]
+        if kind == VELOCITY:
+            velocity_z_lanes(v, samples, r0, i, b0, nb, z, r0, W)
+        elif kind == MAGNETOMETER:
+            magnetometer_z_lanes(C, samples, r0, i, b0, nb, consts, z, r0, W)
+
+
+def aiding_z_lanes_numpy(parts, v, C, samples, consts, i, b0, nb, z, W):
+    """Plain twin of :func:`aiding_z_lanes`."""
+    for kind, r0 in parts:
+        if kind == VELOCITY:
+            velocity_z_lanes_numpy(v, samples, r0, i, b0, nb, z, r0, W)
+        elif kind == MAGNETOMETER:
+            magnetometer_z_lanes_numpy(C, samples, r0, i, b0, nb, consts, z, r0, W)
