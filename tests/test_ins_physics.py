@@ -19,7 +19,7 @@ from .conftest import PERFECT_IMU, make_scenario
 
 def _imu(plan, B=1):
     gens = [np.random.default_rng(i) for i in range(B)]
-    return ImuSimulator(plan, gens, np.broadcast_to(plan.accel_bias_body, (B, 3)),
+    return ImuSimulator(plan.imu_site, gens, np.broadcast_to(plan.accel_bias_body, (B, 3)),
                         np.broadcast_to(plan.gyro_drift_body, (B, 3)))
 
 

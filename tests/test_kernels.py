@@ -87,8 +87,8 @@ def test_imu_increment_kernel_equals_the_simulator(rng):
     gens = lambda: [np.random.default_rng(i) for i in range(B)]      # noqa: E731
     bias = rng.standard_normal((B, 3)) * 1e-2
     drift = rng.standard_normal((B, 3)) * 1e-7
-    ref_a, ref_f = ImuSimulator(plan, gens(), bias, drift).increments(8)
-    imu = ImuSimulator(plan, gens(), bias, drift)
+    ref_a, ref_f = ImuSimulator(plan.imu_site, gens(), bias, drift).increments(8)
+    imu = ImuSimulator(plan.imu_site, gens(), bias, drift)
     raw = np.ascontiguousarray(imu.draw(8))
     a, f = np.empty((4, 3, W)), np.empty((4, 3, W))
     for step in range(2):

@@ -21,6 +21,7 @@ and the same :meth:`ImuSimulator.variation`).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,12 +33,27 @@ if TYPE_CHECKING:        # the plan is only a type here: physics does not import
     from insalign.scenario.plan import Plan
 
 
-def true_specific_force_body(plan: Plan) -> np.ndarray:
+@dataclass(frozen=True)
+class ImuSite:
+    """What the simulator needs of the site, the attitude and the sensor (SI, NED; built once by
+    the plan, :attr:`insalign.scenario.plan.Plan.imu_site`)."""
+
+    T: float                            #: IMU sample period, s
+    C_body_from_ned: np.ndarray         #: (3, 3) the true attitude at the start ``D_b^t``
+    gravity_ned: np.ndarray             #: (3,) g_NED, m/s²
+    earth_rate_ned_rps: np.ndarray      #: (3,) Ω_NED, rad/s
+    noise: np.ndarray                   #: (6,) white-noise σ per sample [gyro | accel], rad/s, m/s²
+    motion: object | None = None        #: a turntable profile (:mod:`insalign.physics.motion`), None: at rest
+    #: samples spent at the first attitude before navigation starts (the TRIAD window, 0 when given)
+    samples_before_navigation: int = 0
+
+
+def true_specific_force_body(plan: Plan | ImuSite) -> np.ndarray:
     """Specific force the accelerometers sense at rest, body axes, m/s²: ``D_b^t (−g_NED)``."""
     return plan.C_body_from_ned @ (-plan.gravity_ned)
 
 
-def true_angular_rate_body(plan: Plan) -> np.ndarray:
+def true_angular_rate_body(plan: Plan | ImuSite) -> np.ndarray:
     """Angular rate the gyros sense at rest (Earth rate), body axes, rad/s: ``D_b^t Ω_NED``."""
     return plan.C_body_from_ned @ plan.earth_rate_ned_rps
 
@@ -48,7 +64,7 @@ class ImuSimulator(ImuSource):
 
     Parameters
     ----------
-    plan : Plan
+    site : ImuSite
     generators : list of numpy.random.Generator
         One stream per run (leading axis of every output).
     accel_bias_body, gyro_drift_body : ndarray, shape (B, 3)
@@ -59,14 +75,14 @@ class ImuSimulator(ImuSource):
         The time-varying biases; None: constant biases.
     """
 
-    def __init__(self, plan: Plan, generators, accel_bias_body, gyro_drift_body, total_samples: int | None = None,
+    def __init__(self, site: ImuSite, generators, accel_bias_body, gyro_drift_body, total_samples: int | None = None,
                  scale_factor=None, walk: BiasWalk | None = None):
-        self.T = plan.imu_dt_s
+        self.T = site.T
         self.generators = list(generators)
         #: B, the number of runs
         self.n_runs = len(self.generators)
-        self.f_true = true_specific_force_body(plan)
-        self.w_true = true_angular_rate_body(plan)
+        self.f_true = true_specific_force_body(site)
+        self.w_true = true_angular_rate_body(site)
         self.bias = np.asarray(accel_bias_body, float)
         self.drift = np.asarray(gyro_drift_body, float)
         #: the turn-on ∇_b, ε_b themselves (what scale-factor states separate from s ⊙ true value)
@@ -79,14 +95,14 @@ class ImuSimulator(ImuSource):
         self.walk = walk
         #: the biases vary in time (a bias walk): the engine records them per step
         self.time_varying_errors = walk is not None
-        # turntable motion: the true sensed values change per sample (plan.motion); the sample
+        # turntable motion: the true sensed values change per sample (site.motion); the sample
         # count starts with the TRIAD window, spent at the first attitude
-        self.profile = plan.motion
-        self._plan = plan
-        self._nav_sample = -(plan.n_triad if plan.scenario.ins.alignment != "given" else 0)
+        self.profile = site.motion
+        self._site = site
+        self._nav_sample = -int(site.samples_before_navigation)
         #: the time-varying part of the last :meth:`increments` call, (B, n, 6) (None: constant)
         self.last_variation = None
-        self.sigma = np.concatenate([plan.gyro_noise_rps, plan.accel_noise_mps2])
+        self.sigma = np.asarray(site.noise, float)
         self.noisy = bool(np.any(self.sigma > 0))
         self._left = total_samples                  # samples still to be used (None: unknown)
         self._buf = np.empty((len(self.generators), 0, 6))
@@ -115,7 +131,7 @@ class ImuSimulator(ImuSource):
         out = np.zeros((n, 6))
         first = max(0, -j0)                              # samples of the TRIAD window: at rest
         if first < n:
-            p = self._plan
+            p = self._site
             out[first:] = sensed_rates(self.profile, j0 + first, n - first, self.T, p.earth_rate_ned_rps,
                                        p.gravity_ned)
             out[first:, 0:3] -= self.w_true
@@ -282,7 +298,7 @@ def make_simulator(plan: Plan, streams, total_samples: int | None = None) -> Imu
         scale, gm0 = draw_sensor_constants(plan, [s["sensor"] for s in streams])
         if sp.varies:
             walk = BiasWalk(sp, plan.imu_dt_s, [s["bias_walk"] for s in streams], gm0)
-    return ImuSimulator(plan, [s["imu"] for s in streams], bias, drift, total_samples=total_samples,
+    return ImuSimulator(plan.imu_site, [s["imu"] for s in streams], bias, drift, total_samples=total_samples,
                         scale_factor=scale, walk=walk)
 
 

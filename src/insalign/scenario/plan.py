@@ -22,6 +22,7 @@ from insalign.core.states import (
     StateLayout,
     layout_for,
 )
+from insalign.physics.imu import ImuSite
 from insalign.physics.imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
 from insalign.physics.motion import Profile
 from insalign.scenario.config import Scenario
@@ -85,6 +86,13 @@ class Plan:
     Qd_full: np.ndarray | None = None            #: Q_d per step (n×n) from the spec (``qd: from_imu``)
     bias_rate_rps: np.ndarray | None = None      #: 1/τ of [∇, ε] (``bias_model: gauss_markov``), 1/s
     motion: Profile | None = None                #: turntable profile (``motion.kind: positions``), None: static
+
+    @property
+    def imu_site(self) -> ImuSite:
+        """What the IMU simulator needs of this plan (:class:`insalign.physics.imu.ImuSite`)."""
+        before = self.n_triad if self.scenario.ins.alignment != "given" else 0
+        return ImuSite(self.imu_dt_s, self.C_body_from_ned, self.gravity_ned, self.earth_rate_ned_rps,
+                       np.concatenate([self.gyro_noise_rps, self.accel_noise_mps2]), self.motion, before)
 
     @property
     def process_noise(self) -> np.ndarray:
