@@ -19,6 +19,7 @@ import typer
 
 from insalign import __version__
 from insalign.core.states import STATE_NAMES
+from insalign.core.text import plural
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="insalign: Monte Carlo alignment and calibration of a stationary strapdown INS.")
@@ -46,10 +47,6 @@ def _flags_without_type() -> None:
 
 _flags_without_type()
 
-
-def _plural(n: int, word: str, words: str | None = None) -> str:
-    """``1 run``, ``2 runs``; ``words`` for another plural (``worker processes``)."""
-    return f"{n} {word if n == 1 else (words or word + 's')}"
 
 #: Exit code of a run that finished without a single usable run.
 EXIT_NO_USABLE_RUN = 3
@@ -179,8 +176,8 @@ def run(
     cpus = os.cpu_count() or 1
     wanted = opts.n_jobs if n_jobs is not None else scenario.monte_carlo.n_jobs
     if wanted > cpus and (backend or scenario.monte_carlo.backend) == "loky":
-        typer.echo(f"note: n_jobs {wanted}: this machine has {_plural(cpus, 'CPU')}; using "
-                   f"{_plural(cpus, 'worker process', 'worker processes')}", err=True)
+        typer.echo(f"note: n_jobs {wanted}: this machine has {plural(cpus, 'CPU')}; using "
+                   f"{plural(cpus, 'worker process', 'worker processes')}", err=True)
     from insalign.engine.health import NoUsableRuns
     from insalign.engine.montecarlo import Interrupted, run_monte_carlo  # numba: only once the input is known good
 
@@ -202,9 +199,9 @@ def run(
     from insalign.analysis.statistics import print_final_summary
 
     print_final_summary(rep.path)
-    runs_line = f"{_plural(rep.computed, 'run')} × {rep.n_steps} steps"
+    runs_line = f"{plural(rep.computed, 'run')} × {rep.n_steps} steps"
     if rep.computed != rep.runs:           # after --resume: this call's share, then the file's
-        runs_line += f" computed now, {_plural(rep.runs, 'run')} in the file"
+        runs_line += f" computed now, {plural(rep.runs, 'run')} in the file"
     typer.echo(f"results: {rep.path}  ({runs_line}, "
                f"{rep.wall_s:.1f} s, {rep.steps_per_s:,.0f} realisation-steps/s, "
                f"{'1 process' if rep.n_jobs == 1 else f'{rep.n_jobs} worker processes'}, batch {rep.batch_size}, "
@@ -430,7 +427,7 @@ def report(
     size = res.html.stat().st_size
     typer.echo(f"report: {res.markdown} ({res.lines} lines)  {res.html} ({size / 1e6:.2f} MB"
                f"{', figures embedded' if self_contained else ''})  {res.values_path.name}  "
-               f"({_plural(len(res.figures), 'figure')} in {res.markdown.parent / 'figures'})")
+               f"({plural(len(res.figures), 'figure')} in {res.markdown.parent / 'figures'})")
 
 
 class _ReportProgress:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from insalign.analysis import statistics as st
-from insalign.report.render import plural
+from insalign.core.text import plural
 
 FORMATS = ("png", "pdf", "svg")
 YSCALES = ("linear", "symlog")

@@ -23,6 +23,7 @@ from importlib import resources
 import numpy as np
 
 from insalign.core import units
+from insalign.core.text import plural
 
 #: SI → display factor of every unit a template may ask for.
 UNIT_FACTOR = {
@@ -199,12 +200,6 @@ def _show(n, unit: str | None = None, spec: str | None = None) -> str:
     if isinstance(n, Num):
         return n.show(unit, spec)
     return fmt(n, unit or "1", spec or ".3g")
-
-
-def plural(n, word: str, words: str | None = None) -> str:
-    """``1 run``, ``6 runs`` (``words`` for an irregular plural)."""
-    v = n.value if isinstance(n, Num) else n
-    return f"{_show(n) if isinstance(n, Num) else v} {word if v == 1 else (words or word + 's')}"
 
 
 def render(template: str, values: Values | None = None, **context) -> str:
