@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from insalign.analysis import statistics as st
+from insalign.analysis.consistency import assess_arrays, chi2_band, containment_fraction, containment_threshold
 from insalign.core import units
 from insalign.core.states import LAYOUT
 from insalign.engine.covariance import riccati
@@ -83,8 +83,8 @@ def consistency(runs: int, duration_s: float) -> None:
                           for g in ("misalignment", "accel_bias", "gyro_drift")])
     names = [LAYOUT.labels[i] for i in idx]
     print(f"{runs} runs × {duration_s:g} s, truth: `navigation` preset with Gauss–Markov biases only; "
-          f"containment threshold {st.containment_threshold(runs):.4f}, ANEES band (n = {len(idx)}) "
-          f"[{st.chi2_band(len(idx), runs)[0]:.3f}, {st.chi2_band(len(idx), runs)[1]:.3f}]\n")
+          f"containment threshold {containment_threshold(runs):.4f}, ANEES band (n = {len(idx)}) "
+          f"[{chi2_band(len(idx), runs)[0]:.3f}, {chi2_band(len(idx), runs)[1]:.3f}]\n")
     print("| filter bias_model | " + " | ".join(f"{n} 3σ" for n in names) + " | ANEES in band | final ANEES | "
           "full-P ANEES in band | optimistic states |")
     print("|---|" + "---:|" * len(names) + "---:|---:|---:|---|")
@@ -95,10 +95,10 @@ def consistency(runs: int, duration_s: float) -> None:
                                              "monte_carlo": {"runs": runs}, "output": {"record_every": 25}}))
         res = run_batch(plan, np.arange(runs))
         e, s = res.error_post[..., idx], res.sigma_post[..., idx]
-        inside = st.containment_fraction(e[:, 1:], s[:, 1:])
+        inside = containment_fraction(e[:, 1:], s[:, 1:])
         anees = ((e[:, 1:] / s[:, 1:]) ** 2).sum(axis=-1).mean(axis=0)
-        lo, hi = st.chi2_band(len(idx), runs)
-        ver = st.assess_arrays(e, s)["verdict"]
+        lo, hi = chi2_band(len(idx), runs)
+        ver = assess_arrays(e, s)["verdict"]
         bad = [n for n, v in zip(names, ver, strict=True) if v == "optimistic"]
         full = res.nees_hidden_post[:, 1:].mean(axis=0)           # eᵀP⁻¹e over ψ/∇/ε, full marginal P
         print(f"| `{model}` | " + " | ".join(f"{c:.4f}" for c in inside)

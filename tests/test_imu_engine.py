@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from insalign.analysis import statistics as st
+from insalign.analysis.consistency import assess_arrays, chi2_band, containment_fraction, containment_threshold
 from insalign.core.seeds import run_streams
 from insalign.core.states import LAYOUT
 from insalign.engine import batch as engine
@@ -96,17 +96,17 @@ def _consistency(model: str, runs: int = 40, duration_s: float = 300.0):
     groups = [LAYOUT.slice(g) for g in ("misalignment", "accel_bias", "gyro_drift")]
     idx = np.concatenate([np.arange(sl.start, sl.stop) for sl in groups])
     e, s = res.error_post[..., idx], res.sigma_post[..., idx]
-    inside = st.containment_fraction(e[:, 1:], s[:, 1:])
+    inside = containment_fraction(e[:, 1:], s[:, 1:])
     anees = ((e[:, 1:] / s[:, 1:]) ** 2).sum(axis=-1).mean(axis=0)
-    lo, hi = st.chi2_band(len(idx), runs)
-    verdicts = st.assess_arrays(e, s)["verdict"]
+    lo, hi = chi2_band(len(idx), runs)
+    verdicts = assess_arrays(e, s)["verdict"]
     return inside, np.mean((anees >= lo) & (anees <= hi)), anees, hi, verdicts
 
 
 def test_gauss_markov_filter_is_consistent_with_gauss_markov_biases():
     runs = 40
     inside, in_band, _, _, verdicts = _consistency("gauss_markov", runs)
-    assert np.all(inside >= st.containment_threshold(runs)), inside
+    assert np.all(inside >= containment_threshold(runs)), inside
     assert in_band >= 0.90, in_band
     assert "optimistic" not in verdicts, verdicts
 

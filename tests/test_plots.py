@@ -11,7 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign.analysis import statistics as st
+from insalign.analysis.results import analyse
 from insalign.cli import main
 from insalign.core.states import N_STATES
 from insalign.engine.montecarlo import run_monte_carlo
@@ -237,7 +237,7 @@ def legend_clashes(fig) -> list[str]:
 
 def _analysis(path: Path, runs_shown: int):
     with open_results(path) as f:
-        an = st.analyse(f)
+        an = analyse(f)
         runs = plots.read_runs(f, an.rows, runs_shown if an.n_runs > 1 else 0)
     return an, runs
 

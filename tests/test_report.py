@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 import pytest
 
-from insalign.analysis import statistics as st
+from insalign.analysis.results import file_layout
 from insalign.cli import main
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.engine.observability import analyse
@@ -210,7 +210,7 @@ def test_every_number_is_traceable_to_its_source(built):
         elif kind == "moments":
             name, k, state = re.fullmatch(r"(\w+)\[(\d+)\]\.(\w+)", path).groups()
             with h5py.File(d / f"{stem}.h5") as f:
-                i = st.file_layout(f).index(state)
+                i = file_layout(f).index(state)
                 assert f[f"stats/{name}"][int(k), i] == value, key
         elif kind == "attrs":
             with h5py.File(d / f"{stem}.h5") as f:

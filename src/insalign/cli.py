@@ -149,7 +149,7 @@ def run(
                        n_jobs=n_jobs, batch_size=batch_size, backend=backend, scheduler=scheduler)
     scenario = _load(config, list(set_), **{"monte_carlo.runs": ("--runs", runs)})
     if explain_p0:
-        from insalign.analysis.statistics import print_covariance
+        from insalign.report.summary_text import print_covariance
         from insalign.scenario.plan import make_plan
 
         print_covariance(make_plan(scenario).P0, title=f"P(0) of {scenario.name} ({scenario.filter.p0.from_})")
@@ -196,7 +196,7 @@ def run(
         raise typer.Exit(EXIT_NO_USABLE_RUN) from None
     if quiet:
         return
-    from insalign.analysis.statistics import print_final_summary
+    from insalign.report.summary_text import print_final_summary
 
     print_final_summary(rep.path)
     runs_line = f"{plural(rep.computed, 'run')} × {rep.n_steps} steps"
@@ -301,8 +301,11 @@ def summary(
     """Per-state consistency table: final errors, σ, 3σ containment, ANEES bands, verdict."""
     import json
 
-    from insalign.analysis import statistics as st
+    from insalign.analysis.results import analyse
+    from insalign.analysis.summary import consistency_datasets, summarize
     from insalign.io.store import open_results
+    from insalign.io.summary_store import write_summary
+    from insalign.report.summary_text import print_summary
 
     _regular_file(results, "a results file")
     with open_results(results) as f:
@@ -326,15 +329,15 @@ def summary(
             else:
                 print_final_sigma(f)
             return
-        an = st.analyse(f)
-    s = st.summarize(an)
+        an = analyse(f)
+    s = summarize(an)
     _require_finite_anees(results, s)
     if json_:
         typer.echo(json.dumps(s, indent=2, ensure_ascii=False))
     else:
-        st.print_summary(s)
+        print_summary(s)
     if write:
-        st.write_summary(results, an, s)
+        write_summary(results, s, an.n_runs, consistency_datasets(an))
         typer.echo(f"wrote stats/consistency to {results}", err=True)
 
 

@@ -8,6 +8,8 @@ is ``ψ_N = ∇_E/g, ψ_E = −∇_N/g, ψ_D = ε_E/(Ω cos λ) − tan λ ∇_E
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from insalign.core.states import BIAS, DRIFT, N_STATES, PSI, V
@@ -84,6 +86,25 @@ def error_jacobians(C_body_from_ned: np.ndarray, gravity_ned: np.ndarray, earth_
         J_f[..., :, i] = (psi(hf * e, zero) - psi(-hf * e, zero)) / (2 * hf)
         J_w[..., :, i] = (psi(zero, hw * e) - psi(zero, -hw * e)) / (2 * hw)
     return J_f, J_w
+
+
+def steady_state_misalignment(C_body_from_ned: np.ndarray, accel_bias_body: np.ndarray, gyro_drift_body: np.ndarray,
+                              gravity_mps2: float, latitude_rad: float, earth_rate_ned: np.ndarray) -> np.ndarray:
+    """First-order TRIAD / velocity-only equilibrium misalignment Ψ_ss (rad, NED), shape (3,).
+
+    ``ψ_N = ∇_E/g``, ``ψ_E = −∇_N/g``, ``ψ_D = ε_E/(Ω cos λ) − tan λ · ∇_E/g`` with the bias ∇
+    (m/s²) and drift ε (rad/s), given in body axes, resolved in NED by ``C_ned_from_body =
+    C_body_from_nedᵀ``; g in m/s², λ in rad, Ω = ‖earth_rate_ned‖ (rad/s). This is the *true*
+    misalignment the INS settles at; along these unobservable directions the estimate stays at
+    its prior mean 0, so the mean estimation error ``x̂ − x`` tends to ``−Ψ_ss``.
+    """
+    g, lat = float(gravity_mps2), float(latitude_rad)
+    C_ned_from_body = np.asarray(C_body_from_ned).T
+    bias_ned = C_ned_from_body @ np.asarray(accel_bias_body, dtype=float)
+    drift_ned = C_ned_from_body @ np.asarray(gyro_drift_body, dtype=float)
+    omega = float(np.linalg.norm(earth_rate_ned))
+    return np.array([bias_ned[1] / g, -bias_ned[0] / g,
+                     drift_ned[1] / (omega * math.cos(lat)) - math.tan(lat) * bias_ned[1] / g])
 
 
 def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, drift_var: np.ndarray,

@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from insalign.analysis import statistics as st
+from insalign.analysis.consistency import chi2_band, display_unit, honest_groups
+from insalign.analysis.results import Analysis, analyse, file_error, file_layout
+from insalign.core.states import LAYOUT
 from insalign.core.text import plural
 
 FORMATS = ("png", "pdf", "svg")
@@ -55,12 +57,12 @@ def safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "results"
 
 
-def figure_kinds(layout=st.LAYOUT) -> list[str]:
+def figure_kinds(layout=LAYOUT) -> list[str]:
     """The figures :func:`plot_results` can draw: one per state group, then ``consistency``."""
     return [g.name for g in layout.groups] + ["consistency"]
 
 
-def figure_names(name: str, layout=st.LAYOUT) -> list[str]:
+def figure_names(name: str, layout=LAYOUT) -> list[str]:
     """File stems written by :func:`plot_results`, in order."""
     return [f"{safe_name(name)}_{k}" for k in figure_kinds(layout)]
 
@@ -111,12 +113,12 @@ def read_runs(f, rows: np.ndarray, k: int) -> np.ndarray | None:
     try:
         return np.asarray(f["runs/error_post"][sel, :, :])
     except OSError:
-        raise st.file_error(f, "cannot read runs/error_post (file truncated or corrupt)") from None
+        raise file_error(f, "cannot read runs/error_post (file truncated or corrupt)") from None
 
 
 def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="png,pdf", runs_shown: int = 0,
                  yscale: str = "linear", dpi: int = 150, kinds: list[str] | None = None
-                 ) -> tuple[list[Path], st.Analysis]:
+                 ) -> tuple[list[Path], Analysis]:
     """Write the figures of a results file; returns the paths written and the analysis used.
 
     ``kinds`` selects figures of :func:`figure_kinds` (default: all). Raises
@@ -135,7 +137,7 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
     path = Path(path)
     out = Path(out_dir) if out_dir is not None else path.parent
     with open_results(path) as f:
-        layout = st.file_layout(f)
+        layout = file_layout(f)
         recorded = f.attrs.get("mode") == "recorded"
         if recorded:                           # align process: estimates ± 3σ and innovations, no errors
             rec = _read_recorded(f)
@@ -146,7 +148,7 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
                    "prior": f["stats/sigma_prior_mean"][...], "post": f["stats/sigma_post_mean"][...]}
             an = None
         else:
-            an = st.analyse(f)
+            an = analyse(f)
             # one run is already the mean: no separate individual line
             runs = read_runs(f, an.rows, runs_shown if an.n_runs > 1 else 0)
     try:
@@ -177,7 +179,7 @@ def _envelope_figure(env: dict, group: str, sl: slice, yscale: str, layout):
     """±3σ prior and posterior of a covariance-only file (``align covariance``)."""
     t, t_label = time_axis(env["time_s"])
     prior, post = env["prior"][:, sl], env["post"][:, sl]
-    unit, k = st.display_unit(group, float(np.nanmax(prior)), layout)
+    unit, k = display_unit(group, float(np.nanmax(prior)), layout)
     fig = new_figure(7.0)
     axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.9,
                                                         "bottom": 0.14, "hspace": 0.14})
@@ -201,7 +203,7 @@ def _envelope_figure(env: dict, group: str, sl: slice, yscale: str, layout):
     return fig
 
 
-def group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None, yscale: str = "linear"):
+def group_figure(an: Analysis, group: str, sl: slice, runs: np.ndarray | None, yscale: str = "linear"):
     """Three panels (the group's components) of the errors against the filter's ±3σ."""
     layout = an.layout
     m = an.moments
@@ -212,7 +214,7 @@ def group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None
     k0 = int(np.searchsorted(t, t[0] + TRANSIENT_FRACTION * (t[-1] - t[0]))) if yscale == "linear" else 0
     k0 = min(k0, t.size - 1)                   # the unit suits what the panel shows (transient clipped)
     big = float(np.nanmax([np.nanmax(np.abs(mean_post[k0:])), np.nanmax(sig_post[k0:]), np.nanmax(sig_prior[k0:])]))
-    unit, k = st.display_unit(group, big, layout)
+    unit, k = display_unit(group, big, layout)
     theory = an.psi_ss if group == "misalignment" else None
     single = N == 1
 
@@ -287,7 +289,7 @@ def group_figure(an: st.Analysis, group: str, sl: slice, runs: np.ndarray | None
     return fig
 
 
-def profile_angles_deg(an: st.Analysis) -> np.ndarray | None:
+def profile_angles_deg(an: Analysis) -> np.ndarray | None:
     """True roll, pitch, yaw (deg, yaw unwrapped) at the records of a turntable-profile file
     (``motion.kind: positions``), from its stored scenario; None for a static one."""
     if (an.config.get("motion") or {}).get("kind") != "positions":
@@ -371,7 +373,7 @@ def _tick_text(x: float) -> str:
     return s.replace("-", "−")
 
 
-def consistency_figure(an: st.Analysis):
+def consistency_figure(an: Analysis):
     """ANEES over time: all states (full P when stored) on top, one panel per group below."""
     layout = an.layout
     post = an.post
@@ -400,7 +402,7 @@ def consistency_figure(an: st.Analysis):
     panels = [(fig.add_axes(rect(title_in, top_in, None)), top, post.anees if full is None else full, layout.n)]
     y0 = title_in + top_in
     if hidden is not None:
-        honest = st.honest_groups(layout)
+        honest = honest_groups(layout)
         n_h = 3 * len(honest)
         panels.append((fig.add_axes(rect(y0 + gap_in, top_in, None)),
                        f"{', '.join(g.symbol for g in honest)} (all but velocity), full-P NEES", hidden, n_h))
@@ -415,12 +417,12 @@ def consistency_figure(an: st.Analysis):
         v = post.anees[j0:]
         diag_line, = panels[0][0].plot(t[j0:], np.where(v > 0, v, np.nan), color="0.45", lw=0.8, ls=":")
     for ax, label, values, n_states in panels:
-        lo, hi = st.chi2_band(n_states, N)
+        lo, hi = chi2_band(n_states, N)
         band = ax.axhspan(lo, hi, color=COLORS["band"], alpha=0.25, lw=0)
         exp = ax.axhline(n_states, color=COLORS["band"], lw=0.8, ls="--")
         shown = [lo, hi]
         if fixed:                             # the band of one draw of the truth, the one that applies
-            lo1, hi1 = st.chi2_band(n_states, 1)
+            lo1, hi1 = chi2_band(n_states, 1)
             one = ax.axhline(lo1, color=COLORS["one_draw"], lw=0.8, ls="-.")
             ax.axhline(hi1, color=COLORS["one_draw"], lw=0.8, ls="-.")
             shown += [lo1, hi1]
@@ -476,16 +478,16 @@ def _state_grid(fig, layout, groups, top: float, bottom: float):
         "left": 0.1, "right": 0.985, "top": top, "bottom": bottom, "hspace": 0.5, "wspace": 0.36})
 
 
-def p0_figure(items: list[tuple[str, st.Analysis]]):
+def p0_figure(items: list[tuple[str, Analysis]]):
     """Filter σ (solid) and |mean error| (dashed) of every group but velocity, one colour per experiment."""
     layout = items[0][1].layout
     return _sigma_and_error_figure(
-        items, st.honest_groups(layout), lambda x, i: np.abs(x.moments["error_post_mean"][:, i]),
+        items, honest_groups(layout), lambda x, i: np.abs(x.moments["error_post_mean"][:, i]),
         "dashed: |mean error| (same colour)", "effect of P(0): filter σ (solid) and |mean error| (dashed)",
         2.05, 1.05)
 
 
-def state_figure(items: list[tuple[str, st.Analysis]], state: str, title: str):
+def state_figure(items: list[tuple[str, Analysis]], state: str, title: str):
     """One state across experiments: mean filter σ (solid), MC std (dashed), |mean error| (dotted)."""
     from matplotlib.lines import Line2D
 
@@ -493,7 +495,7 @@ def state_figure(items: list[tuple[str, st.Analysis]], state: str, title: str):
     i = layout.index(state)
     g = layout.group_of(i)
     big = max(float(np.nanmax(x.moments["sigma_post_mean"][1:, i])) for _, x in items)
-    unit, k = st.display_unit(g.name, big, layout)
+    unit, k = display_unit(g.name, big, layout)
     fig = new_figure(4.8)
     ax = fig.subplots(1, 1, gridspec_kw={"left": 0.11, "right": 0.98, "top": 0.9, "bottom": 0.3})
     vals, handles = [], []
@@ -520,14 +522,14 @@ def state_figure(items: list[tuple[str, st.Analysis]], state: str, title: str):
     return fig
 
 
-def filters_figure(items: list[tuple[str, st.Analysis]], title: str):
+def filters_figure(items: list[tuple[str, Analysis]], title: str):
     """Every state: mean filter σ (solid) and RMS error over the runs (dashed), one colour per experiment."""
     layout = items[0][1].layout
     return _sigma_and_error_figure(items, layout.groups, _rms_error, "dashed: RMS error (same colour)", title,
                                    1.95, 1.0)
 
 
-def _rms_error(x: st.Analysis, i: int) -> np.ndarray:
+def _rms_error(x: Analysis, i: int) -> np.ndarray:
     """RMS over the runs of state i's posterior error: √(mean² + std² (N − 1)/N)."""
     m, N = x.moments, x.n_runs
     return np.sqrt(m["error_post_mean"][:, i] ** 2 + m["error_post_std"][:, i] ** 2 * (N - 1) / max(1, N))
@@ -548,7 +550,7 @@ def _sigma_and_error_figure(items, groups, error_of, dashed_label: str, title: s
         for c in range(3):
             ax, i = axes[r, c], sl.start + c
             big = max(float(np.nanmax(x.moments["sigma_post_mean"][1:, i])) for _, x in items)
-            unit, k = st.display_unit(g.name, big, layout)
+            unit, k = display_unit(g.name, big, layout)
             vals = []
             for (name, x), color in zip(items, SERIES, strict=False):
                 t, lab = time_axis(x.time_s)
@@ -580,7 +582,7 @@ def _read_recorded(f) -> dict:
 
     r = f["runs"]
     out = {"name": str(f.attrs["name"]), "kind": str(f.attrs["filter_kind"]),
-           "input": str(f.attrs.get("input_path", "")), "time_s": f["time_s"][...], "layout": st.file_layout(f)}
+           "input": str(f.attrs.get("input_path", "")), "time_s": f["time_s"][...], "layout": file_layout(f)}
     for k in ("estimate_post", "sigma_post", "attitude_post", "attitude_sigma_post", "innovation", "innovation_sigma",
               "error_post"):
         out[k] = r[k][0] if k in r else None
@@ -609,7 +611,7 @@ def _estimate_figure(rec: dict, group: str, sl: slice):
         truth = None
         if rec["error_post"] is not None and group != "velocity":
             truth = est[-1] - rec["error_post"][-1, sl]
-    unit, k = st.display_unit(group, float(np.nanmax(np.abs(est) + 3 * sig)))
+    unit, k = display_unit(group, float(np.nanmax(np.abs(est) + 3 * sig)))
     fig = new_figure(7.0)
     axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.14, "right": 0.975, "top": 0.9,
                                                         "bottom": 0.14, "hspace": 0.09})

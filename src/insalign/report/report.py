@@ -37,8 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from insalign import __version__
-from insalign.analysis import statistics as st
+from insalign.analysis.consistency import display_unit, honest_groups
+from insalign.analysis.results import READ_BUDGET_BYTES, Analysis, analyse
+from insalign.analysis.summary import observable_directions, summarize
 from insalign.report.render import Num, Tree, Values, markdown_to_html, render
+from insalign.report.summary_text import summary_context
 
 #: The scenario every experiment inherits; not an experiment itself (the Makefile filters it out too).
 BASE_FILE = "base.yaml"
@@ -160,7 +163,7 @@ class Experiment:
     spec: Spec
     path: Path
     problem: str | None = None          #: None when loaded; else why not
-    an: st.Analysis | None = None
+    an: Analysis | None = None
     summary: dict | None = None
     attrs: dict = field(default_factory=dict)
     site: dict = field(default_factory=dict)
@@ -193,7 +196,7 @@ class Experiment:
     @property
     def honest(self):
         """The groups the verdicts judge (all but velocity, :func:`~insalign.analysis.statistics.honest_groups`)."""
-        return st.honest_groups(self.layout)
+        return honest_groups(self.layout)
 
     # ---------------------------------------------------------------- what the template reads
     @property
@@ -230,7 +233,7 @@ class Experiment:
         rows = [r for r in self.summary["states"] if r["group"] == group]
         big = max((abs(v) for r in rows for v in (r["final_mean_error"], r["final_std_across_runs"],
                                                    r["final_sigma_post_mean"]) if v is not None), default=0.0)
-        return st.display_unit(group, big, self.layout)[0]
+        return display_unit(group, big, self.layout)[0]
 
     @property
     def times(self) -> list[tuple[int, str]]:
@@ -251,10 +254,10 @@ class Experiment:
 
     def intro(self) -> dict:
         """The context of ``summary_intro.j2`` for this experiment (its numbers traced)."""
-        return st.summary_context(self.summary, f"{self.stem}:summary:", self.layout)
+        return summary_context(self.summary, f"{self.stem}:summary:", self.layout)
 
 
-def _read_mean_over_runs(f, name: str, rows: np.ndarray, budget: int = st.READ_BUDGET_BYTES) -> np.ndarray:
+def _read_mean_over_runs(f, name: str, rows: np.ndarray, budget: int = READ_BUDGET_BYTES) -> np.ndarray:
     ds = f[name]
     N, K = ds.shape[0], ds.shape[1]
     out = np.empty(ds.shape[1:])
@@ -276,8 +279,8 @@ def load_experiment(results_dir: Path, spec: Spec) -> Experiment:
         return x
     try:
         with open_results(path) as f:
-            an = st.analyse(f)
-            x.an, x.summary = an, st.summarize(an)
+            an = analyse(f)
+            x.an, x.summary = an, summarize(an)
             x.attrs = {k: _attr(v) for k, v in f.attrs.items() if k not in ("state_names", "config_yaml")}
             x.attrs["config_yaml"] = str(_attr(f.attrs.get("config_yaml", "")))
             x.site = {k: np.asarray(v[...]) for k, v in f["site"].items()}
@@ -393,7 +396,7 @@ def checks(xs: dict[str, Experiment], obs: dict | None) -> list[dict]:
         s = x.s
         lim = x.summary["limits"]
         below, off = [], []
-        for g in st.honest_groups(x.layout):
+        for g in honest_groups(x.layout):
             for n in g.names:
                 r = x.state(n)
                 floor, e_inf = lim["sigma_floor"][n], lim["mean_error_limit"][n]
@@ -623,7 +626,7 @@ def _context(rdir: Path, cdir: Path | None, xs: dict[str, Experiment], obs: dict
         "riccati_matches": {x.stem: horizon is not None and abs(float(x.t[-1]) - float(horizon)) < 1e-6 for x in ok},
         "versions": versions, "layout": layout,
         "labels": {n: lab for g in GROUPS.values() for n, lab in zip(g.names, g.labels, strict=True)},
-        "honest": st.honest_groups(layout), "ned": NED,
+        "honest": honest_groups(layout), "ned": NED,
         "figure": figs.figure, "compare": figs.compare, "checks": checks(xs, obs),
         "observable_directions": lambda key: _directions(obs, key, ok),
         "ratio": _ratio, "num": Num,
@@ -652,7 +655,7 @@ def _directions(obs: dict | None, key: str, ok: list[Experiment]) -> list[str]:
     om = np.asarray(site["earth_rate_ned_rps"], float)
     om = om / np.linalg.norm(om)
     out = []
-    for v in st.observable_directions(B):
+    for v in observable_directions(B):
         v = v / np.linalg.norm(v)
         k = int(np.argmax(np.abs(v)))
         if v[k] < 0:
