@@ -474,7 +474,7 @@ class Figures:
         return self._md(rel, caption)
 
     def draw(self, progress=None) -> list[Path]:
-        from insalign.report.report import plots
+        from insalign.report import plots
 
         written = []
         total = len(self.wanted)
