@@ -126,11 +126,11 @@ def test_library_options_follow_the_key_rules_before_any_file(tmp_path):
 
 def test_failures_are_still_announced_when_some_runs_are_healthy(tmp_path, monkeypatch, capsys):
     """Failure warnings are held only while no run is healthy (then NoUsableRuns replaces them)."""
-    from insalign.engine import engine, montecarlo
+    from insalign.engine import batch, montecarlo
     from insalign.engine.health import NoUsableRuns
     from insalign.scenario.config import scenario_from_dict
 
-    real = engine.run_batch
+    real = batch.run_batch
     bad_runs = {1}
 
     def sabotaged(plan, runs):
