@@ -3,10 +3,10 @@
 
 Consistency (CI size; the 100 × 600 s figures are in docs/imu-model.md): with Gauss–Markov
 biases in the truth and the same model in the filter, the 3σ containment of every ψ/∇/ε state
-is above :func:`insalign.analysis.statistics.containment_threshold` and the ψ/∇/ε ANEES lies in its χ²
-band (:func:`insalign.analysis.statistics.chi2_band`) at ≥ 90 % of the records (the issue's acceptance);
+is above :func:`insalign.analysis.consistency.containment_threshold` and the ψ/∇/ε ANEES lies in its χ²
+band (:func:`insalign.analysis.consistency.chi2_band`) at ≥ 90 % of the records (the issue's acceptance);
 the same truth with random-constant sensor states is called optimistic by
-:func:`insalign.analysis.statistics.assess_arrays` (the verdict of ``align summary``).
+:func:`insalign.analysis.consistency.assess_arrays` (the verdict of ``align summary``).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ recorded logs, the report's comparisons) sharing one panel grid; each is short.
 
 Rendered with the Agg canvas (no display, no pyplot state). What each figure shows, and the
 choices behind it, are in ``docs/plots-and-statistics.md``. All numbers come from
-:mod:`insalign.analysis.statistics`, the same code as ``align summary``. Every legend entry has a style
+:mod:`insalign.analysis` (results, consistency), the same code as ``align summary``. Every legend entry has a style
 of its own (colour, line style, fill) and no text overlaps another panel (tested with
 matplotlib's tight bounding boxes).
 """

@@ -9,7 +9,7 @@ experiment and ``observability.json``. The experiments are the scenarios of the 
 without ``--configs`` they are the results files found in DIR.
 
 * **Numbers** come from the tested functions: per-state statistics, verdicts, ANEES, the subspace
-  consistency and the limits σ∞, e∞ from :func:`insalign.analysis.statistics.summarize` (the dictionary
+  consistency and the limits σ∞, e∞ from :func:`insalign.analysis.summary.summarize` (the dictionary
   ``align summary --json`` prints); histories at fixed times from the analysis' across-run moments;
   the observability items from ``observability.json``. What is computed here (bias/drift resolved
   in NED, the field's angles, ratios, the automatic checks) is registered as ``derived``.
@@ -198,7 +198,7 @@ class Experiment:
 
     @property
     def honest(self):
-        """The groups the verdicts judge (all but velocity, :func:`~insalign.analysis.statistics.honest_groups`)."""
+        """The groups the verdicts judge (all but velocity, :func:`~insalign.analysis.consistency.honest_groups`)."""
         return honest_groups(self.layout)
 
     # ---------------------------------------------------------------- what the template reads
