@@ -5,12 +5,13 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 
 import h5py
 import numpy as np
+
+from insalign.core.files import atomic_write
 
 
 def write_summary(path, summary: dict, n_runs: int, datasets: dict[str, np.ndarray]) -> None:
@@ -22,9 +23,8 @@ def write_summary(path, summary: dict, n_runs: int, datasets: dict[str, np.ndarr
     failure never leaves the original half-modified.
     """
     path = Path(path)
-    tmp = path.with_name(path.name + ".partial")
-    shutil.copyfile(path, tmp)
-    try:
+    with atomic_write(path) as tmp:
+        shutil.copyfile(path, tmp)
         with h5py.File(tmp, "r+") as f:
             if "stats" not in f:
                 f.create_group("stats")
@@ -37,7 +37,3 @@ def write_summary(path, summary: dict, n_runs: int, datasets: dict[str, np.ndarr
             g.attrs["summary_json"] = json.dumps(summary)
             for name, values in datasets.items():
                 g[name] = values
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise

@@ -43,6 +43,7 @@ from insalign import __version__
 from insalign.analysis.consistency import display_unit, honest_groups
 from insalign.analysis.results import READ_BUDGET_BYTES, Analysis, analyse
 from insalign.analysis.summary import observable_directions, summarize
+from insalign.core.files import atomic_write
 from insalign.report.render import Num, Tree, Values, markdown_to_html, render
 from insalign.report.summary_text import summary_context
 
@@ -589,9 +590,8 @@ def build_report(results_dir: str | Path, configs_dir: str | Path | None = None,
                                            "it is shown in; keys as in the report's Values section",
                                    "values": values.as_dict()}, indent=1, ensure_ascii=False, allow_nan=False)}
     for k, target in paths.items():
-        tmp = target.with_name(target.name + ".tmp")
-        tmp.write_text(texts[k], encoding="utf-8")
-        os.replace(tmp, target)
+        with atomic_write(target, suffix=".tmp") as tmp:
+            tmp.write_text(texts[k], encoding="utf-8")
     return ReportResult(paths["md"], paths["html"], paths["values"], written, warnings, missing,
                         {k: v for k, (v, _u) in values.items.items()}, md.count("\n"))
 
