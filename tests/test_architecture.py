@@ -86,3 +86,21 @@ def test_no_function_takes_more_than_eight_positional_parameters_outside_the_ker
             if len(pos) > MAX_POSITIONAL:
                 offenders.append(f"{p.relative_to(PKG)}:{fn.lineno} {fn.name} ({len(pos)})")
     assert not offenders, offenders
+
+
+def test_imports_of_the_package_inside_functions_say_why():
+    """Inside a function, a module of insalign is imported only for start-up time, and the line
+    says so (``# start-up: …``); the CLI defers its imports as a whole (its docstring says why)."""
+    unexplained = []
+    for p in _modules():
+        if p.name == "cli.py":
+            continue
+        lines = p.read_text().split("\n")
+        for fn in ast.walk(ast.parse("\n".join(lines))):
+            if not isinstance(fn, ast.FunctionDef):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("insalign"):
+                    if "# start-up:" not in lines[node.lineno - 1]:
+                        unexplained.append(f"{p.relative_to(PKG)}:{node.lineno} {node.module}")
+    assert not unexplained, unexplained

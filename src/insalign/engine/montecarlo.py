@@ -32,7 +32,7 @@ from insalign.engine.resources import (
     tasks_in_flight,
 )
 from insalign.io.store import RUN_CHUNK, NoSpace, ResultsWriter, chunk_moments, encode_batch, fletcher32
-from insalign.scenario.config import Scenario, run_options
+from insalign.scenario.config import ConfigError, Scenario, run_options
 from insalign.scenario.plan import make_plan
 
 
@@ -207,11 +207,9 @@ def _pool(backend: str, n_workers: int, scheduler: str | None):
         try:
             from dask.distributed import Client
         except ImportError:
-            from insalign.scenario.config import ConfigError
 
             raise ConfigError("monte_carlo.backend: dask needs the optional extra: "
                               "pip install 'insalign[dask]'") from None
-        from insalign.scenario.config import ConfigError
 
         try:        # an unreachable scheduler: one line after 10 s, not dask's 30 s
             client = Client(scheduler, set_as_default=False, timeout="10s") if scheduler else Client(processes=True)

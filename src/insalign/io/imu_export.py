@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from insalign import __version__
+from insalign.core import units
 from insalign.core.files import atomic_write
 from insalign.core.seeds import run_streams
 from insalign.physics.imu import make_simulator, true_angular_rate_body, true_specific_force_body
@@ -199,7 +200,6 @@ def allan_figure(rec: ImuRecording, path: str | Path, dpi: int = 120) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from insalign.core import units
 
     p = rec.plan
     n = len(rec.time_s)

@@ -28,6 +28,7 @@ import numpy as np
 
 from insalign.core.jit import kernel
 from insalign.physics.imu_source import ImuSource
+from insalign.physics.motion import sensed_rates
 
 if TYPE_CHECKING:        # the plan is only a type here: physics does not import the layer above
     from insalign.scenario.plan import Plan
@@ -124,7 +125,6 @@ class ImuSimulator(ImuSource):
         None when static."""
         if self.profile is None:
             return None
-        from insalign.physics.motion import sensed_rates
 
         j0 = self._nav_sample
         self._nav_sample += n

@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from insalign.core.rotations import C_from_rotvec, rotvec_from_C, skew
+from insalign.core.rotations import C_from_rotvec, C_ned_from_body_euler, rotvec_from_C, skew
+from insalign.core.units import DEG
 
 
 @dataclass(frozen=True)
@@ -166,9 +167,6 @@ def sensed_rates(profile: Profile, first_sample: int, n: int, imu_dt_s: float,
 def profile_length_s(positions, slew_rate_dps: float, step_dt_s: float) -> float:
     """Length (s) of a profile from its raw positions (dicts with ``roll_deg``, ``pitch_deg``,
     ``yaw_deg``, ``dwell_s``; missing angles 0): the dwells plus the whole-step slews."""
-    from insalign.core.rotations import C_ned_from_body_euler
-    from insalign.core.units import DEG
-
     Cs = [C_ned_from_body_euler(*(float(p.get(k, 0.0)) * DEG for k in ("roll_deg", "pitch_deg", "yaw_deg")))
           for p in positions]
     steps = sum(round(float(p["dwell_s"]) / step_dt_s) for p in positions)

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from insalign.core.rotations import rotvec_from_C
 from insalign.core.states import BIAS, DRIFT, N_STATES, PSI, V
 
 
@@ -66,7 +67,6 @@ def error_jacobians(C_body_from_ned: np.ndarray, gravity_ned: np.ndarray, earth_
     A filter evaluates them at the attitude it knows — its own TRIAD result — not at the true
     one (which would correlate P(0) with an attitude no filter has; docs/algorithms.md).
     """
-    from insalign.core.rotations import rotvec_from_C
 
     C_bn = np.asarray(C_body_from_ned, float)
     f_n, w_n = -np.asarray(gravity_ned, float), np.asarray(earth_rate_ned, float)

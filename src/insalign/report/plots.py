@@ -21,9 +21,13 @@ import numpy as np
 from insalign.analysis.consistency import chi2_band, display_unit, honest_groups
 from insalign.analysis.innovations import innovation_test
 from insalign.analysis.results import Analysis, analyse, file_error, file_layout
+from insalign.core.rotations import euler_from_C_ned_from_body
 from insalign.core.states import LAYOUT
 from insalign.core.text import plural
 from insalign.engine.moved import MOVED_ALPHA, MOVED_WINDOW_S, moved_spans, normalised_innovations
+from insalign.io.store import open_results
+from insalign.scenario.config import scenario_from_dict
+from insalign.scenario.plan import make_plan
 
 FORMATS = ("png", "pdf", "svg")
 YSCALES = ("linear", "symlog")
@@ -130,7 +134,6 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
     :class:`insalign.io.store.ResultsError` for a file that is not a readable results file and
     :class:`PlotError` for bad options.
     """
-    from insalign.io.store import open_results
 
     fmts = parse_formats(formats)
     if yscale not in YSCALES:
@@ -299,10 +302,6 @@ def profile_angles_deg(an: Analysis) -> np.ndarray | None:
     (``motion.kind: positions``), from its stored scenario; None for a static one."""
     if (an.config.get("motion") or {}).get("kind") != "positions":
         return None
-    from insalign.core.rotations import euler_from_C_ned_from_body
-    from insalign.scenario.config import scenario_from_dict
-    from insalign.scenario.plan import make_plan
-
     prof = make_plan(scenario_from_dict(an.config)).motion       # the plan owns the profile
     eul = np.degrees(euler_from_C_ned_from_body(prof.attitude(np.asarray(an.time_s, float))))
     eul[:, 2] = np.degrees(np.unwrap(np.radians(eul[:, 2])))

@@ -44,8 +44,12 @@ from insalign.analysis.consistency import display_unit, honest_groups
 from insalign.analysis.results import READ_BUDGET_BYTES, Analysis, analyse
 from insalign.analysis.summary import observable_directions, summarize
 from insalign.core.files import atomic_write
+from insalign.core.states import GROUPS, LAYOUT
+from insalign.io.store import ResultsError, open_results
+from insalign.report import plots
 from insalign.report.render import Num, Tree, Values, markdown_to_html, render
 from insalign.report.summary_text import summary_context
+from insalign.scenario.config import ConfigError, load_scenario
 
 #: The scenario every experiment inherits; not an experiment itself (the Makefile filters it out too).
 BASE_FILE = "base.yaml"
@@ -149,7 +153,6 @@ def _flatten(d, pre: str = "") -> dict:
 
 def scenario_diff(path: Path, stored_yaml: str) -> list[tuple[str, object, object]]:
     """Keys in which a stored scenario differs from its source file: (key, stored, source)."""
-    from insalign.scenario.config import ConfigError, load_scenario
 
     try:
         ref = _yaml(load_scenario(path).to_yaml())
@@ -274,7 +277,6 @@ def _read_mean_over_runs(f, name: str, rows: np.ndarray, budget: int = READ_BUDG
 
 def load_experiment(results_dir: Path, spec: Spec) -> Experiment:
     """Analyse one results file and read what the report needs beyond the summary."""
-    from insalign.io.store import ResultsError, open_results
 
     path = results_dir / f"{spec.stem}.h5"
     x = Experiment(spec, path)
@@ -478,7 +480,6 @@ class Figures:
         return self._md(rel, caption)
 
     def draw(self, progress=None) -> list[Path]:
-        from insalign.report import plots
 
         written = []
         total = len(self.wanted)
@@ -614,7 +615,6 @@ def _embed_images(html: str, base: Path) -> str:
 def _context(rdir: Path, cdir: Path | None, xs: dict[str, Experiment], obs: dict | None, obs_problem: str | None,
              figs: Figures) -> dict:
     """Everything the template reads."""
-    from insalign.core.states import GROUPS, LAYOUT
 
     ok = [x for x in xs.values() if x.ok]
     layout = LAYOUT                          # the assignment's 12 states; each experiment has its own

@@ -154,7 +154,7 @@ class Imu(_Strict):
         explicitly replaces the preset's density of that sensor."""
         if not isinstance(data, dict) or not isinstance(data.get("preset"), str):
             return data
-        from insalign.physics.imu_spec import PRESETS
+        from insalign.physics.imu_spec import PRESETS  # start-up: scipy.linalg (0.2 s), only with a preset
 
         preset = PRESETS.get(data["preset"])
         if preset is None:
@@ -468,7 +468,7 @@ def _profile_defaults(data):
             and m["positions"]):
         return data
     try:
-        from insalign.physics.motion import profile_length_s
+        from insalign.physics.motion import profile_length_s  # start-up: numba (0.25 s), only with a profile
 
         first = m["positions"][0]
         att = {k: float(first[k]) for k in ("roll_deg", "pitch_deg", "yaw_deg") if k in first}
@@ -621,7 +621,7 @@ class Scenario(_Strict):
         if m.field_ned_nT is not None:
             where, ned = "magnetometer.field_ned_nT", m.field_ned_nT
         else:
-            from insalign.physics.geomag import GeomagError, geomagnetic_field
+            from insalign.physics.geomag import GeomagError, geomagnetic_field  # start-up: only for WMM
 
             try:
                 f = geomagnetic_field(self.site.latitude_deg, self.site.longitude_deg, self.site.height_m,

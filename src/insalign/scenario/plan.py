@@ -22,9 +22,13 @@ from insalign.core.states import (
     StateLayout,
     layout_for,
 )
+from insalign.physics.error_model import second_order_covariance, system_matrix
+from insalign.physics.geomag import geomagnetic_field
 from insalign.physics.imu import ImuSite
 from insalign.physics.imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
 from insalign.physics.motion import Profile
+from insalign.physics.triad import error_jacobians
+from insalign.physics.triad import initial_covariance as triad_covariance
 from insalign.scenario.config import Scenario
 
 
@@ -247,7 +251,6 @@ def _process_model(s: Scenario, spec: SensorSpec, layout: StateLayout, C_ned_fro
     the INS attitude differs from it by the alignment error (< 1°). States beyond the 12 (c)
     are random constants without driving noise: their rows of Q_d are zero.
     """
-    from insalign.physics.error_model import system_matrix
 
     gm = s.filter.bias_model == "gauss_markov"
     rates = bias_rates_rps(spec, s.filter.bias_model) if gm else None
@@ -291,9 +294,6 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
             i = np.arange(LAYOUT.n)
             P[..., i, i] = sig**2
     else:
-        from insalign.physics.triad import error_jacobians
-        from insalign.physics.triad import initial_covariance as triad_covariance
-
         gyro_noise, accel_noise = white_sigmas(s)
         J_f, J_w = error_jacobians(C_bn, g_ned, earth.earth_rate_ned(lat))
         n_window = int(round(s.ins.triad_window_s * s.imu.rate_hz))
@@ -327,7 +327,6 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
             P[..., sa, PSI] = np.swapaxes(P[..., PSI, sa], -1, -2)
             P[..., sg, PSI] = np.swapaxes(P[..., PSI, sg], -1, -2)
     if layout.has(SECOND_ORDER):
-        from insalign.physics.error_model import second_order_covariance
 
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_covariance(P[..., PSI, PSI], -g_ned)
@@ -351,7 +350,6 @@ def _magnetometer_plan(s: Scenario) -> dict:
         ned = np.asarray(m.field_ned_nT, float)
         info = {"model": "user", "epoch": float("nan")}
     else:
-        from insalign.physics.geomag import geomagnetic_field
 
         f = geomagnetic_field(s.site.latitude_deg, s.site.longitude_deg, s.site.height_m,
                               s.site.date, model=m.model)
