@@ -8,6 +8,9 @@ from insalign.filter.kalman import add_off_diagonal_lanes_numpy as add_off_diago
 from insalign.filter.kalman import predict_lanes_numpy as predict
 from insalign.filter.kalman import update_direct_lanes_numpy as update_direct
 from insalign.filter.kalman import update_joseph_lanes_numpy as update_joseph
+
+#: the same names as the compiled backend (one list: tests/test_loop.py checks each signature)
+from insalign.filter.kernels import __all__  # noqa: E402
 from insalign.filter.phases import constant_rows_lanes_numpy as constant_rows
 from insalign.filter.phases import ekf_reset_lanes_numpy as ekf_reset
 from insalign.filter.phases import record_post_lanes_numpy as record_post
@@ -24,26 +27,3 @@ from insalign.physics.imu import increments_lanes_numpy as increments
 from insalign.physics.imu import mean_sensed_lanes_numpy as mean_sensed
 from insalign.physics.measurements import aiding_z_lanes_numpy as measure
 from insalign.physics.strapdown import step_lanes_numpy as mechanise
-
-__all__ = [
-    "add_off_diagonal",
-    "compensate",
-    "constant_rows",
-    "ekf_reset",
-    "hold_attitude",
-    "increments",
-    "measure",
-    "mean_sensed",
-    "mechanise",
-    "mid_attitude",
-    "predict",
-    "record_post",
-    "record_prior",
-    "record_reset",
-    "scale_factor_rows",
-    "scale_states",
-    "transition_rows",
-    "transition_rows_gm",
-    "update_direct",
-    "update_joseph",
-]
