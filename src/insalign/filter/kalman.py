@@ -491,11 +491,12 @@ def update_joseph_lanes(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N, m)
 
 # --- plain twins of the per-lane forms (the reference engine's phases; same signatures) ----------
 # Each splits PX = [P ; xᵀ] (N + 1, N, W) into x (W, N) and P (W, N, N), calls the readable form
-# (:func:`predict`, :func:`update`) and writes the result back in place.
+# (:func:`predict`, :func:`update`) and writes the result back in place. The batch-first copies are
+# contiguous, so numpy's matmul takes the same path as for the engine's own (B, …) arrays.
 
 def _split(PX):
-    P = np.moveaxis(PX[:-1], -1, 0)
-    x = np.moveaxis(PX[-1], -1, 0)
+    P = np.ascontiguousarray(np.moveaxis(PX[:-1], -1, 0))
+    x = np.ascontiguousarray(np.moveaxis(PX[-1], -1, 0))
     return x, P
 
 
@@ -521,7 +522,7 @@ def add_off_diagonal_lanes_numpy(PX, Q_off, W):
 
 def _update_numpy(PX, z, H, R, S, nu):
     x, P = _split(PX)
-    innovation = np.moveaxis(z, -1, 0) - (H @ x[..., None])[..., 0]
+    innovation = np.ascontiguousarray(np.moveaxis(z, -1, 0)) - (H @ x[..., None])[..., 0]
     x, P, S_b = update(x, P, innovation, H, R)
     _join(PX, x, P)
     S[...] = np.moveaxis(S_b, 0, -1)

@@ -313,13 +313,13 @@ def transition_rows_lanes(C, Gamma, M, W):
 
 def transition_rows_lanes_numpy(C, Gamma, M, W):
     """Plain twin of :func:`transition_rows_lanes`: ``M[:, 0:6] = Γ B(D)`` from :func:`sensor_block`."""
-    GB = Gamma @ sensor_block(np.moveaxis(C, -1, 0))                 # (W, 6, 6)
+    GB = Gamma @ sensor_block(np.ascontiguousarray(np.moveaxis(C, -1, 0)))       # (W, 6, 6)
     M[:, 0:6] = np.moveaxis(GB, 0, -1)
 
 
 def transition_rows_gm_lanes_numpy(C, Gammas, M, W):
     """Plain twin of :func:`transition_rows_gm_lanes`: column j of ``Γ_j B(D)``."""
-    B = sensor_block(np.moveaxis(C, -1, 0))                          # (W, 6, 6)
+    B = sensor_block(np.ascontiguousarray(np.moveaxis(C, -1, 0)))    # (W, 6, 6)
     for j in range(6):
         M[:, j] = np.moveaxis(Gammas[j] @ B[:, :, j, None], 0, -1)[:, 0]
 

@@ -239,8 +239,8 @@ def magnetometer_z_lanes(C, samples, col0, i, b0, nb, consts, z, row0, W):
 def magnetometer_z_lanes_numpy(C, samples, col0, i, b0, nb, consts, z, row0, W):
     """Plain twin of :func:`magnetometer_z_lanes`: ``D_p^b m̃_b − m_NED``."""
     bb = b0 + np.minimum(np.arange(W), nb - 1)
-    Cb = np.moveaxis(C, -1, 0)
-    zb = (Cb @ samples[bb, i, col0:col0 + 3][..., None])[..., 0] - consts[row0:row0 + 3]
+    Cb = np.ascontiguousarray(np.moveaxis(C, -1, 0))
+    zb = (Cb @ np.ascontiguousarray(samples[bb, i, col0:col0 + 3])[..., None])[..., 0] - consts[row0:row0 + 3]
     z[row0:row0 + 3] = np.moveaxis(zb, 0, -1)
 
 

@@ -251,12 +251,12 @@ def reset_lanes(psi, q, C, r, W):
 
 def step_lanes_numpy(mech, a, f, q, C, v, phi, dv_b, r, W):
     """Plain twin of :func:`step_lanes`: :func:`mechanise` over the lanes."""
-    qn, Cn, vn = mechanise(mech, np.moveaxis(q, -1, 0), np.moveaxis(C, -1, 0), np.moveaxis(v, -1, 0),
-                           np.moveaxis(a, -1, 0), np.moveaxis(f, -1, 0))
+    # batch-first copies: numpy's matmul then takes the same (BLAS) path as StrapdownINS.step
+    qn, Cn, vn = mechanise(mech, *(np.ascontiguousarray(np.moveaxis(x, -1, 0)) for x in (q, C, v, a, f)))
     q[...], C[...], v[...] = np.moveaxis(qn, 0, -1), np.moveaxis(Cn, 0, -1), np.moveaxis(vn, 0, -1)
 
 
 def reset_lanes_numpy(psi, q, C, r, W):
     """Plain twin of :func:`reset_lanes`: :func:`rotate_navigation_side` over the lanes."""
-    qn = rotate_navigation_side(np.moveaxis(q, -1, 0), np.moveaxis(psi, -1, 0))
+    qn = rotate_navigation_side(*(np.ascontiguousarray(np.moveaxis(x, -1, 0)) for x in (q, psi)))
     q[...], C[...] = np.moveaxis(qn, 0, -1), np.moveaxis(C_from_quat(qn), 0, -1)
