@@ -127,7 +127,7 @@ class _Setup:
     def __init__(self, plan: Plan, runs: np.ndarray, imu: ImuSource | None = None):
         self.plan, self.runs = plan, runs
         self.streams = [run_streams(plan.scenario.monte_carlo.seed, int(r)) for r in runs]
-        n_samples = (plan.n_triad if plan.scenario.ins.alignment != "given" else 0) + plan.n_sub * plan.n_steps
+        n_samples = plan.imu_site.samples_before_navigation + plan.n_sub * plan.n_steps
         self.mode = "monte_carlo" if imu is None else "recorded"
         self.imu = make_simulator(plan, self.streams, total_samples=n_samples) if imu is None else imu
         self.truth = bool(self.imu.has_truth)

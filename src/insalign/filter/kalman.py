@@ -206,8 +206,8 @@ def nees(e: np.ndarray, P: np.ndarray, first: int = 0):
 
 # --- compiled per-lane forms: PX = [P ; xᵀ] (N + 1, N, W) per block of W runs --------------------
 # N, the filter's state count, is an argument numba compiles ``literally`` (one specialisation per
-# layout: 12, 15, 18, 21): every loop over the states has a constant length (≈ 4 % faster than N
-# read from the array).
+# layout: 12, 15, 18, 21): every loop over the states has a constant length, which LLVM unrolls
+# and vectorises (the measured gain is in docs/performance.md).
 
 @kernel
 def predict_lanes(PX, PhiA, M, qd, Y, W, N):
@@ -423,7 +423,7 @@ def update_joseph_lanes(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N, m)
     """:func:`update` for W runs and a general ``H = [H_c 0]`` with m rows (any measurement set):
     m, like N, is compiled ``literally`` (one specialisation per size), so every reduction over
     the measurement axis has a constant length, unrolled inside the lane loop and vectorised over
-    the lanes (24 % faster than a runtime m for the magnetometer's m = 6).
+    the lanes (measured in docs/performance.md).
 
     ``[P ; xᵀ] −= [[P Hᵀ, K], [−νᵀ, 0]] [Kᵀ ; Wᵀ]`` with ``Wᵀ = H P − S Kᵀ`` (module docstring),
     then ``P ← ½ (P + Pᵀ)``. Work arrays: S, Sinv (m, m, W), PHT (N + 1, m, W), K (N, m, W),

@@ -134,7 +134,7 @@ class Plan:
         ``filter.p0: diagonal`` does not depend on it; ``triad`` evaluates the TRIAD error map at
         that attitude. With ``second_order`` the block of c is ``E[ccᵀ]`` for Ψ ~ N(0, P_ψψ).
         """
-        return initial_covariance(self.scenario, self.layout, C_body_from_ned)
+        return initial_covariance(self.scenario, self.layout, C_body_from_ned, self.sensor_spec)
 
     @property
     def p0_sigma(self) -> np.ndarray:
@@ -201,7 +201,7 @@ def make_plan(scenario: Scenario) -> Plan:
         q_ned_from_body=quat_from_C(C_nb),
         imu_dt_s=imu_dt,
         step_dt_s=step_dt,
-        n_triad=int(round(s.ins.triad_window_s * s.imu.rate_hz)),
+        n_triad=triad_window_samples(s),
         n_steps=int(round(s.duration_s * s.ins.output_rate_hz)),
         record_every=s.output.record_every,
         accel_bias_body=np.asarray(s.imu.accel_bias_mg, float) * units.MILLI_G,
@@ -209,7 +209,7 @@ def make_plan(scenario: Scenario) -> Plan:
         accel_noise_mps2=accel_noise,
         gyro_noise_rps=gyro_noise,
         initial_misalignment_rad=psi0,
-        P0=initial_covariance(s, layout, C_nb.T),
+        P0=initial_covariance(s, layout, C_nb.T, spec),
         accel_bias_sigma=(None if s.imu.accel_bias_sigma_mg is None
                           else np.asarray(s.imu.accel_bias_sigma_mg, float) * units.MILLI_G),
         gyro_drift_sigma=(None if s.imu.gyro_drift_sigma_dph is None
@@ -229,11 +229,17 @@ def make_plan(scenario: Scenario) -> Plan:
     )
 
 
-def white_sigmas(s: Scenario, spec: SensorSpec | None = None) -> tuple[np.ndarray, np.ndarray]:
+def triad_window_samples(s: Scenario) -> int:
+    """IMU samples in the TRIAD window (``ins.triad_window_s`` at ``imu.rate_hz``): the one place
+    the window's length is computed (the plan's ``n_triad``, TRIAD's P(0))."""
+    return int(round(s.ins.triad_window_s * s.imu.rate_hz))
+
+
+def white_sigmas(s: Scenario, spec: SensorSpec) -> tuple[np.ndarray, np.ndarray]:
     """σ per sample of the white gyro (rad/s) and accelerometer (m/s²) noise: the per-sample keys
-    as given (bit for bit the original computation), else N/√T of the densities."""
+    as given (bit for bit the original computation), else N/√T of the densities of ``spec`` (the
+    plan's, built once)."""
     T = 1.0 / s.imu.rate_hz
-    spec = spec_from_config(s.imu, T) if spec is None else spec
     g, a = s.imu.gyro_noise_per_sample_dph, s.imu.accel_noise_per_sample_mg
     white = spec.white_sigma(T)
     gyro = white[0:3] if g is None else np.asarray(g, float) * units.DEG_PER_HOUR
@@ -263,19 +269,18 @@ def _process_model(s: Scenario, spec: SensorSpec, layout: StateLayout, C_ned_fro
     return {"Qd_full": Qd, "bias_rate_rps": rates}
 
 
-def _bias_sigmas_from_imu(s: Scenario, C_bn: np.ndarray) -> np.ndarray:
+def _bias_sigmas_from_imu(s: Scenario, C_bn: np.ndarray, spec: SensorSpec) -> np.ndarray:
     """σ of [∇, ε] (..., 6) from the IMU spec for a filter at the attitude(s) C_bn (..., 3, 3):
     the second moment of each channel's constant error, with the scale factor acting on what
     the sensor senses at that attitude (:meth:`SensorSpec.sensor_error_variance`)."""
     lat = s.site.latitude_deg * units.DEG
-    spec = spec_from_config(s.imu, 1.0 / s.imu.rate_hz)
     sensed = np.concatenate([C_bn @ earth.earth_rate_ned(lat), C_bn @ -earth.gravity_ned(lat, s.site.height_m)],
                             axis=-1)
     var = spec.sensor_error_variance(sensed)                       # [gyro | accel] order
     return np.sqrt(np.concatenate([var[..., 3:6], var[..., 0:3]], axis=-1))
 
 
-def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.ndarray) -> np.ndarray:
+def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.ndarray, spec: SensorSpec) -> np.ndarray:
     """P(0) (..., n, n): diagonal from ``filter.p0``, or joint from the linearised TRIAD map
     (``from: triad``) evaluated at the attitude(s) ``C_body_from_ned`` (..., 3, 3); the σ of
     ∇ and ε from ``filter.p0`` or (``biases: from_imu``) from the IMU spec at that attitude."""
@@ -285,7 +290,7 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
     g_ned = earth.gravity_ned(lat, s.site.height_m)
     P = np.zeros(C_bn.shape[:-2] + (layout.n, layout.n))
     if s.filter.p0.biases == "from_imu":        # σ per attitude: (..., 12)
-        sig = np.concatenate([np.broadcast_to(sig[:6], C_bn.shape[:-2] + (6,)), _bias_sigmas_from_imu(s, C_bn)],
+        sig = np.concatenate([np.broadcast_to(sig[:6], C_bn.shape[:-2] + (6,)), _bias_sigmas_from_imu(s, C_bn, spec)],
                              axis=-1)
     if s.filter.p0.from_ == "diagonal":
         if sig.ndim == 1:
@@ -294,9 +299,9 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
             i = np.arange(LAYOUT.n)
             P[..., i, i] = sig**2
     else:
-        gyro_noise, accel_noise = white_sigmas(s)
+        gyro_noise, accel_noise = white_sigmas(s, spec)
         J_f, J_w = error_jacobians(C_bn, g_ned, earth.earth_rate_ned(lat))
-        n_window = int(round(s.ins.triad_window_s * s.imu.rate_hz))
+        n_window = triad_window_samples(s)
         if sig.ndim == 1:
             P[..., :LAYOUT.n, :LAYOUT.n] = triad_covariance(
                 J_f, J_w, bias_var=sig[BIAS] ** 2, drift_var=sig[DRIFT] ** 2,
