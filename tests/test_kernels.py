@@ -276,15 +276,15 @@ def test_measurement_kernels_equal_the_measurement_objects(rng):
     np.testing.assert_allclose(unlanes(z), ref, rtol=0, atol=1e-11)   # nT residuals of ~1e4 nT fields
     # the measure phase runs each part on its rows: the same z, compiled and plain
     z2, z3 = np.empty((aid.m, W)), np.empty((aid.m, W))
-    aiding_z_lanes(aid.layout, lanes(v), lanes(C), samples, aid.constants, i, 0, B, z2, W)
-    aiding_z_lanes_numpy(aid.layout, lanes(v), lanes(C), samples, aid.constants, i, 0, B, z3, W)
+    aiding_z_lanes(aid.part_rows, lanes(v), lanes(C), samples, aid.constants, i, 0, B, z2, W)
+    aiding_z_lanes_numpy(aid.part_rows, lanes(v), lanes(C), samples, aid.constants, i, 0, B, z3, W)
     np.testing.assert_array_equal(z2, z)
     np.testing.assert_allclose(unlanes(z3), ref, rtol=0, atol=1e-11)
     # Aiding.samples lays the parts side by side from their own streams (zeros where none is drawn)
     fresh = [{"velocity": np.random.default_rng(i), "mag": np.random.default_rng(100 + i)} for i in range(B)]
-    np.testing.assert_array_equal(aid.samples(fresh, 5, B), samples)
+    np.testing.assert_array_equal(aid.samples(fresh, 5), samples)
     quiet = Aiding.of(_plan(magnetometer={"enabled": True, "field_ned_nT": FIELD}))
-    assert not quiet.samples(fresh, 5, B)[..., :3].any()
+    assert not quiet.samples(fresh, 5)[..., :3].any()
     # at the true attitude and without noise the magnetometer residual vanishes
     assert np.allclose(aid.part("magnetometer").z(v, np.broadcast_to(plan.C_body_from_ned.T, (B, 3, 3)),
                                                   np.broadcast_to(aid.part("magnetometer").field_body_nT, (B, 3))),

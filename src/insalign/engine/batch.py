@@ -85,7 +85,6 @@ from insalign.physics.strapdown import StrapdownINS
 from insalign.physics.triad import triad_from_increments
 from insalign.scenario.plan import Plan
 
-ENGINES = BACKENDS
 #: The velocity block, measured directly: ``nees_hidden_*`` covers the states after it.
 N_MEASURED = V.stop
 
@@ -93,8 +92,8 @@ N_MEASURED = V.stop
 def engine_name(requested: str | None = None) -> str:
     """``compiled`` unless ``requested`` or ``$INSALIGN_ENGINE`` says ``reference``."""
     want = (requested or os.environ.get("INSALIGN_ENGINE") or "compiled").lower()
-    if want not in ENGINES:
-        raise ValueError(f"INSALIGN_ENGINE must be one of {', '.join(ENGINES)}, not {want!r}")
+    if want not in BACKENDS:
+        raise ValueError(f"INSALIGN_ENGINE must be one of {', '.join(BACKENDS)}, not {want!r}")
     return want
 
 
@@ -214,8 +213,7 @@ class _Recorder:
     def _errors(self, j, raw: Records, reset, sensor) -> None:
         """Estimate minus truth, the truth and the NEES."""
         s, res, n = self.setup, self.res, self.setup.layout.n
-        prior, post, q, v, calib, calib_post, q_post = raw.prior, raw.post, raw.q, raw.v, raw.calib, raw.calib_post, \
-            raw.q_post
+        prior, post, _, _, q, v, calib, calib_post, q_post = raw                  # Records' fields
         if sensor is None:
             bias, drift = s.bias[:, None], s.drift[:, None]
         else:
@@ -357,7 +355,7 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
     fm = _filter_model(plan, setup)
     loop = advance(variant_of(plan, setup), backend)
     mech = ins.mech
-    parts, consts = aiding.layout, aiding.constants
+    parts, consts = aiding.part_rows, aiding.constants
     no_var = np.empty((B, 0, 6))
     raw_rec = Records.allocate(B, CHUNK_STEPS // re + 1, n_x, m, N_CALIB)
     k = 0
@@ -373,7 +371,7 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
         if sensed_var is not None:
             sensed_var = np.ascontiguousarray(np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
         sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
-                       parts, aiding.samples(setup.streams, n, B), consts)
+                       parts, aiding.samples(setup.streams, n), consts)
         loop(mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]

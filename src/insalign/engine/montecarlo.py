@@ -207,7 +207,6 @@ def _pool(backend: str, n_workers: int, scheduler: str | None):
         try:
             from dask.distributed import Client
         except ImportError:
-
             raise ConfigError("monte_carlo.backend: dask needs the optional extra: "
                               "pip install 'insalign[dask]'") from None
 

@@ -111,8 +111,6 @@ def sigmas(P: np.ndarray) -> np.ndarray:
     return np.sqrt(np.diagonal(P, axis1=-2, axis2=-1))
 
 
-
-
 def normalised_error_squared(e: np.ndarray, P: np.ndarray) -> np.ndarray:
     """NEES ``eᵀ P⁻¹ e`` per run, (B,), with the full covariance (Bar-Shalom et al. §5.4).
 
@@ -486,7 +484,6 @@ def update_joseph_lanes(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N, m)
                 s += -nu[a, w] * K[k, a, w]
             PX[N, k, w] -= s
     symmetrise_lanes(PX, T, W, N)
-
 
 
 # --- plain twins of the per-lane forms (the reference engine's phases; same signatures) ----------

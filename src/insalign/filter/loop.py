@@ -78,7 +78,7 @@ class Sensors(NamedTuple):
     var: np.ndarray           #: (B, 4n, 6) time-varying sensed additions (bias walk, motion), or (B, 0, 6)
     sigma: np.ndarray         #: (6,) IMU σ per sample [gyro | accel]
     T: float                  #: IMU period, s
-    parts: np.ndarray         #: (k, 2) int: each measurement's kind and first row (Aiding.layout)
+    parts: np.ndarray         #: (k, 2) int: each measurement's kind and first row (Aiding.part_rows)
     meas: np.ndarray          #: (B, n, m) the measurements' samples side by side (Aiding.samples)
     meas_const: np.ndarray    #: (m,) their constants (Aiding.constants; the magnetometer's m_NED, nT)
 

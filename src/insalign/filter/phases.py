@@ -12,7 +12,7 @@ from numba import literally
 
 from insalign.core.jit import kernel
 from insalign.core.schema import N_CALIB
-from insalign.core.states import N_NAV
+from insalign.core.states import N_NAV, PSI, SENSOR, V
 from insalign.physics.strapdown import reset_lanes, reset_lanes_numpy
 
 
@@ -115,10 +115,10 @@ def ekf_reset_lanes(PX, v, q, C, calib, phi, r4, zupt, W, N):
 
 def ekf_reset_lanes_numpy(PX, v, q, C, calib, phi, r4, zupt, W, N):
     if not zupt:
-        v -= PX[N, 0:3]
-    phi[...] = PX[N, N_NAV - 3:N_NAV]
+        v -= PX[N, V]
+    phi[...] = PX[N, PSI]
     reset_lanes_numpy(phi, q, C, r4, W)
     if zupt:
         v[...] = 0.0
-    calib += PX[N, N_NAV:N_NAV + N_CALIB]
+    calib += PX[N, SENSOR]
     PX[N] = 0.0

@@ -32,12 +32,12 @@ class RecordedImu(ImuSource):
         self.T = float(T)
         self.n_runs = 1
         self.sigma = np.zeros(6)
-        self.noisy = False
         self.scale_factor = None
         self._dtheta, self._dv = log.dtheta_rad[None], log.dv_mps[None]
         self._rate = np.concatenate([log.dtheta_rad, log.dv_mps], axis=1)[None] / self.T
         self._pos = 0
         self._chunk0 = 0
+        #: the rates of the last chunk taken, (1, n, 6) (as ImuSimulator.last_variation)
         self.last_variation = None
         t = log.truth
         self.has_truth = t is not None

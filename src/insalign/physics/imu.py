@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from insalign.core.jit import kernel
+from insalign.core.states import CAL_BIAS, CAL_DRIFT
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.motion import sensed_rates
 
@@ -370,8 +371,8 @@ def compensate_lanes(a, f, calib, T, W):
 
 def compensate_lanes_numpy(a, f, calib, T, W):
     """Plain twin of :func:`compensate_lanes`."""
-    a -= (calib[3:6] * T)[None]
-    f -= (calib[0:3] * T)[None]
+    a -= (calib[CAL_DRIFT] * T)[None]
+    f -= (calib[CAL_BIAS] * T)[None]
 
 
 @kernel

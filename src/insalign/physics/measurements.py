@@ -178,7 +178,7 @@ class Aiding:
         return [p.simulate([s[p.stream] for s in streams], n) for p in self.parts]
 
     @property
-    def layout(self) -> np.ndarray:
+    def part_rows(self) -> np.ndarray:
         """(k, 2) int: each part's kind and first row (what :func:`aiding_z_lanes` reads)."""
         rows = np.cumsum([0] + [p.m for p in self.parts])[:-1]
         return np.array([[p.kind, r] for p, r in zip(self.parts, rows, strict=True)], dtype=np.int64).reshape(-1, 2)
@@ -188,10 +188,10 @@ class Aiding:
         """(m,) the parts' constants side by side."""
         return np.concatenate([np.asarray(p.constants, float) for p in self.parts])
 
-    def samples(self, streams, n: int, B: int) -> np.ndarray:
+    def samples(self, streams, n: int) -> np.ndarray:
         """(B, n, m) every part's samples side by side for the next n steps (zeros for a part that
         draws none: its z kernel then adds exact zeros)."""
-        out = np.zeros((B, n, self.m))
+        out = np.zeros((len(streams), n, self.m))
         r = 0
         for p, x in zip(self.parts, self.simulate(streams, n), strict=True):
             if x is not None:
@@ -247,7 +247,7 @@ def magnetometer_z_lanes_numpy(C, samples, col0, i, b0, nb, consts, z, row0, W):
 @kernel
 def aiding_z_lanes(parts, v, C, samples, consts, i, b0, nb, z, W):
     """The loop's *measure* phase: z (m, W) of the aiding set after step i of the chunk, each part
-    (``parts`` (k, 2): kind, first row; :attr:`Aiding.layout`) on its rows, from its columns of
+    (``parts`` (k, 2): kind, first row; :attr:`Aiding.part_rows`) on its rows, from its columns of
     samples (B, n, m) and consts (m,) (:meth:`Aiding.samples`, :attr:`Aiding.constants`)."""
     for j in range(parts.shape[0]):
         kind, r0 = parts[j, 0], parts[j, 1]

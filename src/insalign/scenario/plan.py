@@ -332,7 +332,6 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
             P[..., sa, PSI] = np.swapaxes(P[..., PSI, sa], -1, -2)
             P[..., sg, PSI] = np.swapaxes(P[..., PSI, sg], -1, -2)
     if layout.has(SECOND_ORDER):
-
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_covariance(P[..., PSI, PSI], -g_ned)
     return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
@@ -355,7 +354,6 @@ def _magnetometer_plan(s: Scenario) -> dict:
         ned = np.asarray(m.field_ned_nT, float)
         info = {"model": "user", "epoch": float("nan")}
     else:
-
         f = geomagnetic_field(s.site.latitude_deg, s.site.longitude_deg, s.site.height_m,
                               s.site.date, model=m.model)
         ned = np.asarray(f.ned_nT, float)
