@@ -11,6 +11,10 @@ TRIAD window); ``state`` (:data:`insalign.core.states.LAYOUT`, SI units of each 
 ``calib`` (the EKF's accumulated accelerometer-bias and gyro-drift estimates, SI);
 ``euler`` (roll, pitch, yaw of ``C_ned_from_body``, 3-2-1).
 
+Each axis is also an HDF5 dimension scale (:data:`AXES`: its netCDF dimension name, e.g. ``record``
+→ ``time_s``), so netCDF readers (``xarray.open_dataset(path, group="runs", engine="h5netcdf")``)
+see named dimensions with coordinates; :func:`dimensions` turns an array's axes into them.
+
 Files of ``align process`` (root ``mode = "recorded"``, one run) also hold the ``recorded_only``
 arrays (the estimates themselves); without a truth in the input they have no ``needs_truth`` array.
 """
@@ -96,8 +100,93 @@ STATS_STATE_MOMENTS = tuple(f"{n}_{m}" for n, with_std in STATS_MOMENTS.items() 
                             for m in (("mean", "std") if with_std else ("mean",)))
 
 
+@dataclass(frozen=True)
+class Axis:
+    """One axis of the file's arrays: its name in the ``axes`` attribute, its netCDF dimension (the
+    dimension scale and coordinate of that name in each group), the coordinate's unit and meaning."""
+
+    name: str
+    dim: str
+    unit: str
+    description: str
+
+
+AXES = {a.name: a for a in (
+    Axis("run", "run", "1", "run index 0 … N−1 (the run's random streams, core/seeds.py)"),
+    Axis("record", "time_s", "s", "navigation time of the record (time_s), 0 at the end of the TRIAD window"),
+    Axis("state", "state", "", "error-state name (attrs state_names); coordinates state_unit (SI), "
+                               "state_group, state_label"),
+    Axis("meas", "meas", "", "aiding measurement component (velocity_N … magnetometer_D); coordinate meas_unit"),
+    Axis("calib", "calib", "", "EKF calibration component (bias_x … drift_z); coordinate calib_unit"),
+    Axis("euler", "euler", "", "roll, pitch, yaw (3-2-1 Euler angles of C_ned_from_body)"),
+    Axis("group", "group", "", "state group name (attrs state_groups)"),
+    Axis("ned", "ned", "", "component in the local-level NED frame: N, E, D"),
+    Axis("body", "body", "", "component in body axes: x, y, z"),
+    # the IMU log of align imu (insalign.io.imu_export)
+    Axis("sample", "time_s", "s", "end time of the IMU increment's interval, t = 0 at power-on"),
+    Axis("quat", "quat", "", "quaternion component: q0 (scalar), q1, q2, q3"),
+    Axis("channel", "channel", "", "IMU channel: gyro_x, gyro_y, gyro_z, accel_x, accel_y, accel_z"),
+)}
+#: Suffix of the second dimension of a square array (P: ``state`` × ``state_col``).
+REPEATED_SUFFIX = "_col"
+#: The unit of each aiding measurement's components (its name in :class:`insalign.physics.measurements.Aiding`).
+MEAS_UNITS = {"velocity": "m/s", "magnetometer": "nT"}
+#: Components of the EKF calibration axis and their SI units.
+CALIB_LABELS = (("bias_x", "m/s^2"), ("bias_y", "m/s^2"), ("bias_z", "m/s^2"),
+                ("drift_x", "rad/s"), ("drift_y", "rad/s"), ("drift_z", "rad/s"))
+EULER_LABELS = ("roll", "pitch", "yaw")
+
+
+def dimensions(axes: tuple[str, ...]) -> tuple[str, ...]:
+    """The netCDF dimension names of an array's axes (a repeated axis gets :data:`REPEATED_SUFFIX`:
+    xarray cannot hold a dimension twice)."""
+    out: list[str] = []
+    for ax in axes:
+        d = AXES[ax].dim
+        out.append(d + REPEATED_SUFFIX if d in out else d)
+    return tuple(out)
+
+
+def meas_labels(parts: tuple[tuple[str, int], ...]) -> tuple[tuple[str, str], ...]:
+    """``(label, unit)`` of each stacked measurement component, from the aiding parts' ``(name, m)``:
+    NED components (both the velocity and the magnetometer are resolved in the computed NED frame)."""
+    return tuple((f"{name}_{'NED'[i]}" if m == 3 else f"{name}_{i}", MEAS_UNITS.get(name, ""))
+                 for name, m in parts for i in range(m))
+
+
+#: Axes of the ``site/`` datasets (scalars: none).
+SITE_AXES = {"gravity_mps2": (), "earth_rate_ned_rps": ("ned",), "C_body_from_ned": ("body", "ned"),
+             "latitude_rad": (), "longitude_rad": (), "height_m": (), "accel_bias_body_mps2": ("body",),
+             "gyro_drift_body_rps": ("body",), "P0": ("state", "state"), "mag_field_ned_nT": ("ned",),
+             "mag_sigma_nT": ()}
+#: Axes of the datasets ``align summary --write`` puts in ``stats/consistency``.
+CONSISTENCY_AXES = {"nees_states_post": ("record", "state"), "anees_post": ("record",),
+                    "anees_post_groups": ("record", "group"), "inside_3sigma_fraction": ("state",),
+                    "anees_post_full": ("record",)}
+
+
 def axis_lengths(n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> dict[str, int]:
     return {"record": n_records, "state": n_states, "meas": n_meas, "calib": N_CALIB, "euler": 3}
+
+
+def run_axes() -> dict[str, tuple[str, ...]]:
+    """Axes of every ``runs/`` dataset: the run arrays and the writer's ``done`` and ``failed_record``."""
+    return {**{a.name: ("run",) + a.axes for a in RUN_ARRAYS}, "done": ("run",), "failed_record": ("run",)}
+
+
+def stats_axes() -> dict[str, tuple[str, ...]]:
+    """Axes of every dataset ``stats/`` can hold: the moments of :data:`STATS_MOMENTS` (a run
+    array's axes without ``run``) and the covariance file's ``P_post_final``."""
+    out = {}
+    for name, with_std in STATS_MOMENTS.items():
+        axes = BY_NAME[name].axes
+        if name.startswith("nees"):
+            out[f"a{name}"] = axes
+        else:
+            out.update({f"{name}_{m}": axes for m in (("mean", "std") if with_std else ("mean",))})
+    out["sigma_prior_mean"] = out["sigma_post_mean"] = BY_NAME["sigma_post"].axes
+    out["P_post_final"] = BY_NAME["P_post_final"].axes
+    return out
 
 
 def recorded(kind: str, mode: str = "monte_carlo", truth: bool = True) -> tuple[RunArray, ...]:

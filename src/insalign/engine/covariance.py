@@ -34,6 +34,7 @@ import yaml
 from insalign.core.files import atomic_write
 from insalign.core.states import layout_for, layout_from_names
 from insalign.filter import kalman
+from insalign.io.dims import label_results
 from insalign.io.store import write_header
 from insalign.physics.error_model import Discretisation
 from insalign.physics.measurements import Aiding
@@ -140,6 +141,7 @@ def write_covariance_file(target: str | Path, plan: Plan, hist: CovarianceHistor
         g["sigma_prior_mean"] = hist.sigma_prior
         g["sigma_post_mean"] = hist.sigma_post
         g["P_post_final"] = hist.P_post_final
+        label_results(f)
     return target
 
 

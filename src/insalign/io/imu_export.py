@@ -141,6 +141,7 @@ def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> l
                                "rrw: rad/s^1.5 | m/s^2.5; turn_on_*: rad/s | m/s^2; scale_factor*: 1")
         for fld in fields(SensorSpec):
             spec[fld.name] = getattr(sp, fld.name)
+        _label(f)
     written = [path]
     if csv:
         cpath = path.with_suffix(".csv")
@@ -149,6 +150,35 @@ def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> l
         np.savetxt(cpath, data, delimiter=",", header=header, comments="", fmt="%.17g")
         written.append(cpath)
     return written
+
+
+#: The schema axes of the log's datasets, per group (:mod:`insalign.io.dims` attaches them).
+LOG_AXES = {
+    "imu": {"time_s": ("sample",), "dtheta_rad": ("sample", "body"), "dv_mps": ("sample", "body")},
+    "site": {"gravity_ned_mps2": ("ned",), "earth_rate_ned_rps": ("ned",)},
+    "truth": {"C_ned_from_body": ("ned", "body"), "q_ned_from_body": ("quat",),
+              **{name: ("body",) for name in ("true_rate_body_rps", "true_specific_force_body_mps2", "gyro_bias_rps",
+                                              "accel_bias_mps2", "gyro_scale_factor", "accel_scale_factor",
+                                              "gyro_turn_on_bias_rps", "accel_turn_on_bias_mps2")},
+              "gyro_bias_history_rps": ("sample", "body"), "accel_bias_history_mps2": ("sample", "body")},
+    "spec": {fld.name: ("channel",) for fld in fields(SensorSpec)},
+}
+
+
+def _label(f) -> None:
+    """Dimension scales of the log (netCDF readers see ``time_s``, ``body``, … as coordinates)."""
+    from insalign.core.schema import AXES
+    from insalign.io.dims import Coordinate, label_group
+
+    strings = np.array
+    coords = {"time_s": Coordinate(f["imu/time_s"][...], "s", AXES["sample"].description),
+              "body": Coordinate(strings(list("xyz"), dtype=object), "", AXES["body"].description),
+              "ned": Coordinate(strings(list("NED"), dtype=object), "", AXES["ned"].description),
+              "quat": Coordinate(strings(["q0", "q1", "q2", "q3"], dtype=object), "", AXES["quat"].description),
+              "channel": Coordinate(strings(["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"],
+                                            dtype=object), "", AXES["channel"].description)}
+    for group, axes in LOG_AXES.items():
+        label_group(f[group], axes, coords)
 
 
 def read_spec(group) -> SensorSpec:

@@ -21,7 +21,8 @@ import numpy as np
 from insalign import __version__
 from insalign.core.files import partial_path
 from insalign.core.jit import kernel
-from insalign.core.schema import STATS_MOMENTS, BatchResult, recorded, shape
+from insalign.core.schema import STATS_MOMENTS, BatchResult, recorded, shape, stats_axes
+from insalign.io.dims import label_group, label_results, results_coordinates
 from insalign.scenario.plan import Plan
 
 FORMAT = "insalign-results"
@@ -359,6 +360,7 @@ class ResultsWriter:
             ds.attrs.update({"axes": ",".join(("run",) + a.axes), "unit": a.unit, "description": a.description})
         runs.create_dataset("failed_record", shape=(N,), dtype="i8", fillvalue=-1)
         runs.create_dataset("done", shape=(N,), dtype=bool, fillvalue=False)
+        label_results(f, meas=aiding_parts(p))
 
     def _advance(self) -> None:
         """Fold the moments of every newly completed chunk, in chunk order, into ``moments``
@@ -421,6 +423,13 @@ class ResultsWriter:
         self.f = None
         os.replace(self.tmp, self.target)
         return self.target
+
+
+def aiding_parts(plan: Plan) -> tuple[tuple[str, int], ...]:
+    """``(name, m)`` of each aiding measurement stacked on the ``meas`` axis."""
+    from insalign.physics.measurements import Aiding
+
+    return tuple((part.name, part.m) for part in Aiding.of(plan).parts)
 
 
 def _first_difference(a: str, b: str) -> str:
@@ -519,6 +528,7 @@ def _write_moments(f: h5py.File, m: Moments) -> None:
                 g[f"{name}_std"] = np.sqrt(m.m2[name] / (m.n - 1))
             else:
                 g[f"{name}_std"] = np.zeros(shape) if m.n == 1 else np.full(shape, np.nan)
+    label_group(g, stats_axes(), results_coordinates(f))
 
 
 def write_statistics(f: h5py.File) -> None:

@@ -12,6 +12,8 @@ import h5py
 import numpy as np
 
 from insalign.core.files import atomic_write
+from insalign.core.schema import CONSISTENCY_AXES
+from insalign.io.dims import label_group, results_coordinates
 
 
 def write_summary(path, summary: dict, n_runs: int, datasets: dict[str, np.ndarray]) -> None:
@@ -37,3 +39,4 @@ def write_summary(path, summary: dict, n_runs: int, datasets: dict[str, np.ndarr
             g.attrs["summary_json"] = json.dumps(summary)
             for name, values in datasets.items():
                 g[name] = values
+            label_group(g, CONSISTENCY_AXES, results_coordinates(f))
