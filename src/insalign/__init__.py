@@ -11,3 +11,12 @@ except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
 from insalign.core.states import STATE_NAMES as STATE_NAMES  # noqa: E402  (owner: insalign.core.states)
+
+
+def __getattr__(name: str):
+    """``insalign.open_results``: imported on first use (xarray is an optional extra)."""
+    if name == "open_results":
+        from insalign.analysis.dataset import open_results
+
+        return open_results
+    raise AttributeError(f"module 'insalign' has no attribute {name!r}")
