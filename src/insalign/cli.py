@@ -1,7 +1,7 @@
 """Command-line interface (thin: parsing, messages, exit codes). The library does the work.
 
 Long because: one typer command per verb (run, check, plot, summary, observability, covariance,
-report, imu, process, version), each its options with their help text; no physics lives here.
+report, imu, process, export, version), each its options with their help text; no physics lives here.
 
 Exit codes: 0 success; 2 bad input — a usage error, a scenario or option that breaks a rule, a
 file that cannot be read or written (one line on stderr, ``error: <what>: <why>``, nothing
@@ -533,6 +533,32 @@ def process(
         with open_results(res.path) as f:
             print_recorded_summary(recorded_summary(f))
     typer.echo(f"results: {res.path}  ({log.n} samples, {log.kind}; align summary / align plot read it)")
+
+
+@app.command()
+def export(
+    results: Annotated[Path, typer.Argument(help="results file (align run, covariance or process)")],
+    to: Annotated[str, typer.Option("--to", help="parquet, csv or netcdf")],
+    what: Annotated[str | None, typer.Option("--what", help="table: history (default: run × record × state), "
+                                                            "final (last record) or stats")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="file (default: beside RESULTS, "
+                                                                  "RUN.<what>.parquet / .csv, RUN.nc)")] = None,
+    force: Annotated[bool, typer.Option("--force", help="overwrite an existing file")] = False,
+):
+    """A results file as a tidy table (one row per run × state × record) or netCDF, for pandas/MATLAB/Julia."""
+    from insalign.analysis.export import check_options, default_path, export_results
+
+    check_options(to, what)
+    _regular_file(results, "a results file")
+    if not results.exists():
+        raise BadInput(f"{results}: no such file")
+    target = out or default_path(results, to, what)
+    if target.resolve() == results.resolve():
+        raise BadInput(f"{target}: is the results file itself; choose another --out")
+    _check_writable(target)
+    check_target(target, force, "expected a file name", replaced_on_success=True)
+    path, what_line = export_results(results, target, to, what)
+    typer.echo(f"export: {path}  ({what_line})")
 
 
 def _one_line(text: str) -> str:
