@@ -62,11 +62,10 @@ def _write(g: h5py.Group, name: str, values: np.ndarray) -> h5py.Dataset:
 
 def _scale(g: h5py.Group, dim: str, coord: Coordinate) -> h5py.Dataset:
     """The dimension scale ``dim`` of group ``g`` (created once, with its auxiliary coordinates)."""
-    if dim in g:
-        ds = g[dim]
-    else:
-        ds = _write(g, dim, coord.values)
-        ds.attrs.update({"units": coord.unit, "description": coord.description})
+    ds = g[dim] if dim in g else _write(g, dim, coord.values)
+    for key, value in (("units", coord.unit), ("description", coord.description)):
+        if key not in ds.attrs:
+            ds.attrs[key] = value
     if not ds.is_scale:
         ds.make_scale(dim)
     for name, (values, description) in coord.aux.items():
