@@ -84,6 +84,20 @@ def _good_results() -> bytes:
         return (Path(tmp) / "good.h5").read_bytes()
 
 
+def _good(path):
+    """A real results file of GOOD."""
+    path.write_bytes(_good_results())
+
+
+def _imu_log(path):
+    """An `align imu` log of GOOD (not a results file)."""
+    from insalign.io.imu_export import simulate_recording, write_recording
+    from insalign.scenario.config import scenario_from_dict
+    from insalign.scenario.plan import make_plan
+
+    write_recording(path, simulate_recording(make_plan(scenario_from_dict(dict(GOOD))), 1.0))
+
+
 def _with_nan(path):
     """A real results file with a NaN in a run that is not marked as failed."""
     path.write_bytes(_good_results())
@@ -588,6 +602,23 @@ CASES = [Case(*c) for c in [
     ("summary-nan", "NaN in a run not marked as failed", None, _with_nan, ["summary", "{res}"],
      "not marked as failed"),
     ("plot-fifo", "plot of a FIFO", None, None, ["plot", "{fifo}", "--out", "{dir}"], "is a FIFO"),
+    # `align export`: tables and netCDF of a results file
+    ("export-missing", "`align export` of a file that does not exist", None, None,
+     ["export", "{dir}/nope.h5", "--to", "csv"], "{dir}/nope.h5: no such file"),
+    ("export-not-results", "`align export` of an HDF5 file that is not a results file", None, _h5_other,
+     ["export", "{res}", "--to", "csv", "-o", "{dir}/t.csv"], "not an insalign results file"),
+    ("export-imu-log", "`align export` of an `align imu` log", None, _imu_log,
+     ["export", "{res}", "--to", "netcdf", "-o", "{dir}/t.nc"], "an IMU log of align imu, not a results file"),
+    ("export-to", "`align export --to xlsx`", None, _good, ["export", "{res}", "--to", "xlsx"],
+     "--to xlsx: expected one of parquet, csv, netcdf"),
+    ("export-what", "`align export --what` of a table that does not exist", None, _good,
+     ["export", "{res}", "--to", "csv", "--what", "everything"], "--what everything: expected one of history"),
+    ("export-out-exists", "`align export` onto an existing file without --force", None, _good,
+     ["export", "{res}", "--to", "csv", "-o", "{out}"], "{out}: exists; pass --force"),
+    ("export-out-proc", "`align export` under /proc", None, _good,
+     ["export", "{res}", "--to", "parquet", "-o", "/proc/insalign-nope/t.parquet"], "cannot create files in /proc"),
+    ("export-onto-input", "`align export` onto its own results file, with --force", None, _good,
+     ["export", "{res}", "--to", "netcdf", "-o", "{res}", "--force"], "is the results file itself"),
     # the assignment report
     ("report-empty", "report of a directory without results", None, None, ["report", "{dir}"], "no results files"),
     ("report-configs-file", "report --configs names a file", None, None,
