@@ -154,15 +154,58 @@ def meas_labels(parts: tuple[tuple[str, int], ...]) -> tuple[tuple[str, str], ..
                  for name, m in parts for i in range(m))
 
 
-#: Axes of the ``site/`` datasets (scalars: none).
-SITE_AXES = {"gravity_mps2": (), "earth_rate_ned_rps": ("ned",), "C_body_from_ned": ("body", "ned"),
-             "latitude_rad": (), "longitude_rad": (), "height_m": (), "accel_bias_body_mps2": ("body",),
-             "gyro_drift_body_rps": ("body",), "P0": ("state", "state"), "mag_field_ned_nT": ("ned",),
-             "mag_sigma_nT": ()}
-#: Axes of the datasets ``align summary --write`` puts in ``stats/consistency``.
-CONSISTENCY_AXES = {"nees_states_post": ("record", "state"), "anees_post": ("record",),
-                    "anees_post_groups": ("record", "group"), "inside_3sigma_fraction": ("state",),
-                    "anees_post_full": ("record",)}
+#: The ``site/`` datasets: name, axes, meaning (SI; scalars have no axes).
+SITE_ARRAYS = (
+    ("P0", ("state", "state"), "the nominal P(0) at the scenario's true attitude, SI (what `align covariance` uses); "
+                               "each run's own is `runs/P0`"),
+    ("gravity_mps2", (), "normal gravity γ (WGS-84 Somigliana with height)"),
+    ("earth_rate_ned_rps", ("ned",), "Ω_NED = Ω_ie (cos λ, 0, −sin λ)"),
+    ("C_body_from_ned", ("body", "ned"), "true attitude D_b^t"),
+    ("latitude_rad", (), "known position: latitude"),
+    ("longitude_rad", (), "known position: longitude"),
+    ("height_m", (), "known position: height"),
+    ("accel_bias_body_mps2", ("body",), "the scenario's fixed ∇_b"),
+    ("gyro_drift_body_rps", ("body",), "the scenario's fixed ε_b"),
+    ("mag_field_ned_nT", ("ned",), "magnetometer only: true field (attrs `mag_model`, `mag_epoch`)"),
+    ("mag_sigma_nT", (), "magnetometer only: σ per axis"),
+)
+#: Axes of the ``site/`` datasets.
+SITE_AXES = {name: axes for name, axes, _ in SITE_ARRAYS}
+#: The root attributes of a results file: names, type, meaning.
+ROOT_ATTRS = (
+    ("format, format_version", "str, int", '`"insalign-results"`, `1`'),
+    ("mode", "str", '`"monte_carlo"` (`align run`), `"recorded"` (`align process`: one run from a recorded log, '
+                    'estimate arrays added, no truth arrays unless the log has a truth: [process.md](process.md)) or '
+                    '`"covariance"` (`align covariance`: no `runs/`, `runs_planned = 0`, `stats/n_runs = 0`, only '
+                    '`stats/sigma_prior_mean`, `stats/sigma_post_mean` and `stats/P_post_final` (n,n))'),
+    ("config_yaml", "str", "the validated scenario, every default filled in (re-loadable)"),
+    ("insalign_version, created_utc", "str", "package version, ISO-8601 UTC creation time"),
+    ("engine", "str", "the engine that computed the runs: `numba-<version>` (compiled, the default) or "
+                      "`reference-numpy-<version>` (`INSALIGN_ENGINE=reference`); `--resume` refuses another engine"),
+    ("name, filter_kind, magnetometer", "str, str, bool", 'scenario name, `"lkf"`/`"ekf"`, magnetometer aiding'),
+    ("runs_planned, runs_done, seed", "int", "planned runs, runs stored, root seed"),
+    ("state_names, state_groups", "bytes[n], bytes[n/3]", "the state order, and its groups (`velocity`, "
+                                                         "`misalignment`, `accel_bias`, `gyro_drift`, `second_order`)"),
+    ("jacobian, second_order", "str, bool", "`filter.jacobian` (`current`/`first_estimate`), `filter.second_order`"),
+    ("units", "str", "reminder of the SI units of every dataset"),
+    ("truth_mode, p0_mode", "str", "`fixed`/`drawn` bias and drift per run; `diagonal`/`triad` P(0)"),
+)
+#: The writer's own ``runs/`` datasets beside :data:`RUN_ARRAYS`: name, type, meaning.
+RUN_FLAGS = (
+    ("done", "bool", "run stored (a file may hold fewer finished runs than planned)"),
+    ("failed_record", "int64", "the record where the run's numbers stopped being finite, −1 for a healthy run "
+                               "(failed runs are left out of `stats/`)"),
+)
+#: The datasets ``align summary --write`` puts in ``stats/consistency``: name, axes, meaning.
+CONSISTENCY_ARRAYS = (
+    ("nees_states_post", ("record", "state"), "per-state posterior ANEES: the mean over runs of (e_i/σ_i)²"),
+    ("anees_post", ("record",), "diagonal posterior ANEES over all states (the sum of nees_states_post)"),
+    ("anees_post_groups", ("record", "group"), "diagonal posterior ANEES per state group"),
+    ("inside_3sigma_fraction", ("state",), "fraction of the samples (runs × records from record 1) with |e| ≤ 3σ"),
+    ("anees_post_full", ("record",),
+     "all-state ANEES of the full-covariance NEES eᵀP⁻¹e (when the file has `runs/nees_post`)"),
+)
+CONSISTENCY_AXES = {name: axes for name, axes, _ in CONSISTENCY_ARRAYS}
 
 
 def axis_lengths(n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> dict[str, int]:
@@ -170,8 +213,8 @@ def axis_lengths(n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> dict[
 
 
 def run_axes() -> dict[str, tuple[str, ...]]:
-    """Axes of every ``runs/`` dataset: the run arrays and the writer's ``done`` and ``failed_record``."""
-    return {**{a.name: ("run",) + a.axes for a in RUN_ARRAYS}, "done": ("run",), "failed_record": ("run",)}
+    """Axes of every ``runs/`` dataset: the run arrays and the writer's :data:`RUN_FLAGS`."""
+    return {**{a.name: ("run",) + a.axes for a in RUN_ARRAYS}, **{name: ("run",) for name, _, _ in RUN_FLAGS}}
 
 
 def stats_axes() -> dict[str, tuple[str, ...]]:
@@ -187,6 +230,18 @@ def stats_axes() -> dict[str, tuple[str, ...]]:
     out["sigma_prior_mean"] = out["sigma_post_mean"] = BY_NAME["sigma_post"].axes
     out["P_post_final"] = BY_NAME["P_post_final"].axes
     return out
+
+
+def stats_description(name: str) -> str:
+    """What the ``stats/`` dataset ``name`` holds (:func:`stats_axes`)."""
+    if name == "P_post_final":
+        return "`mode = \"covariance\"` only: the posterior covariance after the last step (SI)"
+    if name.startswith("anees"):
+        return f"mean over the finished runs of `runs/{name[1:]}` (ANEES)"
+    base, moment = name.rsplit("_", 1)
+    what = "mean" if moment == "mean" else "standard deviation (ddof 1; 0 for one run)"
+    return f"across-run {what} of `runs/{base}` (covariance files: the Riccati σ itself)" if base.startswith(
+        "sigma") else f"across-run {what} of `runs/{base}` over the finished, healthy runs"
 
 
 def recorded(kind: str, mode: str = "monte_carlo", truth: bool = True) -> tuple[RunArray, ...]:
