@@ -9,6 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
+from insalign.core.schema import run_axes
 from insalign.engine.batch import run_batch
 from insalign.io.store import RUN_CHUNK, ResultsWriter, encode_batch, fletcher32
 from insalign.scenario.plan import make_plan
@@ -56,7 +57,8 @@ def test_encoded_batches_give_the_file_hdf5_writes(tmp_path, runs, duration_s, c
                 w.write_batch(res)
             w.commit()
     with h5py.File(paths[False]) as a, h5py.File(paths[True]) as b:
-        for name in a["runs"]:
+        assert set(a["runs"]) == set(b["runs"])
+        for name in [n for n in run_axes() if n in a["runs"]]:      # the data (not the coordinates)
             assert np.array_equal(a["runs"][name][...], b["runs"][name][...], equal_nan=True), name
             ds = a["runs"][name]
             if name in ("done", "failed_record"):

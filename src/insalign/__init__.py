@@ -16,7 +16,9 @@ from insalign.core.states import STATE_NAMES as STATE_NAMES  # noqa: E402  (owne
 def __getattr__(name: str):
     """``insalign.open_results``: imported on first use (xarray is an optional extra)."""
     if name == "open_results":
-        from insalign.analysis.dataset import open_results
+        # by name, not an import statement: `insalign` itself is imported by every layer (for
+        # __version__), and this attribute is the top of the stack, used only by a caller
+        import importlib
 
-        return open_results
+        return importlib.import_module("insalign.analysis.dataset").open_results
     raise AttributeError(f"module 'insalign' has no attribute {name!r}")

@@ -167,8 +167,8 @@ LOG_AXES = {
 
 def _label(f) -> None:
     """Dimension scales of the log (netCDF readers see ``time_s``, ``body``, … as coordinates)."""
-    from insalign.core.schema import AXES
-    from insalign.io.dims import Coordinate, label_group
+    from insalign.core.schema import AXES  # start-up: with io.dims, only when a log is written
+    from insalign.io.dims import Coordinate, label_group  # start-up: h5py only when a log is written
 
     strings = np.array
     coords = {"time_s": Coordinate(f["imu/time_s"][...], "s", AXES["sample"].description),

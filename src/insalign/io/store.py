@@ -23,6 +23,7 @@ from insalign.core.files import partial_path
 from insalign.core.jit import kernel
 from insalign.core.schema import STATS_MOMENTS, BatchResult, recorded, shape, stats_axes
 from insalign.io.dims import label_group, label_results, results_coordinates
+from insalign.physics.measurements import Aiding
 from insalign.scenario.plan import Plan
 
 FORMAT = "insalign-results"
@@ -427,8 +428,6 @@ class ResultsWriter:
 
 def aiding_parts(plan: Plan) -> tuple[tuple[str, int], ...]:
     """``(name, m)`` of each aiding measurement stacked on the ``meas`` axis."""
-    from insalign.physics.measurements import Aiding
-
     return tuple((part.name, part.m) for part in Aiding.of(plan).parts)
 
 
