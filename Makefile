@@ -78,9 +78,10 @@ $(QUICK_DIR)/observability.json: $(A_CFG)/base.yaml $(SRC) | $(STAMP)
 	$(BIN)/align observability $< --set magnetometer.enabled=true --set duration_s=$(QUICK_S) --json > $@.tmp \
 		&& mv $@.tmp $@
 
-## docs: regenerate the generated documentation (bad-input table)
+## docs: regenerate the generated documentation (bad-input table, results schema)
 docs: $(STAMP)
 	$(BIN)/python scripts/bad_inputs_table.py
+	$(BIN)/python scripts/schema_doc.py
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info
