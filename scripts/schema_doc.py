@@ -24,7 +24,7 @@ SYMBOL = {"run": "N", "record": "K", "state": "n", "meas": "m", "calib": str(sch
 
 
 def _shape(axes: tuple[str, ...]) -> str:
-    return "()" if not axes else "(" + ",".join(SYMBOL[a] for a in axes) + ("," if len(axes) == 1 else "") + ")"
+    return "()" if not axes else "(" + ",".join(SYMBOL.get(a, a) for a in axes) + ("," if len(axes) == 1 else "") + ")"
 
 
 def render() -> str:

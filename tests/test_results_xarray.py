@@ -250,3 +250,26 @@ def test_format1_file_still_reads_in_the_report(tmp_path):
     r = _align("report", d, "--dpi", "30", "-q", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "montecarlo" in (d / "report.md").read_text()
+
+
+def test_a_table_written_run_block_by_run_block_is_the_same_table(files, tmp_path):
+    """Bounded memory: one run per block (budget 1 byte) gives the same rows as one block."""
+    path = files["montecarlo"]
+    steps: list[str] = []
+    for to in ("csv", "parquet"):
+        whole, blocks = tmp_path / f"whole.{to}", tmp_path / f"blocks.{to}"
+        export_results(path, whole, to, "history")
+        export_results(path, blocks, to, "history", budget=1, progress=steps.append)
+        read = pd.read_csv if to == "csv" else pd.read_parquet
+        pd.testing.assert_frame_equal(read(whole), read(blocks))
+    with h5py.File(path) as f:
+        assert len(steps) == 2 * int(np.count_nonzero(f["runs/done"][...]))
+
+
+def test_a_netcdf_export_larger_than_half_the_free_memory_is_refused(files, tmp_path, monkeypatch):
+    import insalign.analysis.export as export
+
+    monkeypatch.setattr(export, "available_memory", lambda: 1000)
+    with pytest.raises(ResultsError, match="more than half the free memory"):
+        export.export_results(files["montecarlo"], tmp_path / "x.nc", "netcdf")
+    assert not list(tmp_path.iterdir())

@@ -10,8 +10,10 @@ Tables (pandas' long form, one row per observation, SI as in the file):
 * ``stats``: one row per record × state of the across-run statistics (``error_post_mean`` …,
   ``sigma_post_mean``; the only table of a covariance file).
 
-``netcdf`` writes the whole :func:`insalign.analysis.dataset.open_results` dataset (netCDF-4, via
-h5netcdf): ``ncread`` in MATLAB, ``NCDatasets`` in Julia, ``xarray.open_dataset`` in Python.
+Run tables are written a block of runs at a time (bounded memory). ``netcdf`` writes the whole
+:func:`insalign.analysis.dataset.open_results` dataset (netCDF-4, via h5netcdf): ``ncread`` in
+MATLAB, ``NCDatasets`` in Julia, ``xarray.open_dataset`` in Python. It is built in memory, so a
+file whose runs exceed half the free memory is refused with what to do.
 The file is written under ``<out>.partial`` and renamed when complete.
 """
 
@@ -19,8 +21,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from insalign.analysis.dataset import open_results, require
+from insalign.analysis.results import READ_BUDGET_BYTES
 from insalign.core.files import atomic_write
+from insalign.core.schema import run_axes
+from insalign.engine.resources import available_memory, human_bytes
 from insalign.io.store import ResultsError
 
 #: ``--to``: the file suffix of each format.
@@ -74,23 +81,75 @@ def _frame(sub, index: tuple[str, ...]):
     return df[keep + [c for c in sub.data_vars]]
 
 
-def export_results(results: str | Path, out: str | Path, to: str, what: str | None = None) -> tuple[Path, str]:
-    """Write the export of ``results`` to ``out``; return the path and what it holds (for the CLI line)."""
+def _run_blocks(results: Path, budget: int) -> list[list[int]]:
+    """The finished runs of the file in blocks whose per-state arrays fit ``budget`` bytes as a table."""
+    import h5py
+
+    with h5py.File(results, "r") as f:
+        if "runs" not in f:
+            return []
+        done = np.flatnonzero(f["runs/done"][...])
+        columns = [n for n, axes in run_axes().items() if axes[1:] == RUN_INDEX[1:] and n in f["runs"]]
+        rows_per_run = int(np.prod(f["runs"][columns[0]].shape[1:])) if columns else 1
+    # 8 bytes a cell (floats; the string columns hold pointers), the arrays read plus the table built
+    # from them, twice over for the copies pandas makes on the way
+    step = max(1, budget // max(1, rows_per_run * (len(columns) + len(RUN_INDEX) + 2) * 8 * 4))
+    return [list(done[i:i + step]) for i in range(0, len(done), step)]
+
+
+def _memory_check(results: Path) -> None:
+    """Refuse a netCDF export whose arrays would not fit in half the free memory (it is built in memory)."""
+    import h5py
+
+    with h5py.File(results, "r") as f:
+        size = sum(ds.size * ds.dtype.itemsize for ds in f.get("runs", {}).values() if isinstance(ds, h5py.Dataset))
+    free = available_memory()
+    if size > free // 2:
+        raise ResultsError(f"{results}: {human_bytes(size)} of run arrays, more than half the free memory "
+                           f"({human_bytes(free)}); export a table (--to parquet, written run block by run block) or "
+                           "open runs/ lazily with xarray.open_dataset(path, group='runs', engine='h5netcdf')")
+
+
+def export_results(results: str | Path, out: str | Path, to: str, what: str | None = None, *,
+                   progress=None, budget: int = READ_BUDGET_BYTES) -> tuple[Path, str]:
+    """Write the export of ``results`` to ``out``; return the path and what it holds (for the CLI line).
+
+    Run tables are built and written ``budget`` bytes of runs at a time (memory stays bounded
+    whatever the file's size); ``progress(text)`` is called before each block when there are several.
+    """
     check_options(to, what)
     results, out = Path(results), Path(out)
+    what = what or TABLES[0]
     if to == "parquet":
         require("pyarrow", "align export --to parquet")
-    ds = open_results(results)
     if to == "netcdf":
         require("h5netcdf", "align export --to netcdf")
+        _memory_check(results)
+        ds = open_results(results)
         with atomic_write(out) as tmp:
             ds.to_netcdf(tmp, engine="h5netcdf")
         return out, f"netCDF-4: {len(ds.data_vars)} variables, dimensions " + \
             ", ".join(f"{d} {n}" for d, n in ds.sizes.items())
-    table = tidy_table(ds, what or TABLES[0])
+    blocks = [None] if what == "stats" else _run_blocks(results, budget)
+    if not blocks:                          # a covariance file: tidy_table says why
+        tidy_table(open_results(results, runs=[]), what)
+    rows = 0
     with atomic_write(out) as tmp:
-        if to == "parquet":
-            table.to_parquet(tmp, index=False, engine="pyarrow")
-        else:
-            table.to_csv(tmp, index=False, float_format="%.17g")
-    return out, f"{what or TABLES[0]}: {len(table)} rows × {len(table.columns)} columns"
+        writer = None
+        for i, block in enumerate(blocks):
+            if progress is not None and len(blocks) > 1:
+                progress(f"runs {block[0]}–{block[-1]} (block {i + 1}/{len(blocks)})")
+            table = tidy_table(open_results(results, runs=[] if block is None else block), what)
+            rows += len(table)
+            if to == "parquet":
+                import pyarrow as pa  # start-up: an optional extra, checked above
+                import pyarrow.parquet as pq
+
+                arrow = pa.Table.from_pandas(table, preserve_index=False)
+                writer = writer or pq.ParquetWriter(tmp, arrow.schema)
+                writer.write_table(arrow)
+            else:
+                table.to_csv(tmp, index=False, float_format="%.17g", mode="w" if i == 0 else "a", header=i == 0)
+        if writer is not None:
+            writer.close()
+    return out, f"{what}: {rows} rows × {len(table.columns)} columns"

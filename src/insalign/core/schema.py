@@ -139,10 +139,11 @@ EULER_LABELS = ("roll", "pitch", "yaw")
 
 def dimensions(axes: tuple[str, ...]) -> tuple[str, ...]:
     """The netCDF dimension names of an array's axes (a repeated axis gets :data:`REPEATED_SUFFIX`:
-    xarray cannot hold a dimension twice)."""
+    xarray cannot hold a dimension twice). An axis not in :data:`AXES` is its own dimension (its
+    coordinate is then the index)."""
     out: list[str] = []
     for ax in axes:
-        d = AXES[ax].dim
+        d = AXES[ax].dim if ax in AXES else ax
         out.append(d + REPEATED_SUFFIX if d in out else d)
     return tuple(out)
 
