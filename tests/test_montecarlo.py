@@ -43,7 +43,7 @@ def test_same_seed_identical_files_for_n_jobs_and_batch_size(tmp_path):
         b = _datasets(p)
         assert a.keys() == b.keys()
         for k in a:
-            assert np.array_equal(a[k], b[k], equal_nan=True), k
+            assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k  # coordinates: strings
 
 
 def test_different_seeds_and_runs_differ(tmp_path):

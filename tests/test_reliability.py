@@ -31,7 +31,7 @@ def _assert_same(a_path, b_path):
     a, b = _datasets(a_path), _datasets(b_path)
     assert a.keys() == b.keys()
     for k in a:
-        assert np.array_equal(a[k], b[k], equal_nan=True), k
+        assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k  # coordinates: strings
 
 
 @pytest.fixture
