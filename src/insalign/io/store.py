@@ -527,7 +527,8 @@ def _write_moments(f: h5py.File, m: Moments) -> None:
                 g[f"{name}_std"] = np.sqrt(m.m2[name] / (m.n - 1))
             else:
                 g[f"{name}_std"] = np.zeros(shape) if m.n == 1 else np.full(shape, np.nan)
-    label_group(g, stats_axes(), results_coordinates(f))
+    if "state_names" in f.attrs:             # a results file (not a bare test fixture): its dimensions
+        label_group(g, stats_axes(), results_coordinates(f))
 
 
 def write_statistics(f: h5py.File) -> None:
