@@ -153,9 +153,12 @@ def test_open_results_reads_chosen_runs(files):
     assert "error_post" not in insalign.open_results(files["montecarlo"], runs=[])
 
 
-def test_open_results_refuses_an_imu_log_naming_its_groups(files):
+def test_open_results_refuses_an_imu_log_and_a_json_saying_how_to_read_them(files, tmp_path):
     with pytest.raises(ResultsError, match="group='imu'"):
         insalign.open_results(files["imu"])
+    (tmp_path / "observability.json").write_text('{"rank": 10}')
+    with pytest.raises(ResultsError, match="json.load"):
+        insalign.open_results(tmp_path / "observability.json")
 
 
 def _align(*argv, cwd: Path) -> subprocess.CompletedProcess:

@@ -15,7 +15,8 @@ file's, SI, with
   ``n_runs`` of ``stats/`` and ``source_file``.
 
 Monte Carlo, covariance (``mode = "covariance"``: no runs, no ``run`` dimension) and recorded
-files (``mode = "recorded"``: one run, the estimate arrays) open alike. The runs are read into
+files (``mode = "recorded"``: one run, the estimate arrays) open alike; an IMU log of ``align imu``
+and the JSON of ``align observability`` are refused with how to read them. The runs are read into
 memory (``runs=`` picks some; ``runs=[]`` none): for a large file open ``runs/`` lazily with
 ``xarray.open_dataset(path, group="runs", engine="h5netcdf")`` instead.
 """
@@ -109,7 +110,7 @@ def open_results(path: str | Path, runs: slice | Sequence[int] | None = None):
     """
     xr = require("xarray", "insalign.open_results")
     path = Path(path)
-    _refuse_imu_log(path)
+    _refuse_other_kinds(path)
     with store.open_results(path) as f:
         coords = results_coordinates(f, meas=_meas_parts(f))
         variables = {}
@@ -137,12 +138,17 @@ def open_results(path: str | Path, runs: slice | Sequence[int] | None = None):
     return xr.Dataset(variables, coords=cvars, attrs=attrs)
 
 
-def _refuse_imu_log(path: Path) -> None:
-    """An ``align imu`` log is not a results file: say which groups to open instead."""
+def _refuse_other_kinds(path: Path) -> None:
+    """An ``align imu`` log or an ``align observability`` JSON is not a results file: say how to read it."""
     import h5py
 
     if not path.is_file():                   # missing, a FIFO (h5py would block): store.open_results says why
         return
+    with open(path, "rb") as fh:
+        head = fh.read(64).lstrip()
+    if head.startswith(b"{"):
+        raise store.ResultsError(f"{path}: a JSON file (align observability writes one), not a results file; "
+                                 "read it with json.load")
     try:
         with h5py.File(path, "r") as f:
             fmt = f.attrs.get("format")
