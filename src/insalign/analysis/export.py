@@ -62,7 +62,8 @@ def tidy_table(ds, what: str):
     if what == "stats":
         names = [n for n, v in ds.data_vars.items() if v.dims == ("time_s", "state")]
         if not names:
-            raise ResultsError(f"{ds.attrs.get('source_file')}: no statistics (no stats/ group)")
+            raise ResultsError(f"{ds.attrs.get('source_file')}: no statistics (no stats/ group: a recording "
+                               "without truth has no errors to average); --what history or final")
         return _frame(ds[names], ("time_s", "state"))
     if "run" not in ds.dims:
         raise ResultsError(f"{ds.attrs.get('source_file')}: a {ds.attrs.get('mode')} file has no runs; "
