@@ -544,6 +544,7 @@ def export(
     out: Annotated[Path | None, typer.Option("--out", "-o", help="file (default: beside RESULTS, "
                                                                   "RUN.<what>.parquet / .csv, RUN.nc)")] = None,
     force: Annotated[bool, typer.Option("--force", help="overwrite an existing file")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress")] = False,
 ):
     """A results file as a tidy table (one row per run × state × record) or netCDF, for pandas/MATLAB/Julia."""
     from insalign.analysis.export import check_options, default_path, export_results
@@ -557,7 +558,11 @@ def export(
         raise BadInput(f"{target}: is the results file itself; choose another --out")
     _check_writable(target)
     check_target(target, force, "expected a file name", replaced_on_success=True)
-    path, what_line = export_results(results, target, to, what)
+    def step(text: str) -> None:
+        if not quiet:
+            typer.echo(f"export: {text}", err=True)
+
+    path, what_line = export_results(results, target, to, what, progress=step)
     typer.echo(f"export: {path}  ({what_line})")
 
 

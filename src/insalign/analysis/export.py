@@ -26,7 +26,7 @@ import numpy as np
 from insalign.analysis.dataset import open_results, require
 from insalign.analysis.results import READ_BUDGET_BYTES
 from insalign.core.files import atomic_write
-from insalign.core.schema import run_axes
+from insalign.core.schema import dimensions, run_axes
 from insalign.engine.resources import available_memory, human_bytes
 from insalign.io.store import ResultsError
 
@@ -90,7 +90,7 @@ def _run_blocks(results: Path, budget: int) -> list[list[int]]:
         if "runs" not in f:
             return []
         done = np.flatnonzero(f["runs/done"][...])
-        columns = [n for n, axes in run_axes().items() if axes[1:] == RUN_INDEX[1:] and n in f["runs"]]
+        columns = [n for n, axes in run_axes().items() if dimensions(axes) == RUN_INDEX and n in f["runs"]]
         rows_per_run = int(np.prod(f["runs"][columns[0]].shape[1:])) if columns else 1
     # 8 bytes a cell (floats; the string columns hold pointers), the arrays read plus the table built
     # from them, twice over for the copies pandas makes on the way
@@ -98,8 +98,9 @@ def _run_blocks(results: Path, budget: int) -> list[list[int]]:
     return [list(done[i:i + step]) for i in range(0, len(done), step)]
 
 
-def _memory_check(results: Path) -> None:
-    """Refuse a netCDF export whose arrays would not fit in half the free memory (it is built in memory)."""
+def _memory_check(results: Path) -> int:
+    """Refuse a netCDF export whose arrays would not fit in half the free memory (it is built in
+    memory); return their size in bytes."""
     import h5py
 
     with h5py.File(results, "r") as f:
@@ -109,6 +110,7 @@ def _memory_check(results: Path) -> None:
         raise ResultsError(f"{results}: {human_bytes(size)} of run arrays, more than half the free memory "
                            f"({human_bytes(free)}); export a table (--to parquet, written run block by run block) or "
                            "open runs/ lazily with xarray.open_dataset(path, group='runs', engine='h5netcdf')")
+    return size
 
 
 def export_results(results: str | Path, out: str | Path, to: str, what: str | None = None, *,
@@ -125,8 +127,11 @@ def export_results(results: str | Path, out: str | Path, to: str, what: str | No
         require("pyarrow", "align export --to parquet")
     if to == "netcdf":
         require("h5netcdf", "align export --to netcdf")
-        _memory_check(results)
+        size = _memory_check(results)
+        say = progress if progress is not None and size > budget // 4 else (lambda text: None)  # ~2 s and more
+        say(f"reading {human_bytes(size)} of run arrays")
         ds = open_results(results)
+        say("writing netCDF")
         with atomic_write(out) as tmp:
             ds.to_netcdf(tmp, engine="h5netcdf")
         return out, f"netCDF-4: {len(ds.data_vars)} variables, dimensions " + \
