@@ -276,3 +276,18 @@ def test_a_netcdf_export_larger_than_half_the_free_memory_is_refused(files, tmp_
     with pytest.raises(ResultsError, match="more than half the free memory"):
         export.export_results(files["montecarlo"], tmp_path / "x.nc", "netcdf")
     assert not list(tmp_path.iterdir())
+
+
+def test_open_results_reads_the_runs_only_when_asked(files, tmp_path):
+    """The runs/ arrays stay in the file until used: a copy of the file opened, then its runs
+    overwritten, shows the new numbers (and the statistics, read at once, the old ones)."""
+    path = tmp_path / "copy.h5"
+    shutil.copy(files["montecarlo"], path)
+    ds = insalign.open_results(path)
+    mean_before = ds["error_post_mean"].values.copy()
+    with h5py.File(path, "r+") as f:
+        f["runs/error_post"][1] = 7.0
+        f["stats/error_post_mean"][...] = 0.0
+    assert (ds["error_post"].sel(run=1).values == 7.0).all()
+    assert np.array_equal(ds["error_post_mean"].values, mean_before)
+    assert ds.isel(run=[0, 2])["error_post"].load().notnull().all()

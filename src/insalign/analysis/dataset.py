@@ -16,16 +16,18 @@ file's, SI, with
 
 Monte Carlo, covariance (``mode = "covariance"``: no runs, no ``run`` dimension) and recorded
 files (``mode = "recorded"``: one run, the estimate arrays) open alike; an IMU log of ``align imu``
-and the JSON of ``align observability`` are refused with how to read them. The runs are read into
-memory (``runs=`` picks some; ``runs=[]`` none): for a large file open ``runs/`` lazily with
-``xarray.open_dataset(path, group="runs", engine="h5netcdf")`` instead.
+and the JSON of ``align observability`` are refused with how to read them. The ``runs/`` arrays are
+read lazily, when their values are used (``runs=`` keeps some runs, ``runs=[]`` none), so a file
+larger than memory opens; the statistics, the site and the coordinates are read at once.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from insalign.core.schema import CONSISTENCY_AXES, SITE_AXES, dimensions, run_axes, stats_axes
@@ -86,13 +88,38 @@ def _coords(xr, coords: dict[str, Coordinate]) -> dict:
     return out
 
 
-def _variables(xr, g, axes_of: dict, prefix: str = "", rows=None) -> dict:
+@functools.cache
+def _stored_array():
+    """The lazily read array type (built on first use: xarray is optional)."""
+    from xarray.backends import BackendArray
+    from xarray.core import indexing
+
+    class StoredArray(BackendArray):
+        """One dataset of a results file, read when its values are asked for (the file is opened
+        for each read, so a dataset holds no open file)."""
+
+        def __init__(self, path: Path, name: str, shape: tuple[int, ...], dtype):
+            self.path, self.name, self.shape, self.dtype = str(path), name, shape, dtype
+
+        def __getitem__(self, key):
+            # BASIC: h5py takes integers and slices; xarray applies any array index to what they read
+            return indexing.explicit_indexing_adapter(key, self.shape, indexing.IndexingSupport.BASIC, self._read)
+
+        def _read(self, key):
+            with h5py.File(self.path, "r") as f:
+                return f[self.name][key]
+
+    return lambda path, ds: indexing.LazilyIndexedArray(StoredArray(path, ds.name, ds.shape, ds.dtype))
+
+
+def _variables(xr, g, axes_of: dict, prefix: str = "", lazy_from: Path | None = None) -> dict:
+    """The datasets of ``g`` named in ``axes_of`` as variables: read now, or on access from ``lazy_from``."""
     out = {}
     for name, axes in axes_of.items():
         if name not in g:
             continue
         ds = g[name]
-        data = ds[...] if rows is None else ds[rows]
+        data = ds[...] if lazy_from is None else _stored_array()(lazy_from, ds)
         attrs = {k: _attr(ds.attrs[k]) for k in ("unit", "description") if k in ds.attrs}
         if "unit" in attrs:
             attrs["units"] = attrs["unit"]
@@ -103,7 +130,8 @@ def _variables(xr, g, axes_of: dict, prefix: str = "", rows=None) -> dict:
 def open_results(path: str | Path, runs: slice | Sequence[int] | None = None):
     """The results file at ``path`` as an ``xarray.Dataset`` (module docstring).
 
-    ``runs``: the run indices to read (default all; ``[]`` only the statistics and the site).
+    ``runs``: the run indices to keep (default all; ``[]`` only the statistics and the site). The
+    ``runs/`` arrays are read when their values are used (``ds.load()`` reads them all), the rest now.
     Raises :class:`insalign.io.store.ResultsError` (one line) for a file that is not an insalign
     results file (an IMU log of ``align imu`` names the groups to open instead) and
     :class:`MissingExtra` when xarray is not installed.
@@ -120,9 +148,8 @@ def open_results(path: str | Path, runs: slice | Sequence[int] | None = None):
                 np.arange(n) if runs is None else np.unique(np.asarray(runs, dtype=np.int64)))
             if rows.size and (rows.min() < 0 or rows.max() >= n):
                 raise store.ResultsError(f"{path}: runs {rows.min()}…{rows.max()} asked, the file holds 0…{n - 1}")
-            coords["run"] = Coordinate(rows, "1", coords["run"].description)
             if rows.size:
-                variables.update(_variables(xr, f["runs"], run_axes(), rows=rows))
+                variables.update(_variables(xr, f["runs"], run_axes(), lazy_from=path))
         if "stats" in f:
             variables.update(_variables(xr, f["stats"], stats_axes()))
             if "consistency" in f["stats"]:
@@ -135,13 +162,12 @@ def open_results(path: str | Path, runs: slice | Sequence[int] | None = None):
         attrs["source_file"] = str(path)
     used = {d for v in variables.values() for d in v.dims}
     cvars = {k: v for k, v in _coords(xr, coords).items() if v.dims[0] in used or k in used}
-    return xr.Dataset(variables, coords=cvars, attrs=attrs)
+    out = xr.Dataset(variables, coords=cvars, attrs=attrs)
+    return out.isel(run=rows) if "run" in out.dims and len(rows) != out.sizes["run"] else out
 
 
 def _refuse_other_kinds(path: Path) -> None:
     """An ``align imu`` log or an ``align observability`` JSON is not a results file: say how to read it."""
-    import h5py
-
     if not path.is_file():                   # missing, a FIFO (h5py would block): store.open_results says why
         return
     with open(path, "rb") as fh:
