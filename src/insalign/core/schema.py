@@ -135,6 +135,10 @@ MEAS_UNITS = {"velocity": "m/s", "magnetometer": "nT"}
 CALIB_LABELS = (("bias_x", "m/s^2"), ("bias_y", "m/s^2"), ("bias_z", "m/s^2"),
                 ("drift_x", "rad/s"), ("drift_y", "rad/s"), ("drift_z", "rad/s"))
 EULER_LABELS = ("roll", "pitch", "yaw")
+#: The coordinate values of the axes whose components do not depend on the file.
+FIXED_LABELS = {"euler": EULER_LABELS, "ned": ("N", "E", "D"), "body": ("x", "y", "z"),
+                "quat": ("q0", "q1", "q2", "q3"),
+                "channel": ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")}
 
 
 def dimensions(axes: tuple[str, ...]) -> tuple[str, ...]:

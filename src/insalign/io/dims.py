@@ -27,7 +27,7 @@ from insalign.core.schema import (
     AXES,
     CALIB_LABELS,
     CONSISTENCY_AXES,
-    EULER_LABELS,
+    FIXED_LABELS,
     REPEATED_SUFFIX,
     SITE_AXES,
     dimensions,
@@ -110,6 +110,11 @@ def label_group(g: h5py.Group, axes_of: Mapping[str, tuple[str, ...]],
             ds.attrs["coordinates"] = " ".join(aux)
 
 
+def fixed_coordinate(axis: str) -> Coordinate:
+    """The coordinate of an axis whose components are the same in every file (``ned``, ``body`` …)."""
+    return Coordinate(_strings(FIXED_LABELS[axis]), "", AXES[axis].description)
+
+
 def results_coordinates(f: h5py.File, n_runs: int | None = None,
                         meas: tuple[tuple[str, int], ...] | None = None) -> dict[str, Coordinate]:
     """The coordinates of a results file's dimensions, from the file itself (``time_s``,
@@ -127,10 +132,8 @@ def results_coordinates(f: h5py.File, n_runs: int | None = None,
             "state_label": (_strings(layout.labels), "Unicode label of the state (ΔV_N …)")}),
         "calib": Coordinate(_strings([c for c, _ in CALIB_LABELS]), "", ax["calib"].description,
                             {"calib_unit": (_strings([u for _, u in CALIB_LABELS]), "SI unit of the component")}),
-        "euler": Coordinate(_strings(EULER_LABELS), "", ax["euler"].description),
         "group": Coordinate(_strings(layout.group_names), "", ax["group"].description),
-        "ned": Coordinate(_strings("NED"), "", ax["ned"].description),
-        "body": Coordinate(_strings("xyz"), "", ax["body"].description),
+        **{axis: fixed_coordinate(axis) for axis in ("euler", "ned", "body")},
     }
     if n_runs is None and "runs/done" in f:
         n_runs = f["runs/done"].shape[0]

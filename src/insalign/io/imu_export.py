@@ -168,15 +168,10 @@ LOG_AXES = {
 def _label(f) -> None:
     """Dimension scales of the log (netCDF readers see ``time_s``, ``body``, … as coordinates)."""
     from insalign.core.schema import AXES  # start-up: with io.dims, only when a log is written
-    from insalign.io.dims import Coordinate, label_group  # start-up: h5py only when a log is written
+    from insalign.io.dims import Coordinate, fixed_coordinate, label_group  # start-up: h5py only when written
 
-    strings = np.array
     coords = {"time_s": Coordinate(f["imu/time_s"][...], "s", AXES["sample"].description),
-              "body": Coordinate(strings(list("xyz"), dtype=object), "", AXES["body"].description),
-              "ned": Coordinate(strings(list("NED"), dtype=object), "", AXES["ned"].description),
-              "quat": Coordinate(strings(["q0", "q1", "q2", "q3"], dtype=object), "", AXES["quat"].description),
-              "channel": Coordinate(strings(["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"],
-                                            dtype=object), "", AXES["channel"].description)}
+              **{axis: fixed_coordinate(axis) for axis in ("body", "ned", "quat", "channel")}}
     for group, axes in LOG_AXES.items():
         label_group(f[group], axes, coords)
 
