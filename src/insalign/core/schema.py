@@ -11,6 +11,10 @@ TRIAD window); ``state`` (:data:`insalign.core.states.LAYOUT`, SI units of each 
 ``calib`` (the EKF's accumulated accelerometer-bias and gyro-drift estimates, SI);
 ``euler`` (roll, pitch, yaw of ``C_ned_from_body``, 3-2-1).
 
+Each axis is also an HDF5 dimension scale (:data:`AXES`: its netCDF dimension name, e.g. ``record``
+→ ``time_s``), so netCDF readers (``xarray.open_dataset(path, group="runs", engine="h5netcdf")``)
+see named dimensions with coordinates; :func:`dimensions` turns an array's axes into them.
+
 Files of ``align process`` (root ``mode = "recorded"``, one run) also hold the ``recorded_only``
 arrays (the estimates themselves); without a truth in the input they have no ``needs_truth`` array.
 """
@@ -96,8 +100,153 @@ STATS_STATE_MOMENTS = tuple(f"{n}_{m}" for n, with_std in STATS_MOMENTS.items() 
                             for m in (("mean", "std") if with_std else ("mean",)))
 
 
+@dataclass(frozen=True)
+class Axis:
+    """One axis of the file's arrays: its name in the ``axes`` attribute, its netCDF dimension (the
+    dimension scale and coordinate of that name in each group), the coordinate's unit and meaning."""
+
+    name: str
+    dim: str
+    unit: str
+    description: str
+
+
+AXES = {a.name: a for a in (
+    Axis("run", "run", "1", "run index 0 … N−1 (the run's random streams, core/seeds.py)"),
+    Axis("record", "time_s", "s", "navigation time of the record (time_s), 0 at the end of the TRIAD window"),
+    Axis("state", "state", "", "error-state name (attrs state_names); coordinates state_unit (SI), "
+                               "state_group, state_label"),
+    Axis("meas", "meas", "", "aiding measurement component (velocity_N … magnetometer_D); coordinate meas_unit"),
+    Axis("calib", "calib", "", "EKF calibration component (bias_x … drift_z); coordinate calib_unit"),
+    Axis("euler", "euler", "", "roll, pitch, yaw (3-2-1 Euler angles of C_ned_from_body)"),
+    Axis("group", "group", "", "state group name (attrs state_groups)"),
+    Axis("ned", "ned", "", "component in the local-level NED frame: N, E, D"),
+    Axis("body", "body", "", "component in body axes: x, y, z"),
+    # the IMU log of align imu (insalign.io.imu_export)
+    Axis("sample", "time_s", "s", "end time of the IMU increment's interval, t = 0 at power-on"),
+    Axis("quat", "quat", "", "quaternion component: q0 (scalar), q1, q2, q3"),
+    Axis("channel", "channel", "", "IMU channel: gyro_x, gyro_y, gyro_z, accel_x, accel_y, accel_z"),
+)}
+#: Suffix of the second dimension of a square array (P: ``state`` × ``state_col``).
+REPEATED_SUFFIX = "_col"
+#: The unit of each aiding measurement's components (its name in :class:`insalign.physics.measurements.Aiding`).
+MEAS_UNITS = {"velocity": "m/s", "magnetometer": "nT"}
+#: Components of the EKF calibration axis and their SI units.
+CALIB_LABELS = (("bias_x", "m/s^2"), ("bias_y", "m/s^2"), ("bias_z", "m/s^2"),
+                ("drift_x", "rad/s"), ("drift_y", "rad/s"), ("drift_z", "rad/s"))
+EULER_LABELS = ("roll", "pitch", "yaw")
+#: The coordinate values of the axes whose components do not depend on the file.
+FIXED_LABELS = {"euler": EULER_LABELS, "ned": ("N", "E", "D"), "body": ("x", "y", "z"),
+                "quat": ("q0", "q1", "q2", "q3"),
+                "channel": ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")}
+
+
+def dimensions(axes: tuple[str, ...]) -> tuple[str, ...]:
+    """The netCDF dimension names of an array's axes (a repeated axis gets :data:`REPEATED_SUFFIX`:
+    xarray cannot hold a dimension twice). An axis not in :data:`AXES` is its own dimension (its
+    coordinate is then the index)."""
+    out: list[str] = []
+    for ax in axes:
+        d = AXES[ax].dim if ax in AXES else ax
+        out.append(d + REPEATED_SUFFIX if d in out else d)
+    return tuple(out)
+
+
+def meas_labels(parts: tuple[tuple[str, int], ...]) -> tuple[tuple[str, str], ...]:
+    """``(label, unit)`` of each stacked measurement component, from the aiding parts' ``(name, m)``:
+    NED components (both the velocity and the magnetometer are resolved in the computed NED frame)."""
+    return tuple((f"{name}_{'NED'[i]}" if m == 3 else f"{name}_{i}", MEAS_UNITS.get(name, ""))
+                 for name, m in parts for i in range(m))
+
+
+#: The ``site/`` datasets: name, axes, meaning (SI; scalars have no axes).
+SITE_ARRAYS = (
+    ("P0", ("state", "state"), "the nominal P(0) at the scenario's true attitude, SI (what `align covariance` uses); "
+                               "each run's own is `runs/P0`"),
+    ("gravity_mps2", (), "normal gravity γ (WGS-84 Somigliana with height)"),
+    ("earth_rate_ned_rps", ("ned",), "Ω_NED = Ω_ie (cos λ, 0, −sin λ)"),
+    ("C_body_from_ned", ("body", "ned"), "true attitude D_b^t"),
+    ("latitude_rad", (), "known position: latitude"),
+    ("longitude_rad", (), "known position: longitude"),
+    ("height_m", (), "known position: height"),
+    ("accel_bias_body_mps2", ("body",), "the scenario's fixed ∇_b"),
+    ("gyro_drift_body_rps", ("body",), "the scenario's fixed ε_b"),
+    ("mag_field_ned_nT", ("ned",), "magnetometer only: true field (attrs `mag_model`, `mag_epoch`)"),
+    ("mag_sigma_nT", (), "magnetometer only: σ per axis"),
+)
+#: Axes of the ``site/`` datasets.
+SITE_AXES = {name: axes for name, axes, _ in SITE_ARRAYS}
+#: The root attributes of a results file: names, type, meaning.
+ROOT_ATTRS = (
+    ("format, format_version", "str, int", '`"insalign-results"`, `1`'),
+    ("mode", "str", '`"monte_carlo"` (`align run`), `"recorded"` (`align process`: one run from a recorded log, '
+                    'estimate arrays added, no truth arrays unless the log has a truth: [process.md](process.md)) or '
+                    '`"covariance"` (`align covariance`: no `runs/`, `runs_planned = 0`, `stats/n_runs = 0`, only '
+                    '`stats/sigma_prior_mean`, `stats/sigma_post_mean` and `stats/P_post_final` (n,n))'),
+    ("config_yaml", "str", "the validated scenario, every default filled in (re-loadable)"),
+    ("insalign_version, created_utc", "str", "package version, ISO-8601 UTC creation time"),
+    ("engine", "str", "the engine that computed the runs: `numba-<version>` (compiled, the default) or "
+                      "`reference-numpy-<version>` (`INSALIGN_ENGINE=reference`); `--resume` refuses another engine"),
+    ("name, filter_kind, magnetometer", "str, str, bool", 'scenario name, `"lkf"`/`"ekf"`, magnetometer aiding'),
+    ("runs_planned, runs_done, seed", "int", "planned runs, runs stored, root seed"),
+    ("state_names, state_groups", "bytes[n], bytes[n/3]", "the state order, and its groups (`velocity`, "
+                                                         "`misalignment`, `accel_bias`, `gyro_drift`, `second_order`)"),
+    ("jacobian, second_order", "str, bool", "`filter.jacobian` (`current`/`first_estimate`), `filter.second_order`"),
+    ("units", "str", "reminder of the SI units of every dataset"),
+    ("truth_mode, p0_mode", "str", "`fixed`/`drawn` bias and drift per run; `diagonal`/`triad` P(0)"),
+)
+#: The writer's own ``runs/`` datasets beside :data:`RUN_ARRAYS`: name, type, meaning.
+RUN_FLAGS = (
+    ("done", "bool", "run stored (a file may hold fewer finished runs than planned)"),
+    ("failed_record", "int64", "the record where the run's numbers stopped being finite, −1 for a healthy run "
+                               "(failed runs are left out of `stats/`)"),
+)
+#: The datasets ``align summary --write`` puts in ``stats/consistency``: name, axes, meaning.
+CONSISTENCY_ARRAYS = (
+    ("nees_states_post", ("record", "state"), "per-state posterior ANEES: the mean over runs of (e_i/σ_i)²"),
+    ("anees_post", ("record",), "diagonal posterior ANEES over all states (the sum of nees_states_post)"),
+    ("anees_post_groups", ("record", "group"), "diagonal posterior ANEES per state group"),
+    ("inside_3sigma_fraction", ("state",), "fraction of the samples (runs × records from record 1) with |e| ≤ 3σ"),
+    ("anees_post_full", ("record",),
+     "all-state ANEES of the full-covariance NEES eᵀP⁻¹e (when the file has `runs/nees_post`)"),
+)
+CONSISTENCY_AXES = {name: axes for name, axes, _ in CONSISTENCY_ARRAYS}
+
+
 def axis_lengths(n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> dict[str, int]:
     return {"record": n_records, "state": n_states, "meas": n_meas, "calib": N_CALIB, "euler": 3}
+
+
+def run_axes() -> dict[str, tuple[str, ...]]:
+    """Axes of every ``runs/`` dataset: the run arrays and the writer's :data:`RUN_FLAGS`."""
+    return {**{a.name: ("run",) + a.axes for a in RUN_ARRAYS}, **{name: ("run",) for name, _, _ in RUN_FLAGS}}
+
+
+def stats_axes() -> dict[str, tuple[str, ...]]:
+    """Axes of every dataset ``stats/`` can hold: the moments of :data:`STATS_MOMENTS` (a run
+    array's axes without ``run``) and the covariance file's ``P_post_final``."""
+    out = {}
+    for name, with_std in STATS_MOMENTS.items():
+        axes = BY_NAME[name].axes
+        if name.startswith("nees"):
+            out[f"a{name}"] = axes
+        else:
+            out.update({f"{name}_{m}": axes for m in (("mean", "std") if with_std else ("mean",))})
+    out["sigma_prior_mean"] = out["sigma_post_mean"] = BY_NAME["sigma_post"].axes
+    out["P_post_final"] = BY_NAME["P_post_final"].axes
+    return out
+
+
+def stats_description(name: str) -> str:
+    """What the ``stats/`` dataset ``name`` holds (:func:`stats_axes`)."""
+    if name == "P_post_final":
+        return "`mode = \"covariance\"` only: the posterior covariance after the last step (SI)"
+    if name.startswith("anees"):
+        return f"mean over the finished runs of `runs/{name[1:]}` (ANEES)"
+    base, moment = name.rsplit("_", 1)
+    what = "mean" if moment == "mean" else "standard deviation (ddof 1; 0 for one run)"
+    return f"across-run {what} of `runs/{base}` (covariance files: the Riccati σ itself)" if base.startswith(
+        "sigma") else f"across-run {what} of `runs/{base}` over the finished, healthy runs"
 
 
 def recorded(kind: str, mode: str = "monte_carlo", truth: bool = True) -> tuple[RunArray, ...]:
