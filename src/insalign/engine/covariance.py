@@ -80,8 +80,6 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     if every < 1:
         raise ConfigError(f"record_every must be ≥ 1 (got {every})")
     total = int(sum(int(piece[1]) for piece in schedule))
-    disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
-                                bias_rate_rps=plan.bias_rate_rps)
     n_x = plan.layout.n
     aiding = Aiding.of(plan)
     H, R = aiding.H, aiding.R
@@ -96,15 +94,9 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     prior[0] = post[0] = kalman.sigmas(P)[0]
     A = np.eye(n_x) if track_p0 else None
     k = 0
-    for piece in schedule:
-        C, n = piece[0], piece[1]
-        # scale-factor states: the sensed specific force and rate of the piece (default: at rest)
-        f_b, w_b = (piece[2], piece[3]) if len(piece) > 2 else (None, None)
-        C = np.asarray(C, float)
-        if f_b is None:
-            f_b, w_b = C.T @ -plan.gravity_ned, C.T @ plan.earth_rate_ned_rps
-        Phi = disc.transition(C[None], None, np.asarray(f_b, float)[None], np.asarray(w_b, float)[None])
-        for _ in range(int(n)):
+    for Phi, n in transitions(plan, schedule):
+        Phi = Phi[None]
+        for _ in range(n):
             k += 1
             x, P = kalman.predict(x, P, Phi, Qd)
             P_prior = P
@@ -122,6 +114,53 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
         share = A * (A @ P0) / np.diag(P[0])[:, None]
     return CovarianceHistory(time_s=np.arange(K) * every * plan.step_dt_s, sigma_prior=prior,
                              sigma_post=post, P_post_final=P[0].copy(), p0_share=share)
+
+
+def transitions(plan: Plan, schedule: Sequence[tuple] | None = None) -> list[tuple[np.ndarray, int]]:
+    """Φ (n, n) of each piece of ``schedule`` (default: the plan's true-attitude schedule) and its
+    step count: the linearisation of :func:`riccati`, built once per piece."""
+    if schedule is None:
+        schedule = plan.linearisation_schedule()
+    disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
+                                bias_rate_rps=plan.bias_rate_rps)
+    out = []
+    for piece in schedule:
+        C, n = np.asarray(piece[0], float), int(piece[1])
+        # scale-factor states: the sensed specific force and rate of the piece (default: at rest)
+        f_b, w_b = (piece[2], piece[3]) if len(piece) > 2 else (None, None)
+        if f_b is None:
+            f_b, w_b = C.T @ -plan.gravity_ned, C.T @ plan.earth_rate_ned_rps
+        Phi = disc.transition(C[None], None, np.asarray(f_b, float)[None], np.asarray(w_b, float)[None])
+        out.append((Phi[0], n))
+    return out
+
+
+def sigma_history(plan: Plan, states: slice, schedule: Sequence[tuple] | None = None, *,
+                  backend: str = "compiled") -> tuple[np.ndarray, np.ndarray]:
+    """Posterior σ of the states ``states`` (a contiguous slice of the layout, SI) at **every**
+    step of the recursion of :func:`riccati` (the same P(0), Φ, Q_d, H, R), compiled
+    (:func:`insalign.filter.riccati.riccati_steps`) or by its plain twin (``backend="reference"``).
+
+    Returns ``time_s`` (K,) (step k at k·Δt after the TRIAD window; row 0 is P(0)) and
+    ``sigma`` (K, len(states)).
+    """
+    from insalign.filter import riccati as rc
+
+    steps = rc.riccati_steps if backend == "compiled" else rc.riccati_steps_numpy
+    pieces = transitions(plan, schedule)
+    total = sum(n for _, n in pieces)
+    aiding = Aiding.of(plan)
+    H, R = np.ascontiguousarray(aiding.H), np.ascontiguousarray(aiding.R, dtype=float)
+    Qd = np.ascontiguousarray(plan.process_noise if plan.general_process_model else np.diag(plan.qd_sigma ** 2))
+    P = np.array(plan.P0, float)
+    first, stop, _ = states.indices(plan.layout.n)
+    sig = np.empty((total + 1, stop - first))
+    sig[0] = np.sqrt(np.diag(P))[first:stop]
+    k = 1
+    for Phi, n in pieces:
+        steps(P, np.ascontiguousarray(Phi), Qd, H, R, n, first, sig, k)
+        k += n
+    return np.arange(total + 1) * plan.step_dt_s, sig
 
 
 # --------------------------------------------------------------------------------------------- files
