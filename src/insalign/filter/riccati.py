@@ -10,8 +10,8 @@ loop over the steps of a piece (dense matrices, any n and m)::
     S = H P⁻ Hᵀ + R,   K = P⁻ Hᵀ S⁻¹,   A P⁻ = P⁻ − K (H P⁻)
     P⁺ = A P⁻ − (A P⁻ Hᵀ) Kᵀ + K R Kᵀ,   P⁺ ← ½ (P⁺ + P⁺ᵀ)        (Joseph form)
 
-in the order :func:`kalman.update` evaluates them. The results equal the plain recursion's to
-rounding (the inverse of S is LAPACK's here, the closed 3×3 form there);
+in the order :func:`kalman.update` evaluates them, the exact zeros of Φ and H skipped. The
+results equal the plain recursion's to rounding (sums in another order);
 ``tests/test_design.py`` holds them together. :func:`riccati_steps_numpy` is the plain twin.
 """
 
@@ -26,26 +26,134 @@ from insalign.filter import kalman
 
 
 @kernel
+def _nonzeros(A, cnt, cols, vals):
+    """Row-wise sparsity of A (r, c): ``cols[i, :cnt[i]]`` and ``vals[i, :cnt[i]]`` its non-zeros."""
+    for i in range(A.shape[0]):
+        cnt[i] = 0
+        for k in range(A.shape[1]):
+            if A[i, k] != 0.0:
+                cols[i, cnt[i]] = k
+                vals[i, cnt[i]] = A[i, k]
+                cnt[i] += 1
+
+
+@kernel
+def _inverse_spd(S, Sinv, work):
+    """Sinv = S⁻¹ of a symmetric positive-definite m×m S: closed form for m = 3 (as
+    :func:`kalman._inverse_spd`), Gauss–Jordan without pivoting otherwise (work (m, 2m))."""
+    m = S.shape[0]
+    if m == 3:
+        a, b, c = S[0, 0], S[0, 1], S[0, 2]
+        d, e, f = S[1, 1], S[1, 2], S[2, 2]
+        A, Bc, C = d * f - e * e, c * e - b * f, b * e - c * d
+        det = a * A + b * Bc + c * C
+        Sinv[0, 0] = A / det
+        Sinv[0, 1] = Sinv[1, 0] = Bc / det
+        Sinv[0, 2] = Sinv[2, 0] = C / det
+        Sinv[1, 1] = (a * f - c * c) / det
+        Sinv[1, 2] = Sinv[2, 1] = (b * c - a * e) / det
+        Sinv[2, 2] = (a * d - b * b) / det
+        return
+    for i in range(m):
+        for j in range(m):
+            work[i, j] = S[i, j]
+            work[i, m + j] = 1.0 if i == j else 0.0
+    for i in range(m):
+        piv = work[i, i]
+        for j in range(2 * m):
+            work[i, j] /= piv
+        for r in range(m):
+            if r != i:
+                g = work[r, i]
+                for j in range(2 * m):
+                    work[r, j] -= g * work[i, j]
+    for i in range(m):
+        for j in range(m):
+            Sinv[i, j] = work[i, m + j]
+
+
+@kernel
 def riccati_steps(P, Phi, Qd, H, R, n, first, sig, k0):
     """Advance P (N, N) in place by ``n`` steps of (Φ, Q_d full (N, N), H (m, N), R (m,));
     after step j write ``√P⁺_ii`` of the states ``first … first + sig.shape[1] − 1`` to
-    ``sig[k0 + j]``."""
-    PhiT = np.ascontiguousarray(Phi.T)
-    HT = np.ascontiguousarray(H.T)
+    ``sig[k0 + j]``. Φ and H are sparse (the error model's blocks): only their non-zeros are
+    multiplied (exact zeros skipped: the sums are unchanged but for their order)."""
+    N = P.shape[0]
     m = H.shape[0]
-    c = sig.shape[1]
+    c_out = sig.shape[1]
+    fc, fcols, fvals = np.empty(N, np.int64), np.empty((N, N), np.int64), np.empty((N, N))
+    hc, hcols, hvals = np.empty(m, np.int64), np.empty((m, N), np.int64), np.empty((m, N))
+    _nonzeros(Phi, fc, fcols, fvals)
+    _nonzeros(H, hc, hcols, hvals)
+    A = np.empty((N, N))
+    Pm = np.empty((N, N))
+    PHT = np.empty((N, m))
+    S = np.empty((m, m))
+    Sinv = np.empty((m, m))
+    work = np.empty((m, 2 * m))
+    K = np.empty((N, m))
+    AP = np.empty((N, N))
+    APHT = np.empty((N, m))
     for j in range(n):
-        Pm = (Phi @ P) @ PhiT + Qd
-        PHT = Pm @ HT
-        S = H @ PHT
-        for a in range(m):
-            S[a, a] += R[a]
-        K = PHT @ np.linalg.inv(S)
-        AP = Pm - K @ (H @ Pm)
-        KT = np.ascontiguousarray(K.T)
-        Pp = AP - (AP @ HT) @ KT + (K * R) @ KT
-        P[:, :] = 0.5 * (Pp + Pp.T)
-        for i in range(c):
+        for i in range(N):                                   # A = Φ P
+            for c in range(N):
+                A[i, c] = 0.0
+            for t in range(fc[i]):
+                k, v = fcols[i, t], fvals[i, t]
+                for c in range(N):
+                    A[i, c] += v * P[k, c]
+        for r in range(N):                                   # P⁻ = A Φᵀ + Q_d
+            for i in range(N):
+                s = 0.0
+                for t in range(fc[i]):
+                    s += A[r, fcols[i, t]] * fvals[i, t]
+                Pm[r, i] = s + Qd[r, i]
+        for r in range(N):                                   # P⁻ Hᵀ
+            for a in range(m):
+                s = 0.0
+                for t in range(hc[a]):
+                    s += Pm[r, hcols[a, t]] * hvals[a, t]
+                PHT[r, a] = s
+        for a in range(m):                                   # S = H P⁻ Hᵀ + R
+            for b in range(m):
+                s = 0.0
+                for t in range(hc[a]):
+                    s += hvals[a, t] * PHT[hcols[a, t], b]
+                S[a, b] = s + (R[a] if a == b else 0.0)
+        _inverse_spd(S, Sinv, work)
+        for r in range(N):                                   # K = P⁻ Hᵀ S⁻¹
+            for a in range(m):
+                s = 0.0
+                for b in range(m):
+                    s += PHT[r, b] * Sinv[b, a]
+                K[r, a] = s
+        for r in range(N):                                   # A P⁻ = P⁻ − K (H P⁻), H P⁻ = (P⁻ Hᵀ)ᵀ
+            for c in range(N):
+                s = 0.0
+                for a in range(m):
+                    s += K[r, a] * PHT[c, a]
+                AP[r, c] = Pm[r, c] - s
+        for r in range(N):                                   # A P⁻ Hᵀ
+            for a in range(m):
+                s = 0.0
+                for t in range(hc[a]):
+                    s += AP[r, hcols[a, t]] * hvals[a, t]
+                APHT[r, a] = s
+        for r in range(N):                                   # P⁺ = A P⁻ − (A P⁻ Hᵀ) Kᵀ + K R Kᵀ
+            for c in range(r, N):
+                s1 = 0.0
+                s2 = 0.0
+                s3 = 0.0
+                s4 = 0.0
+                for a in range(m):
+                    s1 += APHT[r, a] * K[c, a]
+                    s2 += K[r, a] * R[a] * K[c, a]
+                    s3 += APHT[c, a] * K[r, a]
+                    s4 += K[c, a] * R[a] * K[r, a]
+                v = 0.5 * ((AP[r, c] - s1 + s2) + (AP[c, r] - s3 + s4))
+                P[r, c] = v
+                P[c, r] = v
+        for i in range(c_out):
             sig[k0 + j, i] = math.sqrt(P[first + i, first + i])
 
 
