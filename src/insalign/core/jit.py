@@ -34,8 +34,8 @@ ENGINE_ID = f"numba-{numba.__version__}"
 
 #: Modules whose kernels are compiled together (their sources key the cache folder).
 KERNEL_MODULES = ("core/jit", "core/rotations", "physics/imu", "physics/strapdown", "physics/error_model",
-                  "filter/kalman", "filter/riccati", "physics/measurements", "filter/phases", "filter/loop", "filter/kernels",
-                  "io/store")
+                  "filter/kalman", "physics/measurements", "filter/phases", "filter/loop", "filter/kernels",
+                  "io/store", "filter/riccati")
 
 OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy", "boundscheck": False}
 

@@ -136,13 +136,13 @@ def transitions(plan: Plan, schedule: Sequence[tuple] | None = None) -> list[tup
 
 
 def sigma_history(plan: Plan, states: slice, schedule: Sequence[tuple] | None = None, *,
-                  backend: str = "compiled") -> tuple[np.ndarray, np.ndarray]:
+                  backend: str = "compiled") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Posterior σ of the states ``states`` (a contiguous slice of the layout, SI) at **every**
     step of the recursion of :func:`riccati` (the same P(0), Φ, Q_d, H, R), compiled
     (:func:`insalign.filter.riccati.riccati_steps`) or by its plain twin (``backend="reference"``).
 
-    Returns ``time_s`` (K,) (step k at k·Δt after the TRIAD window; row 0 is P(0)) and
-    ``sigma`` (K, len(states)).
+    Returns ``time_s`` (K,) (step k at k·Δt after the TRIAD window; row 0 is P(0)),
+    ``sigma`` (K, len(states)) and the final posterior P (n, n).
     """
     from insalign.filter import riccati as rc
 
@@ -160,7 +160,7 @@ def sigma_history(plan: Plan, states: slice, schedule: Sequence[tuple] | None = 
     for Phi, n in pieces:
         steps(P, np.ascontiguousarray(Phi), Qd, H, R, n, first, sig, k)
         k += n
-    return np.arange(total + 1) * plan.step_dt_s, sig
+    return np.arange(total + 1) * plan.step_dt_s, sig, P
 
 
 # --------------------------------------------------------------------------------------------- files

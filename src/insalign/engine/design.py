@@ -321,15 +321,14 @@ def _plain(base: Scenario) -> dict:
 
 # --------------------------------------------------------------------------------------------- floors
 
-def steady_state_sigma(plan: Plan) -> np.ndarray:
+def steady_state_sigma(plan: Plan, P: np.ndarray | None = None) -> np.ndarray:
     """σ (3,) (rad, NED) of the one-attitude equilibrium misalignment Ψ_ss of
     :func:`insalign.physics.triad.steady_state_misalignment` — ψ_N = ∇_E/g, ψ_E = −∇_N/g,
-    ψ_D = ε_E/(Ω cos λ) − tan λ ∇_E/g — for the biases of the plan's P(0).
+    ψ_D = ε_E/(Ω cos λ) − tan λ ∇_E/g — for the biases of P (default the plan's P(0); a later
+    posterior P holds the growth of the bias σ by the filter's Q_d, which the floor follows).
 
     Ψ_ss is linear in [∇_b, ε_b]: its map L (3, 6) is read off the closed form column by
-    column. The components the filter learns at one attitude (∇_D, ε_N, ε_D, in NED) are taken
-    as known: the covariance of [∇, ε] in NED is conditioned on them before L is applied (for
-    the usual isotropic σ this changes nothing).
+    column, and σ² = diag(L P_[∇ε] Lᵀ).
     """
     C_bn = plan.C_body_from_ned
     lat, g, w = plan.latitude_rad, plan.gravity_mps2, plan.earth_rate_ned_rps
@@ -339,17 +338,8 @@ def steady_state_sigma(plan: Plan) -> np.ndarray:
         e[j] = 1.0
         L[:, j] = steady_state_misalignment(C_bn, e[:3], e[3:], g, lat, w)
     idx = np.r_[np.arange(plan.layout.n)[BIAS], np.arange(plan.layout.n)[DRIFT]]
-    P_b = plan.P0[np.ix_(idx, idx)]                           # [∇_b, ε_b] (body)
-    R6 = np.zeros((6, 6))
-    R6[:3, :3] = R6[3:, 3:] = C_bn.T                           # body → NED
-    P_n = R6 @ P_b @ R6.T
-    known = [2, 3, 5]                                          # ∇_D, ε_N, ε_D
-    free = [0, 1, 4]                                           # ∇_N, ∇_E, ε_E
-    Pff = P_n[np.ix_(free, free)] - P_n[np.ix_(free, known)] @ np.linalg.solve(
-        P_n[np.ix_(known, known)], P_n[np.ix_(known, free)])
-    L_n = L @ R6.T                                             # Ψ_ss as a map of the NED biases
-    Lf = L_n[:, free]
-    return np.sqrt(np.diag(Lf @ Pff @ Lf.T))
+    P_b = (plan.P0 if P is None else P)[np.ix_(idx, idx)]     # [∇_b, ε_b] (body)
+    return np.sqrt(np.diag(L @ P_b @ L.T))
 
 
 def tilt_of(sig_psi: np.ndarray) -> np.ndarray:
@@ -444,25 +434,28 @@ class Design:
         }
 
 
-def _floor(plan: Plan) -> dict:
-    ss = steady_state_sigma(plan)
-    lat, g = plan.latitude_rad, plan.gravity_mps2
-    omega_h = float(np.linalg.norm(plan.earth_rate_ned_rps)) * math.cos(lat)
-    # the terms of the heading floor, one at a time (for the reason text)
-    sig = steady_state_sigma_terms(plan)
+def _floor(plan: Plan, P_end: np.ndarray) -> dict:
+    """The one-attitude floors (display units) with the bias σ at the end of the budget, and
+    with those of P(0) (``*_turn_on``: the turn-on biases alone)."""
+    ss, ss0 = steady_state_sigma(plan, P_end), steady_state_sigma(plan)
+    omega_h = float(np.linalg.norm(plan.earth_rate_ned_rps)) * math.cos(plan.latitude_rad)
+    terms = steady_state_sigma_terms(plan, P_end)
     return {"heading_deg": float(ss[2] / units.DEG), "tilt_arcmin": float(tilt_of(ss) / units.ARCMIN),
-            "drift_term_deg": float(sig["drift"] / units.DEG), "bias_term_deg": float(sig["bias"] / units.DEG),
-            "omega_cos_lat_dph": omega_h / units.DEG_PER_HOUR, "gravity_mps2": g}
+            "heading_turn_on_deg": float(ss0[2] / units.DEG), "tilt_turn_on_arcmin": float(tilt_of(ss0) / units.ARCMIN),
+            "drift_term_deg": float(terms["drift"] / units.DEG), "bias_term_deg": float(terms["bias"] / units.DEG),
+            "omega_cos_lat_dph": omega_h / units.DEG_PER_HOUR}
 
 
-def steady_state_sigma_terms(plan: Plan) -> dict:
-    """The two parts of the heading floor apart: ``drift`` σ(ε_E)/(Ω cos λ), ``bias`` tan λ σ(∇_E)/g (rad)."""
+def steady_state_sigma_terms(plan: Plan, P: np.ndarray) -> dict:
+    """The two parts of the heading floor apart (rad): ``drift`` σ(ε_E)/(Ω cos λ) and
+    ``bias`` |tan λ| σ(∇_E)/g, with the bias σ of P."""
     C_nb = plan.C_body_from_ned.T
-    Pb = C_nb @ plan.P0[BIAS, BIAS] @ C_nb.T
-    Pe = C_nb @ plan.P0[DRIFT, DRIFT] @ C_nb.T
+    Pb = C_nb @ P[BIAS, BIAS] @ C_nb.T
+    Pe = C_nb @ P[DRIFT, DRIFT] @ C_nb.T
     lat = plan.latitude_rad
     omega_h = float(np.linalg.norm(plan.earth_rate_ned_rps)) * math.cos(lat)
-    return {"drift": math.sqrt(Pe[1, 1]) / omega_h, "bias": abs(math.tan(lat)) * math.sqrt(Pb[1, 1]) / plan.gravity_mps2}
+    return {"drift": math.sqrt(Pe[1, 1]) / omega_h,
+            "bias": abs(math.tan(lat)) * math.sqrt(Pb[1, 1]) / plan.gravity_mps2}
 
 
 def _reason(case: CaseResult, space: Space, plan: Plan) -> str:
@@ -479,9 +472,9 @@ def _reason(case: CaseResult, space: Space, plan: Plan) -> str:
             if fl[key] * END_UNITS[key] > t.si:
                 if t.quantity == "heading":
                     bits.append(f"heading floor {fl['heading_deg']:.3g}° > {t.shown}: east drift "
-                                f"{fl['drift_term_deg']:.3g}° (ε_E/(Ω cos λ), Ω cos λ = {fl['omega_cos_lat_dph']:.3g}°/h)"
-                                f" ⊕ accelerometer {fl['bias_term_deg']:.3g}° (tan λ ∇_E/g), unobservable at one "
-                                "attitude")
+                                f"{fl['drift_term_deg']:.3g}° (ε_E/(Ω cos λ), Ω cos λ = "
+                                f"{fl['omega_cos_lat_dph']:.3g}°/h) ⊕ accelerometer {fl['bias_term_deg']:.3g}° "
+                                "(tan λ ∇_E/g), unobservable at one attitude")
                 else:
                     bits.append(f"tilt floor {fl['tilt_arcmin']:.3g}′ > {t.shown}: horizontal "
                                 "accelerometer bias (∇/g), unobservable at one attitude")
@@ -490,9 +483,10 @@ def _reason(case: CaseResult, space: Space, plan: Plan) -> str:
                         f"{fl[key]:.3g}{unit}: more time)")
             continue
         if case.procedure == "magnetometer" and t.quantity == "heading" and "field_inclination_deg" in case.extra:
+            ex = case.extra
             bits.append(f"heading {end:.3g}° at {space.max_time_s:g} s, above {t.shown} (magnetometer σ "
-                        f"{case.extra['mag_heading_sigma_deg']:g}° per sample on H = {case.extra['field_horizontal_nT']:.0f}"
-                        f" nT, inclination {case.extra['field_inclination_deg']:.1f}°)")
+                        f"{ex['mag_heading_sigma_deg']:g}° per sample on H = {ex['field_horizontal_nT']:.0f} nT, "
+                        f"inclination {ex['field_inclination_deg']:.1f}°)")
             continue
         bits.append(f"{t.quantity} {end:.3g}{unit} at {space.max_time_s:g} s, above {t.shown}")
     return "; ".join(bits)
@@ -506,7 +500,7 @@ def _decimate(t: np.ndarray, *ys: np.ndarray) -> list[np.ndarray]:
 
 def evaluate(case: CaseResult, plan: Plan, space: Space, backend: str = "compiled") -> CaseResult:
     """Run the recursion of one case and read off its times, σ at the end, floor and reason."""
-    t, sig = sigma_history(plan, PSI, backend=backend)
+    t, sig, P_end = sigma_history(plan, PSI, backend=backend)
     heading, tilt = sig[:, 2], tilt_of(sig)
     dt = plan.step_dt_s
     case.step_dt_s = dt
@@ -519,7 +513,7 @@ def evaluate(case: CaseResult, plan: Plan, space: Space, backend: str = "compile
     if all(h is not None for h in hits):
         case.step, case.time_s = max(hits)            # the latest step (its own interpolated time)
     case.sigma_end = {"heading_deg": float(heading[-1] / units.DEG), "tilt_arcmin": float(tilt[-1] / units.ARCMIN)}
-    case.floor = _floor(plan)
+    case.floor = _floor(plan, P_end)
     if plan.magnetometer:
         B = plan.mag_field_ned_nT
         h = float(np.hypot(B[0], B[1]))
