@@ -382,6 +382,7 @@ class CaseResult:
     sigma_end: dict = field(default_factory=dict)       #: heading_deg, tilt_arcmin at the budget's end
     floor: dict | None = None               #: one-attitude floors (static): heading_deg, tilt_arcmin, terms
     reason: str = ""                        #: why never (or why the case could not be computed)
+    short: str = ""                         #: the same in a few words (the table's column)
     error: str | None = None                #: the case's scenario is invalid (e.g. magnetometer blackout)
     extra: dict = field(default_factory=dict)
     rank: int | None = None
@@ -399,7 +400,7 @@ class CaseResult:
                 "met": self.met, "time_s": self.time_s, "step": self.step,
                 "total_s": None if self.time_s is None else self.time_s + self.triad_window_s,
                 "per_target": self.per_target, "sigma_end": self.sigma_end, "floor": self.floor,
-                "reason": self.reason or None, "error": self.error, **self.extra,
+                "reason": self.reason or None, "short_reason": self.short or None, "error": self.error, **self.extra,
                 "overrides": self.overrides, "command": self.command}
 
 
@@ -411,6 +412,7 @@ class Design:
     cases: list[CaseResult]
     step_dt_s: float
     triad_window_s: float
+    scenario_latitude_deg: float = 0.0
 
     def ranked(self) -> list[CaseResult]:
         return sorted(self.cases, key=lambda c: (c.rank is None, c.rank or 0))
@@ -458,9 +460,9 @@ def steady_state_sigma_terms(plan: Plan, P: np.ndarray) -> dict:
             "bias": abs(math.tan(lat)) * math.sqrt(Pb[1, 1]) / plan.gravity_mps2}
 
 
-def _reason(case: CaseResult, space: Space, plan: Plan) -> str:
-    """Why the targets are not met within the budget."""
-    bits = []
+def _reason(case: CaseResult, space: Space, plan: Plan) -> tuple[str, str]:
+    """Why the targets are not met within the budget: the sentence, and a few words."""
+    bits, short = [], []
     for t in space.targets:
         if case.per_target.get(t.name) is not None:
             continue
@@ -475,21 +477,26 @@ def _reason(case: CaseResult, space: Space, plan: Plan) -> str:
                                 f"{fl['drift_term_deg']:.3g}° (ε_E/(Ω cos λ), Ω cos λ = "
                                 f"{fl['omega_cos_lat_dph']:.3g}°/h) ⊕ accelerometer {fl['bias_term_deg']:.3g}° "
                                 "(tan λ ∇_E/g), unobservable at one attitude")
+                    short.append(f"heading floor {fl['heading_deg']:.3g}° (ε_E)")
                 else:
                     bits.append(f"tilt floor {fl['tilt_arcmin']:.3g}′ > {t.shown}: horizontal "
                                 "accelerometer bias (∇/g), unobservable at one attitude")
+                    short.append(f"tilt floor {fl['tilt_arcmin']:.3g}′ (∇)")
                 continue
             bits.append(f"{t.quantity} {end:.3g}{unit} at {space.max_time_s:g} s, above {t.shown} (floor "
                         f"{fl[key]:.3g}{unit}: more time)")
+            short.append(f"{t.quantity} needs more time")
             continue
         if case.procedure == "magnetometer" and t.quantity == "heading" and "field_inclination_deg" in case.extra:
             ex = case.extra
             bits.append(f"heading {end:.3g}° at {space.max_time_s:g} s, above {t.shown} (magnetometer σ "
                         f"{ex['mag_heading_sigma_deg']:g}° per sample on H = {ex['field_horizontal_nT']:.0f} nT, "
                         f"inclination {ex['field_inclination_deg']:.1f}°)")
+            short.append(f"{t.quantity} {end:.3g}{unit} at T")
             continue
         bits.append(f"{t.quantity} {end:.3g}{unit} at {space.max_time_s:g} s, above {t.shown}")
-    return "; ".join(bits)
+        short.append(f"{t.quantity} {end:.3g}{unit} at T")
+    return "; ".join(bits), ", ".join(short)
 
 
 def _decimate(t: np.ndarray, *ys: np.ndarray) -> list[np.ndarray]:
@@ -520,7 +527,7 @@ def evaluate(case: CaseResult, plan: Plan, space: Space, backend: str = "compile
         case.extra |= {"field_horizontal_nT": h, "field_inclination_deg": math.degrees(math.atan2(B[2], h)),
                       "mag_heading_sigma_deg": plan.scenario.magnetometer.heading_sigma_deg}
     if not case.met:
-        case.reason = _reason(case, space, plan)
+        case.reason, case.short = _reason(case, space, plan)
     case.t_plot, case.heading_plot, case.tilt_plot = _decimate(t, heading, tilt)
     return case
 
@@ -562,6 +569,7 @@ def run_design(base: Scenario, space: Space, *, scenario_path: str = "<defaults>
                     if proc != "magnetometer":
                         raise
                     case.error = case.reason = f"{err}"        # e.g. the blackout zone: no heading to measure
+                    case.short = "not computed (see the JSON)"
                     planned.append((case, None))
                     continue
                 planned.append((case, make_plan(sc)))
@@ -586,7 +594,7 @@ def run_design(base: Scenario, space: Space, *, scenario_path: str = "<defaults>
     any_plan = next((p for _, p in planned if p is not None), None)
     return Design(space, base.name, scenario_path, cases,
                   any_plan.step_dt_s if any_plan else 1.0 / base.ins.output_rate_hz,
-                  base.ins.triad_window_s if base.ins.alignment != "given" else 0.0)
+                  base.ins.triad_window_s if base.ins.alignment != "given" else 0.0, base.site.latitude_deg)
 
 
 def unreachable(design: Design) -> list[Target]:
