@@ -464,26 +464,28 @@ def design(
 
 
 class _CaseProgress:
-    """Cases done of the search, a rich bar on stderr (silent when disabled)."""
+    """Cases done of the search, a rich bar on stderr, started at the first count (after every
+    case's scenario is validated, so a bad input prints its one line alone); silent when disabled."""
 
     def __init__(self, total: int, enabled: bool) -> None:
         self.total, self.enabled = total, enabled
         self._p = None
 
     def __enter__(self):
-        if self.enabled:
+        return self
+
+    def update(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        if self._p is None:
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
             self._p = Progress(TextColumn("design: cases"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                                console=Console(stderr=True), transient=False)
             self._p.__enter__()
-            self._task = self._p.add_task("cases", total=self.total)
-        return self
-
-    def update(self, done: int, total: int) -> None:
-        if self._p is not None:
-            self._p.update(self._task, completed=done, total=total)
+            self._task = self._p.add_task("cases", total=total)
+        self._p.update(self._task, completed=done, total=total)
 
     def __exit__(self, *exc):
         if self._p is not None:
