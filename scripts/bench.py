@@ -17,6 +17,7 @@ named). "ratio" = end-to-end wall time / roofline wall time.
     python scripts/bench.py --target             # issue 8: 1000 runs × 3600 s, record_every 250
     python scripts/bench.py --runs 10000 --duration 3600 --record-every 250 --jobs 2
     python scripts/bench.py --start --runs 100 --jobs 2   # + default scenario wall, warm and with an empty JIT cache
+    python scripts/bench.py --design --runs 0    # issue 27: align design, 4 IMUs × 5 latitudes × 3 procedures
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -236,6 +238,36 @@ def start_times(repeats: int = 3) -> None:
           f"empty JIT cache {min(cold):.2f} s (best of {repeats})", flush=True)
 
 
+#: issue 27's search: 4 IMUs × 5 latitudes × 3 procedures, 1800 s each
+DESIGN_ARGS = ["--target", "heading_deg=0.1", "--target", "tilt_arcmin=1",
+               "--imu", "preset:consumer-mems,preset:industrial-mems,preset:tactical,preset:navigation",
+               "--latitude-deg", "-60,-23.2,0,45,70", "--procedure", "static,two-position,magnetometer",
+               "--max-time-s", "1800", "--json", "-q"]
+
+
+def design_time(repeats: int = 2) -> None:
+    """Wall and CPU time of issue 27's `align design` search (warm JIT cache), best of ``repeats``,
+    with the load average of the machine (other processes slow a wall time down)."""
+    align = os.path.join(os.path.dirname(sys.executable), "align")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    cfg = os.path.join(root, "configs", "default.yaml")
+
+    def once() -> tuple[float, float, int]:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = time.perf_counter()
+        r = subprocess.run([align, "design", "--scenario", cfg, *DESIGN_ARGS], check=True, capture_output=True,
+                           text=True)
+        wall = time.perf_counter() - t
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return wall, cpu, len(json.loads(r.stdout)["cases"])
+
+    once()                                                        # fills the JIT cache
+    wall, cpu, n = min(once() for _ in range(repeats))
+    print(f"align design ({n} cases × 1800 s, every 25 Hz step): wall {wall:.1f} s, CPU {cpu:.1f} s "
+          f"(best of {repeats}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs)", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=400)
@@ -247,6 +279,7 @@ def main() -> None:
     ap.add_argument("--variants", action="store_true", help="also LKF+mag, EKF and EKF+mag (2 jobs)")
     ap.add_argument("--roofline", action="store_true", help="time the unavoidable work alone and print the ratio")
     ap.add_argument("--target", action="store_true", help="issue 8: 1000 runs × 3600 s, record_every 250, 2 jobs")
+    ap.add_argument("--design", action="store_true", help="issue 27: the align design search's wall time")
     a = ap.parse_args()
     if a.target:
         a.runs, a.duration, a.record_every, a.jobs, a.roofline = 1000, 3600.0, 250, "2", True
@@ -254,8 +287,10 @@ def main() -> None:
     print(versions())
     if a.start:
         start_times()
-        if a.runs == 0:
-            return
+    if a.design:
+        design_time()
+    if a.runs == 0 and (a.start or a.design):
+        return
     print(f"scenario: default site/IMU, {a.runs} runs × {a.duration:g} s ({int(a.duration * 25)} steps/run), "
           f"record_every {a.record_every}, HDF5 gzip; peak RSS = whole process tree")
     head = (f"{'filter':8} {'engine':12} {'jobs':>4} {'batch':>5} {'wall s':>8} {'real.-steps/s':>14} "
