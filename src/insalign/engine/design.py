@@ -66,6 +66,9 @@ TARGETS = {
 }
 #: points kept per σ history for the figure (the search itself reads every step)
 PLOT_POINTS = 1500
+#: a heading σ beyond this means no gyrocompassing: the small-angle error model (and so the
+#: number) says nothing more (the same limit as the README's preset table)
+HEADING_LIMIT_DEG = 30.0
 
 
 # --------------------------------------------------------------------------------------------- inputs
@@ -431,7 +434,10 @@ class Design:
                                       "after the TRIAD window, linear between the two steps around it",
                             "total_s": "time_s + the TRIAD window",
                             "floor": "one-attitude closed-form steady state: tilt ∇/g, heading "
-                                     "ε_E/(Ω cos λ) + tan λ ∇_E/g, σ of the biases of P(0)"},
+                                     "ε_E/(Ω cos λ) − tan λ ∇_E/g, with the filter's bias σ at the end of the "
+                                     "budget (*_turn_on: with those of P(0))",
+                            "heading_limit_deg": f"a heading σ above {HEADING_LIMIT_DEG:g}° is outside the "
+                                                 "small-angle error model: no gyrocompassing"},
             "cases": [c.to_dict() for c in self.ranked()],
         }
 
@@ -476,12 +482,15 @@ def _reason(case: CaseResult, space: Space, plan: Plan) -> tuple[str, str]:
                     bits.append(f"heading floor {fl['heading_deg']:.3g}° > {t.shown}: east drift "
                                 f"{fl['drift_term_deg']:.3g}° (ε_E/(Ω cos λ), Ω cos λ = "
                                 f"{fl['omega_cos_lat_dph']:.3g}°/h) ⊕ accelerometer {fl['bias_term_deg']:.3g}° "
-                                "(tan λ ∇_E/g), unobservable at one attitude")
-                    short.append(f"heading floor {fl['heading_deg']:.3g}° (ε_E)")
+                                "(tan λ ∇_E/g), unobservable at one attitude"
+                                + (f" (beyond the small-angle model's {HEADING_LIMIT_DEG:g}°: no gyrocompassing)"
+                                   if fl["heading_deg"] > HEADING_LIMIT_DEG else ""))
+                    short.append(f"heading floor {fl['heading_deg']:.3g}°" if fl["heading_deg"] <= HEADING_LIMIT_DEG
+                                 else "no gyrocompassing")
                 else:
                     bits.append(f"tilt floor {fl['tilt_arcmin']:.3g}′ > {t.shown}: horizontal "
                                 "accelerometer bias (∇/g), unobservable at one attitude")
-                    short.append(f"tilt floor {fl['tilt_arcmin']:.3g}′ (∇)")
+                    short.append(f"tilt floor {fl['tilt_arcmin']:.3g}′")
                 continue
             bits.append(f"{t.quantity} {end:.3g}{unit} at {space.max_time_s:g} s, above {t.shown} (floor "
                         f"{fl[key]:.3g}{unit}: more time)")
@@ -492,11 +501,18 @@ def _reason(case: CaseResult, space: Space, plan: Plan) -> tuple[str, str]:
             bits.append(f"heading {end:.3g}° at {space.max_time_s:g} s, above {t.shown} (magnetometer σ "
                         f"{ex['mag_heading_sigma_deg']:g}° per sample on H = {ex['field_horizontal_nT']:.0f} nT, "
                         f"inclination {ex['field_inclination_deg']:.1f}°)")
-            short.append(f"{t.quantity} {end:.3g}{unit} at T")
+            short.append(_at_end(t.quantity, end))
             continue
         bits.append(f"{t.quantity} {end:.3g}{unit} at {space.max_time_s:g} s, above {t.shown}")
-        short.append(f"{t.quantity} {end:.3g}{unit} at T")
+        short.append(_at_end(t.quantity, end))
     return "; ".join(bits), ", ".join(short)
+
+
+def _at_end(quantity: str, end: float) -> str:
+    """``heading 1.9° at T``; beyond the small-angle model: ``heading > 30° at T``."""
+    if quantity == "heading":
+        return f"heading {end:.3g}° at T" if end <= HEADING_LIMIT_DEG else f"heading > {HEADING_LIMIT_DEG:g}° at T"
+    return f"tilt {end:.3g}′ at T"
 
 
 def _decimate(t: np.ndarray, *ys: np.ndarray) -> list[np.ndarray]:

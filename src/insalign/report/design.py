@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from insalign.core import units
-from insalign.engine.design import Design
+from insalign.engine.design import HEADING_LIMIT_DEG, Design
 from insalign.report.plots import log_axis, new_figure, save
 
 #: line style per procedure (colour: per IMU)
@@ -99,16 +99,24 @@ def design_figure(design: Design, path: Path, dpi: int = 110) -> Path:
             v = tg.si / (units.DEG if name == "heading" else units.ARCMIN)
             ax.axhline(v, color="red", ls="--", lw=1.0)
             values = np.r_[values, v] if values is not None else np.array([v])
+        if name == "heading" and values is not None:               # beyond the small-angle model: a grey band
+            values = np.minimum(values, 2 * HEADING_LIMIT_DEG)
         log_axis(ax, values)
+        if name == "heading" and values is not None and values.max() > HEADING_LIMIT_DEG:
+            top = ax.get_ylim()[1]
+            ax.axhspan(HEADING_LIMIT_DEG, top, color="0.88", zorder=0)
+            ax.text(ax.get_xlim()[0], HEADING_LIMIT_DEG, f" no gyrocompassing (> {HEADING_LIMIT_DEG:g}°)",
+                    fontsize=6, va="bottom")
         ax.set_xlabel("time after the TRIAD window [s]", fontsize=8)
         ax.set_ylabel(f"{name} σ [{unit}]", fontsize=8)
         ax.set_title(f"{name} σ at latitude {lat:g}°" + (f" (target {tg.shown})" if tg else ""), fontsize=9)
         ax.grid(True, which="both", lw=0.3, alpha=0.5)
         ax.tick_params(labelsize=7)
-    ax_h.legend(fontsize=6, loc="lower left")
     # time to target against latitude; "never" at the top of the axis
     top = s.max_time_s * 2.0
-    for imu in s.imus:
+    span = max(s.latitudes_deg) - min(s.latitudes_deg) or 10.0
+    for i, imu in enumerate(s.imus):
+        dx = (i - (len(s.imus) - 1) / 2) * 0.012 * span              # the "never" marks of the IMUs side by side
         for proc in s.procedures:
             rows = sorted((c for c in design.cases if c.imu == imu.label and c.procedure == proc),
                           key=lambda c: c.latitude_deg)
@@ -118,7 +126,7 @@ def design_figure(design: Design, path: Path, dpi: int = 110) -> Path:
             ax_l.plot(x, y, marker="o", ms=4, label=f"{imu.label}, {proc}", **kw)
             nx = [c.latitude_deg for c in rows if not c.met]
             if nx:
-                ax_l.plot(nx, [top] * len(nx), marker="v", ls="none", ms=5, color=colours[imu.label])
+                ax_l.plot(np.add(nx, dx), [top] * len(nx), marker="v", ls="none", ms=5, color=colours[imu.label])
     ax_l.set_yscale("log")
     ax_l.axhline(s.max_time_s, color="0.4", lw=0.8)
     ax_l.text(ax_l.get_xlim()[0], top, " never (▼)", fontsize=7, va="bottom")
