@@ -16,14 +16,8 @@ import yaml
 from insalign.core import units
 from insalign.core.states import BIAS, DRIFT, PSI
 from insalign.engine.covariance import riccati, sigma_history
-from insalign.engine.design import (
-    case_overrides,
-    case_scenario,
-    make_space,
-    met_from,
-    parse_target,
-    run_design,
-)
+from insalign.engine.design import met_from, run_design
+from insalign.engine.design_space import case_overrides, case_scenario, make_space, parse_target
 from insalign.scenario.config import ConfigError, load_scenario, scenario_from_dict
 from insalign.scenario.plan import make_plan
 

@@ -419,7 +419,8 @@ def design(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress")] = False,
 ):
     """Which IMU, how long, which procedure for a target σ: time to target per IMU × latitude × procedure."""
-    from insalign.engine.design import make_space, run_design, unreachable
+    from insalign.engine.design import run_design, unreachable
+    from insalign.engine.design_space import make_space
 
     if scenario is not None:
         base = _load(scenario, list(set_))

@@ -34,6 +34,7 @@ import yaml
 from insalign.core.files import atomic_write
 from insalign.core.states import layout_for, layout_from_names
 from insalign.filter import kalman
+from insalign.filter import riccati as rc
 from insalign.io.store import write_header
 from insalign.physics.error_model import Discretisation
 from insalign.physics.measurements import Aiding
@@ -144,8 +145,6 @@ def sigma_history(plan: Plan, states: slice, schedule: Sequence[tuple] | None = 
     Returns ``time_s`` (K,) (step k at k·Δt after the TRIAD window; row 0 is P(0)),
     ``sigma`` (K, len(states)) and the final posterior P (n, n).
     """
-    from insalign.filter import riccati as rc
-
     steps = rc.riccati_steps if backend == "compiled" else rc.riccati_steps_numpy
     pieces = transitions(plan, schedule)
     total = sum(n for _, n in pieces)
@@ -158,7 +157,7 @@ def sigma_history(plan: Plan, states: slice, schedule: Sequence[tuple] | None = 
     sig[0] = np.sqrt(np.diag(P))[first:stop]
     k = 1
     for Phi, n in pieces:
-        steps(P, np.ascontiguousarray(Phi), Qd, H, R, n, first, sig, k)
+        steps(P, np.ascontiguousarray(Phi), Qd, H, R, n, first, sig[k:k + n])
         k += n
     return np.arange(total + 1) * plan.step_dt_s, sig, P
 

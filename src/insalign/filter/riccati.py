@@ -73,11 +73,12 @@ def _inverse_spd(S, Sinv, work):
 
 
 @kernel
-def riccati_steps(P, Phi, Qd, H, R, n, first, sig, k0):
+def riccati_steps(P, Phi, Qd, H, R, n, first, sig):
     """Advance P (N, N) in place by ``n`` steps of (Φ, Q_d full (N, N), H (m, N), R (m,));
     after step j write ``√P⁺_ii`` of the states ``first … first + sig.shape[1] − 1`` to
-    ``sig[k0 + j]``. Φ and H are sparse (the error model's blocks): only their non-zeros are
-    multiplied (exact zeros skipped: the sums are unchanged but for their order)."""
+    ``sig[j]`` (sig (≥ n, c): a slice of the whole history). Φ and H are sparse (the error
+    model's blocks): only their non-zeros are multiplied (the exact zeros skipped change no sum
+    but the order of its terms)."""
     N = P.shape[0]
     m = H.shape[0]
     c_out = sig.shape[1]
@@ -154,10 +155,10 @@ def riccati_steps(P, Phi, Qd, H, R, n, first, sig, k0):
                 P[r, c] = v
                 P[c, r] = v
         for i in range(c_out):
-            sig[k0 + j, i] = math.sqrt(P[first + i, first + i])
+            sig[j, i] = math.sqrt(P[first + i, first + i])
 
 
-def riccati_steps_numpy(P, Phi, Qd, H, R, n, first, sig, k0):
+def riccati_steps_numpy(P, Phi, Qd, H, R, n, first, sig):
     """Plain twin of :func:`riccati_steps`: :func:`kalman.predict` and :func:`kalman.update`."""
     x = np.zeros((1, P.shape[0]))
     nu = np.zeros((1, H.shape[0]))
@@ -166,5 +167,5 @@ def riccati_steps_numpy(P, Phi, Qd, H, R, n, first, sig, k0):
     for j in range(int(n)):
         x, Pb = kalman.predict(x, Pb, Phi[None], Qd)
         x, Pb, _ = kalman.update(x, Pb, nu, H, R)
-        sig[k0 + j] = np.sqrt(np.diag(Pb[0]))[first:first + c]
+        sig[j] = np.sqrt(np.diag(Pb[0]))[first:first + c]
     P[:, :] = Pb[0]

@@ -107,6 +107,20 @@ def steady_state_misalignment(C_body_from_ned: np.ndarray, accel_bias_body: np.n
                      drift_ned[1] / (omega * math.cos(lat)) - math.tan(lat) * bias_ned[1] / g])
 
 
+def steady_state_sigma(C_body_from_ned: np.ndarray, P_bias_drift: np.ndarray, gravity_mps2: float,
+                       latitude_rad: float, earth_rate_ned: np.ndarray) -> np.ndarray:
+    """σ (3,) (rad, NED) of :func:`steady_state_misalignment` for biases of covariance
+    ``P_bias_drift`` (6, 6): [∇_b (m/s²), ε_b (rad/s)], body axes. Ψ_ss is linear in them: its
+    map L (3, 6) is read off the closed form column by column and σ² = diag(L P Lᵀ). This is the
+    one-attitude floor of a velocity-aided alignment: tilt ∇/g, heading ε_E/(Ω cos λ) − tan λ ∇_E/g."""
+    L = np.empty((3, 6))
+    for j in range(6):
+        e = np.zeros(6)
+        e[j] = 1.0
+        L[:, j] = steady_state_misalignment(C_body_from_ned, e[:3], e[3:], gravity_mps2, latitude_rad, earth_rate_ned)
+    return np.sqrt(np.diag(L @ np.asarray(P_bias_drift, float) @ L.T))
+
+
 def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, drift_var: np.ndarray,
                        accel_noise_var: np.ndarray, gyro_noise_var: np.ndarray, n_window: int,
                        velocity_var: np.ndarray) -> np.ndarray:
