@@ -87,6 +87,7 @@ def riccati_steps(P, Phi, Qd, H, R, n, first, sig):
     _nonzeros(Phi, fc, fcols, fvals)
     _nonzeros(H, hc, hcols, hvals)
     A = np.empty((N, N))
+    AT = np.empty((N, N))
     Pm = np.empty((N, N))
     PHT = np.empty((N, m))
     S = np.empty((m, m))
@@ -95,6 +96,9 @@ def riccati_steps(P, Phi, Qd, H, R, n, first, sig):
     K = np.empty((N, m))
     AP = np.empty((N, N))
     APHT = np.empty((N, m))
+    HP = np.empty((m, N))
+    KT = np.empty((m, N))
+    T = np.empty((N, N))
     for j in range(n):
         for i in range(N):                                   # A = Φ P
             for c in range(N):
@@ -103,12 +107,18 @@ def riccati_steps(P, Phi, Qd, H, R, n, first, sig):
                 k, v = fcols[i, t], fvals[i, t]
                 for c in range(N):
                     A[i, c] += v * P[k, c]
-        for r in range(N):                                   # P⁻ = A Φᵀ + Q_d
-            for i in range(N):
-                s = 0.0
-                for t in range(fc[i]):
-                    s += A[r, fcols[i, t]] * fvals[i, t]
-                Pm[r, i] = s + Qd[r, i]
+        for r in range(N):                                   # Aᵀ = P Φᵀ (P symmetric)
+            for c in range(N):
+                AT[c, r] = A[r, c]
+        for i in range(N):                                   # P⁻ = Φ Aᵀ + Q_d, row by row
+            for c in range(N):
+                Pm[i, c] = 0.0
+            for t in range(fc[i]):
+                k, v = fcols[i, t], fvals[i, t]
+                for c in range(N):
+                    Pm[i, c] += v * AT[k, c]
+            for c in range(N):
+                Pm[i, c] += Qd[i, c]
         for r in range(N):                                   # P⁻ Hᵀ
             for a in range(m):
                 s = 0.0
@@ -128,12 +138,17 @@ def riccati_steps(P, Phi, Qd, H, R, n, first, sig):
                 for b in range(m):
                     s += PHT[r, b] * Sinv[b, a]
                 K[r, a] = s
-        for r in range(N):                                   # A P⁻ = P⁻ − K (H P⁻), H P⁻ = (P⁻ Hᵀ)ᵀ
+        for a in range(m):                                   # H P⁻ = (P⁻ Hᵀ)ᵀ, Kᵀ
             for c in range(N):
-                s = 0.0
-                for a in range(m):
-                    s += K[r, a] * PHT[c, a]
-                AP[r, c] = Pm[r, c] - s
+                HP[a, c] = PHT[c, a]
+                KT[a, c] = K[c, a]
+        for r in range(N):                                   # A P⁻ = P⁻ − K (H P⁻), row by row
+            for c in range(N):
+                AP[r, c] = Pm[r, c]
+            for a in range(m):
+                g = K[r, a]
+                for c in range(N):
+                    AP[r, c] -= g * HP[a, c]
         for r in range(N):                                   # A P⁻ Hᵀ
             for a in range(m):
                 s = 0.0
@@ -141,17 +156,17 @@ def riccati_steps(P, Phi, Qd, H, R, n, first, sig):
                     s += AP[r, hcols[a, t]] * hvals[a, t]
                 APHT[r, a] = s
         for r in range(N):                                   # P⁺ = A P⁻ − (A P⁻ Hᵀ) Kᵀ + K R Kᵀ
+            for c in range(N):
+                T[r, c] = AP[r, c]
+            for a in range(m):
+                g1, g2 = APHT[r, a], K[r, a] * R[a]
+                for c in range(N):
+                    T[r, c] -= g1 * KT[a, c]
+                for c in range(N):
+                    T[r, c] += g2 * KT[a, c]
+        for r in range(N):                                   # P ← ½ (P⁺ + P⁺ᵀ)
             for c in range(r, N):
-                s1 = 0.0
-                s2 = 0.0
-                s3 = 0.0
-                s4 = 0.0
-                for a in range(m):
-                    s1 += APHT[r, a] * K[c, a]
-                    s2 += K[r, a] * R[a] * K[c, a]
-                    s3 += APHT[c, a] * K[r, a]
-                    s4 += K[c, a] * R[a] * K[r, a]
-                v = 0.5 * ((AP[r, c] - s1 + s2) + (AP[c, r] - s3 + s4))
+                v = 0.5 * (T[r, c] + T[c, r])
                 P[r, c] = v
                 P[c, r] = v
         for i in range(c_out):
