@@ -194,3 +194,18 @@ def test_search_covers_the_product_and_ranks_met_cases_by_time():
 def test_bad_targets(text, words):
     with pytest.raises(ConfigError, match=words):
         parse_target(text)
+
+
+def test_cli_table_figure_and_no_overwrite(tmp_path):
+    fig = tmp_path / "design.png"
+    argv = align_command() + ["design", "--target", "heading_deg=0.1", "--procedure", "static,magnetometer",
+                              "--max-time-s", "5", "--plot", str(fig)]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "time to target" in r.stdout and "magnetometer" in r.stdout and f"figure: {fig}" in r.stdout
+    assert "design: cases" in r.stderr                                 # the progress bar (no -q)
+    png = fig.read_bytes()
+    assert png.startswith(b"\x89PNG")
+    r = subprocess.run(argv + ["-q"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr == f"error: {fig}: exists; pass --force to overwrite it\n"
+    assert fig.read_bytes() == png

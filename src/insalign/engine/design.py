@@ -144,6 +144,7 @@ class Design:
     space: Space
     scenario_name: str
     scenario_path: str
+    scenario_yaml: str
     cases: list[CaseResult]
     step_dt_s: float
     triad_window_s: float
@@ -156,6 +157,7 @@ class Design:
         s = self.space
         return {
             "inputs": {"scenario": self.scenario_path, "scenario_name": self.scenario_name,
+                       "scenario_yaml": self.scenario_yaml,
                        "targets": {t.name: t.value for t in s.targets},
                        "imus": [{"label": i.label, "source": i.source} for i in s.imus],
                        "latitudes_deg": list(s.latitudes_deg), "procedures": list(s.procedures),
@@ -306,7 +308,7 @@ def run_design(base: Scenario, space: Space, *, scenario_path: str = "<defaults>
                            "motion": f"--procedure {proc}", "magnetometer.enabled": f"--procedure {proc}"}
                 case = CaseResult(imu.label, lat, proc, o, command_line(scenario_path, o))
                 try:
-                    if proc == "two-position":
+                    if proc == "two-position" and not base.filter.estimate_scale_factors:
                         static = case_overrides(base, imu, lat, "static", space)
                         folded = fold_scale_factors(base, case_scenario(base, static, origins), space.turn_deg)
                         if folded is not None:
@@ -340,7 +342,7 @@ def run_design(base: Scenario, space: Space, *, scenario_path: str = "<defaults>
     cases = [c for c, _ in planned]
     _rank(cases, space)
     any_plan = next((p for _, p in planned if p is not None), None)
-    return Design(space, base.name, scenario_path, cases,
+    return Design(space, base.name, scenario_path, base.to_yaml(), cases,
                   any_plan.step_dt_s if any_plan else 1.0 / base.ins.output_rate_hz,
                   base.ins.triad_window_s if base.ins.alignment != "given" else 0.0, base.site.latitude_deg)
 
