@@ -465,8 +465,9 @@ def design(
 
 
 class _CaseProgress:
-    """Cases done of the search, a rich bar on stderr, started at the first count (after every
-    case's scenario is validated, so a bad input prints its one line alone); silent when disabled."""
+    """The search's progress, a rich bar on stderr (scenarios planned, then cases computed),
+    started at the first count — after every case's scenario is validated, so that a bad input
+    prints its one line alone; silent when disabled."""
 
     def __init__(self, total: int, enabled: bool) -> None:
         self.total, self.enabled = total, enabled
@@ -475,18 +476,18 @@ class _CaseProgress:
     def __enter__(self):
         return self
 
-    def update(self, done: int, total: int) -> None:
+    def update(self, done: int, total: int, what: str = "cases") -> None:
         if not self.enabled:
             return
         if self._p is None:
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-            self._p = Progress(TextColumn("design: cases"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                               console=Console(stderr=True), transient=False)
+            self._p = Progress(TextColumn("design: {task.description:8}"), BarColumn(), MofNCompleteColumn(),
+                               TimeElapsedColumn(), console=Console(stderr=True), transient=False)
             self._p.__enter__()
-            self._task = self._p.add_task("cases", total=total)
-        self._p.update(self._task, completed=done, total=total)
+            self._task = self._p.add_task(what, total=total)
+        self._p.update(self._task, completed=done, total=total, description=what)
 
     def __exit__(self, *exc):
         if self._p is not None:

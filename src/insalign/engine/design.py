@@ -293,12 +293,12 @@ def _rank(cases: list[CaseResult], space: Space) -> None:
         c.rank = i + 1
 
 
-def run_design(base: Scenario, space: Space, *, scenario_path: str = "<defaults>", n_jobs: int = -1,
-               progress: Callable[[int, int], None] | None = None, backend: str = "compiled") -> Design:
-    """Every case of ``space`` on ``base``: scenarios validated first (a bad latitude or IMU is a
-    :class:`ConfigError` before anything runs), then the recursions on ``n_jobs`` threads (the
-    compiled kernel releases the GIL)."""
-    planned: list[tuple[CaseResult, Plan | None]] = []
+def plan_cases(base: Scenario, space: Space,
+               scenario_path: str = "<defaults>") -> list[tuple[CaseResult, Scenario | None]]:
+    """Every case of ``space`` with its validated scenario (None: a magnetometer case the site
+    cannot have, e.g. the blackout zone; the case says why). Any other invalid case is a
+    :class:`ConfigError` naming the option that chose it."""
+    out: list[tuple[CaseResult, Scenario | None]] = []
     for imu in space.imus:
         for lat in space.latitudes_deg:
             for proc in space.procedures:
@@ -314,35 +314,46 @@ def run_design(base: Scenario, space: Space, *, scenario_path: str = "<defaults>
                         if folded is not None:
                             o["imu"], case.extra["note"] = folded
                             case.command = command_line(scenario_path, o)
-                    sc = case_scenario(base, o, origins)
+                    out.append((case, case_scenario(base, o, origins)))
                 except ConfigError as err:
                     if proc != "magnetometer":
                         raise
                     case.error = case.reason = f"{err}"        # e.g. the blackout zone: no heading to measure
                     case.short = "not computed (see the JSON)"
-                    planned.append((case, None))
-                    continue
-                planned.append((case, make_plan(sc)))
+                    out.append((case, None))
+    return out
+
+
+def run_design(base: Scenario, space: Space, *, scenario_path: str = "<defaults>", n_jobs: int = -1,
+               progress: Callable[[int, int, str], None] | None = None, backend: str = "compiled") -> Design:
+    """Every case of ``space`` on ``base``: the scenarios validated first (:func:`plan_cases`:
+    a bad latitude or IMU is a :class:`ConfigError` before anything runs and before the first
+    ``progress(done, total, what)``), then planned, then the recursions on ``n_jobs`` threads
+    (the compiled kernel releases the GIL)."""
+    cases = plan_cases(base, space, scenario_path)
+    tick = progress or (lambda done, total, what: None)
+    total = len(cases)
+    planned = []
+    for i, (c, sc) in enumerate(cases):
+        tick(i, total, "planning")
+        planned.append((c, None if sc is None else make_plan(sc)))
     todo = [(c, p) for c, p in planned if p is not None]
     workers = max(1, min(os.cpu_count() or 1, len(todo) or 1) if n_jobs == -1 else int(n_jobs))
-    done = len(planned) - len(todo)
-    if progress:
-        progress(done, len(planned))
+    done = total - len(todo)
+    tick(done, total, "cases")
     if todo and backend == "compiled":
         evaluate(*todo[0], space, backend)                      # compiles (or loads) the kernel once
         todo = todo[1:]
         done += 1
-        if progress:
-            progress(done, len(planned))
+        tick(done, total, "cases")
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for _ in pool.map(lambda cp: evaluate(cp[0], cp[1], space, backend), todo):
             done += 1
-            if progress:
-                progress(done, len(planned))
-    cases = [c for c, _ in planned]
-    _rank(cases, space)
+            tick(done, total, "cases")
+    results = [c for c, _ in planned]
+    _rank(results, space)
     any_plan = next((p for _, p in planned if p is not None), None)
-    return Design(space, base.name, scenario_path, base.to_yaml(), cases,
+    return Design(space, base.name, scenario_path, base.to_yaml(), results,
                   any_plan.step_dt_s if any_plan else 1.0 / base.ins.output_rate_hz,
                   base.ins.triad_window_s if base.ins.alignment != "given" else 0.0, base.site.latitude_deg)
 

@@ -14,10 +14,10 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from insalign.core import units
+from insalign.core import earth, units
+from insalign.core.rotations import C_ned_from_body_euler
 from insalign.physics.imu_spec import PRESET_NAMES
 from insalign.scenario.config import ConfigError, Scenario, read_scenario_data, scenario_from_dict
-from insalign.scenario.plan import make_plan
 
 PROCEDURES = ("static", "two-position", "magnetometer")
 #: target name → (quantity, SI per unit, unit label)
@@ -234,12 +234,13 @@ def fold_scale_factors(base: Scenario, sc: Scenario, turn_deg: float) -> tuple[d
                                                         im.gyro_scale_factor_ppm, im.gyro_scale_factor_sigma_ppm)]
     if not any(np.any(v != 0) for v in sf):
         return None
-    plan = make_plan(sc)
-    f_b = np.abs(plan.C_body_from_ned @ -plan.gravity_ned) / units.MILLI_G            # mg per unit scale factor
+    a = sc.attitude
+    C_nb = C_ned_from_body_euler(a.roll_deg * units.DEG, a.pitch_deg * units.DEG, a.yaw_deg * units.DEG)
+    f_b = C_nb.T @ -earth.gravity_ned(sc.site.latitude_deg * units.DEG, sc.site.height_m) / units.MILLI_G   # mg
     block = im.model_dump(mode="json")
     block.pop("preset", None)
-    mean = np.asarray(im.accel_bias_mg, float) + sf[0] * 1e-6 * f_b * np.sign(plan.C_body_from_ned @ -plan.gravity_ned)
-    sigma = np.hypot(np.asarray(im.accel_bias_sigma_mg or (0.0,) * 3, float), sf[1] * 1e-6 * f_b)
+    mean = np.asarray(im.accel_bias_mg, float) + sf[0] * 1e-6 * f_b
+    sigma = np.hypot(np.asarray(im.accel_bias_sigma_mg or (0.0,) * 3, float), sf[1] * 1e-6 * np.abs(f_b))
     block.update({"accel_bias_mg": mean.tolist(), "accel_bias_sigma_mg": sigma.tolist(),
                   "accel_scale_factor_ppm": [0.0] * 3, "accel_scale_factor_sigma_ppm": None,
                   "gyro_scale_factor_ppm": [0.0] * 3, "gyro_scale_factor_sigma_ppm": None})
