@@ -170,6 +170,8 @@ def make_space(base: Scenario, *, targets: Sequence[str], imus: Sequence[str] = 
     T = base.duration_s if max_time_s is None else float(max_time_s)
     if not (math.isfinite(T) and 0 < T <= 86400.0):
         raise ConfigError(f"--max-time-s {T:g}: expects 0 < T ≤ 86400 s")
+    if round(T * base.ins.output_rate_hz) < 1:
+        raise ConfigError(f"--max-time-s {T:g}: shorter than one filter step ({1 / base.ins.output_rate_hz:g} s)")
     if "two-position" in pr and not (0 < switch_s < T):
         raise ConfigError(f"--switch-s {switch_s:g}: the first position must end inside the budget "
                           f"(0 < switch < --max-time-s {T:g})")
