@@ -45,6 +45,7 @@ import numpy as np
 
 from insalign.core import units
 from insalign.core.states import BIAS, DRIFT, PSI
+from insalign.engine.batch import engine_name
 from insalign.engine.covariance import sigma_history
 from insalign.engine.design_space import (
     END_UNITS,
@@ -325,11 +326,13 @@ def plan_cases(base: Scenario, space: Space,
 
 
 def run_design(base: Scenario, space: Space, *, scenario_path: str = "<defaults>", n_jobs: int = -1,
-               progress: Callable[[int, int, str], None] | None = None, backend: str = "compiled") -> Design:
+               progress: Callable[[int, int, str], None] | None = None, backend: str | None = None) -> Design:
     """Every case of ``space`` on ``base``: the scenarios validated first (:func:`plan_cases`:
     a bad latitude or IMU is a :class:`ConfigError` before anything runs and before the first
     ``progress(done, total, what)``), then planned, then the recursions on ``n_jobs`` threads
-    (the compiled kernel releases the GIL)."""
+    (the compiled kernel releases the GIL). ``backend``: ``compiled`` or ``reference`` (the plain
+    twin), default ``$INSALIGN_ENGINE`` or ``compiled``."""
+    backend = engine_name(backend)
     cases = plan_cases(base, space, scenario_path)
     tick = progress or (lambda done, total, what: None)
     total = len(cases)
