@@ -209,3 +209,14 @@ def test_cli_table_figure_and_no_overwrite(tmp_path):
     r = subprocess.run(argv + ["-q"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert r.returncode == 2 and r.stderr == f"error: {fig}: exists; pass --force to overwrite it\n"
     assert fig.read_bytes() == png
+
+
+def test_the_reference_backend_gives_the_same_answers():
+    base = load_scenario(DEFAULT)
+    space = make_space(base, targets=["heading_deg=0.2", "tilt_arcmin=0.5"], imus=["preset:navigation"],
+                       latitudes=["45"], procedures=["static,magnetometer"], max_time_s=40)
+    fast, plain = (run_design(base, space, backend=b).cases for b in ("compiled", "reference"))
+    for a, b in zip(fast, plain, strict=True):
+        assert a.met and (a.step, a.per_target.keys()) == (b.step, b.per_target.keys())
+        assert a.time_s == pytest.approx(b.time_s, rel=1e-9)
+        assert a.sigma_end == pytest.approx(b.sigma_end, rel=1e-9)
