@@ -29,14 +29,14 @@ def main(path: str) -> None:
         d = json.load(f)
     inp = d["inputs"]
     lats = inp["latitudes_deg"]
-    by = {(c["imu"], c["procedure"], c["latitude_deg"]): c for c in d["cases"]}
+    by = {(c["imu"], c["label"], c["latitude_deg"]): c for c in d["cases"]}
     targets = ", ".join(f"{k} = {v:g}" for k, v in inp["targets"].items())
     print(f"Time to {targets} (every target held to the end of {inp['max_time_s']:g} s; after the "
           f"{inp['triad_window_s']:g} s TRIAD window):\n")
     print("| IMU | procedure | " + " | ".join(f"{lat:g}°" for lat in lats) + " |")
     print("|---|---|" + "---:|" * len(lats))
     for imu in inp["imus"]:
-        for proc in inp["procedures"]:
+        for proc in inp["variants"]:
             cells = [cell(by[(imu["label"], proc, lat)]) for lat in lats]
             print(f"| `{imu['label']}` | {proc} | " + " | ".join(cells) + " |")
 

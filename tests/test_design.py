@@ -220,3 +220,23 @@ def test_the_reference_backend_gives_the_same_answers():
         assert a.met and (a.step, a.per_target.keys()) == (b.step, b.per_target.keys())
         assert a.time_s == pytest.approx(b.time_s, rel=1e-9)
         assert a.sigma_end == pytest.approx(b.sigma_end, rel=1e-9)
+
+
+def test_several_switch_times_are_one_case_each():
+    base = load_scenario(DEFAULT)
+    space = make_space(base, targets=["heading_deg=0.1"], imus=["preset:navigation"], latitudes=["70"],
+                       procedures=["static,two-position"], max_time_s=400, switch_s=["30,120"])
+    assert [v.label for v in space.variants] == ["static", "two-position 30 s", "two-position 120 s"]
+    design = run_design(base, space)
+    by = {c.label: c for c in design.cases}
+    assert by["two-position 30 s"].switch_s == 30.0 and by["two-position 120 s"].switch_s == 120.0
+    dwell = [c.overrides["motion"]["positions"][0]["dwell_s"] for c in (by["two-position 30 s"],
+                                                                       by["two-position 120 s"])]
+    assert dwell == [30.0, 120.0]
+    # until the switch a two-position case is the static one (but for the gyro scale factor, left
+    # out of its IMU: s_g ⊙ ω_ie, 5 ppm of Earth rate, in the drift σ)
+    static, early = by["static"], by["two-position 30 s"]
+    before = static.t_plot <= 29.0
+    assert np.array_equal(early.t_plot[before], static.t_plot[before])
+    np.testing.assert_allclose(early.heading_plot[before], static.heading_plot[before], rtol=1e-6)
+    assert not np.allclose(early.heading_plot[-1], static.heading_plot[-1], rtol=0.05)     # then it is not

@@ -406,7 +406,8 @@ def design(
     max_time_s: Annotated[float | None, typer.Option("--max-time-s", help="time budget after the TRIAD "
                                                                          "window (default: the scenario's "
                                                                          "duration_s)")] = None,
-    switch_s: Annotated[float, typer.Option("--switch-s", help="two-position: time in the first position")] = 60.0,
+    switch_s: Annotated[list[str], typer.Option("--switch-s", help="two-position: time in the first position, s "
+                                                                  "(comma-separated: one case each)")] = ["60"],  # noqa: B006
     turn_deg: Annotated[float, typer.Option("--turn-deg", help="two-position: yaw turn to the second")] = 90.0,
     scenario: Annotated[Path | None, typer.Option("--scenario", help="scenario YAML giving the defaults (site, "
                                                                     "attitude, IMU, filter)")] = None,

@@ -109,6 +109,8 @@ class CaseResult:
     procedure: str
     overrides: dict
     command: str
+    switch_s: float | None = None           #: two-position: time in the first position, s
+    label: str = ""                         #: the procedure as shown (``two-position 30 s``)
     triad_window_s: float = 0.0
     step_dt_s: float = 0.04
     #: per target name: {"step", "time_s"} or None (never within the budget)
@@ -133,6 +135,7 @@ class CaseResult:
 
     def to_dict(self) -> dict:
         return {"rank": self.rank, "imu": self.imu, "latitude_deg": self.latitude_deg, "procedure": self.procedure,
+                "label": self.label or self.procedure, "switch_s": self.switch_s,
                 "met": self.met, "time_s": self.time_s, "step": self.step,
                 "total_s": None if self.time_s is None else self.time_s + self.triad_window_s,
                 "per_target": self.per_target, "sigma_end": self.sigma_end, "floor": self.floor,
@@ -162,7 +165,8 @@ class Design:
                        "targets": {t.name: t.value for t in s.targets},
                        "imus": [{"label": i.label, "source": i.source} for i in s.imus],
                        "latitudes_deg": list(s.latitudes_deg), "procedures": list(s.procedures),
-                       "max_time_s": s.max_time_s, "switch_s": s.switch_s, "turn_deg": s.turn_deg,
+                       "variants": [v.label for v in s.variants],
+                       "max_time_s": s.max_time_s, "switch_s": list(s.switch_s), "turn_deg": s.turn_deg,
                        "step_dt_s": self.step_dt_s, "triad_window_s": self.triad_window_s},
             "definitions": {"heading": "posterior σ(ψ_D)", "tilt": "posterior √((σ(ψ_N)² + σ(ψ_E)²)/2)",
                             "time_s": "first time from which every target holds to the end of the budget, "
@@ -302,12 +306,13 @@ def plan_cases(base: Scenario, space: Space,
     out: list[tuple[CaseResult, Scenario | None]] = []
     for imu in space.imus:
         for lat in space.latitudes_deg:
-            for proc in space.procedures:
-                o = case_overrides(base, imu, lat, proc, space)
+            for var in space.variants:
+                proc = var.procedure
+                o = case_overrides(base, imu, lat, proc, space, var.switch_s)
                 origins = {"site.latitude_deg": f"--latitude-deg {lat:g}", "imu": f"--imu {imu.source}",
                            "filter.qd": f"--imu {imu.source}", "filter.p0.biases": f"--imu {imu.source}",
                            "motion": f"--procedure {proc}", "magnetometer.enabled": f"--procedure {proc}"}
-                case = CaseResult(imu.label, lat, proc, o, command_line(scenario_path, o))
+                case = CaseResult(imu.label, lat, proc, o, command_line(scenario_path, o), var.switch_s, var.label)
                 try:
                     if proc == "two-position" and not base.filter.estimate_scale_factors:
                         static = case_overrides(base, imu, lat, "static", space)

@@ -132,25 +132,48 @@ def parse_latitude(text: str) -> float:
 
 
 @dataclass(frozen=True)
+class Variant:
+    """A procedure as searched: two-position once per switch time."""
+
+    procedure: str
+    switch_s: float | None = None
+    label: str = ""
+
+
+@dataclass(frozen=True)
 class Space:
-    """The search: targets, IMUs, latitudes (deg), procedures, time budget and two-position timing."""
+    """The search: targets, IMUs, latitudes (deg), procedures, time budget and two-position timing
+    (one or more times in the first position, ``switch_s``)."""
 
     targets: tuple[Target, ...]
     imus: tuple[ImuChoice, ...]
     latitudes_deg: tuple[float, ...]
     procedures: tuple[str, ...]
     max_time_s: float
-    switch_s: float = 60.0
+    switch_s: tuple[float, ...] = (60.0,)
     turn_deg: float = 90.0
 
     @property
+    def variants(self) -> tuple[Variant, ...]:
+        """The procedures with each two-position switch time (labelled ``two-position 30 s`` when
+        there are several)."""
+        out = []
+        for p in self.procedures:
+            if p != "two-position":
+                out.append(Variant(p, None, p))
+                continue
+            for sw in self.switch_s:
+                out.append(Variant(p, sw, p if len(self.switch_s) == 1 else f"{p} {sw:g} s"))
+        return tuple(out)
+
+    @property
     def n_cases(self) -> int:
-        return len(self.imus) * len(self.latitudes_deg) * len(self.procedures)
+        return len(self.imus) * len(self.latitudes_deg) * len(self.variants)
 
 
 def make_space(base: Scenario, *, targets: Sequence[str], imus: Sequence[str] = (), latitudes: Sequence[str] = (),
-               procedures: Sequence[str] = (), max_time_s: float | None = None, switch_s: float = 60.0,
-               turn_deg: float = 90.0) -> Space:
+               procedures: Sequence[str] = (), max_time_s: float | None = None,
+               switch_s: Sequence[str] | float = (60.0,), turn_deg: float = 90.0) -> Space:
     """The validated search space from option texts; defaults from the scenario (its IMU, its
     latitude, ``static``, its ``duration_s``)."""
     tg = [parse_target(t) for t in split_list(targets, "--target")] if targets else []
@@ -172,12 +195,20 @@ def make_space(base: Scenario, *, targets: Sequence[str], imus: Sequence[str] = 
         raise ConfigError(f"--max-time-s {T:g}: expects 0 < T ≤ 86400 s")
     if round(T * base.ins.output_rate_hz) < 1:
         raise ConfigError(f"--max-time-s {T:g}: shorter than one filter step ({1 / base.ins.output_rate_hz:g} s)")
-    if "two-position" in pr and not (0 < switch_s < T):
-        raise ConfigError(f"--switch-s {switch_s:g}: the first position must end inside the budget "
-                          f"(0 < switch < --max-time-s {T:g})")
+    texts = [str(switch_s)] if isinstance(switch_s, (int, float)) else [str(v) for v in switch_s]
+    sw = []
+    for text in split_list(texts, "--switch-s"):
+        try:
+            v = float(text)
+        except ValueError:
+            raise ConfigError(f"--switch-s {text}: not a number") from None
+        if "two-position" in pr and not (math.isfinite(v) and 0 < v < T):
+            raise ConfigError(f"--switch-s {text}: the first position must end inside the budget "
+                              f"(0 < switch < --max-time-s {T:g})")
+        sw.append(v)
     if "two-position" in pr and not (0 < abs(turn_deg) <= 180):
         raise ConfigError(f"--turn-deg {turn_deg:g}: expects 0 < |turn| ≤ 180°")
-    return Space(tuple(tg), tuple(im), tuple(lat), tuple(pr), T, float(switch_s), float(turn_deg))
+    return Space(tuple(tg), tuple(im), tuple(lat), tuple(pr), T, tuple(sw), float(turn_deg))
 
 
 # --------------------------------------------------------------------------------------------- cases
@@ -187,9 +218,11 @@ def _steps(seconds: float, rate_hz: float) -> float:
     return round(seconds * rate_hz) / rate_hz
 
 
-def case_overrides(base: Scenario, imu: ImuChoice, latitude_deg: float, procedure: str, space: Space) -> dict:
+def case_overrides(base: Scenario, imu: ImuChoice, latitude_deg: float, procedure: str, space: Space,
+                   switch_s: float | None = None) -> dict:
     """The ``--set`` keys that turn ``base`` into this case (``align covariance BASE --set K=V …``
-    computes the same recursion)."""
+    computes the same recursion); ``switch_s``: two-position's time in the first position
+    (default the first of the space's)."""
     rate = base.ins.output_rate_hz
     T = _steps(space.max_time_s, rate)
     o: dict = {"site.latitude_deg": latitude_deg, "output.record_every": 1}
@@ -204,12 +237,12 @@ def case_overrides(base: Scenario, imu: ImuChoice, latitude_deg: float, procedur
         a = base.attitude
         yaw2 = (a.yaw_deg + space.turn_deg + 180.0) % 360.0 - 180.0
         first = {"roll_deg": a.roll_deg, "pitch_deg": a.pitch_deg, "yaw_deg": a.yaw_deg,
-                 "dwell_s": _steps(space.switch_s, rate)}
+                 "dwell_s": _steps(space.switch_s[0] if switch_s is None else switch_s, rate)}
         second = {"roll_deg": a.roll_deg, "pitch_deg": a.pitch_deg, "yaw_deg": yaw2, "dwell_s": 1.0 / rate}
         slew = profile_length_s([first, second], base.motion.slew_rate_dps, 1.0 / rate) - first["dwell_s"] - 1 / rate
         second["dwell_s"] = _steps(T - first["dwell_s"] - slew, rate)
         if second["dwell_s"] <= 0:
-            raise ConfigError(f"--switch-s {space.switch_s:g}: the slew of {space.turn_deg:g}° ends after "
+            raise ConfigError(f"--switch-s {first['dwell_s']:g}: the slew of {space.turn_deg:g}° ends after "
                               f"--max-time-s {space.max_time_s:g}")
         o.update({"motion": {"kind": "positions", "slew_rate_dps": base.motion.slew_rate_dps,
                              "positions": [first, second]},

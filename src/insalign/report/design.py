@@ -11,8 +11,21 @@ from insalign.core import units
 from insalign.engine.design import HEADING_LIMIT_DEG, Design
 from insalign.report.plots import log_axis, new_figure, save
 
-#: line style per procedure (colour: per IMU)
-STYLES = {"static": "-", "two-position": "--", "magnetometer": ":"}
+#: line style per procedure (colour: per IMU); two-position: one dash pattern per switch time
+STYLES = {"static": "-", "magnetometer": ":"}
+TWO_POSITION_STYLES = ("--", "-.", (0, (6, 2, 1, 2, 1, 2)), (0, (10, 3)), (0, (1, 1)))
+
+
+def styles(design: Design) -> dict[str, object]:
+    """Line style per procedure label."""
+    out, k = {}, 0
+    for v in design.space.variants:
+        if v.procedure == "two-position":
+            out[v.label] = TWO_POSITION_STYLES[k % len(TWO_POSITION_STYLES)]
+            k += 1
+        else:
+            out[v.label] = STYLES[v.procedure]
+    return out
 
 
 def time_text(seconds: float | None) -> str:
@@ -45,7 +58,7 @@ def print_design(design: Design) -> None:
         note = c.extra.get("note")
         if note:
             why = f"{why} [{notes.setdefault(note, len(notes) + 1)}]".strip()
-        table.add_row(str(c.rank), c.imu, f"{c.latitude_deg:g}°", c.procedure, time_text(c.time_s),
+        table.add_row(str(c.rank), c.imu, f"{c.latitude_deg:g}°", c.label or c.procedure, time_text(c.time_s),
                       "—" if c.step is None else str(c.step),
                       f"{end['heading_deg']:.3g}°" if end else "—", f"{end['tilt_arcmin']:.3g}′" if end else "—", why)
     table.caption = ("heading σ = σ(ψ_D), tilt σ = √((σ_N² + σ_E²)/2): posterior, linearised at the true attitude; "
@@ -73,6 +86,7 @@ def design_figure(design: Design, path: Path, dpi: int = 110) -> Path:
     ax_t = fig.add_axes((0.60, 0.58, 0.38, 0.36))
     ax_l = fig.add_axes((0.10, 0.08, 0.60, 0.38))
     colours = {imu.label: f"C{i % 10}" for i, imu in enumerate(s.imus)}
+    ls = styles(design)
     heading_t = next((t for t in s.targets if t.quantity == "heading"), None)
     tilt_t = next((t for t in s.targets if t.quantity == "tilt"), None)
     curves_h, curves_t = [], []
@@ -81,8 +95,8 @@ def design_figure(design: Design, path: Path, dpi: int = 110) -> Path:
             continue
         t = np.maximum(c.t_plot, design.step_dt_s)                  # step 0 (P(0)) at the first step on a log axis
         h, tl = c.heading_plot / units.DEG, c.tilt_plot / units.ARCMIN
-        kw = {"color": colours[c.imu], "ls": STYLES[c.procedure], "lw": 1.2}
-        ax_h.plot(t, h, label=f"{c.imu}, {c.procedure}", **kw)
+        kw = {"color": colours[c.imu], "ls": ls[c.label], "lw": 1.2}
+        ax_h.plot(t, h, label=f"{c.imu}, {c.label}", **kw)
         ax_t.plot(t, tl, **kw)
         curves_h.append(h)
         curves_t.append(tl)
@@ -117,12 +131,12 @@ def design_figure(design: Design, path: Path, dpi: int = 110) -> Path:
     span = max(s.latitudes_deg) - min(s.latitudes_deg) or 10.0
     for i, imu in enumerate(s.imus):
         dx = (i - (len(s.imus) - 1) / 2) * 0.012 * span              # the "never" marks of the IMUs side by side
-        for proc in s.procedures:
-            rows = sorted((c for c in design.cases if c.imu == imu.label and c.procedure == proc),
+        for proc in (v.label for v in s.variants):
+            rows = sorted((c for c in design.cases if c.imu == imu.label and c.label == proc),
                           key=lambda c: c.latitude_deg)
             x = [c.latitude_deg for c in rows]
             y = [max(c.time_s, design.step_dt_s) if c.met else np.nan for c in rows]
-            kw = {"color": colours[imu.label], "ls": STYLES[proc]}
+            kw = {"color": colours[imu.label], "ls": ls[proc]}
             ax_l.plot(x, y, marker="o", ms=4, label=f"{imu.label}, {proc}", **kw)
             nx = [c.latitude_deg for c in rows if not c.met]
             if nx:
