@@ -118,7 +118,7 @@ class CaseResult:
     time_s: float | None = None            #: every target met (interpolated), after the TRIAD window
     step: int | None = None                #: the step it came from (the latest of the targets')
     sigma_end: dict = field(default_factory=dict)       #: heading_deg, tilt_arcmin at the budget's end
-    floor: dict | None = None               #: one-attitude floors (static): heading_deg, tilt_arcmin, terms
+    floor: dict | None = None               #: static: the one-attitude floors, heading_deg, tilt_arcmin, terms
     reason: str = ""                        #: why never (or why the case could not be computed)
     short: str = ""                         #: the same in a few words (the table's column)
     error: str | None = None                #: the case's scenario is invalid (e.g. magnetometer blackout)
@@ -205,7 +205,7 @@ def steady_state_sigma_terms(plan: Plan, P: np.ndarray) -> dict:
             "bias": abs(math.tan(lat)) * math.sqrt(Pb[1, 1]) / plan.gravity_mps2}
 
 
-def _reason(case: CaseResult, space: Space, plan: Plan) -> tuple[str, str]:
+def _reason(case: CaseResult, space: Space) -> tuple[str, str]:
     """Why the targets are not met within the budget: the sentence, and a few words."""
     bits, short = [], []
     for t in space.targets:
@@ -275,14 +275,14 @@ def evaluate(case: CaseResult, plan: Plan, space: Space, backend: str = "compile
     if all(h is not None for h in hits):
         case.step, case.time_s = max(hits)            # the latest step (its own interpolated time)
     case.sigma_end = {"heading_deg": float(heading[-1] / units.DEG), "tilt_arcmin": float(tilt[-1] / units.ARCMIN)}
-    case.floor = _floor(plan, P_end)
+    case.floor = _floor(plan, P_end) if case.procedure == "static" else None   # a one-attitude limit
     if plan.magnetometer:
         B = plan.mag_field_ned_nT
         h = float(np.hypot(B[0], B[1]))
         case.extra |= {"field_horizontal_nT": h, "field_inclination_deg": math.degrees(math.atan2(B[2], h)),
                       "mag_heading_sigma_deg": plan.scenario.magnetometer.heading_sigma_deg}
     if not case.met:
-        case.reason, case.short = _reason(case, space, plan)
+        case.reason, case.short = _reason(case, space)
     case.t_plot, case.heading_plot, case.tilt_plot = _decimate(t, heading, tilt)
     return case
 
