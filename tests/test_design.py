@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
+from insalign.cli import main
 from insalign.core import units
 from insalign.core.states import BIAS, DRIFT, PSI
 from insalign.engine.covariance import riccati, sigma_history
@@ -72,7 +73,7 @@ def _crossing(sigma: np.ndarray, target: float) -> int | None:
     return k
 
 
-def test_time_to_target_equals_align_covariance_of_the_same_scenario(tmp_path):
+def test_time_to_target_equals_align_covariance_of_the_same_scenario(tmp_path, capsys):
     argv = align_command() + ["design", "--scenario", str(DEFAULT), "--target", "heading_deg=0.1", "--target",
                               "tilt_arcmin=1", "--imu", "preset:navigation,preset:tactical", "--latitude-deg", "45",
                               "--procedure", "static,two-position", "--max-time-s", "120", "--switch-s", "30",
@@ -88,9 +89,7 @@ def test_time_to_target_equals_align_covariance_of_the_same_scenario(tmp_path):
         f = tmp_path / f"{c['imu']}-{c['procedure']}.h5"
         sets = [a for k, v in c["overrides"].items()
                 for a in ("--set", f"{k}={yaml.safe_dump(v, default_flow_style=True, width=10_000).strip()}")]
-        r = subprocess.run(align_command() + ["covariance", str(DEFAULT), *sets, "-o", str(f)],
-                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
-        assert r.returncode == 0, r.stderr
+        assert main(["covariance", str(DEFAULT), *sets, "-o", str(f)]) == 0        # `align covariance`, in-process
         with h5py.File(f, "r") as h:
             t, post = h["time_s"][:], h["stats/sigma_post_mean"][:, PSI]
         heading, tilt = post[:, 2], np.sqrt((post[:, 0] ** 2 + post[:, 1] ** 2) / 2)
