@@ -239,3 +239,13 @@ def test_several_switch_times_are_one_case_each():
     assert np.array_equal(early.t_plot[before], static.t_plot[before])
     np.testing.assert_allclose(early.heading_plot[before], static.heading_plot[before], rtol=1e-6)
     assert not np.allclose(early.heading_plot[-1], static.heading_plot[-1], rtol=0.05)     # then it is not
+
+
+def test_a_magnetometer_case_the_site_cannot_have_is_reported_not_computed():
+    base = scenario_from_dict({"site": {"longitude_deg": 140.0}})
+    space = make_space(base, targets=["heading_deg=1"], latitudes=["85"], procedures=["static,magnetometer"],
+                       max_time_s=2)
+    static, mag = sorted(run_design(base, space).cases, key=lambda c: c.procedure != "static")
+    assert static.sigma_end and static.rank == 1
+    assert mag.error and "blackout zone" in mag.reason and not mag.met and mag.rank == 2
+    assert mag.short.startswith("not computed: site: the WMM")

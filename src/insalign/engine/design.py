@@ -324,10 +324,21 @@ def plan_cases(base: Scenario, space: Space,
                 except ConfigError as err:
                     if proc != "magnetometer":
                         raise
-                    case.error = case.reason = f"{err}"        # e.g. the blackout zone: no heading to measure
-                    case.short = "not computed (see the JSON)"
+                    case.error = case.reason = _case_error(base, o, err)   # e.g. the blackout zone: no heading
+                    head = case.reason.split(" (", 1)[0]
+                    case.short = "not computed: " + (head if len(head) <= 90 else head[:89] + "…")
                     out.append((case, None))
     return out
+
+
+def _case_error(base: Scenario, overrides: dict, err: ConfigError) -> str:
+    """The message of an invalid case without the options that made it (a rule across keys
+    names them all)."""
+    try:
+        case_scenario(base, overrides, {})
+    except ConfigError as plain:
+        return str(plain).removeprefix(f"scenario {base.name}: ")
+    return str(err)                                             # pragma: no cover - it failed once
 
 
 def run_design(base: Scenario, space: Space, *, scenario_path: str = "<defaults>", n_jobs: int = -1,
