@@ -116,7 +116,7 @@ ROOF = textwrap.dedent("""
         disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
         Phi0 = disc.transition(plan.C_body_from_ned.T)
         seed = plan.scenario.monte_carlo.seed
-        samples = plan.n_triad + plan.n_sub * plan.n_steps
+        samples = plan.n_coarse + plan.n_sub * plan.n_steps
         Qd = plan.qd_sigma ** 2
         t0 = time.perf_counter()
         for runs in batches:

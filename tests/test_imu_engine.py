@@ -81,10 +81,10 @@ def test_the_recorded_truth_follows_the_time_varying_bias():
     plan = _plan(20.0, 2, 25, imu={"preset": "consumer-mems"})
     res = run_batch(plan, np.arange(2))
     imu = make_simulator(plan, [run_streams(5, r) for r in range(2)])
-    n = plan.n_triad + plan.n_sub * plan.n_steps
+    n = plan.n_coarse + plan.n_sub * plan.n_steps
     imu.increments(n)
     hist = imu.sensor_errors(imu.last_variation)                        # (B, n, 6) [ε | ∇]
-    rows = plan.n_triad + plan.n_sub * plan.record_steps - 1
+    rows = plan.n_coarse + plan.n_sub * plan.record_steps - 1
     np.testing.assert_array_equal(res.truth[:, :, LAYOUT.slice("accel_bias")], hist[:, rows, 3:6])
     np.testing.assert_array_equal(res.truth[:, :, LAYOUT.slice("gyro_drift")], hist[:, rows, 0:3])
     assert np.all(np.ptp(res.truth[:, :, LAYOUT.slice("accel_bias")], axis=1) > 0)

@@ -80,6 +80,7 @@ from insalign.filter.loop import (
 from insalign.physics.error_model import Discretisation, misalignment, second_order_term
 from insalign.physics.imu import make_simulator
 from insalign.physics.imu_source import ImuSource
+from insalign.physics.inertial_frame import inertial_frame_alignment
 from insalign.physics.measurements import Aiding
 from insalign.physics.strapdown import StrapdownINS
 from insalign.physics.triad import triad_from_increments
@@ -103,13 +104,16 @@ def engine_id(requested: str | None = None) -> str:
 
 
 def initial_attitude(plan: Plan, imu: ImuSource) -> np.ndarray:
-    """Initial INS attitude ``C_ned_from_body`` (B, 3, 3): TRIAD over the window, or given ψ0."""
+    """Initial INS attitude ``C_ned_from_body`` (B, 3, 3): TRIAD or the inertial-frame alignment
+    over the window, or a given ψ0."""
     B = imu.n_runs
     C_true = plan.C_body_from_ned.T
     if plan.scenario.ins.alignment == "given":
         # D_p^b = D_p^t D_t^b with D_p^t = exp(−[ψ0×])
         return np.broadcast_to(C_from_rotvec(-plan.initial_misalignment_rad) @ C_true, (B, 3, 3)).copy()
-    dtheta, dv = imu.increments(plan.n_triad)
+    dtheta, dv = imu.increments(plan.n_coarse)
+    if plan.scenario.ins.alignment == "inertial_frame":
+        return inertial_frame_alignment(dtheta, dv, plan.imu_dt_s, plan.gravity_ned, plan.earth_rate_ned_rps)
     return triad_from_increments(dtheta, dv, plan.imu_dt_s, plan.gravity_ned, plan.earth_rate_ned_rps)
 
 
@@ -220,8 +224,15 @@ class _Recorder:
             bias, drift = sensor[..., IMU_ACCEL], sensor[..., IMU_GYRO]
         truth = np.empty(v.shape[:2] + (n,))
         truth[..., V] = v
-        # the plan's true attitude (per record with a motion profile), or a recording's own
-        q_true = self.plan.true_attitude_q(np.asarray(j) * self.plan.record_every) if s.q_true is None else s.q_true
+        # the plan's true attitude (per record with a motion profile), a moving base's per run and
+        # record (with its velocity), or a recording's own
+        steps = np.asarray(j) * self.plan.record_every
+        moving = s.imu.true_motion(steps * self.plan.step_dt_s) if s.truth else None
+        if moving is not None:
+            q_true, v_true = moving
+            truth[..., V] = v - v_true
+        else:
+            q_true = self.plan.true_attitude_q(steps) if s.q_true is None else s.q_true
         truth[..., PSI] = misalignment(q, q_true)
         truth[..., BIAS] = bias - calib[..., CAL_BIAS]
         truth[..., DRIFT] = drift - calib[..., CAL_DRIFT]
@@ -236,7 +247,7 @@ class _Recorder:
             # after a reset: e_ΔV = ΔV̂⁺ − V_INS,k (the error P describes; the assignment's −V_INS
             # is −truth_ΔV), e_ψ of the corrected attitude, e_∇ = Σ∇̂ − ∇_b, e_ε = Σε̂ − ε_b
             e = e_post[:, reset]
-            q_t = q_true if q_true.ndim == 1 else q_true[reset]
+            q_t = q_true if q_true.ndim == 1 else (q_true[reset] if q_true.ndim == 2 else q_true[:, reset])
             e[..., PSI] = -misalignment(q_post[:, reset], q_t)
             e[..., BIAS] = calib_post[:, reset][..., CAL_BIAS] - (bias if sensor is None else bias[:, reset])
             e[..., DRIFT] = calib_post[:, reset][..., CAL_DRIFT] - (drift if sensor is None else drift[:, reset])
@@ -331,8 +342,22 @@ def variant_of(plan: Plan, setup: _Setup) -> Variant:
     """Which phases the loop runs for this plan (:class:`insalign.filter.loop.Variant`)."""
     return Variant(direct=kalman.is_direct(setup.aiding.H), ekf=plan.kind == "ekf",
                    first_estimate=plan.jacobian == "first_estimate", general=bool(plan.general_process_model),
-                   scale_factors=setup.layout.has(ACCEL_SCALE), midpoint=plan.motion is not None,
+                   scale_factors=setup.layout.has(ACCEL_SCALE), midpoint=plan.moving,
                    n_states=setup.layout.n, n_meas=setup.aiding.m)
+
+
+def step_end_rates(raw, sigma, mean_rate, var, n_sub: int) -> np.ndarray:
+    """The gyro rate ω_ib^b (B, n, 3) rad/s at the end of each step of a chunk, extrapolated from its
+    n_sub samples by their least-squares line (the samples' centres at (i + ½) T; the INS velocity
+    the filter measures is the step end's)."""
+    B = raw.shape[0]
+    w = raw[..., 0:3] * sigma[0:3] + mean_rate[:, None, 0:3]
+    if var is not None:
+        w = w + var[..., 0:3]
+    w = w.reshape(B, -1, n_sub, 3)
+    c = np.arange(n_sub) + 0.5 - 0.5 * n_sub                     # sample centres from the step's middle
+    weights = 1.0 / n_sub + c * (0.5 * n_sub) / np.sum(c * c)     # mean + slope × (end − middle)
+    return np.einsum("bnsc,s->bnc", w, weights)
 
 
 def _scale_factor_columns(layout) -> tuple[int, int]:
@@ -370,8 +395,11 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
         sensed_var = var if moving is None else (moving if var is None else var + moving)
         if sensed_var is not None:
             sensed_var = np.ascontiguousarray(np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
+        rates = None
+        if aiding.needs_rates:              # the lever arm's velocity: the gyros' rate at each step's end
+            rates = step_end_rates(raw, imu.sigma, imu.mean_rate, sensed_var, plan.n_sub)
         sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
-                       parts, aiding.samples(setup.streams, n), consts)
+                       parts, aiding.samples(setup.streams, n, rates, setup.C_first), consts)
         loop(mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]

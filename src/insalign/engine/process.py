@@ -55,8 +55,8 @@ def recorded_plan(log: ImuLog, scenario) -> Plan:
     plan0 = make_plan(scenario_from_dict(base, {"monte_carlo.runs": 1}, source="align process"))
     check_scenario(plan0)
     check_log(log, plan0)
-    n_steps = (log.n - plan0.n_triad) // plan0.n_sub
-    C0 = triad_from_increments(log.dtheta_rad[None, :plan0.n_triad], log.dv_mps[None, :plan0.n_triad],
+    n_steps = (log.n - plan0.n_coarse) // plan0.n_sub
+    C0 = triad_from_increments(log.dtheta_rad[None, :plan0.n_coarse], log.dv_mps[None, :plan0.n_coarse],
                                plan0.imu_dt_s, plan0.gravity_ned, plan0.earth_rate_ned_rps)[0]
     roll, pitch, yaw = euler_from_C_ned_from_body(C0) / units.DEG
     over = {"monte_carlo.runs": 1, "duration_s": n_steps * plan0.step_dt_s, "attitude.roll_deg": float(roll),
@@ -72,12 +72,12 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
     failures = check_batch(res, plan.record_steps, plan.step_dt_s, plan.layout.names)
     if failures:
         raise NoUsableRuns(target, 1, failures[0].where())
-    t0 = float(log.time_s[plan.n_triad - 1])             # the log's time stamp of the plan's t = 0
+    t0 = float(log.time_s[plan.n_coarse - 1])             # the log's time stamp of the plan's t = 0
     warnings = [moved_message(log.path, a + t0, b + t0, c, d) for a, b, c, d in
                 moved_spans(plan.time_s, res.innovation[0], res.innovation_sigma[0])]
     header = {"input_path": str(log.path), "input_format": log.kind, "input_columns": log.columns,
               "input_sha256": log.sha256(), "input_samples": log.n,
-              "samples_used": plan.n_triad + plan.n_sub * plan.n_steps,
+              "samples_used": plan.n_coarse + plan.n_sub * plan.n_steps,
               "has_truth": log.truth is not None, "warnings": "\n".join(warnings), "log_time_offset_s": t0,
               "nominal_attitude": "TRIAD's estimate of the first window (attitude in config_yaml)"}
     if log.truth is not None:

@@ -85,7 +85,7 @@ def check_log(log: ImuLog, plan: Plan) -> None:
         raise DataError(f"{where}: sampled at {rate:.6g} Hz, the scenario's imu.rate_hz is {want:g} Hz "
                         f"(4 × ins.output_rate_hz = {p.scenario.ins.output_rate_hz:g} Hz): {how}")
     to_increments(log, p.imu_dt_s)
-    if n < p.n_triad + p.n_sub:
+    if n < p.n_coarse + p.n_sub:
         raise DataError(f"{where}: {n * p.imu_dt_s:g} s of data; the TRIAD window alone takes "
                         f"{p.scenario.ins.triad_window_s:g} s (ins.triad_window_s), and the filter one step more")
     if log.site is not None:

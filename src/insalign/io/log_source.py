@@ -57,6 +57,10 @@ class RecordedImu(ImuSource):
     def draw(self, n: int) -> np.ndarray:
         return np.zeros((1, n, 6))
 
+    def true_motion(self, t_s) -> None:
+        """A recording's truth (if any) is one attitude: no per-record motion."""
+        return None
+
     def motion_delta(self, n: int) -> None:
         """No simulated motion: whatever the vehicle did is in the recording."""
         return None

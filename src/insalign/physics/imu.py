@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from insalign.core.jit import kernel
+from insalign.core.rotations import quat_from_C
 from insalign.core.states import CAL_BIAS, CAL_DRIFT
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.motion import sensed_rates
@@ -46,8 +47,12 @@ class ImuSite:
     earth_rate_ned_rps: np.ndarray      #: (3,) Ω_NED, rad/s
     noise: np.ndarray                   #: (6,) white-noise σ per sample [gyro | accel], rad/s, m/s²
     motion: object | None = None        #: a turntable profile (:mod:`insalign.physics.motion`), None: at rest
-    #: samples spent at the first attitude before navigation starts (the TRIAD window, 0 when given)
+    #: samples spent at the first attitude before navigation starts (the coarse window, 0 when given)
     samples_before_navigation: int = 0
+    #: sway / rocking of the base (:class:`insalign.physics.base_motion.BaseMotionSpec`), None: still
+    base_motion: object | None = None
+    #: (3,) the mean roll, pitch, yaw the base sways about, rad
+    euler_mean_rad: np.ndarray | None = None
 
 
 def true_specific_force_body(plan: Plan | ImuSite) -> np.ndarray:
@@ -78,7 +83,7 @@ class ImuSimulator(ImuSource):
     """
 
     def __init__(self, site: ImuSite, generators, accel_bias_body, gyro_drift_body, total_samples: int | None = None,
-                 scale_factor=None, walk: BiasWalk | None = None):
+                 scale_factor=None, walk: BiasWalk | None = None, base_motion=None):
         self.T = site.T
         self.generators = list(generators)
         #: B, the number of runs
@@ -100,6 +105,8 @@ class ImuSimulator(ImuSource):
         # turntable motion: the true sensed values change per sample (site.motion); the sample
         # count starts with the TRIAD window, spent at the first attitude
         self.profile = site.motion
+        #: the batch's base motion (:class:`insalign.physics.base_motion.BaseMotion`), None: still
+        self.base_motion = base_motion
         self._site = site
         self._nav_sample = -int(site.samples_before_navigation)
         #: the time-varying part of the last :meth:`increments` call, (B, n, 6) (None: constant)
@@ -124,6 +131,13 @@ class ImuSimulator(ImuSource):
         ``(1 + s) ⊙ (r_j − r_0)`` with r the true ``[ω_ib^b | f^b]`` (:func:`insalign.physics.motion.sensed_rates`),
         rad/s and m/s²; (n, 6) without scale factors (the same for every run), else (B, n, 6);
         None when static."""
+        if self.base_motion is not None:             # the window sways too: every sample moves
+            j0 = self._nav_sample
+            self._nav_sample += n
+            out = self.base_motion.sensed_rates(j0, n, self.T)
+            out[..., 0:3] -= self.w_true
+            out[..., 3:6] -= self.f_true
+            return out
         if self.profile is None:
             return None
 
@@ -152,6 +166,14 @@ class ImuSimulator(ImuSource):
     has_truth = True
     #: the true attitude is the plan's (:meth:`insalign.scenario.plan.Plan.true_attitude_q`)
     q_true_ned_from_body = None
+
+    def true_motion(self, t_s) -> tuple[np.ndarray, np.ndarray] | None:
+        """True ``q_ned_from_body`` (B, r, 4) and IMU velocity (B, r, 3, m/s NED) of each run at
+        navigation times t (r,) s on a moving base; None when the base is still."""
+        if self.base_motion is None:
+            return None
+        C, _, _, v, _ = self.base_motion.kinematics(np.asarray(t_s, float))
+        return quat_from_C(C), v
 
     def step_sensor_errors(self, variation: np.ndarray | None, rows) -> np.ndarray | None:
         """:meth:`sensor_errors` (B, r, 6) at the chosen ``rows`` of the chunk ``variation`` of the
@@ -299,8 +321,13 @@ def make_simulator(plan: Plan, streams, total_samples: int | None = None) -> Imu
         scale, gm0 = draw_sensor_constants(plan, [s["sensor"] for s in streams])
         if sp.varies:
             walk = BiasWalk(sp, plan.imu_dt_s, [s["bias_walk"] for s in streams], gm0)
-    return ImuSimulator(plan.imu_site, [s["imu"] for s in streams], bias, drift, total_samples=total_samples,
-                        scale_factor=scale, walk=walk)
+    site = plan.imu_site
+    moving = None
+    if site.base_motion is not None:
+        moving = site.base_motion.draw([s["motion"] for s in streams], site.euler_mean_rad, site.earth_rate_ned_rps,
+                                       site.gravity_ned)
+    return ImuSimulator(site, [s["imu"] for s in streams], bias, drift, total_samples=total_samples,
+                        scale_factor=scale, walk=walk, base_motion=moving)
 
 
 def draw_truth(plan: Plan, generators) -> tuple[np.ndarray, np.ndarray]:

@@ -91,6 +91,11 @@ class ImuSource(Protocol):
         beyond the first attitude ``[gyro | accel]``, rad/s and m/s²; None: static."""
         ...
 
+    def true_motion(self, t_s) -> tuple[np.ndarray, np.ndarray] | None:
+        """True ``q_ned_from_body`` (B, r, 4) and velocity (B, r, 3) at navigation times t (r,) s on a
+        moving base, or None (the truth is then :attr:`q_true_ned_from_body` or the plan's)."""
+        ...
+
     def increments(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The next n increments: angular α (B, n, 3) rad and velocity Δβ (B, n, 3) m/s, body axes
         (``[dθ | dv]``)."""

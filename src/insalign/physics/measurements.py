@@ -11,6 +11,12 @@ engine and the loop do not change.
 
 * :class:`Velocity` — the vehicle is at rest, so the INS velocity is the velocity error:
   ``z = V_INS (+ white noise if simulated)``, ``H = [I 0 0 0]``.
+* :class:`Velocity` with a lever arm r (an IMU off the centre of a swaying or rocking base): the
+  IMU moves by ``ω_nb^b × r`` about the centre, so ``z = V_INS − D_p^b (ω̂_nb^b × r)`` with ω̂ the
+  gyros' rate at the step's end less the Earth rate; the centre's own bounded motion is not
+  measured and enters R as its time-averaged velocity variance (the filter has no position
+  states to carry it; a sinusoid of that variance projects less onto the slowly varying errors
+  than white noise of the same variance would, so this R is on the safe side).
 * :class:`Magnetometer` — body-axes field ``m̃_b = D_b^t m_NED + n`` resolved with the INS
   attitude: ``z = D_p^b m̃_b − m_NED ≈ [m_NED×] ψ + noise``, ``H = [0 [m_NED×] 0 0]`` (the
   derivation and the sign are in ``docs/algorithms.md``).
@@ -31,7 +37,7 @@ if TYPE_CHECKING:        # the plan is only a type here: physics does not import
 
 
 #: The kinds the compiled measure phase (:func:`aiding_z_lanes`) dispatches on.
-VELOCITY, MAGNETOMETER = 0, 1
+VELOCITY, MAGNETOMETER, LEVER_ARM_VELOCITY = 0, 1, 2
 
 
 @runtime_checkable
@@ -79,9 +85,22 @@ class Velocity:
     kind = VELOCITY
     constants = np.zeros(3)
 
-    def __init__(self, sigma_mps: float, noise_mps: float = 0.0):
+    def __init__(self, sigma_mps: float, noise_mps: float = 0.0, lever_arm_m=None, motion_var_mps2=None,
+                 earth_rate_ned=None):
         self.sigma_mps = float(sigma_mps)            #: σ the filter assumes (R)
         self.noise_mps = float(noise_mps)            #: σ of the noise simulated on z (0: none)
+        r = np.zeros(3) if lever_arm_m is None else np.asarray(lever_arm_m, float)
+        self.lever_arm_m = r                         #: IMU from the centre of rotation, body axes, m
+        #: (3,) the centre's velocity variance per NED axis that R adds, m²/s²
+        self.motion_var = np.zeros(3) if motion_var_mps2 is None else np.asarray(motion_var_mps2, float)
+        self.earth_rate_ned = np.zeros(3) if earth_rate_ned is None else np.asarray(earth_rate_ned, float)
+        if np.any(r != 0):
+            self.kind = LEVER_ARM_VELOCITY
+
+    @property
+    def needs_rates(self) -> bool:
+        """z needs the gyros' rate at each step (a lever arm)."""
+        return self.kind == LEVER_ARM_VELOCITY
 
     @property
     def H(self) -> np.ndarray:
@@ -91,7 +110,7 @@ class Velocity:
 
     @property
     def R(self) -> np.ndarray:
-        return np.full(self.m, self.sigma_mps ** 2)
+        return np.full(self.m, self.sigma_mps ** 2) + self.motion_var
 
     def simulate(self, generators, n: int) -> np.ndarray | None:
         """Noise on z for the next n steps, (B, n, 3) m/s, or None when not simulated."""
@@ -101,8 +120,19 @@ class Velocity:
         out *= self.noise_mps
         return out
 
+    def lever_samples(self, noise, rates, C_first) -> np.ndarray:
+        """The samples of the lever-arm kind (B, n, 3), body axes, m/s: ``ω̂_nb^b × r`` from the
+        step-end gyro rates (B, n, 3) less the Earth rate at the coarse attitude C_first (B, 3, 3),
+        minus the simulated noise (isotropic: in body axes it has the same law as in NED)."""
+        w_ie = np.einsum("bji,j->bi", C_first, self.earth_rate_ned)        # C_bn Ω_NED
+        out = np.cross(rates - w_ie[:, None], self.lever_arm_m)
+        return out if noise is None else out - noise
+
     def z(self, v_ned: np.ndarray, C_ned_from_body: np.ndarray, sample: np.ndarray | None) -> np.ndarray:
-        """z (B, 3) after a step: ``V_INS`` plus the simulated noise ``sample`` (B, 3) if any."""
+        """z (B, 3) after a step: ``V_INS`` plus the simulated noise ``sample`` (B, 3) if any; with
+        a lever arm ``V_INS − D_p^b sample`` (:meth:`lever_samples`)."""
+        if self.kind == LEVER_ARM_VELOCITY:
+            return v_ned - (C_ned_from_body @ sample[..., None])[..., 0]
         return v_ned.copy() if sample is None else v_ned + sample
 
 
@@ -155,7 +185,10 @@ class Aiding:
 
     @classmethod
     def of(cls, plan: Plan) -> Aiding:
-        parts = [Velocity(plan.velocity_sigma_mps, plan.velocity_noise_mps)]
+        bm, yaw = plan.base_motion, plan.scenario.attitude.yaw_deg * np.pi / 180.0
+        lever = np.asarray(plan.scenario.motion.lever_arm_m, float)
+        parts = [Velocity(plan.velocity_sigma_mps, plan.velocity_noise_mps, lever,
+                          None if bm is None else bm.centre_velocity_variance(yaw), plan.earth_rate_ned_rps)]
         if plan.magnetometer:
             parts.append(Magnetometer(plan.mag_field_ned_nT, plan.mag_sigma_nT, plan.C_body_from_ned))
         return cls(parts, plan.layout.n)
@@ -188,12 +221,20 @@ class Aiding:
         """(m,) the parts' constants side by side."""
         return np.concatenate([np.asarray(p.constants, float) for p in self.parts])
 
-    def samples(self, streams, n: int) -> np.ndarray:
+    @property
+    def needs_rates(self) -> bool:
+        """A part's z needs the gyros' rate at each step (:meth:`samples` then takes them)."""
+        return any(getattr(p, "needs_rates", False) for p in self.parts)
+
+    def samples(self, streams, n: int, rates=None, C_first=None) -> np.ndarray:
         """(B, n, m) every part's samples side by side for the next n steps (zeros for a part that
-        draws none: its z kernel then adds exact zeros)."""
+        draws none: its z kernel then adds exact zeros). ``rates`` (B, n, 3): the gyro rate at
+        each step's end, and ``C_first`` (B, 3, 3) the coarse attitude, when :attr:`needs_rates`."""
         out = np.zeros((len(streams), n, self.m))
         r = 0
         for p, x in zip(self.parts, self.simulate(streams, n), strict=True):
+            if getattr(p, "needs_rates", False):
+                x = p.lever_samples(x, rates, C_first)
             if x is not None:
                 out[:, :, r:r + p.m] = x
             r += p.m
@@ -221,6 +262,26 @@ def velocity_z_lanes_numpy(v, samples, col0, i, b0, nb, z, row0, W):
     """Plain twin of :func:`velocity_z_lanes`."""
     bb = b0 + np.minimum(np.arange(W), nb - 1)
     z[row0:row0 + 3] = v + np.moveaxis(samples[bb, i, col0:col0 + 3], 0, -1)
+
+
+@kernel
+def lever_arm_velocity_z_lanes(v, C, samples, col0, i, b0, nb, z, row0, W):
+    """:meth:`Velocity.z` with a lever arm into rows row0..row0+2 of z (m, W): ``V_INS − D_p^b s``
+    with s (body axes, m/s) in columns col0..col0+2 of samples (B, n, m) at step i of the chunk."""
+    for r in range(3):
+        for w in range(W):
+            bb = b0 + min(w, nb - 1)
+            s = (C[r, 0, w] * samples[bb, i, col0] + C[r, 1, w] * samples[bb, i, col0 + 1]
+                 + C[r, 2, w] * samples[bb, i, col0 + 2])
+            z[row0 + r, w] = v[r, w] - s
+
+
+def lever_arm_velocity_z_lanes_numpy(v, C, samples, col0, i, b0, nb, z, row0, W):
+    """Plain twin of :func:`lever_arm_velocity_z_lanes`."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    Cb = np.ascontiguousarray(np.moveaxis(C, -1, 0))
+    zb = (Cb @ np.ascontiguousarray(samples[bb, i, col0:col0 + 3])[..., None])[..., 0]
+    z[row0:row0 + 3] = v - np.moveaxis(zb, 0, -1)
 
 
 @kernel
@@ -255,6 +316,8 @@ def aiding_z_lanes(parts, v, C, samples, consts, i, b0, nb, z, W):
             velocity_z_lanes(v, samples, r0, i, b0, nb, z, r0, W)
         elif kind == MAGNETOMETER:
             magnetometer_z_lanes(C, samples, r0, i, b0, nb, consts, z, r0, W)
+        elif kind == LEVER_ARM_VELOCITY:
+            lever_arm_velocity_z_lanes(v, C, samples, r0, i, b0, nb, z, r0, W)
 
 
 def aiding_z_lanes_numpy(parts, v, C, samples, consts, i, b0, nb, z, W):
@@ -264,3 +327,5 @@ def aiding_z_lanes_numpy(parts, v, C, samples, consts, i, b0, nb, z, W):
             velocity_z_lanes_numpy(v, samples, r0, i, b0, nb, z, r0, W)
         elif kind == MAGNETOMETER:
             magnetometer_z_lanes_numpy(C, samples, r0, i, b0, nb, consts, z, r0, W)
+        elif kind == LEVER_ARM_VELOCITY:
+            lever_arm_velocity_z_lanes_numpy(v, C, samples, r0, i, b0, nb, z, r0, W)

@@ -109,7 +109,7 @@ def steady_state_misalignment(C_body_from_ned: np.ndarray, accel_bias_body: np.n
 
 def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, drift_var: np.ndarray,
                        accel_noise_var: np.ndarray, gyro_noise_var: np.ndarray, n_window: int,
-                       velocity_var: np.ndarray) -> np.ndarray:
+                       velocity_var: np.ndarray, noise_psi: np.ndarray | None = None) -> np.ndarray:
     """Joint 12×12 P(0) (or (..., 12, 12) for stacked Jacobians) of ``[ΔV, ψ0, ∇_b, ε_b]`` after
     TRIAD over ``n_window`` samples.
 
@@ -120,14 +120,19 @@ def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, d
         P_ψ∇ = J_f Σ_∇ ,  P_ψε = J_w Σ_ε ,  P_∇∇ = Σ_∇ ,  P_εε = Σ_ε ,  P_VV = diag(σ_V²)
 
     The estimate starts at zero, so the error ``x̂0 − x0 = −x0`` has this covariance.
+    ``noise_psi`` (3, 3), if given, replaces the window-mean noise part ``J Σ/n Jᵀ`` (another
+    coarse alignment weighs its window's noise differently, :mod:`insalign.physics.inertial_frame`).
     """
     Sb, Se = np.diag(bias_var), np.diag(drift_var)
     J_f, J_w = np.asarray(J_f, float), np.asarray(J_w, float)
     JfT, JwT = np.swapaxes(J_f, -1, -2), np.swapaxes(J_w, -1, -2)
     P = np.zeros(J_f.shape[:-2] + (N_STATES, N_STATES))
     P[..., V, V] = np.diag(velocity_var)
-    P[..., PSI, PSI] = (J_f @ (Sb + np.diag(accel_noise_var) / n_window) @ JfT
-                        + J_w @ (Se + np.diag(gyro_noise_var) / n_window) @ JwT)
+    if noise_psi is None:
+        P[..., PSI, PSI] = (J_f @ (Sb + np.diag(accel_noise_var) / n_window) @ JfT
+                            + J_w @ (Se + np.diag(gyro_noise_var) / n_window) @ JwT)
+    else:
+        P[..., PSI, PSI] = J_f @ Sb @ JfT + J_w @ Se @ JwT + noise_psi
     P[..., PSI, BIAS] = J_f @ Sb
     P[..., PSI, DRIFT] = J_w @ Se
     P[..., BIAS, PSI] = np.swapaxes(P[..., PSI, BIAS], -1, -2)

@@ -213,7 +213,11 @@ class Ins(_Strict):
 
     output_rate_hz: float = Field(25.0, gt=0)
     triad_window_s: float = Field(10.0, gt=0, le=3600.0)
-    alignment: Literal["triad", "given"] = "triad"
+    alignment: Literal["triad", "inertial_frame", "given"] = Field(
+        "triad", description="coarse alignment: TRIAD on window means, the sway-tolerant inertial-frame method "
+                             "on integrated increments (physics/inertial_frame.py), or a given ψ0")
+    coarse_window_s: float = Field(
+        120.0, gt=0, le=3600.0, description="window of alignment: inertial_frame, s (the heading needs minutes)")
     velocity_noise_mps: float = Field(
         0.0, ge=0, le=10.0, description="σ of white noise added to the INS velocity the filter measures")
     initial_misalignment_deg: Vec3 | None = Field(
@@ -223,7 +227,7 @@ class Ins(_Strict):
     def _given_needs_psi0(self):
         if self.alignment == "given" and self.initial_misalignment_deg is None:
             raise ValueError("initial_misalignment_deg is required when alignment is 'given'")
-        if self.alignment == "triad" and self.initial_misalignment_deg is not None:
+        if self.alignment != "given" and self.initial_misalignment_deg is not None:
             raise ValueError("initial_misalignment_deg is only used with alignment: given")
         if self.initial_misalignment_deg is not None and max(map(abs, self.initial_misalignment_deg)) > 30:
             raise ValueError("initial_misalignment_deg: each component must be within ±30°")
@@ -249,7 +253,9 @@ class P0Sigmas(StateSigmas):
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False)
 
-    from_: Literal["diagonal", "triad"] = Field("diagonal", alias="from")
+    #: ``coarse``: the error model of the coarse alignment in use (TRIAD's or the inertial frame's);
+    #: ``triad``: the same, for ``ins.alignment: triad`` only (the original spelling)
+    from_: Literal["diagonal", "triad", "coarse"] = Field("diagonal", alias="from")
     biases: Literal["given", "from_imu"] = Field(
         "given", description="σ of ∇ and ε: the keys here, or the IMU spec's turn-on, Gauss–Markov and "
                              "scale-factor terms (accel_bias_mg and gyro_drift_dph are then not used)")
@@ -439,6 +445,38 @@ class Position(Attitude):
     dwell_s: float = Field(..., gt=0, le=30 * 86400.0, description="time held at this attitude, s")
 
 
+class Sway(_Strict):
+    """Periodic base motion (a ship at its mooring): roll, pitch and yaw about the scenario's
+    attitude and a surge/sway/heave of the centre of rotation (:mod:`insalign.physics.base_motion`)."""
+
+    roll_amplitude_deg: float = Field(0.0, ge=0, le=30.0)
+    roll_period_s: float = Field(10.0, ge=1.0, le=3600.0)
+    pitch_amplitude_deg: float = Field(0.0, ge=0, le=30.0)
+    pitch_period_s: float = Field(10.0, ge=1.0, le=3600.0)
+    yaw_amplitude_deg: float = Field(0.0, ge=0, le=30.0)
+    yaw_period_s: float = Field(10.0, ge=1.0, le=3600.0)
+    linear_amplitude_m: NonNegVec3 = Field((0.0, 0.0, 0.0), description="surge, sway, heave amplitude of the centre, m")
+    linear_period_s: PosVec3 = Field((10.0, 10.0, 10.0), description="their periods, s")
+    phase: Literal["random", "zero"] = Field("random", description="each sinusoid's phase: drawn per run, or 0")
+
+    @model_validator(mode="after")
+    def _bounded(self):
+        for i, (a, p) in enumerate(zip(self.linear_amplitude_m, self.linear_period_s, strict=True)):
+            if a > 100.0:
+                raise ValueError(f"linear_amplitude_m.{i}: {a:g} m is not a vehicle at rest (at most 100 m)")
+            if p < 1.0:
+                raise ValueError(f"linear_period_s.{i}: {p:g} s is shorter than 1 s (vibration, not base motion)")
+        return self
+
+
+class Disturbance(_Strict):
+    """Random rocking (a parked vehicle: engine, people, wind): a band-limited random angular rate
+    about each body axis, a random-phase multisine drawn per run."""
+
+    angular_rate_dps: float = Field(..., ge=0, le=10.0, description="RMS angular rate per axis, deg/s")
+    bandwidth_hz: float = Field(0.5, gt=0, le=5.0, description="upper frequency of the rocking, Hz")
+
+
 class Motion(_Strict):
     """Turntable profile (:mod:`insalign.physics.motion`). ``static``: the scenario ``attitude`` for
     ``duration_s``. ``positions``: the attitudes held in turn, the first one also the TRIAD
@@ -449,9 +487,22 @@ class Motion(_Strict):
     kind: Literal["static", "positions"] = "static"
     slew_rate_dps: float = Field(10.0, gt=0, le=1000.0, description="largest turntable rate of a slew, deg/s")
     positions: list[Position] = Field(default_factory=list, max_length=24)
+    sway: Sway | None = Field(None, description="periodic base motion on top of kind: static")
+    disturbance: Disturbance | None = Field(None, description="random rocking on top of kind: static")
+    lever_arm_m: Vec3 = Field((0.0, 0.0, 0.0), description="the IMU from the centre of rotation, body axes, m")
+
+    @property
+    def base_moves(self) -> bool:
+        """The base sways or rocks (``sway`` or ``disturbance`` set)."""
+        return self.sway is not None or self.disturbance is not None
 
     @model_validator(mode="after")
     def _positions_given(self):
+        if self.kind == "positions" and self.base_moves:
+            raise ValueError("sway and disturbance apply to kind: static (a turntable on a swaying base is not "
+                             "modelled yet)")
+        if any(abs(x) > 50.0 for x in self.lever_arm_m):
+            raise ValueError(f"lever_arm_m: {list(self.lever_arm_m)} m: each component must be within ±50 m")
         if self.kind == "positions" and not self.positions:
             raise ValueError("kind: positions needs at least one entry in positions")
         if self.kind == "static" and self.positions:
@@ -537,6 +588,24 @@ class Scenario(_Strict):
         return self
 
     @model_validator(mode="after")
+    def _base_motion_rules(self):
+        if not self.motion.base_moves:
+            return self
+        if self.magnetometer.enabled:
+            raise ValueError("magnetometer.enabled with motion.sway or motion.disturbance is not supported yet")
+        if self.filter.jacobian == "first_estimate":
+            raise ValueError("filter.jacobian: first_estimate assumes one attitude; on a moving base use current")
+        im = self.imu
+        if (any(im.gyro_scale_factor_ppm) or any(im.accel_scale_factor_ppm) or im.gyro_scale_factor_sigma_ppm
+                or im.accel_scale_factor_sigma_ppm or self.filter.estimate_scale_factors):
+            raise ValueError("imu scale factors with motion.sway or motion.disturbance are not modelled yet (their "
+                             "effect changes with the rocking: a constant bias state cannot hold it)")
+        if self.filter.kind == "ekf" and self.filter.velocity_reset == "zupt":
+            raise ValueError("filter.velocity_reset: zupt zeroes the INS velocity, but a swaying IMU moves: set "
+                             "filter.velocity_reset: estimate")
+        return self
+
+    @model_validator(mode="after")
     def _motion_rules(self):
         if self.motion.kind != "positions":
             return self
@@ -609,7 +678,11 @@ class Scenario(_Strict):
     @model_validator(mode="after")
     def _p0_triad_needs_triad(self):
         if self.filter.p0.from_ == "triad" and self.ins.alignment != "triad":
-            raise ValueError("filter.p0.from: triad needs ins.alignment: triad (P(0) is TRIAD's error model)")
+            raise ValueError(f"filter.p0.from: triad needs ins.alignment: triad (P(0) is TRIAD's error model); "
+                             f"with {self.ins.alignment} use from: coarse or diagonal")
+        if self.filter.p0.from_ == "coarse" and self.ins.alignment == "given":
+            raise ValueError("filter.p0.from: coarse needs a coarse alignment (ins.alignment: triad or "
+                             "inertial_frame), not a given ψ0")
         return self
 
     @model_validator(mode="after")
@@ -646,6 +719,8 @@ class Scenario(_Strict):
                 f"imu.rate_hz must be 4 × ins.output_rate_hz for the 4-sample algorithm "
                 f"(got {self.imu.rate_hz:g} Hz and {self.ins.output_rate_hz:g} Hz)")
         for label, value, rate in (("ins.triad_window_s", self.ins.triad_window_s, self.imu.rate_hz),
+                                   *((("ins.coarse_window_s", self.ins.coarse_window_s, self.imu.rate_hz),)
+                                     if self.ins.alignment == "inertial_frame" else ()),
                                    ("duration_s", self.duration_s, self.ins.output_rate_hz)):
             n = value * rate
             if abs(n - round(n)) > 1e-6 * max(1.0, n):

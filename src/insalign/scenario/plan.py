@@ -22,6 +22,8 @@ from insalign.core.states import (
     StateLayout,
     layout_for,
 )
+from insalign.physics import inertial_frame
+from insalign.physics.base_motion import BaseMotionSpec
 from insalign.physics.error_model import second_order_covariance, system_matrix
 from insalign.physics.geomag import geomagnetic_field
 from insalign.physics.imu import ImuSite
@@ -61,7 +63,7 @@ class Plan:
     q_ned_from_body: np.ndarray             #: quaternion of D_t^b = (D_b^t)ᵀ
     imu_dt_s: float                         #: T, increment period, s
     step_dt_s: float                        #: filter/INS output period, s (4 T)
-    n_triad: int                            #: increments in the TRIAD window
+    n_coarse: int                           #: increments in the coarse-alignment window (TRIAD or inertial frame)
     n_steps: int                            #: navigation steps after the window
     record_every: int
     accel_bias_body: np.ndarray             #: ∇_b, m/s²
@@ -90,13 +92,21 @@ class Plan:
     Qd_full: np.ndarray | None = None            #: Q_d per step (n×n) from the spec (``qd: from_imu``)
     bias_rate_rps: np.ndarray | None = None      #: 1/τ of [∇, ε] (``bias_model: gauss_markov``), 1/s
     motion: Profile | None = None                #: turntable profile (``motion.kind: positions``), None: static
+    base_motion: BaseMotionSpec | None = None    #: sway / rocking of the base (``motion.sway``, ``.disturbance``)
 
     @property
     def imu_site(self) -> ImuSite:
         """What the IMU simulator needs of this plan (:class:`insalign.physics.imu.ImuSite`)."""
-        before = self.n_triad if self.scenario.ins.alignment != "given" else 0
+        before = self.n_coarse if self.scenario.ins.alignment != "given" else 0
+        a = self.scenario.attitude
         return ImuSite(self.imu_dt_s, self.C_body_from_ned, self.gravity_ned, self.earth_rate_ned_rps,
-                       np.concatenate([self.gyro_noise_rps, self.accel_noise_mps2]), self.motion, before)
+                       np.concatenate([self.gyro_noise_rps, self.accel_noise_mps2]), self.motion, before,
+                       self.base_motion, np.array([a.roll_deg, a.pitch_deg, a.yaw_deg]) * units.DEG)
+
+    @property
+    def moving(self) -> bool:
+        """The true attitude changes during navigation (a turntable profile or a moving base)."""
+        return self.motion is not None or self.base_motion is not None
 
     @property
     def process_noise(self) -> np.ndarray:
@@ -126,7 +136,7 @@ class Plan:
     def p0_per_run(self) -> bool:
         """P(0) depends on the run: TRIAD's error map (and the scale-factor part of the bias σ
         from the IMU spec) is evaluated at each run's TRIAD attitude."""
-        return self.scenario.filter.p0.from_ == "triad" or self.scenario.filter.p0.biases == "from_imu"
+        return self.scenario.filter.p0.from_ != "diagonal" or self.scenario.filter.p0.biases == "from_imu"
 
     def initial_covariance(self, C_body_from_ned: np.ndarray) -> np.ndarray:
         """P(0) (..., n, n) for a filter whose initial attitude is ``C_body_from_ned`` (..., 3, 3).
@@ -201,7 +211,7 @@ def make_plan(scenario: Scenario) -> Plan:
         q_ned_from_body=quat_from_C(C_nb),
         imu_dt_s=imu_dt,
         step_dt_s=step_dt,
-        n_triad=triad_window_samples(s),
+        n_coarse=coarse_window_samples(s),
         n_steps=int(round(s.duration_s * s.ins.output_rate_hz)),
         record_every=s.output.record_every,
         accel_bias_body=np.asarray(s.imu.accel_bias_mg, float) * units.MILLI_G,
@@ -226,13 +236,37 @@ def make_plan(scenario: Scenario) -> Plan:
         **model,
         **mag_kw,
         motion=_motion_profile(s, step_dt),
+        base_motion=base_motion_spec(s),
     )
 
 
-def triad_window_samples(s: Scenario) -> int:
-    """IMU samples in the TRIAD window (``ins.triad_window_s`` at ``imu.rate_hz``): the one place
-    the window's length is computed (the plan's ``n_triad``, TRIAD's P(0))."""
-    return int(round(s.ins.triad_window_s * s.imu.rate_hz))
+def base_motion_spec(s: Scenario) -> BaseMotionSpec | None:
+    """The SI base motion of ``motion.sway`` / ``motion.disturbance`` (None: the base is still)."""
+    m = s.motion
+    if not m.base_moves:
+        return None
+    sw, di = m.sway, m.disturbance
+    zero = np.zeros(3)
+    if sw is not None:
+        amp = np.array([sw.roll_amplitude_deg, sw.pitch_amplitude_deg, sw.yaw_amplitude_deg]) * units.DEG
+        rate = 2 * np.pi / np.array([sw.roll_period_s, sw.pitch_period_s, sw.yaw_period_s])
+        lin, lin_rate = np.asarray(sw.linear_amplitude_m, float), 2 * np.pi / np.asarray(sw.linear_period_s, float)
+    else:
+        amp, rate, lin, lin_rate = zero, zero, zero, zero
+    window = coarse_window_samples(s) / s.imu.rate_hz if s.ins.alignment != "given" else 0.0
+    return BaseMotionSpec(np.where(amp > 0, amp, 0.0), np.where(amp > 0, rate, 0.0), lin,
+                          np.where(lin > 0, lin_rate, 0.0), sw is not None and sw.phase == "random",
+                          np.asarray(m.lever_arm_m, float),
+                          0.0 if di is None else di.angular_rate_dps * units.DEG,
+                          0.5 if di is None else di.bandwidth_hz, window)
+
+
+def coarse_window_samples(s: Scenario) -> int:
+    """IMU samples in the coarse-alignment window (``ins.triad_window_s``, or ``ins.coarse_window_s``
+    for the inertial frame, at ``imu.rate_hz``): the one place the window's length is computed
+    (the plan's ``n_coarse``, the coarse P(0))."""
+    window = s.ins.coarse_window_s if s.ins.alignment == "inertial_frame" else s.ins.triad_window_s
+    return int(round(window * s.imu.rate_hz))
 
 
 def white_sigmas(s: Scenario, spec: SensorSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -301,18 +335,21 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
     else:
         gyro_noise, accel_noise = white_sigmas(s, spec)
         J_f, J_w = error_jacobians(C_bn, g_ned, earth.earth_rate_ned(lat))
-        n_window = triad_window_samples(s)
+        n_window = coarse_window_samples(s)
+        noise = None
+        if s.ins.alignment == "inertial_frame":
+            J_f, J_w, noise = _inertial_frame_map(s, J_f, J_w, gyro_noise, accel_noise)
         if sig.ndim == 1:
             P[..., :LAYOUT.n, :LAYOUT.n] = triad_covariance(
                 J_f, J_w, bias_var=sig[BIAS] ** 2, drift_var=sig[DRIFT] ** 2,
                 accel_noise_var=accel_noise ** 2, gyro_noise_var=gyro_noise ** 2,
-                n_window=n_window, velocity_var=sig[0:3] ** 2)
+                n_window=n_window, velocity_var=sig[0:3] ** 2, noise_psi=noise)
         else:                                    # per-attitude bias σ: one TRIAD map each
             for idx in np.ndindex(C_bn.shape[:-2]):
                 P[idx + (slice(0, LAYOUT.n), slice(0, LAYOUT.n))] = triad_covariance(
                     J_f[idx], J_w[idx], bias_var=sig[idx][BIAS] ** 2, drift_var=sig[idx][DRIFT] ** 2,
                     accel_noise_var=accel_noise ** 2, gyro_noise_var=gyro_noise ** 2,
-                    n_window=n_window, velocity_var=sig[idx][0:3] ** 2)
+                    n_window=n_window, velocity_var=sig[idx][0:3] ** 2, noise_psi=noise)
     if layout.has(ACCEL_SCALE):
         # scale factors: random constants; TRIAD sees s ⊙ (true value) as more bias, so with
         # p0: triad ψ0 gains J_f diag(f_b) s_a + J_w diag(ω_b) s_g (at this attitude)
@@ -322,7 +359,7 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         sa, sg = layout.slice(ACCEL_SCALE), layout.slice(GYRO_SCALE)
         P[..., sa, sa] = Sa
         P[..., sg, sg] = Sg
-        if s.filter.p0.from_ == "triad":
+        if s.filter.p0.from_ != "diagonal":
             f_b = C_bn @ -g_ned
             w_b = C_bn @ earth.earth_rate_ned(lat)
             A_f, A_w = J_f * f_b[..., None, :], J_w * w_b[..., None, :]      # J diag(v)
@@ -331,10 +368,34 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
             P[..., PSI, sg] = A_w @ Sg
             P[..., sa, PSI] = np.swapaxes(P[..., PSI, sa], -1, -2)
             P[..., sg, PSI] = np.swapaxes(P[..., PSI, sg], -1, -2)
+    bm = base_motion_spec(s)
+    if bm is not None:
+        # the INS starts at rest but the IMU moves: its velocity then is part of the velocity error
+        C_nb = np.swapaxes(C_bn, -1, -2)
+        var = bm.centre_velocity_variance(s.attitude.yaw_deg * units.DEG) + bm.lever_arm_velocity_variance(C_nb)
+        i = np.arange(3)
+        P[..., i, i] += var
     if layout.has(SECOND_ORDER):
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_covariance(P[..., PSI, PSI], -g_ned)
     return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
+
+
+def _inertial_frame_map(s: Scenario, J_f, J_w, gyro_noise, accel_noise):
+    """The inertial-frame alignment's error map from TRIAD's ``J_f``, ``J_w`` at the filter's own
+    attitude(s): plus the difference the two maps have at the scenario's nominal attitude (the
+    drift integrated over the window; the first-order maps of the constants otherwise agree,
+    tests/test_inertial_frame.py), and the window noise's P_ψψ evaluated there (the attitude
+    enters it only through the axis mapping, a second-order effect for a coarse error of < 1°)."""
+    lat = s.site.latitude_deg * units.DEG
+    g_ned, w_ned = earth.gravity_ned(lat, s.site.height_m), earth.earth_rate_ned(lat)
+    C0 = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
+                               s.attitude.yaw_deg * units.DEG).T
+    Jf0, Jw0, N_f, N_w = inertial_frame.cached_error_model(C0, coarse_window_samples(s), 1.0 / s.imu.rate_hz,
+                                                           g_ned, w_ned)
+    Tf0, Tw0 = error_jacobians(C0, g_ned, w_ned)
+    noise = inertial_frame.noise_covariance(N_f, N_w, accel_noise ** 2, gyro_noise ** 2)
+    return J_f + (Jf0 - Tf0), J_w + (Jw0 - Tw0), noise
 
 
 def _motion_profile(s: Scenario, step_dt: float) -> Profile | None:

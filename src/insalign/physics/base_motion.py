@@ -1,0 +1,237 @@
+"""Base motion of a vehicle standing at a known site: periodic sway and random rocking.
+
+A ship at its mooring rolls, pitches, yaws and heaves; a parked car rocks on its suspension when
+the engine runs or people get in. Both are modelled as sums of sinusoids (per run, from the
+run's own ``motion`` stream for the random parts):
+
+* **attitude**: the 3-2-1 Euler angles of ``C_ned_from_body`` are the scenario's mean angles plus
+  ``Σ_k a_k sin(ω_k τ + φ_k)`` per axis (roll, pitch, yaw). ``sway`` gives one component per
+  axis (amplitude, period, phase zero or drawn); ``disturbance`` a band-limited random rate:
+  ``K`` components per axis, frequencies drawn uniformly in [0.1, 1] × ``bandwidth_hz``, random
+  phases and equal rate amplitudes whose RMS is ``angular_rate_dps`` per axis (a random-phase
+  multisine, the usual generator of a band-limited random signal; its spectrum is flat in rate);
+* **centre**: the centre of rotation moves by ``d(τ) = Σ a_i sin(ω_i τ + φ_i)`` along the
+  vehicle's level axes (surge, sway, heave: forward, right, down at the mean heading);
+* **lever arm**: the IMU sits at ``r`` (body axes) from the centre.
+
+Time τ starts at the beginning of the coarse-alignment window (the window sways too); the
+navigation time t is ``τ − window``. With ``ω_nb^b`` from the Euler rates (closed form) and the
+IMU position ``p = C_yaw d + C_nb r``::
+
+    ω_ib^b = ω_nb^b + C_bn Ω_NED
+    f^b    = C_bn (p̈ + 2 Ω_NED × ṗ − g_NED),   ṗ = C_yaw ḋ + C_nb (ω_nb^b × r),
+    p̈      = C_yaw d̈ + C_nb (ω̇_nb^b × r + ω_nb^b × (ω_nb^b × r))
+
+in the site's NED frame, which turns with the Earth (the INS's frame: transport rate and the
+gravity gradient over the ±1 m excursions — 1.6e-7 rad, 0.3 µg per metre — are left out of both).
+The IMU's increments are the integrals of ω_ib^b and f^b over each sample, by Gauss–Legendre
+quadrature with :data:`GAUSS_NODES` nodes: for an integrand whose highest angular frequency is
+ω_max the error per sample is below ``2 (ω_max T / 2)^{2n} / (2n)!`` of its amplitude × T
+(:func:`quadrature_error_bound`; tests/test_base_motion.py compares with a closed-form case).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from insalign.core.rotations import C_ned_from_body_euler
+
+#: Gauss–Legendre nodes per IMU sample (error ∝ (ωT)^{2n}: n = 4 is at rounding for sway rates).
+GAUSS_NODES = 4
+#: Sinusoids per axis of the random disturbance.
+DISTURBANCE_COMPONENTS = 6
+#: The lowest disturbance frequency as a fraction of the bandwidth (keeps the angles bounded).
+DISTURBANCE_LOW = 0.1
+
+
+@dataclass(frozen=True)
+class BaseMotionSpec:
+    """The scenario's base motion in SI (built by the plan); per-run draws happen in :meth:`draw`."""
+
+    angle_amplitude_rad: np.ndarray     #: (3,) sway amplitude of roll, pitch, yaw, rad
+    angle_rate_rps: np.ndarray          #: (3,) their angular frequencies 2π/period, rad/s (0: none)
+    linear_amplitude_m: np.ndarray      #: (3,) surge, sway, heave amplitude of the centre, m
+    linear_rate_rps: np.ndarray         #: (3,) their angular frequencies, rad/s (0: none)
+    random_phase: bool                  #: sway phases drawn per run (else zero)
+    lever_arm_m: np.ndarray             #: (3,) IMU from the centre of rotation, body axes, m
+    disturbance_rate_rps: float         #: RMS of the random angular rate per axis, rad/s (0: none)
+    disturbance_bandwidth_hz: float     #: its upper frequency, Hz
+    window_s: float                     #: the coarse window before navigation (τ = t + window)
+
+    @property
+    def max_rate_rps(self) -> float:
+        """The highest angular frequency of the motion (rad/s; products in the Euler composition
+        reach a few times it, which the quadrature bound allows for)."""
+        w = [float(np.max(self.angle_rate_rps, initial=0.0)), float(np.max(self.linear_rate_rps, initial=0.0))]
+        if self.disturbance_rate_rps > 0:
+            w.append(2 * math.pi * self.disturbance_bandwidth_hz)
+        return max(w)
+
+    def centre_velocity_variance(self, yaw_rad: float) -> np.ndarray:
+        """Time-average variance of the centre's velocity per NED axis (m²/s²): ``(a ω)²/2`` per
+        level axis, turned to NED by the mean heading (what the zero-velocity measurement's R adds)."""
+        var_level = 0.5 * (self.linear_amplitude_m * self.linear_rate_rps) ** 2
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        Cz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return (Cz ** 2) @ var_level
+
+    def lever_arm_velocity_variance(self, C_ned_from_body: np.ndarray) -> np.ndarray:
+        """Time-average variance of the IMU's velocity about the centre, ``ω_nb × r``, per NED axis
+        (m²/s²) at the mean attitude: the sway's ``(a ω)²/2`` and the disturbance's σ² per body
+        axis, ``var (ω × r)_x = σ_y² r_z² + σ_z² r_y²`` and cyclically, turned to NED."""
+        var_w = 0.5 * (self.angle_amplitude_rad * self.angle_rate_rps) ** 2 + self.disturbance_rate_rps ** 2
+        r2 = np.asarray(self.lever_arm_m, float) ** 2
+        var_b = np.array([var_w[1] * r2[2] + var_w[2] * r2[1], var_w[2] * r2[0] + var_w[0] * r2[2],
+                          var_w[0] * r2[1] + var_w[1] * r2[0]])
+        return (np.asarray(C_ned_from_body, float) ** 2) @ var_b
+
+    def draw(self, generators, euler_mean_rad, earth_rate_ned, gravity_ned) -> BaseMotion:
+        """The batch's motion: one set of components per run, random parts from each run's own
+        stream (``generators``, one per run; a run draws the same numbers whatever its batch)."""
+        B = len(generators)
+        amp, rate, phase = [], [], []
+        amp.append(np.broadcast_to(self.angle_amplitude_rad, (B, 3))[..., None])
+        rate.append(np.broadcast_to(self.angle_rate_rps, (B, 3))[..., None])
+        ph = np.zeros((B, 3, 1))
+        lin_ph = np.zeros((B, 3))
+        K = DISTURBANCE_COMPONENTS
+        dist = np.zeros((B, 3, 3 * K))            # uniform(0,1): frequency, phase; then spare
+        for b, g in enumerate(generators):
+            # the same draws per run always (whichever parts are set): sway phases (3 angle, 3
+            # linear), then the disturbance's frequencies and phases
+            u = g.random(6)
+            if self.random_phase:
+                ph[b, :, 0] = 2 * math.pi * u[0:3]
+                lin_ph[b] = 2 * math.pi * u[3:6]
+            dist[b] = g.random((3, 3 * K))
+        phase.append(ph)
+        if self.disturbance_rate_rps > 0:
+            bw = 2 * math.pi * self.disturbance_bandwidth_hz
+            w_k = bw * (DISTURBANCE_LOW + (1 - DISTURBANCE_LOW) * dist[..., 0:K])
+            rate_amp = self.disturbance_rate_rps * math.sqrt(2.0 / K)     # Σ (a ω)²/2 = σ²
+            amp.append(rate_amp / w_k)
+            rate.append(w_k)
+            phase.append(2 * math.pi * dist[..., K:2 * K])
+        return BaseMotion(np.concatenate(amp, -1), np.concatenate(rate, -1), np.concatenate(phase, -1),
+                          np.broadcast_to(self.linear_amplitude_m, (B, 3)).copy(),
+                          np.broadcast_to(self.linear_rate_rps, (B, 3)).copy(), lin_ph,
+                          np.asarray(self.lever_arm_m, float), np.asarray(euler_mean_rad, float),
+                          np.asarray(earth_rate_ned, float), np.asarray(gravity_ned, float), self.window_s)
+
+
+class BaseMotion:
+    """The base motion of a batch of B runs (arrays (B, 3, K): per run, axis, component).
+
+    Methods take navigation times t (s, 0 = end of the coarse window; negative inside it)."""
+
+    def __init__(self, amp, rate, phase, lin_amp, lin_rate, lin_phase, lever_arm_m, euler_mean_rad,
+                 earth_rate_ned, gravity_ned, window_s):
+        self.amp, self.rate, self.phase = amp, rate, phase
+        self.lin_amp, self.lin_rate, self.lin_phase = lin_amp, lin_rate, lin_phase
+        self.r = lever_arm_m
+        self.euler0 = euler_mean_rad
+        self.W = earth_rate_ned
+        self.g = gravity_ned
+        self.window_s = float(window_s)
+        c, s = math.cos(euler_mean_rad[2]), math.sin(euler_mean_rad[2])
+        self.C_level = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])   #: level axes → NED
+
+    @property
+    def n_runs(self) -> int:
+        return self.amp.shape[0]
+
+    def _angles(self, tau):
+        """Euler angles and their first two derivatives at τ (B, r): each (B, r, 3)."""
+        arg = self.rate[:, None] * tau[..., None, None] + self.phase[:, None]     # (B, r, 3, K)
+        a = self.amp[:, None]
+        w = self.rate[:, None]
+        s, c = np.sin(arg), np.cos(arg)
+        e = self.euler0 + (a * s).sum(-1)
+        de = (a * w * c).sum(-1)
+        dde = -(a * w * w * s).sum(-1)
+        return e, de, dde
+
+    def _centre(self, tau):
+        """Centre velocity and acceleration (B, r, 3) in NED."""
+        arg = self.lin_rate[:, None] * tau[..., None] + self.lin_phase[:, None]    # (B, r, 3)
+        a, w = self.lin_amp[:, None], self.lin_rate[:, None]
+        vel = a * w * np.cos(arg)
+        acc = -a * w * w * np.sin(arg)
+        return vel @ self.C_level.T, acc @ self.C_level.T
+
+    def kinematics(self, t_s):
+        """True ``C_ned_from_body`` (B, r, 3, 3), ``ω_nb^b`` and ``ω̇_nb^b`` (B, r, 3), IMU velocity
+        ṗ and acceleration p̈ (B, r, 3, NED) at navigation times t (B, r) or (r,)."""
+        t = np.asarray(t_s, float)
+        if t.ndim == 1:
+            t = np.broadcast_to(t, (self.n_runs,) + t.shape)
+        tau = t + self.window_s
+        e, de, dde = self._angles(tau)
+        ph, th, ps = e[..., 0], e[..., 1], e[..., 2]
+        dph, dth, dps = de[..., 0], de[..., 1], de[..., 2]
+        ddph, ddth, ddps = dde[..., 0], dde[..., 1], dde[..., 2]
+        sf, cf, st, ct = np.sin(ph), np.cos(ph), np.sin(th), np.cos(th)
+        w = np.stack([dph - dps * st, dth * cf + dps * sf * ct, -dth * sf + dps * cf * ct], -1)
+        dw = np.stack([
+            ddph - ddps * st - dps * dth * ct,
+            ddth * cf - dth * dph * sf + ddps * sf * ct + dps * dph * cf * ct - dps * dth * sf * st,
+            -ddth * sf - dth * dph * cf + ddps * cf * ct - dps * dph * sf * ct - dps * dth * cf * st], -1)
+        C = np.moveaxis(C_ned_from_body_euler(ph, th, ps), (0, 1), (-2, -1))
+        vc, ac = self._centre(tau)
+        wr = np.cross(w, self.r)
+        vel = vc + (C @ wr[..., None])[..., 0]
+        acc = ac + (C @ (np.cross(dw, self.r) + np.cross(w, wr))[..., None])[..., 0]
+        return C, w, dw, vel, acc
+
+    def attitude(self, t_s) -> np.ndarray:
+        """True ``C_ned_from_body`` (B, r, 3, 3) at navigation times t (s)."""
+        return self.kinematics(t_s)[0]
+
+    def velocity_ned(self, t_s) -> np.ndarray:
+        """True IMU velocity over the ground (B, r, 3), m/s, NED."""
+        return self.kinematics(t_s)[3]
+
+    def sensed(self, t_s) -> np.ndarray:
+        """True ``[ω_ib^b | f^b]`` (B, r, 6) at navigation times t (rad/s, m/s²)."""
+        C, w, _, vel, acc = self.kinematics(t_s)
+        out = np.empty(C.shape[:-2] + (6,))
+        Cbn = np.swapaxes(C, -1, -2)
+        out[..., 0:3] = w + (Cbn @ self.W)
+        f_n = acc + 2.0 * np.cross(self.W, vel) - self.g
+        out[..., 3:6] = (Cbn @ f_n[..., None])[..., 0]
+        return out
+
+    def sensed_rates(self, first_sample: int, n: int, imu_dt_s: float) -> np.ndarray:
+        """Exact mean ``[ω_ib^b | f^b]`` (B, n, 6) over the samples ``first_sample …`` (sample j
+        spans [j T, (j + 1) T] of navigation time; negative j: the coarse window), by
+        Gauss–Legendre quadrature (:data:`GAUSS_NODES`)."""
+        x, wq = np.polynomial.legendre.leggauss(GAUSS_NODES)
+        j = np.arange(first_sample, first_sample + n, dtype=float)
+        t = (j[:, None] + 0.5 * (1.0 + x[None])) * imu_dt_s            # (n, nodes)
+        r = self.sensed(t.reshape(-1)).reshape(self.n_runs, n, GAUSS_NODES, 6)
+        return 0.5 * np.einsum("bnqc,q->bnc", r, wq)
+
+
+def quadrature_error_bound(max_rate_rps: float, imu_dt_s: float, nodes: int = GAUSS_NODES) -> float:
+    """Bound on the relative error of an n-node Gauss–Legendre mean over a sample of a sinusoid of
+    angular frequency ≤ ω: the remainder ``(b−a)^{2n} (n!)^4 / ((2n+1) ((2n)!)^3) · ω^{2n}``, with
+    ``ω^{2n}`` the bound of the 2n-th derivative of a unit sinusoid (relative to the mean)."""
+    h = float(imu_dt_s)
+    num = h ** (2 * nodes) * math.factorial(nodes) ** 4
+    den = (2 * nodes + 1) * math.factorial(2 * nodes) ** 3
+    return num / den * float(max_rate_rps) ** (2 * nodes)
+
+
+def mean_level_attitude(euler_mean_rad) -> np.ndarray:
+    """``C_ned_from_body`` of the mean Euler angles (rad): what the base sways about."""
+    e = np.asarray(euler_mean_rad, float)
+    return C_ned_from_body_euler(e[0], e[1], e[2])
+
+
+def lever_arm_velocity_body(omega_nb_body: np.ndarray, lever_arm_m: np.ndarray) -> np.ndarray:
+    """``ω_nb^b × r`` (..., 3), m/s in body axes: the IMU's velocity relative to the centre."""
+    return np.cross(omega_nb_body, lever_arm_m)
+
