@@ -70,10 +70,11 @@ class BaseMotionSpec:
             w.append(2 * math.pi * self.disturbance_bandwidth_hz)
         return max(w)
 
-    def centre_velocity_variance(self, yaw_rad: float) -> np.ndarray:
+    def centre_velocity_variance(self, yaw_rad: float, peak: bool = False) -> np.ndarray:
         """Time-average variance of the centre's velocity per NED axis (m²/s²): ``(a ω)²/2`` per
-        level axis, turned to NED by the mean heading (what the zero-velocity measurement's R adds)."""
-        var_level = 0.5 * (self.linear_amplitude_m * self.linear_rate_rps) ** 2
+        level axis, turned to NED by the mean heading; ``peak``: the peak square ``(a ω)²`` (what
+        the zero-velocity measurement's R adds, :mod:`insalign.physics.measurements`)."""
+        var_level = (1.0 if peak else 0.5) * (self.linear_amplitude_m * self.linear_rate_rps) ** 2
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
         Cz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return (Cz ** 2) @ var_level

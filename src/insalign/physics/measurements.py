@@ -14,9 +14,10 @@ engine and the loop do not change.
 * :class:`Velocity` with a lever arm r (an IMU off the centre of a swaying or rocking base): the
   IMU moves by ``ω_nb^b × r`` about the centre, so ``z = V_INS − D_p^b (ω̂_nb^b × r)`` with ω̂ the
   gyros' rate at the step's end less the Earth rate; the centre's own bounded motion is not
-  measured and enters R as its time-averaged velocity variance (the filter has no position
-  states to carry it; a sinusoid of that variance projects less onto the slowly varying errors
-  than white noise of the same variance would, so this R is on the safe side).
+  measured (the filter has no position states to carry it) and enters R at its peak square
+  ``(a ω)²`` per axis, twice its mean square: the sinusoid is far from white at 25 Hz, and with
+  the mean square alone ∇_z and V_D were optimistic (3σ containment 94 %, 30 runs of
+  configs/assignment/sway-inertial.yaml; 98.7 % and above with the peak square).
 * :class:`Magnetometer` — body-axes field ``m̃_b = D_b^t m_NED + n`` resolved with the INS
   attitude: ``z = D_p^b m̃_b − m_NED ≈ [m_NED×] ψ + noise``, ``H = [0 [m_NED×] 0 0]`` (the
   derivation and the sign are in ``docs/algorithms.md``).
@@ -188,7 +189,7 @@ class Aiding:
         bm, yaw = plan.base_motion, plan.scenario.attitude.yaw_deg * np.pi / 180.0
         lever = np.asarray(plan.scenario.motion.lever_arm_m, float)
         parts = [Velocity(plan.velocity_sigma_mps, plan.velocity_noise_mps, lever,
-                          None if bm is None else bm.centre_velocity_variance(yaw), plan.earth_rate_ned_rps)]
+                          None if bm is None else bm.centre_velocity_variance(yaw, peak=True), plan.earth_rate_ned_rps)]
         if plan.magnetometer:
             parts.append(Magnetometer(plan.mag_field_ned_nT, plan.mag_sigma_nT, plan.C_body_from_ned))
         return cls(parts, plan.layout.n)

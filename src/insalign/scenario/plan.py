@@ -135,7 +135,12 @@ class Plan:
     @property
     def p0_per_run(self) -> bool:
         """P(0) depends on the run: TRIAD's error map (and the scale-factor part of the bias σ
-        from the IMU spec) is evaluated at each run's TRIAD attitude."""
+        from the IMU spec) is evaluated at each run's TRIAD attitude. Not on a moving base: the
+        coarse window's errors are those of its *mean* attitude (the sensor errors resolved in NED
+        over the sway), the nominal attitude, while the attitude at the window's end is off it by
+        the sway — degrees, enough to break the near-deterministic heading–drift relation of P(0)."""
+        if self.base_motion is not None:
+            return False
         return self.scenario.filter.p0.from_ != "diagonal" or self.scenario.filter.p0.biases == "from_imu"
 
     def initial_covariance(self, C_body_from_ned: np.ndarray) -> np.ndarray:
