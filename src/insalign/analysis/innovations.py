@@ -60,6 +60,12 @@ def recorded_summary(f) -> dict:
                 row["error_si"] = float(r["error_post"][0, -1, i])
             out["states"].append(row)
     out["innovations"] = innovation_test(r["innovation"][0], r["innovation_sigma"][0])
+    # how far the printed σ can be trusted (engine.process: 'consistent', 'R from the record' or
+    # 'inconsistent'); files written before it say nothing: judged by the innovation test alone
+    trust = str(f.attrs.get("attitude_trust", "consistent"))
+    if trust == "consistent" and out["innovations"]["mean_nis"] > out["innovations"]["band"][1]:
+        trust = "inconsistent"
+    out["attitude_trust"] = trust
     off = float(f.attrs.get("log_time_offset_s", 0.0))      # moved spans in the log's time stamps
     out["moved"] = [{"t0_s": a + off, "t1_s": b + off, "chi2_per_dof": c, "bound_per_dof": d}
                     for a, b, c, d in moved_spans(t, r["innovation"][0], r["innovation_sigma"][0])]

@@ -56,3 +56,37 @@ def moved_message(path, t0: float, t1: float, ratio: float, bound: float) -> str
     return (f"{path}: the vehicle moved (or the data leave the model) between t = {t0:.6g} s and {t1:.6g} s "
             f"(log time): normalised innovation χ²/dof = {ratio:.3g} over {MOVED_WINDOW_S:g} s, "
             f"bound {bound:.3g} ({1 - MOVED_ALPHA:.1%}); the alignment assumes the vehicle at rest")
+
+
+def innovation_scale(innovation: np.ndarray, innovation_sigma: np.ndarray) -> tuple[float, float]:
+    """Mean ``(ν/σ)²`` over the log's records (after 0) and components, and the upper end of its
+    99 % band under the model (χ²(K m)/(K m))."""
+    z = normalised_innovations(innovation, innovation_sigma)[1:]
+    z = z[np.all(np.isfinite(z), axis=1)]
+    if not z.size:
+        return 1.0, 1.0
+    return float(np.mean(z ** 2)), float(chi2.ppf(0.995, z.size) / z.size)
+
+
+def correlation_factor(innovation: np.ndarray, innovation_sigma: np.ndarray, max_lag: int = 250) -> float:
+    """``1 + 2 Σ ρ_k`` of the normalised innovations (lags 1… until ρ first drops below 0, at most
+    ``max_lag``; mean over components): how much more a white-noise R must be to carry a
+    correlated disturbance's low-frequency power (the long-run variance over the variance)."""
+    z = normalised_innovations(innovation, innovation_sigma)[1:]
+    z = z[np.all(np.isfinite(z), axis=1)]
+    if len(z) < 4:
+        return 1.0
+    z = z - z.mean(axis=0)
+    var = (z * z).mean(axis=0)
+    out = []
+    for c in range(z.shape[1]):
+        if var[c] <= 0:
+            continue
+        total = 0.0
+        for k in range(1, min(max_lag, len(z) - 1)):
+            rho = float(np.mean(z[k:, c] * z[:-k, c]) / var[c])
+            if rho <= 0:
+                break
+            total += rho
+        out.append(1.0 + 2.0 * total)
+    return float(np.mean(out)) if out else 1.0

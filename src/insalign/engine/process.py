@@ -22,18 +22,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import math
+
 import numpy as np
 import yaml
 
 from insalign.core import units
 from insalign.core.rotations import euler_from_C_ned_from_body
+from insalign.core.states import PSI
 from insalign.engine.batch import engine_id, run_batch
 from insalign.engine.health import NoUsableRuns, check_batch
-from insalign.engine.moved import moved_message, moved_spans
+from insalign.engine.moved import correlation_factor, innovation_scale, moved_message, moved_spans
 from insalign.io.log_checks import check_log, check_scenario
 from insalign.io.log_source import RecordedImu
 from insalign.io.logs import MODE, ImuLog
 from insalign.io.store import ResultsWriter
+from insalign.physics.inertial_frame import inertial_frame_alignment
 from insalign.physics.triad import triad_from_increments
 from insalign.scenario.config import scenario_from_dict
 from insalign.scenario.plan import Plan, make_plan
@@ -56,30 +60,82 @@ def recorded_plan(log: ImuLog, scenario) -> Plan:
     check_scenario(plan0)
     check_log(log, plan0)
     n_steps = (log.n - plan0.n_coarse) // plan0.n_sub
-    C0 = triad_from_increments(log.dtheta_rad[None, :plan0.n_coarse], log.dv_mps[None, :plan0.n_coarse],
-                               plan0.imu_dt_s, plan0.gravity_ned, plan0.earth_rate_ned_rps)[0]
+    coarse = (inertial_frame_alignment if scenario.ins.alignment == "inertial_frame" else triad_from_increments)
+    C0 = coarse(log.dtheta_rad[None, :plan0.n_coarse], log.dv_mps[None, :plan0.n_coarse],
+                plan0.imu_dt_s, plan0.gravity_ned, plan0.earth_rate_ned_rps)[0]
     roll, pitch, yaw = euler_from_C_ned_from_body(C0) / units.DEG
     over = {"monte_carlo.runs": 1, "duration_s": n_steps * plan0.step_dt_s, "attitude.roll_deg": float(roll),
             "attitude.pitch_deg": float(pitch), "attitude.yaw_deg": float(yaw)}
     return make_plan(scenario_from_dict(base, over, source="align process"))
 
 
+#: Passes of the R adaptation (each one run of the filter over the log).
+ADAPT_PASSES = 4
+#: Beyond this estimated misalignment the LKF's small-angle error model no longer holds, rad.
+SMALL_ANGLE_RAD = 2.0 * units.DEG
+
+
+def _adapted(plan: Plan, sigma_mps: float) -> Plan:
+    """The plan with R from the record, linearised at the fixed coarse attitude (see :func:`process`)."""
+    base = yaml.safe_load(plan.scenario.to_yaml())
+    over = {"filter.velocity_sigma_mps": float(sigma_mps), "filter.jacobian": "first_estimate"}
+    return make_plan(scenario_from_dict(base, over, source="align process"))
+
+
 def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None) -> ProcessResult:
-    """Align and calibrate from a log (:func:`recorded_plan`), write ``target`` (``mode = "recorded"``)."""
+    """Align and calibrate from a log (:func:`recorded_plan`), write ``target`` (``mode = "recorded"``).
+
+    Honest σ: when the innovations do not fit the filter's R (mean ``(ν/σ)²`` above its 99 % band:
+    a rocking vehicle, noise above the spec), R is estimated from the record — scaled by the mean
+    ``(ν/σ)²`` until they fit (at most :data:`ADAPT_PASSES` passes), then by the innovations'
+    correlation factor ``1 + 2 Σρ_k`` (a rocking velocity is not white at the step rate) — and the
+    filter run again; the file and the summary say so (``attitude_trust``). Those passes linearise
+    at the fixed coarse attitude (``filter.jacobian: first_estimate``): on a rocking base with an
+    unknown lever arm the IMU's velocity about the centre (∝ the rocking rate θ̇) has the shape of
+    the rocking's modulation of an accelerometer bias in NED (∝ ∫θ), and a Φ that follows the
+    rocking turns it into a bias and tilt error of several σ (0.03° of pitch on a simulated parked
+    vehicle); at the fixed attitude that modulation (θ ∇ ≈ 1e-6 m/s²) is left out instead."""
     plan = recorded_plan(log, scenario)
-    imu = RecordedImu(log, plan.imu_dt_s)
-    res = run_batch(plan, np.array([0]), engine=engine, imu=imu)
+    res, trust, notes = None, "consistent", []
+    sigma0 = plan.velocity_sigma_mps
+    for k in range(ADAPT_PASSES + 1):
+        res = run_batch(plan, np.array([0]), engine=engine, imu=RecordedImu(log, plan.imu_dt_s))
+        scale, hi = innovation_scale(res.innovation[0], res.innovation_sigma[0])
+        if scale <= hi:
+            break
+        if k == ADAPT_PASSES:
+            trust = "inconsistent"
+            notes.append(f"the innovations still do not fit after {ADAPT_PASSES} passes of R estimation (mean "
+                         f"(ν/σ)² = {scale:.3g}, 99 % bound {hi:.3g}): the σ printed are optimistic; the data "
+                         "leave the model (the vehicle moved, or noise above the spec)")
+            break
+        if k == ADAPT_PASSES - 1:        # last adaptation: carry the correlation too
+            scale *= correlation_factor(res.innovation[0], res.innovation_sigma[0])
+        plan = _adapted(plan, plan.velocity_sigma_mps * math.sqrt(scale))
+        trust = "R from the record"
+    if trust != "consistent":
+        notes.insert(0, f"{log.path}: the innovations did not fit filter.velocity_sigma_mps = {sigma0:.3g} m/s (the "
+                        f"vehicle rocks, or noise above the spec): R was estimated from the record, σ_v = "
+                        f"{plan.velocity_sigma_mps:.3g} m/s, and the filter run again at the fixed coarse attitude "
+                        "(filter.jacobian: first_estimate); the attitude σ are from it")
     failures = check_batch(res, plan.record_steps, plan.step_dt_s, plan.layout.names)
     if failures:
         raise NoUsableRuns(target, 1, failures[0].where())
     t0 = float(log.time_s[plan.n_coarse - 1])             # the log's time stamp of the plan's t = 0
-    warnings = [moved_message(log.path, a + t0, b + t0, c, d) for a, b, c, d in
-                moved_spans(plan.time_s, res.innovation[0], res.innovation_sigma[0])]
+    warnings = notes + [moved_message(log.path, a + t0, b + t0, c, d) for a, b, c, d in
+                        moved_spans(plan.time_s, res.innovation[0], res.innovation_sigma[0])]
+    psi = res.arrays["estimate_post"][0, -1, PSI]
+    if plan.kind == "lkf" and float(np.max(np.abs(psi))) > SMALL_ANGLE_RAD:
+        warnings.append(f"{log.path}: the LKF's estimated misalignment reaches {np.max(np.abs(psi)) / units.DEG:.3g}° "
+                        f"(> {SMALL_ANGLE_RAD / units.DEG:g}°), outside its small-angle model: use ins.alignment: "
+                        "inertial_frame (a rocking base) or filter.kind: ekf")
+        trust = "inconsistent" if trust == "consistent" else trust
     header = {"input_path": str(log.path), "input_format": log.kind, "input_columns": log.columns,
               "input_sha256": log.sha256(), "input_samples": log.n,
               "samples_used": plan.n_coarse + plan.n_sub * plan.n_steps,
               "has_truth": log.truth is not None, "warnings": "\n".join(warnings), "log_time_offset_s": t0,
-              "nominal_attitude": "TRIAD's estimate of the first window (attitude in config_yaml)"}
+              "nominal_attitude": f"the {scenario.ins.alignment} estimate of the first window (attitude in config_yaml)",
+              "attitude_trust": trust, "velocity_sigma_used_mps": float(plan.velocity_sigma_mps)}
     if log.truth is not None:
         header.update({f"true_{k}_deg": float(v / units.DEG) for k, v in zip(("roll", "pitch", "yaw"),
                                                                             log.truth.euler_rad, strict=True)})

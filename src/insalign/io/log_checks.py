@@ -26,6 +26,8 @@ STUCK_S = 1.0
 GRAVITY_TOLERANCE = 0.05
 #: The gyro's mean |ω| may exceed the Earth rate by this many times the spec's bias bound.
 GYRO_MARGIN = 3.0
+#: A rocking base wanders about its mean attitude; beyond this the vehicle turned, deg.
+MAX_WANDER_DEG = 20.0
 
 
 def check_scenario(plan: Plan) -> None:
@@ -33,8 +35,12 @@ def check_scenario(plan: Plan) -> None:
     s = plan.scenario
     if s.magnetometer.enabled:
         raise ConfigError("magnetometer.enabled: align process reads no magnetometer samples; set it to false")
-    if s.ins.alignment != "triad":
-        raise ConfigError("ins.alignment: given needs the true attitude; align process aligns with TRIAD")
+    if s.ins.alignment == "given":
+        raise ConfigError("ins.alignment: given needs the true attitude; align process aligns with triad or "
+                          "inertial_frame (sway-tolerant)")
+    if s.motion.base_moves:
+        raise ConfigError("motion.sway / motion.disturbance simulate a moving base; a recording brings its own "
+                          "motion (keep motion.lever_arm_m if you know it)")
     if plan.motion is not None:
         raise ConfigError(f"motion.kind: {s.motion.kind} simulates a turntable; align process takes a static log "
                           "(motion.kind: static)")
@@ -136,11 +142,19 @@ def _check_units(log: ImuLog, p: Plan) -> None:
         raise DataError(f"{log.path}: mean |f| = {f:.6g} m/s², the site's g is {g:.6g} m/s²: {hint}")
     w = float(np.linalg.norm(log.dtheta_rad.mean(axis=0))) / T
     omega = float(np.linalg.norm(p.earth_rate_ned_rps))
+    # a rocking vehicle's mean rate is the Earth rate plus its net rotation over the record: the
+    # record's own wander about its mean rate (bounded when parked) says how much that can be
+    wander = attitude_wander_rad(log.dtheta_rad)
+    if wander > MAX_WANDER_DEG * units.DEG:
+        raise DataError(f"{log.path}: the gyros say the attitude wandered by {wander / units.DEG:.3g}° about its "
+                        f"mean over the log (more than {MAX_WANDER_DEG:g}°): the vehicle turned, or the gyro unit "
+                        "is wrong; align process needs a vehicle at rest or rocking in place")
     sp = p.sensor_spec
     # what the spec and the filter's P(0) allow for the drift (5σ each), the scale factor at Ω
     bias = np.abs(sp.turn_on_mean[:3]) + 5 * np.maximum(sp.turn_on_sigma[:3], p.p0_sigma[DRIFT]) + 5 * sp.gm_sigma[
         :3] + np.abs(sp.scale_factor[:3] + 5 * sp.scale_factor_sigma[:3]) * omega
-    bound = GYRO_MARGIN * float(np.linalg.norm(bias)) + 5 * float(np.linalg.norm(p.gyro_noise_rps)) / math.sqrt(log.n)
+    bound = (GYRO_MARGIN * float(np.linalg.norm(bias)) + 5 * float(np.linalg.norm(p.gyro_noise_rps)) / math.sqrt(log.n)
+             + wander / (log.n * T))
     lo, hi = max(0.0, omega - bound), omega + bound
     if not lo <= w <= hi:
         guess = unit_suggestion(w, log.gyro_kind, log.gyro_unit, lambda v: lo <= v <= hi)
@@ -148,3 +162,14 @@ def _check_units(log: ImuLog, p: Plan) -> None:
         raise DataError(f"{log.path}: mean |ω| = {w / units.DEG_PER_HOUR:.6g} deg/h, the Earth rate is "
                         f"{omega / units.DEG_PER_HOUR:.4g} deg/h and the scenario's gyro bias bound "
                         f"{bound / units.DEG_PER_HOUR:.3g} deg/h: {hint}")
+
+
+def attitude_wander_rad(dtheta: np.ndarray) -> float:
+    """The largest excursion (rad) of the integrated angular increments (n, 3) about their own
+    linear trend (the trend is the Earth rate, the drift and a steady turn's mean): small angles,
+    enough to tell a vehicle rocking in place (≲ 1°) from one that turned."""
+    n = len(dtheta)
+    if n < 3:
+        return 0.0
+    theta = np.cumsum(np.asarray(dtheta, float) - np.asarray(dtheta, float).mean(axis=0), axis=0)
+    return float(np.max(np.linalg.norm(theta - theta.mean(axis=0), axis=1)))

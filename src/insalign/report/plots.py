@@ -588,6 +588,7 @@ def _read_recorded(f) -> dict:
     for k in ("estimate_post", "sigma_post", "attitude_post", "attitude_sigma_post", "innovation", "innovation_sigma",
               "error_post"):
         out[k] = r[k][0] if k in r else None
+    out["attitude_trust"] = str(f.attrs.get("attitude_trust", "consistent"))
     out["true_attitude"] = (np.radians([f.attrs["true_roll_deg"], f.attrs["true_pitch_deg"], f.attrs["true_yaw_deg"]])
                             if "true_roll_deg" in f.attrs else None)
     out["moved"] = moved_spans(out["time_s"], out["innovation"], out["innovation_sigma"])
@@ -632,7 +633,9 @@ def _estimate_figure(rec: dict, group: str, sl: slice):
     axes[-1].set_xlim(t[0], t[-1])
     what = "attitude estimate about its final value" if att else "estimate"
     title = rec["layout"].group(group).title
-    fig.suptitle(f"{title} — {what} ± 3σ (recorded data)\n{rec['name']}: {rec['kind'].upper()}, "
+    trust = {"consistent": "", "R from the record": " — σ from R estimated from the record",
+             "inconsistent": " — NOT CONSISTENT: σ optimistic"}.get(rec.get("attitude_trust", "consistent"), "")
+    fig.suptitle(f"{title} — {what} ± 3σ (recorded data){trust}\n{rec['name']}: {rec['kind'].upper()}, "
                  f"{rec['input']}", fontsize=10, y=0.985)
     fig.legend(handles, names, loc="lower center", ncol=3, fontsize=7, frameon=False)
     return fig

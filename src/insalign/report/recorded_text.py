@@ -10,7 +10,10 @@ def print_recorded_summary(s: dict, console=None) -> None:
     """`align summary` / `align process` of a recording: attitude, sensor errors, innovations."""
     con = console or Console()
     truth = "error_arcmin" in s["attitude"]["roll"]
-    t = Table(title=f"{s['name']} (recorded: {s['input']}): {s['filter_kind'].upper()} at t = {s['time_s']:g} s")
+    trust = s.get("attitude_trust", "consistent")
+    note = {"consistent": "", "R from the record": " — σ from R estimated from the record's innovations",
+            "inconsistent": " — NOT CONSISTENT: the innovations do not fit the model, σ are optimistic"}[trust]
+    t = Table(title=f"{s['name']} (recorded: {s['input']}): {s['filter_kind'].upper()} at t = {s['time_s']:g} s{note}")
     for col in ("attitude", "estimate", "σ", "σ") + (("error", "|error|/σ") if truth else ()):
         t.add_column(col, justify="left" if col == "attitude" else "right")
     for k, a in s["attitude"].items():

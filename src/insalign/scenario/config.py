@@ -593,8 +593,6 @@ class Scenario(_Strict):
             return self
         if self.magnetometer.enabled:
             raise ValueError("magnetometer.enabled with motion.sway or motion.disturbance is not supported yet")
-        if self.filter.jacobian == "first_estimate":
-            raise ValueError("filter.jacobian: first_estimate assumes one attitude; on a moving base use current")
         im = self.imu
         if (any(im.gyro_scale_factor_ppm) or any(im.accel_scale_factor_ppm) or im.gyro_scale_factor_sigma_ppm
                 or im.accel_scale_factor_sigma_ppm or self.filter.estimate_scale_factors):
