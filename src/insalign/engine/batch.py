@@ -109,7 +109,10 @@ def initial_attitude(plan: Plan, imu: ImuSource) -> np.ndarray:
     B = imu.n_runs
     C_true = plan.C_body_from_ned.T
     if plan.scenario.ins.alignment == "given":
-        # D_p^b = D_p^t D_t^b with D_p^t = exp(−[ψ0×])
+        # D_p^b = D_p^t D_t^b with D_p^t = exp(−[ψ0×]); on a moving base D_t^b of each run at t = 0
+        moving = imu.true_motion(np.zeros(1)) if imu.has_truth else None
+        if moving is not None:
+            C_true = C_from_quat(moving[0][:, 0])
         return np.broadcast_to(C_from_rotvec(-plan.initial_misalignment_rad) @ C_true, (B, 3, 3)).copy()
     dtheta, dv = imu.increments(plan.n_coarse)
     if plan.scenario.ins.alignment == "inertial_frame":

@@ -418,13 +418,24 @@ def _C(att) -> np.ndarray:
 
 def _positions(scenario: Scenario) -> tuple[list, bool]:
     """The multi-position attitudes: ``observability.positions``, else the motion profile's held
-    attitudes (``motion.kind: positions``), else the attitude and the same +90° in yaw."""
+    attitudes (``motion.kind: positions``), else a sway's extremes about its mean, else the
+    attitude and the same +90° in yaw."""
     pos = list(scenario.observability.positions)
     if pos:
         return pos, False
     if scenario.motion.kind == "positions" and len(scenario.motion.positions) > 1:
         return list(scenario.motion.positions), False
     a = scenario.attitude
+    sw = scenario.motion.sway
+    if sw is not None and (sw.roll_amplitude_deg or sw.pitch_amplitude_deg or sw.yaw_amplitude_deg):
+        # a sway visits the attitudes about its mean: its extremes, one axis at a time, as the
+        # piecewise-constant system (what the rocking can separate that one attitude cannot)
+        out = [a]
+        for key, amp in (("roll_deg", sw.roll_amplitude_deg), ("pitch_deg", sw.pitch_amplitude_deg),
+                         ("yaw_deg", sw.yaw_amplitude_deg)):
+            if amp > 0:
+                out.append(Attitude(**{**a.model_dump(), key: getattr(a, key) + amp}))
+        return out, False
     yaw = a.yaw_deg + 90.0
     yaw = yaw - 360.0 if yaw > 180.0 else yaw
     return [a, Attitude(roll_deg=a.roll_deg, pitch_deg=a.pitch_deg, yaw_deg=yaw)], True

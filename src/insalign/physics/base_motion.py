@@ -216,6 +216,23 @@ class BaseMotion:
         return 0.5 * np.einsum("bnqc,q->bnc", r, wq)
 
 
+def nominal_motion(spec: BaseMotionSpec, euler_mean_rad, earth_rate_ned, gravity_ned, seed: int = 0) -> BaseMotion:
+    """One realisation of the base motion with the sway's phases at zero and the disturbance drawn
+    from a fixed stream (``seed``): what the covariance mode and the observability analysis
+    linearise along (a run's own phases differ; the σ depend on them only through the attitude's
+    excursions, a few degrees)."""
+    fixed = BaseMotionSpec(**{**spec.__dict__, "random_phase": False})
+    return fixed.draw([np.random.default_rng(seed)], euler_mean_rad, earth_rate_ned, gravity_ned)
+
+
+def linearisation_schedule(motion: BaseMotion, n_steps: int, step_dt_s: float) -> list[tuple]:
+    """``(C_ned_from_body, 1, None, None)`` per navigation step at its mid attitude ½(C_k−1 + C_k),
+    where the engine's Φ is (run 0 of ``motion``), for the covariance recursion."""
+    C = motion.attitude(np.arange(n_steps + 1) * step_dt_s)[0]
+    mid = 0.5 * (C[:-1] + C[1:])
+    return [(m, 1, None, None) for m in mid]
+
+
 def quadrature_error_bound(max_rate_rps: float, imu_dt_s: float, nodes: int = GAUSS_NODES) -> float:
     """Bound on the relative error of an n-node Gauss–Legendre mean over a sample of a sinusoid of
     angular frequency ≤ ω: the remainder ``(b−a)^{2n} (n!)^4 / ((2n+1) ((2n)!)^3) · ω^{2n}``, with

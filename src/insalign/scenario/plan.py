@@ -23,7 +23,8 @@ from insalign.core.states import (
     layout_for,
 )
 from insalign.physics import inertial_frame
-from insalign.physics.base_motion import BaseMotionSpec
+from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
+from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
 from insalign.physics.error_model import second_order_covariance, system_matrix
 from insalign.physics.geomag import geomagnetic_field
 from insalign.physics.imu import ImuSite
@@ -128,6 +129,10 @@ class Plan:
 
     def linearisation_schedule(self) -> list:
         """``(C_ned_from_body, n_steps)`` pieces of the true attitude over the run (covariance mode)."""
+        if self.base_motion is not None:
+            site = self.imu_site
+            nominal = nominal_motion(self.base_motion, site.euler_mean_rad, self.earth_rate_ned_rps, self.gravity_ned)
+            return base_motion_schedule(nominal, self.n_steps, self.step_dt_s)
         if self.motion is None:
             return [(self.C_body_from_ned.T, self.n_steps)]
         return self.motion.linearisation_schedule(self.imu_dt_s, self.earth_rate_ned_rps, self.gravity_ned)
