@@ -71,6 +71,9 @@ def recorded_plan(log: ImuLog, scenario) -> Plan:
 
 #: Passes of the R adaptation (each one run of the filter over the log).
 ADAPT_PASSES = 4
+#: A rocking vehicle's velocity decorrelates within seconds (≥ 0.05 Hz); innovations correlated
+#: for longer are a drift the model does not explain (an attitude far off, the vehicle moved), s.
+MAX_CORRELATION_S = 3.0
 #: Beyond this estimated misalignment the LKF's small-angle error model no longer holds, rad.
 SMALL_ANGLE_RAD = 2.0 * units.DEG
 
@@ -96,7 +99,7 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
     rocking turns it into a bias and tilt error of several σ (0.03° of pitch on a simulated parked
     vehicle); at the fixed attitude that modulation (θ ∇ ≈ 1e-6 m/s²) is left out instead."""
     plan = recorded_plan(log, scenario)
-    res, trust, notes = None, "consistent", []
+    res, trust, notes, corr = None, "consistent", [], 1.0
     sigma0 = plan.velocity_sigma_mps
     for k in range(ADAPT_PASSES + 1):
         res = run_batch(plan, np.array([0]), engine=engine, imu=RecordedImu(log, plan.imu_dt_s))
@@ -110,9 +113,17 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
                          "leave the model (the vehicle moved, or noise above the spec)")
             break
         if k == ADAPT_PASSES - 1:        # last adaptation: carry the correlation too
-            scale *= correlation_factor(res.innovation[0], res.innovation_sigma[0])
+            corr = correlation_factor(res.innovation[0], res.innovation_sigma[0])
+            scale *= corr
         plan = _adapted(plan, plan.velocity_sigma_mps * math.sqrt(scale))
         trust = "R from the record"
+    longest = 1.0 + 2.0 * MAX_CORRELATION_S / plan.step_dt_s
+    if corr > longest:
+        trust = "inconsistent"
+        notes.append(f"{log.path}: the innovations stay correlated far longer than a rocking base's ({corr:.3g} × "
+                     f"their white level, more than {longest:.3g} = {MAX_CORRELATION_S:g} s of correlation): a drift "
+                     "the model does not explain — the coarse attitude is far off (use ins.alignment: "
+                     "inertial_frame on a rocking base) or the vehicle moved; the σ printed are optimistic")
     if trust != "consistent":
         notes.insert(0, f"{log.path}: the innovations did not fit filter.velocity_sigma_mps = {sigma0:.3g} m/s (the "
                         f"vehicle rocks, or noise above the spec): R was estimated from the record, σ_v = "
@@ -135,7 +146,8 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
               "samples_used": plan.n_coarse + plan.n_sub * plan.n_steps,
               "has_truth": log.truth is not None, "warnings": "\n".join(warnings), "log_time_offset_s": t0,
               "nominal_attitude": f"the {scenario.ins.alignment} estimate of the first window (attitude in config_yaml)",
-              "attitude_trust": trust, "velocity_sigma_used_mps": float(plan.velocity_sigma_mps)}
+              "attitude_trust": trust, "velocity_sigma_used_mps": float(plan.velocity_sigma_mps),
+              "innovation_correlation_factor": float(corr)}
     if log.truth is not None:
         header.update({f"true_{k}_deg": float(v / units.DEG) for k, v in zip(("roll", "pitch", "yaw"),
                                                                             log.truth.euler_rad, strict=True)})

@@ -1,0 +1,101 @@
+"""``align process`` on a rocking parked vehicle (issue 24), through the console script: the
+inertial-frame alignment gives an attitude inside its printed 3σ; TRIAD on the same log is
+flagged, not printed as a clean table."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+import yaml
+
+from insalign.core.rotations import euler_from_C_ned_from_body
+from insalign.core.seeds import run_streams
+from insalign.physics.imu import make_simulator
+from insalign.scenario.plan import make_plan
+
+from .bad_inputs import run_align
+from .conftest import make_scenario
+
+SITE = {"latitude_deg": 34.0, "longitude_deg": 0.0, "height_m": 0.0}
+NAV = {"gyro_drift_dph": 0.0, "accel_bias_mg": 0.0, "gyro_drift_sigma_dph": 0.01, "accel_bias_sigma_mg": 0.1}
+WINDOW_S, LOG_S = 300.0, 300.0
+
+
+@pytest.fixture(scope="module")
+def rocking_log(tmp_path_factory):
+    """A simulated log of a parked vehicle rocking at 0.05 °/s RMS (0.05–0.5 Hz), the IMU 1.2 m
+    above the roll centre (a lever arm the processing is not told), navigation grade; the true
+    attitude at the log's end. Generated (no public parked-vehicle log with a licence that lets us
+    ship it was found; the simulator's increments are the exact integrals of the motion)."""
+    d = tmp_path_factory.mktemp("rocking")
+    s = make_scenario(site=SITE, imu=NAV, ins={"alignment": "inertial_frame", "coarse_window_s": WINDOW_S},
+                      motion={"disturbance": {"angular_rate_dps": 0.05, "bandwidth_hz": 0.5},
+                              "lever_arm_m": [0.3, 0.0, -1.2]},
+                      duration_s=LOG_S, monte_carlo={"runs": 1, "seed": 7})
+    plan = make_plan(s)
+    n = plan.n_coarse + plan.n_sub * plan.n_steps
+    imu = make_simulator(plan, [run_streams(7, 0)], total_samples=n)
+    a, f = imu.increments(n)
+    T = plan.imu_dt_s
+    np.savetxt(d / "parked.csv", np.column_stack([np.arange(1, n + 1) * T, a[0] / T, f[0] / T]), delimiter=",",
+               fmt="%.17g", comments="", header="time_s,gyro_x_rps,gyro_y_rps,gyro_z_rps,accel_x_mps2,accel_y_mps2,"
+                                                "accel_z_mps2")
+    C = imu.base_motion.attitude(np.array([LOG_S]))[0, 0]
+    true = np.degrees(euler_from_C_ned_from_body(C))
+    scen = {"name": "parked", "site": {**SITE, "date": "2026-12-01"},
+            "imu": {"rate_hz": 100, "gyro_noise_dph": 0.01, "accel_noise_mg": 0.05, **NAV},
+            "ins": {"alignment": "inertial_frame", "coarse_window_s": WINDOW_S},
+            "filter": {"p0": {"from": "coarse", "accel_bias_mg": 0.1, "gyro_drift_dph": 0.01}}}
+    (d / "parked.yaml").write_text(yaml.safe_dump(scen))
+    return d, true
+
+
+def flat(text: str) -> str:
+    """The text with its line wrapping undone (rich wraps table titles)."""
+    return " ".join(text.split())
+
+
+def attitude_and_sigma(path):
+    with h5py.File(path) as f:
+        att = np.degrees(f["runs/attitude_post"][0, -1])
+        sig = np.degrees(f["runs/attitude_sigma_post"][0, -1])
+        return att, sig, str(f.attrs["attitude_trust"])
+
+
+def test_inertial_frame_attitude_is_inside_its_printed_3_sigma(rocking_log):
+    d, true = rocking_log
+    r = run_align(["process", "parked.csv", "--scenario", "parked.yaml", "--out", "a.h5"], d)
+    assert r.returncode == 0, r.stderr
+    att, sig, trust = attitude_and_sigma(d / "a.h5")
+    err = att - true
+    err[2] = (err[2] + 180.0) % 360.0 - 180.0
+    assert np.all(np.abs(err) <= 3 * sig), (err, sig)
+    # the rocking is in the innovations: R comes from the record, and the output says so
+    assert trust == "R from the record"
+    assert "R was estimated from the record" in r.stderr and "R estimated from the record" in flat(r.stdout)
+    # and the answer is a navigation engineer's: tilt within 0.02°, heading within 0.15°
+    assert np.all(np.abs(err[0:2]) < 0.02) and abs(err[2]) < 0.15
+
+
+def test_triad_on_the_same_log_is_flagged(rocking_log):
+    """TRIAD over 10 s of rocking starts the filter far off: the result is marked inconsistent and
+    the warnings name the inertial-frame alignment."""
+    d, true = rocking_log
+    r = run_align(["process", "parked.csv", "--scenario", "parked.yaml", "--out", "t.h5", "--set",
+                   "ins.alignment=triad", "--set", "filter.p0.from=triad"], d)
+    assert r.returncode == 0, r.stderr
+    att, sig, trust = attitude_and_sigma(d / "t.h5")
+    err = att - true
+    err[2] = (err[2] + 180.0) % 360.0 - 180.0
+    # honest: either the attitude is inside its printed 3σ, or the result says it is not
+    assert trust == "inconsistent" or np.all(np.abs(err) <= 3 * sig)
+    assert not np.all(np.abs(err) <= 3 * sig)             # on this log TRIAD is degrees off (the rocking)
+    assert trust == "inconsistent"
+    assert "NOT CONSISTENT" in flat(r.stdout)
+    assert "inertial_frame" in r.stderr
+    summary = run_align(["summary", "t.h5", "--json"], d)
+    assert summary.returncode == 0, summary.stderr
+    assert json.loads(summary.stdout)["attitude_trust"] == "inconsistent"
