@@ -19,10 +19,9 @@ innovations say the vehicle moved (a warning).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
-
-import math
 
 import numpy as np
 import yaml
@@ -145,7 +144,7 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
               "input_sha256": log.sha256(), "input_samples": log.n,
               "samples_used": plan.n_coarse + plan.n_sub * plan.n_steps,
               "has_truth": log.truth is not None, "warnings": "\n".join(warnings), "log_time_offset_s": t0,
-              "nominal_attitude": f"the {scenario.ins.alignment} estimate of the first window (attitude in config_yaml)",
+              "nominal_attitude": f"the {scenario.ins.alignment} estimate of the first window (config_yaml: attitude)",
               "attitude_trust": trust, "velocity_sigma_used_mps": float(plan.velocity_sigma_mps),
               "innovation_correlation_factor": float(corr)}
     if log.truth is not None:
