@@ -200,3 +200,34 @@ def test_rocking_r_and_p0_carry_the_unknown_velocity():
     lever = plan.base_motion.lever_arm_velocity_variance(plan.C_body_from_ned.T)
     np.testing.assert_allclose(np.diag(plan.P0)[0:3], 1e-6 + centre + lever, rtol=1e-12)
     assert np.all(lever > 0) and np.all(centre > 0)
+
+
+BAD_MOTION = [
+    ({"motion": {"sway": {"roll_amplitude_deg": 45.0}}}, "roll_amplitude_deg"),
+    ({"motion": {"sway": {"roll_period_s": 0.0}}}, "roll_period_s"),
+    ({"motion": {"sway": {"linear_amplitude_m": [1, 1, 500]}}}, "linear_amplitude_m"),
+    ({"motion": {"disturbance": {"angular_rate_dps": -1.0}}}, "angular_rate_dps"),
+    ({"motion": {"disturbance": {"angular_rate_dps": 0.05, "bandwidth_hz": 0}}}, "bandwidth_hz"),
+    ({"motion": {"lever_arm_m": [0, 0, 1e9]}}, "lever_arm_m"),
+    ({"motion": {"sway": {"roll_amplitude_deg": 1.0}}, "filter": {"kind": "ekf"}}, "velocity_reset"),
+    ({"ins": {"alignment": "inertial_frame", "coarse_window_s": 0.0051}}, "coarse_window_s"),
+    ({"ins": {"alignment": "inertial_frame"}, "filter": {"p0": "triad"}}, "from: coarse"),
+]
+
+
+@pytest.mark.parametrize("keys, word", BAD_MOTION)
+def test_bad_motion_keys_get_one_line_through_the_console_script(tmp_path, keys, word):
+    """Bad base-motion and coarse-alignment keys: exit 2, one stderr line naming the key, the
+    scenario file untouched."""
+    import yaml
+
+    from .bad_inputs import run_align
+
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump({"name": "bad", **keys}))
+    before = path.read_bytes()
+    r = run_align(["check", "s.yaml"], tmp_path)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and word in lines[0], r.stderr
+    assert "Traceback" not in r.stderr and path.read_bytes() == before

@@ -58,14 +58,24 @@ def moved_message(path, t0: float, t1: float, ratio: float, bound: float) -> str
             f"bound {bound:.3g} ({1 - MOVED_ALPHA:.1%}); the alignment assumes the vehicle at rest")
 
 
-def innovation_scale(innovation: np.ndarray, innovation_sigma: np.ndarray) -> tuple[float, float]:
-    """Mean ``(ν/σ)²`` over the log's records (after 0) and components, and the upper end of its
-    99 % band under the model (χ²(K m)/(K m))."""
+def innovation_scale(time_s: np.ndarray, innovation: np.ndarray, innovation_sigma: np.ndarray,
+                     window_s: float = MOVED_WINDOW_S) -> tuple[float, float]:
+    """How far R is from what the whole record shows: the *median* over its disjoint windows of
+    ``window_s`` of the mean ``(ν/σ)²``, and the upper end of one window's 99 % band under the
+    model (χ²(W m)/(W m)). The median: a rocking base lifts every window, a brief push only a few
+    (that one is motion to report, :func:`moved_spans`, not noise to put in R)."""
     z = normalised_innovations(innovation, innovation_sigma)[1:]
-    z = z[np.all(np.isfinite(z), axis=1)]
+    ok = np.all(np.isfinite(z), axis=1)
+    z = z[ok]
     if not z.size:
         return 1.0, 1.0
-    return float(np.mean(z ** 2)), float(chi2.ppf(0.995, z.size) / z.size)
+    t = np.asarray(time_s)[1:][ok]
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    W = int(min(len(z), max(1, round(window_s / dt))))
+    k = len(z) // W
+    means = (z[:k * W] ** 2).reshape(k, W, -1).mean(axis=(1, 2))
+    dof = W * z.shape[1]
+    return float(np.median(means)), float(chi2.ppf(0.995, dof) / dof)
 
 
 def correlation_factor(innovation: np.ndarray, innovation_sigma: np.ndarray, max_lag: int = 250) -> float:

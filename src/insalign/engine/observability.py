@@ -427,15 +427,10 @@ def _positions(scenario: Scenario) -> tuple[list, bool]:
         return list(scenario.motion.positions), False
     a = scenario.attitude
     sw = scenario.motion.sway
-    if sw is not None and (sw.roll_amplitude_deg or sw.pitch_amplitude_deg or sw.yaw_amplitude_deg):
-        # a sway visits the attitudes about its mean: its extremes, one axis at a time, as the
-        # piecewise-constant system (what the rocking can separate that one attitude cannot)
-        out = [a]
-        for key, amp in (("roll_deg", sw.roll_amplitude_deg), ("pitch_deg", sw.pitch_amplitude_deg),
-                         ("yaw_deg", sw.yaw_amplitude_deg)):
-            if amp > 0:
-                out.append(Attitude(**{**a.model_dump(), key: getattr(a, key) + amp}))
-        return out, False
+    axes = ("roll_deg", "pitch_deg", "yaw_deg")
+    amps = {} if sw is None else {k: getattr(sw, f"{k[:-4]}_amplitude_deg") for k in axes}
+    if any(amps.values()):      # a sway's extremes one axis at a time: what the rocking can separate
+        return [a] + [Attitude(**{**a.model_dump(), k: getattr(a, k) + v}) for k, v in amps.items() if v], False
     yaw = a.yaw_deg + 90.0
     yaw = yaw - 360.0 if yaw > 180.0 else yaw
     return [a, Attitude(roll_deg=a.roll_deg, pitch_deg=a.pitch_deg, yaw_deg=yaw)], True

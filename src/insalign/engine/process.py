@@ -87,9 +87,10 @@ def _adapted(plan: Plan, sigma_mps: float) -> Plan:
 def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None) -> ProcessResult:
     """Align and calibrate from a log (:func:`recorded_plan`), write ``target`` (``mode = "recorded"``).
 
-    Honest σ: when the innovations do not fit the filter's R (mean ``(ν/σ)²`` above its 99 % band:
-    a rocking vehicle, noise above the spec), R is estimated from the record — scaled by the mean
-    ``(ν/σ)²`` until they fit (at most :data:`ADAPT_PASSES` passes), then by the innovations'
+    Honest σ: when the innovations do not fit the filter's R over the whole record (the median over
+    10 s windows of the mean ``(ν/σ)²`` above one window's 99 % band: a rocking vehicle, noise above
+    the spec — a brief push is a "moved" warning instead), R is estimated from the record — scaled
+    by that median until they fit (at most :data:`ADAPT_PASSES` passes), then by the innovations'
     correlation factor ``1 + 2 Σρ_k`` (a rocking velocity is not white at the step rate) — and the
     filter run again; the file and the summary say so (``attitude_trust``). Those passes linearise
     at the fixed coarse attitude (``filter.jacobian: first_estimate``): on a rocking base with an
@@ -102,7 +103,7 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
     sigma0 = plan.velocity_sigma_mps
     for k in range(ADAPT_PASSES + 1):
         res = run_batch(plan, np.array([0]), engine=engine, imu=RecordedImu(log, plan.imu_dt_s))
-        scale, hi = innovation_scale(res.innovation[0], res.innovation_sigma[0])
+        scale, hi = innovation_scale(plan.time_s, res.innovation[0], res.innovation_sigma[0])
         if scale <= hi:
             break
         if k == ADAPT_PASSES:

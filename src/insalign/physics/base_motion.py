@@ -117,10 +117,12 @@ class BaseMotionSpec:
             rate.append(w_k)
             phase.append(2 * math.pi * dist[..., K:2 * K])
         return BaseMotion(np.concatenate(amp, -1), np.concatenate(rate, -1), np.concatenate(phase, -1),
-                          np.broadcast_to(self.linear_amplitude_m, (B, 3)).copy(),
-                          np.broadcast_to(self.linear_rate_rps, (B, 3)).copy(), lin_ph,
-                          np.asarray(self.lever_arm_m, float), np.asarray(euler_mean_rad, float),
-                          np.asarray(earth_rate_ned, float), np.asarray(gravity_ned, float), self.window_s)
+                          lin_amp=np.broadcast_to(self.linear_amplitude_m, (B, 3)).copy(),
+                          lin_rate=np.broadcast_to(self.linear_rate_rps, (B, 3)).copy(), lin_phase=lin_ph,
+                          lever_arm_m=np.asarray(self.lever_arm_m, float),
+                          euler_mean_rad=np.asarray(euler_mean_rad, float),
+                          earth_rate_ned=np.asarray(earth_rate_ned, float), gravity_ned=np.asarray(gravity_ned, float),
+                          window_s=self.window_s)
 
 
 class BaseMotion:
@@ -128,7 +130,7 @@ class BaseMotion:
 
     Methods take navigation times t (s, 0 = end of the coarse window; negative inside it)."""
 
-    def __init__(self, amp, rate, phase, lin_amp, lin_rate, lin_phase, lever_arm_m, euler_mean_rad,
+    def __init__(self, amp, rate, phase, *, lin_amp, lin_rate, lin_phase, lever_arm_m, euler_mean_rad,
                  earth_rate_ned, gravity_ned, window_s):
         self.amp, self.rate, self.phase = amp, rate, phase
         self.lin_amp, self.lin_rate, self.lin_phase = lin_amp, lin_rate, lin_phase

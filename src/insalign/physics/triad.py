@@ -109,7 +109,7 @@ def steady_state_misalignment(C_body_from_ned: np.ndarray, accel_bias_body: np.n
 
 def initial_covariance(J_f: np.ndarray, J_w: np.ndarray, bias_var: np.ndarray, drift_var: np.ndarray,
                        accel_noise_var: np.ndarray, gyro_noise_var: np.ndarray, n_window: int,
-                       velocity_var: np.ndarray, noise_psi: np.ndarray | None = None) -> np.ndarray:
+                       velocity_var: np.ndarray, *, noise_psi: np.ndarray | None = None) -> np.ndarray:
     """Joint 12×12 P(0) (or (..., 12, 12) for stacked Jacobians) of ``[ΔV, ψ0, ∇_b, ε_b]`` after
     TRIAD over ``n_window`` samples.
 
