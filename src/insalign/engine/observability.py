@@ -418,8 +418,7 @@ def _C(att) -> np.ndarray:
 
 def _positions(scenario: Scenario) -> tuple[list, bool]:
     """The multi-position attitudes: ``observability.positions``, else the motion profile's held
-    attitudes (``motion.kind: positions``), else a sway's extremes about its mean, else the
-    attitude and the same +90° in yaw."""
+    attitudes, else a sway's extremes about its mean, else the attitude and the same +90° in yaw."""
     pos = list(scenario.observability.positions)
     if pos:
         return pos, False
