@@ -1,4 +1,6 @@
-# The same swaying base as sway-inertial.yaml, aligned by TRIAD over the same 300 s: the sway is
+# TRIAD on the swaying base of sway-inertial.yaml, over the same 300 s window.
+# The sway is in TRIAD's averaged rates, so the filter starts degrees off in heading and tilt,
+# far outside its small-angle model and its P(0) (TRIAD's error model): compare sway-inertial.
 base: base.yaml
 name: sway-triad
 site: {latitude_deg: 34.0, longitude_deg: 0.0, height_m: 0.0, date: 2026-12-01}

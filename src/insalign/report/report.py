@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from insalign import __version__
+from insalign.analysis.coarse_windows import compare_coarse
 from insalign.analysis.consistency import display_unit, honest_groups
 from insalign.analysis.results import READ_BUDGET_BYTES, Analysis, analyse
 from insalign.analysis.summary import observable_directions, summarize
@@ -47,6 +48,7 @@ from insalign.core.files import atomic_write
 from insalign.core.states import GROUPS, LAYOUT
 from insalign.io.store import ResultsError, open_results
 from insalign.report import plots
+from insalign.report.coarse_figure import coarse_window_figure
 from insalign.report.render import Num, Tree, Values, markdown_to_html, render
 from insalign.report.summary_text import summary_context
 from insalign.scenario.config import ConfigError, load_scenario
@@ -479,6 +481,14 @@ class Figures:
         self.wanted.setdefault(rel, ("compare", kind, items, title))
         return self._md(rel, caption)
 
+    def coarse(self, comparison, stem: str, caption: str) -> str:
+        """The base-motion figure (TRIAD vs the inertial frame by window) of ``stem``'s scenario."""
+        if comparison is None:
+            return ""
+        rel = f"figures/{stem}_coarse_windows.png"
+        self.wanted.setdefault(rel, ("coarse", comparison, stem))
+        return self._md(rel, caption)
+
     def draw(self, progress=None) -> list[Path]:
 
         written = []
@@ -486,7 +496,9 @@ class Figures:
         for i, (rel, spec) in enumerate(self.wanted.items()):
             if progress is not None:
                 progress(f"figure {i + 1}/{total}: {Path(rel).stem}")
-            if spec[0] == "one":
+            if spec[0] == "coarse":
+                fig = coarse_window_figure(spec[1], spec[2])
+            elif spec[0] == "one":
                 x = self.xs[spec[1]]
                 kind = spec[2]
                 if kind == "consistency":
@@ -577,6 +589,9 @@ def build_report(results_dir: str | Path, configs_dir: str | Path | None = None,
         raise ReportError(f"{rdir}: no readable results files")
     figs = Figures(rdir, xs, dpi)
     ctx = _context(rdir, cdir, xs, obs, obs_problem, figs)
+    comparison, stem = _coarse_comparison(xs, step)
+    ctx["coarse"] = None if comparison is None else Tree(comparison.to_dict(), "coarse:")
+    ctx["coarse_figure"] = lambda caption: figs.coarse(comparison, stem, caption)
     render(TEMPLATE, Values(), **ctx)                  # dry: which figures the text asks for
     written = figs.draw(step)
     step("writing report.md, report.html")
@@ -595,6 +610,24 @@ def build_report(results_dir: str | Path, configs_dir: str | Path | None = None,
             tmp.write_text(texts[k], encoding="utf-8")
     return ReportResult(paths["md"], paths["html"], paths["values"], written, warnings, missing,
                         {k: v for k, (v, _u) in values.items.items()}, md.count("\n"))
+
+
+#: The experiment whose scenario the base-motion section re-runs coarse alignments of, and its runs.
+COARSE_STEM, COARSE_RUNS = "sway-inertial", 10
+
+
+def _coarse_comparison(xs: dict[str, Experiment], step):
+    """TRIAD vs the inertial frame by window on the swaying base of :data:`COARSE_STEM` (its
+    scenario file; None without it)."""
+    x = xs.get(COARSE_STEM)
+    if x is None or x.spec.source is None or not Path(x.spec.source).exists():
+        return None, COARSE_STEM
+    step(f"coarse alignments by window ({COARSE_STEM}, {COARSE_RUNS} runs)")
+    try:
+        c = compare_coarse(load_scenario(x.spec.source), runs=COARSE_RUNS)
+    except ConfigError:
+        return None, COARSE_STEM
+    return c, COARSE_STEM
 
 
 def _tidy(md: str) -> str:
