@@ -45,6 +45,8 @@ GAUSS_NODES = 4
 DISTURBANCE_COMPONENTS = 6
 #: The lowest disturbance frequency as a fraction of the bandwidth (keeps the angles bounded).
 DISTURBANCE_LOW = 0.1
+#: Samples evaluated at once by :meth:`BaseMotion.sensed_rates` (memory only: no effect on the numbers).
+SAMPLES_PER_BLOCK = 256
 
 
 @dataclass(frozen=True)
@@ -212,10 +214,14 @@ class BaseMotion:
         spans [j T, (j + 1) T] of navigation time; negative j: the coarse window), by
         Gauss–Legendre quadrature (:data:`GAUSS_NODES`)."""
         x, wq = np.polynomial.legendre.leggauss(GAUSS_NODES)
-        j = np.arange(first_sample, first_sample + n, dtype=float)
-        t = (j[:, None] + 0.5 * (1.0 + x[None])) * imu_dt_s            # (n, nodes)
-        r = self.sensed(t.reshape(-1)).reshape(self.n_runs, n, GAUSS_NODES, 6)
-        return 0.5 * np.einsum("bnqc,q->bnc", r, wq)
+        out = np.empty((self.n_runs, n, 6))
+        for a in range(0, n, SAMPLES_PER_BLOCK):         # bounded memory: (B, block, nodes, 3, 3) at most
+            m = min(SAMPLES_PER_BLOCK, n - a)
+            j = np.arange(first_sample + a, first_sample + a + m, dtype=float)
+            t = (j[:, None] + 0.5 * (1.0 + x[None])) * imu_dt_s        # (m, nodes)
+            r = self.sensed(t.reshape(-1)).reshape(self.n_runs, m, GAUSS_NODES, 6)
+            out[:, a:a + m] = 0.5 * np.einsum("bnqc,q->bnc", r, wq)
+        return out
 
 
 def nominal_motion(spec: BaseMotionSpec, euler_mean_rad, earth_rate_ned, gravity_ned, seed: int = 0) -> BaseMotion:
