@@ -80,14 +80,28 @@ def test_inertial_frame_attitude_is_inside_its_printed_3_sigma(rocking_log):
     assert np.all(np.abs(err[0:2]) < 0.02) and abs(err[2]) < 0.15
 
 
-def test_triad_on_the_same_log_is_flagged(rocking_log):
-    """TRIAD over 10 s of rocking starts the filter far off: the result is marked inconsistent and
-    the warnings name the inertial-frame alignment."""
+def test_triad_on_the_same_log_is_realigned_in_the_inertial_frame(rocking_log):
+    """TRIAD over 10 s of rocking starts the filter far off: its result does not fit, so the log is
+    aligned again in the inertial frame, and the warning says so; the answer is that one's."""
     d, true = rocking_log
     r = run_align(["process", "parked.csv", "--scenario", "parked.yaml", "--out", "t.h5", "--set",
                    "ins.alignment=triad", "--set", "filter.p0.from=triad"], d)
     assert r.returncode == 0, r.stderr
+    assert "aligned again with ins.alignment: inertial_frame" in flat(r.stderr)
     att, sig, trust = attitude_and_sigma(d / "t.h5")
+    err = att - true
+    err[2] = (err[2] + 180.0) % 360.0 - 180.0
+    assert trust == "R from the record" and np.all(np.abs(err) <= 3 * sig), (err, sig)
+
+
+def test_triad_without_room_for_the_inertial_frame_is_flagged(rocking_log):
+    """When the log is too short for the inertial-frame window, TRIAD's result stays — marked
+    inconsistent where the attitude is printed, in the JSON, with the fix named."""
+    d, true = rocking_log
+    r = run_align(["process", "parked.csv", "--scenario", "parked.yaml", "--out", "u.h5", "--set",
+                   "ins.alignment=triad", "--set", "filter.p0.from=triad", "--set", "ins.coarse_window_s=1200"], d)
+    assert r.returncode == 0, r.stderr
+    att, sig, trust = attitude_and_sigma(d / "u.h5")
     err = att - true
     err[2] = (err[2] + 180.0) % 360.0 - 180.0
     # honest: either the attitude is inside its printed 3σ, or the result says it is not
@@ -96,6 +110,6 @@ def test_triad_on_the_same_log_is_flagged(rocking_log):
     assert trust == "inconsistent"
     assert "NOT CONSISTENT" in flat(r.stdout)
     assert "inertial_frame" in r.stderr
-    summary = run_align(["summary", "t.h5", "--json"], d)
+    summary = run_align(["summary", "u.h5", "--json"], d)
     assert summary.returncode == 0, summary.stderr
     assert json.loads(summary.stdout)["attitude_trust"] == "inconsistent"

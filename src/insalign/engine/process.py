@@ -84,20 +84,11 @@ def _adapted(plan: Plan, sigma_mps: float) -> Plan:
     return make_plan(scenario_from_dict(base, over, source="align process"))
 
 
-def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None) -> ProcessResult:
-    """Align and calibrate from a log (:func:`recorded_plan`), write ``target`` (``mode = "recorded"``).
-
-    Honest σ: when the innovations do not fit the filter's R over the whole record (the median over
-    10 s windows of the mean ``(ν/σ)²`` above one window's 99 % band: a rocking vehicle, noise above
-    the spec — a brief push is a "moved" warning instead), R is estimated from the record — scaled
-    by that median until they fit (at most :data:`ADAPT_PASSES` passes), then by the innovations'
-    correlation factor ``1 + 2 Σρ_k`` (a rocking velocity is not white at the step rate) — and the
-    filter run again; the file and the summary say so (``attitude_trust``). Those passes linearise
-    at the fixed coarse attitude (``filter.jacobian: first_estimate``): on a rocking base with an
-    unknown lever arm the IMU's velocity about the centre (∝ the rocking rate θ̇) has the shape of
-    the rocking's modulation of an accelerometer bias in NED (∝ ∫θ), and a Φ that follows the
-    rocking turns it into a bias and tilt error of several σ (0.03° of pitch on a simulated parked
-    vehicle); at the fixed attitude that modulation (θ ∇ ≈ 1e-6 m/s²) is left out instead."""
+def _filter_log(log: ImuLog, scenario, engine: str | None):
+    """One alignment of the log with ``scenario``'s coarse alignment, R adapted to the record
+    when its innovations do not fit (:func:`process`). Returns the plan used, the batch, the
+    trust (``consistent`` | ``R from the record`` | ``inconsistent``), the notes, the correlation
+    factor."""
     plan = recorded_plan(log, scenario)
     res, trust, notes, corr = None, "consistent", [], 1.0
     sigma0 = plan.velocity_sigma_mps
@@ -108,9 +99,9 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
             break
         if k == ADAPT_PASSES:
             trust = "inconsistent"
-            notes.append(f"the innovations still do not fit after {ADAPT_PASSES} passes of R estimation (mean "
-                         f"(ν/σ)² = {scale:.3g}, 99 % bound {hi:.3g}): the σ printed are optimistic; the data "
-                         "leave the model (the vehicle moved, or noise above the spec)")
+            notes.append(f"{log.path}: the innovations still do not fit after {ADAPT_PASSES} passes of R estimation "
+                         f"(median window (ν/σ)² = {scale:.3g}, 99 % bound {hi:.3g}): the σ printed are optimistic; "
+                         "the data leave the model (the vehicle moved, or noise above the spec)")
             break
         if k == ADAPT_PASSES - 1:        # last adaptation: carry the correlation too
             corr = correlation_factor(res.innovation[0], res.innovation_sigma[0])
@@ -129,18 +120,62 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
                         f"vehicle rocks, or noise above the spec): R was estimated from the record, σ_v = "
                         f"{plan.velocity_sigma_mps:.3g} m/s, and the filter run again at the fixed coarse attitude "
                         "(filter.jacobian: first_estimate); the attitude σ are from it")
+    psi = res.arrays["estimate_post"][0, -1, PSI]
+    if plan.kind == "lkf" and float(np.max(np.abs(psi))) > SMALL_ANGLE_RAD:
+        notes.append(f"{log.path}: the LKF's estimated misalignment reaches {np.max(np.abs(psi)) / units.DEG:.3g}° "
+                     f"(> {SMALL_ANGLE_RAD / units.DEG:g}°), outside its small-angle model: use ins.alignment: "
+                     "inertial_frame (a rocking base) or filter.kind: ekf")
+        trust = "inconsistent"
+    return plan, res, trust, notes, corr
+
+
+def _inertial_frame_instead(scenario, log: ImuLog):
+    """The scenario with the inertial-frame alignment in place of TRIAD (P(0) from its model when
+    it was TRIAD's), or None when the log is too short for its window."""
+    data = yaml.safe_load(scenario.to_yaml())
+    over = {"ins.alignment": "inertial_frame"}
+    if scenario.filter.p0.from_ == "triad":
+        over["filter.p0.from"] = "coarse"
+    s = scenario_from_dict(data, over, source="align process")
+    need = int(round(s.ins.coarse_window_s * s.imu.rate_hz)) + 4 * int(round(s.imu.rate_hz / s.ins.output_rate_hz))
+    return s if log.n >= need else None
+
+
+def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None) -> ProcessResult:
+    """Align and calibrate from a log (:func:`recorded_plan`), write ``target`` (``mode = "recorded"``).
+
+    Honest σ: when the innovations do not fit the filter's R over the whole record (the median over
+    10 s windows of the mean ``(ν/σ)²`` above one window's 99 % band: a rocking vehicle, noise above
+    the spec — a brief push is a "moved" warning instead), R is estimated from the record — scaled
+    by that median until they fit (at most :data:`ADAPT_PASSES` passes), then by the innovations'
+    correlation factor ``1 + 2 Σρ_k`` (a rocking velocity is not white at the step rate) — and the
+    filter run again; the file and the summary say so (``attitude_trust``). Those passes linearise
+    at the fixed coarse attitude (``filter.jacobian: first_estimate``): on a rocking base with an
+    unknown lever arm the IMU's velocity about the centre (∝ the rocking rate θ̇) has the shape of
+    the rocking's modulation of an accelerometer bias in NED (∝ ∫θ), and a Φ that follows the
+    rocking turns it into a bias and tilt error of several σ (0.03° of pitch on a simulated parked
+    vehicle); at the fixed attitude that modulation (θ ∇ ≈ 1e-6 m/s²) is left out instead.
+
+    When TRIAD's result is inconsistent (the rocking was in its window) and the log is long enough,
+    the log is aligned again with the inertial-frame method; its result is kept, with a warning
+    saying so, unless it is inconsistent too."""
+    plan, res, trust, notes, corr = _filter_log(log, scenario, engine)
+    if trust == "inconsistent" and scenario.ins.alignment == "triad":
+        other = _inertial_frame_instead(scenario, log)
+        if other is not None:
+            plan2, res2, trust2, notes2, corr2 = _filter_log(log, other, engine)
+            if trust2 != "inconsistent":
+                notes = [f"{log.path}: TRIAD's result did not fit the data (the base rocks in its window): aligned "
+                         f"again with ins.alignment: inertial_frame over the first {other.ins.coarse_window_s:g} s "
+                         "(ins.coarse_window_s), whose result follows; set it in the scenario to skip the TRIAD "
+                         "pass"] + notes2
+                plan, res, trust, corr, scenario = plan2, res2, trust2, corr2, other
     failures = check_batch(res, plan.record_steps, plan.step_dt_s, plan.layout.names)
     if failures:
         raise NoUsableRuns(target, 1, failures[0].where())
     t0 = float(log.time_s[plan.n_coarse - 1])             # the log's time stamp of the plan's t = 0
     warnings = notes + [moved_message(log.path, a + t0, b + t0, c, d) for a, b, c, d in
                         moved_spans(plan.time_s, res.innovation[0], res.innovation_sigma[0])]
-    psi = res.arrays["estimate_post"][0, -1, PSI]
-    if plan.kind == "lkf" and float(np.max(np.abs(psi))) > SMALL_ANGLE_RAD:
-        warnings.append(f"{log.path}: the LKF's estimated misalignment reaches {np.max(np.abs(psi)) / units.DEG:.3g}° "
-                        f"(> {SMALL_ANGLE_RAD / units.DEG:g}°), outside its small-angle model: use ins.alignment: "
-                        "inertial_frame (a rocking base) or filter.kind: ekf")
-        trust = "inconsistent" if trust == "consistent" else trust
     header = {"input_path": str(log.path), "input_format": log.kind, "input_columns": log.columns,
               "input_sha256": log.sha256(), "input_samples": log.n,
               "samples_used": plan.n_coarse + plan.n_sub * plan.n_steps,
