@@ -349,6 +349,14 @@ def variant_of(plan: Plan, setup: _Setup) -> Variant:
                    n_states=setup.layout.n, n_meas=setup.aiding.m)
 
 
+def true_attitude_body_from_ned(plan: Plan, imu: ImuSource, steps: np.ndarray) -> np.ndarray:
+    """The true ``C_body_from_ned`` after navigation steps ``steps`` (r,): (B, r, 3, 3) on a moving
+    base (each run's own), (1, r, 3, 3) on a turntable profile (one for every run)."""
+    moving = imu.true_motion(np.asarray(steps) * plan.step_dt_s)
+    q = plan.true_attitude_q(steps)[None] if moving is None else moving[0]
+    return np.swapaxes(C_from_quat(q), -1, -2)
+
+
 def step_end_rates(raw, sigma, mean_rate, var, n_sub: int) -> np.ndarray:
     """The gyro rate ω_ib^b (B, n, 3) rad/s at the end of each step of a chunk, extrapolated from its
     n_sub samples by their least-squares line (the samples' centres at (i + ½) T; the INS velocity
@@ -401,8 +409,11 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
         rates = None
         if aiding.needs_rates:              # the lever arm's velocity: the gyros' rate at each step's end
             rates = step_end_rates(raw, imu.sigma, imu.mean_rate, sensed_var, plan.n_sub)
+        C_true = None
+        if aiding.needs_attitude and plan.moving and setup.truth:     # the field turns in the body
+            C_true = true_attitude_body_from_ned(plan, imu, np.arange(k + 1, k + n + 1))
         sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
-                       parts, aiding.samples(setup.streams, n, rates, setup.C_first), consts)
+                       parts, aiding.samples(setup.streams, n, rates, setup.C_first, C_true), consts)
         loop(mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]

@@ -164,11 +164,16 @@ class Magnetometer:
     def R(self) -> np.ndarray:
         return np.full(self.m, self.sigma_nT ** 2)
 
-    def simulate(self, generators, n: int) -> np.ndarray:
-        """The sensor's body-axes samples m̃_b for the next n steps, (B, n, 3) nT."""
+    def simulate(self, generators, n: int, C_body_from_ned=None) -> np.ndarray:
+        """The sensor's body-axes samples m̃_b for the next n steps, (B, n, 3) nT: the true field in
+        body axes at each step's end — ``C_body_from_ned`` (B or 1, n, 3, 3) when the body turns
+        (a turntable, a moving base), else the one attitude's — plus the noise."""
         out = _draw(generators, n)
         out *= self.sigma_nT
-        out += self.field_body_nT
+        if C_body_from_ned is None:
+            out += self.field_body_nT
+        else:
+            out += np.asarray(C_body_from_ned, float) @ self.field_ned_nT
         return out
 
     def z(self, v_ned: np.ndarray, C_ned_from_body: np.ndarray, sample: np.ndarray) -> np.ndarray:
@@ -207,9 +212,11 @@ class Aiding:
     def R(self) -> np.ndarray:
         return np.concatenate([p.R for p in self.parts])
 
-    def simulate(self, streams, n: int) -> list:
-        """Samples of every part for the next n steps (each (B, n, 3) or None)."""
-        return [p.simulate([s[p.stream] for s in streams], n) for p in self.parts]
+    def simulate(self, streams, n: int, C_body_from_ned=None) -> list:
+        """Samples of every part for the next n steps (each (B, n, 3) or None); ``C_body_from_ned``
+        (B or 1, n, 3, 3): the true attitude at each step's end when the body turns."""
+        return [p.simulate([s[p.stream] for s in streams], n, C_body_from_ned) if p.kind == MAGNETOMETER
+                else p.simulate([s[p.stream] for s in streams], n) for p in self.parts]
 
     @property
     def part_rows(self) -> np.ndarray:
@@ -227,13 +234,20 @@ class Aiding:
         """A part's z needs the gyros' rate at each step (:meth:`samples` then takes them)."""
         return any(getattr(p, "needs_rates", False) for p in self.parts)
 
-    def samples(self, streams, n: int, rates=None, C_first=None) -> np.ndarray:
+    @property
+    def needs_attitude(self) -> bool:
+        """A part's simulated samples follow the true attitude (the magnetometer's field in body axes)."""
+        return any(p.kind == MAGNETOMETER for p in self.parts)
+
+    def samples(self, streams, n: int, rates=None, C_first=None, C_body_from_ned=None) -> np.ndarray:
         """(B, n, m) every part's samples side by side for the next n steps (zeros for a part that
         draws none: its z kernel then adds exact zeros). ``rates`` (B, n, 3): the gyro rate at
-        each step's end, and ``C_first`` (B, 3, 3) the coarse attitude, when :attr:`needs_rates`."""
+        each step's end, and ``C_first`` (B, 3, 3) the coarse attitude, when :attr:`needs_rates`;
+        ``C_body_from_ned`` (B or 1, n, 3, 3) the true attitude at each step's end when the body
+        turns (None: it does not)."""
         out = np.zeros((len(streams), n, self.m))
         r = 0
-        for p, x in zip(self.parts, self.simulate(streams, n), strict=True):
+        for p, x in zip(self.parts, self.simulate(streams, n, C_body_from_ned), strict=True):
             if getattr(p, "needs_rates", False):
                 x = p.lever_samples(x, rates, C_first)
             if x is not None:

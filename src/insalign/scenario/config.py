@@ -591,8 +591,6 @@ class Scenario(_Strict):
     def _base_motion_rules(self):
         if not self.motion.base_moves:
             return self
-        if self.magnetometer.enabled:
-            raise ValueError("magnetometer.enabled with motion.sway or motion.disturbance is not supported yet")
         im = self.imu
         if (any(im.gyro_scale_factor_ppm) or any(im.accel_scale_factor_ppm) or im.gyro_scale_factor_sigma_ppm
                 or im.accel_scale_factor_sigma_ppm or self.filter.estimate_scale_factors):
@@ -610,8 +608,6 @@ class Scenario(_Strict):
         if self.filter.jacobian == "first_estimate":
             raise ValueError("filter.jacobian: first_estimate assumes one attitude; with motion.kind: positions "
                              "use current")
-        if self.magnetometer.enabled:
-            raise ValueError("magnetometer.enabled with motion.kind: positions is not supported yet")
         im = self.imu
         if not self.filter.estimate_scale_factors and (
                 any(im.gyro_scale_factor_ppm) or any(im.accel_scale_factor_ppm) or im.gyro_scale_factor_sigma_ppm
