@@ -178,8 +178,8 @@ def test_moving_base_rules():
     """Keys that cannot hold on a moving base are refused with the way out."""
     with pytest.raises(ConfigError, match="velocity_reset: estimate"):
         sway_scenario(filter={"kind": "ekf"})
-    with pytest.raises(ConfigError, match="magnetometer"):
-        sway_scenario(magnetometer={"enabled": True})
+    with pytest.raises(ConfigError, match="scale factors"):
+        sway_scenario(imu={"gyro_scale_factor_ppm": 100.0})
     with pytest.raises(ConfigError, match="kind: static"):
         make_scenario(motion={"kind": "positions", "sway": SWAY, "positions": [
             {"roll_deg": 0, "pitch_deg": 0, "yaw_deg": 0, "dwell_s": 1.0}]}, duration_s=None, attitude=None)
