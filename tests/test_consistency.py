@@ -17,7 +17,7 @@ from insalign.core.states import BIAS, DRIFT, PSI, SECOND_ORDER, layout_for
 from insalign.engine.batch import run_batch
 from insalign.engine.covariance import riccati
 from insalign.filter.kalman import nees
-from insalign.physics.error_model import second_order_covariance, second_order_term
+from insalign.physics.error_model import second_order_moments, second_order_term
 from insalign.scenario.config import scenario_from_dict
 from insalign.scenario.plan import make_plan
 
@@ -143,12 +143,15 @@ def test_second_order_truth_and_its_initial_second_moment(rng):
     samples = second_order_term(rng.multivariate_normal(np.zeros(3), P, size=n), f)
     prods = samples[:, :, None] * samples[:, None, :]
     est, se = prods.mean(axis=0), prods.std(axis=0) / np.sqrt(n)
-    exact = second_order_covariance(P, f)
+    mean, cov = second_order_moments(P, f)
+    exact = cov + mean[:, None] * mean[None, :]                          # E[ccᵀ] = Cov(c) + E[c] E[c]ᵀ
     assert np.all(np.abs(est - exact) <= 4.5 * se), (est - exact) / se    # |z| ≤ 4.5: 9 stats, p < 1e-4
+    m_se = samples.std(axis=0) / np.sqrt(n)
+    assert np.all(np.abs(samples.mean(axis=0) - mean) <= 4.5 * m_se)
     # and the plan puts it in P(0)'s c block, uncorrelated with the rest
     plan = make_plan(make_scenario(filter={"second_order": True}))
     sl = plan.layout.slice(SECOND_ORDER)
-    np.testing.assert_allclose(plan.P0[sl, sl], second_order_covariance(plan.P0[PSI, PSI], -plan.gravity_ned))
+    np.testing.assert_allclose(plan.P0[sl, sl], second_order_moments(plan.P0[PSI, PSI], -plan.gravity_ned)[1])
     assert not plan.P0[sl, :sl.start].any()
 
 

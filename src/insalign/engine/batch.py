@@ -302,6 +302,7 @@ def run_batch(plan: Plan, runs, engine: str | None = None, imu: ImuSource | None
     B, n = len(runs), setup.layout.n
     PX0 = np.zeros((B, n + 1, n))
     PX0[:, :n] = setup.P0
+    PX0[:, n] = plan.initial_estimate(setup.P0)        # unbiased prior: the c states start at E[c]
     rec.initial(PX0, setup.ins)
     return rec.finish(_run(setup, rec, PX0, engine_name(engine)))
 

@@ -30,7 +30,7 @@ states ``c = ½[Ψ×]²f`` (NED, f = −g_NED), the second-order part of the spe
 directly: ``F_V,c = I``, so ``Φ_nav,c = Γ[:, V]``, a constant (:func:`constant_rows`).
 Its vertical part ``½ g |Ψ_h|²`` is what the linear model misses once the tilt (≈ |∇_h|/g) is
 large enough for the velocity to resolve it (:func:`second_order_term`,
-:func:`second_order_covariance`).
+:func:`second_order_moments`).
 
 The misalignment Ψ of a computed attitude is defined here too (:func:`misalignment`).
 """
@@ -207,23 +207,25 @@ def second_order_term(psi: np.ndarray, f_ned: np.ndarray) -> np.ndarray:
     return 0.5 * (psi * (psi @ f)[..., None] - f * np.sum(psi * psi, axis=-1)[..., None])
 
 
-def second_order_covariance(P_psi: np.ndarray, f_ned: np.ndarray) -> np.ndarray:
-    """``E[c cᵀ]`` (3×3, or (..., 3, 3)) of :func:`second_order_term` for Ψ ~ N(0, P_ψψ).
+def second_order_moments(P_psi: np.ndarray, f_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``E[c]`` (..., 3) and ``Cov(c)`` (..., 3, 3) of :func:`second_order_term` for Ψ ~ N(0, P_ψψ).
 
-    Each component is a quadratic form ``c_i = Ψᵀ A_i Ψ`` with
-    ``A_i = ½ (sym(e_i fᵀ) − f_i I)``; for a zero-mean Gaussian (Isserlis)
-    ``E[c_i c_j] = tr(A_i P) tr(A_j P) + 2 tr(A_i P A_j P)``. c is uncorrelated with Ψ and with
-    any state jointly Gaussian with it (odd moments vanish). The estimate starts at 0, so this
-    second moment (not the covariance: ``E[c_D] > 0``) is the initial error's.
+    Each component is a quadratic form ``c_i = Ψᵀ A_i Ψ`` with ``A_i = ½ (sym(e_i fᵀ) − f_i I)``;
+    for a zero-mean Gaussian (Isserlis) ``E[c_i] = tr(A_i P)`` and
+    ``E[c_i c_j] = tr(A_i P) tr(A_j P) + 2 tr(A_i P A_j P)``, so ``Cov(c_i, c_j) = 2 tr(A_i P A_j P)``.
+    With f = −g_NED: ``E[c] = ½ g (−P_DN, −P_DE, P_NN + P_EE)`` — the vertical part is never zero.
+    c is uncorrelated with Ψ and with any state jointly Gaussian with it (odd moments vanish). The
+    filter starts its c states at ``E[c]`` with this covariance (an unbiased prior; starting at 0
+    with ``E[ccᵀ]`` biased every c and scale-factor estimate by −0.7 … −0.8 σ, issue 25).
     """
     P = np.asarray(P_psi, float)
     f = np.asarray(f_ned, float)
     E = np.eye(3)
     A = 0.5 * (0.5 * (E[:, :, None] * f[None, None, :] + f[None, :, None] * E[:, None, :]) - f[:, None, None] * E)
     AP = np.einsum("iab,...bc->...iac", A, P)                     # A_i P
-    tr = np.einsum("...iaa->...i", AP)
+    mean = np.einsum("...iaa->...i", AP)
     cross = np.einsum("...iab,...jba->...ij", AP, AP)
-    return tr[..., :, None] * tr[..., None, :] + 2.0 * cross
+    return mean, 2.0 * cross
 
 
 def misalignment(attitude_ins: np.ndarray, q_ned_from_body_true: np.ndarray) -> np.ndarray:

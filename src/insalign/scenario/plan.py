@@ -25,7 +25,7 @@ from insalign.core.states import (
 from insalign.physics import inertial_frame
 from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
 from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
-from insalign.physics.error_model import second_order_covariance, system_matrix
+from insalign.physics.error_model import second_order_moments, system_matrix
 from insalign.physics.geomag import geomagnetic_field
 from insalign.physics.imu import ImuSite
 from insalign.physics.imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
@@ -152,9 +152,19 @@ class Plan:
         """P(0) (..., n, n) for a filter whose initial attitude is ``C_body_from_ned`` (..., 3, 3).
 
         ``filter.p0: diagonal`` does not depend on it; ``triad`` evaluates the TRIAD error map at
-        that attitude. With ``second_order`` the block of c is ``E[ccᵀ]`` for Ψ ~ N(0, P_ψψ).
+        that attitude. With ``second_order`` the block of c is ``Cov(c)`` for Ψ ~ N(0, P_ψψ) (and
+        the estimate starts at ``E[c]``, :meth:`initial_estimate`).
         """
         return initial_covariance(self.scenario, self.layout, C_body_from_ned, self.sensor_spec)
+
+    def initial_estimate(self, P0: np.ndarray) -> np.ndarray:
+        """x̂(0) (..., n) for the P(0) ``P0`` (..., n, n): zero but for the second-order states, which
+        start at their prior mean ``E[c]`` (:func:`insalign.physics.error_model.second_order_moments`)."""
+        P0 = np.asarray(P0, float)
+        x = np.zeros(P0.shape[:-1])
+        if self.layout.has(SECOND_ORDER):
+            x[..., self.layout.slice(SECOND_ORDER)] = second_order_moments(P0[..., PSI, PSI], -self.gravity_ned)[0]
+        return x
 
     @property
     def p0_sigma(self) -> np.ndarray:
@@ -387,7 +397,7 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         P[..., i, i] += var
     if layout.has(SECOND_ORDER):
         c = layout.slice(SECOND_ORDER)
-        P[..., c, c] = second_order_covariance(P[..., PSI, PSI], -g_ned)
+        P[..., c, c] = second_order_moments(P[..., PSI, PSI], -g_ned)[1]
     return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
 
 
