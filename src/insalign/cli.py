@@ -21,8 +21,8 @@ from typing import Annotated
 import typer
 
 from insalign import __version__
-from insalign.core.files import check_target, file_kind, partial_path
-from insalign.core.states import STATE_NAMES
+from insalign.core.files import check_distinct, check_target, file_kind, partial_path
+from insalign.core.states import layout_from_names
 from insalign.core.text import plural
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -51,6 +51,10 @@ def _flags_without_type() -> None:
 
 _flags_without_type()
 
+
+#: What an interrupted command says when it kept nothing: every writer goes through
+#: ``core.files.atomic_write`` (``align run``'s partial file says so itself).
+INTERRUPTED_NOTHING_KEPT = "interrupted: nothing written; every existing file is as it was"
 
 #: Exit code of a run that finished without a single usable run.
 EXIT_NO_USABLE_RUN = 3
@@ -160,6 +164,7 @@ def run(
     from insalign.io.store import held_by
 
     target = out or Path(scenario.output.path)
+    check_distinct([("the scenario", config)], [("the results file", target)])
     _check_writable(target)
     # busy first: a running run's partial file is not "left by an interrupted run", and --force
     # would not help
@@ -185,6 +190,12 @@ def run(
         else:
             typer.echo(f"{e}; resume with: align run {config} --resume" + (f" --out {out}" if out else ""),
                        err=True)
+        raise typer.Exit(130) from None
+    except KeyboardInterrupt:                 # outside the batch loop (compiling, committing)
+        if not partial.exists():
+            raise
+        typer.echo(f"interrupted: the finished runs are kept in {partial}; resume with: align run {config} --resume"
+                   + (f" --out {out}" if out else ""), err=True)
         raise typer.Exit(130) from None
     except NoUsableRuns as e:
         typer.echo(f"error: {e}", err=True)
@@ -319,8 +330,9 @@ def summary(
 
             if json_:
                 typer.echo(json.dumps({"mode": "covariance", "time_s": float(f["time_s"][-1]),
-                                       "sigma_post_final_si": dict(zip(STATE_NAMES, map(float,
-                                                                   f["stats/sigma_post_mean"][-1]), strict=True))},
+                                       "sigma_post_final_si": dict(zip(layout_from_names(f.attrs["state_names"]).names,
+                                                                       map(float, f["stats/sigma_post_mean"][-1]),
+                                                                       strict=True))},
                                       indent=2))
             else:
                 print_final_sigma(f)
@@ -384,6 +396,7 @@ def covariance(
     from insalign.engine.covariance import plan_cases, print_table, run_cases
 
     cases = plan_cases(_load(config, list(set_)), out, sweep)
+    check_distinct([("the scenario", config)], [("a covariance file", c.path) for c in cases])
     for c in cases:
         _check_writable(c.path)
         check_target(c.path, force, "results go to a regular file", directory="expected a file name for the results")
@@ -472,29 +485,39 @@ def imu(
     force: Annotated[bool, typer.Option("--force", help="overwrite existing files")] = False,
 ):
     """One run's raw 100 Hz increments (docs/imu-model.md layout) and their Allan deviation."""
-    from insalign.io.imu_export import MAX_DURATION_S, allan_figure, simulate_recording, write_recording
+    from insalign.core.files import write_together
+    from insalign.io import imu_export as ie
     from insalign.scenario.plan import make_plan
 
     scenario = _load(config, list(set_))
     n = duration_s * scenario.imu.rate_hz
-    if not (duration_s > 0 and duration_s <= MAX_DURATION_S):
-        raise BadInput(f"--duration-s {duration_s:g}: expected 0 < T ≤ {MAX_DURATION_S:g} s")
+    if not (duration_s > 0 and duration_s <= ie.MAX_DURATION_S):
+        raise BadInput(f"--duration-s {duration_s:g}: expected 0 < T ≤ {ie.MAX_DURATION_S:g} s")
     if n < 2 or abs(n - round(n)) > 1e-6 * n:
         raise BadInput(f"--duration-s {duration_s:g}: must be a whole number (≥ 2) of samples at "
                        f"{scenario.imu.rate_hz:g} Hz")
     if run_ < 0:
         raise BadInput(f"--run {run_}: expected a run index ≥ 0")
-    targets = [out] + ([out.with_suffix(".csv")] if csv else []) + ([allan] if allan else [])
+    targets = [("--out", out)] + ([("the --csv file", out.with_suffix(".csv"))] if csv else []) \
+        + ([("--allan", allan)] if allan else [])
     if allan is not None and allan.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise BadInput(f"--allan {allan}: expected a .png, .pdf or .svg file name")
-    for t in targets:
+    if allan is not None and round(n) < ie.ALLAN_MIN_SAMPLES:
+        rate = scenario.imu.rate_hz
+        raise BadInput(f"--allan {allan}: an Allan deviation needs at least {ie.ALLAN_MIN_SAMPLES} samples "
+                       f"(--duration-s {ie.ALLAN_MIN_SAMPLES / rate:g} at {rate:g} Hz); "
+                       f"--duration-s {duration_s:g} gives {round(n)}")
+    check_distinct([("the scenario", config)], targets)
+    for _label, t in targets:                 # every output before anything is written
         _check_writable(t)
         check_target(t, force, "expected a file name")
-    rec = simulate_recording(make_plan(scenario), float(round(n)) / scenario.imu.rate_hz, run=run_)
-    for p in write_recording(out, rec, csv=csv):
-        typer.echo(f"imu: {p}")
-    if allan is not None:
-        typer.echo(f"allan: {allan_figure(rec, allan)}")
+    rec = ie.simulate_recording(make_plan(scenario), float(round(n)) / scenario.imu.rate_hz, run=run_)
+    with write_together():                    # all the outputs or none (an interrupt keeps none)
+        written = ie.write_recording(out, rec, csv=csv)
+        if allan is not None:
+            written.append(ie.allan_figure(rec, allan))
+    for p in written:
+        typer.echo(f"{'allan' if p == allan else 'imu'}: {p}")
 
 
 @app.command()
@@ -519,6 +542,7 @@ def process(
     scenario = _load(scenario_path, list(set_))
     _regular_file(data, "an IMU log (HDF5 or CSV)")
     target = out or data.with_name(data.stem + ".aligned.h5")
+    check_distinct([("the IMU log", data), ("the scenario", scenario_path)], [("the results file", target)])
     _check_writable(target)
     check_target(target, force, "results go to a regular file", replaced_on_success=True, busy=held_by)
     log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
@@ -571,14 +595,18 @@ def main(argv: list[str] | None = None) -> int:
         typer.echo(f"error: {msg}", err=True)
         return code
 
+    from insalign.core.interrupts import raise_if_interrupted, stop_on_signals
+
     try:
-        rv = app(args=args, prog_name="align", standalone_mode=False)
+        with stop_on_signals():            # SIGTERM unwinds like Ctrl-C: temporaries removed, locks released
+            rv = app(args=args, prog_name="align", standalone_mode=False)
+            raise_if_interrupted()         # an interrupt swallowed on the way still stops (never exit 0)
         if isinstance(rv, int):            # click returns typer.Exit's code in non-standalone mode
             return rv
     except typer.Exit as e:
         return e.exit_code
     except (KeyboardInterrupt, typer.Abort):
-        typer.echo("interrupted", err=True)
+        typer.echo(INTERRUPTED_NOTHING_KEPT, err=True)
         return 130
     except _bad_input_types() as e:
         return fail(_one_line(e))

@@ -25,7 +25,7 @@ class StateGroup:
     name: str                      #: key used in files, JSON and file names: ``accel_bias``
     title: str                     #: human title: ``accelerometer bias``
     symbol: str                    #: Unicode symbol for tables: ``∇``
-    tex: str                       #: matplotlib mathtext symbol: ``\nabla``
+    tex: str                       #: matplotlib mathtext symbol: ``\nabla``, braced if it has a subscript
     state_prefix: str              #: ``bias`` → state names ``bias_x`` …
     axes: tuple[str, str, str]     #: component names: ``("N", "E", "D")`` or ``("x", "y", "z")``
     frame: str                     #: ``NED`` (computed navigation frame) or ``body``
@@ -61,9 +61,9 @@ SECOND_ORDER = StateGroup("second_order", "second-order specific force", "c", "c
                           "m/s^2", "µg", 1.0 / units.MICRO_G)
 #: Scale-factor errors (``filter.estimate_scale_factors``): sensed = (1 + s) ⊙ true + bias, body
 #: axes, random constants; observable once the specific force / rate changes direction in the body.
-ACCEL_SCALE = StateGroup("accel_scale", "accelerometer scale factor", "s_a", r"s_a", "sfa", ("x", "y", "z"),
+ACCEL_SCALE = StateGroup("accel_scale", "accelerometer scale factor", "s_a", r"{s_a}", "sfa", ("x", "y", "z"),
                          "body", "1", "ppm", 1e6)
-GYRO_SCALE = StateGroup("gyro_scale", "gyro scale factor", "s_g", r"s_g", "sfg", ("x", "y", "z"),
+GYRO_SCALE = StateGroup("gyro_scale", "gyro scale factor", "s_g", r"{s_g}", "sfg", ("x", "y", "z"),
                         "body", "1", "ppm", 1e6)
 #: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
 GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER, ACCEL_SCALE,

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from insalign.core.files import partial_path
+from insalign.core.interrupts import INTERRUPTED
 from insalign.engine.batch import LANES, engine_id, run_batch, warm_up
 from insalign.engine.health import NoUsableRuns, check_batch
 from insalign.engine.resources import (
@@ -99,6 +100,7 @@ def _stop_on_signals():
 
     def handler(signum, frame):
         _STOP.set()
+        INTERRUPTED.set()                    # the console script's flag: never exit 0 after it
         raise KeyboardInterrupt
 
     def unraisable(u, default=sys.unraisablehook):

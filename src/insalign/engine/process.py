@@ -85,6 +85,10 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
                                                                             log.truth.euler_rad, strict=True)})
     with ResultsWriter(target, plan, engine=engine_id(engine), mode=MODE, truth=log.truth is not None,
                        header=header) as w:
-        w.write_batch(res)
-        path = w.commit()
+        try:
+            w.write_batch(res)
+            path = w.commit()
+        except BaseException:                # one run, no --resume: a partial file is of no use
+            w.discard()
+            raise
     return ProcessResult(path, plan, log, warnings)

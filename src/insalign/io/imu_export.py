@@ -146,7 +146,8 @@ def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> l
         cpath = path.with_suffix(".csv")
         data = np.column_stack([rec.time_s, rec.dtheta_rad, rec.dv_mps])
         header = "time_s,dtheta_x_rad,dtheta_y_rad,dtheta_z_rad,dv_x_mps,dv_y_mps,dv_z_mps"
-        np.savetxt(cpath, data, delimiter=",", header=header, comments="", fmt="%.17g")
+        with atomic_write(cpath) as tmp:         # never a truncated CSV under its name
+            np.savetxt(tmp, data, delimiter=",", header=header, comments="", fmt="%.17g")
         written.append(cpath)
     return written
 
@@ -157,6 +158,10 @@ def read_spec(group) -> SensorSpec:
 
 
 # --- Allan deviation ---------------------------------------------------------------------------
+
+#: fewest samples of an Allan-deviation figure: averaging times from 1 sample to n/10 samples
+ALLAN_MIN_SAMPLES = 100
+
 
 def octave_taus(dt_s: float, n: int, per_octave: int = 4) -> np.ndarray:
     """Averaging times m·dt from 1 sample to n/10 samples, ``per_octave`` per factor of 2 (s)."""
@@ -228,6 +233,9 @@ def allan_figure(rec: ImuRecording, path: str | Path, dpi: int = 120) -> Path:
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{p.scenario.name}: {n * p.imu_dt_s:g} s at {1 / p.imu_dt_s:g} Hz, run {rec.run}")
     path = Path(path)
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
+    try:
+        with atomic_write(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".").lower())
+    finally:
+        plt.close(fig)
     return path

@@ -20,6 +20,7 @@ import numpy as np
 
 from insalign import __version__
 from insalign.core.files import partial_path
+from insalign.core.interrupts import raise_if_interrupted
 from insalign.core.jit import kernel
 from insalign.core.schema import STATS_MOMENTS, BatchResult, recorded, shape
 from insalign.scenario.plan import Plan
@@ -419,6 +420,7 @@ class ResultsWriter:
         self.f.attrs["runs_done"] = int(np.count_nonzero(self.f["runs/done"][...]))
         self.f.close()
         self.f = None
+        raise_if_interrupted()               # a swallowed interrupt: the file stays partial
         os.replace(self.tmp, self.target)
         return self.target
 

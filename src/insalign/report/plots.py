@@ -21,6 +21,7 @@ import numpy as np
 from insalign.analysis.consistency import chi2_band, display_unit, honest_groups
 from insalign.analysis.innovations import innovation_test
 from insalign.analysis.results import Analysis, analyse, file_error, file_layout
+from insalign.core.files import atomic_write
 from insalign.core.rotations import euler_from_C_ned_from_body
 from insalign.core.states import LAYOUT
 from insalign.core.text import plural
@@ -94,9 +95,9 @@ def new_figure(height_in: float):
 def save(fig, path: Path, dpi: int, fmt: str = "png") -> Path:
     """Write a figure (reproducible bytes: no creation date in PDF/SVG)."""
     meta = {"CreationDate": None} if fmt == "pdf" else ({"Date": None} if fmt == "svg" else None)
-    path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        fig.savefig(path, dpi=dpi, format=fmt, metadata=meta)
+        with atomic_write(path) as tmp:          # never a half-drawn figure under its name
+            fig.savefig(tmp, dpi=dpi, format=fmt, metadata=meta)
     except OSError as err:
         raise PlotError(f"{path}: cannot write ({err.strerror or err})") from None
     return path
@@ -613,7 +614,7 @@ def _estimate_figure(rec: dict, group: str, sl: slice):
         truth = None
         if rec["error_post"] is not None and group != "velocity":
             truth = est[-1] - rec["error_post"][-1, sl]
-    unit, k = display_unit(group, float(np.nanmax(np.abs(est) + 3 * sig)))
+    unit, k = display_unit(group, float(np.nanmax(np.abs(est) + 3 * sig)), rec["layout"])
     fig = new_figure(7.0)
     axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.14, "right": 0.975, "top": 0.9,
                                                         "bottom": 0.14, "hspace": 0.09})

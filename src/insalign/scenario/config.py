@@ -474,7 +474,7 @@ def _profile_defaults(data):
         att = {k: float(first[k]) for k in ("roll_deg", "pitch_deg", "yaw_deg") if k in first}
         rate = float((data.get("ins") or {}).get("output_rate_hz", Ins.model_fields["output_rate_hz"].default))
         length = profile_length_s(m["positions"], float(m.get("slew_rate_dps", 10.0)), 1.0 / rate)
-    except (TypeError, ValueError, KeyError, AttributeError):
+    except (TypeError, ValueError, KeyError, AttributeError, ArithmeticError):   # e.g. slew_rate_dps: 0
         return data
     out = dict(data)
     if out.get("attitude") is None:
@@ -551,6 +551,16 @@ class Scenario(_Strict):
                 or im.accel_scale_factor_sigma_ppm):
             raise ValueError("imu scale factors with motion.kind: positions need filter.estimate_scale_factors: "
                              "true (their effect changes with the attitude: a constant bias state cannot hold it)")
+        for i, (a, b) in enumerate(zip(self.motion.positions[:-1], self.motion.positions[1:], strict=True),
+                                   start=1):
+            # a slew takes the shortest rotation between the two attitudes: a 360° step would be
+            # no turn at all (and a gyro scale-factor calibration needs the full turn)
+            for k in ("roll_deg", "pitch_deg", "yaw_deg"):
+                step = getattr(b, k) - getattr(a, k)
+                if abs(step) > 180.0:
+                    raise ValueError(f"motion.positions.{i}.{k}: {getattr(b, k):g} is {abs(step):g}° from the "
+                                     f"previous position's {getattr(a, k):g}; a slew takes the shortest rotation "
+                                     "(at most 180°), so turn in steps of at most 180° (e.g. yaw 0, 120, 240, 360)")
         for i, p in enumerate(self.motion.positions):
             n = p.dwell_s * self.ins.output_rate_hz
             if abs(n - round(n)) > 1e-6 * max(1.0, n):

@@ -1,0 +1,75 @@
+"""SIGINT and SIGTERM: every command stops, cleans up its temporaries and never exits 0.
+
+* :func:`stop_on_signals` (the console script wraps every command in it): both signals set
+  :data:`INTERRUPTED` and raise ``KeyboardInterrupt`` in the main thread, so SIGTERM unwinds the
+  ``finally`` blocks (temporaries removed, locks released) as Ctrl-C does, instead of killing the
+  process where it stands. An interrupt that lands in a place that swallows it (a weakref
+  callback or finaliser: "Exception ignored in …") is still recorded in the flag.
+* :func:`raise_if_interrupted`: the writers call it before a file is renamed into place, and the
+  console script after a command returns, so a swallowed interrupt still stops the command
+  (exit 130) and nothing appears under a final name after it.
+* :func:`signals_deferred`: the few statements that must not be cut in the middle (renaming a
+  group of files into place, removing temporaries) run with both signals blocked; a signal that
+  arrives meanwhile is delivered when the block ends.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+#: Set by SIGINT or SIGTERM while :func:`stop_on_signals` is active (cleared when it starts).
+INTERRUPTED = threading.Event()
+#: The signals that stop a command.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def raise_if_interrupted() -> None:
+    """Raise ``KeyboardInterrupt`` if a stop signal arrived (even one swallowed on the way)."""
+    if INTERRUPTED.is_set():
+        raise KeyboardInterrupt
+
+
+def _handler(signum, frame):
+    INTERRUPTED.set()
+    raise KeyboardInterrupt
+
+
+def _quiet_unraisable(u, default=sys.unraisablehook):
+    # an interrupt swallowed by a finaliser is recorded in INTERRUPTED: no "Exception ignored" text
+    if not isinstance(u.exc_value, KeyboardInterrupt):
+        default(u)
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """Within the block, SIGINT and SIGTERM set :data:`INTERRUPTED` and raise ``KeyboardInterrupt``
+    (main thread only; elsewhere the block changes nothing)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    INTERRUPTED.clear()
+    old = {sig: signal.signal(sig, _handler) for sig in STOP_SIGNALS}
+    old_hook, sys.unraisablehook = sys.unraisablehook, _quiet_unraisable
+    try:
+        yield
+    finally:
+        sys.unraisablehook = old_hook
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Block SIGINT and SIGTERM for the block (main thread); a pending one is delivered after it."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
