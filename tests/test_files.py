@@ -66,3 +66,56 @@ def test_busy_comes_after_the_kind_and_before_the_overwrite_check(tmp_path):
         check_target(f, False, "expected a file name", busy=busy)
     assert seen == [f]
     check_target(tmp_path / "new", False, "w", busy=lambda p: None)
+
+
+def test_write_together_commits_every_output_at_the_end_or_none(tmp_path):
+    from insalign.core.files import write_together
+
+    a, b = tmp_path / "a.h5", tmp_path / "sub" / "b.csv"
+    a.write_text("old a")
+    with write_together():
+        with atomic_write(a) as tmp:
+            tmp.write_text("new a")
+        assert a.read_text() == "old a"                  # the rename waits for the block
+        with atomic_write(b) as tmp:                     # a missing parent is created
+            tmp.write_text("new b")
+    assert a.read_text() == "new a" and b.read_text() == "new b"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a.h5", "b.csv", "sub"]
+    with pytest.raises(KeyboardInterrupt), write_together():
+        with atomic_write(a) as tmp:
+            tmp.write_text("newer a")
+        raise KeyboardInterrupt                          # the second output never finished
+    assert a.read_text() == "new a" and not partial_path(a).exists()
+
+
+def test_an_interrupt_swallowed_on_the_way_renames_nothing(tmp_path):
+    from insalign.core.interrupts import INTERRUPTED
+
+    target = tmp_path / "out.csv"
+    target.write_text("old")
+    INTERRUPTED.set()                                    # as the signal handler does
+    try:
+        with pytest.raises(KeyboardInterrupt), atomic_write(target) as tmp:
+            tmp.write_text("complete, but after an interrupt")
+    finally:
+        INTERRUPTED.clear()
+    assert target.read_text() == "old" and os.listdir(tmp_path) == ["out.csv"]
+
+
+def test_check_distinct_finds_one_file_under_two_names(tmp_path):
+    from insalign.core.files import check_distinct, same_file
+
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text("name: t\n")
+    os.link(cfg, tmp_path / "hard.yaml")
+    (tmp_path / "soft.yaml").symlink_to(cfg)
+    (tmp_path / "d").mkdir()
+    for alias in (cfg, tmp_path / "hard.yaml", tmp_path / "soft.yaml", tmp_path / "d" / ".." / "s.yaml"):
+        assert same_file(alias, cfg)
+        with pytest.raises(TargetError, match=r": --out is also the scenario \(the same file\); nothing was written"):
+            check_distinct([("the scenario", cfg)], [("--out", alias)])
+    new = tmp_path / "new.h5"
+    assert not same_file(new, cfg)
+    check_distinct([("the scenario", cfg)], [("--out", new), ("--allan", tmp_path / "a.png")])
+    with pytest.raises(TargetError, match=r"new.h5: --allan is also --out"):          # two outputs, not yet made
+        check_distinct([("the scenario", cfg)], [("--out", new), ("--allan", tmp_path / "d" / ".." / "new.h5")])

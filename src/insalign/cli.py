@@ -60,6 +60,12 @@ INTERRUPTED_NOTHING_KEPT = "interrupted: nothing written; every existing file is
 EXIT_NO_USABLE_RUN = 3
 
 
+class Stopped(Exception):
+    """A command stopped by SIGINT/SIGTERM that says itself what it kept: the one line, exit 130.
+    (A bare ``KeyboardInterrupt`` in a command becomes typer's silent exit 130: the console
+    script then says that nothing was written.)"""
+
+
 class BadInput(Exception):
     """Raised inside commands for an input problem; printed as one line, exit 2."""
 
@@ -186,17 +192,13 @@ def run(
                               resume=resume, backend=backend, scheduler=scheduler, check_space=not yes)
     except Interrupted as e:
         if e.done == 0:       # the writer removed the empty partial file: nothing to resume
-            typer.echo(f"interrupted before the first batch finished; nothing kept, {target} unchanged", err=True)
-        else:
-            typer.echo(f"{e}; resume with: align run {config} --resume" + (f" --out {out}" if out else ""),
-                       err=True)
-        raise typer.Exit(130) from None
+            raise Stopped(f"interrupted before the first batch finished; nothing kept, {target} unchanged") from None
+        raise Stopped(f"{e}; resume with: align run {config} --resume" + (f" --out {out}" if out else "")) from None
     except KeyboardInterrupt:                 # outside the batch loop (compiling, committing)
         if not partial.exists():
             raise
-        typer.echo(f"interrupted: the finished runs are kept in {partial}; resume with: align run {config} --resume"
-                   + (f" --out {out}" if out else ""), err=True)
-        raise typer.Exit(130) from None
+        raise Stopped(f"interrupted: the finished runs are kept in {partial}; resume with: align run {config} "
+                      "--resume" + (f" --out {out}" if out else "")) from None
     except NoUsableRuns as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(EXIT_NO_USABLE_RUN) from None
@@ -600,11 +602,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with stop_on_signals():            # SIGTERM unwinds like Ctrl-C: temporaries removed, locks released
             rv = app(args=args, prog_name="align", standalone_mode=False)
-            raise_if_interrupted()         # an interrupt swallowed on the way still stops (never exit 0)
+            if not rv:                     # an interrupt swallowed on the way still stops (never exit 0)
+                raise_if_interrupted()
+        if rv == 130:                      # typer turns a KeyboardInterrupt in a command into a silent 130
+            raise KeyboardInterrupt
         if isinstance(rv, int):            # click returns typer.Exit's code in non-standalone mode
             return rv
     except typer.Exit as e:
         return e.exit_code
+    except Stopped as e:
+        typer.echo(_one_line(e), err=True)
+        return 130
     except (KeyboardInterrupt, typer.Abort):
         typer.echo(INTERRUPTED_NOTHING_KEPT, err=True)
         return 130

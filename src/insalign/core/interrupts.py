@@ -52,7 +52,8 @@ def stop_on_signals() -> Iterator[None]:
         yield
         return
     INTERRUPTED.clear()
-    old = {sig: signal.signal(sig, _handler) for sig in STOP_SIGNALS}
+    # a signal the parent set to be ignored (``nohup``, a background job of a script) stays ignored
+    old = {sig: signal.signal(sig, _handler) for sig in STOP_SIGNALS if signal.getsignal(sig) is not signal.SIG_IGN}
     old_hook, sys.unraisablehook = sys.unraisablehook, _quiet_unraisable
     try:
         yield

@@ -292,6 +292,8 @@ class ResultsWriter:
             if self.f is not None:
                 self.f.close()
                 self.f = None
+            if not self.resume:              # a file cut while its layout was made holds no run
+                self.tmp.unlink(missing_ok=True)
             self.lock.release()
             raise
         return self

@@ -43,7 +43,7 @@ from insalign import __version__
 from insalign.analysis.consistency import display_unit, honest_groups
 from insalign.analysis.results import READ_BUDGET_BYTES, Analysis, analyse
 from insalign.analysis.summary import observable_directions, summarize
-from insalign.core.files import atomic_write
+from insalign.core.files import atomic_write, write_together
 from insalign.core.states import GROUPS, LAYOUT
 from insalign.io.store import ResultsError, open_results
 from insalign.report import plots
@@ -285,6 +285,11 @@ def load_experiment(results_dir: Path, spec: Spec) -> Experiment:
         return x
     try:
         with open_results(path) as f:
+            mode = str(_attr(f.attrs.get("mode", "monte_carlo")))
+            if mode != "monte_carlo":        # no runs to compare: not an experiment of the report
+                x.problem = (f"a {mode} results file, not a Monte Carlo run (the report compares Monte Carlo "
+                             "experiments; align summary and align plot read it)")
+                return x
             an = analyse(f)
             x.an, x.summary = an, summarize(an)
             x.attrs = {k: _attr(v) for k, v in f.attrs.items() if k not in ("state_names", "config_yaml")}
@@ -574,7 +579,9 @@ def build_report(results_dir: str | Path, configs_dir: str | Path | None = None,
     if obs_problem and obs_problem != "missing":
         warnings.append(f"{rdir / OBSERVABILITY_FILE}: {obs_problem}; left out of the report")
     if not any(x.ok for x in xs.values()) and obs is None:
-        raise ReportError(f"{rdir}: no readable results files")
+        bad = [x for x in xs.values() if x.problem and x.problem != "missing"]
+        why = [f"{x.path.name}: {x.problem if i == 0 else x.problem.split(' (')[0]}" for i, x in enumerate(bad)]
+        raise ReportError(f"{rdir}: no results the report can use" + (f" — {'; '.join(why)}" if why else ""))
     figs = Figures(rdir, xs, dpi)
     ctx = _context(rdir, cdir, xs, obs, obs_problem, figs)
     render(TEMPLATE, Values(), **ctx)                  # dry: which figures the text asks for
@@ -590,9 +597,10 @@ def build_report(results_dir: str | Path, configs_dir: str | Path | None = None,
              "values": json.dumps({"note": "every number the report shows: key → SI value (or text) and the unit "
                                            "it is shown in; keys as in the report's Values section",
                                    "values": values.as_dict()}, indent=1, ensure_ascii=False, allow_nan=False)}
-    for k, target in paths.items():
-        with atomic_write(target, suffix=".tmp") as tmp:
-            tmp.write_text(texts[k], encoding="utf-8")
+    with write_together():                   # the three appear together or not at all
+        for k, target in paths.items():
+            with atomic_write(target, suffix=".tmp") as tmp:
+                tmp.write_text(texts[k], encoding="utf-8")
     return ReportResult(paths["md"], paths["html"], paths["values"], written, warnings, missing,
                         {k: v for k, (v, _u) in values.items.items()}, md.count("\n"))
 
