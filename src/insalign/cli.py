@@ -534,12 +534,8 @@ def process(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no summary table")] = False,
 ):
     """Align and calibrate from a recorded static IMU log: TRIAD, INS and filter as in align run, one run."""
-    from insalign.analysis.innovations import recorded_summary
-    from insalign.engine.health import NoUsableRuns
-    from insalign.engine.process import process  # numba: only once the command runs
     from insalign.io.logs import read_log
     from insalign.io.store import held_by, open_results
-    from insalign.report.recorded_text import print_recorded_summary
 
     scenario = _load(scenario_path, list(set_))
     _regular_file(data, "an IMU log (HDF5 or CSV)")
@@ -548,6 +544,11 @@ def process(
     _check_writable(target)
     check_target(target, force, "results go to a regular file", replaced_on_success=True, busy=held_by)
     log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
+    from insalign.analysis.innovations import recorded_summary
+    from insalign.engine.health import NoUsableRuns
+    from insalign.engine.process import process  # the filter's kernels: only for a log that reads
+    from insalign.report.recorded_text import print_recorded_summary
+
     try:
         res = process(log, scenario, target)
     except NoUsableRuns as e:

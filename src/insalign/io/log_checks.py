@@ -12,7 +12,7 @@ import numpy as np
 
 from insalign.core import units
 from insalign.core.states import DRIFT
-from insalign.io.logs import DataError, ImuLog, declare_hint, to_increments, unit_suggestion
+from insalign.io.logs import TIME_UNITS, DataError, ImuLog, declare_hint, to_increments, unit_suggestion
 from insalign.scenario.config import ConfigError
 from insalign.scenario.plan import Plan
 
@@ -82,6 +82,11 @@ def check_log(log: ImuLog, plan: Plan) -> None:
         else:
             how = (f"set imu.rate_hz: {rate:.6g} and ins.output_rate_hz: {rate / 4:.6g} (the 4-sample algorithm "
                    f"needs the IMU at 4 × the output rate), or resample the log to {want:g} Hz")
+        for unit in TIME_UNITS:                     # the likelier cause: a time column in the wrong unit
+            if log.time_unit != unit and abs(rate * TIME_UNITS[log.time_unit] / TIME_UNITS[unit] / want - 1.0) \
+                    <= RATE_TOLERANCE:
+                how = (f"the time column looks to be in {unit}, not {log.time_unit} (the log is then at {want:g} Hz): "
+                       f"name it time_{unit}")
         raise DataError(f"{where}: sampled at {rate:.6g} Hz, the scenario's imu.rate_hz is {want:g} Hz "
                         f"(4 × ins.output_rate_hz = {p.scenario.ins.output_rate_hz:g} Hz): {how}")
     to_increments(log, p.imu_dt_s)

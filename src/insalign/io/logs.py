@@ -78,6 +78,8 @@ class ImuLog:
     #: a CSV of rates / specific force: ``dtheta_rad``/``dv_mps`` hold rad/s, m/s² until
     #: :func:`~insalign.io.log_checks.check_log` knows the period (then increments = rate × T)
     rates_pending: bool = False
+    #: the unit of the time column as the input named it (``s``, ``ms``, ``us``; HDF5: s)
+    time_unit: str = "s"
 
     @property
     def n(self) -> int:
@@ -114,64 +116,161 @@ def _unit_option(text: str | None, option: str) -> str | None:
     return u
 
 
+#: The datasets of an IMU log file (``align imu``'s layout): name → components per sample (None: a vector).
+IMU_DATASETS = (("time_s", None), ("dtheta_rad", 3), ("dv_mps", 3))
+#: Most samples an HDF5 log may hold (30 days at 1 kHz): a larger shape is refused before reading.
+MAX_SAMPLES = 30 * 86400 * 1000
+
+
 def _read_hdf5(path: Path) -> ImuLog:
+    """An ``align imu`` file, or any HDF5 file with its three ``imu/`` datasets (no ``format``
+    attribute needed); every dataset and attribute read is checked for presence, kind and shape."""
     try:
         f = h5py.File(path, "r")
     except OSError:
         raise DataError(f"{path}: not a readable HDF5 file (truncated or corrupt)") from None
     with f:
-        if f.attrs.get("format") != IMU_FORMAT:
-            raise DataError(f"{path}: not an insalign IMU log (no format='{IMU_FORMAT}' attribute; "
+        fmt = f.attrs.get("format")
+        has = [isinstance(f.get(f"imu/{name}"), h5py.Dataset) for name, _ in IMU_DATASETS]
+        if fmt is not None and _text(fmt) != IMU_FORMAT:
+            raise DataError(f"{path}: not an insalign IMU log (format={shown(_text(fmt))}, expected '{IMU_FORMAT}'; "
                             "see docs/imu-model.md §5, or give a CSV)")
-        arrays = {}
-        for name, cols in (("time_s", None), ("dtheta_rad", 3), ("dv_mps", 3)):
-            if f"imu/{name}" not in f:
-                raise DataError(f"{path}: imu/{name}: missing")
-            a = np.asarray(f[f"imu/{name}"][...], float)
-            if (cols is None and a.ndim != 1) or (cols is not None and (a.ndim != 2 or a.shape[1] != cols)):
-                raise DataError(f"{path}: imu/{name}: shape {a.shape}, expected (n,{'' if cols is None else ' 3'})")
-            arrays[name] = a
+        if fmt is None and not any(has):
+            raise DataError(f"{path}: not an insalign IMU log (no format='{IMU_FORMAT}' attribute and no "
+                            "imu/time_s, imu/dtheta_rad, imu/dv_mps datasets; see docs/imu-model.md §5, or give a CSV)")
+        arrays = {name: _numbers(path, f, f"imu/{name}", cols) for name, cols in IMU_DATASETS}
         n = len(arrays["time_s"])
         for name in ("dtheta_rad", "dv_mps"):
             if len(arrays[name]) != n:
                 raise DataError(f"{path}: imu/{name}: {len(arrays[name])} samples, imu/time_s has {n}")
         site = None
         if "site" in f and "latitude_deg" in f["site"].attrs:
-            site = {k: float(f["site"].attrs[k]) for k in ("latitude_deg", "longitude_deg", "height_m")}
+            site = {k: _number_attr(path, f["site"], "site", k) for k in ("latitude_deg", "longitude_deg", "height_m")}
         truth = None
         if "truth" in f and "q_ned_from_body" in f["truth"]:
             t = f["truth"]
             hist = None
-            if "gyro_bias_history_rps" in t:
-                hist = np.concatenate([t["gyro_bias_history_rps"][...], t["accel_bias_history_mps2"][...]], axis=1)
-            truth = LogTruth(np.asarray(t["q_ned_from_body"][...], float),
-                             np.array([t.attrs["roll_deg"], t.attrs["pitch_deg"], t.attrs["yaw_deg"]], float)
+            if "gyro_bias_history_rps" in t or "accel_bias_history_mps2" in t:
+                hist = np.concatenate([_numbers(path, f, "truth/gyro_bias_history_rps", 3),
+                                       _numbers(path, f, "truth/accel_bias_history_mps2", 3)], axis=1)
+                if len(hist) != n:
+                    raise DataError(f"{path}: truth/gyro_bias_history_rps: {len(hist)} samples, imu/time_s has {n}")
+            truth = LogTruth(_numbers(path, f, "truth/q_ned_from_body", 4, vector=True),
+                             np.array([_number_attr(path, t, "truth", k) for k in ("roll_deg", "pitch_deg", "yaw_deg")])
                              * units.DEG,
-                             np.asarray(t["gyro_bias_rps"][...], float), np.asarray(t["accel_bias_mps2"][...], float),
-                             hist)
+                             _numbers(path, f, "truth/gyro_bias_rps", 3, vector=True),
+                             _numbers(path, f, "truth/accel_bias_mps2", 3, vector=True), hist)
     return ImuLog(path, "hdf5", arrays["time_s"], arrays["dtheta_rad"], arrays["dv_mps"],
                   "increments dtheta_rad, dv_mps", truth=truth, site=site)
+
+
+def _text(value) -> str:
+    return value.decode(errors="replace") if isinstance(value, bytes) else str(value)
+
+
+def _numbers(path: Path, f, name: str, cols: int | None, vector: bool = False) -> np.ndarray:
+    """Dataset ``name`` as floats: present, numeric, of shape (n,) (``cols`` None), (n, cols), or
+    (cols,) with ``vector``; else a :class:`DataError` naming it."""
+    ds = f.get(name)
+    if ds is None:
+        raise DataError(f"{path}: {name}: missing" + ("" if name.startswith("imu/") else
+                        " (an align imu export has it; without a truth group the log is processed without a truth)"))
+    if not isinstance(ds, h5py.Dataset):
+        raise DataError(f"{path}: {name}: a group, expected a dataset of numbers")
+    if ds.dtype.kind not in "iuf":
+        raise DataError(f"{path}: {name}: values of type {ds.dtype}, expected numbers (float64)")
+    want = (cols,) if vector else ((-1,) if cols is None else (-1, cols))
+    if len(ds.shape) != len(want) or any(w != -1 and w != d for w, d in zip(want, ds.shape, strict=True)):
+        shape = ", ".join("n" if w == -1 else str(w) for w in want)
+        raise DataError(f"{path}: {name}: shape {ds.shape}, expected ({shape}{',' if len(want) == 1 else ''})")
+    if ds.size > MAX_SAMPLES * 3:
+        raise DataError(f"{path}: {name}: {ds.shape[0]} samples, more than an IMU log holds ({MAX_SAMPLES:.3g})")
+    return np.asarray(ds[...], float)
+
+
+def _number_attr(path: Path, group, where: str, key: str) -> float:
+    if key not in group.attrs:
+        raise DataError(f"{path}: {where}: attribute {key} missing")
+    try:
+        return float(group.attrs[key])
+    except (TypeError, ValueError):
+        raise DataError(f"{path}: {where}: attribute {key} is {shown(_text(group.attrs[key]))}, expected a number"
+                        ) from None
 
 
 _COLUMN = re.compile(r"^(dtheta|gyro|dv|accel)_([xyz])(?:_([a-z0-9]+))?$")
 
 
+#: Longest line of a CSV log, bytes: a log line is ~200; a file without line breaks (binary
+#: data, a sparse file of NULs) is refused after reading this much, not read whole.
+MAX_LINE_BYTES = 1 << 16
+#: Largest magnitude accepted in SI (rad/s or rad per sample, m/s² or m/s per sample, s): beyond
+#: any IMU, and the overflow of 1e308 would reach the checks as ∞.
+MAX_SI = {"gyro": 1e4, "accel": 1e5, "time": 1e10}
+_BOM = b"\xef\xbb\xbf"
+_GZIP = b"\x1f\x8b"
+
+
+def shown(text: str, limit: int = 60) -> str:
+    """Text from a file, safe to print on one line: quoted, control bytes escaped, cut to ``limit``."""
+    text = repr(str(text))[1:-1]
+    return "'" + (text if len(text) <= limit else text[:limit] + "…") + "'"
+
+
+def _lines(path: Path):
+    """``(line number, text)`` of a CSV log, read line by line (a gzip file through gzip), each
+    line bounded by :data:`MAX_LINE_BYTES`; a NUL byte (binary data) or a byte that is not UTF-8
+    outside a comment is a :class:`DataError` naming the line and the byte. A UTF-8 BOM is dropped."""
+    import gzip
+
+    with open(path, "rb") as raw:
+        gz = raw.read(2) == _GZIP
+    with (gzip.open(path, "rb") if gz else open(path, "rb")) as fh:
+        n = 0
+        while True:
+            try:
+                line = fh.readline(MAX_LINE_BYTES + 1)
+            except (OSError, EOFError) as err:           # a gzip stream cut or corrupt
+                raise DataError(f"{path}: gzip data unreadable after line {n} ({' '.join(str(err).split())})") from None
+            if not line:
+                return
+            n += 1
+            if n == 1 and line.startswith(_BOM):
+                line = line[len(_BOM):]
+            nul = line.find(b"\x00")
+            if nul >= 0:
+                raise DataError(f"{path}: line {n}, byte {nul + 1}: a NUL byte: binary data, neither HDF5 nor a "
+                                "text CSV")
+            if len(line) > MAX_LINE_BYTES:
+                raise DataError(f"{path}: line {n} is longer than {MAX_LINE_BYTES} bytes: not a CSV log")
+            if line.lstrip().startswith(b"#"):           # a comment: its text does not matter
+                yield n, line.decode("utf-8", errors="replace")
+                continue
+            try:
+                yield n, line.decode("utf-8")
+            except UnicodeDecodeError as err:
+                raise DataError(f"{path}: line {n}, byte {err.start + 1}: 0x{line[err.start]:02x} is not UTF-8 "
+                                "(latin-1 or another code page? save the file as UTF-8)") from None
+
+
 def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuLog:
-    """CSV: ``#`` comment lines, one header line of column names, then numbers (``docs/process.md``)."""
-    try:
-        lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
-    except UnicodeDecodeError:
-        raise DataError(f"{path}: neither HDF5 nor a text CSV file") from None
-    skip = 0
-    while skip < len(lines) and (not lines[skip].strip() or lines[skip].lstrip().startswith("#")):
-        skip += 1
-    if skip == len(lines):
+    """CSV: ``#`` comment lines, one header line of column names, then numbers (``docs/process.md``).
+    Read as a stream (:func:`_lines`): memory is the numbers, not the text."""
+    import warnings
+
+    lines = _lines(path)
+    header = None
+    for _n, text in lines:
+        if text.strip() and not text.lstrip().startswith("#"):
+            header = text
+            break
+    if header is None:
         raise DataError(f"{path}: empty CSV (no header line)")
-    names = [c.strip().lower() for c in lines[skip].split(",")]
+    names = [c.strip().lower() for c in header.split(",")]
     time_col = [i for i, c in enumerate(names) if re.fullmatch(r"time_(s|ms|us)", c)]
     if len(time_col) != 1:
         raise DataError(f"{path}: header: expected one time column time_s (or time_ms, time_us), got "
-                        f"{', '.join(names)}")
+                        f"{shown(', '.join(names), 120)}")
     found: dict[str, dict] = {"gyro": {}, "accel": {}}
     ignored = []
     for i, c in enumerate(names):
@@ -204,18 +303,23 @@ def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuL
         if len({(c[1], c[2]) for c in cols.values()}) != 1:
             raise DataError(f"{path}: header: the three {quantity} columns must have the same kind and unit")
     try:
-        data = np.loadtxt(lines[skip + 1:], delimiter=",", ndmin=2, comments="#")
+        with warnings.catch_warnings():              # "input contained no data": said below, in one line
+            warnings.simplefilter("ignore")
+            data = np.loadtxt((text for _n, text in lines), delimiter=",", ndmin=2, comments="#")
     except ValueError as e:
-        raise DataError(f"{path}: not a table of numbers below the header ({' '.join(str(e).split())})") from None
+        raise DataError(f"{path}: not a table of numbers below the header ({shown(' '.join(str(e).split()), 120)})"
+                        ) from None
     if data.shape[0] == 0:
         raise DataError(f"{path}: no data below the header")
     if data.shape[1] != len(names):
         raise DataError(f"{path}: {data.shape[1]} columns of numbers, the header names {len(names)}")
     t = data[:, time_col[0]] * TIME_UNITS[names[time_col[0]].split("_")[1]]
+    _check_range(path, t[:, None], "time", [names[time_col[0]]])
     out = {}
     for quantity in ("gyro", "accel"):
         cols = found[quantity]
         out[quantity] = np.column_stack([data[:, cols[a][0]] * cols[a][3] for a in "xyz"])
+        _check_range(path, out[quantity], quantity, [names[cols[a][0]] for a in "xyz"])
         out[quantity + "_incr"] = next(iter(cols.values()))[4]
         out[quantity + "_unit"] = next(iter(cols.values()))[2]
     return ImuLog(path, "csv", t, out["gyro"], out["accel"],
@@ -224,7 +328,18 @@ def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuL
                   + (f"; ignored columns {', '.join(ignored)}" if ignored else ""),
                   gyro_kind=found["gyro"]["x"][1], gyro_unit=out["gyro_unit"],
                   accel_kind=found["accel"]["x"][1], accel_unit=out["accel_unit"],
+                  time_unit=names[time_col[0]].split("_")[1],
                   rates_pending=not (out["gyro_incr"] and out["accel_incr"]))
+
+
+def _check_range(path: Path, si: np.ndarray, quantity: str, names: list[str]) -> None:
+    """Refuse a finite value beyond :data:`MAX_SI` (NaN is left to the data checks), naming its sample."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = np.abs(si) > MAX_SI[quantity]
+    if bad.any():
+        j, c = (int(v[0]) for v in np.nonzero(bad))
+        raise DataError(f"{path}: sample {j}: {names[c]} is {si[j, c]:.3g} in SI: beyond any IMU "
+                        f"(|value| ≤ {MAX_SI[quantity]:g}); a corrupt or mis-scaled column")
 
 
 def to_increments(log: ImuLog, dt_s: float) -> None:
