@@ -33,6 +33,7 @@ import yaml
 
 from insalign.core.files import atomic_write
 from insalign.core.states import layout_for, layout_from_names
+from insalign.core.text import print_table as print_rich_table
 from insalign.filter import kalman
 from insalign.io.store import write_header
 from insalign.physics.error_model import Discretisation
@@ -247,7 +248,6 @@ def run_cases(cases: Sequence[CovarianceCase]) -> list[CovarianceCase]:
 
 def print_table(cases: Sequence[CovarianceCase]) -> None:
     """Final posterior σ per state: σ(0), σ(T) and their ratio, or one σ(T) column per sweep value."""
-    from rich.console import Console
     from rich.table import Table
 
     t_end = float(cases[0].history.time_s[-1])
@@ -276,12 +276,11 @@ def print_table(cases: Sequence[CovarianceCase]) -> None:
                 s0, s1 = h.sigma_post[0, i], h.sigma_post[-1, i]
                 cells = [f"{s0 * k:.4g}", f"{s1 * k:.4g}", f"{s1 / s0:.3g}"]
             table.add_row(layout.labels[i], *cells, label)
-    Console().print(table)
+    print_rich_table(table)
 
 
 def print_final_sigma(f) -> None:
     """`align summary` of a covariance file: σ(0), σ(T) and their ratio per state."""
-    from rich.console import Console
     from rich.table import Table
 
     post = f["stats/sigma_post_mean"]
@@ -294,4 +293,4 @@ def print_final_sigma(f) -> None:
         label, k = g.display_unit, g.display_factor
         for i in range(layout.n)[layout.slice(g)]:
             table.add_row(layout.labels[i], f"{s0[i] * k:.4g}", f"{s1[i] * k:.4g}", f"{s1[i] / s0[i]:.3g}", label)
-    Console().print(table)
+    print_rich_table(table)

@@ -5,6 +5,8 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
+from insalign.core.text import print_table
+
 
 def print_recorded_summary(s: dict, console=None) -> None:
     """`align summary` / `align process` of a recording: attitude, sensor errors, innovations."""
@@ -16,7 +18,7 @@ def print_recorded_summary(s: dict, console=None) -> None:
     for k, a in s["attitude"].items():
         extra = ((f"{a['error_arcmin']:+.3g}′", f"{abs(a['error_arcmin']) / a['sigma_arcmin']:.2f}") if truth else ())
         t.add_row(k, f"{a['value_deg']:.4f}°", f"{a['sigma_deg']:.4f}°", f"{a['sigma_arcmin']:.3g}′", *extra)
-    con.print(t)
+    print_table(t, con)
     t = Table(title="states (sensor errors: the total estimate)")
     for col in ("state", "estimate", "σ", "unit") + (("error", "|error|/σ") if truth else ()):
         t.add_column(col, justify="left" if col == "state" else "right")
@@ -26,7 +28,7 @@ def print_recorded_summary(s: dict, console=None) -> None:
         if truth and "error_si" in r:
             extra = (f"{r['error_si'] * k:+.4g}", f"{abs(r['error_si']) / r['sigma_si']:.2f}")
         t.add_row(r["label"], f"{r['estimate_si'] * k:+.4g}", f"{r['sigma_si'] * k:.4g}", r["unit"], *extra)
-    con.print(t)
+    print_table(t, con)
     inn = s["innovations"]
     con.print(f"normalised innovations: mean (ν/σ)² = {inn['mean_nis']:.4g} over {inn['records']} records × "
               f"{len(inn['rms'])} components, {inn['level']:.0%} band [{inn['band'][0]:.4g}, {inn['band'][1]:.4g}]: "

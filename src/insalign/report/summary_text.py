@@ -20,7 +20,7 @@ from insalign.analysis.consistency import display_unit
 from insalign.analysis.results import file_layout
 from insalign.analysis.summary import final_rows, summary_layout
 from insalign.core.states import LAYOUT, StateLayout
-from insalign.core.text import plural
+from insalign.core.text import plural, print_table
 from insalign.io.store import open_results
 from insalign.report.render import Tree, render
 
@@ -141,7 +141,7 @@ def print_summary(summary: dict, console=None, layout: StateLayout | None = None
             console = Console(width=120)
     # the prose lines are not cut at a width: the terminal wraps them, a pipe gets whole lines
     console.print(intro_text(summary), markup=False, highlight=False, soft_wrap=True)
-    console.print(summary_table(summary, layout))
+    print_table(summary_table(summary, layout), console)
     for line in anees_lines(summary, layout) + subspace_lines(summary):
         console.print(line, markup=False, highlight=False, soft_wrap=True)
     if summary["partial"]:
@@ -166,7 +166,7 @@ def print_final_summary(path) -> None:
         label, k = display_unit(name, max(max(abs(r["sigma"]), abs(r["std"])) for r in block), layout)
         for r in block:
             table.add_row(r["state"], f"{r['mean'] * k:+.4g}", f"{r['std'] * k:.4g}", f"{r['sigma'] * k:.4g}", label)
-    Console().print(table)
+    print_table(table)
 
 
 def print_covariance(P, title: str = "covariance", layout: StateLayout = LAYOUT) -> None:
@@ -186,4 +186,4 @@ def print_covariance(P, title: str = "covariance", layout: StateLayout = LAYOUT)
         cells = [f"{corr[i, j]:+.2f}" if i != j and abs(corr[i, j]) >= 0.005 else ("1" if i == j else "")
                  for j in range(layout.n)]
         table.add_row(n, f"{sig[i] * k:.3g} {label}", *cells)
-    Console(width=170).print(table)
+    print_table(table, Console(width=170))

@@ -174,6 +174,26 @@ class Imu(_Strict):
             raise ValueError(f"each |value| ≤ 100 {unit} (beyond that the linear error model fails)")
         return v
 
+    #: the largest value of each datasheet key, in its unit: ≈ 10× the consumer-MEMS preset (no
+    #: part sold as an IMU is worse; beyond it the small-angle error model fails within the window)
+    DATASHEET_BOUNDS: ClassVar[dict[str, tuple[float, str]]] = {
+        "gyro_noise_dph": (1e4, "deg/h"), "accel_noise_mg": (100.0, "mg"),
+        "gyro_arw_deg_rthr": (10.0, "deg/√h"), "accel_vrw_mps_rthr": (5.0, "(m/s)/√h"),
+        "gyro_bias_instability_dph": (1000.0, "deg/h"), "accel_bias_instability_mg": (100.0, "mg"),
+        "gyro_rrw_dph_rthr": (1000.0, "(deg/h)/√h"), "accel_rrw_mps2_rthr": (1.0, "(m/s²)/√h"),
+        "gyro_drift_sigma_dph": (3600.0, "deg/h"), "accel_bias_sigma_mg": (500.0, "mg"),
+        "gyro_scale_factor_sigma_ppm": (1e5, "ppm"), "accel_scale_factor_sigma_ppm": (1e5, "ppm"),
+        "gyro_bias_correlation_s": (30 * 86400.0, "s"), "accel_bias_correlation_s": (30 * 86400.0, "s")}
+
+    @field_validator(*DATASHEET_BOUNDS)
+    @classmethod
+    def _datasheet_bounds(cls, v, info):
+        top, unit = cls.DATASHEET_BOUNDS[info.field_name]
+        if v is not None and max(v) > top:
+            raise ValueError(f"each value ≤ {top:g} {unit} (about 10× a consumer-MEMS part; beyond that the "
+                             "linear error model fails)")
+        return v
+
     @field_validator("gyro_scale_factor_ppm", "accel_scale_factor_ppm")
     @classmethod
     def _scale_factor_small(cls, v):
