@@ -219,11 +219,129 @@ def _h5_log_other(path):
     _h5_other(path.with_name("log.csv"))
 
 
+# --- issue 26: aliasing outputs, hostile logs and HDF5 files ---
+
+def _hard_link_to_scenario(path):
+    """``{res}`` as a hard link of the case's scenario file (one inode, two names)."""
+    path.unlink(missing_ok=True)
+    os.link(next(path.parent.glob("*.yaml")), path)
+
+
+def _export(path, edit=None):
+    """An `align imu` export of GOOD (12 s) at ``{log}``, then ``edit(h5py.File)`` applied to it."""
+    from insalign.io.imu_export import simulate_recording, write_recording
+    from insalign.scenario.config import scenario_from_dict
+    from insalign.scenario.plan import make_plan
+
+    log = path.with_name("log.csv")                      # {log}: read by content, not by its name
+    write_recording(log, simulate_recording(make_plan(scenario_from_dict(dict(GOOD))), LOG_SECONDS))
+    if edit is not None:
+        with h5py.File(log, "r+") as f:
+            edit(f)
+
+
+def _string_times(f):
+    n = len(f["imu/time_s"])
+    del f["imu/time_s"]
+    f["imu/time_s"] = np.array([b"%d" % i for i in range(n)])
+
+
+def _log_h5_string_time(path):
+    _export(path, _string_times)
+
+
+def _log_h5_no_truth_dataset(path):
+    _export(path, lambda f: f["truth"].__delitem__("gyro_bias_rps"))
+
+
+def _log_h5_no_truth_attribute(path):
+    _export(path, lambda f: f["truth"].attrs.__delitem__("roll_deg"))
+
+
+def _log_h5_results_format(path):
+    _export(path, lambda f: f.attrs.__setitem__("format", "insalign-results"))
+
+
+def _csv_bytes(t, w, f, header=RATE_HEADER) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.savetxt(buf, np.column_stack([t, w, f]), delimiter=",", header=header, comments="", fmt="%.17g")
+    return buf.getvalue()
+
+
+def _log_sparse(path):
+    """A 2 GB sparse file of NUL bytes (no disk used) beside the others (not snapshotted: 2 GB)."""
+    with open(path.with_name("sparse.csv"), "wb") as fh:
+        fh.truncate(2 << 30)
+
+
+def _log_binary(path):
+    path.with_name("log.csv").write_bytes(_csv_bytes(*_static_log())[:200] + b"\x00\x01\x02" * 100)
+
+
+def _log_latin1_header(path):
+    path.with_name("log.csv").write_bytes(_csv_bytes(*_static_log()).replace(b"time_s", b"time_s\xe9", 1))
+
+
+def _log_latin1_comment_in_g(path):
+    """A latin-1 comment line (ignored) above a log in g under an m/s² header: the comment is read."""
+    t, w, f = _static_log()
+    path.with_name("log.csv").write_bytes("# Operator: José\n".encode("latin-1") + _csv_bytes(t, w, f / 9.80665))
+
+
+def _log_bom_in_dps(path):
+    """A UTF-8 BOM before a log in deg/s under a rad/s header: the BOM is dropped, the header read."""
+    t, w, f = _static_log()
+    path.with_name("log.csv").write_bytes(b"\xef\xbb\xbf" + _csv_bytes(t, np.degrees(w), f))
+
+
+def _log_gzip_in_g(path):
+    import gzip
+
+    t, w, f = _static_log()
+    path.with_name("log.csv").write_bytes(gzip.compress(_csv_bytes(t, w, f / 9.80665), mtime=0))
+
+
+def _log_time_in_ms(path):
+    t, w, f = _static_log()
+    _csv(path, t * 1000.0, w, f)                     # the header still says time_s
+
+
+def _log_huge_value(path):
+    t, w, f = _static_log()
+    f[500, 1] = 1e308
+    _csv(path, t, w, f)
+
+
+def _log_header_only(path):
+    path.with_name("log.csv").write_text(RATE_HEADER + "\n")
+
+
+@functools.cache
+def _covariance_results() -> bytes:
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = Path(tmp) / "good.yaml"
+        cfg.write_text(yaml.safe_dump(GOOD))
+        r = run_align(["covariance", str(cfg), "-o", str(Path(tmp) / "c.h5")], Path(tmp))
+        assert r.returncode == 0, r.stderr
+        return (Path(tmp) / "c.h5").read_bytes()
+
+
+def _covariance_file(path):
+    path.write_bytes(_covariance_results())
+
+
+TURNS = [{"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 2.0},
+         {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 360.0, "dwell_s": 2.0}]
+
+
 RUN = ["run", "{cfg}", "-o", "{out}", "--force"]
 PROCESS = ["process", "{log}", "--scenario", "{cfg}", "--out", "{out}", "--force"]
 
 # argv placeholders: {cfg} scenario file, {out} an existing results file, {res} the bad results file,
-# {dir} a directory, {fifo} a named pipe, {long} a file name of 300 characters, {log} the IMU log a maker wrote
+# {dir} a directory, {fifo} a named pipe, {long} a file name of 300 characters, {log} the IMU log a maker wrote,
+# {png} an existing figure
 CASES = [Case(*c) for c in [
     (
         "yaml-syntax",
@@ -630,6 +748,72 @@ CASES = [Case(*c) for c in [
      _log_good, PROCESS, "motion.kind: positions simulates a turntable; align process takes a static log"),
     ("process-not-a-log", "an HDF5 file that is not an `align imu` log", scenario(), _h5_log_other, PROCESS,
      "{log}: not an insalign IMU log (no format='insalign-imu' attribute"),
+    # issue 26: an output that is an input or another output, with --force
+    ("alias-run-scenario", "`align run` whose --out is its own scenario file", scenario(), None,
+     ["run", "{cfg}", "--out", "{cfg}", "--force"], "{cfg}: the results file is also the scenario (the same file)"),
+    ("alias-run-hard-link", "--out a hard link of the scenario file (another name, one inode)", scenario(),
+     _hard_link_to_scenario, ["run", "{cfg}", "--out", "{res}", "--force"],
+     "{res}: the results file is also the scenario (the same file); nothing was written"),
+    ("alias-process-log", "`align process` whose --out is the log itself", scenario(), _log_good,
+     ["process", "{log}", "--scenario", "{cfg}", "--out", "{log}", "--force"],
+     "{log}: the results file is also the IMU log (the same file)"),
+    ("alias-covariance-scenario", "`align covariance` whose --out is its scenario", scenario(), None,
+     ["covariance", "{cfg}", "--out", "{cfg}", "--force"], "a covariance file is also the scenario"),
+    ("alias-imu-csv", "`align imu --out x.csv --csv`: HDF5 and CSV into one path", scenario(), _log_good,
+     ["imu", "{cfg}", "--duration-s", "1", "--out", "{log}", "--csv", "--force"],
+     "{log}: the --csv file is also --out (the same file)"),
+    ("alias-imu-allan", "`align imu --out same.png --allan same.png`", scenario(), None,
+     ["imu", "{cfg}", "--duration-s", "1", "--out", "{png}", "--allan", "{png}", "--force"],
+     "{png}: --allan is also --out (the same file)"),
+    ("imu-outputs-checked-first", "`align imu --force` with a figure path under /proc: the HDF5 is not replaced",
+     scenario(), None, ["imu", "{cfg}", "--duration-s", "1", "--out", "{out}", "--force", "--allan",
+                        "/proc/insalign-nope/a.png"], "cannot create files in /proc"),
+    ("imu-allan-short", "`align imu --duration-s 0.02 --allan`: too few samples for an Allan deviation", scenario(),
+     None, ["imu", "{cfg}", "--duration-s", "0.02", "--out", "{out}", "--force", "--allan", "{png}"],
+     "an Allan deviation needs at least 100 samples (--duration-s 1 at 100 Hz); --duration-s 0.02 gives 2"),
+    # issue 26: motion profiles and datasheet keys
+    ("motion-slew-zero", "`motion.slew_rate_dps: 0`", scenario(duration_s=4.0, motion__kind="positions",
+                                                            motion__slew_rate_dps=0, motion__positions=[TURNS[0], {**TURNS[1], "yaw_deg": 90.0}]),
+     None, RUN, "motion.slew_rate_dps: Input should be greater than 0"),
+    ("motion-full-turn", "a 360° yaw step between two positions (a slew is the shortest rotation)",
+     scenario(duration_s=None, motion__kind="positions", motion__positions=TURNS), None, RUN,
+     "motion.positions.1.yaw_deg: 360 is 360° from the previous position's 0; a slew takes the shortest rotation"),
+    ("imu-arw-huge", "an ARW of 1e6 deg/√h", scenario(imu__gyro_arw_deg_rthr=1e6), None, RUN,
+     "imu.gyro_arw_deg_rthr: each value ≤ 10 deg/√h"),
+    ("imu-instability-huge", "a bias instability of 1e9 mg", scenario(imu__accel_bias_instability_mg=1e9,
+                                                                     imu__accel_bias_correlation_s=100.0),
+     None, RUN, "imu.accel_bias_instability_mg: each value ≤ 100 mg"),
+    # issue 26: logs that would hang, exhaust memory, echo raw bytes or mislead
+    ("process-sparse-2g", "a 2 GB sparse file of NUL bytes (refused from its first line)", scenario(), _log_sparse,
+     ["process", "{dir}/../sparse.csv", "--scenario", "{cfg}", "--out", "{out}", "--force"],
+     "sparse.csv: line 1, byte 1: a NUL byte: binary data, neither HDF5 nor a text CSV"),
+    ("process-binary", "binary bytes after a CSV header", scenario(), _log_binary, PROCESS,
+     "a NUL byte: binary data"),
+    ("process-latin1-header", "a latin-1 byte in the header", scenario(), _log_latin1_header, PROCESS,
+     "{log}: line 1, byte 7: 0xe9 is not UTF-8"),
+    ("process-latin1-comment", "a latin-1 comment (ignored) above a log in g: the log is read", scenario(),
+     _log_latin1_comment_in_g, PROCESS, "the accelerometer looks to be in g"),
+    ("process-bom", "a UTF-8 BOM before a log in deg/s: the header is read", scenario(), _log_bom_in_dps, PROCESS,
+     "the gyro looks to be in deg/s"),
+    ("process-gzip", "a gzip'd CSV log in g: read through gzip", scenario(), _log_gzip_in_g, PROCESS,
+     "the accelerometer looks to be in g"),
+    ("process-time-ms", "times in ms under a time_s header", scenario(), _log_time_in_ms, PROCESS,
+     "the time column looks to be in ms, not s (the log is then at 100 Hz): name it time_ms"),
+    ("process-huge-value", "1e308 in an accelerometer column", scenario(), _log_huge_value, PROCESS,
+     "{log}: sample 500: accel_y_mps2 is 1e+308 in SI: beyond any IMU"),
+    ("process-header-only", "a CSV with a header and no data", scenario(), _log_header_only, PROCESS,
+     "{log}: no data below the header"),
+    ("process-h5-string-time", "an `align imu` file whose imu/time_s holds strings", scenario(),
+     _log_h5_string_time, PROCESS, "{log}: imu/time_s: values of type |S"),
+    ("process-h5-no-truth-dataset", "an `align imu` file without truth/gyro_bias_rps", scenario(),
+     _log_h5_no_truth_dataset, PROCESS, "{log}: truth/gyro_bias_rps: missing"),
+    ("process-h5-no-truth-attribute", "an `align imu` file without the truth's roll_deg", scenario(),
+     _log_h5_no_truth_attribute, PROCESS, "{log}: truth: attribute roll_deg missing"),
+    ("process-h5-results", "a results file given as the IMU log", scenario(), _log_h5_results_format, PROCESS,
+     "not an insalign IMU log (format='insalign-results', expected 'insalign-imu'"),
+    # issue 26: a report of a folder without Monte Carlo results says why for each file
+    ("report-covariance-only", "`align report` of a folder of covariance results", None, _covariance_file,
+     ["report", "{dir}/..", "-q"], "results.h5: a covariance results file, not a Monte Carlo run"),
     # a run that finishes without a usable run: exit 3, nothing replaced
     ("no-usable-run", "every run fails numerically (P(0) σ 1e100 mg)", scenario(filter__p0__accel_bias_mg=1e100),
      None, RUN, "no usable run: all 2 runs failed numerically (first: run 0", 3),
@@ -653,10 +837,12 @@ def materialise(case: Case, tmp_path: Path):
     if not fifo.exists():
         os.mkfifo(fifo)
     log = tmp_path / "log.csv"                       # a maker may write an IMU log there instead
+    png = tmp_path / "figure.png"
+    png.write_bytes(b"an existing figure")
     fill = {"cfg": str(cfg), "out": str(out), "res": str(res), "dir": str(d), "fifo": str(fifo),
-            "long": str(tmp_path / ("x" * 300 + ".h5")), "log": str(log)}
+            "long": str(tmp_path / ("x" * 300 + ".h5")), "log": str(log), "png": str(png)}
     argv = [a.format(**fill) for a in case.argv]
-    protected = [p for p in (out, res, cfg, log) if p.exists()] + [fifo]
+    protected = [p for p in (out, res, cfg, log, png) if p.exists()] + [fifo]
     return argv, case.expected.format(**fill), protected
 
 
