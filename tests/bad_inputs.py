@@ -772,8 +772,9 @@ CASES = [Case(*c) for c in [
      None, ["imu", "{cfg}", "--duration-s", "0.02", "--out", "{out}", "--force", "--allan", "{png}"],
      "an Allan deviation needs at least 100 samples (--duration-s 1 at 100 Hz); --duration-s 0.02 gives 2"),
     # issue 26: motion profiles and datasheet keys
-    ("motion-slew-zero", "`motion.slew_rate_dps: 0`", scenario(duration_s=4.0, motion__kind="positions",
-                                                            motion__slew_rate_dps=0, motion__positions=[TURNS[0], {**TURNS[1], "yaw_deg": 90.0}]),
+    ("motion-slew-zero", "`motion.slew_rate_dps: 0`",
+     scenario(duration_s=4.0, motion__kind="positions", motion__slew_rate_dps=0,
+              motion__positions=[TURNS[0], {**TURNS[1], "yaw_deg": 90.0}]),
      None, RUN, "motion.slew_rate_dps: Input should be greater than 0"),
     ("motion-full-turn", "a 360° yaw step between two positions (a slew is the shortest rotation)",
      scenario(duration_s=None, motion__kind="positions", motion__positions=TURNS), None, RUN,

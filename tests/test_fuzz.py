@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,11 @@ from insalign.cli import main  # noqa: E402
 
 from .bad_inputs import GOOD, RATE_HEADER, _static_log  # noqa: E402
 
-SETTINGS = settings(max_examples=60, deadline=None, derandomize=True, database=None,
+#: examples per property: CI-sized by default (seconds), fixed (derandomised); ``INSALIGN_FUZZ=600``
+#: hunts longer with fresh random inputs
+EXAMPLES = int(os.environ.get("INSALIGN_FUZZ", "0")) or 60
+SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize="INSALIGN_FUZZ" not in os.environ,
+                    database=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 #: a 4 s log at 100 Hz (small: each example reads it) and a TRIAD window it never fills
 LOG_S = 4.0
