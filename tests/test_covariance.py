@@ -165,3 +165,23 @@ def test_plot_and_summary_read_a_covariance_file(tmp_path):
     d = json.loads(buf.getvalue())
     assert d["mode"] == "covariance"
     assert d["sigma_post_final_si"]["dV_N"] == cases[0].history.sigma_post[-1, 0]
+
+
+@pytest.mark.parametrize("filter_", [{"second_order": True}, {"second_order": True, "estimate_scale_factors": True}])
+def test_summary_json_of_an_extended_covariance_file_names_its_own_states(tmp_path, filter_):
+    """15 or 21 states: the JSON pairs each σ with the file's state names, not the 12-state layout."""
+    import contextlib
+    import io
+    import json
+
+    from insalign.core.states import layout_for
+
+    s = scenario_from_dict({"duration_s": 8.0, "output": {"record_every": 25}, "filter": filter_})
+    case = cov.run_cases(cov.plan_cases(s, tmp_path / "c.h5", None))[0]
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert cli.main(["summary", str(tmp_path / "c.h5"), "--json"]) == 0
+    sig = json.loads(buf.getvalue())["sigma_post_final_si"]
+    names = layout_for(filter_.get("second_order", False), filter_.get("estimate_scale_factors", False)).names
+    assert list(sig) == list(names) and len(names) > N_STATES
+    assert [sig[n] for n in names] == list(case.history.sigma_post[-1])

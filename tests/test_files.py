@@ -119,3 +119,14 @@ def test_check_distinct_finds_one_file_under_two_names(tmp_path):
     check_distinct([("the scenario", cfg)], [("--out", new), ("--allan", tmp_path / "a.png")])
     with pytest.raises(TargetError, match=r"new.h5: --allan is also --out"):          # two outputs, not yet made
         check_distinct([("the scenario", cfg)], [("--out", new), ("--allan", tmp_path / "d" / ".." / "new.h5")])
+
+
+def test_every_state_label_is_valid_mathtext():
+    """A group symbol with a subscript (s_a) is braced: ``s_a_{x}`` is a mathtext error."""
+    from matplotlib.mathtext import MathTextParser
+
+    from insalign.core.states import layout_for
+
+    parser = MathTextParser("path")
+    for label in layout_for(True, True).tex_labels:
+        parser.parse(label)

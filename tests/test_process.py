@@ -236,6 +236,10 @@ def test_scale_factor_states_with_a_recording(export, name):
             with h5py.File(d / "imu.h5") as g:
                 bias = g["truth/accel_bias_mps2"][...]
             np.testing.assert_array_equal(truth[:, BIAS], np.broadcast_to(bias, (len(truth), 3)))
+            # the groups beyond the 12 states are drawn in their own units, with mathtext labels
+            assert main(["plot", str(out), "--out", str(d / "sf-fig"), "--format", "png"]) == 0
+            drawn = {q.stem.split("_", 1)[1] for q in (d / "sf-fig").glob("*.png")}
+            assert {"accel_scale", "gyro_scale", "innovations"} <= drawn
 
 
 def test_a_vehicle_that_moved_is_reported_with_the_time_span(export, capsys):
@@ -284,3 +288,17 @@ def test_align_plot_of_a_recording_draws_estimates_and_innovations(export, tmp_p
     assert names == sorted(f"rec_{g}.png" for g in ("velocity", "misalignment", "accel_bias", "gyro_drift",
                                                       "innovations"))
     assert main(["summary", str(target), "--json"]) == 0
+
+
+def test_an_hdf5_log_with_the_documented_datasets_needs_no_format_attribute(export, tmp_path):
+    """Only imu/time_s, imu/dtheta_rad, imu/dv_mps (no attributes, no truth): read as the export's increments."""
+    d, cfg, s = export
+    bare = tmp_path / "bare.h5"
+    with h5py.File(d / "imu.h5") as src, h5py.File(bare, "w") as dst:
+        for name in ("time_s", "dtheta_rad", "dv_mps"):
+            dst[f"imu/{name}"] = src[f"imu/{name}"][...]
+    full, log = read_log(d / "imu.h5"), read_log(bare)
+    assert log.truth is None and log.site is None and log.kind == "hdf5"
+    np.testing.assert_array_equal(log.dtheta_rad, full.dtheta_rad)
+    np.testing.assert_array_equal(log.dv_mps, full.dv_mps)
+    assert main(["process", str(bare), "--scenario", str(cfg), "--out", str(tmp_path / "r.h5"), "-q"]) == 0
