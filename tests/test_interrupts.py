@@ -82,8 +82,9 @@ def _check(r: dict) -> bool:
     assert r["rc"] != 0, f"exit 0 after {r['sig']} at {r['delay']:.2f} s: {r}"
     assert r["rc"] != "hung", r
     assert "Traceback" not in r["err"], r
-    if r["rc"] == 130:
-        assert r["err"].count("\n") == 1 and r["err"].startswith("interrupted"), r
+    if r["rc"] == 130:                               # one line says so (after a progress notice, if any)
+        lines = r["err"].splitlines()
+        assert lines[-1].startswith("interrupted") and sum(q.startswith("interrupted") for q in lines) == 1, r
         assert not r["finals"], f"a final output after an interrupt: {r}"
     else:
         # the signal came outside the console script's handler: before it was installed (nothing

@@ -184,8 +184,11 @@ def run(
     if wanted > cpus and (backend or scenario.monte_carlo.backend) == "loky":
         typer.echo(f"note: n_jobs {wanted}: this machine has {plural(cpus, 'CPU')}; using "
                    f"{plural(cpus, 'worker process', 'worker processes')}", err=True)
+    from insalign.core.notice import announce_compiles
     from insalign.engine.health import NoUsableRuns
     from insalign.engine.montecarlo import Interrupted, run_monte_carlo  # numba: only once the input is known good
+
+    announce_compiles(not quiet)
 
     try:
         rep = run_monte_carlo(scenario, target, n_jobs=n_jobs, batch_size=batch_size, progress=not quiet,
@@ -339,7 +342,10 @@ def summary(
             else:
                 print_final_sigma(f)
             return
-        an = analyse(f)
+        from insalign.core.notice import slow_notice
+
+        with slow_notice(f"summary: reading the runs of {results} …"):
+            an = analyse(f)
     s = summarize(an)
     _require_finite_anees(results, s)
     if json_:
@@ -374,9 +380,12 @@ def observability(
     set_: Annotated[list[str], typer.Option("--set", help="override a key")] = [],  # noqa: B006
 ):
     """Observability of the error model: rank, unobservable combinations, per-state degree, multi-position."""
+    from insalign.core.notice import slow_notice
     from insalign.engine.observability import analyse, print_report
 
-    rep = analyse(_load(config, list(set_)))
+    scenario = _load(config, list(set_))
+    with slow_notice("observability: the rank test and the filter's covariance over the horizon …"):
+        rep = analyse(scenario)
     if json_:
         import json
 
@@ -402,7 +411,10 @@ def covariance(
     for c in cases:
         _check_writable(c.path)
         check_target(c.path, force, "results go to a regular file", directory="expected a file name for the results")
-    run_cases(cases)
+    from insalign.core.notice import slow_notice
+
+    with slow_notice(f"covariance: the Riccati recursion of {plural(len(cases), 'case')} …"):
+        run_cases(cases)
     print_table(cases)
     for c in cases:
         typer.echo(f"covariance: {c.path}" + (f"  ({c.label})" if c.label else ""))
@@ -545,12 +557,16 @@ def process(
     check_target(target, force, "results go to a regular file", replaced_on_success=True, busy=held_by)
     log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
     from insalign.analysis.innovations import recorded_summary
+    from insalign.core.notice import announce_compiles, slow_notice
     from insalign.engine.health import NoUsableRuns
-    from insalign.engine.process import process  # the filter's kernels: only for a log that reads
+    from insalign.engine.process import process, recorded_plan  # the filter's kernels: only for a log that reads
     from insalign.report.recorded_text import print_recorded_summary
 
+    plan = recorded_plan(log, scenario)      # the data checks: a bad log fails here, at once
+    announce_compiles(not quiet)
     try:
-        res = process(log, scenario, target)
+        with slow_notice(f"process: {log.n} samples through TRIAD, the INS and the filter …", not quiet):
+            res = process(log, scenario, target, plan=plan)
     except NoUsableRuns as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(EXIT_NO_USABLE_RUN) from None

@@ -64,9 +64,11 @@ def recorded_plan(log: ImuLog, scenario) -> Plan:
     return make_plan(scenario_from_dict(base, over, source="align process"))
 
 
-def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None) -> ProcessResult:
-    """Align and calibrate from a log (:func:`recorded_plan`), write ``target`` (``mode = "recorded"``)."""
-    plan = recorded_plan(log, scenario)
+def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None,
+            plan: Plan | None = None) -> ProcessResult:
+    """Align and calibrate from a log (:func:`recorded_plan`, unless its ``plan`` is given: the
+    checks already passed), write ``target`` (``mode = "recorded"``)."""
+    plan = recorded_plan(log, scenario) if plan is None else plan
     imu = RecordedImu(log, plan.imu_dt_s)
     res = run_batch(plan, np.array([0]), engine=engine, imu=imu)
     failures = check_batch(res, plan.record_steps, plan.step_dt_s, plan.layout.names)
