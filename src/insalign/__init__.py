@@ -3,7 +3,16 @@
 Frames, units and the error-state order are defined once in ``docs/conventions.md``.
 """
 
-from importlib.metadata import PackageNotFoundError, version
+import sys as _sys
+
+if _sys.argv and _sys.argv[0].replace("\\", "/").rsplit("/", 1)[-1] == "align":
+    # the console script: from here until cli.main runs, SIGINT/SIGTERM are recorded, not raised
+    # inside an import (a traceback); main then stops at once (core/interrupts.py)
+    from insalign.core.interrupts import hold_until_main as _hold_until_main
+
+    _hold_until_main()
+
+from importlib.metadata import PackageNotFoundError, version  # noqa: E402
 
 try:
     __version__ = version("insalign")

@@ -614,8 +614,12 @@ def main(argv: list[str] | None = None) -> int:
         typer.echo(f"error: {msg}", err=True)
         return code
 
-    from insalign.core.interrupts import raise_if_interrupted, stop_on_signals
+    from insalign.core.interrupts import INTERRUPTED, raise_if_interrupted, release_held, stop_on_signals
 
+    if release_held():                     # a stop signal while the console script started
+        typer.echo(INTERRUPTED_NOTHING_KEPT, err=True)
+        return 130
+    INTERRUPTED.clear()
     try:
         with stop_on_signals():            # SIGTERM unwinds like Ctrl-C: temporaries removed, locks released
             rv = app(args=args, prog_name="align", standalone_mode=False)

@@ -8,6 +8,9 @@
 * :func:`raise_if_interrupted`: the writers call it before a file is renamed into place, and the
   console script after a command returns, so a swallowed interrupt still stops the command
   (exit 130) and nothing appears under a final name after it.
+* :func:`hold_until_main` / :func:`release_held`: from the package's import by the console
+  script until ``main`` runs, a stop signal is only recorded (``main`` then stops at once, exit
+  130, one line) instead of a ``KeyboardInterrupt`` traceback out of some import.
 * :func:`signals_deferred`: the few statements that must not be cut in the middle (renaming a
   group of files into place, removing temporaries) run with both signals blocked; a signal that
   arrives meanwhile is delivered when the block ends.
@@ -21,10 +24,36 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-#: Set by SIGINT or SIGTERM while :func:`stop_on_signals` is active (cleared when it starts).
+#: Set by SIGINT or SIGTERM while :func:`stop_on_signals` or :func:`hold_until_main` is active.
 INTERRUPTED = threading.Event()
 #: The signals that stop a command.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+#: The handlers :func:`hold_until_main` replaced, to put back.
+_HELD: dict = {}
+
+
+def _hold(signum, frame):
+    INTERRUPTED.set()
+
+
+def hold_until_main() -> None:
+    """The console script's start-up (imports, before ``main`` runs): a stop signal only sets
+    :data:`INTERRUPTED`; a ``KeyboardInterrupt`` out of an import would be a traceback."""
+    for sig in STOP_SIGNALS:
+        old = signal.getsignal(sig)
+        if old is not signal.SIG_IGN and sig not in _HELD:
+            _HELD[sig] = old
+            signal.signal(sig, _hold)
+
+
+def release_held() -> bool:
+    """Put back what :func:`hold_until_main` replaced; True if a stop signal came meanwhile."""
+    for sig, old in _HELD.items():
+        signal.signal(sig, old)
+    _HELD.clear()
+    return INTERRUPTED.is_set()
 
 
 def raise_if_interrupted() -> None:
@@ -51,7 +80,6 @@ def stop_on_signals() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    INTERRUPTED.clear()
     # a signal the parent set to be ignored (``nohup``, a background job of a script) stays ignored
     old = {sig: signal.signal(sig, _handler) for sig in STOP_SIGNALS if signal.getsignal(sig) is not signal.SIG_IGN}
     old_hook, sys.unraisablehook = sys.unraisablehook, _quiet_unraisable

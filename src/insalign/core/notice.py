@@ -67,7 +67,7 @@ def announce_compiles(enabled: bool = True) -> None:
         return
     from numba.core import event
 
-    from insalign.core.jit import cache_dir
+    from insalign.core.jit import cache_dir  # start-up: numba (0.3 s, 100 MB), only when a command compiles
 
     class _Notice(event.Listener):
         said = False
