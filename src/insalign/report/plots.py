@@ -646,11 +646,13 @@ def _innovation_figure(rec: dict):
     fig = new_figure(6.5)
     top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"left": 0.12, "right": 0.975, "top": 0.88,
                                                                 "bottom": 0.12, "hspace": 0.12})
+    names = [f"velocity {a}" for a in "NED"] if z.shape[1] == 3 else [f"component {c}" for c in range(z.shape[1])]
     for c in range(z.shape[1]):
-        top.plot(t, z[:, c], ".", ms=1.5, label=f"component {c}")
+        top.plot(t, z[:, c], ".", ms=1.5, label=names[c])
     for y in (-3, 3):
-        top.axhline(y, color=COLORS["theory"], lw=0.8, ls="--")
+        top.axhline(y, color=COLORS["theory"], lw=0.8, ls="--", label="±3" if y > 0 else None)
     _style(top)
+    top.legend(fontsize=7, markerscale=4, ncol=z.shape[1] + 1, loc="lower right", framealpha=0.85)
     top.set_ylabel(r"$\nu/\sqrt{S}$", fontsize=9)
     test = rec["test"]
     top.set_title(f"mean (ν/σ)² = {test['mean_nis']:.3g}, {test['level']:.0%} band [{test['band'][0]:.3g}, "
@@ -661,15 +663,17 @@ def _innovation_figure(rec: dict):
     if len(q) >= W:
         c = np.concatenate([[0.0], np.cumsum(q)])
         m = z.shape[1]
-        bottom.plot(t[1:][W - 1:], (c[W:] - c[:-W]) / (W * m), color=COLORS["mean"], lw=0.9)
+        bottom.plot(t[1:][W - 1:], (c[W:] - c[:-W]) / (W * m), color=COLORS["mean"], lw=0.9,
+                    label=f"χ²/dof, {MOVED_WINDOW_S:g} s window")
         from scipy.stats import chi2
 
         bound = chi2.ppf(1 - MOVED_ALPHA / max(1, len(q) // W), W * m) / (W * m)
-        bottom.axhline(bound, color=COLORS["theory"], lw=0.9, ls="--")
+        bottom.axhline(bound, color=COLORS["theory"], lw=0.9, ls="--", label="bound (moved above it)")
     per = 60.0 if rec["time_s"][-1] > MINUTES_ABOVE_S else 1.0          # the time axis' unit (_time_axis)
     for t0, t1, *_ in rec["moved"]:
         bottom.axvspan(t0 / per, t1 / per, color=COLORS["theory"], alpha=0.2, lw=0)
-    bottom.axhline(1.0, color=COLORS["band"], lw=0.8)
+    bottom.axhline(1.0, color=COLORS["band"], lw=0.8, label="1: innovations as S predicts")
+    bottom.legend(fontsize=7, ncol=3, loc="upper right", frameon=False)
     bottom.set_yscale("log")
     log_axis(bottom)
     bottom.grid(True, which="both", lw=0.3, alpha=0.5)
