@@ -1,7 +1,7 @@
 """Command-line interface (thin: parsing, messages, exit codes). The library does the work.
 
 Long because: one typer command per verb (run, check, plot, summary, observability, covariance,
-report, imu, process, version), each its options with their help text; no physics lives here.
+report, imu, process, examples, version), each its options with their help text; no physics lives here.
 
 Exit codes: 0 success; 2 bad input — a usage error, a scenario or option that breaks a rule, a
 file that cannot be read or written (one line on stderr, ``error: <what>: <why>``, nothing
@@ -576,6 +576,24 @@ def process(
         with open_results(res.path) as f:
             print_recorded_summary(recorded_summary(f))
     typer.echo(f"results: {res.path}  ({log.n} samples, {log.kind}; align summary / align plot read it)")
+
+
+@app.command()
+def examples(
+    dest: Annotated[Path, typer.Argument(help="folder to copy the scenario files into (created if missing)")],
+    force: Annotated[bool, typer.Option("--force", help="overwrite files of the same name")] = False,
+):
+    """Copy the shipped scenarios (default.yaml, the IMU presets imu/, the assignment sweep assignment/) out."""
+    from insalign.io.examples import copy_examples
+
+    if dest.exists() and not dest.is_dir():
+        raise BadInput(f"{dest}: not a directory (expected a folder to copy the examples into)")
+    _check_writable(dest / "default.yaml")
+    paths = copy_examples(dest, force)
+    if not paths:
+        raise BadInput("this installation ships no example scenarios (insalign/configs is missing)")
+    typer.echo(f"examples: {plural(len(paths), 'scenario file')} in {dest} (default.yaml, imu/, assignment/); "
+               f"try: align run {dest / 'default.yaml'}")
 
 
 def _one_line(text: str) -> str:
