@@ -121,6 +121,14 @@ def _load(config: Path, overrides: list[str], **options):
     return load_scenario(config, values, origins)
 
 
+def _scenario_inputs(config: Path, label: str = "the scenario") -> list[tuple[str, Path]]:
+    """The scenario file and its ``base:`` files, labelled for :func:`check_distinct`."""
+    from insalign.scenario.config import scenario_files
+
+    files = scenario_files(config)
+    return [(label, files[0])] + [(f"{label}'s base file", f) for f in files[1:]]
+
+
 def _regular_file(path: Path, what: str) -> None:
     """Refuse a path that exists but is not a regular file (FIFO, device, directory): h5py would
     block on a FIFO. A missing file is left to the reader ("no such file")."""
@@ -170,7 +178,7 @@ def run(
     from insalign.io.store import held_by
 
     target = out or Path(scenario.output.path)
-    check_distinct([("the scenario", config)], [("the results file", target)])
+    check_distinct(_scenario_inputs(config), [("the results file", target)])
     _check_writable(target)
     # busy first: a running run's partial file is not "left by an interrupted run", and --force
     # would not help
@@ -407,7 +415,7 @@ def covariance(
     from insalign.engine.covariance import plan_cases, print_table, run_cases
 
     cases = plan_cases(_load(config, list(set_)), out, sweep)
-    check_distinct([("the scenario", config)], [("a covariance file", c.path) for c in cases])
+    check_distinct(_scenario_inputs(config), [("a covariance file", c.path) for c in cases])
     for c in cases:
         _check_writable(c.path)
         check_target(c.path, force, "results go to a regular file", directory="expected a file name for the results")
@@ -521,7 +529,7 @@ def imu(
         raise BadInput(f"--allan {allan}: an Allan deviation needs at least {ie.ALLAN_MIN_SAMPLES} samples "
                        f"(--duration-s {ie.ALLAN_MIN_SAMPLES / rate:g} at {rate:g} Hz); "
                        f"--duration-s {duration_s:g} gives {round(n)}")
-    check_distinct([("the scenario", config)], targets)
+    check_distinct(_scenario_inputs(config), targets)
     for _label, t in targets:                 # every output before anything is written
         _check_writable(t)
         check_target(t, force, "expected a file name")
@@ -552,7 +560,7 @@ def process(
     scenario = _load(scenario_path, list(set_))
     _regular_file(data, "an IMU log (HDF5 or CSV)")
     target = out or data.with_name(data.stem + ".aligned.h5")
-    check_distinct([("the IMU log", data), ("the scenario", scenario_path)], [("the results file", target)])
+    check_distinct([("the IMU log", data), *_scenario_inputs(scenario_path)], [("the results file", target)])
     _check_writable(target)
     check_target(target, force, "results go to a regular file", replaced_on_success=True, busy=held_by)
     log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)

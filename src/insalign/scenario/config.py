@@ -873,6 +873,18 @@ def read_scenario_data(path: str | Path, _seen: tuple = ()) -> dict:
     return _deep_merge(read_scenario_data(path.parent / base, (*_seen, path.resolve())), data)
 
 
+def scenario_files(path: str | Path) -> list[Path]:
+    """The file and the ``base:`` files it includes, in order (what a command must not write over)."""
+    files, path = [], Path(path)
+    while path.resolve() not in [f.resolve() for f in files]:
+        files.append(path)
+        base = _read_yaml(path).get("base")
+        if not isinstance(base, str):
+            break
+        path = path.parent / base
+    return files
+
+
 def load_scenario(path: str | Path, overrides: dict[str, object] | None = None,
                   origins: dict[str, str] | None = None) -> Scenario:
     """Read and validate a YAML scenario file. Raises :class:`ConfigError` with a one-line message
