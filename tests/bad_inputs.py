@@ -84,6 +84,20 @@ def _good_results() -> bytes:
         return (Path(tmp) / "good.h5").read_bytes()
 
 
+def _good(path):
+    """A real results file of GOOD."""
+    path.write_bytes(_good_results())
+
+
+def _imu_log(path):
+    """An `align imu` log of GOOD (not a results file)."""
+    from insalign.io.imu_export import simulate_recording, write_recording
+    from insalign.scenario.config import scenario_from_dict
+    from insalign.scenario.plan import make_plan
+
+    write_recording(path, simulate_recording(make_plan(scenario_from_dict(dict(GOOD))), 1.0))
+
+
 def _with_nan(path):
     """A real results file with a NaN in a run that is not marked as failed."""
     path.write_bytes(_good_results())
@@ -706,6 +720,23 @@ CASES = [Case(*c) for c in [
     ("summary-nan", "NaN in a run not marked as failed", None, _with_nan, ["summary", "{res}"],
      "not marked as failed"),
     ("plot-fifo", "plot of a FIFO", None, None, ["plot", "{fifo}", "--out", "{dir}"], "is a FIFO"),
+    # `align export`: tables and netCDF of a results file
+    ("export-missing", "`align export` of a file that does not exist", None, None,
+     ["export", "{dir}/nope.h5", "--to", "csv"], "{dir}/nope.h5: no such file"),
+    ("export-not-results", "`align export` of an HDF5 file that is not a results file", None, _h5_other,
+     ["export", "{res}", "--to", "csv", "-o", "{dir}/t.csv"], "not an insalign results file"),
+    ("export-imu-log", "`align export` of an `align imu` log", None, _imu_log,
+     ["export", "{res}", "--to", "netcdf", "-o", "{dir}/t.nc"], "an IMU log of align imu, not a results file"),
+    ("export-to", "`align export --to xlsx`", None, _good, ["export", "{res}", "--to", "xlsx"],
+     "--to xlsx: expected one of parquet, csv, netcdf"),
+    ("export-what", "`align export --what` of a table that does not exist", None, _good,
+     ["export", "{res}", "--to", "csv", "--what", "everything"], "--what everything: expected one of history"),
+    ("export-out-exists", "`align export` onto an existing file without --force", None, _good,
+     ["export", "{res}", "--to", "csv", "-o", "{out}"], "{out}: exists; pass --force"),
+    ("export-out-proc", "`align export` under /proc", None, _good,
+     ["export", "{res}", "--to", "parquet", "-o", "/proc/insalign-nope/t.parquet"], "cannot create files in /proc"),
+    ("export-onto-input", "`align export` onto its own results file, with --force", None, _good,
+     ["export", "{res}", "--to", "netcdf", "-o", "{res}", "--force"], "is the results file itself"),
     # the assignment report
     ("report-empty", "report of a directory without results", None, None, ["report", "{dir}"], "no results files"),
     ("report-configs-file", "report --configs names a file", None, None,
@@ -818,6 +849,39 @@ CASES = [Case(*c) for c in [
     # issue 26: a report of a folder without Monte Carlo results says why for each file
     ("report-covariance-only", "`align report` of a folder of covariance results", None, _covariance_file,
      ["report", "{dir}/..", "-q"], "results.h5: a covariance results file, not a Monte Carlo run"),
+    # align design: the search's options (each refused before anything is computed, but --strict)
+    ("design-no-target", "`align design` without a target", scenario(), None,
+     ["design", "--scenario", "{cfg}"], "--target: at least one target is needed"),
+    ("design-target-name", "an unknown target name", scenario(), None,
+     ["design", "--scenario", "{cfg}", "--target", "speed_mps=1"],
+     "--target speed_mps=1: unknown target 'speed_mps' (one of heading_deg"),
+    ("design-target-value", "a target σ that is not a positive number", scenario(), None,
+     ["design", "--scenario", "{cfg}", "--target", "heading_deg=-1"],
+     "--target heading_deg=-1: expects a finite σ > 0"),
+    ("design-strict", "`--strict` with a target no case meets", scenario(), None,
+     ["design", "--scenario", "{cfg}", "--target", "heading_deg=1e-6", "--max-time-s", "2", "--strict", "-q"],
+     "--strict: heading_deg=1e-06: met by no case within 2 s (1 case)"),
+    ("design-empty-space", "an empty list of procedures", scenario(), None,
+     ["design", "--scenario", "{cfg}", "--target", "heading_deg=0.1", "--procedure", ","],
+     "--procedure ',': empty value in the list"),
+    ("design-procedure", "an unknown procedure", scenario(), None,
+     ["design", "--scenario", "{cfg}", "--target", "heading_deg=0.1", "--procedure", "carousel"],
+     "--procedure carousel: unknown procedure (one of static, two-position, magnetometer)"),
+    ("design-latitude", "a latitude beyond the model's ±85°", scenario(), None,
+     ["design", "--scenario", "{cfg}", "--target", "heading_deg=0.1", "--latitude-deg", "0,89"],
+     "--latitude-deg 89: site.latitude_deg: Input should be less than or equal to 85"),
+    ("design-imu-preset", "an unknown IMU preset", scenario(), None,
+     ["design", "--scenario", "{cfg}", "--target", "heading_deg=0.1", "--imu", "preset:military"],
+     "--imu preset:military: unknown preset 'military' (one of consumer-mems"),
+    ("design-imu-file", "an IMU file with a bad key", scenario(imu__gyro_noise_furlongs=1.0), None,
+     ["design", "--target", "heading_deg=0.1", "--imu", "{cfg}"],
+     "--imu {cfg}: imu.gyro_noise_furlongs: unknown key"),
+    ("design-switch", "two-position switch after the budget", scenario(), None,
+     ["design", "--scenario", "{cfg}", "--target", "heading_deg=0.1", "--procedure", "two-position",
+      "--max-time-s", "30", "--switch-s", "60"], "--switch-s 60: the first position must end inside the budget"),
+    ("design-plot-suffix", "`--plot` to a file that is not an image", scenario(), None,
+     ["design", "--scenario", "{cfg}", "--target", "heading_deg=0.1", "--plot", "{out}"],
+     "--plot {out}: expected a .png, .pdf or .svg file name"),
     # a run that finishes without a usable run: exit 3, nothing replaced
     ("no-usable-run", "every run fails numerically (P(0) σ 1e100 mg)", scenario(filter__p0__accel_bias_mg=1e100),
      None, RUN, "no usable run: all 2 runs failed numerically (first: run 0", 3),

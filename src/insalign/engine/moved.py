@@ -56,3 +56,47 @@ def moved_message(path, t0: float, t1: float, ratio: float, bound: float) -> str
     return (f"{path}: the vehicle moved (or the data leave the model) between t = {t0:.6g} s and {t1:.6g} s "
             f"(log time): normalised innovation χ²/dof = {ratio:.3g} over {MOVED_WINDOW_S:g} s, "
             f"bound {bound:.3g} ({1 - MOVED_ALPHA:.1%}); the alignment assumes the vehicle at rest")
+
+
+def innovation_scale(time_s: np.ndarray, innovation: np.ndarray, innovation_sigma: np.ndarray,
+                     window_s: float = MOVED_WINDOW_S) -> tuple[float, float]:
+    """How far R is from what the whole record shows: the *median* over its disjoint windows of
+    ``window_s`` of the mean ``(ν/σ)²``, and the upper end of one window's 99 % band under the
+    model (χ²(W m)/(W m)). The median: a rocking base lifts every window, a brief push only a few
+    (that one is motion to report, :func:`moved_spans`, not noise to put in R)."""
+    z = normalised_innovations(innovation, innovation_sigma)[1:]
+    ok = np.all(np.isfinite(z), axis=1)
+    z = z[ok]
+    if not z.size:
+        return 1.0, 1.0
+    t = np.asarray(time_s)[1:][ok]
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    W = int(min(len(z), max(1, round(window_s / dt))))
+    k = len(z) // W
+    means = (z[:k * W] ** 2).reshape(k, W, -1).mean(axis=(1, 2))
+    dof = W * z.shape[1]
+    return float(np.median(means)), float(chi2.ppf(0.995, dof) / dof)
+
+
+def correlation_factor(innovation: np.ndarray, innovation_sigma: np.ndarray, max_lag: int = 250) -> float:
+    """``1 + 2 Σ ρ_k`` of the normalised innovations (lags 1… until ρ first drops below 0, at most
+    ``max_lag``; mean over components): how much more a white-noise R must be to carry a
+    correlated disturbance's low-frequency power (the long-run variance over the variance)."""
+    z = normalised_innovations(innovation, innovation_sigma)[1:]
+    z = z[np.all(np.isfinite(z), axis=1)]
+    if len(z) < 4:
+        return 1.0
+    z = z - z.mean(axis=0)
+    var = (z * z).mean(axis=0)
+    out = []
+    for c in range(z.shape[1]):
+        if var[c] <= 0:
+            continue
+        total = 0.0
+        for k in range(1, min(max_lag, len(z) - 1)):
+            rho = float(np.mean(z[k:, c] * z[:-k, c]) / var[c])
+            if rho <= 0:
+                break
+            total += rho
+        out.append(1.0 + 2.0 * total)
+    return float(np.mean(out)) if out else 1.0

@@ -419,13 +419,18 @@ def _C(att) -> np.ndarray:
 
 def _positions(scenario: Scenario) -> tuple[list, bool]:
     """The multi-position attitudes: ``observability.positions``, else the motion profile's held
-    attitudes (``motion.kind: positions``), else the attitude and the same +90° in yaw."""
+    attitudes, else a sway's extremes about its mean, else the attitude and the same +90° in yaw."""
     pos = list(scenario.observability.positions)
     if pos:
         return pos, False
     if scenario.motion.kind == "positions" and len(scenario.motion.positions) > 1:
         return list(scenario.motion.positions), False
     a = scenario.attitude
+    sw = scenario.motion.sway
+    axes = ("roll_deg", "pitch_deg", "yaw_deg")
+    amps = {} if sw is None else {k: getattr(sw, f"{k[:-4]}_amplitude_deg") for k in axes}
+    if any(amps.values()):      # a sway's extremes one axis at a time: what the rocking can separate
+        return [a] + [Attitude(**{**a.model_dump(), k: getattr(a, k) + v}) for k, v in amps.items() if v], False
     yaw = a.yaw_deg + 90.0
     yaw = yaw - 360.0 if yaw > 180.0 else yaw
     return [a, Attitude(roll_deg=a.roll_deg, pitch_deg=a.pitch_deg, yaw_deg=yaw)], True
