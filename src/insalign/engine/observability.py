@@ -36,11 +36,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
-from insalign.core import units
+from insalign.core import text, units
 from insalign.core.earth import OMEGA_IE
 from insalign.core.rotations import C_ned_from_body_euler
 from insalign.core.states import LAYOUT, MISALIGNMENT, SECOND_ORDER, VELOCITY, StateGroup, StateLayout
-from insalign.core.text import print_table
 from insalign.engine.covariance import riccati
 from insalign.physics.error_model import system_matrix
 from insalign.physics.measurements import Aiding
@@ -587,7 +586,7 @@ def print_report(rep: Report) -> None:
             for i in range(lay.n):
                 tab.add_row(lay.labels[i], *[_num(x[i]) if abs(x[i]) > 1e-12 else "0" for x in vals],
                             lay.group_of(i).display_unit)
-            print_table(tab, con)
+            text.print_table(tab, con)
         tab = Table(title=f"per state (degree of observability after {case.horizon_s:g} s of the filter)",
                     title_justify="left")
         for col in ("state", "obs.", "null wt", "σ(0)", "σ(T)", "σ(T)/σ(0)", "P(0) from", "unit"):
@@ -598,4 +597,4 @@ def print_report(rep: Report) -> None:
             src = f"{lay.labels[lay.index(s.p0_main)]} {100 * s.p0_main_share:.0f}%" if s.p0_main else ""
             tab.add_row(lay.labels[i], "yes" if s.observable else "no", f"{s.null_weight:.1g}",
                         f"{s.sigma0 * k:.3g}", f"{s.sigmaT * k:.3g}", f"{s.ratio:.3g}", src, unit)
-        print_table(tab, con)
+        text.print_table(tab, con)
