@@ -266,7 +266,7 @@ def evaluate(case: CaseResult, plan: Plan, space: Space, backend: str = "compile
     heading, tilt = sig[:, 2], tilt_of(sig)
     dt = plan.step_dt_s
     case.step_dt_s = dt
-    case.triad_window_s = plan.n_triad * plan.imu_dt_s if plan.scenario.ins.alignment != "given" else 0.0
+    case.triad_window_s = plan.n_coarse * plan.imu_dt_s if plan.scenario.ins.alignment != "given" else 0.0
     hits = []
     for tg in space.targets:
         hit = met_from(heading if tg.quantity == "heading" else tilt, tg.si, dt)
