@@ -673,11 +673,12 @@ def process(
     from insalign.engine.process import process, recorded_plan  # the filter's kernels: only for a log that reads
     from insalign.report.recorded_text import print_recorded_summary
 
-    plan = recorded_plan(log, scenario)      # the data checks: a bad log fails here, at once
+    recorded_plan(log, scenario)             # the data checks: a bad log fails here, before any notice
     announce_compiles(not quiet)
     try:
-        with slow_notice(f"process: {log.n} samples through TRIAD, the INS and the filter …", not quiet):
-            res = process(log, scenario, target, plan=plan)
+        with slow_notice(f"process: {log.n} samples through the coarse alignment, the INS and the filter …",
+                         not quiet):
+            res = process(log, scenario, target)
     except NoUsableRuns as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(EXIT_NO_USABLE_RUN) from None
