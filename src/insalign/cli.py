@@ -1,7 +1,7 @@
 """Command-line interface (thin: parsing, messages, exit codes). The library does the work.
 
 Long because: one typer command per verb (run, check, plot, summary, observability, covariance,
-design, report, imu, process, export, version), each its options with their help text; no physics lives here.
+design, report, imu, process, export, examples, version), each its options with their help text; no physics lives here.
 
 Exit codes: 0 success; 2 bad input — a usage error, a scenario or option that breaks a rule, a
 file that cannot be read or written (one line on stderr, ``error: <what>: <why>``, nothing
@@ -21,8 +21,8 @@ from typing import Annotated
 import typer
 
 from insalign import __version__
-from insalign.core.files import check_target, file_kind, partial_path
-from insalign.core.states import STATE_NAMES
+from insalign.core.files import check_distinct, check_target, file_kind, partial_path
+from insalign.core.states import layout_from_names
 from insalign.core.text import plural
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -52,8 +52,18 @@ def _flags_without_type() -> None:
 _flags_without_type()
 
 
+#: What an interrupted command says when it kept nothing: every writer goes through
+#: ``core.files.atomic_write`` (``align run``'s partial file says so itself).
+INTERRUPTED_NOTHING_KEPT = "interrupted: nothing written; every existing file is as it was"
+
 #: Exit code of a run that finished without a single usable run.
 EXIT_NO_USABLE_RUN = 3
+
+
+class Stopped(Exception):
+    """A command stopped by SIGINT/SIGTERM that says itself what it kept: the one line, exit 130.
+    (A bare ``KeyboardInterrupt`` in a command becomes typer's silent exit 130: the console
+    script then says that nothing was written.)"""
 
 
 class BadInput(Exception):
@@ -111,6 +121,14 @@ def _load(config: Path, overrides: list[str], **options):
     return load_scenario(config, values, origins)
 
 
+def _scenario_inputs(config: Path, label: str = "the scenario") -> list[tuple[str, Path]]:
+    """The scenario file and its ``base:`` files, labelled for :func:`check_distinct`."""
+    from insalign.scenario.config import scenario_files
+
+    files = scenario_files(config)
+    return [(label, files[0])] + [(f"{label}'s base file", f) for f in files[1:]]
+
+
 def _regular_file(path: Path, what: str) -> None:
     """Refuse a path that exists but is not a regular file (FIFO, device, directory): h5py would
     block on a FIFO. A missing file is left to the reader ("no such file")."""
@@ -160,6 +178,7 @@ def run(
     from insalign.io.store import held_by
 
     target = out or Path(scenario.output.path)
+    check_distinct(_scenario_inputs(config), [("the results file", target)])
     _check_writable(target)
     # busy first: a running run's partial file is not "left by an interrupted run", and --force
     # would not help
@@ -173,19 +192,24 @@ def run(
     if wanted > cpus and (backend or scenario.monte_carlo.backend) == "loky":
         typer.echo(f"note: n_jobs {wanted}: this machine has {plural(cpus, 'CPU')}; using "
                    f"{plural(cpus, 'worker process', 'worker processes')}", err=True)
+    from insalign.core.notice import announce_compiles
     from insalign.engine.health import NoUsableRuns
     from insalign.engine.montecarlo import Interrupted, run_monte_carlo  # numba: only once the input is known good
+
+    announce_compiles(not quiet)
 
     try:
         rep = run_monte_carlo(scenario, target, n_jobs=n_jobs, batch_size=batch_size, progress=not quiet,
                               resume=resume, backend=backend, scheduler=scheduler, check_space=not yes)
     except Interrupted as e:
         if e.done == 0:       # the writer removed the empty partial file: nothing to resume
-            typer.echo(f"interrupted before the first batch finished; nothing kept, {target} unchanged", err=True)
-        else:
-            typer.echo(f"{e}; resume with: align run {config} --resume" + (f" --out {out}" if out else ""),
-                       err=True)
-        raise typer.Exit(130) from None
+            raise Stopped(f"interrupted before the first batch finished; nothing kept, {target} unchanged") from None
+        raise Stopped(f"{e}; resume with: align run {config} --resume" + (f" --out {out}" if out else "")) from None
+    except KeyboardInterrupt:                 # outside the batch loop (compiling, committing)
+        if not partial.exists():
+            raise
+        raise Stopped(f"interrupted: the finished runs are kept in {partial}; resume with: align run {config} "
+                      "--resume" + (f" --out {out}" if out else "")) from None
     except NoUsableRuns as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(EXIT_NO_USABLE_RUN) from None
@@ -319,13 +343,17 @@ def summary(
 
             if json_:
                 typer.echo(json.dumps({"mode": "covariance", "time_s": float(f["time_s"][-1]),
-                                       "sigma_post_final_si": dict(zip(STATE_NAMES, map(float,
-                                                                   f["stats/sigma_post_mean"][-1]), strict=True))},
+                                       "sigma_post_final_si": dict(zip(layout_from_names(f.attrs["state_names"]).names,
+                                                                       map(float, f["stats/sigma_post_mean"][-1]),
+                                                                       strict=True))},
                                       indent=2))
             else:
                 print_final_sigma(f)
             return
-        an = analyse(f)
+        from insalign.core.notice import slow_notice
+
+        with slow_notice(f"summary: reading the runs of {results} …"):
+            an = analyse(f)
     s = summarize(an)
     _require_finite_anees(results, s)
     if json_:
@@ -360,9 +388,12 @@ def observability(
     set_: Annotated[list[str], typer.Option("--set", help="override a key")] = [],  # noqa: B006
 ):
     """Observability of the error model: rank, unobservable combinations, per-state degree, multi-position."""
+    from insalign.core.notice import slow_notice
     from insalign.engine.observability import analyse, print_report
 
-    rep = analyse(_load(config, list(set_)))
+    scenario = _load(config, list(set_))
+    with slow_notice("observability: the rank test and the filter's covariance over the horizon …"):
+        rep = analyse(scenario)
     if json_:
         import json
 
@@ -384,10 +415,14 @@ def covariance(
     from insalign.engine.covariance import plan_cases, print_table, run_cases
 
     cases = plan_cases(_load(config, list(set_)), out, sweep)
+    check_distinct(_scenario_inputs(config), [("a covariance file", c.path) for c in cases])
     for c in cases:
         _check_writable(c.path)
         check_target(c.path, force, "results go to a regular file", directory="expected a file name for the results")
-    run_cases(cases)
+    from insalign.core.notice import slow_notice
+
+    with slow_notice(f"covariance: the Riccati recursion of {plural(len(cases), 'case')} …"):
+        run_cases(cases)
     print_table(cases)
     for c in cases:
         typer.echo(f"covariance: {c.path}" + (f"  ({c.label})" if c.label else ""))
@@ -575,29 +610,39 @@ def imu(
     force: Annotated[bool, typer.Option("--force", help="overwrite existing files")] = False,
 ):
     """One run's raw 100 Hz increments (docs/imu-model.md layout) and their Allan deviation."""
-    from insalign.io.imu_export import MAX_DURATION_S, allan_figure, simulate_recording, write_recording
+    from insalign.core.files import write_together
+    from insalign.io import imu_export as ie
     from insalign.scenario.plan import make_plan
 
     scenario = _load(config, list(set_))
     n = duration_s * scenario.imu.rate_hz
-    if not (duration_s > 0 and duration_s <= MAX_DURATION_S):
-        raise BadInput(f"--duration-s {duration_s:g}: expected 0 < T ≤ {MAX_DURATION_S:g} s")
+    if not (duration_s > 0 and duration_s <= ie.MAX_DURATION_S):
+        raise BadInput(f"--duration-s {duration_s:g}: expected 0 < T ≤ {ie.MAX_DURATION_S:g} s")
     if n < 2 or abs(n - round(n)) > 1e-6 * n:
         raise BadInput(f"--duration-s {duration_s:g}: must be a whole number (≥ 2) of samples at "
                        f"{scenario.imu.rate_hz:g} Hz")
     if run_ < 0:
         raise BadInput(f"--run {run_}: expected a run index ≥ 0")
-    targets = [out] + ([out.with_suffix(".csv")] if csv else []) + ([allan] if allan else [])
+    targets = [("--out", out)] + ([("the --csv file", out.with_suffix(".csv"))] if csv else []) \
+        + ([("--allan", allan)] if allan else [])
     if allan is not None and allan.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise BadInput(f"--allan {allan}: expected a .png, .pdf or .svg file name")
-    for t in targets:
+    if allan is not None and round(n) < ie.ALLAN_MIN_SAMPLES:
+        rate = scenario.imu.rate_hz
+        raise BadInput(f"--allan {allan}: an Allan deviation needs at least {ie.ALLAN_MIN_SAMPLES} samples "
+                       f"(--duration-s {ie.ALLAN_MIN_SAMPLES / rate:g} at {rate:g} Hz); "
+                       f"--duration-s {duration_s:g} gives {round(n)}")
+    check_distinct(_scenario_inputs(config), targets)
+    for _label, t in targets:                 # every output before anything is written
         _check_writable(t)
         check_target(t, force, "expected a file name")
-    rec = simulate_recording(make_plan(scenario), float(round(n)) / scenario.imu.rate_hz, run=run_)
-    for p in write_recording(out, rec, csv=csv):
-        typer.echo(f"imu: {p}")
-    if allan is not None:
-        typer.echo(f"allan: {allan_figure(rec, allan)}")
+    rec = ie.simulate_recording(make_plan(scenario), float(round(n)) / scenario.imu.rate_hz, run=run_)
+    with write_together():                    # all the outputs or none (an interrupt keeps none)
+        written = ie.write_recording(out, rec, csv=csv)
+        if allan is not None:
+            written.append(ie.allan_figure(rec, allan))
+    for p in written:
+        typer.echo(f"{'allan' if p == allan else 'imu'}: {p}")
 
 
 @app.command()
@@ -612,21 +657,28 @@ def process(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no summary table")] = False,
 ):
     """Align and calibrate from a recorded static IMU log: TRIAD, INS and filter as in align run, one run."""
-    from insalign.analysis.innovations import recorded_summary
-    from insalign.engine.health import NoUsableRuns
-    from insalign.engine.process import process  # numba: only once the command runs
     from insalign.io.logs import read_log
     from insalign.io.store import held_by, open_results
-    from insalign.report.recorded_text import print_recorded_summary
 
     scenario = _load(scenario_path, list(set_))
     _regular_file(data, "an IMU log (HDF5 or CSV)")
     target = out or data.with_name(data.stem + ".aligned.h5")
+    check_distinct([("the IMU log", data), *_scenario_inputs(scenario_path)], [("the results file", target)])
     _check_writable(target)
     check_target(target, force, "results go to a regular file", replaced_on_success=True, busy=held_by)
     log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
+    from insalign.analysis.innovations import recorded_summary
+    from insalign.core.notice import announce_compiles, slow_notice
+    from insalign.engine.health import NoUsableRuns
+    from insalign.engine.process import process, recorded_plan  # the filter's kernels: only for a log that reads
+    from insalign.report.recorded_text import print_recorded_summary
+
+    recorded_plan(log, scenario)             # the data checks: a bad log fails here, before any notice
+    announce_compiles(not quiet)
     try:
-        res = process(log, scenario, target)
+        with slow_notice(f"process: {log.n} samples through the coarse alignment, the INS and the filter …",
+                         not quiet):
+            res = process(log, scenario, target)
     except NoUsableRuns as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(EXIT_NO_USABLE_RUN) from None
@@ -669,6 +721,24 @@ def export(
     typer.echo(f"export: {path}  ({what_line})")
 
 
+@app.command()
+def examples(
+    dest: Annotated[Path, typer.Argument(help="folder to copy the scenario files into (created if missing)")],
+    force: Annotated[bool, typer.Option("--force", help="overwrite files of the same name")] = False,
+):
+    """Copy the shipped scenarios (default.yaml, the IMU presets imu/, the assignment sweep assignment/) out."""
+    from insalign.io.examples import copy_examples
+
+    if dest.exists() and not dest.is_dir():
+        raise BadInput(f"{dest}: not a directory (expected a folder to copy the examples into)")
+    _check_writable(dest / "default.yaml")
+    paths = copy_examples(dest, force)
+    if not paths:
+        raise BadInput("this installation ships no example scenarios (insalign/configs is missing)")
+    typer.echo(f"examples: {plural(len(paths), 'scenario file')} in {dest} (default.yaml, imu/, assignment/); "
+               f"try: align run {dest / 'default.yaml'}")
+
+
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
@@ -705,14 +775,28 @@ def main(argv: list[str] | None = None) -> int:
         typer.echo(f"error: {msg}", err=True)
         return code
 
+    from insalign.core.interrupts import INTERRUPTED, raise_if_interrupted, release_held, stop_on_signals
+
+    if release_held():                     # a stop signal while the console script started
+        typer.echo(INTERRUPTED_NOTHING_KEPT, err=True)
+        return 130
+    INTERRUPTED.clear()
     try:
-        rv = app(args=args, prog_name="align", standalone_mode=False)
+        with stop_on_signals():            # SIGTERM unwinds like Ctrl-C: temporaries removed, locks released
+            rv = app(args=args, prog_name="align", standalone_mode=False)
+            if not rv:                     # an interrupt swallowed on the way still stops (never exit 0)
+                raise_if_interrupted()
+        if rv == 130:                      # typer turns a KeyboardInterrupt in a command into a silent 130
+            raise KeyboardInterrupt
         if isinstance(rv, int):            # click returns typer.Exit's code in non-standalone mode
             return rv
     except typer.Exit as e:
         return e.exit_code
+    except Stopped as e:
+        typer.echo(_one_line(e), err=True)
+        return 130
     except (KeyboardInterrupt, typer.Abort):
-        typer.echo("interrupted", err=True)
+        typer.echo(INTERRUPTED_NOTHING_KEPT, err=True)
         return 130
     except _bad_input_types() as e:
         return fail(_one_line(e))

@@ -20,6 +20,7 @@ import numpy as np
 
 from insalign import __version__
 from insalign.core.files import partial_path
+from insalign.core.interrupts import raise_if_interrupted
 from insalign.core.jit import kernel
 from insalign.core.schema import STATS_MOMENTS, BatchResult, recorded, shape, stats_axes
 from insalign.io.dims import label_group, label_results, results_coordinates
@@ -293,6 +294,8 @@ class ResultsWriter:
             if self.f is not None:
                 self.f.close()
                 self.f = None
+            if not self.resume:              # a file cut while its layout was made holds no run
+                self.tmp.unlink(missing_ok=True)
             self.lock.release()
             raise
         return self
@@ -422,6 +425,7 @@ class ResultsWriter:
         self.f.attrs["runs_done"] = int(np.count_nonzero(self.f["runs/done"][...]))
         self.f.close()
         self.f = None
+        raise_if_interrupted()               # a swallowed interrupt: the file stays partial
         os.replace(self.tmp, self.target)
         return self.target
 

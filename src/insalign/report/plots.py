@@ -21,6 +21,7 @@ import numpy as np
 from insalign.analysis.consistency import chi2_band, display_unit, honest_groups
 from insalign.analysis.innovations import innovation_test
 from insalign.analysis.results import Analysis, analyse, file_error, file_layout
+from insalign.core.files import atomic_write
 from insalign.core.rotations import euler_from_C_ned_from_body
 from insalign.core.states import LAYOUT
 from insalign.core.text import plural
@@ -94,9 +95,9 @@ def new_figure(height_in: float):
 def save(fig, path: Path, dpi: int, fmt: str = "png") -> Path:
     """Write a figure (reproducible bytes: no creation date in PDF/SVG)."""
     meta = {"CreationDate": None} if fmt == "pdf" else ({"Date": None} if fmt == "svg" else None)
-    path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        fig.savefig(path, dpi=dpi, format=fmt, metadata=meta)
+        with atomic_write(path) as tmp:          # never a half-drawn figure under its name
+            fig.savefig(tmp, dpi=dpi, format=fmt, metadata=meta)
     except OSError as err:
         raise PlotError(f"{path}: cannot write ({err.strerror or err})") from None
     return path
@@ -614,7 +615,7 @@ def _estimate_figure(rec: dict, group: str, sl: slice):
         truth = None
         if rec["error_post"] is not None and group != "velocity":
             truth = est[-1] - rec["error_post"][-1, sl]
-    unit, k = display_unit(group, float(np.nanmax(np.abs(est) + 3 * sig)))
+    unit, k = display_unit(group, float(np.nanmax(np.abs(est) + 3 * sig)), rec["layout"])
     fig = new_figure(7.0)
     axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.14, "right": 0.975, "top": 0.9,
                                                         "bottom": 0.14, "hspace": 0.09})
@@ -648,11 +649,13 @@ def _innovation_figure(rec: dict):
     fig = new_figure(6.5)
     top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"left": 0.12, "right": 0.975, "top": 0.88,
                                                                 "bottom": 0.12, "hspace": 0.12})
+    names = [f"velocity {a}" for a in "NED"] if z.shape[1] == 3 else [f"component {c}" for c in range(z.shape[1])]
     for c in range(z.shape[1]):
-        top.plot(t, z[:, c], ".", ms=1.5, label=f"component {c}")
+        top.plot(t, z[:, c], ".", ms=1.5, label=names[c])
     for y in (-3, 3):
-        top.axhline(y, color=COLORS["theory"], lw=0.8, ls="--")
+        top.axhline(y, color=COLORS["theory"], lw=0.8, ls="--", label="±3" if y > 0 else None)
     _style(top)
+    top.legend(fontsize=7, markerscale=4, ncol=z.shape[1] + 1, loc="lower right", framealpha=0.85)
     top.set_ylabel(r"$\nu/\sqrt{S}$", fontsize=9)
     test = rec["test"]
     top.set_title(f"mean (ν/σ)² = {test['mean_nis']:.3g}, {test['level']:.0%} band [{test['band'][0]:.3g}, "
@@ -663,15 +666,17 @@ def _innovation_figure(rec: dict):
     if len(q) >= W:
         c = np.concatenate([[0.0], np.cumsum(q)])
         m = z.shape[1]
-        bottom.plot(t[1:][W - 1:], (c[W:] - c[:-W]) / (W * m), color=COLORS["mean"], lw=0.9)
+        bottom.plot(t[1:][W - 1:], (c[W:] - c[:-W]) / (W * m), color=COLORS["mean"], lw=0.9,
+                    label=f"χ²/dof, {MOVED_WINDOW_S:g} s window")
         from scipy.stats import chi2
 
         bound = chi2.ppf(1 - MOVED_ALPHA / max(1, len(q) // W), W * m) / (W * m)
-        bottom.axhline(bound, color=COLORS["theory"], lw=0.9, ls="--")
+        bottom.axhline(bound, color=COLORS["theory"], lw=0.9, ls="--", label="bound (moved above it)")
     per = 60.0 if rec["time_s"][-1] > MINUTES_ABOVE_S else 1.0          # the time axis' unit (_time_axis)
     for t0, t1, *_ in rec["moved"]:
         bottom.axvspan(t0 / per, t1 / per, color=COLORS["theory"], alpha=0.2, lw=0)
-    bottom.axhline(1.0, color=COLORS["band"], lw=0.8)
+    bottom.axhline(1.0, color=COLORS["band"], lw=0.8, label="1: innovations as S predicts")
+    bottom.legend(fontsize=7, ncol=3, loc="upper right", frameon=False)
     bottom.set_yscale("log")
     log_axis(bottom)
     bottom.grid(True, which="both", lw=0.3, alpha=0.5)

@@ -174,6 +174,26 @@ class Imu(_Strict):
             raise ValueError(f"each |value| ≤ 100 {unit} (beyond that the linear error model fails)")
         return v
 
+    #: the largest value of each datasheet key, in its unit: ≈ 10× the consumer-MEMS preset (no
+    #: part sold as an IMU is worse; beyond it the small-angle error model fails within the window)
+    DATASHEET_BOUNDS: ClassVar[dict[str, tuple[float, str]]] = {
+        "gyro_noise_dph": (1e4, "deg/h"), "accel_noise_mg": (100.0, "mg"),
+        "gyro_arw_deg_rthr": (10.0, "deg/√h"), "accel_vrw_mps_rthr": (5.0, "(m/s)/√h"),
+        "gyro_bias_instability_dph": (1000.0, "deg/h"), "accel_bias_instability_mg": (100.0, "mg"),
+        "gyro_rrw_dph_rthr": (1000.0, "(deg/h)/√h"), "accel_rrw_mps2_rthr": (1.0, "(m/s²)/√h"),
+        "gyro_drift_sigma_dph": (3600.0, "deg/h"), "accel_bias_sigma_mg": (500.0, "mg"),
+        "gyro_scale_factor_sigma_ppm": (1e5, "ppm"), "accel_scale_factor_sigma_ppm": (1e5, "ppm"),
+        "gyro_bias_correlation_s": (30 * 86400.0, "s"), "accel_bias_correlation_s": (30 * 86400.0, "s")}
+
+    @field_validator(*DATASHEET_BOUNDS)
+    @classmethod
+    def _datasheet_bounds(cls, v, info):
+        top, unit = cls.DATASHEET_BOUNDS[info.field_name]
+        if v is not None and max(v) > top:
+            raise ValueError(f"each value ≤ {top:g} {unit} (about 10× a consumer-MEMS part; beyond that the "
+                             "linear error model fails)")
+        return v
+
     @field_validator("gyro_scale_factor_ppm", "accel_scale_factor_ppm")
     @classmethod
     def _scale_factor_small(cls, v):
@@ -525,7 +545,7 @@ def _profile_defaults(data):
         att = {k: float(first[k]) for k in ("roll_deg", "pitch_deg", "yaw_deg") if k in first}
         rate = float((data.get("ins") or {}).get("output_rate_hz", Ins.model_fields["output_rate_hz"].default))
         length = profile_length_s(m["positions"], float(m.get("slew_rate_dps", 10.0)), 1.0 / rate)
-    except (TypeError, ValueError, KeyError, AttributeError):
+    except (TypeError, ValueError, KeyError, AttributeError, ArithmeticError):   # e.g. slew_rate_dps: 0
         return data
     out = dict(data)
     if out.get("attitude") is None:
@@ -614,6 +634,16 @@ class Scenario(_Strict):
                 or im.accel_scale_factor_sigma_ppm):
             raise ValueError("imu scale factors with motion.kind: positions need filter.estimate_scale_factors: "
                              "true (their effect changes with the attitude: a constant bias state cannot hold it)")
+        for i, (a, b) in enumerate(zip(self.motion.positions[:-1], self.motion.positions[1:], strict=True),
+                                   start=1):
+            # a slew takes the shortest rotation between the two attitudes: a 360° step would be
+            # no turn at all (and a gyro scale-factor calibration needs the full turn)
+            for k in ("roll_deg", "pitch_deg", "yaw_deg"):
+                step = getattr(b, k) - getattr(a, k)
+                if abs(step) > 180.0:
+                    raise ValueError(f"motion.positions.{i}.{k}: {getattr(b, k):g} is {abs(step):g}° from the "
+                                     f"previous position's {getattr(a, k):g}; a slew takes the shortest rotation "
+                                     "(at most 180°), so turn in steps of at most 180° (e.g. yaw 0, 120, 240, 360)")
         for i, p in enumerate(self.motion.positions):
             n = p.dwell_s * self.ins.output_rate_hz
             if abs(n - round(n)) > 1e-6 * max(1.0, n):
@@ -910,6 +940,18 @@ def read_scenario_data(path: str | Path, _seen: tuple = ()) -> dict:
     if not isinstance(base, str):
         raise ConfigError(f"{path}: base: must be a file name")
     return _deep_merge(read_scenario_data(path.parent / base, (*_seen, path.resolve())), data)
+
+
+def scenario_files(path: str | Path) -> list[Path]:
+    """The file and the ``base:`` files it includes, in order (what a command must not write over)."""
+    files, path = [], Path(path)
+    while path.resolve() not in [f.resolve() for f in files]:
+        files.append(path)
+        base = _read_yaml(path).get("base")
+        if not isinstance(base, str):
+            break
+        path = path.parent / base
+    return files
 
 
 def load_scenario(path: str | Path, overrides: dict[str, object] | None = None,
