@@ -75,19 +75,21 @@ def _options(debug: Annotated[bool, typer.Option("--debug", help="show the trace
     """insalign: Monte Carlo alignment and calibration of a stationary strapdown INS."""
 
 
+#: Where the bad-input exceptions live: (module, class name).
+BAD_INPUT_TYPES = (("insalign.scenario.config", "ConfigError"), ("insalign.io.store", "ResultsError"),
+                   ("insalign.io.logs", "DataError"), ("insalign.core.files", "TargetError"),
+                   ("insalign.physics.geomag", "GeomagError"))
+
+
 def _bad_input_types():
-    from insalign.core.files import TargetError
-    from insalign.io.logs import DataError
-    from insalign.io.store import ResultsError
-    from insalign.scenario.config import ConfigError
-
-    types = [ConfigError, ResultsError, BadInput, DataError, TargetError]
-    try:
-        from insalign.physics.geomag import GeomagError
-
-        types.append(GeomagError)
-    except ImportError:  # pragma: no cover
-        pass
+    """The exception classes that are bad input, from the modules already imported only: an error
+    cannot come from a module that never loaded, and importing one to classify an error would
+    load its dependencies (the store brings numba, ≈ 60 MB, into a command refused in 1 s)."""
+    types = [BadInput]
+    for module, name in BAD_INPUT_TYPES:
+        mod = sys.modules.get(module)
+        if mod is not None and hasattr(mod, name):
+            types.append(getattr(mod, name))
     return tuple(types)
 
 
@@ -658,15 +660,18 @@ def process(
 ):
     """Align and calibrate from a recorded static IMU log: TRIAD, INS and filter as in align run, one run."""
     from insalign.io.logs import read_log
-    from insalign.io.store import held_by, open_results
 
     scenario = _load(scenario_path, list(set_))
     _regular_file(data, "an IMU log (HDF5 or CSV)")
     target = out or data.with_name(data.stem + ".aligned.h5")
     check_distinct([("the IMU log", data), *_scenario_inputs(scenario_path)], [("the results file", target)])
     _check_writable(target)
-    check_target(target, force, "results go to a regular file", replaced_on_success=True, busy=held_by)
+    check_target(target, force, "results go to a regular file", replaced_on_success=True)
     log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
+    # the store (and with it numba, ≈ 60 MB) only for a log that reads: a bad one is refused lean
+    from insalign.io.store import held_by, open_results
+
+    check_target(target, force, "results go to a regular file", replaced_on_success=True, busy=held_by)
     from insalign.analysis.innovations import recorded_summary
     from insalign.core.notice import announce_compiles, slow_notice
     from insalign.engine.health import NoUsableRuns
