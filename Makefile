@@ -16,9 +16,11 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/align run configs/default.yaml --force
 
-## test: the whole test suite (what CI runs)
+## test: the whole test suite (what CI runs), test files spread over the cores (pytest-xdist;
+##   ≈ 8 min on 2 cores, ≈ 15 min in one process: make test PYTEST_ARGS=)
+PYTEST_ARGS ?= -n auto --dist loadfile
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests scripts

@@ -306,6 +306,8 @@ def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuL
         with warnings.catch_warnings():              # "input contained no data": said below, in one line
             warnings.simplefilter("ignore")
             data = np.loadtxt((text for _n, text in lines), delimiter=",", ndmin=2, comments="#")
+    except DataError:                                 # the line reader's own one line (a NUL, a bad byte)
+        raise
     except ValueError as e:
         raise DataError(f"{path}: not a table of numbers below the header ({shown(' '.join(str(e).split()), 120)})"
                         ) from None
