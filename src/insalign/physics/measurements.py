@@ -62,8 +62,11 @@ class Measurement(Protocol):
     def constants(self) -> np.ndarray:
         """(m,) what its z kernel needs besides the samples (SI; e.g. the magnetometer's m_NED)."""
 
-    def simulate(self, generators, n: int) -> np.ndarray | None:
-        """Its samples for the next n steps of every run (B, n, m), or None when nothing is drawn."""
+    needs_rates: bool  #: its z needs the gyros' rate at each step (:meth:`Aiding.samples` passes them)
+
+    def simulate(self, generators, n: int, C_body_from_ned=None) -> np.ndarray | None:
+        """Its samples for the next n steps of every run (B, n, m), or None when nothing is drawn;
+        ``C_body_from_ned`` (B or 1, n, 3, 3): the true attitude at each step's end when the body turns."""
 
     def z(self, v_ned: np.ndarray, C_ned_from_body: np.ndarray, sample: np.ndarray | None) -> np.ndarray:
         """z (B, m) after a step from the INS velocity (B, 3) m/s, attitude (B, 3, 3) and the sample."""
@@ -113,8 +116,9 @@ class Velocity:
     def R(self) -> np.ndarray:
         return np.full(self.m, self.sigma_mps ** 2) + self.motion_var
 
-    def simulate(self, generators, n: int) -> np.ndarray | None:
-        """Noise on z for the next n steps, (B, n, 3) m/s, or None when not simulated."""
+    def simulate(self, generators, n: int, C_body_from_ned=None) -> np.ndarray | None:
+        """Noise on z for the next n steps, (B, n, 3) m/s, or None when not simulated (the true
+        attitude ``C_body_from_ned`` does not enter it)."""
         if self.noise_mps <= 0:
             return None
         out = _draw(generators, n)
@@ -144,6 +148,7 @@ class Magnetometer:
     stream = "mag"
     m = 3
     kind = MAGNETOMETER
+    needs_rates = False
 
     def __init__(self, field_ned_nT: np.ndarray, sigma_nT: float, C_body_from_ned: np.ndarray):
         self.field_ned_nT = np.asarray(field_ned_nT, float)
@@ -215,8 +220,7 @@ class Aiding:
     def simulate(self, streams, n: int, C_body_from_ned=None) -> list:
         """Samples of every part for the next n steps (each (B, n, 3) or None); ``C_body_from_ned``
         (B or 1, n, 3, 3): the true attitude at each step's end when the body turns."""
-        return [p.simulate([s[p.stream] for s in streams], n, C_body_from_ned) if p.kind == MAGNETOMETER
-                else p.simulate([s[p.stream] for s in streams], n) for p in self.parts]
+        return [p.simulate([s[p.stream] for s in streams], n, C_body_from_ned) for p in self.parts]
 
     @property
     def part_rows(self) -> np.ndarray:
@@ -232,7 +236,7 @@ class Aiding:
     @property
     def needs_rates(self) -> bool:
         """A part's z needs the gyros' rate at each step (:meth:`samples` then takes them)."""
-        return any(getattr(p, "needs_rates", False) for p in self.parts)
+        return any(p.needs_rates for p in self.parts)
 
     @property
     def needs_attitude(self) -> bool:
@@ -248,7 +252,7 @@ class Aiding:
         out = np.zeros((len(streams), n, self.m))
         r = 0
         for p, x in zip(self.parts, self.simulate(streams, n, C_body_from_ned), strict=True):
-            if getattr(p, "needs_rates", False):
+            if p.needs_rates:
                 x = p.lever_samples(x, rates, C_first)
             if x is not None:
                 out[:, :, r:r + p.m] = x
