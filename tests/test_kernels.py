@@ -169,7 +169,7 @@ def test_gauss_markov_transition_rows_kernel_equals_the_transition_matrix(rng):
     scale, Gammas = disc.predict_factors()
     C = C_from_rotvec(rng.standard_normal((B, 3)))
     M = np.zeros((N_NAV, N_STATES - N_NAV, W))
-    transition_rows_gm_lanes(lanes(C), Gammas, M, W)
+    transition_rows_gm_lanes(lanes(C), disc.Gamma, Gammas, M, 0, W)
     Phi = disc.transition(C)
     # M is Φ's top-right block with column j divided by φ_j
     np.testing.assert_allclose(unlanes(M) * scale[N_NAV:], Phi[:, :N_NAV, N_NAV:], rtol=0,
@@ -188,7 +188,7 @@ def test_general_predict_kernels_equal_the_plain_predict_with_full_phi_and_qd(rn
     C = C_from_rotvec(rng.normal(scale=0.5, size=(B, 3)))
     Phi = disc.transition(C)
     M = np.zeros((N_NAV, N_STATES - N_NAV, W))
-    transition_rows_gm_lanes(lanes(C), Gammas, M, W)
+    transition_rows_gm_lanes(lanes(C), disc.Gamma, Gammas, M, 0, W)
     A = rng.standard_normal((B, N_STATES, N_STATES)) * plan.p0_sigma
     P = A @ np.swapaxes(A, 1, 2) / N_STATES                           # a full, positive-definite P
     x = rng.standard_normal((B, N_STATES)) * plan.p0_sigma
@@ -202,6 +202,44 @@ def test_general_predict_kernels_equal_the_plain_predict_with_full_phi_and_qd(rn
         PXb = unlanes(PX)
         assert _scaled(PXb[:, :N_STATES] - P, P).max() < 1e-12
         assert np.max(np.abs(PXb[:, N_STATES] - x) / np.sqrt(np.diagonal(P, axis1=1, axis2=2))) < 1e-12
+
+
+def test_turn_on_plus_instability_predict_kernels_equal_the_plain_predict(rng):
+    """The turn-on bias (random constants, Γ B(D)) and the instability beside it (Γ_j B(D), decay φ_j,
+    its own columns at gm0) through the compiled general predict = kalman.predict with the full Φ
+    of :meth:`Discretisation.transition` and the layout's Van Loan Q_d."""
+    plan = _plan(imu={"preset": "tactical"}, filter={"bias_model": "turn_on_plus_instability", "qd": "from_imu"})
+    lay = plan.layout
+    n = lay.n
+    assert n == 18 and lay.has("gyro_instability")
+    disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, lay,
+                                bias_rate_rps=plan.bias_rate_rps)
+    scale, Gammas = disc.predict_factors()
+    gm0 = lay.slice("accel_instability").start
+    assert np.all(scale[gm0:gm0 + 6] < 1) and np.all(scale[:gm0] == 1)
+    Qd = plan.process_noise
+    assert Qd.shape == (n, n) and np.all(np.diag(Qd)[gm0:] > 0)
+    qd = np.diag(Qd).copy()
+    C = C_from_rotvec(rng.normal(scale=0.5, size=(B, 3)))
+    Phi = disc.transition(C)
+    # the instability enters ΔV, ψ as the turn-on bias does: the same columns but for the decay
+    np.testing.assert_allclose(Phi[:, :N_NAV, gm0:gm0 + 6], Phi[:, :N_NAV, N_NAV:12], rtol=1e-3, atol=1e-20)
+    M = np.zeros((N_NAV, n - N_NAV, W))
+    transition_rows_gm_lanes(lanes(C), disc.Gamma, Gammas, M, gm0 - N_NAV, W)
+    sig = np.sqrt(np.diag(plan.P0))
+    A = rng.standard_normal((B, n, n)) * sig
+    P = A @ np.swapaxes(A, 1, 2) / n
+    x = rng.standard_normal((B, n)) * sig
+    Y = np.empty((n + 1, N_NAV, W))
+    for _ in range(20):
+        PX = lanes(np.concatenate([P, x[:, None]], axis=1))
+        x, P = kalman.predict(x, P, Phi, Qd)
+        scale_states_lanes(PX, scale, W)
+        kalman.predict_lanes(PX, disc.Phi_A, M, qd, Y, W, n)
+        kalman.add_off_diagonal_lanes(PX, Qd - np.diag(qd), W)
+        PXb = unlanes(PX)
+        assert _scaled(PXb[:, :n] - P, P).max() < 1e-12
+        assert np.max(np.abs(PXb[:, n] - x) / np.sqrt(np.diagonal(P, axis1=1, axis2=2))) < 1e-12
 
 
 def _scaled(A, P):

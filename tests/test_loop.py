@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from insalign.filter import kernels, plain
-from insalign.filter.loop import Records, Variant, advance
-from insalign.filter.phases import N_CALIB, N_NAV
+from insalign.filter.loop import Feedback, Records, Variant, advance
+from insalign.core.schema import N_CALIB
+from insalign.core.states import N_NAV
 
 W = 8
 N = 18          # second-order states included: the columns past the drift are exercised
@@ -95,13 +96,77 @@ def test_ekf_reset_kernel_equals_its_twin_and_empties_the_state(rng, zupt):
     q = quat_from_rotvec(rng.standard_normal((W, 3))).T.copy()
     C = np.moveaxis(C_from_quat(q.T), 0, -1).copy()
     calib = rng.standard_normal((N_CALIB, W))
-    k, p = _both("ekf_reset", PX, v, q, C, calib, np.empty((3, W)), np.empty((4, W)), zupt, W, N)
+    fb = Feedback(cal=np.arange(N_NAV, N_NAV + N_CALIB), c0=-1, f_ned=np.array([0.0, 0.0, -9.8]), jacobian=False)
+    k, p = _both("ekf_reset", PX, v, q, C, calib, np.empty((3, W)), np.empty((4, W)), zupt, fb,
+                 np.empty((6, 3, W)), np.empty((6, N, W)), W, N)
     for i in (0, 1, 2, 3, 4):                                          # not the work arrays
         _close(k[i], p[i])
-    assert not k[0][N].any()                                           # x̂ ← 0, P untouched
+    assert not k[0][N, :12].any()                                      # x̂ ← 0, P untouched
+    np.testing.assert_array_equal(k[0][N, 12:], PX[N, 12:])            # states not fed back keep x̂
     np.testing.assert_array_equal(k[0][:N], PX[:N])
     _close(k[4], calib + PX[N, N_NAV:N_NAV + N_CALIB])                  # calibration accumulates
     _close(k[1], np.zeros_like(v) if zupt else v - PX[N, 0:3])
+
+
+@pytest.mark.parametrize("jacobian", [False, True])
+def test_ekf_reset_moves_the_second_order_states_to_the_new_attitude(rng, jacobian):
+    """With c states (at 12) the reset maps P through G (kernel = twin = reset_jacobian), moves ĉ by
+    −c(ψ̂) and, with scale-factor calibration (12 components), feeds those states back too."""
+    from insalign.core.rotations import C_from_quat, quat_from_rotvec
+    from insalign.physics.error_model import reset_jacobian, second_order_term
+    n = 21
+    A = rng.standard_normal((W, n, n)) * 1e-3
+    P = A @ np.swapaxes(A, 1, 2)
+    PX = np.empty((n + 1, n, W))
+    PX[:n] = np.moveaxis(P, 0, -1)
+    PX[n] = rng.standard_normal((n, W)) * 1e-2
+    q = quat_from_rotvec(rng.standard_normal((W, 3))).T.copy()
+    C = np.moveaxis(C_from_quat(q.T), 0, -1).copy()
+    calib = rng.standard_normal((12, W)) * 1e-3
+    f = np.array([0.0, 0.0, -9.8])
+    cal = np.r_[6:12, 15:21]
+    fb = Feedback(cal=cal, c0=12, f_ned=f, jacobian=jacobian)
+    k, p = _both("ekf_reset", PX, rng.standard_normal((3, W)), q, C, calib, np.empty((3, W)), np.empty((4, W)),
+                 False, fb, np.empty((6, 3, W)), np.empty((6, n, W)), W, n)
+    for i in (0, 2, 3, 4):
+        _close(k[i], p[i], 1e-13)
+    psi = PX[n, 3:6].T
+    G = reset_jacobian(psi, f, n, 12, jacobian)
+    want = np.moveaxis(G @ P @ np.swapaxes(G, -1, -2), 0, -1)
+    _close(k[0][:n], want, 1e-13)
+    _close(k[0][n, 12:15], PX[n, 12:15] - second_order_term(psi, f).T, 1e-13)
+    assert not k[0][n, cal].any() and not k[0][n, :6].any()
+    _close(k[4], calib + PX[n, cal])
+
+
+def test_the_reset_jacobian_maps_the_error_through_the_reset(rng):
+    """G of :func:`reset_jacobian` against the exact reset of random misalignments Ψ = ψ̂ + δψ: the
+    new Ψ' (D ← exp([ψ̂×]) D) and c' = c(Ψ') are G times the old error (ψ̂ removed) to second order."""
+    from insalign.core.rotations import C_from_rotvec
+    from insalign.physics.error_model import misalignment, reset_jacobian, second_order_term
+    from insalign.core.rotations import quat_from_C
+    f = np.array([0.0, 0.0, -9.8])
+    psi_hat = np.array([2e-3, -1e-3, 5e-3])
+    Ct = np.eye(3)
+    G = reset_jacobian(psi_hat, f, 15, 12, attitude=True)
+    worst = 0.0
+    for _ in range(50):
+        dpsi = rng.standard_normal(3) * 1e-4
+        Psi = psi_hat + dpsi
+        D = C_from_rotvec(-Psi) @ Ct                                   # D_p = exp(−[Ψ×]) D_t
+        D_new = C_from_rotvec(psi_hat) @ D
+        Psi_new = misalignment(quat_from_C(D_new), quat_from_C(Ct))
+        c_old = second_order_term(Psi, f)
+        x = np.zeros(15)
+        x[3:6] = dpsi
+        x[12:15] = c_old - second_order_term(psi_hat, f)                 # the error after the mean shift
+        y = G @ x
+        worst = max(worst, np.abs(y[3:6] - Psi_new).max() / 1e-4, np.abs(y[12:15] - second_order_term(Psi_new, f)).max()
+                    / (9.8 * 1e-4 * 5e-3))
+    # the residuals are third order: |ψ̂|² |δψ| against first-order terms |δψ| (ψ) and g |ψ̂| |δψ| (c)
+    assert worst < 1e-3
+    G0 = reset_jacobian(psi_hat, f, 15, 12, attitude=False)
+    assert np.array_equal(G0[3:6, 3:6], np.eye(3))                    # reset_covariance: none keeps ψ's rows
 
 
 def test_record_kernels_store_exactly_the_lanes_of_real_runs(rng):

@@ -87,7 +87,8 @@ RUN_ARRAYS = (
 BY_NAME = {a.name: a for a in RUN_ARRAYS}
 #: Arrays with a state axis per record (what the health check reads for non-finite values).
 STATE_ARRAYS = tuple(a.name for a in RUN_ARRAYS if a.per_state)
-#: Length of the EKF calibration axis: accelerometer bias and gyro drift.
+#: Length of the EKF calibration axis: accelerometer bias and gyro drift (12 with the scale factors,
+#: :attr:`insalign.core.states.StateLayout.n_calibration`).
 N_CALIB = 6
 
 #: ``stats/``: per record, the across-run mean ``<name>_mean`` of these run arrays and (True)
@@ -133,7 +134,8 @@ REPEATED_SUFFIX = "_col"
 MEAS_UNITS = {"velocity": "m/s", "magnetometer": "nT"}
 #: Components of the EKF calibration axis and their SI units.
 CALIB_LABELS = (("bias_x", "m/s^2"), ("bias_y", "m/s^2"), ("bias_z", "m/s^2"),
-                ("drift_x", "rad/s"), ("drift_y", "rad/s"), ("drift_z", "rad/s"))
+                ("drift_x", "rad/s"), ("drift_y", "rad/s"), ("drift_z", "rad/s"),
+                ("sfa_x", "1"), ("sfa_y", "1"), ("sfa_z", "1"), ("sfg_x", "1"), ("sfg_y", "1"), ("sfg_z", "1"))
 EULER_LABELS = ("roll", "pitch", "yaw")
 #: The coordinate values of the axes whose components do not depend on the file.
 FIXED_LABELS = {"euler": EULER_LABELS, "ned": ("N", "E", "D"), "body": ("x", "y", "z"),
@@ -213,8 +215,8 @@ CONSISTENCY_ARRAYS = (
 CONSISTENCY_AXES = {name: axes for name, axes, _ in CONSISTENCY_ARRAYS}
 
 
-def axis_lengths(n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> dict[str, int]:
-    return {"record": n_records, "state": n_states, "meas": n_meas, "calib": N_CALIB, "euler": 3}
+def axis_lengths(n_records: int, n_meas: int, n_states: int = LAYOUT.n, n_calib: int = N_CALIB) -> dict[str, int]:
+    return {"record": n_records, "state": n_states, "meas": n_meas, "calib": n_calib, "euler": 3}
 
 
 def run_axes() -> dict[str, tuple[str, ...]]:
@@ -256,8 +258,9 @@ def recorded(kind: str, mode: str = "monte_carlo", truth: bool = True) -> tuple[
                  and (mode == "recorded" or not a.recorded_only))
 
 
-def shape(a: RunArray, runs: int, n_records: int, n_meas: int, n_states: int = LAYOUT.n) -> tuple[int, ...]:
-    lengths = axis_lengths(n_records, n_meas, n_states)
+def shape(a: RunArray, runs: int, n_records: int, n_meas: int, n_states: int = LAYOUT.n,
+          n_calib: int = N_CALIB) -> tuple[int, ...]:
+    lengths = axis_lengths(n_records, n_meas, n_states, n_calib)
     return (runs,) + tuple(lengths[ax] for ax in a.axes)
 
 
@@ -277,10 +280,11 @@ class BatchResult:
 
     @classmethod
     def allocate(cls, runs: np.ndarray, kind: str, n_records: int, n_meas: int,
-                 n_states: int = LAYOUT.n, mode: str = "monte_carlo", truth: bool = True) -> BatchResult:
+                 n_states: int = LAYOUT.n, mode: str = "monte_carlo", truth: bool = True,
+                 n_calib: int = N_CALIB) -> BatchResult:
         """NaN-filled arrays for every array the kind records (:func:`recorded`)."""
         B = len(runs)
-        return cls(runs, {a.name: np.full(shape(a, B, n_records, n_meas, n_states), np.nan)
+        return cls(runs, {a.name: np.full(shape(a, B, n_records, n_meas, n_states, n_calib), np.nan)
                           for a in recorded(kind, mode, truth)})
 
     def __getattr__(self, name: str):

@@ -65,9 +65,22 @@ ACCEL_SCALE = StateGroup("accel_scale", "accelerometer scale factor", "s_a", r"{
                          "body", "1", "ppm", 1e6)
 GYRO_SCALE = StateGroup("gyro_scale", "gyro scale factor", "s_g", r"{s_g}", "sfg", ("x", "y", "z"),
                         "body", "1", "ppm", 1e6)
+#: Bias instability beside the turn-on bias (``filter.bias_model: turn_on_plus_instability``): a
+#: first-order Gauss–Markov state per axis (body), ``ḃ = −b/τ_c + w``, while ∇ and ε hold the
+#: turn-on bias as random constants. Both enter ΔV̇ (ψ̇) through the same ``D`` (``−D``); only the
+#: decay tells them apart (:mod:`insalign.engine.observability`).
+ACCEL_INSTABILITY = StateGroup("accel_instability", "accelerometer bias instability", "∇ᴳᴹ", r"{\nabla^{GM}}",
+                               "bias_gm", ("x", "y", "z"), "body", "m/s^2", "mg", 1.0 / units.MILLI_G)
+GYRO_INSTABILITY = StateGroup("gyro_instability", "gyro bias instability", "εᴳᴹ", r"{\varepsilon^{GM}}",
+                              "drift_gm", ("x", "y", "z"), "body", "rad/s", "deg/h", 1.0 / units.DEG_PER_HOUR)
 #: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
 GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER, ACCEL_SCALE,
-                              GYRO_SCALE)}
+                              GYRO_SCALE, ACCEL_INSTABILITY, GYRO_INSTABILITY)}
+#: The groups the EKF feeds back into the INS's sensor compensation at a reset (the calibration),
+#: in this order: the random-constant sensor errors. The second-order terms are no sensor error and
+#: the instability states keep their estimate (it decays with the model, as a fed-back decaying
+#: compensation would: in the linear model the two are the same filter).
+CALIBRATION_GROUPS = (ACCEL_BIAS, GYRO_DRIFT, ACCEL_SCALE, GYRO_SCALE)
 
 
 @dataclass(frozen=True)
@@ -133,6 +146,21 @@ class StateLayout:
     def group_names(self) -> tuple[str, ...]:
         return tuple(g.name for g in self.groups)
 
+    @property
+    def calibration_groups(self) -> tuple[StateGroup, ...]:
+        """The layout's groups the EKF feeds back (:data:`CALIBRATION_GROUPS`), in that order."""
+        return tuple(g for g in CALIBRATION_GROUPS if self.has(g))
+
+    @property
+    def calibration_states(self) -> tuple[int, ...]:
+        """State index of each component of the EKF's accumulated calibration ``[Σ∇̂ | Σε̂ (| Σŝ_a | Σŝ_g)]``."""
+        return tuple(i for g in self.calibration_groups for i in range(self.n)[self.slice(g)])
+
+    @property
+    def n_calibration(self) -> int:
+        """Length of the EKF's calibration vector: 6, or 12 with the scale factors."""
+        return 3 * len(self.calibration_groups)
+
     def extended(self, *groups: StateGroup) -> StateLayout:
         """This layout with further groups appended (their states follow the existing ones)."""
         taken = {g.name for g in self.groups}
@@ -154,10 +182,12 @@ def layout_named(group_names) -> StateLayout:
         raise KeyError(f"unknown state group {e.args[0]!r} (known: {', '.join(GROUPS)})") from None
 
 
-def layout_for(second_order: bool = False, scale_factors: bool = False) -> StateLayout:
+def layout_for(second_order: bool = False, scale_factors: bool = False, instability: bool = False) -> StateLayout:
     """The filter's layout: the 12 assignment states, plus ``c`` with ``filter.second_order``, plus
-    the accelerometer and gyro scale factors with ``filter.estimate_scale_factors``."""
-    extra = ((SECOND_ORDER,) if second_order else ()) + ((ACCEL_SCALE, GYRO_SCALE) if scale_factors else ())
+    the accelerometer and gyro scale factors with ``filter.estimate_scale_factors``, plus the
+    bias-instability states with ``filter.bias_model: turn_on_plus_instability``."""
+    extra = (((SECOND_ORDER,) if second_order else ()) + ((ACCEL_SCALE, GYRO_SCALE) if scale_factors else ())
+             + ((ACCEL_INSTABILITY, GYRO_INSTABILITY) if instability else ()))
     return LAYOUT.extended(*extra) if extra else LAYOUT
 
 
@@ -188,3 +218,6 @@ STATE_NAMES = LAYOUT.names
 #: (∇ before ε, the state order). Slice with these, never with bare 0:3 / 3:6.
 IMU_GYRO, IMU_ACCEL = slice(0, 3), slice(3, 6)
 CAL_BIAS, CAL_DRIFT = slice(0, 3), slice(3, 6)
+#: … and, with the scale-factor states, the EKF calibration's scale factors (after ∇, ε: the order of
+#: :data:`CALIBRATION_GROUPS`).
+CAL_ACCEL_SCALE, CAL_GYRO_SCALE = slice(6, 9), slice(9, 12)

@@ -47,17 +47,21 @@ from insalign.core.rotations import (
     quat_from_rotvec,
     quat_multiply,
 )
-from insalign.core.schema import N_CALIB, BatchResult
+from insalign.core.schema import BatchResult
 from insalign.core.seeds import run_streams
 from insalign.core.states import (
+    ACCEL_INSTABILITY,
     ACCEL_SCALE,
     BIAS,
+    CAL_ACCEL_SCALE,
     CAL_BIAS,
     CAL_DRIFT,
+    CAL_GYRO_SCALE,
     DRIFT,
     GYRO_SCALE,
     IMU_ACCEL,
     IMU_GYRO,
+    N_NAV,
     PSI,
     SECOND_ORDER,
     SENSOR,
@@ -68,6 +72,7 @@ from insalign.filter.loop import (
     BACKENDS,
     CHUNK_STEPS,
     LANES,
+    Feedback,
     FilterModel,
     Lanes,
     Records,
@@ -169,27 +174,33 @@ class _Recorder:
         p = setup.plan
         self.plan, self.setup = p, setup
         self.res = BatchResult.allocate(setup.runs, p.kind, p.n_records, setup.aiding.m, setup.layout.n,
-                                        mode=setup.mode, truth=setup.truth)
+                                        mode=setup.mode, truth=setup.truth, n_calib=setup.layout.n_calibration)
         self.res.arrays["P0"][...] = setup.P0
         self.ekf = p.kind == "ekf"
         self.c = setup.layout.slice(SECOND_ORDER) if setup.layout.has(SECOND_ORDER) else None
+        lay = setup.layout
+        self.instability = (slice(lay.slice(ACCEL_INSTABILITY).start, lay.slice(ACCEL_INSTABILITY).start + 6)
+                            if lay.has(ACCEL_INSTABILITY) else None)
         self.estimates = setup.mode == "recorded"
 
     def initial(self, PX0: np.ndarray, ins: StrapdownINS) -> None:
         """Record 0: the initial condition (x̂ = 0, P(0))."""
         s = self.setup
         B = len(s.runs)
-        calib0 = np.zeros((B, 1, N_CALIB))
-        sensor = None if not s.imu.time_varying_errors or not s.truth else s.imu.current_sensor_errors()[:, None]
+        calib0 = np.zeros((B, 1, s.layout.n_calibration))
+        varying = s.imu.time_varying_errors and s.truth
+        sensor = s.imu.current_sensor_errors()[:, None] if varying else None
+        instability = s.imu.current_instability()[:, None] if varying and self.instability is not None else None
         q0, v0 = ins.q_ned_from_body[:, None], ins.v_ned[:, None]
         self.write(np.array([0]), Records(PX0[:, None], PX0[:, None], None, None, q0, v0, calib0, calib0, q0),
-                   np.array([False]), sensor)
+                   np.array([False]), sensor, instability)
 
-    def write(self, j, raw: Records, reset, sensor=None) -> None:
+    def write(self, j, raw: Records, reset, sensor=None, instability=None) -> None:
         """Records j (r,) from the raw records (:class:`insalign.filter.loop.Records`, (B, r, …);
         ν and diag S None at record 0); reset (r,); sensor (B, r, 6): the true sensor errors
         ``[ε | ∇]`` at the records when they vary in time (:meth:`ImuSimulator.sensor_errors` of
-        the step's last sample), None: the constants."""
+        the step's last sample), None: the constants; instability (B, r, 6): their Gauss–Markov
+        part ``[ε_GM | ∇_GM]`` when the layout has the instability states."""
         s, res, n = self.setup, self.res, self.setup.layout.n
         a = res.arrays
         for tag, PX in (("prior", raw.prior), ("post", raw.post)):
@@ -202,7 +213,7 @@ class _Recorder:
         if self.estimates:
             self._estimates(j, raw.prior, raw.post, raw.q, raw.calib)
         if s.truth:
-            self._errors(j, raw, reset, sensor)
+            self._errors(j, raw, reset, sensor, instability)
 
     def _estimates(self, j, prior, post, q, calib) -> None:
         """The estimates themselves (``mode = "recorded"``): x̂ with the sensor states as the total
@@ -217,7 +228,7 @@ class _Recorder:
         a["attitude_post"][:, j] = att
         a["attitude_sigma_post"][:, j] = sig
 
-    def _errors(self, j, raw: Records, reset, sensor) -> None:
+    def _errors(self, j, raw: Records, reset, sensor, instability=None) -> None:
         """Estimate minus truth, the truth and the NEES."""
         s, res, n = self.setup, self.res, self.setup.layout.n
         prior, post, _, _, q, v, calib, calib_post, q_post = raw                  # Records' fields
@@ -225,6 +236,11 @@ class _Recorder:
             bias, drift = s.bias[:, None], s.drift[:, None]
         else:
             bias, drift = sensor[..., IMU_ACCEL], sensor[..., IMU_GYRO]
+        gm = None
+        if self.instability is not None:         # the turn-on part is the rest ([accel | gyro] states)
+            gm = (np.zeros(bias.shape[:1] + (1, 6)) if instability is None
+                  else np.concatenate([instability[..., IMU_ACCEL], instability[..., IMU_GYRO]], axis=-1))
+            bias, drift = bias - gm[..., 0:3], drift - gm[..., 3:6]
         truth = np.empty(v.shape[:2] + (n,))
         truth[..., V] = v
         # the plan's true attitude (per record with a motion profile), a moving base's per run and
@@ -237,23 +253,31 @@ class _Recorder:
         else:
             q_true = self.plan.true_attitude_q(steps) if s.q_true is None else s.q_true
         truth[..., PSI] = misalignment(q, q_true)
-        truth[..., BIAS] = bias - calib[..., CAL_BIAS]
-        truth[..., DRIFT] = drift - calib[..., CAL_DRIFT]
+        self._sensor_truth(truth, bias, drift, calib)
         if self.c is not None:
             truth[..., self.c] = second_order_term(truth[..., PSI], -self.plan.gravity_ned)
-        if s.scale is not None:
-            sa = s.layout.slice(ACCEL_SCALE)
-            truth[..., sa.start:sa.start + 6] = s.scale[:, None]
+        if gm is not None:
+            truth[..., self.instability] = gm
         e_prior = prior[..., n, :] - truth
         e_post = post[..., n, :] - truth
         if self.ekf and reset.any():
             # after a reset: e_ΔV = ΔV̂⁺ − V_INS,k (the error P describes; the assignment's −V_INS
-            # is −truth_ΔV), e_ψ of the corrected attitude, e_∇ = Σ∇̂ − ∇_b, e_ε = Σε̂ − ε_b
+            # is −truth_ΔV), e_ψ of the corrected attitude, the fed-back sensor states' e = −(what
+            # is left after the new calibration), e_c of the c moved to the new attitude
             e = e_post[:, reset]
             q_t = q_true if q_true.ndim == 1 else (q_true[reset] if q_true.ndim == 2 else q_true[:, reset])
-            e[..., PSI] = -misalignment(q_post[:, reset], q_t)
-            e[..., BIAS] = calib_post[:, reset][..., CAL_BIAS] - (bias if sensor is None else bias[:, reset])
-            e[..., DRIFT] = calib_post[:, reset][..., CAL_DRIFT] - (drift if sensor is None else drift[:, reset])
+            psi_post = misalignment(q_post[:, reset], q_t)
+            e[..., PSI] = -psi_post
+            left = np.empty_like(e)
+            b_r = bias if bias.shape[1] == 1 else bias[:, reset]
+            d_r = drift if drift.shape[1] == 1 else drift[:, reset]
+            self._sensor_truth(left, b_r, d_r, calib_post[:, reset])
+            cal = list(s.layout.calibration_states)
+            e[..., cal] = -left[..., cal]
+            if self.c is not None:
+                f = -self.plan.gravity_ned
+                c_hat = e[..., self.c] + truth[:, reset][..., self.c] - second_order_term(post[:, reset][..., n, PSI], f)
+                e[..., self.c] = c_hat - second_order_term(psi_post, f)
             e_post[:, reset] = e
         a = res.arrays
         a["truth"][:, j] = truth
@@ -263,6 +287,24 @@ class _Recorder:
             # the velocity is measured directly with a noise-free z and R a regulariser: its σ is
             # pessimistic by construction; the NEES of the other states judges the filter honestly
             a[f"nees_{tag}"][:, j], a[f"nees_hidden_{tag}"][:, j] = kalman.nees(e, P, first=N_MEASURED)
+
+    def _sensor_truth(self, truth, bias, drift, calib) -> None:
+        """The true fed-back sensor states in ``truth`` (..., n): what the calibration ``calib``
+        leaves of the turn-on bias, drift (and scale factors) — exactly, for the compensation
+        ``(x̃ − b̂)/(1 + ŝ)`` of :func:`insalign.physics.imu.compensate_lanes`: ``(b − b̂)/(1 + ŝ)`` and
+        ``(s − ŝ)/(1 + ŝ)`` (the LKF's calibration is zero)."""
+        s = self.setup
+        if s.scale is None:
+            truth[..., BIAS] = bias - calib[..., CAL_BIAS]
+            truth[..., DRIFT] = drift - calib[..., CAL_DRIFT]
+            return
+        sa = s.layout.slice(ACCEL_SCALE)
+        sg = s.layout.slice(GYRO_SCALE)
+        ka, kg = 1.0 + calib[..., CAL_ACCEL_SCALE], 1.0 + calib[..., CAL_GYRO_SCALE]
+        truth[..., BIAS] = (bias - calib[..., CAL_BIAS]) / ka
+        truth[..., DRIFT] = (drift - calib[..., CAL_DRIFT]) / kg
+        truth[..., sa] = (s.scale[:, None, 0:3] - calib[..., CAL_ACCEL_SCALE]) / ka
+        truth[..., sg] = (s.scale[:, None, 3:6] - calib[..., CAL_GYRO_SCALE]) / kg
 
     def finish(self, P_final: np.ndarray) -> BatchResult:
         self.res.arrays["P_post_final"][...] = P_final
@@ -335,11 +377,16 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
         else:
             scale, Gammas = setup.disc.predict_factors()
     sa, sg = _scale_factor_columns(setup.layout)
+    lay = setup.layout
+    gm0 = lay.slice(ACCEL_INSTABILITY).start - N_NAV if lay.has(ACCEL_INSTABILITY) else 0
+    fb = Feedback(cal=np.array(lay.calibration_states, dtype=np.int64),
+                  c0=lay.slice(SECOND_ORDER).start if lay.has(SECOND_ORDER) else -1,
+                  f_ned=-np.asarray(plan.gravity_ned, float), jacobian=plan.reset_covariance == "jacobian")
     return FilterModel(PhiA=setup.disc.Phi_A.copy(), Gamma=setup.disc.Gamma.copy(), M0=setup.disc.constant_rows(),
                        qd=qd, Hc=np.ascontiguousarray(H[:, :c]), R=setup.aiding.R,
                        reset_every=int(plan.reset_every), zupt=bool(plan.zupt), record_every=int(plan.record_every),
                        scale=np.ascontiguousarray(scale), Gammas=np.ascontiguousarray(Gammas),
-                       Q_off=np.ascontiguousarray(Q_off), sa=sa, sg=sg)
+                       Q_off=np.ascontiguousarray(Q_off), sa=sa, sg=sg, gm0=gm0, feedback=fb)
 
 
 def variant_of(plan: Plan, setup: _Setup) -> Variant:
@@ -387,14 +434,14 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
     ins = setup.ins
     st = Lanes(to_lanes(imu.mean_rate, W), to_lanes(ins.q_ned_from_body, W), to_lanes(ins.C_ned_from_body, W),
                to_lanes(setup.C_first, W), to_lanes(ins.v_ned, W), to_lanes(PX0, W),
-               np.zeros((-(-B // W), N_CALIB, W)))
+               np.zeros((-(-B // W), setup.layout.n_calibration, W)))
     n_x = setup.layout.n
     fm = _filter_model(plan, setup)
     loop = advance(variant_of(plan, setup), backend)
     mech = ins.mech
     parts, consts = aiding.part_rows, aiding.constants
     no_var = np.empty((B, 0, 6))
-    raw_rec = Records.allocate(B, CHUNK_STEPS // re + 1, n_x, m, N_CALIB)
+    raw_rec = Records.allocate(B, CHUNK_STEPS // re + 1, n_x, m, setup.layout.n_calibration)
     k = 0
     while k < plan.n_steps:
         n = min(CHUNK_STEPS, plan.n_steps - k)
@@ -422,7 +469,9 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
         if r:
             reset = (ks % plan.reset_every == 0) if plan.kind == "ekf" else np.zeros(r, bool)
             # the true sensor errors at the step's last sample
-            sensor = imu.step_sensor_errors(var, plan.n_sub * (ks - k) - 1)
-            rec.write(ks // re, raw_rec.head(r), reset, sensor)
+            rows = plan.n_sub * (ks - k) - 1
+            sensor = imu.step_sensor_errors(var, rows)
+            instability = imu.step_instability(rows) if rec.instability is not None and sensor is not None else None
+            rec.write(ks // re, raw_rec.head(r), reset, sensor, instability)
         k += n
     return from_lanes(st.PX, B)[:, :n_x].copy()

@@ -51,7 +51,7 @@ def tasks_in_flight(n_workers: int) -> int:
 
 def bytes_per_run(plan: Plan) -> int:
     """Bytes of the recorded histories of one run (what a task returns per run)."""
-    lengths = axis_lengths(plan.n_records, plan.n_meas, plan.layout.n)
+    lengths = axis_lengths(plan.n_records, plan.n_meas, plan.layout.n, plan.layout.n_calibration)
     total = 0
     for a in recorded(plan.kind):
         total += math.prod(lengths[ax] for ax in a.axes)

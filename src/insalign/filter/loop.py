@@ -69,6 +69,19 @@ class FilterModel(NamedTuple):
     #: first state index of the accelerometer / gyro scale factors (−1: not estimated)
     sa: int
     sg: int
+    #: M column of the first instability state (``turn_on_plus_instability``), 0: none (the
+    #: Gauss–Markov columns, if any, are the bias and drift's)
+    gm0: int
+    feedback: Feedback
+
+
+class Feedback(NamedTuple):
+    """What the EKF's reset does besides the velocity and attitude (:func:`insalign.filter.phases.ekf_reset_lanes`)."""
+
+    cal: np.ndarray           #: (n_cal,) int: the state of each calibration component (StateLayout.calibration_states)
+    c0: int                   #: first second-order state, −1: none
+    f_ned: np.ndarray         #: (3,) −g_NED, m/s² (the specific force c is made of)
+    jacobian: bool            #: ``filter.reset_covariance: jacobian``
 
 
 class Sensors(NamedTuple):
@@ -92,7 +105,7 @@ class Lanes(NamedTuple):
     C_first: np.ndarray       #: (nb, 3, 3, W) the first estimate (TRIAD attitude)
     v: np.ndarray             #: (nb, 3, W)
     PX: np.ndarray            #: (nb, N + 1, N, W)
-    calib: np.ndarray         #: (nb, 6, W) accumulated [Σ∇̂ | Σε̂] (state order)
+    calib: np.ndarray         #: (nb, n_cal, W) accumulated [Σ∇̂ | Σε̂ (| Σŝ_a | Σŝ_g)] (state order)
 
 
 class Records(NamedTuple):
@@ -161,6 +174,8 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
         work = np.empty((m, 2 * m, W))
         nu = np.empty((m, W))
         z = np.empty((m, W))
+        E = np.empty((6, 3, W))
+        Gw = np.empty((6, N, W))
         T = sens.T
         for blk in range(st.q.shape[0]):
             b0 = blk * W
@@ -169,7 +184,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
             r_i = 0
             if first_estimate:                                 # linearise once, at the TRIAD attitude
                 if general:
-                    ph.transition_rows_gm(st.C_first[blk], fm.Gammas, M, W)
+                    ph.transition_rows_gm(st.C_first[blk], fm.Gamma, fm.Gammas, M, fm.gm0, W)
                 else:
                     ph.transition_rows(st.C_first[blk], fm.Gamma, M, W)
             for i in range(n):
@@ -183,7 +198,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                     ph.hold_attitude(C, Cm, W)
                 elif not first_estimate:
                     if general:
-                        ph.transition_rows_gm(C, fm.Gammas, M, W)
+                        ph.transition_rows_gm(C, fm.Gamma, fm.Gammas, M, fm.gm0, W)
                     else:
                         ph.transition_rows(C, fm.Gamma, M, W)
                 if general:                                    # Φ = Φ' diag(scale): decay, then Φ'
@@ -192,7 +207,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                 if midpoint:
                     ph.mid_attitude(Cm, C, W)
                     if general:
-                        ph.transition_rows_gm(Cm, fm.Gammas, M, W)
+                        ph.transition_rows_gm(Cm, fm.Gamma, fm.Gammas, M, fm.gm0, W)
                     else:
                         ph.transition_rows(Cm, fm.Gamma, M, W)
                 if scale_factors:
@@ -216,7 +231,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                     ph.record_post(rec, r_i, b0, nb, PX, nu, S, N)
                 # reset
                 if ekf and k % fm.reset_every == 0:
-                    ph.ekf_reset(PX, v, q, C, calib, phi, r4, fm.zupt, W, N)
+                    ph.ekf_reset(PX, v, q, C, calib, phi, r4, fm.zupt, fm.feedback, E, Gw, W, N)
                 if record:
                     ph.record_reset(rec, r_i, b0, nb, q, calib)
                     r_i += 1

@@ -11,8 +11,8 @@ import numpy as np
 from numba import literally
 
 from insalign.core.jit import kernel
-from insalign.core.schema import N_CALIB
-from insalign.core.states import N_NAV, PSI, SENSOR, V
+from insalign.core.states import N_NAV, PSI, V
+from insalign.physics.error_model import reset_covariance_lanes, reset_covariance_lanes_numpy
 from insalign.physics.strapdown import reset_lanes, reset_lanes_numpy
 
 
@@ -42,7 +42,7 @@ def record_prior_lanes(rec, r_i, b0, nb, PX, q, v, calib, N):
             rec.q[b0 + w, r_i, s] = q[s, w]
         for s in range(3):
             rec.v[b0 + w, r_i, s] = v[s, w]
-        for s in range(N_CALIB):
+        for s in range(calib.shape[0]):
             rec.calib[b0 + w, r_i, s] = calib[s, w]
 
 
@@ -79,7 +79,7 @@ def record_reset_lanes(rec, r_i, b0, nb, q, calib):
     for w in range(nb):
         for s in range(4):
             rec.q_post[b0 + w, r_i, s] = q[s, w]
-        for s in range(N_CALIB):
+        for s in range(calib.shape[0]):
             rec.calib_post[b0 + w, r_i, s] = calib[s, w]
 
 
@@ -89,9 +89,12 @@ def record_reset_lanes_numpy(rec, r_i, b0, nb, q, calib):
 
 
 @kernel
-def ekf_reset_lanes(PX, v, q, C, calib, phi, r4, zupt, W, N):
+def ekf_reset_lanes(PX, v, q, C, calib, phi, r4, zupt, fb, E, Gw, W, N):
     """The EKF's reset after an update: the velocity (``V ← V − ΔV̂``, or zero with ``zupt``), the
-    attitude (``D ← exp([ψ̂×]) D``), the accumulated calibration (``Σ ← Σ + [∇̂ | ε̂]``), x̂ ← 0."""
+    attitude (``D ← exp([ψ̂×]) D``), the accumulated calibration (``Σ ← Σ + x̂`` of the states
+    ``fb.cal``: [∇̂ | ε̂ (| ŝ_a | ŝ_g)]), and x̂ ← 0 for these; the second-order terms move to the
+    new attitude and, with ``fb.jacobian``, P ← G P Gᵀ (:func:`insalign.physics.error_model.reset_jacobian`).
+    The instability states keep their estimate (it decays with the model). fb: :class:`Feedback`."""
     literally(N)
     if not zupt:
         for s in range(3):
@@ -100,25 +103,32 @@ def ekf_reset_lanes(PX, v, q, C, calib, phi, r4, zupt, W, N):
     for s in range(3):
         for w in range(W):
             phi[s, w] = PX[N, N_NAV - 3 + s, w]
+    if fb.c0 >= 0 or fb.jacobian:
+        reset_covariance_lanes(PX, phi, fb.c0, fb.f_ned, fb.jacobian, E, Gw, W, N)
     reset_lanes(phi, q, C, r4, W)
     if zupt:
         for s in range(3):
             for w in range(W):
                 v[s, w] = 0.0
-    for s in range(N_CALIB):
+    for s in range(fb.cal.shape[0]):
+        j = fb.cal[s]
         for w in range(W):
-            calib[s, w] = calib[s, w] + PX[N, N_NAV + s, w]
-    for s in range(N):
+            calib[s, w] = calib[s, w] + PX[N, j, w]
+            PX[N, j, w] = 0.0
+    for s in range(N_NAV):
         for w in range(W):
             PX[N, s, w] = 0.0
 
 
-def ekf_reset_lanes_numpy(PX, v, q, C, calib, phi, r4, zupt, W, N):
+def ekf_reset_lanes_numpy(PX, v, q, C, calib, phi, r4, zupt, fb, E, Gw, W, N):
     if not zupt:
         v -= PX[N, V]
     phi[...] = PX[N, PSI]
+    if fb.c0 >= 0 or fb.jacobian:
+        reset_covariance_lanes_numpy(PX, phi, fb.c0, fb.f_ned, fb.jacobian, E, Gw, W, N)
     reset_lanes_numpy(phi, q, C, r4, W)
     if zupt:
         v[...] = 0.0
-    calib += PX[N, SENSOR]
-    PX[N] = 0.0
+    calib += PX[N, fb.cal]
+    PX[N, fb.cal] = 0.0
+    PX[N, :N_NAV] = 0.0

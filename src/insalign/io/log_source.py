@@ -92,6 +92,13 @@ class RecordedImu(ImuSource):
         idx = self._chunk0 + np.asarray(rows) % variation.shape[1]
         return self._history[None, np.atleast_1d(idx)]
 
+    def step_instability(self, rows) -> np.ndarray | None:
+        """A recording does not split its errors into turn-on bias and instability."""
+        return None
+
+    def current_instability(self) -> np.ndarray:
+        return np.zeros((1, 6))
+
     def current_sensor_errors(self) -> np.ndarray:
         if self._history is None:
             return self.sensor_errors()

@@ -50,7 +50,7 @@ def layout(a, plan: Plan, compression: str | None) -> tuple[tuple[int, ...], tup
     ``compression='gzip'``. Shared by the writer and the workers' :func:`encode_batch`.
     """
     N, K = plan.scenario.monte_carlo.runs, plan.n_records
-    full = shape(a, N, K, plan.n_meas, plan.layout.n)
+    full = shape(a, N, K, plan.n_meas, plan.layout.n, plan.layout.n_calibration)
     chunks = (min(N, RUN_CHUNK),) + tuple(min(n, RECORD_CHUNK) if ax == "record" else n
                                           for ax, n in zip(a.axes, full[1:], strict=True))
     return full, chunks, compression == "gzip" and "record" in a.axes

@@ -40,11 +40,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import literally
 from scipy.linalg import expm
 
 from insalign.core.jit import kernel
 from insalign.core.rotations import quat_conjugate, quat_from_C, quat_multiply, rotvec_from_quat, skew
-from insalign.core.states import ACCEL_SCALE, BIAS, DRIFT, GYRO_SCALE, LAYOUT, N_NAV, PSI, SECOND_ORDER, StateLayout, V
+from insalign.core.states import (
+    ACCEL_INSTABILITY,
+    ACCEL_SCALE,
+    BIAS,
+    DRIFT,
+    GYRO_SCALE,
+    LAYOUT,
+    N_NAV,
+    PSI,
+    SECOND_ORDER,
+    StateLayout,
+    V,
+)
 
 
 def navigation_block(earth_rate_ned: np.ndarray, gravity_ned: np.ndarray) -> np.ndarray:
@@ -69,25 +82,36 @@ def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, layout: StateLay
                   bias_rate_rps=None, f_body=None, w_body=None) -> np.ndarray:
     """Continuous-time F (n×n, or (..., n, n) for a batch of DCMs) of the layout's states.
 
-    ``bias_rate_rps`` (6,): 1/τ of first-order Gauss–Markov sensor states ``[∇ | ε]``
-    (``filter.bias_model: gauss_markov``), put on F's sensor diagonal as −1/τ; None (or 0): random
-    constants.
+    ``bias_rate_rps`` (6,): 1/τ of the layout's first-order Gauss–Markov sensor states
+    (:func:`gauss_markov_first`: ``[∇ | ε]`` with ``filter.bias_model: gauss_markov``, the
+    instability states beside them with ``turn_on_plus_instability``), put on F's diagonal as
+    −1/τ; None (or 0): random constants. The instability states enter [ΔV̇, ψ̇] as the turn-on
+    bias does, through ``B(D)``.
     """
     C = np.asarray(C_ned_from_body)
     n = layout.n
     F = np.zeros(C.shape[:-2] + (n, n))
     F[..., :N_NAV, :N_NAV] = navigation_block(earth_rate_ned, gravity_ned)
     F[..., :N_NAV, N_NAV:DRIFT.stop] = sensor_block(C)
+    gm0 = gauss_markov_first(layout)
+    if gm0 != N_NAV:
+        F[..., :N_NAV, gm0:gm0 + 6] = sensor_block(C)
     if layout.has(SECOND_ORDER):
         F[..., V, layout.slice(SECOND_ORDER)] = np.eye(3)
     if bias_rate_rps is not None:
-        i = np.arange(N_NAV, DRIFT.stop)
+        i = np.arange(gm0, gm0 + 6)
         F[..., i, i] = -np.asarray(bias_rate_rps, float)
     if layout.has(ACCEL_SCALE):
         f_b, w_b = _sensed_default(C, gravity_ned, earth_rate_ned, f_body, w_body)
         F[..., V, layout.slice(ACCEL_SCALE)] = C * f_b[..., None, :]          # D diag(f_b)
         F[..., PSI, layout.slice(GYRO_SCALE)] = -C * w_b[..., None, :]       # −D diag(ω_b)
     return F
+
+
+def gauss_markov_first(layout: StateLayout) -> int:
+    """State index of the first Gauss–Markov sensor state when the model has them: the instability
+    group's (``turn_on_plus_instability``), else ∇_x (``gauss_markov`` makes ∇, ε themselves decay)."""
+    return layout.slice(ACCEL_INSTABILITY).start if layout.has(ACCEL_INSTABILITY) else N_NAV
 
 
 def _sensed_default(C, gravity_ned, earth_rate_ned, f_body, w_body):
@@ -109,8 +133,9 @@ class Discretisation:
     Phi_A: np.ndarray
     Gamma: np.ndarray
     layout: StateLayout = LAYOUT
-    #: Gauss–Markov sensor states (``bias_rate_rps`` given): decay ``φ_j = e^{−T/τ_j}`` (6,) and
-    #: per sensor column j ``Γ_j = ∫_0^T e^{A (T−s)} e^{−s/τ_j} ds`` (6, 6, 6); None: random constants
+    #: Gauss–Markov sensor states (``bias_rate_rps`` given; the six from :func:`gauss_markov_first`):
+    #: decay ``φ_j = e^{−T/τ_j}`` (6,) and per sensor column j ``Γ_j = ∫_0^T e^{A (T−s)} e^{−s/τ_j} ds``
+    #: (6, 6, 6); None: random constants
     decay: np.ndarray | None = None
     Gammas: np.ndarray | None = None
 
@@ -177,23 +202,28 @@ class Discretisation:
 
     def _transition_gauss_markov(self, C: np.ndarray) -> np.ndarray:
         n = self.layout.n
+        gm0 = gauss_markov_first(self.layout)
         out = np.zeros(C.shape[:-2] + (n, n))
         out[..., N_NAV:, N_NAV:] = np.eye(n - N_NAV)
         out[..., :N_NAV, N_NAV:] = self.constant_rows()
         out[..., :N_NAV, :N_NAV] = self.Phi_A
         B = sensor_block(C)                                        # (..., 6, 6)
+        if gm0 != N_NAV:                                           # the turn-on bias: random constants
+            out[..., :N_NAV, N_NAV:DRIFT.stop] = self.Gamma @ B
         for j in range(DRIFT.stop - N_NAV):
-            out[..., :N_NAV, N_NAV + j] = (self.Gammas[j] @ B[..., :, j, None])[..., 0]
-            out[..., N_NAV + j, N_NAV + j] = self.decay[j]
+            out[..., :N_NAV, gm0 + j] = (self.Gammas[j] @ B[..., :, j, None])[..., 0]
+            out[..., gm0 + j, gm0 + j] = self.decay[j]
         return out
 
     def predict_factors(self) -> tuple[np.ndarray, np.ndarray]:
         """For the compiled predict with Gauss–Markov states: ``Φ = Φ' Λ̃`` with
-        ``Λ̃ = diag(1, …, 1, φ, 1, …)`` (n,: φ on ∇, ε) and ``Φ' = [[Φ_A, M Λ⁻¹], [0, I]]`` — the
-        random-constant structure — whose M comes from the per-column ``Γ_j/φ_j`` (6, 6, 6)
-        returned here (the constant columns of c are unchanged: their scale is 1)."""
+        ``Λ̃ = diag(1, …, 1, φ, 1, …)`` (n,: φ on the Gauss–Markov states) and
+        ``Φ' = [[Φ_A, M Λ⁻¹], [0, I]]`` — the random-constant structure — whose M comes from the
+        per-column ``Γ_j/φ_j`` (6, 6, 6) returned here (the constant columns are unchanged: their
+        scale is 1)."""
         scale = np.ones(self.layout.n)
-        scale[N_NAV:DRIFT.stop] = self.decay
+        gm0 = gauss_markov_first(self.layout)
+        scale[gm0:gm0 + 6] = self.decay
         return scale, self.Gammas / self.decay[:, None, None]
 
 
@@ -228,6 +258,96 @@ def second_order_moments(P_psi: np.ndarray, f_ned: np.ndarray) -> tuple[np.ndarr
     return mean, 2.0 * cross
 
 
+def reset_jacobian(psi_hat: np.ndarray, f_ned: np.ndarray, n: int, c0: int = -1, attitude: bool = False) -> np.ndarray:
+    """G (..., n, n) of the EKF's reset ``D ← exp([ψ̂×]) D`` for the estimated misalignment ψ̂ (..., 3),
+    rad: the new error state is ``G`` times the old one, ``P ← G P Gᵀ``.
+
+    * ``attitude``: Ψ' = Ψ − ψ̂ + ½ ψ̂ × Ψ (BCH, with D_p = exp(−[Ψ×]) D_t), so the residual
+      ψ' = (I + ½[ψ̂×]) δψ (``filter.reset_covariance: jacobian``).
+    * c at ``c0`` (≥ 0, ``filter.second_order``): the second-order term is defined at the INS's
+      attitude, so the reset moves it: with Ψ = ψ̂ + δψ, ``c' = c(δψ) = c − c(ψ̂) − L(ψ̂) δψ``
+      exactly (c quadratic), ``L = ∂c/∂Ψ(ψ̂) = ½(ψ̂ fᵀ + (ψ̂·f) I − 2 f ψ̂ᵀ)`` (f = −g_NED); the
+      estimate moves by −c(ψ̂) (:func:`second_order_term`). Always applied with the c states.
+    """
+    psi = np.asarray(psi_hat, float)
+    f = np.asarray(f_ned, float)
+    G = np.broadcast_to(np.eye(n), psi.shape[:-1] + (n, n)).copy()
+    if attitude:
+        G[..., PSI, PSI] += 0.5 * skew(psi)
+    if c0 >= 0:
+        pf = psi @ f
+        L = 0.5 * (psi[..., :, None] * f[None, :] + pf[..., None, None] * np.eye(3) - 2.0 * f[:, None] * psi[..., None, :])
+        G[..., c0:c0 + 3, PSI] -= L
+    return G
+
+
+@kernel
+def reset_covariance_lanes(PX, psi, c0, f, jac, E, Gw, W, N):
+    """:func:`reset_jacobian` applied for W runs: ``P ← G P Gᵀ`` and ``ĉ ← ĉ − c(ψ̂)``; PX (N + 1, N, W)
+    in place, psi (3, W) the ψ̂ of the reset, f (3,) = −g_NED; G − I is non-zero only in the ψ
+    columns of the rows of ψ (``jac``) and of c (c0 ≥ 0), held in E (6, 3, W); Gw (6, N, W) work."""
+    literally(N)
+    f0, f1, f2 = f[0], f[1], f[2]
+    for w in range(W):
+        p0, p1, p2 = psi[0, w], psi[1, w], psi[2, w]
+        h = 0.5 if jac else 0.0
+        E[0, 0, w], E[0, 1, w], E[0, 2, w] = 0.0, -h * p2, h * p1
+        E[1, 0, w], E[1, 1, w], E[1, 2, w] = h * p2, 0.0, -h * p0
+        E[2, 0, w], E[2, 1, w], E[2, 2, w] = -h * p1, h * p0, 0.0
+        pf = p0 * f0 + p1 * f1 + p2 * f2
+        pv = (p0, p1, p2)
+        fv = (f0, f1, f2)
+        for i in range(3):
+            for k in range(3):
+                lik = 0.5 * (pv[i] * fv[k] - 2.0 * fv[i] * pv[k])
+                if i == k:
+                    lik += 0.5 * pf
+                E[3 + i, k, w] = -lik if c0 >= 0 else 0.0
+        if c0 >= 0:                                  # the estimate: ĉ −= ½(ψ̂ (ψ̂·f) − f |ψ̂|²)
+            pp = p0 * p0 + p1 * p1 + p2 * p2
+            PX[N, c0, w] -= 0.5 * (p0 * pf - f0 * pp)
+            PX[N, c0 + 1, w] -= 0.5 * (p1 * pf - f1 * pp)
+            PX[N, c0 + 2, w] -= 0.5 * (p2 * pf - f2 * pp)
+    nr = 6 if c0 >= 0 else 3
+    # rows: G P (the rows of ψ and c gain E times the old ψ rows)
+    for r in range(nr):
+        for col in range(N):
+            for w in range(W):
+                Gw[r, col, w] = E[r, 0, w] * PX[3, col, w] + E[r, 1, w] * PX[4, col, w] + E[r, 2, w] * PX[5, col, w]
+    for r in range(nr):
+        row = 3 + r if r < 3 else c0 + r - 3
+        for col in range(N):
+            for w in range(W):
+                PX[row, col, w] += Gw[r, col, w]
+    # columns: (G P) Gᵀ
+    for r in range(nr):
+        for row in range(N):
+            for w in range(W):
+                Gw[r, row, w] = PX[row, 3, w] * E[r, 0, w] + PX[row, 4, w] * E[r, 1, w] + PX[row, 5, w] * E[r, 2, w]
+    for r in range(nr):
+        col = 3 + r if r < 3 else c0 + r - 3
+        for row in range(N):
+            for w in range(W):
+                PX[row, col, w] += Gw[r, row, w]
+    for r in range(N):
+        for k in range(r + 1, N):
+            for w in range(W):
+                s = 0.5 * (PX[r, k, w] + PX[k, r, w])
+                PX[r, k, w] = s
+                PX[k, r, w] = s
+
+
+def reset_covariance_lanes_numpy(PX, psi, c0, f, jac, E, Gw, W, N):
+    """Plain twin of :func:`reset_covariance_lanes`: G from :func:`reset_jacobian`, ``G P Gᵀ``."""
+    ps = np.ascontiguousarray(psi.T)                                       # (W, 3)
+    G = reset_jacobian(ps, f, N, c0, bool(jac))
+    P = np.moveaxis(PX[:N], -1, 0)
+    P = G @ P @ np.swapaxes(G, -1, -2)
+    PX[:N] = np.moveaxis(0.5 * (P + np.swapaxes(P, -1, -2)), 0, -1)
+    if c0 >= 0:
+        PX[N, c0:c0 + 3] -= second_order_term(ps, f).T
+
+
 def misalignment(attitude_ins: np.ndarray, q_ned_from_body_true: np.ndarray) -> np.ndarray:
     """Ψ (rad, NED) of a computed attitude, shape (..., 3): ``D_p^b D_b^t = exp(−[Ψ×])``
     (the exact rotation vector; ``≈ I − [Ψ×]`` for small Ψ).
@@ -242,11 +362,16 @@ def misalignment(attitude_ins: np.ndarray, q_ned_from_body_true: np.ndarray) -> 
 
 
 @kernel
-def transition_rows_gm_lanes(C, Gammas, M, W):
+def transition_rows_gm_lanes(C, Gamma, Gammas, M, gm0, W):
     """:func:`transition_rows_lanes` with one Γ per sensor column j (Gauss–Markov sensor states):
-    ``M[:, j] = Γ_j B(D)[:, j]`` for the attitudes C (3, 3, W); Gammas (6, 6, 6) as from
-    :meth:`Discretisation.predict_factors` (column j scaled by 1/φ_j). M[3:6, 0:3] is left as the
-    caller's zeros (Γ_j[3:6, 0:3] = 0)."""
+    ``M[:, gm0 + j] = Γ_j B(D)[:, j]`` for the attitudes C (3, 3, W); Gammas (6, 6, 6) as from
+    :meth:`Discretisation.predict_factors` (column j scaled by 1/φ_j). gm0 = 0: the bias and drift
+    columns themselves decay (``gauss_markov``); gm0 > 0 (``turn_on_plus_instability``): the
+    columns 0…5 (turn-on bias, random constants) are ``Γ B(D)`` and the instability's follow at
+    gm0 (= its first state − 6). Rows 3…5 of the accelerometer columns are left as the caller's
+    zeros (Γ_j[3:6, 0:3] = 0)."""
+    if gm0 > 0:
+        transition_rows_lanes(C, Gamma, M, W)
     for bi in range(2):
         for bj in range(2):
             if bi == 1 and bj == 0:
@@ -259,7 +384,7 @@ def transition_rows_gm_lanes(C, Gammas, M, W):
                     g1 = sg * Gammas[j, 3 * bi + rr, 3 * bj + 1]
                     g2 = sg * Gammas[j, 3 * bi + rr, 3 * bj + 2]
                     for w in range(W):
-                        M[3 * bi + rr, j, w] = g0 * C[0, c, w] + g1 * C[1, c, w] + g2 * C[2, c, w]
+                        M[3 * bi + rr, gm0 + j, w] = g0 * C[0, c, w] + g1 * C[1, c, w] + g2 * C[2, c, w]
 
 
 @kernel
@@ -319,11 +444,13 @@ def transition_rows_lanes_numpy(C, Gamma, M, W):
     M[:, 0:6] = np.moveaxis(GB, 0, -1)
 
 
-def transition_rows_gm_lanes_numpy(C, Gammas, M, W):
-    """Plain twin of :func:`transition_rows_gm_lanes`: column j of ``Γ_j B(D)``."""
+def transition_rows_gm_lanes_numpy(C, Gamma, Gammas, M, gm0, W):
+    """Plain twin of :func:`transition_rows_gm_lanes`: column j of ``Γ_j B(D)`` (after ``Γ B(D)``)."""
     B = sensor_block(np.ascontiguousarray(np.moveaxis(C, -1, 0)))    # (W, 6, 6)
+    if gm0 > 0:
+        M[:, 0:6] = np.moveaxis(Gamma @ B, 0, -1)
     for j in range(6):
-        M[:, j] = np.moveaxis(Gammas[j] @ B[:, :, j, None], 0, -1)[:, 0]
+        M[:, gm0 + j] = np.moveaxis(Gammas[j] @ B[:, :, j, None], 0, -1)[:, 0]
 
 
 def scale_states_lanes_numpy(PX, scale, W):

@@ -28,7 +28,7 @@ import numpy as np
 
 from insalign.core.jit import kernel
 from insalign.core.rotations import quat_from_C
-from insalign.core.states import CAL_BIAS, CAL_DRIFT
+from insalign.core.states import CAL_ACCEL_SCALE, CAL_BIAS, CAL_DRIFT, CAL_GYRO_SCALE
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.motion import sensed_rates
 
@@ -180,6 +180,15 @@ class ImuSimulator(ImuSource):
         last :meth:`variation` (or :meth:`increments`) call; None when the errors are constant."""
         return None if variation is None else self.sensor_errors(variation[:, rows])
 
+    def step_instability(self, rows) -> np.ndarray | None:
+        """The Gauss–Markov part ``[ε_GM | ∇_GM]`` (B, r, 6) of :meth:`step_sensor_errors` at the same
+        ``rows`` of the last chunk; None without a bias walk."""
+        return None if self.walk is None else self.walk.last_gm[:, rows]
+
+    def current_instability(self) -> np.ndarray:
+        """The Gauss–Markov part (B, 6) of :meth:`current_sensor_errors`."""
+        return np.zeros((self.n_runs, 6)) if self.walk is None else self.walk.gm.copy()
+
     def current_sensor_errors(self) -> np.ndarray:
         """:meth:`sensor_errors` (B, 6) of the last sample drawn (before any: the initial state)."""
         if self.walk is None:
@@ -292,6 +301,7 @@ class BiasWalk:
         for b, g in enumerate(self.generators):
             g.standard_normal((n, 12), out=w[b])
         out = np.empty((B, n, 6))
+        self.last_gm = np.empty((B, n, 6))                 #: the Gauss–Markov part of the chunk
         for ch in range(6):
             # y_j = c w_j + φ y_{j−1}: lfilter's recursion with the carried state zi = φ y_prev
             gm, _ = lfilter([1.0], [1.0, -self.phi[ch]], self.c[ch] * w[:, :, ch], axis=1,
@@ -299,6 +309,7 @@ class BiasWalk:
             rw, _ = lfilter([1.0], [1.0, -1.0], self.k[ch] * w[:, :, 6 + ch], axis=1, zi=self.rw[:, ch, None])
             self.gm[:, ch], self.rw[:, ch] = gm[:, -1], rw[:, -1]
             out[:, :, ch] = gm + rw
+            self.last_gm[:, :, ch] = gm
         return out
 
 
@@ -386,20 +397,28 @@ def increments_lanes_numpy(raw, row0, b0, nb, sigma, mean, var, T, a, f, W):
 
 @kernel
 def compensate_lanes(a, f, calib, T, W):
-    """Sensor compensation with the EKF's accumulated calibration ``calib = [Σ∇̂ | Σε̂]`` (6, W)
-    (state order, m/s², rad/s): ``α ← α − Σε̂ T``, ``Δβ ← Δβ − Σ∇̂ T`` for the step's four samples
+    """Sensor compensation with the EKF's accumulated calibration ``calib = [Σ∇̂ | Σε̂ (| Σŝ_a | Σŝ_g)]``
+    (6 or 12, W) (state order, m/s², rad/s, 1): the inverse of the sensor model ``x̃ = (1 + s) x + b``,
+    ``α ← (α − Σε̂ T)/(1 + Σŝ_g)``, ``Δβ ← (Δβ − Σ∇̂ T)/(1 + Σŝ_a)``, for the step's four samples
     a, f (4, 3, W) in place."""
+    scaled = calib.shape[0] > 6
     for s in range(4):
         for c in range(3):
             for w in range(W):
                 a[s, c, w] = a[s, c, w] - calib[3 + c, w] * T
                 f[s, c, w] = f[s, c, w] - calib[c, w] * T
+                if scaled:
+                    a[s, c, w] = a[s, c, w] / (1.0 + calib[9 + c, w])
+                    f[s, c, w] = f[s, c, w] / (1.0 + calib[6 + c, w])
 
 
 def compensate_lanes_numpy(a, f, calib, T, W):
     """Plain twin of :func:`compensate_lanes`."""
     a -= (calib[CAL_DRIFT] * T)[None]
     f -= (calib[CAL_BIAS] * T)[None]
+    if calib.shape[0] > 6:
+        a /= 1.0 + calib[CAL_GYRO_SCALE][None]
+        f /= 1.0 + calib[CAL_ACCEL_SCALE][None]
 
 
 @kernel

@@ -107,6 +107,16 @@ class ImuSource(Protocol):
         (its return value); None when the errors are constant (or unknown)."""
         ...
 
+    def step_instability(self, rows) -> np.ndarray | None:
+        """(B, r, 6) the bias-instability (Gauss–Markov) part ``[ε_GM | ∇_GM]`` of
+        :meth:`step_sensor_errors` at the same rows; None when unknown (a recording: the engine then
+        counts the whole error as turn-on bias)."""
+        ...
+
+    def current_instability(self) -> np.ndarray:
+        """(B, 6) the Gauss–Markov part of :meth:`current_sensor_errors` (zeros when unknown)."""
+        ...
+
     def current_sensor_errors(self) -> np.ndarray:
         """(B, 6) the true total sensor errors ``[ε | ∇]`` (rad/s, m/s²) at the last sample drawn
         (before any: the initial state). The engine asks only when :attr:`has_truth` and

@@ -263,36 +263,59 @@ def van_loan(F: np.ndarray, Qc: np.ndarray, T: float) -> tuple[np.ndarray, np.nd
     return Phi, 0.5 * (Qd + Qd.T)
 
 
+#: The sensor-state models of ``filter.bias_model`` whose Gauss–Markov part is a state (the rates of
+#: :func:`bias_rates_rps` are then not zero).
+GAUSS_MARKOV_MODELS = ("gauss_markov", "turn_on_plus_instability")
+
+
 def bias_rates_rps(spec: SensorSpec, model: str) -> np.ndarray:
-    """1/τ_c of the filter's sensor states in *state* order ``[∇ x, y, z | ε x, y, z]`` (1/s):
-    0 for ``random_constant`` (and for channels without a Gauss–Markov term)."""
-    rate = np.where(np.isfinite(spec.gm_tau_s), 1.0 / spec.gm_tau_s, 0.0) if model == "gauss_markov" else np.zeros(6)
+    """1/τ_c of the filter's Gauss–Markov sensor states in *state* order ``[x, y, z (accel) | x, y,
+    z (gyro)]`` (1/s): those of ∇, ε with ``gauss_markov``, of the instability states beside them
+    with ``turn_on_plus_instability``; 0 for ``random_constant`` (and for channels without a
+    Gauss–Markov term)."""
+    gm = model in GAUSS_MARKOV_MODELS
+    rate = np.where(np.isfinite(spec.gm_tau_s), 1.0 / spec.gm_tau_s, 0.0) if gm else np.zeros(6)
     return np.concatenate([rate[3:6], rate[0:3]])
 
 
-def sensor_driving_density(spec: SensorSpec, model: str) -> np.ndarray:
-    """Spectral density of the sensor states' driving noise in state order ``[∇ | ε]`` (SI²/s):
-    the rate random walk K², plus 2σ_GM²/τ_c for ``gauss_markov``. (A GM plus a random walk in
-    one state is a first-order approximation: exact needs two states per axis.)"""
-    q = spec.rrw**2
-    if model == "gauss_markov":
-        q = q + np.where(np.isfinite(spec.gm_tau_s), 2.0 * spec.gm_sigma**2 / spec.gm_tau_s, 0.0)
+def instability_driving_density(spec: SensorSpec) -> np.ndarray:
+    """2σ_GM²/τ_c (SI²/s) per channel in state order ``[accel | gyro]``: what keeps a first-order
+    Gauss–Markov state at its stationary σ_GM."""
+    q = np.where(np.isfinite(spec.gm_tau_s), 2.0 * spec.gm_sigma**2 / spec.gm_tau_s, 0.0)
     return np.concatenate([q[3:6], q[0:3]])
 
 
-def continuous_noise(spec: SensorSpec, C_ned_from_body: np.ndarray, model: str) -> np.ndarray:
-    """``G Q Gᵀ`` (12×12, state order) of the INS error model: the white accelerometer and gyro
-    noise enter through ``G = blockdiag(D_p^b, −D_p^b)`` into [ΔV̇, ψ̇]; the sensor states are
-    driven by :func:`sensor_driving_density`."""
+def sensor_driving_density(spec: SensorSpec, model: str) -> np.ndarray:
+    """Spectral density of the driving noise of ∇, ε in state order ``[∇ | ε]`` (SI²/s): the rate
+    random walk K², plus 2σ_GM²/τ_c for ``gauss_markov`` (a GM plus a random walk in one state is a
+    first-order approximation). With ``turn_on_plus_instability`` the instability is a state of its
+    own (:func:`instability_driving_density`) and ∇, ε (the turn-on bias) carry the walk alone."""
+    q = spec.rrw**2
+    q = np.concatenate([q[3:6], q[0:3]])
+    if model == "gauss_markov":
+        q = q + instability_driving_density(spec)
+    return q
+
+
+def continuous_noise(spec: SensorSpec, C_ned_from_body: np.ndarray, model: str, n: int = 12,
+                     instability: slice | None = None) -> np.ndarray:
+    """``G Q Gᵀ`` (n×n, state order; the first 12 the assignment's) of the INS error model: the
+    white accelerometer and gyro noise enter through ``G = blockdiag(D_p^b, −D_p^b)`` into
+    [ΔV̇, ψ̇]; ∇, ε are driven by :func:`sensor_driving_density`, and the instability states at
+    ``instability`` (six, ``[accel | gyro]``) by :func:`instability_driving_density`. States past
+    the 12 otherwise (c, scale factors) are random constants: zero rows."""
     D = np.asarray(C_ned_from_body, float)
-    Q = np.zeros((12, 12))
+    Q = np.zeros((n, n))
     Q[0:3, 0:3] = D @ np.diag(spec.white[3:6] ** 2) @ D.T
     Q[3:6, 3:6] = D @ np.diag(spec.white[0:3] ** 2) @ D.T
     Q[6:12, 6:12] = np.diag(sensor_driving_density(spec, model))
+    if instability is not None:
+        Q[instability, instability] = np.diag(instability_driving_density(spec))
     return Q
 
 
-def process_noise(spec: SensorSpec, F: np.ndarray, C_ned_from_body: np.ndarray, T: float, model: str) -> np.ndarray:
-    """Q_d (12×12) per filter step T by :func:`van_loan` of F (with the model's −1/τ terms) and
-    :func:`continuous_noise` at the attitude ``C_ned_from_body``."""
-    return van_loan(F, continuous_noise(spec, C_ned_from_body, model), T)[1]
+def process_noise(spec: SensorSpec, F: np.ndarray, C_ned_from_body: np.ndarray, T: float, model: str,
+                  instability: slice | None = None) -> np.ndarray:
+    """Q_d (n×n, F's size) per filter step T by :func:`van_loan` of F (with the model's −1/τ terms)
+    and :func:`continuous_noise` at the attitude ``C_ned_from_body``."""
+    return van_loan(F, continuous_noise(spec, C_ned_from_body, model, F.shape[-1], instability), T)[1]

@@ -326,39 +326,33 @@ class Filter(_Strict):
     velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement, m/s")
     p0: Annotated[P0Sigmas, BeforeValidator(lambda v: {"from": v} if isinstance(v, str) else v)] = P0Sigmas()
     qd: Annotated[QdSigmas, BeforeValidator(_qd_source)] = QdSigmas()
-    bias_model: Literal["random_constant", "gauss_markov"] = Field(
-        "random_constant", description="sensor states: random constants, or first-order Gauss–Markov with the "
-                                       "IMU spec's correlation times (adds −1/τ to F)")
+    bias_model: Literal["random_constant", "gauss_markov", "turn_on_plus_instability"] = Field(
+        "random_constant", description="sensor states: random constants; first-order Gauss–Markov with the "
+                                       "IMU spec's correlation times (adds −1/τ to F); or turn_on_plus_instability: "
+                                       "both, the turn-on bias a random constant and the instability a Gauss–Markov "
+                                       "state of its own per axis (6 more states, σ and τ from the IMU spec)")
+    reset_covariance: Literal["none", "jacobian"] = Field(
+        "none", description="EKF: after a reset keep P (none), or map it through the reset's Jacobian "
+                            "P ← G P Gᵀ (the attitude's I + ½[ψ̂×], and the second-order terms' dependence on ψ)")
     jacobian: Literal["current", "first_estimate"] = Field(
         "current", description="attitude Φ's B(D) is evaluated at: the current INS attitude (assignment) or the "
                                "first estimate (TRIAD) for the whole run (keeps the EKF consistent)")
     second_order: bool = Field(
         False, description="add the states c = ½[Ψ×]²(−g_NED) (c_N, c_E, c_D): the second-order specific-force "
-                           "term of a large misalignment, a random constant entering ΔV̇ (LKF only)")
+                           "term of a large misalignment, a random constant entering ΔV̇ (the EKF moves it to "
+                           "the attitude of each reset)")
 
     estimate_scale_factors: bool = Field(
-        False, description="add the accelerometer and gyro scale-factor states (s_a, s_g; LKF only): observable "
-                           "when the specific force and rate change direction in the body (motion.kind: positions)")
-
-    @model_validator(mode="after")
-    def _scale_factors_lkf(self):
-        if self.estimate_scale_factors and self.kind != "lkf":
-            raise ValueError("estimate_scale_factors: true needs kind: lkf (the EKF's reset does not feed scale "
-                             "factors back yet)")
-        return self
-
-    @model_validator(mode="after")
-    def _second_order_lkf(self):
-        if self.second_order and self.kind != "lkf":
-            raise ValueError("second_order: true needs kind: lkf (the EKF's reset removes the misalignment the "
-                             "second-order term comes from)")
-        return self
+        False, description="add the accelerometer and gyro scale-factor states (s_a, s_g; the EKF feeds them back "
+                           "into its sensor compensation): observable when the specific force and rate change "
+                           "direction in the body (motion.kind: positions)")
 
     @model_validator(mode="after")
     def _reset_rules(self):
         if self.kind == "lkf" and (self.reset != "every_step" or self.reset_every_n != 1
-                                   or self.velocity_reset != "zupt"):
-            raise ValueError("reset, reset_every_n and velocity_reset apply only to kind: ekf (the LKF never resets)")
+                                   or self.velocity_reset != "zupt" or self.reset_covariance != "none"):
+            raise ValueError("reset, reset_every_n, velocity_reset and reset_covariance apply only to kind: ekf "
+                             "(the LKF never resets)")
         if self.reset == "every_step" and self.reset_every_n != 1:
             raise ValueError("reset_every_n needs reset: every_n")
         return self
@@ -674,10 +668,20 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _gauss_markov_needs_times(self):
-        if self.filter.bias_model == "gauss_markov" and self.imu.gyro_bias_correlation_s is None \
+        bm = self.filter.bias_model
+        if bm == "gauss_markov" and self.imu.gyro_bias_correlation_s is None \
                 and self.imu.accel_bias_correlation_s is None:
             raise ValueError("filter.bias_model: gauss_markov needs imu.gyro_bias_correlation_s or "
                              "imu.accel_bias_correlation_s (or an imu.preset) for its time constants")
+        if bm == "turn_on_plus_instability":
+            im = self.imu
+            for sensor, b, tau in (("gyro", im.gyro_bias_instability_dph, im.gyro_bias_correlation_s),
+                                   ("accel", im.accel_bias_instability_mg, im.accel_bias_correlation_s)):
+                if b is None or tau is None or min(b) <= 0:
+                    unit = "dph" if sensor == "gyro" else "mg"
+                    raise ValueError(f"filter.bias_model: turn_on_plus_instability needs a bias instability on every "
+                                     f"axis: imu.{sensor}_bias_instability_{unit} > 0 and "
+                                     f"imu.{sensor}_bias_correlation_s (or an imu.preset)")
         return self
 
     @model_validator(mode="after")

@@ -12,6 +12,7 @@ import numpy as np
 from insalign.core import earth, units
 from insalign.core.rotations import C_ned_from_body_euler, quat_from_C
 from insalign.core.states import (
+    ACCEL_INSTABILITY,
     ACCEL_SCALE,
     BIAS,
     DRIFT,
@@ -28,7 +29,14 @@ from insalign.physics.base_motion import linearisation_schedule as base_motion_s
 from insalign.physics.error_model import second_order_moments, system_matrix
 from insalign.physics.geomag import geomagnetic_field
 from insalign.physics.imu import ImuSite
-from insalign.physics.imu_spec import SensorSpec, bias_rates_rps, process_noise, spec_from_config
+from insalign.physics.imu_spec import (
+    GAUSS_MARKOV_MODELS,
+    SensorSpec,
+    bias_rates_rps,
+    instability_driving_density,
+    process_noise,
+    spec_from_config,
+)
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
@@ -79,6 +87,7 @@ class Plan:
     velocity_noise_mps: float = 0.0         #: σ of white noise added to the measured INS velocity
     reset_every: int = 1                    #: EKF: reset after every n-th update
     zupt: bool = True                       #: EKF: velocity reset zeroes V_INS (else V_INS −= ΔV̂)
+    reset_covariance: str = "none"          #: EKF: ``jacobian``: P ← G P Gᵀ at each reset
     magnetometer: bool = False
     mag_field_ned_nT: np.ndarray | None = None
     mag_sigma_nT: float = 0.0
@@ -91,7 +100,9 @@ class Plan:
     gyro_drift_sigma: np.ndarray | None = None   #: drawn-truth σ of ε_b per run, rad/s
     sensor_spec: SensorSpec | None = None        #: the IMU error model (SI), :mod:`insalign.physics.imu_spec`
     Qd_full: np.ndarray | None = None            #: Q_d per step (n×n) from the spec (``qd: from_imu``)
-    bias_rate_rps: np.ndarray | None = None      #: 1/τ of [∇, ε] (``bias_model: gauss_markov``), 1/s
+    #: 1/τ of the Gauss–Markov sensor states (``bias_model: gauss_markov``: ∇, ε themselves;
+    #: ``turn_on_plus_instability``: the instability states), 1/s
+    bias_rate_rps: np.ndarray | None = None
     motion: Profile | None = None                #: turntable profile (``motion.kind: positions``), None: static
     base_motion: BaseMotionSpec | None = None    #: sway / rocking of the base (``motion.sway``, ``.disturbance``)
 
@@ -211,12 +222,17 @@ def make_plan(scenario: Scenario) -> Plan:
         mag_kw = _magnetometer_plan(s)
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
-    layout = layout_for(s.filter.second_order, s.filter.estimate_scale_factors)
+    layout = layout_for(s.filter.second_order, s.filter.estimate_scale_factors,
+                        s.filter.bias_model == "turn_on_plus_instability")
     spec = spec_from_config(s.imu, imu_dt)
     gyro_noise, accel_noise = white_sigmas(s, spec)
     model = _process_model(s, spec, layout, C_nb, lat, step_dt)
     qd = np.zeros(layout.n)
     qd[:LAYOUT.n] = _sigmas_si(s.filter.qd)          # c: a random constant
+    if layout.has(ACCEL_INSTABILITY):                # the exact AR(1) of each instability state
+        gm = layout.slice(ACCEL_INSTABILITY).start
+        qd[gm:gm + 6] = np.sqrt(instability_driving_density(spec) / (2.0 * model["bias_rate_rps"])
+                                * -np.expm1(-2.0 * model["bias_rate_rps"] * step_dt))
     if model["Qd_full"] is not None:
         qd = np.sqrt(np.diag(model["Qd_full"]))
     return Plan(
@@ -252,6 +268,7 @@ def make_plan(scenario: Scenario) -> Plan:
         kind=s.filter.kind,
         reset_every=s.filter.reset_every_n if s.filter.reset == "every_n" else 1,
         zupt=s.filter.velocity_reset == "zupt",
+        reset_covariance=s.filter.reset_covariance,
         sensor_spec=spec,
         **model,
         **mag_kw,
@@ -312,14 +329,19 @@ def _process_model(s: Scenario, spec: SensorSpec, layout: StateLayout, C_ned_fro
     are random constants without driving noise: their rows of Q_d are zero.
     """
 
-    gm = s.filter.bias_model == "gauss_markov"
+    gm = s.filter.bias_model in GAUSS_MARKOV_MODELS
     rates = bias_rates_rps(spec, s.filter.bias_model) if gm else None
     Qd = None
     if s.filter.qd.from_ == "imu":
-        F = system_matrix(earth.earth_rate_ned(lat), earth.gravity_ned(lat, s.site.height_m), C_ned_from_body,
-                          bias_rate_rps=rates)
-        Qd = np.zeros((layout.n, layout.n))
-        Qd[:LAYOUT.n, :LAYOUT.n] = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
+        w_ned, g_ned = earth.earth_rate_ned(lat), earth.gravity_ned(lat, s.site.height_m)
+        if layout.has(ACCEL_INSTABILITY):        # the whole layout: the instability couples into ΔV, ψ
+            F = system_matrix(w_ned, g_ned, C_ned_from_body, layout, bias_rate_rps=rates)
+            sl = layout.slice(ACCEL_INSTABILITY)
+            Qd = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model, slice(sl.start, sl.start + 6))
+        else:
+            F = system_matrix(w_ned, g_ned, C_ned_from_body, bias_rate_rps=rates)
+            Qd = np.zeros((layout.n, layout.n))
+            Qd[:LAYOUT.n, :LAYOUT.n] = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
     return {"Qd_full": Qd, "bias_rate_rps": rates}
 
 
@@ -343,9 +365,15 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
     lat = s.site.latitude_deg * units.DEG
     g_ned = earth.gravity_ned(lat, s.site.height_m)
     P = np.zeros(C_bn.shape[:-2] + (layout.n, layout.n))
-    if s.filter.p0.biases == "from_imu":        # σ per attitude: (..., 12)
+    gm_var = None
+    if layout.has(ACCEL_INSTABILITY):               # σ_GM² in state order [accel | gyro]
+        gm_var = np.concatenate([spec.gm_sigma[3:6], spec.gm_sigma[0:3]]) ** 2
+    if s.filter.p0.biases == "from_imu":        # σ per attitude: (..., 12); with the instability in it
         sig = np.concatenate([np.broadcast_to(sig[:6], C_bn.shape[:-2] + (6,)), _bias_sigmas_from_imu(s, C_bn, spec)],
                              axis=-1)
+    elif gm_var is not None:                    # the given σ are the turn-on bias's: TRIAD sees the sum
+        sig = sig.copy()
+        sig[6:12] = np.sqrt(sig[6:12] ** 2 + gm_var)
     if s.filter.p0.from_ == "diagonal":
         if sig.ndim == 1:
             P[..., :LAYOUT.n, :LAYOUT.n] = np.diag(sig**2)
@@ -395,10 +423,34 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         var = bm.centre_velocity_variance(s.attitude.yaw_deg * units.DEG) + bm.lever_arm_velocity_variance(C_nb)
         i = np.arange(3)
         P[..., i, i] += var
+    if gm_var is not None:
+        P = split_instability(P, layout, gm_var)
     if layout.has(SECOND_ORDER):
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_moments(P[..., PSI, PSI], -g_ned)[1]
     return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
+
+
+def split_instability(P: np.ndarray, layout: StateLayout, gm_var: np.ndarray) -> np.ndarray:
+    """P(0) (..., n, n) with the total sensor error b = b₀ + g in the ∇, ε states split into the
+    turn-on bias b₀ (there) and the instability g (the instability states, σ_GM² = ``gm_var`` (6,),
+    state order): b₀ and g are independent, so with ``r = σ_GM²/Σ_bb`` (Σ_bb the total variance)
+    ``g = r b + u``, ``b₀ = (1 − r) b − u``, u ~ N(0, r(1 − r) Σ_bb) independent of everything —
+    whatever the coarse alignment correlated with b (ψ through TRIAD) it shares out in proportion."""
+    n = layout.n
+    b = np.arange(BIAS.start, DRIFT.stop)
+    g = np.arange(layout.slice(ACCEL_INSTABILITY).start, layout.slice(ACCEL_INSTABILITY).start + 6)
+    total = np.diagonal(P, axis1=-2, axis2=-1)[..., b]                     # (..., 6)
+    r = gm_var / total
+    A = np.broadcast_to(np.eye(n), P.shape).copy()
+    A[..., b, b] = 1.0 - r
+    A[..., g, g] = 0.0
+    A[..., g, b] = r
+    Bu = np.zeros(P.shape[:-1] + (6,))
+    Bu[..., b, np.arange(6)] = -1.0
+    Bu[..., g, np.arange(6)] = 1.0
+    U = (r * (1.0 - r) * total)[..., None, :] * Bu                            # B diag(var_u)
+    return A @ P @ np.swapaxes(A, -1, -2) + U @ np.swapaxes(Bu, -1, -2)
 
 
 def _inertial_frame_map(s: Scenario, J_f, J_w, gyro_noise, accel_noise):
