@@ -108,8 +108,8 @@ def test_ekf_reset_kernel_equals_its_twin_and_empties_the_state(rng, zupt):
     _close(k[1], np.zeros_like(v) if zupt else v - PX[N, 0:3])
 
 
-@pytest.mark.parametrize("jacobian", [False, True])
-def test_ekf_reset_moves_the_second_order_states_to_the_new_attitude(rng, jacobian):
+@pytest.mark.parametrize("jacobian, zupt", [(False, False), (True, False), (True, True)])
+def test_ekf_reset_moves_the_second_order_states_to_the_new_attitude(rng, jacobian, zupt):
     """With c states (at 12) the reset maps P through G (kernel = twin = reset_jacobian), moves ĉ by
     −c(ψ̂) and, with scale-factor calibration (12 components), feeds those states back too."""
     from insalign.core.rotations import C_from_quat, quat_from_rotvec
@@ -127,11 +127,13 @@ def test_ekf_reset_moves_the_second_order_states_to_the_new_attitude(rng, jacobi
     cal = np.r_[6:12, 15:21]
     fb = Feedback(cal=cal, c0=12, f_ned=f, jacobian=jacobian)
     k, p = _both("ekf_reset", PX, rng.standard_normal((3, W)), q, C, calib, np.empty((3, W)), np.empty((4, W)),
-                 False, fb, np.empty((6, 3, W)), np.empty((6, n, W)), W, n)
+                 zupt, fb, np.empty((6, 3, W)), np.empty((6, n, W)), W, n)
     for i in (0, 2, 3, 4):
         _close(k[i], p[i], 1e-13)
     psi = PX[n, 3:6].T
-    G = reset_jacobian(psi, f, n, 12, jacobian)
+    G = reset_jacobian(psi, f, n, 12, jacobian, zupt)
+    if zupt:                                         # the zeroed velocity's error is exactly 0
+        assert not G[:, 0:3].any() and not k[0][0:3, :n].any()
     want = np.moveaxis(G @ P @ np.swapaxes(G, -1, -2), 0, -1)
     _close(k[0][:n], want, 1e-13)
     _close(k[0][n, 12:15], PX[n, 12:15] - second_order_term(psi, f).T, 1e-13)

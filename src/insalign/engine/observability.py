@@ -39,7 +39,16 @@ from scipy.linalg import expm
 from insalign.core import text, units
 from insalign.core.earth import OMEGA_IE
 from insalign.core.rotations import C_ned_from_body_euler
-from insalign.core.states import LAYOUT, MISALIGNMENT, SECOND_ORDER, VELOCITY, StateGroup, StateLayout
+from insalign.core.states import (
+    ACCEL_INSTABILITY,
+    GYRO_INSTABILITY,
+    LAYOUT,
+    MISALIGNMENT,
+    SECOND_ORDER,
+    VELOCITY,
+    StateGroup,
+    StateLayout,
+)
 from insalign.engine.covariance import riccati
 from insalign.physics.error_model import system_matrix
 from insalign.physics.measurements import Aiding
@@ -192,8 +201,12 @@ def describe(u: np.ndarray, plan: Plan, C_ned_from_body: np.ndarray, pivot: str,
     sl_v, sl_psi = layout.slice(VELOCITY), layout.slice(MISALIGNMENT)
     g = plan.gravity_mps2
     Wn, Wd = plan.earth_rate_ned_rps[0], plan.earth_rate_ned_rps[2]
-    bias_n = C_ned_from_body @ u[layout.slice("accel_bias")]
-    drift_n = C_ned_from_body @ u[layout.slice("gyro_drift")]
+    # the instability states enter ΔV̇, ψ̇ as the turn-on bias does: what a null vector moves is the sum
+    gm = layout.has(ACCEL_INSTABILITY)
+    gm_a = u[layout.slice(ACCEL_INSTABILITY)] if gm else 0.0
+    gm_g = u[layout.slice(GYRO_INSTABILITY)] if gm else 0.0
+    bias_n = C_ned_from_body @ (u[layout.slice("accel_bias")] + gm_a)
+    drift_n = C_ned_from_body @ (u[layout.slice("gyro_drift")] + gm_g)
     c_n = u[layout.slice(SECOND_ORDER)] if layout.has(SECOND_ORDER) else np.zeros(0)
     c_pivot = layout.has(SECOND_ORDER) and pivot in layout.group(SECOND_ORDER.name).labels
     parts, partners = [], []
@@ -240,6 +253,15 @@ def describe(u: np.ndarray, plan: Plan, C_ned_from_body: np.ndarray, pivot: str,
             txt, sym = _coef(c, [("g", g)], "g", g)
             parts.append(f"{name} = {txt}·{pivot}")
             partners.append((abs(c) / g, name, sym, c))
+    if gm:
+        split = []
+        for grp in (ACCEL_INSTABILITY, GYRO_INSTABILITY):
+            for c, name in zip(u[layout.slice(grp)], layout.group(grp.name).labels, strict=True):
+                if name != pivot and abs(c) > 1e-6 * np.max(np.abs(u)):
+                    split.append(f"{name} = {_num(c)}·{pivot}")
+        if split:
+            parts.append(", ".join(split) + " (the turn-on bias and the instability enter alike: only the "
+                         "instability's decay over τ_c tells them apart)")
     relation = ""
     if partners:
         _, name, sym, c = max(partners, key=lambda p: p[0])
@@ -455,7 +477,8 @@ def analyse_case(plan: Plan, H: np.ndarray, Cs: list[np.ndarray], label: str,
     n_x = layout.n
     sigma = plan.p0_sigma
     tau = tau_for(horizon_s)
-    Fs = [system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, C, layout) for C in Cs]
+    Fs = [system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, C, layout, bias_rate_rps=plan.bias_rate_rps)
+          for C in Cs]
     blocks = [scaled_observability_matrix(F, H, sigma, tau) for F in Fs]
     O = np.vstack(blocks)
     test, Nt = svd_rank(O)

@@ -104,7 +104,7 @@ def ekf_reset_lanes(PX, v, q, C, calib, phi, r4, zupt, fb, E, Gw, W, N):
         for w in range(W):
             phi[s, w] = PX[N, N_NAV - 3 + s, w]
     if fb.c0 >= 0 or fb.jacobian:
-        reset_covariance_lanes(PX, phi, fb.c0, fb.f_ned, fb.jacobian, E, Gw, W, N)
+        reset_covariance_lanes(PX, phi, fb.c0, fb.f_ned, fb.jacobian, zupt, E, Gw, W, N)
     reset_lanes(phi, q, C, r4, W)
     if zupt:
         for s in range(3):
@@ -125,7 +125,7 @@ def ekf_reset_lanes_numpy(PX, v, q, C, calib, phi, r4, zupt, fb, E, Gw, W, N):
         v -= PX[N, V]
     phi[...] = PX[N, PSI]
     if fb.c0 >= 0 or fb.jacobian:
-        reset_covariance_lanes_numpy(PX, phi, fb.c0, fb.f_ned, fb.jacobian, E, Gw, W, N)
+        reset_covariance_lanes_numpy(PX, phi, fb.c0, fb.f_ned, fb.jacobian, zupt, E, Gw, W, N)
     reset_lanes_numpy(phi, q, C, r4, W)
     if zupt:
         v[...] = 0.0

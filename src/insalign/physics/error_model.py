@@ -258,12 +258,15 @@ def second_order_moments(P_psi: np.ndarray, f_ned: np.ndarray) -> tuple[np.ndarr
     return mean, 2.0 * cross
 
 
-def reset_jacobian(psi_hat: np.ndarray, f_ned: np.ndarray, n: int, c0: int = -1, attitude: bool = False) -> np.ndarray:
+def reset_jacobian(psi_hat: np.ndarray, f_ned: np.ndarray, n: int, c0: int = -1, attitude: bool = False,
+                   zupt: bool = False) -> np.ndarray:
     """G (..., n, n) of the EKF's reset ``D ← exp([ψ̂×]) D`` for the estimated misalignment ψ̂ (..., 3),
     rad: the new error state is ``G`` times the old one, ``P ← G P Gᵀ``.
 
     * ``attitude``: Ψ' = Ψ − ψ̂ + ½ ψ̂ × Ψ (BCH, with D_p = exp(−[Ψ×]) D_t), so the residual
       ψ' = (I + ½[ψ̂×]) δψ (``filter.reset_covariance: jacobian``).
+    * ``zupt`` (with ``attitude``): the velocity reset zeroes the INS velocity of a vehicle at rest,
+      so the velocity error is then exactly 0 whatever the other states: its rows of G are 0.
     * c at ``c0`` (≥ 0, ``filter.second_order``): the second-order term is defined at the INS's
       attitude, so the reset moves it: with Ψ = ψ̂ + δψ, ``c' = c(δψ) = c − c(ψ̂) − L(ψ̂) δψ``
       exactly (c quadratic), ``L = ∂c/∂Ψ(ψ̂) = ½(ψ̂ fᵀ + (ψ̂·f) I − 2 f ψ̂ᵀ)`` (f = −g_NED); the
@@ -274,6 +277,8 @@ def reset_jacobian(psi_hat: np.ndarray, f_ned: np.ndarray, n: int, c0: int = -1,
     G = np.broadcast_to(np.eye(n), psi.shape[:-1] + (n, n)).copy()
     if attitude:
         G[..., PSI, PSI] += 0.5 * skew(psi)
+        if zupt:
+            G[..., V, :] = 0.0
     if c0 >= 0:
         pf = psi @ f
         L = 0.5 * (psi[..., :, None] * f[None, :] + pf[..., None, None] * np.eye(3) - 2.0 * f[:, None] * psi[..., None, :])
@@ -282,10 +287,11 @@ def reset_jacobian(psi_hat: np.ndarray, f_ned: np.ndarray, n: int, c0: int = -1,
 
 
 @kernel
-def reset_covariance_lanes(PX, psi, c0, f, jac, E, Gw, W, N):
+def reset_covariance_lanes(PX, psi, c0, f, jac, zupt, E, Gw, W, N):
     """:func:`reset_jacobian` applied for W runs: ``P ← G P Gᵀ`` and ``ĉ ← ĉ − c(ψ̂)``; PX (N + 1, N, W)
     in place, psi (3, W) the ψ̂ of the reset, f (3,) = −g_NED; G − I is non-zero only in the ψ
-    columns of the rows of ψ (``jac``) and of c (c0 ≥ 0), held in E (6, 3, W); Gw (6, N, W) work."""
+    columns of the rows of ψ (``jac``) and of c (c0 ≥ 0), held in E (6, 3, W), and with ``jac`` and
+    ``zupt`` the velocity rows are zero; Gw (6, N, W) work."""
     literally(N)
     f0, f1, f2 = f[0], f[1], f[2]
     for w in range(W):
@@ -329,6 +335,12 @@ def reset_covariance_lanes(PX, psi, c0, f, jac, E, Gw, W, N):
         for row in range(N):
             for w in range(W):
                 PX[row, col, w] += Gw[r, row, w]
+    if jac and zupt:
+        for r in range(3):
+            for k in range(N):
+                for w in range(W):
+                    PX[r, k, w] = 0.0
+                    PX[k, r, w] = 0.0
     for r in range(N):
         for k in range(r + 1, N):
             for w in range(W):
@@ -337,10 +349,10 @@ def reset_covariance_lanes(PX, psi, c0, f, jac, E, Gw, W, N):
                 PX[k, r, w] = s
 
 
-def reset_covariance_lanes_numpy(PX, psi, c0, f, jac, E, Gw, W, N):
+def reset_covariance_lanes_numpy(PX, psi, c0, f, jac, zupt, E, Gw, W, N):
     """Plain twin of :func:`reset_covariance_lanes`: G from :func:`reset_jacobian`, ``G P Gᵀ``."""
     ps = np.ascontiguousarray(psi.T)                                       # (W, 3)
-    G = reset_jacobian(ps, f, N, c0, bool(jac))
+    G = reset_jacobian(ps, f, N, c0, bool(jac), bool(zupt))
     P = np.moveaxis(PX[:N], -1, 0)
     P = G @ P @ np.swapaxes(G, -1, -2)
     PX[:N] = np.moveaxis(0.5 * (P + np.swapaxes(P, -1, -2)), 0, -1)

@@ -332,8 +332,9 @@ class Filter(_Strict):
                                        "both, the turn-on bias a random constant and the instability a Gauss–Markov "
                                        "state of its own per axis (6 more states, σ and τ from the IMU spec)")
     reset_covariance: Literal["none", "jacobian"] = Field(
-        "none", description="EKF: after a reset keep P (none), or map it through the reset's Jacobian "
-                            "P ← G P Gᵀ (the attitude's I + ½[ψ̂×], and the second-order terms' dependence on ψ)")
+        "none", description="EKF: after a reset keep P (none, the assignment's), or map it through the reset's "
+                            "Jacobian P ← G P Gᵀ: the attitude's I + ½[ψ̂×] and, with velocity_reset: zupt, a "
+                            "velocity error that is then exactly zero (the second-order terms are always moved)")
     jacobian: Literal["current", "first_estimate"] = Field(
         "current", description="attitude Φ's B(D) is evaluated at: the current INS attitude (assignment) or the "
                                "first estimate (TRIAD) for the whole run (keeps the EKF consistent)")
