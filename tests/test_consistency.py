@@ -155,9 +155,8 @@ def test_second_order_truth_and_its_initial_second_moment(rng):
     assert not plan.P0[sl, :sl.start].any()
 
 
-def test_second_order_needs_the_lkf():
-    with pytest.raises(ValueError, match="second_order: true needs kind: lkf"):
-        make_scenario(filter={"second_order": True, "kind": "ekf"})
+def test_second_order_layout_for_both_filters():
+    assert make_plan(make_scenario(filter={"second_order": True, "kind": "ekf"})).layout.n == 15
     assert layout_for(True).n == 15
 
 

@@ -158,7 +158,5 @@ def test_profile_rules():
         make_scenario(motion=two_positions(300.01), duration_s=None)
     with pytest.raises(ConfigError, match="need filter.estimate_scale_factors"):
         make_scenario(motion=two_positions(300.0), duration_s=None, imu={"accel_scale_factor_ppm": 50.0})
-    with pytest.raises(ConfigError, match="estimate_scale_factors: true needs kind: lkf"):
-        make_scenario(filter={"kind": "ekf", "estimate_scale_factors": True})
     with pytest.raises(ConfigError, match="differs from the first motion position"):
         make_scenario(motion=two_positions(300.0), duration_s=None, attitude={"yaw_deg": 10.0})
