@@ -12,10 +12,10 @@ import inspect
 import numpy as np
 import pytest
 
-from insalign.filter import kernels, plain
-from insalign.filter.loop import Feedback, Records, Variant, advance
 from insalign.core.schema import N_CALIB
 from insalign.core.states import N_NAV
+from insalign.filter import kernels, plain
+from insalign.filter.loop import Feedback, Records, Variant, advance
 
 W = 8
 N = 18          # second-order states included: the columns past the drift are exercised
@@ -144,9 +144,8 @@ def test_ekf_reset_moves_the_second_order_states_to_the_new_attitude(rng, jacobi
 def test_the_reset_jacobian_maps_the_error_through_the_reset(rng):
     """G of :func:`reset_jacobian` against the exact reset of random misalignments Ψ = ψ̂ + δψ: the
     new Ψ' (D ← exp([ψ̂×]) D) and c' = c(Ψ') are G times the old error (ψ̂ removed) to second order."""
-    from insalign.core.rotations import C_from_rotvec
+    from insalign.core.rotations import C_from_rotvec, quat_from_C
     from insalign.physics.error_model import misalignment, reset_jacobian, second_order_term
-    from insalign.core.rotations import quat_from_C
     f = np.array([0.0, 0.0, -9.8])
     psi_hat = np.array([2e-3, -1e-3, 5e-3])
     Ct = np.eye(3)

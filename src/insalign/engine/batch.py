@@ -64,7 +64,6 @@ from insalign.core.states import (
     N_NAV,
     PSI,
     SECOND_ORDER,
-    SENSOR,
     V,
 )
 from insalign.filter import kalman
@@ -221,7 +220,7 @@ class _Recorder:
         a, n = self.res.arrays, self.setup.layout.n
         for tag, PX in (("prior", prior), ("post", post)):
             x = PX[..., n, :].copy()
-            x[..., SENSOR] += calib
+            x[..., list(self.setup.layout.calibration_states)] += calib
             a[f"estimate_{tag}"][:, j] = x
         psi = post[..., n, PSI]
         att, sig = attitude_estimate(q, psi, post[..., PSI, PSI])
@@ -276,7 +275,8 @@ class _Recorder:
             e[..., cal] = -left[..., cal]
             if self.c is not None:
                 f = -self.plan.gravity_ned
-                c_hat = e[..., self.c] + truth[:, reset][..., self.c] - second_order_term(post[:, reset][..., n, PSI], f)
+                c_post = e[..., self.c] + truth[:, reset][..., self.c]              # ĉ⁺ before the move
+                c_hat = c_post - second_order_term(post[:, reset][..., n, PSI], f)
                 e[..., self.c] = c_hat - second_order_term(psi_post, f)
             e_post[:, reset] = e
         a = res.arrays

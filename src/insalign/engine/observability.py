@@ -1,5 +1,8 @@
 """Observability of the stationary-alignment error model (``align observability``).
 
+Long because: the rank test, the null vectors in words (every state group's partner terms) and the
+Riccati degree of observability answer one question and share the scaled pair.
+
 Method (details and references in ``docs/observability.md``). Sizes, names, units and slices are
 those of the plan's state layout (``plan.layout``: the 12 assignment states, or 15 with
 ``filter.second_order``, whose c states add unobservable directions: docs §6):

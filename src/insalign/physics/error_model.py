@@ -281,7 +281,8 @@ def reset_jacobian(psi_hat: np.ndarray, f_ned: np.ndarray, n: int, c0: int = -1,
             G[..., V, :] = 0.0
     if c0 >= 0:
         pf = psi @ f
-        L = 0.5 * (psi[..., :, None] * f[None, :] + pf[..., None, None] * np.eye(3) - 2.0 * f[:, None] * psi[..., None, :])
+        L = 0.5 * (psi[..., :, None] * f[None, :] + pf[..., None, None] * np.eye(3)
+                   - 2.0 * f[:, None] * psi[..., None, :])
         G[..., c0:c0 + 3, PSI] -= L
     return G
 

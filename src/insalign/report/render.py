@@ -33,7 +33,7 @@ UNIT_FACTOR = {
     "′": 1.0 / units.ARCMIN, "arcsec": 1.0 / units.ARCSEC,
     "m/s^2": 1.0, "mg": 1.0 / units.MILLI_G, "µg": 1.0 / units.MICRO_G,
     "rad/s": 1.0, "deg/h": 1.0 / units.DEG_PER_HOUR, "°/h": 1.0 / units.DEG_PER_HOUR,
-    "nT": 1.0, "µT": 1e-3,
+    "nT": 1.0, "µT": 1e-3, "ppm": 1e6,
 }
 
 

@@ -364,7 +364,7 @@ def _derived(f, x: Experiment) -> dict:
         cal = _read_mean_over_runs(f, "runs/calibration", rows)
         last = np.asarray(f["runs/calibration"][:, -1])
         last = last if rows.size == last.shape[0] else last[rows]
-        names = [layout.names[i] for i in range(layout.n) if layout.group_of(i).name in ("accel_bias", "gyro_drift")]
+        names = [layout.names[i] for i in layout.calibration_states]
         d["calibration_mean_end"] = dict(zip(names, cal[-1].tolist(), strict=True))
         d["calibration_std_end"] = dict(zip(names, (last.std(axis=0, ddof=1) if last.shape[0] > 1
                                                     else np.zeros(last.shape[1])).tolist(), strict=True))
