@@ -197,8 +197,8 @@ def test_general_predict_kernels_equal_the_plain_predict_with_full_phi_and_qd(rn
         PX = lanes(np.concatenate([P, x[:, None]], axis=1))
         x, P = kalman.predict(x, P, Phi, Qd)
         scale_states_lanes(PX, scale, W)
-        kalman.predict_lanes(PX, disc.Phi_A, M, qd, Y, W, PX.shape[1])
-        kalman.add_off_diagonal_lanes(PX, Qd - np.diag(qd), W)
+        kalman.predict_lanes(PX, disc.Phi_A, M, np.repeat(qd[:, None], W, 1), Y, W, PX.shape[1])
+        kalman.add_off_diagonal_lanes(PX, np.repeat((Qd - np.diag(qd))[..., None], W, 2), W)
         PXb = unlanes(PX)
         assert _scaled(PXb[:, :N_STATES] - P, P).max() < 1e-12
         assert np.max(np.abs(PXb[:, N_STATES] - x) / np.sqrt(np.diagonal(P, axis1=1, axis2=2))) < 1e-12
@@ -235,8 +235,8 @@ def test_turn_on_plus_instability_predict_kernels_equal_the_plain_predict(rng):
         PX = lanes(np.concatenate([P, x[:, None]], axis=1))
         x, P = kalman.predict(x, P, Phi, Qd)
         scale_states_lanes(PX, scale, W)
-        kalman.predict_lanes(PX, disc.Phi_A, M, qd, Y, W, n)
-        kalman.add_off_diagonal_lanes(PX, Qd - np.diag(qd), W)
+        kalman.predict_lanes(PX, disc.Phi_A, M, np.repeat(qd[:, None], W, 1), Y, W, n)
+        kalman.add_off_diagonal_lanes(PX, np.repeat((Qd - np.diag(qd))[..., None], W, 2), W)
         PXb = unlanes(PX)
         assert _scaled(PXb[:, :n] - P, P).max() < 1e-12
         assert np.max(np.abs(PXb[:, n] - x) / np.sqrt(np.diagonal(P, axis1=1, axis2=2))) < 1e-12
@@ -270,7 +270,7 @@ def test_filter_kernels_equal_the_plain_predict_and_joseph_update(rng, mag):
     for _ in range(40):          # along a converging trajectory, each step from the same inputs
         PX = lanes(np.concatenate([P, x[:, None]], axis=1))
         x, P = kalman.predict(x, P, Phi, qd)
-        kalman.predict_lanes(PX, disc.Phi_A, M, qd, work["Y"], W, PX.shape[1])
+        kalman.predict_lanes(PX, disc.Phi_A, M, np.repeat(qd[:, None], W, 1), work["Y"], W, PX.shape[1])
         PXb = unlanes(PX)
         assert _scaled(PXb[:, :N_STATES] - P, P).max() < 1e-12
         assert np.max(np.abs(PXb[:, N_STATES] - x) / plan.p0_sigma) < 1e-15

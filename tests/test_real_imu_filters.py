@@ -155,3 +155,29 @@ def test_ekf_six_position_feeds_the_scale_factors_back_with_the_lkfs_sigma():
     cal = re.arrays["calibration"][:, -1, 6:12]
     s_true = re.truth[:, 0, sl]                           # before any reset: the scale factors themselves
     np.testing.assert_allclose(re.error_post[:, -1, sl], -(s_true - cal) / (1 + cal), rtol=1e-9, atol=1e-15)
+
+
+def test_qd_from_the_spec_is_each_runs_own_at_its_coarse_attitude():
+    """``qd: from_imu`` with unequal per-axis densities: each run's Q_d is the spec's Van Loan Q_d at
+    the run's own TRIAD attitude (what the filter knows, as its P(0)), not the true attitude's; a
+    filter 30° off in heading gets a visibly different Q_d. The engine's lanes hold exactly these."""
+    from insalign.core.rotations import C_from_rotvec
+    from insalign.engine.batch import _process_noise_lanes, _Setup
+    from insalign.filter.loop import from_lanes
+    from insalign.scenario.plan import spec_process_noise
+
+    sc = load_scenario(CONFIGS / "base.yaml", overrides={
+        "monte_carlo.runs": 3, "imu.gyro_noise_dph": [0.01, 0.03, 0.1], "imu.accel_noise_mg": [0.02, 0.05, 0.2],
+        "filter.qd": "from_imu", "duration_s": 10.0})
+    plan = make_plan(sc)
+    setup = _Setup(plan, np.arange(3))
+    qd, Q_off = (from_lanes(a, 3) for a in _process_noise_lanes(plan, setup, 4))
+    for b in range(3):
+        want = spec_process_noise(sc, plan.sensor_spec, plan.layout, setup.C_first[b], plan.step_dt_s, None)
+        np.testing.assert_array_equal(qd[b], np.diag(want))
+        np.testing.assert_array_equal(Q_off[b] + np.diag(qd[b]), want)
+    C_true = plan.C_body_from_ned.T
+    turned = C_from_rotvec(np.array([0.0, 0.0, np.radians(30.0)])) @ C_true
+    Q_true, Q_turned = plan.process_noise, plan.process_noise_at(turned[None])[0]
+    np.testing.assert_array_equal(plan.process_noise_at(C_true[None])[0], Q_true)
+    assert np.abs(np.diag(Q_turned) - np.diag(Q_true))[0:6].max() > 0.01 * np.diag(Q_true)[0:6].min()

@@ -362,16 +362,27 @@ def warm_up(plan: Plan, engine: str | None = None) -> None:
 
 # --- the driver: chunks of steps through the one time loop ------------------------------------
 
+def _process_noise_lanes(plan: Plan, setup: _Setup, W: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each run's Q_d in lanes: its diagonal (nb, N, W) and, with the general process model, its
+    off-diagonal (nb, N, N, W) — evaluated at the run's own first (coarse) attitude with ``qd: from_imu``
+    (:meth:`Plan.process_noise_at`)."""
+    B, n = len(setup.runs), setup.layout.n
+    if not plan.general_process_model:
+        return to_lanes(np.broadcast_to(plan.qd_sigma ** 2, (B, n)), W), np.zeros((-(-B // W), 1, 1, W))
+    Qd = plan.process_noise_at(setup.C_first)
+    i = np.arange(n)
+    qd = Qd[:, i, i]
+    Q_off = Qd.copy()
+    Q_off[:, i, i] = 0.0
+    return to_lanes(qd, W), to_lanes(Q_off, W)
+
+
 def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
     H = setup.aiding.H
     c = int(np.flatnonzero(np.any(H != 0, axis=0)).max()) + 1       # H = [H_c 0]
     n = setup.layout.n
-    qd = plan.qd_sigma ** 2
-    scale, Gammas, Q_off = np.ones(n), np.zeros((6, 6, 6)), np.zeros((n, n))
+    scale, Gammas = np.ones(n), np.zeros((6, 6, 6))
     if plan.general_process_model:
-        Qd = plan.process_noise
-        qd = np.diag(Qd).copy()
-        Q_off = Qd - np.diag(qd)
         if setup.disc.decay is None:            # random constants: every column's Γ is Γ
             Gammas[:] = setup.disc.Gamma
         else:
@@ -383,10 +394,10 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
                   c0=lay.slice(SECOND_ORDER).start if lay.has(SECOND_ORDER) else -1,
                   f_ned=-np.asarray(plan.gravity_ned, float), jacobian=plan.reset_covariance == "jacobian")
     return FilterModel(PhiA=setup.disc.Phi_A.copy(), Gamma=setup.disc.Gamma.copy(), M0=setup.disc.constant_rows(),
-                       qd=qd, Hc=np.ascontiguousarray(H[:, :c]), R=setup.aiding.R,
+                       Hc=np.ascontiguousarray(H[:, :c]), R=setup.aiding.R,
                        reset_every=int(plan.reset_every), zupt=bool(plan.zupt), record_every=int(plan.record_every),
                        scale=np.ascontiguousarray(scale), Gammas=np.ascontiguousarray(Gammas),
-                       Q_off=np.ascontiguousarray(Q_off), sa=sa, sg=sg, gm0=gm0, feedback=fb)
+                       sa=sa, sg=sg, gm0=gm0, feedback=fb)
 
 
 def variant_of(plan: Plan, setup: _Setup) -> Variant:
@@ -434,7 +445,7 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
     ins = setup.ins
     st = Lanes(to_lanes(imu.mean_rate, W), to_lanes(ins.q_ned_from_body, W), to_lanes(ins.C_ned_from_body, W),
                to_lanes(setup.C_first, W), to_lanes(ins.v_ned, W), to_lanes(PX0, W),
-               np.zeros((-(-B // W), setup.layout.n_calibration, W)))
+               np.zeros((-(-B // W), setup.layout.n_calibration, W)), *_process_noise_lanes(plan, setup, W))
     n_x = setup.layout.n
     fm = _filter_model(plan, setup)
     loop = advance(variant_of(plan, setup), backend)

@@ -212,8 +212,8 @@ def predict_lanes(PX, PhiA, M, qd, Y, W, N):
     """:func:`predict` for W runs: ``P ← Φ P Φᵀ + Q_d``, ``x ← Φ x`` with ``Φ = [[Φ_A, M], [0, I]]``.
 
     PX (N + 1, N, W) = [P ; xᵀ] in place; PhiA (6, 6) and M (6, N − 6, W) from
-    :func:`insalign.physics.error_model.transition_rows_lanes`; qd (N,) diagonal of Q_d; Y (N + 1, 6, W)
-    work. Specialised for the INS error model: the ψ rows of Φ_A and of M vanish in the velocity
+    :func:`insalign.physics.error_model.transition_rows_lanes`; qd (N, W) each run's diagonal of Q_d;
+    Y (N + 1, 6, W) work. Specialised for the INS error model: the ψ rows of Φ_A and of M vanish in the velocity
     and accelerometer-bias columns (A block upper triangular); those exact zeros are skipped,
     which leaves every sum unchanged. The columns after the drift (second-order terms, scale
     factors) are a second pass over every row (none for N = 12).
@@ -292,22 +292,21 @@ def predict_lanes(PX, PhiA, M, qd, Y, W, N):
             for w in range(W):
                 PX[c, r, w] = Y[r, c, w]
     for i in range(N):
-        q = qd[i]
         for w in range(W):
-            PX[i, i, w] += q
+            PX[i, i, w] += qd[i, w]
 
 
 @kernel
 def add_off_diagonal_lanes(PX, Q_off, W):
-    """``P += Q_off`` for a full Q_d whose diagonal :func:`predict_lanes` already added: Q_off (n, n)
-    is Q_d with a zero diagonal (so each element of P gets Q_d's entry once)."""
+    """``P += Q_off`` for a full Q_d whose diagonal :func:`predict_lanes` already added: Q_off (n, n, W)
+    is each run's Q_d with a zero diagonal (so each element of P gets Q_d's entry once). Its zeros are
+    the model's structure, the same in every run: an element zero in lane 0 is skipped."""
     n = PX.shape[1]
     for r in range(n):
         for c in range(n):
-            q = Q_off[r, c]
-            if q != 0.0:
+            if Q_off[r, c, 0] != 0.0:
                 for w in range(W):
-                    PX[r, c, w] += q
+                    PX[r, c, w] += Q_off[r, c, w]
 
 
 @kernel
@@ -508,13 +507,15 @@ def predict_lanes_numpy(PX, PhiA, M, qd, Y, W, N):
     Phi[:, :N_NAV, :N_NAV] = PhiA
     Phi[:, :N_NAV, N_NAV:] = np.moveaxis(M, -1, 0)
     Phi[:, N_NAV:, N_NAV:] = np.eye(N - N_NAV)
-    x, P = predict(*_split(PX), Phi, qd)
+    x, P = predict(*_split(PX), Phi, np.zeros(N))
+    i = np.arange(N)
+    P[:, i, i] += qd.T                                   # each run's own diagonal of Q_d
     _join(PX, x, P)
 
 
 def add_off_diagonal_lanes_numpy(PX, Q_off, W):
     """Plain twin of :func:`add_off_diagonal_lanes`."""
-    PX[:-1] += Q_off[..., None]
+    PX[:-1] += Q_off
 
 
 def _update_numpy(PX, z, H, R, S, nu):

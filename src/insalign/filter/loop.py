@@ -54,18 +54,15 @@ class FilterModel(NamedTuple):
     PhiA: np.ndarray          #: (6, 6) e^{A T}
     Gamma: np.ndarray         #: (6, 6) ∫ e^{A s} ds
     M0: np.ndarray            #: (6, N − 6) attitude-independent part of Φ's top block row
-    qd: np.ndarray            #: (N,) diagonal of Q_d
     Hc: np.ndarray            #: (m, c) non-zero columns of H
     R: np.ndarray             #: (m,) measurement variances
     reset_every: int
     zupt: bool
     record_every: int
     #: general process model: ``Φ = Φ' diag(scale)`` with Φ''s M from the per-column Gammas
-    #: (6, 6, 6) (:meth:`Discretisation.predict_factors`), and Q_off (N, N) the off-diagonal of a
-    #: full Q_d (qd holds its diagonal)
+    #: (6, 6, 6) (:meth:`Discretisation.predict_factors`); Q_d is per run (:class:`Lanes`)
     scale: np.ndarray
     Gammas: np.ndarray
-    Q_off: np.ndarray
     #: first state index of the accelerometer / gyro scale factors (−1: not estimated)
     sa: int
     sg: int
@@ -106,6 +103,8 @@ class Lanes(NamedTuple):
     v: np.ndarray             #: (nb, 3, W)
     PX: np.ndarray            #: (nb, N + 1, N, W)
     calib: np.ndarray         #: (nb, n_cal, W) accumulated [Σ∇̂ | Σε̂ (| Σŝ_a | Σŝ_g)] (state order)
+    qd: np.ndarray            #: (nb, N, W) each run's diagonal of Q_d
+    Q_off: np.ndarray         #: (nb, N, N, W) … and its off-diagonal (general process model; else (nb, 1, 1, W))
 
 
 class Records(NamedTuple):
@@ -214,9 +213,9 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                     ph.mean_sensed(a, f, T, fb, wb, W)
                     ph.scale_factor_rows(M, fb, wb, fm.sa, fm.sg, W)
                 # propagate
-                ph.predict(PX, fm.PhiA, M, fm.qd, Y, W, N)
+                ph.predict(PX, fm.PhiA, M, st.qd[blk], Y, W, N)
                 if general:
-                    ph.add_off_diagonal(PX, fm.Q_off, W)
+                    ph.add_off_diagonal(PX, st.Q_off[blk], W)
                 # measure: each part of the aiding set on its rows
                 ph.measure(sens.parts, v, C, sens.meas, sens.meas_const, i, b0, nb, z, W)
                 record = k % fm.record_every == 0

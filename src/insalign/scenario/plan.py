@@ -122,8 +122,18 @@ class Plan:
 
     @property
     def process_noise(self) -> np.ndarray:
-        """Q_d per filter step (n×n, SI): from the spec, or ``diag(qd_sigma²)``."""
+        """Q_d per filter step (n×n, SI): from the spec at the scenario's attitude, or ``diag(qd_sigma²)``."""
         return np.diag(self.qd_sigma**2) if self.Qd_full is None else self.Qd_full
+
+    def process_noise_at(self, C_ned_from_body: np.ndarray) -> np.ndarray:
+        """Q_d (B, n, n) of filters whose attitudes are ``C_ned_from_body`` (B, 3, 3): with ``qd: from_imu``
+        each evaluated at its own attitude (a run's TRIAD attitude: what a real filter knows, as its
+        P(0)), not at the true one; on a moving base, and with typed σ, the plan's Q_d for every run."""
+        C = np.asarray(C_ned_from_body, float)
+        if self.Qd_full is None or self.base_motion is not None:
+            return np.broadcast_to(self.process_noise, (C.shape[0], self.layout.n, self.layout.n))
+        return np.stack([spec_process_noise(self.scenario, self.sensor_spec, self.layout, c, self.step_dt_s,
+                                            self.bias_rate_rps) for c in C])
 
     @property
     def general_process_model(self) -> bool:
@@ -333,16 +343,24 @@ def _process_model(s: Scenario, spec: SensorSpec, layout: StateLayout, C_ned_fro
     rates = bias_rates_rps(spec, s.filter.bias_model) if gm else None
     Qd = None
     if s.filter.qd.from_ == "imu":
-        w_ned, g_ned = earth.earth_rate_ned(lat), earth.gravity_ned(lat, s.site.height_m)
-        if layout.has(ACCEL_INSTABILITY):        # the whole layout: the instability couples into ΔV, ψ
-            F = system_matrix(w_ned, g_ned, C_ned_from_body, layout, bias_rate_rps=rates)
-            sl = layout.slice(ACCEL_INSTABILITY)
-            Qd = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model, slice(sl.start, sl.start + 6))
-        else:
-            F = system_matrix(w_ned, g_ned, C_ned_from_body, bias_rate_rps=rates)
-            Qd = np.zeros((layout.n, layout.n))
-            Qd[:LAYOUT.n, :LAYOUT.n] = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
+        Qd = spec_process_noise(s, spec, layout, C_ned_from_body, step_dt, rates)
     return {"Qd_full": Qd, "bias_rate_rps": rates}
+
+
+def spec_process_noise(s: Scenario, spec: SensorSpec, layout: StateLayout, C_ned_from_body: np.ndarray,
+                       step_dt: float, rates) -> np.ndarray:
+    """Q_d (n×n) of ``qd: from_imu`` for a filter at the attitude ``C_ned_from_body`` (3, 3): Van Loan
+    of F with the model's −1/τ terms and the spec's densities (:func:`insalign.physics.imu_spec.process_noise`)."""
+    lat = s.site.latitude_deg * units.DEG
+    w_ned, g_ned = earth.earth_rate_ned(lat), earth.gravity_ned(lat, s.site.height_m)
+    if layout.has(ACCEL_INSTABILITY):        # the whole layout: the instability couples into ΔV, ψ
+        F = system_matrix(w_ned, g_ned, C_ned_from_body, layout, bias_rate_rps=rates)
+        sl = layout.slice(ACCEL_INSTABILITY)
+        return process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model, slice(sl.start, sl.start + 6))
+    F = system_matrix(w_ned, g_ned, C_ned_from_body, bias_rate_rps=rates)
+    Qd = np.zeros((layout.n, layout.n))
+    Qd[:LAYOUT.n, :LAYOUT.n] = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
+    return Qd
 
 
 def _bias_sigmas_from_imu(s: Scenario, C_bn: np.ndarray, spec: SensorSpec) -> np.ndarray:
