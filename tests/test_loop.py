@@ -198,3 +198,13 @@ def test_loop_records_named_fields_in_order():
     rec = Records.allocate(2, 4, 12, 3, N_CALIB)
     assert rec.prior.shape == (2, 4, 13, 12) and rec.nu.shape == (2, 4, 3) and rec.q_post.shape == (2, 4, 4)
     assert all(a.shape[:2] == (2, 1) for a in rec.head(1))
+
+
+def test_decay_calibration_kernel_equals_its_twin_and_leaves_constants_bit_for_bit(rng):
+    calib = rng.standard_normal((6, W))
+    scale = np.ones(N)
+    scale[6:9] = 0.99                                            # Gauss–Markov accelerometer biases
+    k, p = _both("decay_calibration", calib, np.arange(6, 12), scale, W)
+    _close(k[0], p[0])
+    np.testing.assert_array_equal(k[0][3:], calib[3:])          # φ = 1: untouched
+    np.testing.assert_array_equal(k[0][:3], calib[:3] * 0.99)

@@ -8,7 +8,8 @@ creates and writes the datasets from :data:`RUN_ARRAYS`, :mod:`insalign.engine.h
 Axes: ``run``; ``record`` (``time_s``, every ``record_every``-th step, record 0 = end of the
 TRIAD window); ``state`` (:data:`insalign.core.states.LAYOUT`, SI units of each state);
 ``meas`` (the stacked aiding measurements of :class:`insalign.physics.measurements.Aiding`);
-``calib`` (the EKF's accumulated accelerometer-bias and gyro-drift estimates, SI);
+``calib`` (the EKF's accumulated accelerometer-bias and gyro-drift estimates, and with the scale-factor
+states the scale factors; SI);
 ``euler`` (roll, pitch, yaw of ``C_ned_from_body``, 3-2-1).
 
 Each axis is also an HDF5 dimension scale (:data:`AXES`: its netCDF dimension name, e.g. ``record``
@@ -67,8 +68,8 @@ RUN_ARRAYS = (
              "eᵀ P⁻¹ e over the states the velocity does not measure directly (ψ, ∇, ε and any later "
              "group; their marginal P), before the update", needs_truth=True),
     RunArray("nees_hidden_post", ("record",), "1", "the same after the update", needs_truth=True),
-    RunArray("calibration", ("record", "calib"), "m/s^2; rad/s",
-             "EKF: accumulated [Σ∇̂, Σε̂] after the step's reset", ekf_only=True),
+    RunArray("calibration", ("record", "calib"), "m/s^2; rad/s; 1",
+             "EKF: accumulated [Σ∇̂, Σε̂ (, Σŝ_a, Σŝ_g)] after the step's reset", ekf_only=True),
     RunArray("P0", ("state", "state"), "SI",
              "the run's P(0) (filter.p0: triad evaluates TRIAD's error map at the run's own TRIAD attitude)"),
     RunArray("P_post_final", ("state", "state"), "SI", "posterior covariance after the last step"),
@@ -118,7 +119,8 @@ AXES = {a.name: a for a in (
     Axis("state", "state", "", "error-state name (attrs state_names); coordinates state_unit (SI), "
                                "state_group, state_label"),
     Axis("meas", "meas", "", "aiding measurement component (velocity_N … magnetometer_D); coordinate meas_unit"),
-    Axis("calib", "calib", "", "EKF calibration component (bias_x … drift_z); coordinate calib_unit"),
+    Axis("calib", "calib", "", "EKF calibration component (bias_x … drift_z, with scale factors also sfa_x … "
+                               "sfg_z); coordinate calib_unit"),
     Axis("euler", "euler", "", "roll, pitch, yaw (3-2-1 Euler angles of C_ned_from_body)"),
     Axis("group", "group", "", "state group name (attrs state_groups)"),
     Axis("ned", "ned", "", "component in the local-level NED frame: N, E, D"),

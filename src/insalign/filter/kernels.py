@@ -10,6 +10,7 @@ from insalign.filter.kalman import predict_lanes as predict
 from insalign.filter.kalman import update_direct_lanes as update_direct
 from insalign.filter.kalman import update_joseph_lanes as update_joseph
 from insalign.filter.phases import constant_rows_lanes as constant_rows
+from insalign.filter.phases import decay_calibration_lanes as decay_calibration
 from insalign.filter.phases import ekf_reset_lanes as ekf_reset
 from insalign.filter.phases import record_post_lanes as record_post
 from insalign.filter.phases import record_prior_lanes as record_prior
@@ -31,6 +32,7 @@ __all__ = [
     "add_off_diagonal",
     "compensate",
     "constant_rows",
+    "decay_calibration",
     "ekf_reset",
     "hold_attitude",
     "increments",

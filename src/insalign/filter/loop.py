@@ -202,6 +202,8 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                         ph.transition_rows(C, fm.Gamma, M, W)
                 if general:                                    # Φ = Φ' diag(scale): decay, then Φ'
                     ph.scale_states(PX, fm.scale, W)
+                    if ekf:
+                        ph.decay_calibration(calib, fm.feedback.cal, fm.scale, W)
                 ph.mechanise(mech, a, f, q, C, v, phi, dvb, r4, W)
                 if midpoint:
                     ph.mid_attitude(Cm, C, W)

@@ -89,6 +89,23 @@ def record_reset_lanes_numpy(rec, r_i, b0, nb, q, calib):
 
 
 @kernel
+def decay_calibration_lanes(calib, cal, scale, W):
+    """``calib[s] ← φ calib[s]`` with φ = scale[cal[s]] the step's decay of the state fed back there: with
+    ``bias_model: gauss_markov`` the EKF's compensation of a Gauss–Markov bias decays as the bias's
+    mean does, so that the residual b − Σb̂ obeys the filter's own −1/τ (a constant compensation
+    would add Σb̂/τ to it). φ = 1 elsewhere (leaves the values bit for bit)."""
+    for s in range(cal.shape[0]):
+        f = scale[cal[s]]
+        if f != 1.0:
+            for w in range(W):
+                calib[s, w] = calib[s, w] * f
+
+
+def decay_calibration_lanes_numpy(calib, cal, scale, W):
+    calib *= scale[cal][:, None]
+
+
+@kernel
 def ekf_reset_lanes(PX, v, q, C, calib, phi, r4, zupt, fb, E, Gw, W, N):
     """The EKF's reset after an update: the velocity (``V ← V − ΔV̂``, or zero with ``zupt``), the
     attitude (``D ← exp([ψ̂×]) D``), the accumulated calibration (``Σ ← Σ + x̂`` of the states

@@ -12,6 +12,7 @@ from insalign.filter.kalman import update_joseph_lanes_numpy as update_joseph
 #: the same names as the compiled backend (one list: tests/test_loop.py checks each signature)
 from insalign.filter.kernels import __all__
 from insalign.filter.phases import constant_rows_lanes_numpy as constant_rows
+from insalign.filter.phases import decay_calibration_lanes_numpy as decay_calibration
 from insalign.filter.phases import ekf_reset_lanes_numpy as ekf_reset
 from insalign.filter.phases import record_post_lanes_numpy as record_post
 from insalign.filter.phases import record_prior_lanes_numpy as record_prior
