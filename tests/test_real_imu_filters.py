@@ -181,3 +181,23 @@ def test_qd_from_the_spec_is_each_runs_own_at_its_coarse_attitude():
     Q_true, Q_turned = plan.process_noise, plan.process_noise_at(turned[None])[0]
     np.testing.assert_array_equal(plan.process_noise_at(C_true[None])[0], Q_true)
     assert np.abs(np.diag(Q_turned) - np.diag(Q_true))[0:6].max() > 0.01 * np.diag(Q_true)[0:6].min()
+
+
+@pytest.mark.parametrize("kind", ["lkf", "ekf"])
+def test_six_position_calibration_of_an_imu_with_turn_on_bias_instability_and_scale_factors(kind):
+    """Every part of a datasheet IMU's error a state at once (27 states: the 12, c, s_a, s_g and the
+    instability): the six-position calibration, 16 runs, LKF and the EKF that feeds ∇, ε, s back.
+    Σ(e/σ)² over the runs at the end is below its χ²_N bound for every state but c (not Gaussian)."""
+    n = 16
+    over = {"output.record_every": 125, "imu.accel_bias_instability_mg": 0.05, "imu.gyro_bias_instability_dph": 0.005,
+            "imu.accel_bias_correlation_s": 300.0, "imu.gyro_bias_correlation_s": 300.0,
+            "filter.bias_model": "turn_on_plus_instability", "filter.qd": "from_imu"}
+    if kind == "ekf":
+        over.update({"filter.kind": "ekf", "filter.reset_covariance": "jacobian", "filter.velocity_reset": "estimate"})
+    plan = _plan("six-position", n, **over)
+    assert plan.layout.n == 27 and plan.layout.n_calibration == 12
+    res = run_batch(plan, range(n))
+    c = plan.layout.slice("second_order")
+    states = [i for i in range(3, 27) if not c.start <= i < c.stop]
+    z2 = _final_z2(res, states)
+    assert np.all(z2 <= _z2_upper(n)), dict(zip(np.array(plan.layout.names)[states], z2.round(2), strict=True))

@@ -235,6 +235,9 @@ class _Recorder:
             bias, drift = s.bias[:, None], s.drift[:, None]
         else:
             bias, drift = sensor[..., IMU_ACCEL], sensor[..., IMU_GYRO]
+            if s.scale is not None:           # the scale factors are states of their own: not s ⊙ (f, ω) at rest
+                bias = bias - (s.imu.bias - s.imu.bias_turn_on)[:, None]
+                drift = drift - (s.imu.drift - s.imu.drift_turn_on)[:, None]
         gm = None
         if self.instability is not None:         # the turn-on part is the rest ([accel | gyro] states)
             gm = (np.zeros(bias.shape[:1] + (1, 6)) if instability is None

@@ -596,10 +596,12 @@ class Scenario(_Strict):
         if not self.filter.estimate_scale_factors:
             return self
         im = self.imu
+        if self.filter.bias_model == "turn_on_plus_instability":       # every part of the bias is a state
+            return self
         if (self.filter.bias_model != "random_constant" or any(im.gyro_bias_instability_dph or ())
                 or any(im.accel_bias_instability_mg or ()) or any(im.gyro_rrw_dph_rthr) or any(im.accel_rrw_mps2_rthr)):
             raise ValueError("filter.estimate_scale_factors needs constant biases (no bias instability or random "
-                             "walk, bias_model: random_constant) for now")
+                             "walk, bias_model: random_constant) or bias_model: turn_on_plus_instability")
         return self
 
     @model_validator(mode="after")
