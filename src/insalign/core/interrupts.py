@@ -74,14 +74,21 @@ def _quiet_unraisable(u, default=sys.unraisablehook):
 
 
 @contextmanager
-def stop_on_signals() -> Iterator[None]:
-    """Within the block, SIGINT and SIGTERM set :data:`INTERRUPTED` and raise ``KeyboardInterrupt``
-    (main thread only; elsewhere the block changes nothing)."""
+def stop_on_signals(also: threading.Event | None = None) -> Iterator[None]:
+    """Within the block, SIGINT and SIGTERM set :data:`INTERRUPTED` (and ``also``, a caller's own
+    flag that survives an interrupt swallowed on the way) and raise ``KeyboardInterrupt`` (main
+    thread only; elsewhere the block changes nothing)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+
+    def handler(signum, frame):
+        if also is not None:
+            also.set()
+        _handler(signum, frame)
+
     # a signal the parent set to be ignored (``nohup``, a background job of a script) stays ignored
-    old = {sig: signal.signal(sig, _handler) for sig in STOP_SIGNALS if signal.getsignal(sig) is not signal.SIG_IGN}
+    old = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS if signal.getsignal(sig) is not signal.SIG_IGN}
     old_hook, sys.unraisablehook = sys.unraisablehook, _quiet_unraisable
     try:
         yield

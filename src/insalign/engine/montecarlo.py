@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from insalign.core.files import partial_path
-from insalign.core.interrupts import INTERRUPTED
+from insalign.core.interrupts import stop_on_signals
 from insalign.engine.batch import LANES, engine_id, run_batch, warm_up
 from insalign.engine.health import NoUsableRuns, check_batch
 from insalign.engine.resources import (
@@ -84,38 +84,6 @@ class Interrupted(Exception):
 
 
 _STOP = threading.Event()
-
-
-@contextlib.contextmanager
-def _stop_on_signals():
-    """SIGINT and SIGTERM in the parent stop the run and keep the finished runs.
-
-    The handler raises KeyboardInterrupt where the main thread is; should that land in a place
-    that swallows it (a finaliser), the flag still stops the loop after the current batch.
-    """
-    _STOP.clear()
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        _STOP.set()
-        INTERRUPTED.set()                    # the console script's flag: never exit 0 after it
-        raise KeyboardInterrupt
-
-    def unraisable(u, default=sys.unraisablehook):
-        # an interrupt that lands in a finaliser is already recorded in _STOP: no traceback
-        if not isinstance(u.exc_value, KeyboardInterrupt):
-            default(u)
-
-    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    old_hook, sys.unraisablehook = sys.unraisablehook, unraisable
-    try:
-        yield
-    finally:
-        sys.unraisablehook = old_hook
-        for sig, h in old.items():
-            signal.signal(sig, h)
 
 
 class _InProcess:
@@ -324,7 +292,8 @@ def run_monte_carlo(scenario: Scenario, path: str | Path | None = None, *, n_job
         usable = int(np.count_nonzero(writer.f["runs/done"][...] & (writer.f["runs/failed_record"][...] < 0)))
         held = []
         try:
-            with _stop_on_signals(), _Progress(mc.runs, progress, mc.runs - len(todo)) as bar, \
+            _STOP.clear()                    # SIGINT/SIGTERM stop the run after the batch, keeping what is done
+            with stop_on_signals(also=_STOP), _Progress(mc.runs, progress, mc.runs - len(todo)) as bar, \
                     _pool(backend, workers, scheduler) as pool:
                 work = ((plan, idx, compression) for idx in tasks)
                 for res, failures, moments in bounded_map(pool, compute_batch, work, tasks_in_flight(workers)):
