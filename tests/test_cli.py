@@ -226,3 +226,37 @@ def test_explain_p0_uses_the_units_of_every_other_table(tmp_path, capsys):
 
     assert re.search(r"psi_N\W+[\d.]+ arcmin", out), out      # P(0) of 0.1° is 6 arcmin, as in the summary
     assert " deg " not in out
+
+
+def test_quiet_silences_the_notice_of_summary_observability_and_covariance(tmp_path, monkeypatch, capsys):
+    """``-q`` on the commands that show a notice past ~2 s turns the notice off (without it, it is on);
+    covariance then prints nothing at all but still writes its file."""
+    import contextlib
+
+    from insalign import cli
+    from insalign.core import notice
+
+    cfg = _write(tmp_path, "name: t\nduration_s: 5.0\nmonte_carlo: {runs: 2, n_jobs: 1}\n")
+    res = tmp_path / "r.h5"
+    assert cli.main(["run", str(cfg), "-o", str(res), "-q"]) == 0
+    asked = []
+
+    @contextlib.contextmanager
+    def spy(text, enabled=True, after_s=notice.AFTER_S):
+        asked.append(enabled)
+        yield
+
+    monkeypatch.setattr(notice, "slow_notice", spy)
+    cov = tmp_path / "c.h5"
+    for argv in (["summary", str(res)], ["observability", str(cfg)], ["covariance", str(cfg), "-o", str(cov)]):
+        for quiet in (False, True):
+            asked.clear()
+            extra = ["-q"] if quiet else []
+            if argv[0] == "covariance" and quiet:
+                extra.append("--force")
+            capsys.readouterr()
+            assert cli.main(argv + extra) == 0, argv
+            out = capsys.readouterr()
+            assert asked == [not quiet], (argv, quiet, asked)
+            if argv[0] == "covariance" and quiet:
+                assert out.out == "" and out.err == "" and cov.exists()

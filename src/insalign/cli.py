@@ -318,6 +318,7 @@ def summary(
     results: Annotated[Path, typer.Argument(help="results file written by align run")],
     json_: Annotated[bool, typer.Option("--json", help="machine-readable JSON (SI units)")] = False,
     write: Annotated[bool, typer.Option("--write", help="store the statistics in stats/consistency")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress notice")] = False,
 ):
     """Per-state consistency table: final errors, σ, 3σ containment, ANEES bands, verdict."""
     import json
@@ -354,7 +355,7 @@ def summary(
             return
         from insalign.core.notice import slow_notice
 
-        with slow_notice(f"summary: reading the runs of {results} …"):
+        with slow_notice(f"summary: reading the runs of {results} …", not quiet):
             an = analyse(f)
     s = summarize(an)
     _require_finite_anees(results, s)
@@ -388,13 +389,14 @@ def observability(
     config: Annotated[Path, typer.Argument(help="scenario YAML file")],
     json_: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
     set_: Annotated[list[str], typer.Option("--set", help="override a key")] = [],  # noqa: B006
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress notice")] = False,
 ):
     """Observability of the error model: rank, unobservable combinations, per-state degree, multi-position."""
     from insalign.core.notice import slow_notice
     from insalign.engine.observability import analyse, print_report
 
     scenario = _load(config, list(set_))
-    with slow_notice("observability: the rank test and the filter's covariance over the horizon …"):
+    with slow_notice("observability: the rank test and the filter's covariance over the horizon …", not quiet):
         rep = analyse(scenario)
     if json_:
         import json
@@ -412,6 +414,8 @@ def covariance(
     = None,
     set_: Annotated[list[str], typer.Option("--set", help="override a key")] = [],  # noqa: B006
     force: Annotated[bool, typer.Option("--force", help="overwrite existing files")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="print nothing but errors (no progress, table or "
+                                                               "file lines)")] = False,
 ):
     """Riccati recursion alone (no simulation): σ histories in the results layout, mode=covariance."""
     from insalign.engine.covariance import plan_cases, print_table, run_cases
@@ -423,8 +427,10 @@ def covariance(
         check_target(c.path, force, "results go to a regular file", directory="expected a file name for the results")
     from insalign.core.notice import slow_notice
 
-    with slow_notice(f"covariance: the Riccati recursion of {plural(len(cases), 'case')} …"):
+    with slow_notice(f"covariance: the Riccati recursion of {plural(len(cases), 'case')} …", not quiet):
         run_cases(cases)
+    if quiet:
+        return
     print_table(cases)
     for c in cases:
         typer.echo(f"covariance: {c.path}" + (f"  ({c.label})" if c.label else ""))
