@@ -199,6 +199,7 @@ def experiment(an: Analysis, out: dict) -> dict:
     flt = an.config.get("filter", {}) or {}
     v_noise = float(ins.get("velocity_noise_mps", 0.0) or 0.0)
     v_sigma = flt.get("velocity_sigma_mps")
+    motion = an.config.get("motion", {}) or {}
     honest = honest_groups(layout)
     symbols = ", ".join(g.symbol for g in honest)
     sub = out.get("subspaces") or {}
@@ -221,6 +222,8 @@ def experiment(an: Analysis, out: dict) -> dict:
         "honest_groups": [g.name for g in honest], "honest_symbols": symbols,
         "velocity_noise_mps": v_noise, "velocity_sigma_mps": v_sigma,
         "velocity_pessimistic_by_construction": bool(v_sigma is not None and v_noise < float(v_sigma)),
+        # a swaying or rocking base: R also holds the velocity of the base's centre, not a state
+        "base_moves": bool(motion.get("sway") or motion.get("disturbance")),
         "verdict": headline,
     }
 
