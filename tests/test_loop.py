@@ -136,6 +136,7 @@ def test_ekf_reset_moves_the_second_order_states_to_the_new_attitude(rng, jacobi
         assert not G[:, 0:3].any() and not k[0][0:3, :n].any()
     want = np.moveaxis(G @ P @ np.swapaxes(G, -1, -2), 0, -1)
     _close(k[0][:n], want, 1e-13)
+    np.testing.assert_array_equal(k[0][:n], np.swapaxes(k[0][:n], 0, 1))    # P stays exactly symmetric
     _close(k[0][n, 12:15], PX[n, 12:15] - second_order_term(psi, f).T, 1e-13)
     assert not k[0][n, cal].any() and not k[0][n, :6].any()
     _close(k[4], calib + PX[n, cal])

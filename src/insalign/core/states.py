@@ -161,6 +161,14 @@ class StateLayout:
         """Length of the EKF's calibration vector: 6, or 12 with the scale factors."""
         return 3 * len(self.calibration_groups)
 
+    @property
+    def gauss_markov(self) -> slice:
+        """The six states ``[accel x, y, z | gyro x, y, z]`` a Gauss–Markov bias model decays: the
+        instability states (``turn_on_plus_instability``) when the layout has them, else ∇, ε
+        (``gauss_markov`` makes them decay themselves)."""
+        start = self.slice(ACCEL_INSTABILITY).start if self.has(ACCEL_INSTABILITY) else N_NAV
+        return slice(start, start + 6)
+
     def extended(self, *groups: StateGroup) -> StateLayout:
         """This layout with further groups appended (their states follow the existing ones)."""
         taken = {g.name for g in self.groups}

@@ -178,8 +178,7 @@ class _Recorder:
         self.ekf = p.kind == "ekf"
         self.c = setup.layout.slice(SECOND_ORDER) if setup.layout.has(SECOND_ORDER) else None
         lay = setup.layout
-        self.instability = (slice(lay.slice(ACCEL_INSTABILITY).start, lay.slice(ACCEL_INSTABILITY).start + 6)
-                            if lay.has(ACCEL_INSTABILITY) else None)
+        self.instability = lay.gauss_markov if lay.has(ACCEL_INSTABILITY) else None
         self.estimates = setup.mode == "recorded"
 
     def initial(self, PX0: np.ndarray, ins: StrapdownINS) -> None:
@@ -392,7 +391,7 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
             scale, Gammas = setup.disc.predict_factors()
     sa, sg = _scale_factor_columns(setup.layout)
     lay = setup.layout
-    gm0 = lay.slice(ACCEL_INSTABILITY).start - N_NAV if lay.has(ACCEL_INSTABILITY) else 0
+    gm0 = lay.gauss_markov.start - N_NAV                # M's column of the first Gauss–Markov state
     fb = Feedback(cal=np.array(lay.calibration_states, dtype=np.int64),
                   c0=lay.slice(SECOND_ORDER).start if lay.has(SECOND_ORDER) else -1,
                   f_ned=-np.asarray(plan.gravity_ned, float), jacobian=plan.reset_covariance == "jacobian")

@@ -46,7 +46,6 @@ from scipy.linalg import expm
 from insalign.core.jit import kernel
 from insalign.core.rotations import quat_conjugate, quat_from_C, quat_multiply, rotvec_from_quat, skew
 from insalign.core.states import (
-    ACCEL_INSTABILITY,
     ACCEL_SCALE,
     BIAS,
     DRIFT,
@@ -83,7 +82,7 @@ def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, layout: StateLay
     """Continuous-time F (n×n, or (..., n, n) for a batch of DCMs) of the layout's states.
 
     ``bias_rate_rps`` (6,): 1/τ of the layout's first-order Gauss–Markov sensor states
-    (:func:`gauss_markov_first`: ``[∇ | ε]`` with ``filter.bias_model: gauss_markov``, the
+    (:attr:`StateLayout.gauss_markov`: ``[∇ | ε]`` with ``filter.bias_model: gauss_markov``, the
     instability states beside them with ``turn_on_plus_instability``), put on F's diagonal as
     −1/τ; None (or 0): random constants. The instability states enter [ΔV̇, ψ̇] as the turn-on
     bias does, through ``B(D)``.
@@ -93,7 +92,7 @@ def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, layout: StateLay
     F = np.zeros(C.shape[:-2] + (n, n))
     F[..., :N_NAV, :N_NAV] = navigation_block(earth_rate_ned, gravity_ned)
     F[..., :N_NAV, N_NAV:DRIFT.stop] = sensor_block(C)
-    gm0 = gauss_markov_first(layout)
+    gm0 = layout.gauss_markov.start
     if gm0 != N_NAV:
         F[..., :N_NAV, gm0:gm0 + 6] = sensor_block(C)
     if layout.has(SECOND_ORDER):
@@ -106,12 +105,6 @@ def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, layout: StateLay
         F[..., V, layout.slice(ACCEL_SCALE)] = C * f_b[..., None, :]          # D diag(f_b)
         F[..., PSI, layout.slice(GYRO_SCALE)] = -C * w_b[..., None, :]       # −D diag(ω_b)
     return F
-
-
-def gauss_markov_first(layout: StateLayout) -> int:
-    """State index of the first Gauss–Markov sensor state when the model has them: the instability
-    group's (``turn_on_plus_instability``), else ∇_x (``gauss_markov`` makes ∇, ε themselves decay)."""
-    return layout.slice(ACCEL_INSTABILITY).start if layout.has(ACCEL_INSTABILITY) else N_NAV
 
 
 def _sensed_default(C, gravity_ned, earth_rate_ned, f_body, w_body):
@@ -133,7 +126,7 @@ class Discretisation:
     Phi_A: np.ndarray
     Gamma: np.ndarray
     layout: StateLayout = LAYOUT
-    #: Gauss–Markov sensor states (``bias_rate_rps`` given; the six from :func:`gauss_markov_first`):
+    #: Gauss–Markov sensor states (``bias_rate_rps`` given; the six of :attr:`StateLayout.gauss_markov`):
     #: decay ``φ_j = e^{−T/τ_j}`` (6,) and per sensor column j ``Γ_j = ∫_0^T e^{A (T−s)} e^{−s/τ_j} ds``
     #: (6, 6, 6); None: random constants
     decay: np.ndarray | None = None
@@ -202,7 +195,7 @@ class Discretisation:
 
     def _transition_gauss_markov(self, C: np.ndarray) -> np.ndarray:
         n = self.layout.n
-        gm0 = gauss_markov_first(self.layout)
+        gm0 = self.layout.gauss_markov.start
         out = np.zeros(C.shape[:-2] + (n, n))
         out[..., N_NAV:, N_NAV:] = np.eye(n - N_NAV)
         out[..., :N_NAV, N_NAV:] = self.constant_rows()
@@ -222,7 +215,7 @@ class Discretisation:
         per-column ``Γ_j/φ_j`` (6, 6, 6) returned here (the constant columns are unchanged: their
         scale is 1)."""
         scale = np.ones(self.layout.n)
-        gm0 = gauss_markov_first(self.layout)
+        gm0 = self.layout.gauss_markov.start
         scale[gm0:gm0 + 6] = self.decay
         return scale, self.Gammas / self.decay[:, None, None]
 
@@ -342,12 +335,16 @@ def reset_covariance_lanes(PX, psi, c0, f, jac, zupt, E, Gw, W, N):
                 for w in range(W):
                     PX[r, k, w] = 0.0
                     PX[k, r, w] = 0.0
-    for r in range(N):
-        for k in range(r + 1, N):
+    # only the block of the changed rows and columns can differ from its mirror by rounding (outside
+    # it the row and the column updates are the same sums of the same symmetric entries)
+    for r in range(nr):
+        row = 3 + r if r < 3 else c0 + r - 3
+        for q in range(r + 1, nr):
+            col = 3 + q if q < 3 else c0 + q - 3
             for w in range(W):
-                s = 0.5 * (PX[r, k, w] + PX[k, r, w])
-                PX[r, k, w] = s
-                PX[k, r, w] = s
+                s = 0.5 * (PX[row, col, w] + PX[col, row, w])
+                PX[row, col, w] = s
+                PX[col, row, w] = s
 
 
 def reset_covariance_lanes_numpy(PX, psi, c0, f, jac, zupt, E, Gw, W, N):

@@ -278,11 +278,17 @@ def bias_rates_rps(spec: SensorSpec, model: str) -> np.ndarray:
     return np.concatenate([rate[3:6], rate[0:3]])
 
 
+def instability_variance(spec: SensorSpec) -> np.ndarray:
+    """σ_GM² (SI²) per channel in state order ``[accel | gyro]``: the stationary variance of the
+    Gauss–Markov bias instability (0 where there is none)."""
+    v = np.where(np.isfinite(spec.gm_tau_s), spec.gm_sigma**2, 0.0)
+    return np.concatenate([v[3:6], v[0:3]])
+
+
 def instability_driving_density(spec: SensorSpec) -> np.ndarray:
     """2σ_GM²/τ_c (SI²/s) per channel in state order ``[accel | gyro]``: what keeps a first-order
     Gauss–Markov state at its stationary σ_GM."""
-    q = np.where(np.isfinite(spec.gm_tau_s), 2.0 * spec.gm_sigma**2 / spec.gm_tau_s, 0.0)
-    return np.concatenate([q[3:6], q[0:3]])
+    return 2.0 * instability_variance(spec) * bias_rates_rps(spec, "gauss_markov")
 
 
 def sensor_driving_density(spec: SensorSpec, model: str) -> np.ndarray:

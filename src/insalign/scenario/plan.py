@@ -33,7 +33,7 @@ from insalign.physics.imu_spec import (
     GAUSS_MARKOV_MODELS,
     SensorSpec,
     bias_rates_rps,
-    instability_driving_density,
+    instability_variance,
     process_noise,
     spec_from_config,
 )
@@ -240,9 +240,8 @@ def make_plan(scenario: Scenario) -> Plan:
     qd = np.zeros(layout.n)
     qd[:LAYOUT.n] = _sigmas_si(s.filter.qd)          # c: a random constant
     if layout.has(ACCEL_INSTABILITY):                # the exact AR(1) of each instability state
-        gm = layout.slice(ACCEL_INSTABILITY).start
-        qd[gm:gm + 6] = np.sqrt(instability_driving_density(spec) / (2.0 * model["bias_rate_rps"])
-                                * -np.expm1(-2.0 * model["bias_rate_rps"] * step_dt))
+        qd[layout.gauss_markov] = np.sqrt(instability_variance(spec) * -np.expm1(-2.0 * model["bias_rate_rps"]
+                                                                                 * step_dt))
     if model["Qd_full"] is not None:
         qd = np.sqrt(np.diag(model["Qd_full"]))
     return Plan(
@@ -355,8 +354,7 @@ def spec_process_noise(s: Scenario, spec: SensorSpec, layout: StateLayout, C_ned
     w_ned, g_ned = earth.earth_rate_ned(lat), earth.gravity_ned(lat, s.site.height_m)
     if layout.has(ACCEL_INSTABILITY):        # the whole layout: the instability couples into ΔV, ψ
         F = system_matrix(w_ned, g_ned, C_ned_from_body, layout, bias_rate_rps=rates)
-        sl = layout.slice(ACCEL_INSTABILITY)
-        return process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model, slice(sl.start, sl.start + 6))
+        return process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model, layout.gauss_markov)
     F = system_matrix(w_ned, g_ned, C_ned_from_body, bias_rate_rps=rates)
     Qd = np.zeros((layout.n, layout.n))
     Qd[:LAYOUT.n, :LAYOUT.n] = process_noise(spec, F, C_ned_from_body, step_dt, s.filter.bias_model)
@@ -385,7 +383,7 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
     P = np.zeros(C_bn.shape[:-2] + (layout.n, layout.n))
     gm_var = None
     if layout.has(ACCEL_INSTABILITY):               # σ_GM² in state order [accel | gyro]
-        gm_var = np.concatenate([spec.gm_sigma[3:6], spec.gm_sigma[0:3]]) ** 2
+        gm_var = instability_variance(spec)
     if s.filter.p0.biases == "from_imu":        # σ per attitude: (..., 12); with the instability in it
         sig = np.concatenate([np.broadcast_to(sig[:6], C_bn.shape[:-2] + (6,)), _bias_sigmas_from_imu(s, C_bn, spec)],
                              axis=-1)
@@ -457,7 +455,7 @@ def split_instability(P: np.ndarray, layout: StateLayout, gm_var: np.ndarray) ->
     whatever the coarse alignment correlated with b (ψ through TRIAD) it shares out in proportion."""
     n = layout.n
     b = np.arange(BIAS.start, DRIFT.stop)
-    g = np.arange(layout.slice(ACCEL_INSTABILITY).start, layout.slice(ACCEL_INSTABILITY).start + 6)
+    g = np.arange(layout.n)[layout.gauss_markov]
     total = np.diagonal(P, axis1=-2, axis2=-1)[..., b]                     # (..., 6)
     r = gm_var / total
     A = np.broadcast_to(np.eye(n), P.shape).copy()
