@@ -111,7 +111,12 @@ def _usage_error_types():
 def _load(config: Path, overrides: list[str], **options):
     """The validated scenario with ``--set`` overrides and options given as ``key=(label, value)``
     (value None = not given); a bad override names its option, not the file."""
-    from insalign.scenario.config import load_scenario, parse_override
+    from insalign.core.interrupts import signals_deferred
+
+    # pydantic builds the scenario's validators on import: an interrupt raised inside that build comes
+    # out as a SchemaError with a traceback; held until the import is done, it stops the command cleanly
+    with signals_deferred():
+        from insalign.scenario.config import load_scenario, parse_override
 
     values, origins = {}, {}
     for text in overrides:
