@@ -100,12 +100,22 @@ def stop_on_signals(also: threading.Event | None = None) -> Iterator[None]:
 
 @contextmanager
 def signals_deferred() -> Iterator[None]:
-    """Block SIGINT and SIGTERM for the block (main thread); a pending one is delivered after it."""
-    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+    """Hold SIGINT and SIGTERM for the block (main thread); one that arrives is raised again after it.
+
+    Held by a Python-level handler, not by the thread's signal mask: the kernel delivers a signal
+    sent to the process to any thread that does not block it (OpenBLAS, a notice thread), and
+    Python then runs the handler in the main thread wherever it is — inside pydantic's schema build
+    that surfaced as a SchemaError with a traceback."""
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    got: list[int] = []
+    old = {sig: signal.signal(sig, lambda signum, frame: got.append(signum))
+           for sig in STOP_SIGNALS if signal.getsignal(sig) is not signal.SIG_IGN}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        if got:
+            signal.raise_signal(got[0])         # to the handler the block held it from
