@@ -46,7 +46,7 @@ figures: $(STAMP)
 A_CFG       := configs/assignment
 EXPERIMENTS := $(filter-out base,$(basename $(notdir $(wildcard $(A_CFG)/*.yaml))))
 # what the results depend on: everything but the modules that only read them
-SRC         := $(filter-out src/insalign/report/% src/insalign/analysis/% src/insalign/cli.py,$(wildcard src/insalign/*.py src/insalign/*/*.py))
+SRC         := $(filter-out src/insalign/report/% src/insalign/analysis/% src/insalign/cli/%,$(wildcard src/insalign/*.py src/insalign/*/*.py))
 ASSIGN_DIR  ?= results/assignment
 QUICK_DIR   ?= results/assignment-quick
 QUICK_RUNS   = 6

@@ -902,6 +902,12 @@ CASES = [Case(*c) for c in [
     # a run that finishes without a usable run: exit 3, nothing replaced
     ("no-usable-run", "every run fails numerically (P(0) σ 1e100 mg)", scenario(filter__p0__accel_bias_mg=1e100),
      None, RUN, "no usable run: all 2 runs failed numerically (first: run 0", 3),
+    # --- results-file readers, exports and figure writers (issue 37) ---
+    # --- end of results-file rows ---
+    # --- characterise (issue 36) ---
+    # --- end of characterise rows ---
+    # --- numerical edges, interrupts, messages (issue 37) ---
+    # --- end of numerical-edge rows ---
 ]]
 
 

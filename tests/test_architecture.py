@@ -93,7 +93,7 @@ def test_imports_of_the_package_inside_functions_say_why():
     says so (``# start-up: …``); the CLI defers its imports as a whole (its docstring says why)."""
     unexplained = []
     for p in _modules():
-        if p.name == "cli.py":
+        if "cli" in p.relative_to(PKG).parts[:1]:
             continue
         lines = p.read_text().split("\n")
         for fn in ast.walk(ast.parse("\n".join(lines))):

@@ -12,6 +12,7 @@ exception is a bug and shows its traceback (exit 1).
 
 from __future__ import annotations
 
+import importlib
 import os
 import stat
 import sys
@@ -753,6 +754,13 @@ def examples(
         raise BadInput("this installation ships no example scenarios (insalign/configs is missing)")
     typer.echo(f"examples: {plural(len(paths), 'scenario file')} in {dest} (default.yaml, imu/, assignment/); "
                f"try: align run {dest / 'default.yaml'}")
+
+
+#: Commands that live in a module of their own (``insalign.cli.<name>``, each with ``register(app)``
+#: adding its typer command); the verbs above move there one by one (one module per command).
+COMMAND_MODULES: tuple[str, ...] = ()
+for _name in COMMAND_MODULES:
+    importlib.import_module(f"{__name__}.{_name}").register(app)
 
 
 def _one_line(text: str) -> str:
