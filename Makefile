@@ -51,8 +51,9 @@ ASSIGN_DIR  ?= results/assignment
 QUICK_DIR   ?= results/assignment-quick
 QUICK_RUNS   = 6
 QUICK_S      = 60
-# a turntable profile (motion.kind: positions) sets its own length; the quick sweep keeps it
-QUICK_LEN    = $(if $(shell grep -l 'kind: positions' $<),,--set duration_s=$(QUICK_S))
+# a turntable profile (motion.kind: positions) sets its own length; the quick sweep keeps it. The
+# project says what the motion is after base: and the defaults (a grep of the file misses a base:)
+QUICK_LEN    = $(if $(filter positions,$(shell $(BIN)/align check $< --key motion.kind)),,--set duration_s=$(QUICK_S))
 QUICK_SET    = $(QUICK_LEN) --set monte_carlo.runs=$(QUICK_RUNS) --set output.record_every=25 --n-jobs 1
 
 assignment: $(EXPERIMENTS:%=$(ASSIGN_DIR)/%.h5) $(ASSIGN_DIR)/observability.json

@@ -41,11 +41,11 @@ def cfg(tmp_path):
     return p
 
 
-def _interrupt(cfg, out, sig):
+def _interrupt(cfg, out, sig, extra=()):
     """Start `align run`, wait until at least one batch is flushed to the partial file, signal it."""
     partial = out.with_name(out.name + ".partial")
     proc = subprocess.Popen([sys.executable, "-m", "insalign.cli", "run", str(cfg), "--out", str(out), "-q",
-                             "--force"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--force", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
     while time.time() - t0 < 60 and proc.poll() is None:
         try:            # the writer flushes after every batch: peek at runs/done without locking
@@ -77,6 +77,27 @@ def test_interrupt_keeps_finished_runs_and_resume_gives_the_uninterrupted_file(t
     assert main(["run", str(cfg), "--out", str(out), "--resume", "--force", "-q"]) == 0
     assert not partial.exists()
     ref = run_monte_carlo(load_scenario(cfg), tmp_path / "ref.h5", progress=False).path
+    _assert_same(ref, out)
+
+
+def test_the_printed_resume_command_run_as_printed_finishes_the_file(tmp_path, cfg):
+    """The options of the interrupted call (--runs, --set, --batch-size, --force) are in the printed
+    command: run exactly as printed (align → this interpreter's console script), it gives the file
+    of an uninterrupted run with the same options."""
+    import shlex
+
+    out = tmp_path / "opts.h5"
+    out.write_bytes(b"previous result")
+    extra = ["--runs", "24", "--set", "duration_s=30", "--set", "filter.kind=ekf", "--batch-size", "1"]
+    code, err, partial = _interrupt(cfg, out, signal.SIGTERM, extra)
+    assert code == 130, err
+    printed = shlex.split(err.strip().split("resume with: ", 1)[1])
+    assert printed[:2] == ["align", "run"] and "--resume" in printed
+    r = subprocess.run([sys.executable, "-m", "insalign.cli", *printed[1:]], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert not partial.exists()
+    ref = tmp_path / "ref.h5"
+    assert main(["run", str(cfg), "--out", str(ref), "-q", *extra]) == 0
     _assert_same(ref, out)
 
 

@@ -106,10 +106,19 @@ def _stored_array():
             return indexing.explicit_indexing_adapter(key, self.shape, indexing.IndexingSupport.BASIC, self._read)
 
         def _read(self, key):
-            with h5py.File(self.path, "r") as f:
-                return f[self.name][key]
+            try:
+                with h5py.File(self.path, "r") as f:
+                    return f[self.name][key]
+            except (OSError, KeyError) as err:    # the file changed or its bytes are damaged
+                raise store.ResultsError(f"{self.path}: cannot read {self.name.lstrip('/')} "
+                                         f"({_read_problem(err)})") from None
 
     return lambda path, ds: indexing.LazilyIndexedArray(StoredArray(path, ds.name, ds.shape, ds.dtype))
+
+
+def _read_problem(err: BaseException) -> str:
+    """Why a dataset of a results file does not read, in words."""
+    return "missing" if isinstance(err, KeyError) else "file truncated or corrupt: a checksum or filter failed"
 
 
 def _variables(xr, g, axes_of: dict, prefix: str = "", lazy_from: Path | None = None) -> dict:
@@ -119,7 +128,11 @@ def _variables(xr, g, axes_of: dict, prefix: str = "", lazy_from: Path | None = 
         if name not in g:
             continue
         ds = g[name]
-        data = ds[...] if lazy_from is None else _stored_array()(lazy_from, ds)
+        try:
+            data = ds[...] if lazy_from is None else _stored_array()(lazy_from, ds)
+        except OSError as err:
+            raise store.ResultsError(f"{g.file.filename}: cannot read {ds.name.lstrip('/')} "
+                                     f"({_read_problem(err)})") from None
         attrs = {k: _attr(ds.attrs[k]) for k in ("unit", "description") if k in ds.attrs}
         if "unit" in attrs:
             attrs["units"] = attrs["unit"]

@@ -205,19 +205,20 @@ def run(
     from insalign.engine.montecarlo import Interrupted, run_monte_carlo  # numba: only once the input is known good
 
     announce_compiles(not quiet)
-
+    # the command that continues this run: every option that shapes the scenario or the batches again
+    again = _resume_command(config, out, runs=runs, set_=set_, n_jobs=n_jobs, batch_size=batch_size,
+                            backend=backend, scheduler=scheduler, quiet=quiet, yes=yes, force=force)
     try:
         rep = run_monte_carlo(scenario, target, n_jobs=n_jobs, batch_size=batch_size, progress=not quiet,
                               resume=resume, backend=backend, scheduler=scheduler, check_space=not yes)
     except Interrupted as e:
         if e.done == 0:       # the writer removed the empty partial file: nothing to resume
             raise Stopped(f"interrupted before the first batch finished; nothing kept, {target} unchanged") from None
-        raise Stopped(f"{e}; resume with: align run {config} --resume" + (f" --out {out}" if out else "")) from None
+        raise Stopped(f"{e}; resume with: {again}") from None
     except KeyboardInterrupt:                 # outside the batch loop (compiling, committing)
         if not partial.exists():
             raise
-        raise Stopped(f"interrupted: the finished runs are kept in {partial}; resume with: align run {config} "
-                      "--resume" + (f" --out {out}" if out else "")) from None
+        raise Stopped(f"interrupted: the finished runs are kept in {partial}; resume with: {again}") from None
     except NoUsableRuns as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(EXIT_NO_USABLE_RUN) from None
@@ -234,6 +235,26 @@ def run(
                f"{'1 process' if rep.n_jobs == 1 else f'{rep.n_jobs} worker processes'}, batch {rep.batch_size}, "
                f"engine {rep.engine})")
     typer.echo(_size_line(rep.path, scenario))
+
+
+def _resume_command(config: Path, out: Path | None, *, runs, set_, n_jobs, batch_size, backend, scheduler,
+                    quiet: bool, yes: bool, force: bool) -> str:
+    """``align run … --resume`` with the options of this call, quoted for a POSIX shell: run as
+    printed it continues the partial file (the stored scenario includes ``--runs`` and ``--set``)."""
+    import shlex
+
+    argv = ["align", "run", str(config)]
+    if out is not None:
+        argv += ["--out", str(out)]
+    for label, value in (("--runs", runs), ("--n-jobs", n_jobs), ("--batch-size", batch_size),
+                         ("--backend", backend), ("--scheduler", scheduler)):
+        if value is not None:
+            argv += [label, str(value)]
+    for text in set_:
+        argv += ["--set", text]
+    # --force again when it was given: the target it was to replace is still there
+    argv += ["--resume"] + (["--force"] if force else []) + (["-q"] if quiet else []) + (["--yes"] if yes else [])
+    return shlex.join(argv)
 
 
 def _size_line(path: Path, scenario) -> str:
@@ -290,9 +311,24 @@ def _check_writable(target: Path) -> None:
 
 @app.command()
 def check(config: Annotated[Path, typer.Argument(help="scenario YAML file")],
-          set_: Annotated[list[str], typer.Option("--set", help="override a key: --set filter.kind=ekf")] = []):  # noqa: B006
-    """Validate a scenario and print it with every default filled in."""
-    typer.echo(_load(config, list(set_)).to_yaml(), nl=False)
+          set_: Annotated[list[str], typer.Option("--set", help="override a key: --set filter.kind=ekf")] = [],  # noqa: B006
+          json_: Annotated[bool, typer.Option("--json", help="print the resolved scenario as JSON")] = False,
+          key: Annotated[str | None, typer.Option("--key", help="print one resolved value (after base: and "
+                                                                "defaults), e.g. --key motion.kind")] = None):
+    """Validate a scenario and print it with every default filled in (YAML, ``--json``, or one
+    value with ``--key``: what a Makefile or script asks instead of reading the YAML itself)."""
+    import json
+
+    scenario = _load(config, list(set_))
+    if key is not None:
+        from insalign.scenario.config import resolved_value
+
+        value = resolved_value(scenario, key)
+        typer.echo(value if isinstance(value, str) else json.dumps(value))
+    elif json_:
+        typer.echo(json.dumps(scenario.model_dump(mode="json", by_alias=True), indent=1))
+    else:
+        typer.echo(scenario.to_yaml(), nl=False)
 
 
 @app.command()
@@ -303,13 +339,14 @@ def plot(
     runs: Annotated[int, typer.Option("--runs", help="also draw K individual runs as faint lines")] = 0,
     yscale: Annotated[str, typer.Option("--yscale", help="linear or symlog (σ spanning decades)")] = "linear",
     dpi: Annotated[int, typer.Option("--dpi", help="resolution of raster formats")] = 150,
+    force: Annotated[bool, typer.Option("--force", help="overwrite existing figures")] = False,
 ):
     """Figures per state group (mean error, ±3σ prior/posterior, ±3σ/√N) and an ANEES consistency figure."""
     from insalign.report.plots import PlotError, plot_results
 
     _regular_file(results, "a results file")
     try:
-        paths, an = plot_results(results, out, format_, runs_shown=runs, yscale=yscale, dpi=dpi)
+        paths, an = plot_results(results, out, format_, runs_shown=runs, yscale=yscale, dpi=dpi, force=force)
     except PlotError as e:
         raise BadInput(str(e)) from None
     if an is not None and an.partial:
@@ -487,8 +524,12 @@ def design(
     if n_jobs == 0 or n_jobs < -1:
         raise BadInput(f"--n-jobs {n_jobs}: expected -1 or a count ≥ 1")
     if plot_ is not None:
+        from insalign.core.files import check_stdout_distinct
+
         if plot_.suffix.lower() not in (".png", ".pdf", ".svg"):
             raise BadInput(f"--plot {plot_}: expected a .png, .pdf or .svg file name")
+        check_distinct(_scenario_inputs(scenario) if scenario is not None else [], [("--plot", plot_)])
+        check_stdout_distinct([("--plot", plot_)])
         _check_writable(plot_)
         check_target(plot_, force, "the figure goes to a regular file", directory="expected a file name for the figure")
     with _CaseProgress(space.n_cases, enabled=not quiet) as bar:
@@ -707,6 +748,36 @@ def process(
     typer.echo(f"results: {res.path}  ({log.n} samples, {log.kind}; align summary / align plot read it)")
 
 
+def _file_state(path: Path) -> tuple | None:
+    """What identifies a file's content for "was it replaced?": (inode, size, mtime), or None."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def _completed() -> None:
+    """The command's outputs are in place and its success line is next: a stop signal from now on
+    changes nothing, so it is ignored (exit 0, not 130 or 143). Ignored for the rest of the command and,
+    as ``main`` puts the default handlers back on its way out, again at exit, for the interpreter's
+    teardown (numba, h5py, pandas) where a default SIGTERM would kill the process (143)."""
+    import atexit
+    import signal
+
+    from insalign.core.interrupts import STOP_SIGNALS
+
+    def ignore() -> None:
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+
+    # only under main's handlers (stop_on_signals): a command run in-process (a test) keeps its caller's
+    if any(signal.getsignal(sig) not in (signal.SIG_DFL, signal.SIG_IGN, signal.default_int_handler, None)
+           for sig in STOP_SIGNALS):
+        ignore()
+        atexit.register(ignore)
+
+
 @app.command()
 def export(
     results: Annotated[Path, typer.Argument(help="results file (align run, covariance or process)")],
@@ -719,23 +790,37 @@ def export(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress")] = False,
 ):
     """A results file as a tidy table (one row per run × state × record) or netCDF, for pandas/MATLAB/Julia."""
-    from insalign.analysis.export import check_options, default_path, export_results
+    from insalign.analysis.export import check_options, check_suffix, default_path, export_results
+    from insalign.core.files import check_stdout_distinct, same_file
 
     check_options(to, what)
     _regular_file(results, "a results file")
     if not results.exists():
         raise BadInput(f"{results}: no such file")
     target = out or default_path(results, to, what)
-    if target.resolve() == results.resolve():
-        raise BadInput(f"{target}: is the results file itself; choose another --out")
+    if same_file(target, results):           # the same path, a symlink or a hard link (one inode)
+        raise BadInput(f"{target}: is the results file itself"
+                       + ("" if target.resolve() == results.resolve() else " (a hard link to it)")
+                       + "; choose another --out")
+    if out is not None:
+        check_suffix(out, to)
+    check_stdout_distinct([("--out", target)])
     _check_writable(target)
     check_target(target, force, "expected a file name", replaced_on_success=True)
     def step(text: str) -> None:
         if not quiet:
             typer.echo(f"export: {text}", err=True)
 
-    path, what_line = export_results(results, target, to, what, progress=step)
-    typer.echo(f"export: {path}  ({what_line})")
+    before = _file_state(target)
+    try:
+        path, what_line = export_results(results, target, to, what, progress=step)
+        _completed()                          # in place: a signal from now on changes nothing
+        typer.echo(f"export: {path}  ({what_line})")
+    except KeyboardInterrupt:                 # in place already (the signal came after the rename): say so
+        if _file_state(target) != before:
+            raise Stopped(f"interrupted: {target} was written in full (the export had finished); "
+                          "nothing else was changed") from None
+        raise
 
 
 @app.command()

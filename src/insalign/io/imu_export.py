@@ -26,7 +26,6 @@ history's ε_j, ∇_j; the white noise is the rest.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -36,6 +35,12 @@ from insalign import __version__
 from insalign.core import units
 from insalign.core.files import atomic_write
 from insalign.core.seeds import run_streams
+from insalign.physics.allan import (  # noqa: F401  (names of this module's API)
+    ALLAN_MIN_SAMPLES,
+    adev_interval,
+    octave_taus,
+    overlapping_adev,
+)
 from insalign.physics.imu import make_simulator, true_angular_rate_body, true_specific_force_body
 from insalign.physics.imu_spec import SensorSpec, gm_allan_variance
 from insalign.scenario.plan import Plan
@@ -183,43 +188,8 @@ def read_spec(group) -> SensorSpec:
 
 
 # --- Allan deviation ---------------------------------------------------------------------------
-
-#: fewest samples of an Allan-deviation figure: averaging times from 1 sample to n/10 samples
-ALLAN_MIN_SAMPLES = 100
-
-
-def octave_taus(dt_s: float, n: int, per_octave: int = 4) -> np.ndarray:
-    """Averaging times m·dt from 1 sample to n/10 samples, ``per_octave`` per factor of 2 (s)."""
-    m_max = max(1, n // 10)
-    m = np.unique(np.round(2.0 ** np.arange(0, math.log2(m_max) + 1e-9, 1.0 / per_octave)).astype(int))
-    return m * dt_s
-
-
-def overlapping_adev(rate: np.ndarray, dt_s: float, taus) -> tuple[np.ndarray, np.ndarray]:
-    """Overlapping Allan deviation (allantools ``oadev``) of each column of ``rate`` (T, k) at
-    the averaging times ``taus`` (s). Returns (taus used, adev (len, k))."""
-    import allantools
-
-    out, used = [], None
-    for c in range(rate.shape[1]):
-        t, dev, _, _ = allantools.oadev(rate[:, c], rate=1.0 / dt_s, data_type="freq", taus=np.asarray(taus, float))
-        used = t if used is None else used
-        out.append(dev)
-    return np.asarray(used), np.column_stack(out)
-
-
-def adev_interval(tau_s: float, dt_s: float, n: int, alpha: int, level: float) -> tuple[float, float]:
-    """Two-sided ``level`` confidence interval of ``σ̂/σ`` of the overlapping ADEV at τ from n
-    samples, for power-law noise α (0 white FM = ARW/VRW, −1 flicker ≈ a bias-instability bump,
-    −2 random-walk FM = RRW): ``edf σ̂²/σ² ~ χ²(edf)`` with Greenhall's equivalent degrees of
-    freedom (allantools ``edf_greenhall``; Greenhall & Riley, PTTI 2003)."""
-    import allantools
-    from scipy.stats import chi2
-
-    m = int(round(tau_s / dt_s))
-    edf = float(allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=n, overlapping=True, modified=False))
-    a = (1.0 - level) / 2.0
-    return math.sqrt(chi2.ppf(a, edf) / edf), math.sqrt(chi2.ppf(1.0 - a, edf) / edf)
+# The estimator and its degrees of freedom are shared with ``align characterise``: they live in
+# insalign.physics.allan (the lowest layer both import) and are named here for this module's callers.
 
 
 def allan_figure(rec: ImuRecording, path: str | Path, dpi: int = 120) -> Path:

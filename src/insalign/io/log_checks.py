@@ -71,7 +71,7 @@ def check_log(log: ImuLog, plan: Plan) -> None:
     off = np.flatnonzero(np.abs(dt - step) > STEP_TOLERANCE * step)
     if off.size:
         j = int(off[0])
-        if dt[j] > step:
+        if dt[j] >= 1.5 * step:                     # at least one sample missing; shorter is a late sample
             raise DataError(f"{where}: gap in the time stamps: {dt[j]:.6g} s from t = {log.time_s[j]:.9g} s "
                             f"(≈ {dt[j] / step - 1:.0f} samples missing at {1 / step:.6g} Hz); align process needs "
                             "an unbroken record: cut the log at the gap")
@@ -97,8 +97,11 @@ def check_log(log: ImuLog, plan: Plan) -> None:
                         f"(4 × ins.output_rate_hz = {p.scenario.ins.output_rate_hz:g} Hz): {how}")
     to_increments(log, p.imu_dt_s)
     if n < p.n_coarse + p.n_sub:
-        raise DataError(f"{where}: {n * p.imu_dt_s:g} s of data; the TRIAD window alone takes "
-                        f"{p.scenario.ins.triad_window_s:g} s (ins.triad_window_s), and the filter one step more")
+        ins = p.scenario.ins
+        key, name = (("coarse_window_s", "inertial-frame coarse-alignment") if ins.alignment == "inertial_frame"
+                     else ("triad_window_s", "TRIAD"))
+        raise DataError(f"{where}: {n * p.imu_dt_s:g} s of data; the {name} window alone takes "
+                        f"{p.n_coarse * p.imu_dt_s:g} s (ins.{key}), and the filter one step more")
     if log.site is not None:
         s = p.scenario.site
         for key, tol in (("latitude_deg", 1e-6), ("longitude_deg", 1e-6), ("height_m", 1e-3)):

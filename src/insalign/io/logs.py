@@ -253,19 +253,10 @@ def _lines(path: Path):
                                 "(latin-1 or another code page? save the file as UTF-8)") from None
 
 
-def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuLog:
-    """CSV: ``#`` comment lines, one header line of column names, then numbers (``docs/process.md``).
-    Read as a stream (:func:`_lines`): memory is the numbers, not the text."""
-    import warnings
-
-    lines = _lines(path)
-    header = None
-    for _n, text in lines:
-        if text.strip() and not text.lstrip().startswith("#"):
-            header = text
-            break
-    if header is None:
-        raise DataError(f"{path}: empty CSV (no header line)")
+def csv_columns(path: Path, header: str, gyro_unit: str | None, accel_unit: str | None):
+    """The columns of a CSV log's header line (``docs/process.md``): ``(names, [time column],
+    found, ignored)`` with ``found[quantity][axis] = (index, prefix, unit, SI factor, is an
+    increment)``; a header that cannot be read raises :class:`DataError`."""
     names = [c.strip().lower() for c in header.split(",")]
     time_col = [i for i, c in enumerate(names) if re.fullmatch(r"time_(s|ms|us)", c)]
     if len(time_col) != 1:
@@ -302,6 +293,23 @@ def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuL
                             "expected x, y and z")
         if len({(c[1], c[2]) for c in cols.values()}) != 1:
             raise DataError(f"{path}: header: the three {quantity} columns must have the same kind and unit")
+    return names, time_col, found, ignored
+
+
+def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuLog:
+    """CSV: ``#`` comment lines, one header line of column names, then numbers (``docs/process.md``).
+    Read as a stream (:func:`_lines`): memory is the numbers, not the text."""
+    import warnings
+
+    lines = _lines(path)
+    header = None
+    for _n, text in lines:
+        if text.strip() and not text.lstrip().startswith("#"):
+            header = text
+            break
+    if header is None:
+        raise DataError(f"{path}: empty CSV (no header line)")
+    names, time_col, found, ignored = csv_columns(path, header, gyro_unit, accel_unit)
     try:
         with warnings.catch_warnings():              # "input contained no data": said below, in one line
             warnings.simplefilter("ignore")
@@ -332,6 +340,22 @@ def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuL
                   accel_kind=found["accel"]["x"][1], accel_unit=out["accel_unit"],
                   time_unit=names[time_col[0]].split("_")[1],
                   rates_pending=not (out["gyro_incr"] and out["accel_incr"]))
+
+
+def csv_lines(path: Path):
+    """``(line number, text)`` of a CSV log, line by line (gzip read through), each line checked as
+    :func:`read_log` checks it (a NUL byte, a line too long, a byte that is not UTF-8)."""
+    return _lines(Path(path))
+
+
+def unit_option(text: str | None, option: str) -> str | None:
+    """The unit suffix of a ``--gyro-unit`` / ``--accel-unit`` value (aliases resolved), or None."""
+    return _unit_option(text, option)
+
+
+def check_range(path: Path, si: np.ndarray, quantity: str, names: list[str]) -> None:
+    """Refuse a finite value beyond :data:`MAX_SI` (``quantity`` gyro, accel or time), naming its sample."""
+    _check_range(path, si, quantity, names)
 
 
 def _check_range(path: Path, si: np.ndarray, quantity: str, names: list[str]) -> None:

@@ -3,6 +3,9 @@
 The parent process alone writes. A file is built under ``<target>.partial`` and renamed into
 place only when every run and the statistics are written, so a crash never leaves a half file
 under the final name and never touches an existing result.
+
+The reader's side (the format, :class:`ResultsError`, :func:`open_results` and its one check
+:func:`check_results`) lives in :mod:`insalign.io.results_file` and is re-exported here.
 """
 
 from __future__ import annotations
@@ -24,17 +27,12 @@ from insalign.core.interrupts import raise_if_interrupted
 from insalign.core.jit import kernel
 from insalign.core.schema import STATS_MOMENTS, BatchResult, recorded, shape, stats_axes
 from insalign.io.dims import label_group, label_results, results_coordinates
+from insalign.io.results_file import FORMAT, FORMAT_VERSION, ResultsError, check_results, open_results  # noqa: F401
 from insalign.physics.measurements import Aiding
 from insalign.scenario.plan import Plan
 
-FORMAT = "insalign-results"
-FORMAT_VERSION = 1
 #: Runs per HDF5 chunk along the run axis (also the granularity of the statistics pass).
 RUN_CHUNK = 8
-
-
-class ResultsError(ValueError):
-    """A file that is not a readable insalign results file (one-line message)."""
 
 
 #: Records per HDF5 chunk along the record axis.
@@ -320,7 +318,9 @@ class ResultsWriter:
             mine = self.plan.scenario.to_yaml()
             if f.attrs.get("config_yaml") != mine:
                 diff = _first_difference(f.attrs.get("config_yaml", ""), mine)
-                raise ResultsError(f"{self.tmp}: made from a different scenario ({diff}); start over with --force")
+                raise ResultsError(f"{self.tmp}: made from a different scenario ({diff}); resume with the scenario "
+                                   "and the --runs/--set options of the interrupted run (the command it printed "
+                                   "when it stopped), or start over with --force (its finished runs are lost)")
         except ResultsError:
             f.close()
             raise
@@ -545,22 +545,3 @@ def write_statistics(f: h5py.File) -> None:
     for c in range(-(-f["runs/done"].shape[0] // RUN_CHUNK)):
         m = m.combined(_chunk_from_file(f, c))
     _write_moments(f, m)
-
-
-def open_results(path: str | Path) -> h5py.File:
-    """Open an insalign results file read-only; :class:`ResultsError` if it is not one."""
-    path = Path(path)
-    if not path.exists():
-        raise ResultsError(f"{path}: no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError:
-        raise ResultsError(f"{path}: not an HDF5 file (or truncated/corrupt)") from None
-    if f.attrs.get("format") != FORMAT:
-        f.close()
-        raise ResultsError(f"{path}: not an insalign results file (no format='{FORMAT}' attribute)")
-    v = int(f.attrs.get("format_version", 0))
-    if v > FORMAT_VERSION:
-        f.close()
-        raise ResultsError(f"{path}: results format {v} is newer than this insalign reads ({FORMAT_VERSION})")
-    return f

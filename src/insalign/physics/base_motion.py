@@ -241,6 +241,23 @@ def linearisation_schedule(motion: BaseMotion, n_steps: int, step_dt_s: float) -
     return [(m, 1, None, None) for m in mid]
 
 
+def disturbance_angle_rms_rad(rate_rps: float, bandwidth_hz: float) -> float:
+    """Expected RMS angle per axis of the random disturbance, rad.
+
+    Each of the ``K`` components has angle amplitude ``a_k = σ √(2/K) / ω_k`` with ``ω_k`` uniform
+    in ``[DISTURBANCE_LOW, 1] × 2π bandwidth``, so ``E[Σ a_k²/2] = σ² E[1/ω²] = σ² / (ω_lo ω_hi)``.
+
+    Parameters
+    ----------
+    rate_rps : float
+        RMS angular rate per body axis, rad/s.
+    bandwidth_hz : float
+        Upper frequency of the disturbance, Hz.
+    """
+    w_hi = 2 * math.pi * bandwidth_hz
+    return rate_rps / math.sqrt(DISTURBANCE_LOW * w_hi * w_hi)
+
+
 def quadrature_error_bound(max_rate_rps: float, imu_dt_s: float, nodes: int = GAUSS_NODES) -> float:
     """Bound on the relative error of an n-node Gauss–Legendre mean over a sample of a sinusoid of
     angular frequency ≤ ω: the remainder ``(b−a)^{2n} (n!)^4 / ((2n+1) ((2n)!)^3) · ω^{2n}``, with

@@ -10,6 +10,7 @@ Every numeric field carries its unit in its name (``_deg``, ``_dph`` = deg/h, ``
 
 from __future__ import annotations
 
+import math
 import datetime as _dt
 import os
 import stat
@@ -189,6 +190,9 @@ class Imu(_Strict):
     @classmethod
     def _datasheet_bounds(cls, v, info):
         top, unit = cls.DATASHEET_BOUNDS[info.field_name]
+        if v is not None and max(v) > top and info.field_name.endswith("_correlation_s"):
+            raise ValueError(f"each value ≤ {top:g} s (30 days): a bias correlated for longer is a constant over "
+                             "any alignment; give it as the turn-on bias instead")
         if v is not None and max(v) > top:
             raise ValueError(f"each value ≤ {top:g} {unit} (about 10× a consumer-MEMS part; beyond that the "
                              "linear error model fails)")
@@ -211,6 +215,13 @@ class Imu(_Strict):
             if (b is None) != (tau is None):
                 raise ValueError(f"{sensor}_bias_instability_{unit} and {sensor}_bias_correlation_s go together "
                                  "(a Gauss–Markov bias needs its σ and its correlation time)")
+            # below one sample the process is white noise, not a bias instability (and exp(T/τ_c) of the
+            # discretisation overflows once T/τ_c passes ≈ 700)
+            if tau is not None and min(tau) < 1.0 / self.rate_hz:
+                raise ValueError(f"{sensor}_bias_correlation_s: {min(tau):g} s is shorter than one sample "
+                                 f"(1/rate_hz = {1.0 / self.rate_hz:g} s): so short a correlation is white noise, "
+                                 f"not a bias instability (put it in the random walk, "
+                                 f"{'gyro_arw_deg_rthr' if sensor == 'gyro' else 'accel_vrw_mps_rthr'})")
         return self
 
     @property
@@ -368,7 +379,10 @@ class Filter(_Strict):
 
     @model_validator(mode="after")
     def _p0_positive(self):
-        for group in ("velocity_mps", "misalignment_deg", "accel_bias_mg", "gyro_drift_dph"):
+        groups = ["velocity_mps", "misalignment_deg", "accel_bias_mg", "gyro_drift_dph"]
+        if self.estimate_scale_factors:          # states then too: a zero σ makes P(0) singular
+            groups += ["accel_scale_factor_ppm", "gyro_scale_factor_ppm"]
+        for group in groups:
             if min(getattr(self.p0, group)) <= 0:
                 raise ValueError(f"p0.{group}: every σ must be > 0 (P(0) must be positive definite)")
         return self
@@ -376,7 +390,8 @@ class Filter(_Strict):
     @model_validator(mode="after")
     def _sigmas_square(self):
         for name in ("p0", "qd"):
-            for group in ("velocity_mps", "misalignment_deg", "accel_bias_mg", "gyro_drift_dph"):
+            extra = ("accel_scale_factor_ppm", "gyro_scale_factor_ppm") if name == "p0" else ()
+            for group in ("velocity_mps", "misalignment_deg", "accel_bias_mg", "gyro_drift_dph", *extra):
                 if max(getattr(getattr(self, name), group)) > MAX_SIGMA:
                     raise ValueError(f"{name}.{group}: every σ must be ≤ {MAX_SIGMA:g} (σ² overflows a double)")
         return self
@@ -471,7 +486,7 @@ class Sway(_Strict):
     yaw_amplitude_deg: float = Field(0.0, ge=0, le=30.0)
     yaw_period_s: float = Field(10.0, ge=1.0, le=3600.0)
     linear_amplitude_m: NonNegVec3 = Field((0.0, 0.0, 0.0), description="surge, sway, heave amplitude of the centre, m")
-    linear_period_s: PosVec3 = Field((10.0, 10.0, 10.0), description="their periods, s")
+    linear_period_s: PosVec3 = Field((10.0, 10.0, 10.0), description="their periods, s (1 … 3600 s)")
     phase: Literal["random", "zero"] = Field("random", description="each sinusoid's phase: drawn per run, or 0")
 
     @model_validator(mode="after")
@@ -481,6 +496,9 @@ class Sway(_Strict):
                 raise ValueError(f"linear_amplitude_m.{i}: {a:g} m is not a vehicle at rest (at most 100 m)")
             if p < 1.0:
                 raise ValueError(f"linear_period_s.{i}: {p:g} s is shorter than 1 s (vibration, not base motion)")
+            if p > 3600.0:      # as the angular periods: slower is a drift of the vehicle, not a sway
+                raise ValueError(f"linear_period_s.{i}: {p:g} s is longer than 3600 s (a drift of the vehicle, "
+                                 "not a sway)")
         return self
 
 
@@ -490,6 +508,21 @@ class Disturbance(_Strict):
 
     angular_rate_dps: float = Field(..., ge=0, le=10.0, description="RMS angular rate per axis, deg/s")
     bandwidth_hz: float = Field(0.5, gt=0, le=5.0, description="upper frequency of the rocking, Hz")
+
+    #: the largest RMS rocking angle per axis (a sway of the largest amplitude, 30°, has RMS 21°)
+    MAX_ANGLE_RMS_DEG: ClassVar[float] = 20.0
+
+    @model_validator(mode="after")
+    def _angle_bounded(self):
+        from insalign.physics.base_motion import disturbance_angle_rms_rad  # start-up: numba, only with rocking
+
+        rms = math.degrees(disturbance_angle_rms_rad(math.radians(self.angular_rate_dps), self.bandwidth_hz))
+        if rms > self.MAX_ANGLE_RMS_DEG:
+            raise ValueError(f"angular_rate_dps {self.angular_rate_dps:g} deg/s at bandwidth_hz "
+                             f"{self.bandwidth_hz:g} Hz rocks the vehicle by {rms:.3g}° RMS per axis (at most "
+                             f"{self.MAX_ANGLE_RMS_DEG:g}°: a parked vehicle, not a tumbling one): lower the rate "
+                             "or raise the bandwidth")
+        return self
 
 
 class Motion(_Strict):
@@ -590,6 +623,23 @@ class Scenario(_Strict):
                 raise ValueError(f"duration_s: {given:g} s differs from the motion profile's length {length:g} s "
                                  "(dwells + slews; leave duration_s out to use it)")
         return data
+
+    @model_validator(mode="after")
+    def _pitch_stays_below_90(self):
+        # the 3-2-1 angles are singular at pitch ±90°: the sway (and 3σ of the rocking) must stay below it
+        m = self.motion
+        sway = m.sway.pitch_amplitude_deg if m.sway is not None else 0.0
+        rock = 0.0
+        if m.disturbance is not None:
+            from insalign.physics.base_motion import disturbance_angle_rms_rad  # start-up: numba, with rocking
+
+            rock = 3 * math.degrees(disturbance_angle_rms_rad(math.radians(m.disturbance.angular_rate_dps),
+                                                              m.disturbance.bandwidth_hz))
+        if (sway or rock) and abs(self.attitude.pitch_deg) + sway + rock >= 90.0:
+            raise ValueError(f"attitude.pitch_deg {self.attitude.pitch_deg:g}° with the base motion's pitch "
+                             f"(sway {sway:g}°, rocking 3σ {rock:.3g}°) reaches 90°, where the 3-2-1 angles are "
+                             "singular: keep |pitch| + the motion's pitch amplitude below 90°")
+        return self
 
     @model_validator(mode="after")
     def _scale_factor_states_rules(self):
@@ -763,6 +813,31 @@ class Scenario(_Strict):
         return yaml.safe_dump(self.model_dump(mode="json", by_alias=True), sort_keys=False)
 
 
+def resolved_value(scenario: Scenario, key: str):
+    """The value of a dotted key of a validated scenario (``base:`` applied, defaults filled in), as
+    plain JSON data in the config's units.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A validated scenario.
+    key : str
+        Dotted key, e.g. ``motion.kind`` or ``duration_s``.
+
+    Raises
+    ------
+    ConfigError
+        The key names no field of the scenario.
+    """
+    node = scenario.model_dump(mode="json", by_alias=True)
+    for i, part in enumerate(key.split(".")):
+        if not isinstance(node, dict) or part not in node:
+            where = ".".join(key.split(".")[:i]) or "the scenario"
+            raise ConfigError(f"--key {key}: {where} has no key {part!r}")
+        node = node[part]
+    return node
+
+
 def _format_validation_error(err: ValidationError) -> str:
     """One line: the dotted field name and the rule it breaks (first error, count of the rest)."""
     errors = err.errors()
@@ -804,10 +879,21 @@ def _check_depth(data, source: str) -> None:
 
 def _source_of(err: ValidationError, source: str, origins: dict[str, str]) -> str:
     """Who to blame for the first error: the option that set that key, or the file."""
-    loc = ".".join(str(p) for p in err.errors()[0]["loc"] if not isinstance(p, int))
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"] if not isinstance(p, int))
     for key, label in origins.items():
-        if loc and (loc == key or loc.startswith(key + ".") or key.startswith(loc + ".")):
+        if loc and (loc == key or loc.startswith(key + ".")):
             return label
+    # a rule of a section: the override(s) of that section, the one the message names first
+    inside = {key: label for key, label in origins.items() if loc and key.startswith(loc + ".")}
+    if inside:
+        msg = str(first.get("msg", ""))
+        named = {key: label for key, label in inside.items() if key[len(loc) + 1:] in msg}
+        chosen = named or inside
+        if len(named) > 1:                            # the key the message opens with
+            chosen = {min(named, key=lambda k: msg.find(k[len(loc) + 1:])): None}
+            chosen = {k: inside[k] for k in chosen}
+        return ", ".join(chosen.values())
     if not loc and origins:                       # a rule across keys: the file and the options together
         return f"{source} with {', '.join(origins.values())}"
     return source
