@@ -185,3 +185,37 @@ def test_summary_json_of_an_extended_covariance_file_names_its_own_states(tmp_pa
     names = layout_for(filter_.get("second_order", False), filter_.get("estimate_scale_factors", False)).names
     assert list(sig) == list(names) and len(names) > N_STATES
     assert [sig[n] for n in names] == list(case.history.sigma_post[-1])
+
+
+@pytest.mark.parametrize("stop_at", [0, 2])
+def test_an_interrupted_sweep_names_exactly_the_files_it_replaced(tmp_path, capsys, monkeypatch, stop_at):
+    """Every case is computed before the first file is written; a stop while writing the k-th
+    file leaves the first k replaced and says so, the others as they were."""
+    from insalign import cli
+    from insalign.engine import covariance as cov
+
+    out = tmp_path / "c.h5"
+    real = cov.write_covariance_file
+    calls = []
+
+    def stopping(target, *a, **k):
+        if len(calls) == stop_at:
+            raise KeyboardInterrupt
+        calls.append(target)
+        return real(target, *a, **k)
+
+    monkeypatch.setattr(cov, "write_covariance_file", stopping)
+    paths = cov.sweep_paths(out, "filter.p0.misalignment_deg", ["0.1", "1", "5"])
+    for p in paths:
+        p.write_bytes(b"old")
+    code = cli.main(["covariance", _cfg(tmp_path), "--out", str(out), "--force", "-q",
+                     "--sweep", "filter.p0.misalignment_deg=0.1,1,5"])
+    err = capsys.readouterr().err
+    assert code == 130 and err.count("\n") == 1, err
+    changed = [p for p in paths if p.read_bytes() != b"old"]
+    assert len(changed) == stop_at
+    if stop_at:
+        said = err.split("written ", 1)[1].split(";", 1)[0].split(", ")
+        assert said == [str(p) for p in changed]
+    else:
+        assert "nothing written" in err

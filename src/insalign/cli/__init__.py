@@ -470,8 +470,16 @@ def covariance(
         check_target(c.path, force, "results go to a regular file", directory="expected a file name for the results")
     from insalign.core.notice import slow_notice
 
-    with slow_notice(f"covariance: the Riccati recursion of {plural(len(cases), 'case')} …", not quiet):
-        run_cases(cases)
+    written: list[Path] = []
+    try:
+        with slow_notice(f"covariance: the Riccati recursion of {plural(len(cases), 'case')} …", not quiet):
+            run_cases(cases, written)
+    except KeyboardInterrupt:
+        if not written:
+            raise
+        rest = [str(c.path) for c in cases if Path(c.path) not in written]
+        raise Stopped(f"interrupted: written {', '.join(map(str, written))}; not written (each as it was) "
+                      f"{', '.join(rest)}") from None
     if quiet:
         return
     print_table(cases)

@@ -274,13 +274,27 @@ def plan_cases(scenario: Scenario, out: Path | None = None, sweep: str | None = 
     return cases
 
 
-def run_cases(cases: Sequence[CovarianceCase]) -> list[CovarianceCase]:
-    """Compute and write every case (targets already checked by the caller)."""
+def run_cases(cases: Sequence[CovarianceCase], written: list[Path] | None = None) -> list[CovarianceCase]:
+    """Compute every case, then write them (targets already checked by the caller).
+
+    Parameters
+    ----------
+    cases : sequence of CovarianceCase
+        The cases of :func:`plan_cases`.
+    written : list of Path, optional
+        Filled with each file once it is in place, so that a caller stopped by a signal can say
+        exactly which files it replaced: all computing happens first (an interrupt there writes
+        nothing), then the files are written one by one, each atomically.
+    """
+    plans = []
     for c in cases:
-        plan = make_plan(c.scenario)
-        c.history = riccati(plan)
+        plans.append(make_plan(c.scenario))
+        c.history = riccati(plans[-1])
+    for c, plan in zip(cases, plans, strict=True):
         extra = {"sweep": c.label} if c.label else {}
         write_covariance_file(c.path, plan, c.history, extra)
+        if written is not None:
+            written.append(Path(c.path))
     return cases
 
 
