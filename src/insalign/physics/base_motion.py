@@ -26,8 +26,8 @@ in the site's NED frame, which turns with the Earth (the INS's frame: transport 
 gravity gradient over the ±1 m excursions — 1.6e-7 rad, 0.3 µg per metre — are left out of both).
 The IMU's increments are the integrals of ω_ib^b and f^b over each sample, by Gauss–Legendre
 quadrature with :data:`GAUSS_NODES` nodes: for an integrand whose highest angular frequency is
-ω_max the error per sample is below ``2 (ω_max T / 2)^{2n} / (2n)!`` of its amplitude × T
-(:func:`quadrature_error_bound`; tests/test_base_motion.py compares with a closed-form case).
+ω_max the relative error per sample is below the Gauss–Legendre remainder
+``T^{2n} (n!)^4 / ((2n+1) ((2n)!)^3) · ω_max^{2n}`` (:func:`quadrature_error_bound`; tests/test_base_motion.py compares with a closed-form case).
 """
 
 from __future__ import annotations

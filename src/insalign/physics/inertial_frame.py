@@ -16,7 +16,10 @@ frozen. The attitude at window time τ factors as
 
 Integrated twice (``W(τ) = ∫∫``), the base's motion enters both sides only as a bounded
 displacement plus a term linear in τ (the initial velocity) and a constant (the initial
-position); they are projected out of both sequences (the rotation commutes with the
+position); both sequences are integrated :data:`EXTRA_INTEGRATIONS` (2) times more — four
+integrations in all, which average the bounded displacement down further and turn its initial
+state into a polynomial of degree 3 in τ — and the polynomials up to that degree are projected
+out of both sequences (the rotation commutes with the
 projection on the time index), and Wahba's problem on the projected vectors at one-second
 points is solved by SVD. With perfect sensors a periodic sway of metres leaves a heading error
 of thousandths of a degree after a few minutes (tests/test_inertial_frame.py).
