@@ -22,12 +22,32 @@ except PackageNotFoundError:  # running from a source tree without installation
 from insalign.core.states import STATE_NAMES as STATE_NAMES  # noqa: E402  (owner: insalign.core.states)
 
 
+#: The public API: name → (module, attribute). Imported on first use, so that ``import insalign``
+#: stays light (every layer imports it for ``__version__``) and xarray stays an optional extra.
+#: Each function carries a numpydoc docstring with units and frames.
+PUBLIC_API = {
+    "load_scenario": ("insalign.scenario.config", "load_scenario"),     # YAML file → validated Scenario
+    "scenario_from_dict": ("insalign.scenario.config", "scenario_from_dict"),
+    "make_plan": ("insalign.scenario.plan", "make_plan"),               # Scenario → Plan (SI, built once)
+    "run": ("insalign.engine.montecarlo", "run_monte_carlo"),           # Monte Carlo → results file
+    "run_batch": ("insalign.engine.batch", "run_batch"),                # a batch of runs in memory
+    "open_results": ("insalign.analysis.dataset", "open_results"),      # results file → xarray.Dataset
+}
+
+__all__ = ["STATE_NAMES", "__version__", *PUBLIC_API]
+
+
 def __getattr__(name: str):
-    """``insalign.open_results``: imported on first use (xarray is an optional extra)."""
-    if name == "open_results":
-        # by name, not an import statement: `insalign` itself is imported by every layer (for
-        # __version__), and this attribute is the top of the stack, used only by a caller
+    """The public API (:data:`PUBLIC_API`), imported on first use."""
+    if name in PUBLIC_API:
+        # by name, not an import statement: `insalign` itself is imported by every layer, and these
+        # attributes are the top of the stack, used only by a caller
         import importlib
 
-        return importlib.import_module("insalign.analysis.dataset").open_results
+        module, attr = PUBLIC_API[name]
+        return getattr(importlib.import_module(module), attr)
     raise AttributeError(f"module 'insalign' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(PUBLIC_API))

@@ -334,11 +334,26 @@ def attitude_estimate(q_ned_from_body: np.ndarray, psi_hat: np.ndarray, P_psi: n
 
 
 def run_batch(plan: Plan, runs, engine: str | None = None, imu: ImuSource | None = None) -> BatchResult:
-    """Simulate and filter the runs ``runs`` (global indices) together.
+    """Simulate and filter the runs ``runs`` (global indices) together, in memory.
 
-    ``engine``: ``compiled`` (default) or ``reference`` (see the module docstring; also
-    ``$INSALIGN_ENGINE``). The engines agree to rounding; each is bit-identical whatever the batch.
-    ``imu``: a recorded IMU source instead of the simulator (:class:`_Setup`; one run).
+    Parameters
+    ----------
+    plan : Plan
+        From :func:`insalign.make_plan`.
+    runs : iterable of int
+        Global run indices: run r draws only from ``SeedSequence(seed).spawn(runs)[r]``, so a
+        run's numbers do not depend on the batch it is in.
+    engine : {"compiled", "reference"}, optional
+        The numba loop (default, also ``$INSALIGN_ENGINE``) or the same loop with the plain numpy
+        forms; they agree to rounding.
+    imu : ImuSource, optional
+        A recorded IMU source instead of the simulator (one run).
+
+    Returns
+    -------
+    BatchResult
+        Arrays (run, record, state) in SI: errors, σ before and after each update, truth, NEES
+        (the state order of :mod:`insalign.core.states`).
     """
     runs = np.asarray(runs, dtype=np.int64)
     setup = _Setup(plan, runs, imu)

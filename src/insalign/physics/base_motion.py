@@ -255,7 +255,7 @@ def disturbance_angle_rms_rad(rate_rps: float, bandwidth_hz: float) -> float:
         Upper frequency of the disturbance, Hz.
     """
     w_hi = 2 * math.pi * bandwidth_hz
-    return rate_rps / math.sqrt(DISTURBANCE_LOW * w_hi * w_hi)
+    return rate_rps / (math.sqrt(DISTURBANCE_LOW) * w_hi)      # not √(ω_lo ω_hi): ω² underflows
 
 
 def quadrature_error_bound(max_rate_rps: float, imu_dt_s: float, nodes: int = GAUSS_NODES) -> float:

@@ -48,6 +48,14 @@ NOISE_BLOCKS = 12
 EXTRA_INTEGRATIONS = 2
 
 
+def shortest_window_s() -> float:
+    """The shortest window the method is defined on, s: one vector every :data:`VECTOR_SPACING_S`,
+    of which the ``2 + EXTRA_INTEGRATIONS`` polynomials of the base's initial state are projected
+    out, and at least three left for Wahba's problem (below it P(0)'s heading σ is hundreds of
+    radians: the projected vectors are rounding)."""
+    return (2 + EXTRA_INTEGRATIONS + 3) * VECTOR_SPACING_S
+
+
 def earth_rotation_integrals(earth_rate_ned: np.ndarray, tau_s: np.ndarray):
     """``exp([Ω×]τ)``, ``R1 = ∫_0^τ exp([Ω×]s) ds`` and ``R2 = ∫_0^τ R1`` (..., 3, 3) in closed form
     (``1 − cos`` as ``2 sin²``: no cancellation at small Ωτ)."""

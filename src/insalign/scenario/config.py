@@ -264,6 +264,18 @@ class Ins(_Strict):
             raise ValueError("initial_misalignment_deg: each component must be within ±30°")
         return self
 
+    @model_validator(mode="after")
+    def _coarse_window_long_enough(self):
+        if self.alignment == "inertial_frame":
+            from insalign.physics.inertial_frame import shortest_window_s  # start-up: only with this alignment
+
+            least = shortest_window_s()
+            if self.coarse_window_s < least:
+                raise ValueError(f"coarse_window_s: {self.coarse_window_s:g} s is shorter than the {least:g} s the "
+                                 "inertial-frame alignment is defined on (one vector a second, 4 of them spent on "
+                                 "the base's initial state, 3 left for the attitude)")
+        return self
+
 
 class StateSigmas(_Strict):
     """One standard deviation per state group (scalar or per axis)."""
@@ -514,7 +526,14 @@ class Disturbance(_Strict):
 
     @model_validator(mode="after")
     def _angle_bounded(self):
-        from insalign.physics.base_motion import disturbance_angle_rms_rad  # start-up: numba, only with rocking
+        from insalign.physics.base_motion import DISTURBANCE_LOW, disturbance_angle_rms_rad  # start-up: numba
+
+        # the slowest component has period 1/(DISTURBANCE_LOW · bandwidth): as the sway's, at most 3600 s
+        least = 1.0 / (3600.0 * DISTURBANCE_LOW)
+        if self.bandwidth_hz < least:
+            raise ValueError(f"bandwidth_hz: {self.bandwidth_hz:g} Hz is below {least:.3g} Hz: its slowest component "
+                             f"({DISTURBANCE_LOW:g} × the bandwidth) would have a period over 3600 s (a drift, not "
+                             "rocking)")
 
         rms = math.degrees(disturbance_angle_rms_rad(math.radians(self.angular_rate_dps), self.bandwidth_hz))
         if rms > self.MAX_ANGLE_RMS_DEG:
@@ -533,7 +552,10 @@ class Motion(_Strict):
     length (dwells + slews): both are filled in, and must agree if given."""
 
     kind: Literal["static", "positions"] = "static"
-    slew_rate_dps: float = Field(10.0, gt=0, le=1000.0, description="largest turntable rate of a slew, deg/s")
+    # ≥ 0.01 °/s: slower is no turntable move (the Earth turns at 0.0042 °/s), and a slew of 180° then
+    # takes days (a rate of 5e-324 divides by zero)
+    slew_rate_dps: float = Field(10.0, ge=0.01, le=1000.0, description="largest turntable rate of a slew, deg/s "
+                                                                      "(0.01 … 1000)")
     positions: list[Position] = Field(default_factory=list, max_length=24)
     sway: Sway | None = Field(None, description="periodic base motion on top of kind: static")
     disturbance: Disturbance | None = Field(None, description="random rocking on top of kind: static")
@@ -804,6 +826,8 @@ class Scenario(_Strict):
                                      if self.ins.alignment == "inertial_frame" else ()),
                                    ("duration_s", self.duration_s, self.ins.output_rate_hz)):
             n = value * rate
+            if round(n) < 1:                        # e.g. 5e-324 s: a whole number of samples, namely 0
+                raise ValueError(f"{label}: {value:g} s is less than one sample at {rate:g} Hz")
             if abs(n - round(n)) > 1e-6 * max(1.0, n):
                 raise ValueError(f"{label} must be a whole number of samples at {rate:g} Hz (got {value:g} s)")
         return self
@@ -913,8 +937,26 @@ def scenario_from_dict(data: dict, overrides: dict[str, object] | None = None, s
                        origins: dict[str, str] | None = None) -> Scenario:
     """Validate a scenario mapping, with optional ``{"a.b.c": value}`` overrides.
 
-    ``origins`` maps an override key to the option that set it (``"--runs 0"``): an error in
-    that key names the option instead of ``source``.
+    Parameters
+    ----------
+    data : dict
+        The scenario as plain data (the YAML's keys, in their units).
+    overrides : dict, optional
+        Dotted keys set before validation.
+    source : str
+        What the data came from, for messages.
+    origins : dict, optional
+        Maps an override key to the option that set it (``"--runs 0"``): an error in that key
+        names the option instead of ``source``.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ConfigError
+        One line: who set the bad value and the rule it breaks.
     """
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: the top level must be a mapping of keys to values")
@@ -1049,6 +1091,26 @@ def scenario_files(path: str | Path) -> list[Path]:
 
 def load_scenario(path: str | Path, overrides: dict[str, object] | None = None,
                   origins: dict[str, str] | None = None) -> Scenario:
-    """Read and validate a YAML scenario file. Raises :class:`ConfigError` with a one-line message
-    (naming the option of ``origins`` that set a bad override, else the file)."""
+    """Read and validate a YAML scenario file (``base:`` files applied first).
+
+    Parameters
+    ----------
+    path : str or Path
+        The scenario YAML; its keys carry their unit (``*_deg``, ``*_s``, ``*_mg``, …).
+    overrides : dict, optional
+        ``{"filter.kind": "ekf", …}``: dotted keys set after reading, in the file's units.
+    origins : dict, optional
+        Dotted key → the option that set it (``"--set filter.kind=ekf"``), named in a message.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario (frozen pydantic model, every default filled in).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the option of ``origins`` that set a bad override, else the file, and
+        the rule broken.
+    """
     return scenario_from_dict(read_scenario_data(path), overrides, source=str(path), origins=origins)

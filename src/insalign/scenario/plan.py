@@ -220,7 +220,18 @@ class Plan:
 
 
 def make_plan(scenario: Scenario) -> Plan:
-    """Derive the SI plan from a validated scenario (geomagnetic model evaluated here)."""
+    """Derive the SI plan from a validated scenario (geomagnetic model evaluated here).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A validated scenario (:func:`insalign.load_scenario`).
+
+    Returns
+    -------
+    Plan
+        Everything the engine needs in SI units (rad, m/s, s; NED navigation frame, body axes
+        forward-right-down): site, truth, sensor and filter specification, aiding, run sizes."""
     s = scenario
     lat = s.site.latitude_deg * units.DEG
     C_nb = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
