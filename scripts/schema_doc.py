@@ -39,10 +39,12 @@ def render() -> str:
     return template.render(
         version=FORMAT_VERSION, root_attrs=[(", ".join(f"`{n.strip()}`" for n in names.split(",")), kind, meaning)
                                             for names, kind, meaning in schema.ROOT_ATTRS],
-        site=[(n, _shape(axes), meaning) for n, axes, meaning in schema.SITE_ARRAYS], runs=runs,
+        site=[(n, _shape(axes), schema.SITE_UNITS[n], meaning) for n, axes, meaning in schema.SITE_ARRAYS], runs=runs,
         stats=[(n, _shape(axes), schema.stats_description(n)) for n, axes in schema.stats_axes().items()],
         consistency=[(n, _shape(axes), meaning) for n, axes, meaning in schema.CONSISTENCY_ARRAYS],
-        axes=[a for a in schema.AXES.values() if a.name in SYMBOL], repeated=schema.REPEATED_SUFFIX)
+        axes=[a for a in schema.AXES.values() if a.name in SYMBOL], repeated=schema.REPEATED_SUFFIX,
+        per_state=schema.PER_STATE, per_meas=schema.PER_MEAS, per_calib=schema.PER_CALIB,
+        per_pair=schema.PER_STATE_PAIR)
 
 
 def main(argv: list[str]) -> int:

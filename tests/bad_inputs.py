@@ -167,6 +167,17 @@ def _log_gap(path):
     _csv(path, t[keep], w[keep], f[keep])
 
 
+def _log_gap_free(path):
+    t, w, f = _static_log()
+    _csv(path, t, w, f)
+
+
+def _log_late(path):
+    t, w, f = _static_log()
+    t[500:] += 0.15 / 100.0                          # one step 15 % long, every later one as before
+    _csv(path, t, w, f)
+
+
 def _log_200hz(path):
     t, w, f = _static_log(seconds=LOG_SECONDS, rate_hz=200.0)
     _csv(path, t, w, f)
@@ -344,6 +355,45 @@ def _covariance_results() -> bytes:
 
 def _covariance_file(path):
     path.write_bytes(_covariance_results())
+
+
+# --- makers of the results-file rows (issue 37) ---
+
+def _format_only(path):
+    """An HDF5 file with the results format attribute and nothing else."""
+    with h5py.File(path, "w") as f:
+        f.attrs["format"] = "insalign-results"
+        f.attrs["format_version"] = 1
+
+
+def _good_truncated(path):
+    """The first half of a real results file (a copy cut short)."""
+    data = _good_results()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def _good_damaged(path):
+    """A real results file with 50 bytes of a runs/error_post chunk flipped (its checksum fails)."""
+    path.write_bytes(_good_results())
+    with h5py.File(path, "r") as f:
+        offset = f["runs/error_post"].id.get_chunk_info(0).byte_offset
+    data = bytearray(path.read_bytes())
+    data[offset + 10:offset + 60] = bytes(b ^ 0xFF for b in data[offset + 10:offset + 60])
+    path.write_bytes(bytes(data))
+
+
+def _good_with_hard_link(path):
+    """A real results file and a hard link to it, ``{dir}/link.h5`` (one inode, two names)."""
+    path.write_bytes(_good_results())
+    (path.parent / "adir").mkdir(exist_ok=True)
+    os.link(path, path.parent / "adir" / "link.h5")
+
+
+def _good_with_figure(path):
+    """A real results file and one of its figures already drawn in ``{dir}`` (GOOD's name is ``t``)."""
+    path.write_bytes(_good_results())
+    (path.parent / "adir").mkdir(exist_ok=True)
+    (path.parent / "adir" / "t_velocity.png").write_bytes(b"an existing figure")
 
 
 TURNS = [{"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 2.0},
@@ -903,10 +953,80 @@ CASES = [Case(*c) for c in [
     ("no-usable-run", "every run fails numerically (P(0) σ 1e100 mg)", scenario(filter__p0__accel_bias_mg=1e100),
      None, RUN, "no usable run: all 2 runs failed numerically (first: run 0", 3),
     # --- results-file readers, exports and figure writers (issue 37) ---
+    ("export-format-only", "`align export` of a file with the results format attribute and no content", None,
+     _format_only, ["export", "{res}", "--to", "csv", "-o", "{dir}/t.csv"],
+     "{res}: incomplete results file: no state_names attribute"),
+    ("netcdf-format-only", "`align export --to netcdf` of a file with the format attribute and no content", None,
+     _format_only, ["export", "{res}", "--to", "netcdf", "-o", "{dir}/t.nc"],
+     "{res}: incomplete results file: no state_names attribute"),
+    ("plot-format-only", "`align plot` of a file with the format attribute and no content", None, _format_only,
+     ["plot", "{res}", "--out", "{dir}"], "{res}: incomplete results file: no state_names attribute"),
+    ("summary-format-only", "`align summary` of a file with the format attribute and no content", None,
+     _format_only, ["summary", "{res}"], "{res}: incomplete results file: no state_names attribute"),
+    ("export-truncated", "`align export` of a results file cut in half", None, _good_truncated,
+     ["export", "{res}", "--to", "csv", "-o", "{dir}/t.csv"], "{res}: truncated HDF5 file"),
+    ("export-damaged", "`align export` of a results file whose run chunk fails its checksum", None, _good_damaged,
+     ["export", "{res}", "--to", "csv", "-o", "{dir}/t.csv"],
+     "{res}: cannot read runs/error_post (file truncated or corrupt"),
+    ("netcdf-damaged", "`align export --to netcdf` of a results file whose run chunk fails its checksum", None,
+     _good_damaged, ["export", "{res}", "--to", "netcdf", "-o", "{dir}/t.nc"],
+     "{res}: cannot read runs/error_post (file truncated or corrupt"),
+    ("export-directory", "`align export` of a directory", None, None, ["export", "{dir}", "--to", "csv"],
+     "{dir}: is a directory, expected a results file"),
+    ("export-hard-link", "`align export --force` onto a hard link of its own results file", None,
+     _good_with_hard_link, ["export", "{res}", "--to", "csv", "-o", "{dir}/link.h5", "--force"],
+     "{dir}/link.h5: is the results file itself (a hard link to it)"),
+    ("export-suffix", "`align export --to csv -o x.parquet` (the suffix contradicts --to)", None, _good,
+     ["export", "{res}", "--to", "csv", "-o", "{dir}/t.parquet"],
+     "--out {dir}/t.parquet: --to csv writes CSV, expected a file name ending in .csv"),
+    ("export-suffix-netcdf", "`align export --to netcdf -o x.csv`", None, _good,
+     ["export", "{res}", "--to", "netcdf", "-o", "{dir}/t.csv", "--force"],
+     "--out {dir}/t.csv: --to netcdf writes netCDF-4, expected a file name ending in .nc or .nc4"),
+    ("plot-exists", "`align plot` onto an existing figure without --force", None, _good_with_figure,
+     ["plot", "{res}", "--out", "{dir}", "--format", "png"], "{dir}/t_velocity.png: exists; pass --force"),
     # --- end of results-file rows ---
     # --- characterise (issue 36) ---
     # --- end of characterise rows ---
     # --- numerical edges, interrupts, messages (issue 37) ---
+    ("p0-scale-factor-zero", "P(0) σ 0 for scale factors that are states (singular P(0))",
+     yaml.safe_dump(yaml.safe_load(scenario(filter__estimate_scale_factors=True,
+                                            imu__accel_scale_factor_sigma_ppm=100.0,
+                                            imu__gyro_scale_factor_sigma_ppm=100.0,
+                                            filter__p0__accel_scale_factor_ppm=0.0))),
+     None, RUN, "p0.accel_scale_factor_ppm: every σ must be > 0"),
+    ("gm-tau-below-sample", "Gauss–Markov correlation time far below one sample (1e-9 s)",
+     scenario(imu__gyro_bias_instability_dph=0.01, imu__gyro_bias_correlation_s=1e-9), None, RUN,
+     "gyro_bias_correlation_s: 1e-09 s is shorter than one sample"),
+    ("gm-tau-huge", "Gauss–Markov correlation time beyond 30 days",
+     scenario(imu__accel_bias_instability_mg=0.01, imu__accel_bias_correlation_s=1e9), None, RUN,
+     "(30 days): a bias correlated for longer is a constant"),
+    ("sway-linear-period-huge", "sway linear period 1e6 s (no upper bound before)",
+     scenario(motion__sway__linear_amplitude_m=[0.5, 0.5, 0.1], motion__sway__linear_period_s=1e6), None, RUN,
+     "linear_period_s.0: 1e+06 s is longer than 3600 s"),
+    ("pitch-plus-sway-past-90", "pitch 80° with a 30° pitch sway reaches 90°",
+     scenario(attitude__pitch_deg=80.0, motion__sway__pitch_amplitude_deg=30.0), None, RUN,
+     "reaches 90°, where the 3-2-1 angles are singular"),
+    ("rocking-angle-huge", "10 °/s of rocking at 0.01 Hz (≈ 500° RMS)",
+     scenario(motion__disturbance__angular_rate_dps=10.0, motion__disturbance__bandwidth_hz=0.01), None, RUN,
+     "rocks the vehicle by 503° RMS per axis"),
+    ("rocking-bandwidth-tiny", "rocking bandwidth 1e-300 Hz",
+     scenario(motion__disturbance__angular_rate_dps=0.0, motion__disturbance__bandwidth_hz=1e-300), None, RUN,
+     "bandwidth_hz: 1e-300 Hz is below"),
+    ("coarse-window-too-short", "inertial-frame window 0.01 s (NaN before)",
+     scenario(ins__alignment="inertial_frame", ins__coarse_window_s=0.01), None, RUN,
+     "coarse_window_s: 0.01 s is shorter than the 7 s"),
+    ("triad-window-below-a-sample", "TRIAD window of 5e-324 s (zero samples)",
+     scenario(ins__triad_window_s=5e-324), None, RUN, "ins.triad_window_s: 4.94066e-324 s is less than one sample"),
+    ("slew-rate-tiny", "a turntable slew at 5e-324 °/s (divided by zero)",
+     scenario(motion__slew_rate_dps=5e-324), None, RUN, "motion.slew_rate_dps: Input should be greater than or "
+                                                        "equal to 0.01"),
+    ("check-key-unknown", "align check --key naming no key", scenario(), None,
+     ["check", "{cfg}", "--key", "motion.nope"], "--key motion.nope: motion has no key 'nope'"),
+    ("log-short-for-inertial-window", "a 12 s log with the inertial-frame window of 120 s (named its own key)",
+     scenario(ins__alignment="inertial_frame", ins__coarse_window_s=120.0), _log_gap_free, PROCESS,
+     "the inertial-frame coarse-alignment window alone takes 120 s (ins.coarse_window_s)"),
+    ("log-late-sample", "one interval 15 % long: a late sample, not a gap", scenario(), _log_late, PROCESS,
+     "irregular time stamps"),
     # --- end of numerical-edge rows ---
 ]]
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 
 import h5py
@@ -249,3 +250,38 @@ def test_a_magnetometer_case_the_site_cannot_have_is_reported_not_computed():
     assert static.sigma_end and static.rank == 1
     assert mag.error and "blackout zone" in mag.reason and not mag.met and mag.rank == 2
     assert mag.short.startswith("not computed: site: the WMM")
+
+
+def test_design_refuses_a_plot_that_is_its_redirected_stdout_and_keeps_it(tmp_path):
+    """``align design … --json --plot F --force > F``: the figure would replace the printed JSON."""
+    fig = tmp_path / "f.png"
+    argv = align_command() + ["design", "--target", "heading_deg=0.1", "--max-time-s", "2", "--json",
+                              "--plot", str(fig), "--force", "-q"]
+    with open(fig, "w") as stdout:
+        r = subprocess.run(argv, stdout=stdout, stderr=subprocess.PIPE, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith(f"error: {fig}: --plot is also the standard output") and r.stderr.count("\n") == 1
+    assert fig.read_bytes() == b""                    # nothing drawn into it
+    other = tmp_path / "g.png"                        # a hard link of the redirected file is the same file
+    os.link(fig, other)
+    with open(fig, "w") as stdout:
+        argv[argv.index(str(fig))] = str(other)
+        r = subprocess.run(argv, stdout=stdout, stderr=subprocess.PIPE, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 2 and "is also the standard output" in r.stderr
+
+
+def test_a_target_p0_already_meets_is_said_not_timed():
+    """A hand-typed P(0) σ at the target: no "0.08 s" time to target, the words instead (JSON and table)."""
+    base = scenario_from_dict({"duration_s": 2.0}, {"filter.p0.misalignment_deg": 0.1})
+    space = make_space(base, targets=["heading_deg=0.1", "tilt_arcmin=1000"], max_time_s=2)
+    case = run_design(base, space, n_jobs=1).cases[0]
+    assert case.met and case.met_by_p0 and set(case.p0_meets) == {"heading_deg", "tilt_arcmin"}
+    d = case.to_dict()
+    assert d["p0_meets_target"] is True and d["time_s"] is None and d["total_s"] is None and d["step"] is None
+    assert d["per_target"]["heading_deg"] == {"step": None, "time_s": None, "p0_meets": True,
+                                              "sigma_p0": pytest.approx(0.1)}
+    assert d["p0_note"].startswith("P(0) already meets the target heading σ ≤ 0.1°")
+    # a target below P(0)'s σ is timed as before, with no such words
+    space = make_space(base, targets=["tilt_arcmin=0.1"], max_time_s=2)
+    hard = run_design(base, space, n_jobs=1).cases[0]
+    assert not hard.p0_meets and hard.to_dict()["p0_meets_target"] is False and hard.to_dict()["p0_note"] is None

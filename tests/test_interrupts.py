@@ -122,3 +122,31 @@ def test_interrupts_never_exit_0_and_leave_nothing_behind(kind, tmp_path):
                     assert f["runs/done"][...].all()
                 assert not list(r["folder"].glob("*.partial"))
     assert interrupted >= REPEATS - 1, results       # the windows are well inside every command's run
+
+
+def _export_then_signal(folder: Path, delay_s: float, sig: int) -> tuple[int, str, str, bool]:
+    """``align export`` signalled ``delay_s`` after its success line: (exit code, the line, stderr, output there)."""
+    folder.mkdir()
+    (folder / "r.h5").write_bytes(_good_results())
+    p = subprocess.Popen(align_command() + ["export", "r.h5", "--to", "csv", "-o", "r.csv", "-q"], cwd=folder,
+                         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    line = p.stdout.readline()                       # the success line: the output is in place
+    time.sleep(delay_s)
+    if p.poll() is None:
+        p.send_signal(sig)
+    out, err = p.communicate(timeout=60)
+    return p.returncode, line, err, (folder / "r.csv").is_file()
+
+
+def test_a_signal_after_the_export_succeeded_exits_0(tmp_path):
+    """Once ``export: …`` is printed the command has done its work: SIGTERM or SIGINT then (in the
+    command's last statements, or in the interpreter's teardown, where a default SIGTERM killed it:
+    exit 143) changes neither the exit code (0) nor the output, and prints nothing."""
+    jobs = [(tmp_path / f"e{i}", d, s) for i, (d, s) in enumerate([(0.0, signal.SIGTERM), (0.0, signal.SIGINT),
+                                                                    (0.1, signal.SIGTERM)])]
+    with ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(lambda j: _export_then_signal(*j), jobs))
+    for rc, line, err, there in results:
+        assert line.startswith("export: r.csv  (history:"), (rc, line, err)
+        assert rc == 0 and err == "" and there, (rc, line, err)

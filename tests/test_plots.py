@@ -13,6 +13,7 @@ import pytest
 
 from insalign.analysis.results import analyse
 from insalign.cli import main
+from insalign.core.files import TargetError
 from insalign.core.states import N_STATES
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.io.store import open_results
@@ -350,3 +351,21 @@ def test_consistency_titles_say_where_the_records_are(results):
         assert f"{100 * inside:.0f} % in band" in title
         if below > 0:
             assert f"{100 * below:.0f} % below" in title
+
+
+def test_plot_refuses_to_overwrite_a_figure_without_force(results, tmp_path, capsys):
+    """Every target is checked before a figure is drawn: one existing figure and nothing is written."""
+    out = tmp_path / "figs"
+    out.mkdir()
+    existing = out / "default_misalignment.png"
+    existing.write_bytes(b"an existing figure")
+    capsys.readouterr()
+    assert main(["plot", str(results), "--out", str(out), "--format", "png", "--dpi", DPI]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {existing}: exists; pass --force to overwrite it\n"
+    assert sorted(p.name for p in out.iterdir()) == [existing.name] and existing.read_bytes() == b"an existing figure"
+    from insalign.report.plots import check_figures
+
+    check_figures(results, [existing], force=True)   # with --force the same targets pass the check
+    with pytest.raises(TargetError, match="is also the results file"):
+        check_figures(results, [results], force=True)

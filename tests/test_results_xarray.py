@@ -291,3 +291,57 @@ def test_open_results_reads_the_runs_only_when_asked(files, tmp_path):
     assert (ds["error_post"].sel(run=1).values == 7.0).all()
     assert np.array_equal(ds["error_post_mean"].values, mean_before)
     assert ds.isel(run=[0, 2])["error_post"].load().notnull().all()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_variable_of_open_results_has_cf_units_and_long_name(files, kind):
+    """Units from the schema and the layout, per state where the states differ; ``innovation`` names
+    only the measurements the file has (the Monte Carlo file has the magnetometer, the recorded not)."""
+    for path in _sources(kind, files):
+        ds = insalign.open_results(path)
+        for name, v in ds.variables.items():
+            assert v.attrs.get("long_name"), (path.name, name)
+            if name in ds.data_vars or v.dtype.kind in "fiu":
+                assert isinstance(v.attrs.get("units"), str) and v.attrs["units"], (path.name, name)
+                assert "SI per state" not in v.attrs["units"] and v.attrs["units"] not in ("SI", "m/s; nT"), name
+        layout = layout_from_names(ds.attrs["state_names"])
+        per_state = "; ".join(f"{g.name}: {g.si_unit}" for g in layout.groups)
+        assert ds["sigma_post_mean"].attrs["units"] == f"{per_state} (per component: coordinate state_unit)"
+        assert ds["P_post_final"].attrs["units"].endswith(per_state + " (per component: coordinate state_unit)")
+        assert ds["site_gravity_mps2"].attrs["units"] == "m/s^2" and ds["site_latitude_rad"].attrs["units"] == "rad"
+        if "anees_post" in ds:
+            assert ds["anees_post"].attrs["units"] == "1"
+        if "innovation" in ds:
+            mag = bool(ds.attrs["magnetometer"])
+            assert ds["innovation"].attrs["units"] == ("velocity: m/s; magnetometer: nT (per component: coordinate "
+                                                       "meas_unit)" if mag else "m/s"), path
+        if "calibration" in ds:
+            assert ds["calibration"].attrs["units"].startswith("bias: m/s^2; drift: rad/s")
+        if kind == "montecarlo" and path == files[kind]:
+            assert ds["consistency_inside_3sigma_fraction"].attrs["units"] == "1"
+            assert ds.attrs["magnetometer"] == 1
+
+
+def test_open_results_refuses_a_broken_file_in_one_line_naming_it(files, tmp_path):
+    """The store's one check: the format attribute without the content, a truncated copy, a damaged
+    chunk (read lazily: refused when read), a directory."""
+    empty = tmp_path / "empty.h5"
+    with h5py.File(empty, "w") as f:
+        f.attrs["format"] = "insalign-results"
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(files["montecarlo"].read_bytes()[:100_000])
+    for path, words in ((empty, "incomplete results file: no state_names attribute"),
+                        (cut, "truncated HDF5 file"), (tmp_path, "is a directory, expected a results file")):
+        with pytest.raises(ResultsError) as e:
+            insalign.open_results(path)
+        assert str(e.value).startswith(f"{path}: {words}") and "\n" not in str(e.value)
+    damaged = tmp_path / "damaged.h5"
+    damaged.write_bytes(files["montecarlo"].read_bytes())
+    with h5py.File(damaged, "r") as f:
+        offset = f["runs/error_post"].id.get_chunk_info(0).byte_offset
+    data = bytearray(damaged.read_bytes())
+    data[offset + 10:offset + 60] = bytes(b ^ 0xFF for b in data[offset + 10:offset + 60])
+    damaged.write_bytes(bytes(data))
+    ds = insalign.open_results(damaged)
+    with pytest.raises(ResultsError, match=f"^{damaged}: cannot read runs/error_post"):
+        ds["error_post"].load()

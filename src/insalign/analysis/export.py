@@ -28,10 +28,16 @@ from insalign.analysis.results import READ_BUDGET_BYTES
 from insalign.core.files import atomic_write
 from insalign.core.schema import dimensions, run_axes
 from insalign.engine.resources import available_memory, human_bytes
+from insalign.io import store
 from insalign.io.store import ResultsError
 
 #: ``--to``: the file suffix of each format.
 FORMATS = {"parquet": ".parquet", "csv": ".csv", "netcdf": ".nc"}
+#: ``--to``: the suffixes an output file of each format may carry (the first is :data:`FORMATS`'); no
+#: suffix at all is accepted, any other is refused (``-o x.parquet --to csv`` would write CSV into it).
+SUFFIXES = {"parquet": (".parquet", ".pq"), "csv": (".csv",), "netcdf": (".nc", ".nc4")}
+#: ``--to``: the format's name in messages.
+NAMES = {"parquet": "Parquet", "csv": "CSV", "netcdf": "netCDF-4"}
 #: ``--what`` of the tables, the default first.
 TABLES = ("history", "final", "stats")
 #: The index columns of the run tables, in order.
@@ -47,6 +53,18 @@ def check_options(to: str, what: str | None) -> None:
                            "(--to parquet or csv)")
     if what is not None and what not in TABLES:
         raise ResultsError(f"--what {what}: expected one of {', '.join(TABLES)}")
+
+
+def check_suffix(out: Path, to: str, option: str = "--out") -> None:
+    """Refuse an output name whose suffix contradicts ``--to`` (:data:`SUFFIXES`), naming the option
+    and the suffixes expected; a name without a suffix is accepted."""
+    suffix = Path(out).suffix.lower()
+    if not suffix or suffix in SUFFIXES[to]:
+        return
+    other = next((f for f, sufs in SUFFIXES.items() if suffix in sufs), None)
+    raise ResultsError(f"{option} {out}: --to {to} writes {NAMES[to]}, expected a "
+                       f"file name ending in {' or '.join(SUFFIXES[to])}"
+                       + (f" (or --to {other} for {suffix})" if other else ""))
 
 
 def default_path(results: Path, to: str, what: str | None) -> Path:
@@ -84,9 +102,7 @@ def _frame(sub, index: tuple[str, ...]):
 
 def _run_blocks(results: Path, budget: int) -> list[list[int]]:
     """The finished runs of the file in blocks whose per-state arrays fit ``budget`` bytes as a table."""
-    import h5py
-
-    with h5py.File(results, "r") as f:
+    with store.open_results(results) as f:
         if "runs" not in f:
             return []
         done = np.flatnonzero(f["runs/done"][...])
@@ -103,7 +119,7 @@ def _memory_check(results: Path) -> int:
     memory); return their size in bytes."""
     import h5py
 
-    with h5py.File(results, "r") as f:
+    with store.open_results(results) as f:
         size = sum(ds.size * ds.dtype.itemsize for ds in f.get("runs", {}).values() if isinstance(ds, h5py.Dataset))
     free = available_memory()
     if size > free // 2:
@@ -122,7 +138,9 @@ def export_results(results: str | Path, out: str | Path, to: str, what: str | No
     """
     check_options(to, what)
     results, out = Path(results), Path(out)
+    check_suffix(out, to)
     what = what or TABLES[0]
+    first = open_results(results, runs=[])   # the store's check (one line naming the file) before anything
     if to == "parquet":
         require("pyarrow", "align export --to parquet")
     if to == "netcdf":
@@ -138,7 +156,7 @@ def export_results(results: str | Path, out: str | Path, to: str, what: str | No
             ", ".join(f"{d} {n}" for d, n in ds.sizes.items())
     blocks = [None] if what == "stats" else _run_blocks(results, budget)
     if not blocks:                          # a covariance file: tidy_table says why
-        tidy_table(open_results(results, runs=[]), what)
+        tidy_table(first, what)
     rows = 0
     with atomic_write(out) as tmp:
         writer = None

@@ -810,11 +810,11 @@ def export(
         raise BadInput(f"{target}: is the results file itself"
                        + ("" if target.resolve() == results.resolve() else " (a hard link to it)")
                        + "; choose another --out")
-    if out is not None:
-        check_suffix(out, to)
     check_stdout_distinct([("--out", target)])
     _check_writable(target)
     check_target(target, force, "expected a file name", replaced_on_success=True)
+    if out is not None:
+        check_suffix(out, to)
     def step(text: str) -> None:
         if not quiet:
             typer.echo(f"export: {text}", err=True)

@@ -156,3 +156,28 @@ def check_target(path: Path, force: bool, what: str, *, directory: str | None = 
     if path.exists() and not force:
         raise TargetError(f"{path}: exists; pass --force to overwrite it"
                           + (" (it is replaced only on success)" if replaced_on_success else ""))
+
+
+def check_stdout_distinct(outputs: list[tuple[str, Path]], stream=None) -> None:
+    """Refuse, raising :class:`TargetError`, an output that is the file the standard output is
+    redirected into (``align design --json --plot F --force > F``: the figure would replace the
+    printed JSON, or the JSON the figure). Compared by inode (``st_dev``, ``st_ino``) when the
+    standard output (``stream``, default ``sys.stdout``) is a regular file; a terminal or a pipe
+    is never an output. ``outputs`` are ``(label, path)`` pairs, as for :func:`check_distinct`."""
+    import sys
+
+    stream = sys.stdout if stream is None else stream
+    try:
+        st = os.fstat(stream.fileno())
+    except (AttributeError, OSError, ValueError):   # no file descriptor (captured, closed): nothing to lose
+        return
+    if not stat.S_ISREG(st.st_mode):
+        return
+    for label, path in outputs:
+        try:
+            other = os.stat(path)
+        except OSError:                           # not there yet: the redirection made none of it
+            continue
+        if (other.st_dev, other.st_ino) == (st.st_dev, st.st_ino):
+            raise TargetError(f"{path}: {label} is also the standard output (redirected into it); what is printed "
+                              "would be lost, nothing was written: choose another name or redirect elsewhere")

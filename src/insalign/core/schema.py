@@ -28,6 +28,16 @@ import numpy as np
 
 from insalign.core.states import LAYOUT
 
+#: The unit string of an array whose numbers are in each state's own SI unit (``state`` axis, the
+#: unit of each state is its group's :attr:`insalign.core.states.StateGroup.si_unit`).
+PER_STATE = "SI per state"
+#: The unit of a covariance (``state`` × ``state``): the product of its row's and its column's units.
+PER_STATE_PAIR = "SI"
+#: The unit of the stacked aiding measurements (``meas`` axis): each component's :data:`MEAS_UNITS`.
+PER_MEAS = "m/s; nT"
+#: The unit of the EKF calibration (``calib`` axis): each component's :data:`CALIB_LABELS` unit.
+PER_CALIB = "m/s^2; rad/s; 1"
+
 
 @dataclass(frozen=True)
 class RunArray:
@@ -50,33 +60,33 @@ class RunArray:
 
 
 RUN_ARRAYS = (
-    RunArray("truth", ("record", "state"), "SI per state",
+    RunArray("truth", ("record", "state"), PER_STATE,
              "true error state [V_INS, Ψ, ∇_b, ε_b (, c)] (EKF: bias and drift left after the calibration; "
              "V_INS before the step's reset, so −V_INS is the assignment's EKF velocity error)", needs_truth=True),
-    RunArray("error_prior", ("record", "state"), "SI per state", "estimate minus truth before the update",
+    RunArray("error_prior", ("record", "state"), PER_STATE, "estimate minus truth before the update",
              needs_truth=True),
-    RunArray("error_post", ("record", "state"), "SI per state",
+    RunArray("error_post", ("record", "state"), PER_STATE,
              "estimate minus truth after the update (EKF: ΔV̂⁺ − V_INS before the reset; ψ, ∇, ε after it)",
              needs_truth=True),
-    RunArray("sigma_prior", ("record", "state"), "SI per state", "√diag P before the update"),
-    RunArray("sigma_post", ("record", "state"), "SI per state", "√diag P after the update"),
-    RunArray("innovation", ("record", "meas"), "m/s; nT", "ν = z − H x̂⁻ (NaN at record 0)"),
-    RunArray("innovation_sigma", ("record", "meas"), "m/s; nT", "√diag S (NaN at record 0)"),
+    RunArray("sigma_prior", ("record", "state"), PER_STATE, "√diag P before the update"),
+    RunArray("sigma_post", ("record", "state"), PER_STATE, "√diag P after the update"),
+    RunArray("innovation", ("record", "meas"), PER_MEAS, "ν = z − H x̂⁻ (NaN at record 0)"),
+    RunArray("innovation_sigma", ("record", "meas"), PER_MEAS, "√diag S (NaN at record 0)"),
     RunArray("nees_prior", ("record",), "1", "eᵀ P⁻¹ e before the update (full P)", needs_truth=True),
     RunArray("nees_post", ("record",), "1", "eᵀ P⁻¹ e after the update (full P)", needs_truth=True),
     RunArray("nees_hidden_prior", ("record",), "1",
              "eᵀ P⁻¹ e over the states the velocity does not measure directly (ψ, ∇, ε and any later "
              "group; their marginal P), before the update", needs_truth=True),
     RunArray("nees_hidden_post", ("record",), "1", "the same after the update", needs_truth=True),
-    RunArray("calibration", ("record", "calib"), "m/s^2; rad/s; 1",
+    RunArray("calibration", ("record", "calib"), PER_CALIB,
              "EKF: accumulated [Σ∇̂, Σε̂ (, Σŝ_a, Σŝ_g)] after the step's reset", ekf_only=True),
-    RunArray("P0", ("state", "state"), "SI",
+    RunArray("P0", ("state", "state"), PER_STATE_PAIR,
              "the run's P(0) (filter.p0: triad evaluates TRIAD's error map at the run's own TRIAD attitude)"),
-    RunArray("P_post_final", ("state", "state"), "SI", "posterior covariance after the last step"),
-    RunArray("estimate_prior", ("record", "state"), "SI per state",
+    RunArray("P_post_final", ("state", "state"), PER_STATE_PAIR, "posterior covariance after the last step"),
+    RunArray("estimate_prior", ("record", "state"), PER_STATE,
              "x̂ before the update: ΔV̂ and ψ̂ as the filter holds them (relative to the INS), the sensor states "
              "as the total estimate (EKF: the accumulated calibration plus x̂)", recorded_only=True),
-    RunArray("estimate_post", ("record", "state"), "SI per state",
+    RunArray("estimate_post", ("record", "state"), PER_STATE,
              "the same after the update (EKF: before the reset, so its sensor states are the calibration after it)",
              recorded_only=True),
     RunArray("attitude_post", ("record", "euler"), "rad",
@@ -180,6 +190,10 @@ SITE_ARRAYS = (
 )
 #: Axes of the ``site/`` datasets.
 SITE_AXES = {name: axes for name, axes, _ in SITE_ARRAYS}
+#: The unit of each ``site/`` dataset (``P0``: that of a covariance, :data:`PER_STATE_PAIR`).
+SITE_UNITS = {"P0": PER_STATE_PAIR, "gravity_mps2": "m/s^2", "earth_rate_ned_rps": "rad/s", "C_body_from_ned": "1",
+              "latitude_rad": "rad", "longitude_rad": "rad", "height_m": "m", "accel_bias_body_mps2": "m/s^2",
+              "gyro_drift_body_rps": "rad/s", "mag_field_ned_nT": "nT", "mag_sigma_nT": "nT"}
 #: The root attributes of a results file: names, type, meaning.
 ROOT_ATTRS = (
     ("format, format_version", "str, int", '`"insalign-results"`, `1`'),

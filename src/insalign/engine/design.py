@@ -124,6 +124,11 @@ class CaseResult:
     error: str | None = None                #: the case's scenario is invalid (e.g. magnetometer blackout)
     extra: dict = field(default_factory=dict)
     rank: int | None = None
+    #: the targets a hand-typed P(0) (``filter.p0.from: diagonal``) already meets (σ at step 0 ≤ target):
+    #: the filter starts there, no time is measured (TRIAD's P(0) is the coarse alignment's result: timed)
+    p0_meets: dict = field(default_factory=dict)       #: target name → (its sigma_end key, the words)
+    #: σ of P(0), heading_deg and tilt_arcmin
+    sigma_p0: dict = field(default_factory=dict)
     #: decimated histories for the figure (s, rad): not in the JSON
     t_plot: np.ndarray | None = None
     heading_plot: np.ndarray | None = None
@@ -133,12 +138,31 @@ class CaseResult:
     def met(self) -> bool:
         return self.time_s is not None
 
+    @property
+    def met_by_p0(self) -> bool:
+        """Every target is met by P(0) itself: there is no time to target to report."""
+        return bool(self.p0_meets) and set(self.p0_meets) == set(self.per_target)
+
+    def p0_text(self) -> str:
+        """``P(0) already meets heading_deg=0.1 (σ(0) 0.1°)``, or "" (the table's and the JSON's words)."""
+        if not self.p0_meets:
+            return ""
+        shown = ", ".join(words for _key, words in self.p0_meets.values())
+        return (f"P(0) already meets {shown}: the filter starts there, so no time to target is measured "
+                "(P(0) is typed in the scenario's filter.p0, not a result of the alignment)")
+
     def to_dict(self) -> dict:
+        per_target = {name: (hit if name not in self.p0_meets else
+                             {"step": None, "time_s": None, "p0_meets": True,
+                              "sigma_p0": self.sigma_p0[self.p0_meets[name][0]]})
+                      for name, hit in self.per_target.items()}
+        time_s = None if self.met_by_p0 else self.time_s
         return {"rank": self.rank, "imu": self.imu, "latitude_deg": self.latitude_deg, "procedure": self.procedure,
                 "label": self.label or self.procedure, "switch_s": self.switch_s,
-                "met": self.met, "time_s": self.time_s, "step": self.step,
-                "total_s": None if self.time_s is None else self.time_s + self.triad_window_s,
-                "per_target": self.per_target, "sigma_end": self.sigma_end, "floor": self.floor,
+                "met": self.met, "time_s": time_s, "step": None if self.met_by_p0 else self.step,
+                "total_s": None if time_s is None else time_s + self.triad_window_s,
+                "p0_meets_target": self.met_by_p0, "p0_note": self.p0_text() or None, "sigma_p0": self.sigma_p0,
+                "per_target": per_target, "sigma_end": self.sigma_end, "floor": self.floor,
                 "reason": self.reason or None, "short_reason": self.short or None, "error": self.error, **self.extra,
                 "overrides": self.overrides, "command": self.command}
 
@@ -272,6 +296,13 @@ def evaluate(case: CaseResult, plan: Plan, space: Space, backend: str = "compile
         hit = met_from(heading if tg.quantity == "heading" else tilt, tg.si, dt)
         case.per_target[tg.name] = None if hit is None else {"step": hit[0], "time_s": hit[1]}
         hits.append(hit)
+    case.sigma_p0 = {"heading_deg": float(heading[0] / units.DEG), "tilt_arcmin": float(tilt[0] / units.ARCMIN)}
+    typed = plan.scenario.filter.p0.from_ == "diagonal"   # triad, coarse: the coarse alignment's own result
+    for tg in space.targets:
+        if typed and (heading[0] if tg.quantity == "heading" else tilt[0]) <= tg.si:
+            sig0 = case.sigma_p0[tg.end_key]
+            case.p0_meets[tg.name] = (tg.end_key, f"the target {tg.quantity} σ ≤ {tg.shown} "
+                                                  f"(σ(0) {sig0:.3g}{'°' if tg.quantity == 'heading' else '′'})")
     if all(h is not None for h in hits):
         case.step, case.time_s = max(hits)            # the latest step (its own interpolated time)
     case.sigma_end = {"heading_deg": float(heading[-1] / units.DEG), "tilt_arcmin": float(tilt[-1] / units.ARCMIN)}

@@ -58,8 +58,11 @@ def print_design(design: Design) -> None:
         note = c.extra.get("note")
         if note:
             why = f"{why} [{notes.setdefault(note, len(notes) + 1)}]".strip()
-        table.add_row(str(c.rank), c.imu, f"{c.latitude_deg:g}°", c.label or c.procedure, time_text(c.time_s),
-                      "—" if c.step is None else str(c.step),
+        if c.p0_meets:                       # a time measured from a hand-typed P(0) would mean nothing
+            why = f"{why} [{notes.setdefault(c.p0_text(), len(notes) + 1)}]".strip()
+        table.add_row(str(c.rank), c.imu, f"{c.latitude_deg:g}°", c.label or c.procedure,
+                      "P(0) meets it" if c.met_by_p0 else time_text(c.time_s),
+                      "—" if c.step is None or c.met_by_p0 else str(c.step),
                       f"{end['heading_deg']:.3g}°" if end else "—", f"{end['tilt_arcmin']:.3g}′" if end else "—", why)
     table.caption = ("heading σ = σ(ψ_D), tilt σ = √((σ_N² + σ_E²)/2): posterior, linearised at the true attitude; "
                      "time to target: from then on every target holds to T")
@@ -102,7 +105,7 @@ def design_figure(design: Design, path: Path, dpi: int = 110) -> Path:
         curves_t.append(tl)
         for ax, tg in ((ax_h, heading_t), (ax_t, tilt_t)):      # where each target is met for good
             hit = c.per_target.get(tg.name) if tg is not None else None
-            if hit is not None:
+            if hit is not None and tg.name not in c.p0_meets:
                 yv = tg.si / (units.DEG if tg.quantity == "heading" else units.ARCMIN)
                 ax.plot([max(hit["time_s"], design.step_dt_s)], [yv], "o", ms=5, mfc="none", color=colours[c.imu])
     for ax, tg, curves, unit, name in ((ax_h, heading_t, curves_h, "°", "heading"),
@@ -135,7 +138,7 @@ def design_figure(design: Design, path: Path, dpi: int = 110) -> Path:
             rows = sorted((c for c in design.cases if c.imu == imu.label and c.label == proc),
                           key=lambda c: c.latitude_deg)
             x = [c.latitude_deg for c in rows]
-            y = [max(c.time_s, design.step_dt_s) if c.met else np.nan for c in rows]
+            y = [max(c.time_s, design.step_dt_s) if c.met and not c.met_by_p0 else np.nan for c in rows]
             kw = {"color": colours[imu.label], "ls": ls[proc]}
             ax_l.plot(x, y, marker="o", ms=4, label=f"{imu.label}, {proc}", **kw)
             nx = [c.latitude_deg for c in rows if not c.met]

@@ -21,7 +21,7 @@ import numpy as np
 from insalign.analysis.consistency import chi2_band, display_unit, honest_groups
 from insalign.analysis.innovations import innovation_test
 from insalign.analysis.results import Analysis, analyse, file_error, file_layout
-from insalign.core.files import atomic_write
+from insalign.core.files import atomic_write, check_distinct, check_stdout_distinct, check_target, write_together
 from insalign.core.rotations import euler_from_C_ned_from_body
 from insalign.core.states import LAYOUT
 from insalign.core.text import plural
@@ -127,11 +127,12 @@ def read_runs(f, rows: np.ndarray, k: int) -> np.ndarray | None:
 
 
 def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="png,pdf", runs_shown: int = 0,
-                 yscale: str = "linear", dpi: int = 150, kinds: list[str] | None = None
+                 yscale: str = "linear", dpi: int = 150, kinds: list[str] | None = None, force: bool = False
                  ) -> tuple[list[Path], Analysis]:
     """Write the figures of a results file; returns the paths written and the analysis used.
 
-    ``kinds`` selects figures of :func:`figure_kinds` (default: all). Raises
+    ``kinds`` selects figures of :func:`figure_kinds` (default: all). An existing figure is replaced only
+    with ``force`` (checked for every figure before any is drawn: :func:`check_figures`). Raises
     :class:`insalign.io.store.ResultsError` for a file that is not a readable results file and
     :class:`PlotError` for bad options.
     """
@@ -160,10 +161,6 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
             an = analyse(f)
             # one run is already the mean: no separate individual line
             runs = read_runs(f, an.rows, runs_shown if an.n_runs > 1 else 0)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise PlotError(f"{out}: cannot create the output directory ({err.strerror or err})") from None
     if recorded:
         makers = {g: (lambda g=g, sl=sl: _estimate_figure(rec, g, sl)) for g, sl in layout.slices}
         makers["innovations"] = lambda: _innovation_figure(rec)
@@ -176,12 +173,30 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
         makers["consistency"] = lambda: consistency_figure(an)
         name = an.attrs["name"]
     wanted = list(makers) if kinds is None else [k for k in kinds if k in makers]
+    targets = {kind: [out / f"{safe_name(name)}_{kind}.{ext}" for ext in fmts] for kind in wanted}
+    check_figures(path, [p for paths in targets.values() for p in paths], force)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise PlotError(f"{out}: cannot create the output directory ({err.strerror or err})") from None
     written = []
-    for kind in wanted:
-        fig = makers[kind]()                  # one figure at a time: memory stays that of one figure
-        for ext in fmts:
-            written.append(save(fig, out / f"{safe_name(name)}_{kind}.{ext}", dpi, ext))
+    with write_together():                    # every figure or none (an error or interrupt keeps none)
+        for kind in wanted:
+            fig = makers[kind]()              # one figure at a time: memory stays that of one figure
+            for ext, target in zip(fmts, targets[kind], strict=True):
+                written.append(save(fig, target, dpi, ext))
     return written, an
+
+
+def check_figures(results: Path, targets: list[Path], force: bool) -> None:
+    """Refuse, before anything is drawn, figure paths that would replace the results file, the
+    standard output, a non-regular file, or an existing figure without ``force``
+    (:class:`insalign.core.files.TargetError`, one line)."""
+    outputs = [("a figure", t) for t in targets]
+    check_distinct([("the results file", Path(results))], outputs)
+    check_stdout_distinct(outputs)
+    for t in targets:
+        check_target(t, force, "a figure goes to a regular file", directory="expected a file name for the figure")
 
 
 def _envelope_figure(env: dict, group: str, sl: slice, yscale: str, layout):
