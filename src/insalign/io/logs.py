@@ -217,6 +217,31 @@ def shown(text: str, limit: int = 60) -> str:
     return "'" + (text if len(text) <= limit else text[:limit] + "…") + "'"
 
 
+def _table_error(path: Path, numpy_text: str, n_names: int) -> str:
+    """numpy's complaint about the numbers below the header in this module's terms: samples counted
+    from 0 (as every other message here), the file's own line number, no advice about ``usecols``."""
+    import re
+
+    m = re.search(r"number of columns changed from (\d+) to (\d+) at row (\d+)", numpy_text)
+    if m is None:
+        return f"{path}: not a table of numbers below the header ({shown(' '.join(numpy_text.split()), 120)})"
+    sample = int(m.group(3)) - 1                     # numpy counts the data rows from 1
+    seen, line_no, header_seen = -1, None, False
+    for n, text in _lines(path):                     # only on error: find the file line of that sample
+        if not text.strip() or text.lstrip().startswith("#"):
+            continue
+        if not header_seen:
+            header_seen = True
+            continue
+        seen += 1
+        if seen == sample:
+            line_no = n
+            break
+    where = f"sample {sample}" + (f" (line {line_no} of the file)" if line_no is not None else "")
+    return (f"{path}: {where} has {m.group(2)} comma-separated values, the header names {n_names} columns "
+            "(a cut or merged line?)")
+
+
 def _lines(path: Path):
     """``(line number, text)`` of a CSV log, read line by line (a gzip file through gzip), each
     line bounded by :data:`MAX_LINE_BYTES`; a NUL byte (binary data) or a byte that is not UTF-8
@@ -317,8 +342,7 @@ def _read_csv(path: Path, gyro_unit: str | None, accel_unit: str | None) -> ImuL
     except DataError:                                 # the line reader's own one line (a NUL, a bad byte)
         raise
     except ValueError as e:
-        raise DataError(f"{path}: not a table of numbers below the header ({shown(' '.join(str(e).split()), 120)})"
-                        ) from None
+        raise DataError(_table_error(path, str(e), len(names))) from None
     if data.shape[0] == 0:
         raise DataError(f"{path}: no data below the header")
     if data.shape[1] != len(names):
