@@ -38,7 +38,8 @@ BASE = {"name": "fuzz", "duration_s": 1.0, "monte_carlo": {"runs": 1, "n_jobs": 
 #: where a key of a section is used: the section's base (merged over BASE)
 CONTEXT = {
     "motion.sway": {"motion": {"sway": {"roll_amplitude_deg": 2.0, "linear_amplitude_m": [0.2, 0.2, 0.1]}},
-                    "ins": {"alignment": "inertial_frame", "coarse_window_s": 8.0}, "filter": {"p0": {"from": "coarse"}}},
+                    "ins": {"alignment": "inertial_frame", "coarse_window_s": 8.0},
+                    "filter": {"p0": {"from": "coarse"}}},
     "motion.disturbance": {"motion": {"disturbance": {"angular_rate_dps": 0.05}},
                            "ins": {"alignment": "inertial_frame", "coarse_window_s": 8.0}},
     "motion.positions": {"motion": {"kind": "positions", "slew_rate_dps": 90.0,

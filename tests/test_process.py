@@ -22,10 +22,10 @@ from scipy.stats import chi2
 from insalign.analysis.innovations import innovation_test
 from insalign.cli import main
 from insalign.core import units
+from insalign.core.moved import moved_spans
 from insalign.core.seeds import run_streams
 from insalign.core.states import BIAS, DRIFT, PSI
 from insalign.engine.batch import attitude_estimate, run_batch
-from insalign.engine.moved import moved_spans
 from insalign.engine.process import process
 from insalign.io.logs import read_log
 from insalign.scenario.config import load_scenario

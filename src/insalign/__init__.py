@@ -21,7 +21,6 @@ except PackageNotFoundError:  # running from a source tree without installation
 
 from insalign.core.states import STATE_NAMES as STATE_NAMES  # noqa: E402  (owner: insalign.core.states)
 
-
 #: The public API: name → (module, attribute). Imported on first use, so that ``import insalign``
 #: stays light (every layer imports it for ``__version__``) and xarray stays an optional extra.
 #: Each function carries a numpydoc docstring with units and frames.

@@ -27,7 +27,8 @@ from insalign.analysis.dataset import open_results, require
 from insalign.analysis.results import READ_BUDGET_BYTES
 from insalign.core.files import atomic_write
 from insalign.core.schema import dimensions, run_axes
-from insalign.engine.resources import available_memory, human_bytes
+from insalign.core.text import human_bytes
+from insalign.engine.resources import available_memory
 from insalign.io import store
 from insalign.io.store import ResultsError
 

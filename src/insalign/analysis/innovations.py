@@ -12,8 +12,8 @@ import numpy as np
 from scipy.stats import chi2
 
 from insalign.core import units
+from insalign.core.moved import moved_spans, normalised_innovations
 from insalign.core.states import layout_from_names
-from insalign.engine.moved import moved_spans, normalised_innovations
 from insalign.io.logs import MODE
 
 

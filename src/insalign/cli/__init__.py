@@ -259,7 +259,7 @@ def _resume_command(config: Path, out: Path | None, *, runs, set_, n_jobs, batch
 
 def _size_line(path: Path, scenario) -> str:
     """What makes the file as large as it is (the stored records) and how to make it smaller."""
-    from insalign.engine.resources import human_bytes
+    from insalign.core.text import human_bytes
 
     size = path.stat().st_size
     rec = scenario.output.record_every

@@ -1,4 +1,5 @@
-"""Small text helpers shared by every layer (no I/O, no formatting of physical values)."""
+"""Small text helpers shared by every layer (no I/O, no formatting of physical values): plurals,
+tables, byte counts."""
 
 from __future__ import annotations
 
@@ -26,3 +27,12 @@ def print_table(table, console=None) -> None:
         table.title = None
         console.print(title, style="italic", markup=False, highlight=False, soft_wrap=True)
     console.print(table)
+
+
+def human_bytes(n: float) -> str:
+    """``n`` bytes as ``12.3 MB`` (decimal units, as ``df -H``)."""
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if n < 1000 or unit == "PB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    raise AssertionError  # pragma: no cover

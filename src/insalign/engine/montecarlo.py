@@ -22,6 +22,7 @@ import numpy as np
 
 from insalign.core.files import partial_path
 from insalign.core.interrupts import stop_on_signals
+from insalign.core.text import human_bytes
 from insalign.engine.batch import LANES, engine_id, run_batch, warm_up
 from insalign.engine.health import NoUsableRuns, check_batch
 from insalign.engine.resources import (
@@ -29,7 +30,6 @@ from insalign.engine.resources import (
     effective_n_jobs,
     estimate_file_bytes,
     free_bytes,
-    human_bytes,
     tasks_in_flight,
 )
 from insalign.io.store import RUN_CHUNK, NoSpace, ResultsWriter, chunk_moments, encode_batch, fletcher32

@@ -13,7 +13,7 @@ is TRIAD's estimate from the first window, for an HDF5 file with a truth as for 
 the file (an ``align imu`` export) is used only to record the errors as well.
 
 The data checks (:func:`insalign.io.log_checks.check_log`) raise
-:class:`~insalign.io.logs.DataError`; :func:`insalign.engine.moved.moved_spans` finds where the
+:class:`~insalign.io.logs.DataError`; :func:`insalign.core.moved.moved_spans` finds where the
 innovations say the vehicle moved (a warning).
 """
 
@@ -27,11 +27,11 @@ import numpy as np
 import yaml
 
 from insalign.core import units
+from insalign.core.moved import correlation_factor, innovation_scale, moved_message, moved_spans
 from insalign.core.rotations import euler_from_C_ned_from_body
 from insalign.core.states import PSI
 from insalign.engine.batch import engine_id, run_batch
 from insalign.engine.health import NoUsableRuns, check_batch
-from insalign.engine.moved import correlation_factor, innovation_scale, moved_message, moved_spans
 from insalign.io.log_checks import check_log, check_scenario
 from insalign.io.log_source import RecordedImu
 from insalign.io.logs import MODE, ImuLog

@@ -80,15 +80,6 @@ def free_bytes(path) -> int:
     return shutil.disk_usage(p).free
 
 
-def human_bytes(n: float) -> str:
-    """``n`` bytes as ``12.3 MB`` (decimal units, as ``df -H``)."""
-    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
-        if n < 1000 or unit == "PB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000
-    raise AssertionError  # pragma: no cover
-
-
 def available_memory() -> int:
     try:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")

@@ -27,7 +27,8 @@ gravity gradient over the ±1 m excursions — 1.6e-7 rad, 0.3 µg per metre —
 The IMU's increments are the integrals of ω_ib^b and f^b over each sample, by Gauss–Legendre
 quadrature with :data:`GAUSS_NODES` nodes: for an integrand whose highest angular frequency is
 ω_max the relative error per sample is below the Gauss–Legendre remainder
-``T^{2n} (n!)^4 / ((2n+1) ((2n)!)^3) · ω_max^{2n}`` (:func:`quadrature_error_bound`; tests/test_base_motion.py compares with a closed-form case).
+``T^{2n} (n!)^4 / ((2n+1) ((2n)!)^3) · ω_max^{2n}`` (:func:`quadrature_error_bound`;
+tests/test_base_motion.py compares with a closed-form case).
 """
 
 from __future__ import annotations

@@ -22,10 +22,10 @@ from insalign.analysis.consistency import chi2_band, display_unit, honest_groups
 from insalign.analysis.innovations import innovation_test
 from insalign.analysis.results import Analysis, analyse, file_error, file_layout
 from insalign.core.files import atomic_write, check_distinct, check_stdout_distinct, check_target, write_together
+from insalign.core.moved import MOVED_ALPHA, MOVED_WINDOW_S, moved_spans, normalised_innovations
 from insalign.core.rotations import euler_from_C_ned_from_body
 from insalign.core.states import LAYOUT
 from insalign.core.text import plural
-from insalign.engine.moved import MOVED_ALPHA, MOVED_WINDOW_S, moved_spans, normalised_innovations
 from insalign.io.store import open_results
 from insalign.scenario.config import scenario_from_dict
 from insalign.scenario.plan import make_plan
@@ -597,7 +597,7 @@ def _sigma_and_error_figure(items, groups, error_of, dashed_label: str, title: s
 
 def _read_recorded(f) -> dict:
     """The single run of a ``mode = "recorded"`` file (SI), and the innovation tests of
-    :mod:`insalign.analysis.innovations` and :mod:`insalign.engine.moved`."""
+    :mod:`insalign.analysis.innovations` and :mod:`insalign.core.moved`."""
     r = f["runs"]
     out = {"name": str(f.attrs["name"]), "kind": str(f.attrs["filter_kind"]),
            "input": str(f.attrs.get("input_path", "")), "time_s": f["time_s"][...], "layout": file_layout(f)}

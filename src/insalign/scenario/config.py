@@ -10,8 +10,8 @@ Every numeric field carries its unit in its name (``_deg``, ``_dph`` = deg/h, ``
 
 from __future__ import annotations
 
-import math
 import datetime as _dt
+import math
 import os
 import stat
 from pathlib import Path
