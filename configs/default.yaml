@@ -9,7 +9,7 @@ imu:
   gyro_drift_dph: [0.01, -0.01, 0.005]
   accel_noise_mg: 0.05            # σ per 100 Hz sample, mg
   accel_bias_mg: [1.0, -0.5, 0.8]
-ins: {output_rate_hz: 25, triad_window_s: 10.0, alignment: triad}
+ins: {output_rate_hz: 25, triad_window_s: 10.0, alignment: auto}   # auto: TRIAD at rest, the inertial frame on a moving base
 filter:
   kind: lkf
   # the INS velocity carries no noise of its own (the IMU noise enters through Q_d): R only

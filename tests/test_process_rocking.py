@@ -113,3 +113,55 @@ def test_triad_without_room_for_the_inertial_frame_is_flagged(rocking_log):
     summary = run_align(["summary", "u.h5", "--json"], d)
     assert summary.returncode == 0, summary.stderr
     assert json.loads(summary.stdout)["attitude_trust"] == "inconsistent"
+
+
+@pytest.mark.parametrize("window_s", [None, 120.0], ids=["whole-log", "first-120s-window"])
+def test_the_default_alignment_sees_the_rocking_and_aligns_in_the_inertial_frame(rocking_log, window_s):
+    """``ins.alignment`` left out (auto, the default): the data checks see the rocking in TRIAD's
+    window (the gyros' wander about their mean) and the log is aligned in the inertial frame from
+    the start — no TRIAD pass; the result is inside its printed 3σ and not marked inconsistent."""
+    d, true = rocking_log
+    scen = yaml.safe_load((d / "parked.yaml").read_text())
+    scen["ins"] = {} if window_s is None else {"coarse_window_s": window_s}
+    scen["filter"]["p0"]["from"] = "coarse"
+    (d / "auto.yaml").write_text(yaml.safe_dump(scen))
+    r = run_align(["process", "parked.csv", "--scenario", "auto.yaml", "--out", "auto.h5", "--force"], d)
+    assert r.returncode == 0, r.stderr
+    said = flat(r.stderr)
+    assert "ins.alignment: auto: the gyros say the base turned" in said
+    assert "aligned again" not in said                         # chosen first, not after a TRIAD pass
+    att, sig, trust = attitude_and_sigma(d / "auto.h5")
+    err = att - true
+    err[2] = (err[2] + 180.0) % 360.0 - 180.0
+    assert trust != "inconsistent" and np.all(np.abs(err) <= 3 * sig), (err, sig, trust)
+    with h5py.File(d / "auto.h5") as f:
+        stored = yaml.safe_load(f.attrs["config_yaml"])["ins"]
+    assert stored["alignment"] == "inertial_frame" and stored["alignment_auto"] is True
+
+
+def test_triad_window_motion_is_silent_on_a_still_log_and_names_the_rocking():
+    """The motion check at its edges: a still log of the same IMU (white noise only) passes it in
+    every one of 20 seeds (the 5σ bound: a false alarm is a ≪ 1e-3 event per log), the rocking
+    fails it by orders of magnitude."""
+    from insalign.io.log_checks import triad_window_motion
+    from insalign.io.logs import ImuLog
+
+    s = make_scenario(site=SITE, imu=NAV, duration_s=1.0, monte_carlo={"runs": 20, "seed": 3})
+    plan = make_plan(s)
+    n = plan.n_coarse
+    imu = make_simulator(plan, [run_streams(3, r) for r in range(20)], total_samples=n)
+    a, f = imu.increments(n)
+    for r in range(20):
+        log = ImuLog(path="still.h5", kind="hdf5", time_s=np.arange(1, n + 1) * plan.imu_dt_s, dtheta_rad=a[r],
+                     dv_mps=f[r], columns="increments")
+        assert triad_window_motion(log, plan) is None, r
+    rock = make_scenario(site=SITE, imu=NAV, duration_s=1.0, monte_carlo={"runs": 1, "seed": 3},
+                         ins={"alignment": "triad"},
+                         motion={"disturbance": {"angular_rate_dps": 0.05, "bandwidth_hz": 0.5}})
+    rp = make_plan(rock)
+    ri = make_simulator(rp, [run_streams(3, 0)], total_samples=n)
+    ra, rf = ri.increments(n)
+    log = ImuLog(path="rock.h5", kind="hdf5", time_s=np.arange(1, n + 1) * plan.imu_dt_s, dtheta_rad=ra[0],
+                 dv_mps=rf[0], columns="increments")
+    said = triad_window_motion(log, plan)
+    assert said is not None and "the base moves" in said

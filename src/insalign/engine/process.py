@@ -32,7 +32,7 @@ from insalign.core.rotations import euler_from_C_ned_from_body
 from insalign.core.states import PSI
 from insalign.engine.batch import engine_id, run_batch
 from insalign.engine.health import NoUsableRuns, check_batch
-from insalign.io.log_checks import check_log, check_scenario
+from insalign.io.log_checks import check_log, check_scenario, triad_window_motion
 from insalign.io.log_source import RecordedImu
 from insalign.io.logs import MODE, ImuLog
 from insalign.io.store import ResultsWriter
@@ -75,6 +75,9 @@ ADAPT_PASSES = 4
 MAX_CORRELATION_S = 3.0
 #: Beyond this estimated misalignment the LKF's small-angle error model no longer holds, rad.
 SMALL_ANGLE_RAD = 2.0 * units.DEG
+#: A vehicle at rest (parked, moored) moves by less than this; an R from the record beyond it
+#: (and beyond what the recorded rates and the lever arm give) is itself a verdict, m/s.
+MAX_REST_VELOCITY_MPS = 1.0
 
 
 def _adapted(plan: Plan, sigma_mps: float) -> Plan:
@@ -84,11 +87,26 @@ def _adapted(plan: Plan, sigma_mps: float) -> Plan:
     return make_plan(scenario_from_dict(base, over, source="align process"))
 
 
-def _filter_log(log: ImuLog, scenario, engine: str | None):
+def log_dt(log: ImuLog) -> float:
+    """The log's median sample interval, s."""
+    return float(np.median(np.diff(log.time_s))) if log.n > 1 else 0.0
+
+
+def _rest_velocity_bound(log: ImuLog, plan: Plan) -> float:
+    """The largest velocity σ a vehicle at rest can explain, m/s: :data:`MAX_REST_VELOCITY_MPS`,
+    or the recorded RMS rate about the mean times three lever arms when that is larger."""
+    rate = log.dtheta_rad / plan.imu_dt_s
+    rms = float(np.sqrt(np.mean(np.sum((rate - rate.mean(axis=0)) ** 2, axis=1))))
+    arm = float(np.linalg.norm(plan.scenario.motion.lever_arm_m))
+    return max(MAX_REST_VELOCITY_MPS, 3.0 * rms * arm)
+
+
+def _filter_log(log: ImuLog, scenario, engine: str | None, moved: str | None = None):
     """One alignment of the log with ``scenario``'s coarse alignment, R adapted to the record
     when its innovations do not fit (:func:`process`). Returns the plan used, the batch, the
     trust (``consistent`` | ``R from the record`` | ``inconsistent``), the notes, the correlation
-    factor."""
+    factor. ``moved``: what the data checks saw move in TRIAD's window (the result is then
+    ``inconsistent`` whatever the innovations say)."""
     plan = recorded_plan(log, scenario)
     res, trust, notes, corr = None, "consistent", [], 1.0
     sigma0 = plan.velocity_sigma_mps
@@ -120,6 +138,17 @@ def _filter_log(log: ImuLog, scenario, engine: str | None):
                         f"vehicle rocks, or noise above the spec): R was estimated from the record, σ_v = "
                         f"{plan.velocity_sigma_mps:.3g} m/s, and the filter run again at the fixed coarse attitude "
                         "(filter.jacobian: first_estimate); the attitude σ are from it")
+    bound = _rest_velocity_bound(log, plan)
+    if plan.velocity_sigma_mps > bound:
+        trust = "inconsistent"
+        notes.append(f"{log.path}: R from the record has σ_v = {plan.velocity_sigma_mps:.3g} m/s, more than a vehicle "
+                     f"at rest can move ({bound:.3g} m/s from the recorded rates and the lever arm): the filter's model "
+                     "does not hold (the coarse attitude is far off, or the vehicle moved); the σ printed are not "
+                     "the errors")
+    if moved is not None and scenario.ins.alignment == "triad":
+        trust = "inconsistent"
+        notes.append(f"{log.path}: {moved}; TRIAD's result is not trusted (ins.alignment: inertial_frame tracks "
+                     "the motion)")
     psi = res.arrays["estimate_post"][0, -1, PSI]
     if plan.kind == "lkf" and float(np.max(np.abs(psi))) > SMALL_ANGLE_RAD:
         notes.append(f"{log.path}: the LKF's estimated misalignment reaches {np.max(np.abs(psi)) / units.DEG:.3g}° "
@@ -159,7 +188,20 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
     When TRIAD's result is inconsistent (the rocking was in its window) and the log is long enough,
     the log is aligned again with the inertial-frame method; its result is kept, with a warning
     saying so, unless it is inconsistent too."""
-    plan, res, trust, notes, corr = _filter_log(log, scenario, engine)
+    moved = triad_window_motion(log, recorded_plan(log, scenario)) if scenario.ins.alignment == "triad" else None
+    chosen = []
+    if moved is not None and scenario.ins.alignment_auto:   # ins.alignment: auto: the record decides
+        other = _inertial_frame_instead(scenario, log)
+        if other is not None:
+            chosen = [f"{log.path}: ins.alignment: auto: {moved}; aligned with the inertial-frame method over the "
+                      f"first {other.ins.coarse_window_s:g} s (ins.coarse_window_s)"]
+            scenario, moved = other, None
+        else:
+            chosen = [f"{log.path}: ins.alignment: auto: the log ({log.n * log_dt(log):g} s) is shorter than the "
+                      f"inertial-frame window ({scenario.ins.coarse_window_s:g} s, ins.coarse_window_s) and one "
+                      "filter step: TRIAD's result is kept and marked inconsistent"]
+    plan, res, trust, notes, corr = _filter_log(log, scenario, engine, moved)
+    notes = chosen + notes
     if trust == "inconsistent" and scenario.ins.alignment == "triad":
         other = _inertial_frame_instead(scenario, log)
         if other is not None:

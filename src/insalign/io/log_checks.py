@@ -28,6 +28,9 @@ GRAVITY_TOLERANCE = 0.05
 GYRO_MARGIN = 3.0
 #: A rocking base wanders about its mean attitude; beyond this the vehicle turned, deg.
 MAX_WANDER_DEG = 20.0
+#: TRIAD's window is still enough for TRIAD while the mean-rate error its wander can make stays
+#: within this many σ of what TRIAD's error model holds (the drift's P(0) σ and the white noise).
+MOTION_SIGMAS = 5.0
 
 
 def check_scenario(plan: Plan) -> None:
@@ -170,6 +173,37 @@ def _check_units(log: ImuLog, p: Plan) -> None:
         raise DataError(f"{log.path}: mean |ω| = {w / units.DEG_PER_HOUR:.6g} deg/h, the Earth rate is "
                         f"{omega / units.DEG_PER_HOUR:.4g} deg/h and the scenario's gyro bias bound "
                         f"{bound / units.DEG_PER_HOUR:.3g} deg/h: {hint}")
+
+
+def triad_window_motion(log: ImuLog, plan: Plan) -> str | None:
+    """Whether the base moves in TRIAD's window beyond what TRIAD tolerates: None when it is still
+    enough, else a clause saying what the gyros saw.
+
+    TRIAD takes the window's mean rate for the Earth rate plus the drift; its error model holds
+    the drift's P(0) σ and the white noise's σ/√n. A base that turns by ``A`` about its mean
+    attitude over a window of length ``T`` moves the mean rate by up to about ``A/T`` (a rocking
+    vehicle, a ship's sway: the heading error is that rate over Ω cos λ); beyond
+    :data:`MOTION_SIGMAS` of the model's σ the window is not still.
+
+    Parameters
+    ----------
+    log : ImuLog
+        The recorded increments (rad, body axes).
+    plan : Plan
+        The recorded plan (TRIAD's window ``n_coarse``, P(0)'s drift σ, the spec's white noise).
+    """
+    n = min(plan.n_coarse, log.n)
+    T = n * plan.imu_dt_s
+    wander = attitude_wander_rad(log.dtheta_rad[:n])
+    drift = float(np.linalg.norm(plan.p0_sigma[DRIFT]))
+    white = float(np.linalg.norm(plan.gyro_noise_rps)) / math.sqrt(max(n, 1))
+    allowed = MOTION_SIGMAS * math.hypot(drift, white)
+    if wander / T <= allowed:
+        return None
+    return (f"the gyros say the base turned by {wander / units.DEG:.3g}° about its mean attitude in TRIAD's "
+            f"{T:g}-s window, a mean-rate error up to {wander / T / units.DEG_PER_HOUR:.3g} deg/h where TRIAD's error "
+            f"model holds {allowed / units.DEG_PER_HOUR:.3g} deg/h ({MOTION_SIGMAS:g}σ of the drift's P(0) and the "
+            "white noise): the base moves (or the gyro noise is far above the spec)")
 
 
 def attitude_wander_rad(dtheta: np.ndarray) -> float:

@@ -245,8 +245,13 @@ class Ins(_Strict):
     output_rate_hz: float = Field(25.0, gt=0)
     triad_window_s: float = Field(10.0, gt=0, le=3600.0)
     alignment: Literal["triad", "inertial_frame", "given"] = Field(
-        "triad", description="coarse alignment: TRIAD on window means, the sway-tolerant inertial-frame method "
-                             "on integrated increments (physics/inertial_frame.py), or a given ψ0")
+        "triad", description="coarse alignment: auto (the default: chosen from the motion, see alignment_auto), "
+                             "TRIAD on window means, the sway-tolerant inertial-frame method on integrated "
+                             "increments (physics/inertial_frame.py), or a given ψ0")
+    alignment_auto: bool = Field(
+        False, description="set when ins.alignment is auto (or not given): the method was chosen from the "
+                           "scenario's motion (inertial_frame with sway or rocking, else triad), and align process "
+                           "checks the record's TRIAD window for motion and aligns in the inertial frame if it moves")
     coarse_window_s: float = Field(
         120.0, gt=0, le=3600.0, description="window of alignment: inertial_frame, s (the heading needs minutes)")
     velocity_noise_mps: float = Field(
@@ -580,6 +585,30 @@ class Motion(_Strict):
         return self
 
 
+def _auto_alignment(data):
+    """``ins.alignment: auto`` (or absent): the method the scenario's motion needs — the
+    inertial-frame alignment on a swaying or rocking base, TRIAD otherwise (and with TRIAD's own
+    P(0), ``filter.p0.from: triad``, or a given ψ0) — with ``ins.alignment_auto: true`` saying it
+    was chosen (``align process`` then looks at the record itself)."""
+    if not isinstance(data, dict):
+        return data
+    ins = data.get("ins")
+    if ins is None:
+        ins = {}
+    if not isinstance(ins, dict) or ins.get("alignment", "auto") != "auto":
+        return data
+    motion = data.get("motion") if isinstance(data.get("motion"), dict) else {}
+    p0 = ((data.get("filter") or {}).get("p0") or {}) if isinstance(data.get("filter"), dict) else {}
+    moves = motion.get("sway") is not None or motion.get("disturbance") is not None
+    if ins.get("initial_misalignment_deg") is not None:
+        method = "given"
+    elif moves and not (isinstance(p0, dict) and p0.get("from") == "triad"):
+        method = "inertial_frame"
+    else:
+        method = "triad"
+    return {**data, "ins": {**ins, "alignment": method, "alignment_auto": True}}
+
+
 def _profile_defaults(data):
     """``motion.kind: positions``: ``attitude`` = the first position and ``duration_s`` = the
     profile's length, filled in when absent (left alone when the input is not yet valid: the
@@ -626,6 +655,7 @@ class Scenario(_Strict):
     @model_validator(mode="before")
     @classmethod
     def _motion_profile(cls, data):
+        data = _auto_alignment(data)
         data = _profile_defaults(data)
         if isinstance(data, dict) and "_profile_length_s" in data:
             data = dict(data)
