@@ -20,45 +20,63 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from typer.core import TyperCommand, TyperGroup
 
 from insalign import __version__
+from insalign.core.errors import BadInputError, InsalignError
 from insalign.core.files import check_distinct, check_target, file_kind, partial_path
 from insalign.core.states import layout_from_names
 from insalign.core.text import plural
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="insalign: Monte Carlo alignment and calibration of a stationary strapdown INS.")
+def _no_flag_type(params) -> None:
+    """A flag takes no value: an empty metavar makes typer's help show no ``<bool>`` after it
+    (typer 0.29 shows the value type of every option, flags and ``--help`` included)."""
+    for p in params:
+        if getattr(p, "is_flag", False) and p.metavar is None:
+            p.metavar = ""
 
 
-def _flags_without_type() -> None:
-    """typer (0.29) shows the value type of every option in ``--help``, ``<bool>`` even for flags
-    that take no value (``--force``, ``--help`` itself): flags show none."""
-    try:
-        from typer.core import TyperOption
-    except ImportError:  # pragma: no cover - another typer: its own help format
-        return
-    shown = TyperOption.display_type_rich
-    if getattr(shown, "insalign_flags", False):
-        return
+class _Command(TyperCommand):
+    """A command whose flags show no value type in ``--help``."""
 
-    def display_type_rich(self, ctx):
-        if getattr(self, "is_flag", False) and self.metavar is None:
-            return None
-        return shown(self, ctx)
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        _no_flag_type(self.params)
 
-    display_type_rich.insalign_flags = True
-    TyperOption.display_type_rich = display_type_rich
+    def get_help_option(self, ctx):
+        option = super().get_help_option(ctx)
+        _no_flag_type([option] if option is not None else [])
+        return option
 
 
-_flags_without_type()
+class _Group(TyperGroup):
+    """``align`` itself: its ``--help`` and ``--debug`` show no value type either."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        _no_flag_type(self.params)
+
+    def get_help_option(self, ctx):
+        option = super().get_help_option(ctx)
+        _no_flag_type([option] if option is not None else [])
+        return option
+
+
+class _App(typer.Typer):
+    """``typer.Typer`` whose commands are :class:`_Command` (typer's ``cls`` hook, no patching)."""
+
+    def command(self, *args, cls=None, **kwargs):
+        return super().command(*args, cls=cls or _Command, **kwargs)
+
+
+app = _App(cls=_Group, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+           help="insalign: Monte Carlo alignment and calibration of a stationary strapdown INS.")
 
 
 #: What an interrupted command says when it kept nothing: every writer goes through
 #: ``core.files.atomic_write`` (``align run``'s partial file says so itself).
 INTERRUPTED_NOTHING_KEPT = "interrupted: nothing written; every existing file is as it was"
 
-#: Exit code of a run that finished without a single usable run.
-EXIT_NO_USABLE_RUN = 3
 
 
 class Stopped(Exception):
@@ -67,31 +85,13 @@ class Stopped(Exception):
     script then says that nothing was written.)"""
 
 
-class BadInput(Exception):
+class BadInput(BadInputError):
     """Raised inside commands for an input problem; printed as one line, exit 2."""
 
 
 @app.callback()
 def _options(debug: Annotated[bool, typer.Option("--debug", help="show the traceback of an error")] = False):
     """insalign: Monte Carlo alignment and calibration of a stationary strapdown INS."""
-
-
-#: Where the bad-input exceptions live: (module, class name).
-BAD_INPUT_TYPES = (("insalign.scenario.config", "ConfigError"), ("insalign.io.store", "ResultsError"),
-                   ("insalign.io.logs", "DataError"), ("insalign.core.files", "TargetError"),
-                   ("insalign.physics.geomag", "GeomagError"))
-
-
-def _bad_input_types():
-    """The exception classes that are bad input, from the modules already imported only: an error
-    cannot come from a module that never loaded, and importing one to classify an error would
-    load its dependencies (the store brings numba, ≈ 60 MB, into a command refused in 1 s)."""
-    types = [BadInput]
-    for module, name in BAD_INPUT_TYPES:
-        mod = sys.modules.get(module)
-        if mod is not None and hasattr(mod, name):
-            types.append(getattr(mod, name))
-    return tuple(types)
 
 
 def _usage_error_types():
@@ -201,7 +201,6 @@ def run(
         typer.echo(f"note: n_jobs {wanted}: this machine has {plural(cpus, 'CPU')}; using "
                    f"{plural(cpus, 'worker process', 'worker processes')}", err=True)
     from insalign.core.notice import announce_compiles
-    from insalign.engine.health import NoUsableRuns
     from insalign.engine.montecarlo import Interrupted, run_monte_carlo  # numba: only once the input is known good
 
     announce_compiles(not quiet)
@@ -219,9 +218,6 @@ def run(
         if not partial.exists():
             raise
         raise Stopped(f"interrupted: the finished runs are kept in {partial}; resume with: {again}") from None
-    except NoUsableRuns as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(EXIT_NO_USABLE_RUN) from None
     if quiet:
         return
     from insalign.report.summary_text import print_final_summary
@@ -315,8 +311,10 @@ def check(config: Annotated[Path, typer.Argument(help="scenario YAML file")],
           json_: Annotated[bool, typer.Option("--json", help="print the resolved scenario as JSON")] = False,
           key: Annotated[str | None, typer.Option("--key", help="print one resolved value (after base: and "
                                                                 "defaults), e.g. --key motion.kind")] = None):
-    """Validate a scenario and print it with every default filled in (YAML, ``--json``, or one
-    value with ``--key``: what a Makefile or script asks instead of reading the YAML itself)."""
+    """Validate a scenario and print it with every default filled in.
+
+    YAML; ``--json``; or one value with ``--key`` (what a Makefile or script asks instead of
+    reading the YAML itself)."""
     import json
 
     scenario = _load(config, list(set_))
@@ -735,19 +733,14 @@ def process(
     check_target(target, force, "results go to a regular file", replaced_on_success=True, busy=held_by)
     from insalign.analysis.innovations import recorded_summary
     from insalign.core.notice import announce_compiles, slow_notice
-    from insalign.engine.health import NoUsableRuns
     from insalign.engine.process import process, recorded_plan  # the filter's kernels: only for a log that reads
     from insalign.report.recorded_text import print_recorded_summary
 
     recorded_plan(log, scenario)             # the data checks: a bad log fails here, before any notice
     announce_compiles(not quiet)
-    try:
-        with slow_notice(f"process: {log.n} samples through the coarse alignment, the INS and the filter …",
-                         not quiet):
-            res = process(log, scenario, target)
-    except NoUsableRuns as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(EXIT_NO_USABLE_RUN) from None
+    with slow_notice(f"process: {log.n} samples through the coarse alignment, the INS and the filter …",
+                     not quiet):
+        res = process(log, scenario, target)        # every run failed: NoUsableRuns, exit 3 (main)
     for w in res.warnings:
         typer.echo(f"warning: {w}", err=True)
     if not quiet:
@@ -915,8 +908,8 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, typer.Abort):
         typer.echo(INTERRUPTED_NOTHING_KEPT, err=True)
         return 130
-    except _bad_input_types() as e:
-        return fail(_one_line(e))
+    except InsalignError as e:              # what the user can fix: one line, the error's own exit code
+        return fail(_one_line(e), e.exit_code)
     except _usage_error_types() as e:
         if type(e).__name__ == "NoArgsIsHelpError":   # bare `align`: the help, then the one line
             typer.echo(e.format_message())

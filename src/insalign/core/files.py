@@ -25,13 +25,14 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from insalign.core.errors import BadInputError
 from insalign.core.interrupts import raise_if_interrupted, signals_deferred
 
 #: The suffix of a file being written.
 PARTIAL = ".partial"
 
 
-class TargetError(ValueError):
+class TargetError(BadInputError):
     """A target the command will not write: one line ``<path>: <why>`` (exit 2)."""
 
 

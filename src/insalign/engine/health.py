@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from insalign.core.errors import NoUsableRunError
 from insalign.core.schema import BY_NAME, STATE_ARRAYS
 from insalign.core.states import LAYOUT
 
@@ -33,7 +34,7 @@ class Failure:
         return f"{self.where()}; the run is cut there and left out of the statistics"
 
 
-class NoUsableRuns(Exception):
+class NoUsableRuns(NoUsableRunError):
     """Every finished run of a Monte Carlo failed numerically: there is nothing to keep.
 
     Raised by :func:`insalign.engine.montecarlo.run_monte_carlo` instead of writing the results file

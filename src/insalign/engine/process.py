@@ -141,9 +141,9 @@ def _filter_log(log: ImuLog, scenario, engine: str | None, moved: str | None = N
     bound = _rest_velocity_bound(log, plan)
     if plan.velocity_sigma_mps > bound:
         trust = "inconsistent"
-        notes.append(f"{log.path}: R from the record has σ_v = {plan.velocity_sigma_mps:.3g} m/s, more than a vehicle "
-                     f"at rest can move ({bound:.3g} m/s from the recorded rates and the lever arm): the filter's model "
-                     "does not hold (the coarse attitude is far off, or the vehicle moved); the σ printed are not "
+        notes.append(f"{log.path}: R from the record has σ_v = {plan.velocity_sigma_mps:.3g} m/s, more than a "
+                     f"vehicle at rest can move ({bound:.3g} m/s from the recorded rates and the lever arm): the "
+                     "filter's model does not hold (the coarse attitude is far off, or the vehicle moved); the σ printed are not "
                      "the errors")
     if moved is not None and scenario.ins.alignment == "triad":
         trust = "inconsistent"

@@ -20,6 +20,7 @@ import h5py
 import numpy as np
 
 from insalign.core import units
+from insalign.core.errors import BadInputError
 
 #: ``mode`` attribute of a results file written by ``align process``.
 MODE = "recorded"
@@ -43,7 +44,7 @@ UNIT_LABELS = {"rps": "rad/s", "dps": "deg/s", "dph": "deg/h", "mps2": "m/s²", 
                "ftps": "ft/s"}
 
 
-class DataError(ValueError):
+class DataError(BadInputError):
     """A log that cannot be processed as it is: one line, ``<file>: <what>: <why>``."""
 
 

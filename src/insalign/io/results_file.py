@@ -16,6 +16,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from insalign.core.errors import BadInputError
 from insalign.core.files import file_kind
 from insalign.core.states import layout_from_names
 
@@ -23,7 +24,7 @@ FORMAT = "insalign-results"
 FORMAT_VERSION = 1
 
 
-class ResultsError(ValueError):
+class ResultsError(BadInputError):
     """A file that is not a readable insalign results file (one-line message)."""
 
 

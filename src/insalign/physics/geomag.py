@@ -35,6 +35,8 @@ from pygeomag.wmm.wmm_2015v2 import WMM_2015v2
 from pygeomag.wmm.wmm_2020 import WMM_2020
 from pygeomag.wmm.wmm_2025 import WMM_2025
 
+from insalign.core.errors import BadInputError
+
 __all__ = [
     "GeomagError",
     "GeomagneticField",
@@ -66,7 +68,7 @@ _WMM_SEQUENCE = ("wmm2025", "wmm2020", "wmm2015v2", "wmm2010")
 SUPPORTED_MODELS = ("wmm", *_COEFFICIENTS)
 
 
-class GeomagError(ValueError):
+class GeomagError(BadInputError):
     """Invalid request to the geomagnetic model (date outside validity, unknown model, bad input).
 
     The message is always a single line.

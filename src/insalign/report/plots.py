@@ -21,6 +21,7 @@ import numpy as np
 from insalign.analysis.consistency import chi2_band, display_unit, honest_groups
 from insalign.analysis.innovations import innovation_test
 from insalign.analysis.results import Analysis, analyse, file_error, file_layout
+from insalign.core.errors import BadInputError
 from insalign.core.files import atomic_write, check_distinct, check_stdout_distinct, check_target, write_together
 from insalign.core.moved import MOVED_ALPHA, MOVED_WINDOW_S, moved_spans, normalised_innovations
 from insalign.core.rotations import euler_from_C_ned_from_body
@@ -49,7 +50,7 @@ STYLES = {"prior": (0, (4.0, 2.5)), "prior_mean": ":", "theory": "-.", "truth": 
 SERIES = ("black", "tab:blue", "tab:red", "tab:green", "tab:purple", "tab:brown")
 
 
-class PlotError(ValueError):
+class PlotError(BadInputError):
     """Bad plot options (one-line message)."""
 
 

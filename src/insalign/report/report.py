@@ -44,6 +44,7 @@ from insalign.analysis.coarse_windows import compare_coarse
 from insalign.analysis.consistency import display_unit, honest_groups
 from insalign.analysis.results import READ_BUDGET_BYTES, Analysis, analyse
 from insalign.analysis.summary import observable_directions, summarize
+from insalign.core.errors import BadInputError
 from insalign.core.files import atomic_write, write_together
 from insalign.core.states import GROUPS, LAYOUT
 from insalign.io.store import ResultsError, open_results
@@ -74,7 +75,7 @@ LIMIT_TOLERANCE = 0.1
 NED = ("N", "E", "D")
 
 
-class ReportError(ValueError):
+class ReportError(BadInputError):
     """Nothing to report on (one-line message; the CLI exits with 2)."""
 
 

@@ -28,6 +28,7 @@ from pydantic import (
     model_validator,
 )
 
+from insalign.core.errors import BadInputError
 from insalign.core.files import file_kind
 
 #: Newest scenario format this version reads.
@@ -47,7 +48,7 @@ MIN_R_TO_PRIOR_SIGMA = 1e-6
 MAX_SIGMA = 1e150
 
 
-class ConfigError(ValueError):
+class ConfigError(BadInputError):
     """A scenario that cannot be used; ``str(err)`` is one line naming the field and the rule."""
 
 
