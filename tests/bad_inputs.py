@@ -172,6 +172,14 @@ def _log_gap_free(path):
     _csv(path, t, w, f)
 
 
+def _log_ragged(path):
+    _log_gap_free(path)
+    log = path.with_name("log.csv")
+    lines = log.read_text().split("\n")
+    lines[60] += ",1.0"                              # sample 59: line 61 of the file (the header is line 1)
+    log.write_text("\n".join(lines))
+
+
 def _log_late(path):
     t, w, f = _static_log()
     t[500:] += 0.15 / 100.0                          # one step 15 % long, every later one as before
@@ -876,7 +884,7 @@ CASES = [Case(*c) for c in [
     ("motion-slew-zero", "`motion.slew_rate_dps: 0`",
      scenario(duration_s=4.0, motion__kind="positions", motion__slew_rate_dps=0,
               motion__positions=[TURNS[0], {**TURNS[1], "yaw_deg": 90.0}]),
-     None, RUN, "motion.slew_rate_dps: Input should be greater than 0"),
+     None, RUN, "motion.slew_rate_dps: Input should be greater than or equal to 0.01"),
     ("motion-full-turn", "a 360° yaw step between two positions (a slew is the shortest rotation)",
      scenario(duration_s=None, motion__kind="positions", motion__positions=TURNS), None, RUN,
      "motion.positions.1.yaw_deg: 360 is 360° from the previous position's 0; a slew takes the shortest rotation"),
@@ -986,6 +994,18 @@ CASES = [Case(*c) for c in [
      ["plot", "{res}", "--out", "{dir}", "--format", "png"], "{dir}/t_velocity.png: exists; pass --force"),
     # --- end of results-file rows ---
     # --- characterise (issue 36) ---
+    ("characterise-short", "`align characterise` of a log of 90 samples", None,
+     lambda path: _csv(path, *_static_log(seconds=0.9)), ["characterise", "{log}", "--out", "{dir}/c.h5"],
+     "{log}: 90 samples: an Allan deviation needs at least 100"),
+    ("characterise-moving", "`align characterise` of a log that turns at 0.5 rad/s for 1 s", None,
+     lambda path: _csv(path, *(lambda t, w, f: (t, w + np.where(((t > 6) & (t <= 7))[:, None], [0, 0, 0.5], 0.0), f))(
+         *_static_log())), ["characterise", "{log}", "--out", "{dir}/c.h5"],
+     "{log}: not at rest from t ≈ 6 s: the mean rate changed by"),
+    ("characterise-gap", "`align characterise` of a log with 50 samples missing", None, _log_gap,
+     ["characterise", "{log}", "--out", "{dir}/c.h5"],
+     "{log}: gap in the time stamps: 0.51 s from t = 5 s (≈ 50 samples missing at 100 Hz); an Allan deviation"),
+    ("characterise-out-is-log", "`align characterise` whose --out is the log itself", None, _log_good,
+     ["characterise", "{log}", "--out", "{log}", "--force"], "{log}: --out is also the IMU log (the same file)"),
     # --- end of characterise rows ---
     # --- numerical edges, interrupts, messages (issue 37) ---
     ("p0-scale-factor-zero", "P(0) σ 0 for scale factors that are states (singular P(0))",
@@ -1025,6 +1045,9 @@ CASES = [Case(*c) for c in [
     ("log-short-for-inertial-window", "a 12 s log with the inertial-frame window of 120 s (named its own key)",
      scenario(ins__alignment="inertial_frame", ins__coarse_window_s=120.0), _log_gap_free, PROCESS,
      "the inertial-frame coarse-alignment window alone takes 120 s (ins.coarse_window_s)"),
+    ("log-ragged-row", "one CSV row with a value too many: samples counted from 0, the file's line, no numpy advice",
+     scenario(), _log_ragged, PROCESS, "sample 59 (line 61 of the file) has 8 comma-separated values, the header "
+                                      "names 7 columns"),
     ("log-late-sample", "one interval 15 % long: a late sample, not a gap", scenario(), _log_late, PROCESS,
      "irregular time stamps"),
     # --- end of numerical-edge rows ---

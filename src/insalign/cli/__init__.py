@@ -28,6 +28,7 @@ from insalign.core.files import check_distinct, check_target, file_kind, partial
 from insalign.core.states import layout_from_names
 from insalign.core.text import plural
 
+
 def _no_flag_type(params) -> None:
     """A flag takes no value: an empty metavar makes typer's help show no ``<bool>`` after it
     (typer 0.29 shows the value type of every option, flags and ``--help`` included)."""
@@ -844,7 +845,7 @@ def examples(
 
 #: Commands that live in a module of their own (``insalign.cli.<name>``, each with ``register(app)``
 #: adding its typer command); the verbs above move there one by one (one module per command).
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("characterise",)
 for _name in COMMAND_MODULES:
     importlib.import_module(f"{__name__}.{_name}").register(app)
 

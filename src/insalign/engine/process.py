@@ -143,8 +143,8 @@ def _filter_log(log: ImuLog, scenario, engine: str | None, moved: str | None = N
         trust = "inconsistent"
         notes.append(f"{log.path}: R from the record has σ_v = {plan.velocity_sigma_mps:.3g} m/s, more than a "
                      f"vehicle at rest can move ({bound:.3g} m/s from the recorded rates and the lever arm): the "
-                     "filter's model does not hold (the coarse attitude is far off, or the vehicle moved); the σ printed are not "
-                     "the errors")
+                     "filter's model does not hold (the coarse attitude is far off, or the vehicle moved); "
+                     "the σ printed are not the errors")
     if moved is not None and scenario.ins.alignment == "triad":
         trust = "inconsistent"
         notes.append(f"{log.path}: {moved}; TRIAD's result is not trusted (ins.alignment: inertial_frame tracks "
