@@ -10,6 +10,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/align precompile
 	rm -f $(VENV)/.installed-* && touch $@
 
 ## run: the default scenario -> results/default.h5 (prints a summary)

@@ -845,7 +845,7 @@ def examples(
 
 #: Commands that live in a module of their own (``insalign.cli.<name>``, each with ``register(app)``
 #: adding its typer command); the verbs above move there one by one (one module per command).
-COMMAND_MODULES: tuple[str, ...] = ("characterise",)
+COMMAND_MODULES: tuple[str, ...] = ("characterise", "precompile")
 for _name in COMMAND_MODULES:
     importlib.import_module(f"{__name__}.{_name}").register(app)
 

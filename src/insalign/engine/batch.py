@@ -425,6 +425,14 @@ def variant_of(plan: Plan, setup: _Setup) -> Variant:
                    n_states=setup.layout.n, n_meas=setup.aiding.m)
 
 
+def plan_variant(plan: Plan) -> Variant:
+    """The loop variant that :func:`run_batch` compiles for ``plan`` (set up for one run, one step)."""
+    import dataclasses
+
+    small = dataclasses.replace(plan, n_steps=1)
+    return variant_of(small, _Setup(small, np.array([0])))
+
+
 def true_attitude_body_from_ned(plan: Plan, imu: ImuSource, steps: np.ndarray) -> np.ndarray:
     """The true ``C_body_from_ned`` after navigation steps ``steps`` (r,): (B, r, 3, 3) on a moving
     base (each run's own), (1, r, 3, 3) on a turntable profile (one for every run)."""

@@ -1,0 +1,47 @@
+"""`align precompile` compiles every variant the shipped scenarios run, so that a first run of any
+of them only loads the compiled loop from the cache (issue 38: no cold start on first use)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from insalign.engine.batch import plan_variant
+from insalign.engine.precompile import shipped_variants
+from insalign.io.examples import shipped
+from insalign.scenario.config import load_scenario
+from insalign.scenario.plan import make_plan
+
+ROOT = Path(__file__).resolve().parents[1]
+ALIGN = str(Path(sys.executable).with_name("align"))
+
+
+def test_the_variants_cover_every_shipped_scenario():
+    variants = shipped_variants()
+    assert len(variants) >= 5                  # LKF, EKF, magnetometer, turntable, instability differ
+    for rel in shipped():
+        if rel.endswith("base.yaml"):
+            continue
+        v = plan_variant(make_plan(load_scenario(ROOT / "configs" / rel)))
+        assert v in variants, rel
+
+
+def test_after_precompile_a_first_run_of_a_shipped_variant_only_loads_the_cache():
+    r = subprocess.run([ALIGN, "precompile", "-q"], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    probe = (
+        "import sys\n"
+        "from insalign.engine.batch import plan_variant, warm_up\n"
+        "from insalign.filter.loop import advance\n"
+        "from insalign.scenario.config import load_scenario\n"
+        "from insalign.scenario.plan import make_plan\n"
+        "for p in sys.argv[1:]:\n"
+        "    plan = make_plan(load_scenario(p))\n"
+        "    warm_up(plan)\n"
+        "    s = advance(plan_variant(plan), 'compiled').stats\n"
+        "    assert s.cache_hits and not s.cache_misses, (p, s)\n")
+    cfgs = [str(ROOT / "configs" / c) for c in ("assignment/ekf-mag.yaml", "assignment/six-position.yaml",
+                                                "assignment/rocking-inertial.yaml")]
+    r = subprocess.run([sys.executable, "-c", probe, *cfgs], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
