@@ -27,9 +27,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check src tests scripts
 
 ## bench: realisation-steps/s, peak RSS and roofline ratio for 1 and 2 workers, both engines,
-##   LKF/EKF with and without magnetometer, and the default scenario's warm and cold start.
+##   LKF/EKF with and without magnetometer, the default scenario's warm and cold start, the log
+##   commands (process, characterise, precompile) and the align design search.
 ##   The 1000 runs x 1 h target: make bench BENCH_ARGS=--target
-BENCH_ARGS ?= --roofline --variants --start
+BENCH_ARGS ?= --roofline --variants --start --commands --design
 bench: $(STAMP)
 	$(BIN)/python scripts/bench.py $(BENCH_ARGS)
 

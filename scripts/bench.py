@@ -18,6 +18,8 @@ named). "ratio" = end-to-end wall time / roofline wall time.
     python scripts/bench.py --runs 10000 --duration 3600 --record-every 250 --jobs 2
     python scripts/bench.py --start --runs 100 --jobs 2   # + default scenario wall, warm and with an empty JIT cache
     python scripts/bench.py --design --runs 0    # issue 27: align design, 4 IMUs × 5 latitudes × 3 procedures
+    python scripts/bench.py --commands --runs 0  # align process / characterise / precompile: wall, peak RSS
+    python scripts/bench.py --commands --day --runs 0   # … and a 24 h 200 Hz characterise (its memory bound)
 """
 
 from __future__ import annotations
@@ -268,6 +270,64 @@ def design_time(repeats: int = 2) -> None:
           f"(best of {repeats}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs)", flush=True)
 
 
+#: the child that runs one console command and reports its wall time and peak RSS (its own process
+#: tree's largest process: the getrusage of the children it waited for)
+RUSAGE_CHILD = """import json, resource, subprocess, sys, time
+t = time.perf_counter()
+r = subprocess.run(sys.argv[1:], capture_output=True, text=True)
+wall = time.perf_counter() - t
+print(json.dumps({"code": r.returncode, "wall_s": wall, "err": r.stderr[-500:],
+                  "rss_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
+"""
+
+
+def _timed(argv: list[str], cwd: str) -> dict:
+    out = subprocess.run([sys.executable, "-c", RUSAGE_CHILD, *argv], capture_output=True, text=True, cwd=cwd,
+                         check=True).stdout
+    r = json.loads(out.strip().splitlines()[-1])
+    if r["code"] != 0:
+        raise SystemExit(f"bench: {' '.join(argv)} failed: {r['err']}")
+    return r
+
+
+def command_times(day: bool = False) -> None:
+    """Wall time and peak RSS of the log commands on generated logs (warm JIT cache): `align process`
+    of a 30-min 100 Hz static log, `align characterise` of a 1 h 200 Hz log (and of a 24 h 200 Hz log
+    with ``day``: the memory bound), the cold `align precompile` (empty cache) and a warm one."""
+    bindir = os.path.dirname(sys.executable)
+    align = os.path.join(bindir, "align")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    cfg = os.path.join(root, "configs", "default.yaml")
+    mems = os.path.join(root, "configs", "imu", "industrial-mems.yaml")
+    print(f"{'command':60} {'wall s':>8} {'peak RSS MiB':>13}", flush=True)
+
+    def row(label: str, argv: list[str], cwd: str, env=None) -> None:
+        if env is not None:
+            argv = ["env", *[f"{k}={v}" for k, v in env.items()], *argv]
+        r = _timed(argv, cwd)
+        print(f"{label:60} {r['wall_s']:>8.2f} {r['rss_mib']:>13.0f}", flush=True)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run([align, "imu", cfg, "--duration-s", "1800", "--out", "log30.h5", "--csv", "--force"],
+                       cwd=tmp, check=True, capture_output=True)
+        subprocess.run([align, "process", "log30.csv", "--scenario", cfg, "-o", "warm.h5", "-q", "--force"],
+                       cwd=tmp, check=True, capture_output=True)                  # JIT cache
+        row("align process (30 min, 100 Hz CSV, default scenario)",
+            [align, "process", "log30.csv", "--scenario", cfg, "-o", "p.h5", "-q", "--force"], tmp)
+        lengths = [(3600, "1 h")] + ([(86400, "24 h")] if day else [])
+        for seconds, name in lengths:
+            subprocess.run([align, "imu", mems, "--duration-s", str(seconds), "--set", "imu.rate_hz=200",
+                            "--set", "ins.output_rate_hz=50", "--out", f"c{seconds}.h5", "--force"],
+                           cwd=tmp, check=True, capture_output=True)
+            row(f"align characterise ({name}, 200 Hz HDF5, industrial MEMS)",
+                [align, "characterise", f"c{seconds}.h5", "-q", "--out", "c.h5", "--force"], tmp)
+            os.remove(os.path.join(tmp, f"c{seconds}.h5"))
+        with tempfile.TemporaryDirectory() as cache:
+            row("align precompile (empty JIT cache: every shipped variant)", [align, "precompile", "-q"], tmp,
+                env={"NUMBA_CACHE_DIR": cache})
+        row("align precompile (warm: only loads)", [align, "precompile", "-q"], tmp)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=400)
@@ -280,6 +340,9 @@ def main() -> None:
     ap.add_argument("--roofline", action="store_true", help="time the unavoidable work alone and print the ratio")
     ap.add_argument("--target", action="store_true", help="issue 8: 1000 runs × 3600 s, record_every 250, 2 jobs")
     ap.add_argument("--design", action="store_true", help="issue 27: the align design search's wall time")
+    ap.add_argument("--commands", action="store_true",
+                    help="align process (30 min log), characterise (1 h 200 Hz), precompile: wall and peak RSS")
+    ap.add_argument("--day", action="store_true", help="with --commands: also a 24 h 200 Hz characterise (memory)")
     a = ap.parse_args()
     if a.target:
         a.runs, a.duration, a.record_every, a.jobs, a.roofline = 1000, 3600.0, 250, "2", True
@@ -289,7 +352,9 @@ def main() -> None:
         start_times()
     if a.design:
         design_time()
-    if a.runs == 0 and (a.start or a.design):
+    if a.commands:
+        command_times(a.day)
+    if a.runs == 0 and (a.start or a.design or a.commands):
         return
     print(f"scenario: default site/IMU, {a.runs} runs × {a.duration:g} s ({int(a.duration * 25)} steps/run), "
           f"record_every {a.record_every}, HDF5 gzip; peak RSS = whole process tree")

@@ -16,6 +16,8 @@ the same way. Each block is one bash script (``set -euo pipefail``) or one Pytho
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import re
 import shlex
@@ -25,6 +27,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from insalign.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 #: (pattern, replacement) of the README's own size knobs.
@@ -121,9 +125,12 @@ def _check_full_sweep(scratch: Path) -> None:
         if len(argv) < 3 or not argv[0].endswith("align") or argv[1] not in ("run", "observability"):
             continue
         sets = [a for i, a in enumerate(argv) if i and argv[i - 1] == "--set"]
-        check = [argv[0], "check", argv[2], *sum((["--set", s] for s in sets), [])]
-        r = subprocess.run(check, cwd=scratch, capture_output=True, text=True, env=_env(), timeout=120)
-        assert r.returncode == 0, f"make assignment would run `{line.strip()}`: {r.stderr.strip()}"
+        # `align check` in this process (the console script's own main; 20 interpreters cost 25 s)
+        check = ["check", str(scratch / argv[2]), "--key", "duration_s", *sum((["--set", s] for s in sets), [])]
+        err = io.StringIO()
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+            code = main(check)
+        assert code == 0, f"make assignment would run `{line.strip()}`: {err.getvalue().strip()}"
         checked += 1
     assert checked >= 2, plan
 

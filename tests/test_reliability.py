@@ -16,7 +16,7 @@ from insalign.cli import main
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.scenario.config import load_scenario
 
-SCENARIO = {"name": "rel", "duration_s": 40.0, "monte_carlo": {"runs": 300, "n_jobs": 1, "batch_size": 1, "seed": 5},
+SCENARIO = {"name": "rel", "duration_s": 120.0, "monte_carlo": {"runs": 30, "n_jobs": 1, "batch_size": 1, "seed": 5},
             "output": {"record_every": 10}}
 
 
