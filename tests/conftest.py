@@ -31,3 +31,16 @@ PERFECT_IMU = {"gyro_noise_dph": 0.0, "accel_noise_mg": 0.0, "gyro_drift_dph": 0
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+#: The longest test files, longest first (measured, `pytest --durations=0`): pytest-xdist's
+#: ``--dist loadfile`` hands whole files to the workers in collection order, so the long ones start
+#: first and the short ones fill in behind them, instead of one long file running alone at the end.
+LONGEST_FIRST = ("test_readme.py", "test_bad_inputs.py", "test_report.py", "test_reliability.py",
+                 "test_real_imu_filters.py", "test_characterise.py", "test_process_rocking.py",
+                 "test_process.py", "test_kernels.py", "test_interrupts.py", "test_precompile.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: the rest in file order
