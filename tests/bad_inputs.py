@@ -594,7 +594,7 @@ CASES = [Case(*c) for c in [
         scenario(filter__reset_covariance="jacobian"),
         None,
         ["run", "{cfg}", "-o", "{out}", "--force"],
-        "reset, reset_every_n, velocity_reset and reset_covariance apply only to kind: ekf",
+        "reset, reset_every_n, ekf_reset, velocity_reset and reset_covariance apply only to kind: ekf",
     ),
     (
         "instability-without-spec",

@@ -176,8 +176,9 @@ def test_covariance_mode_follows_the_sway():
 
 def test_moving_base_rules():
     """Keys that cannot hold on a moving base are refused with the way out."""
-    with pytest.raises(ConfigError, match="velocity_reset: estimate"):
-        sway_scenario(filter={"kind": "ekf"})
+    with pytest.raises(ConfigError, match="ekf_reset: consistent"):
+        sway_scenario(filter={"kind": "ekf", "ekf_reset": "assignment"})
+    assert sway_scenario(filter={"kind": "ekf"}).filter.velocity_reset == "estimate"   # the default EKF moves
     with pytest.raises(ConfigError, match="scale factors"):
         sway_scenario(imu={"gyro_scale_factor_ppm": 100.0})
     with pytest.raises(ConfigError, match="kind: static"):
@@ -209,7 +210,8 @@ BAD_MOTION = [
     ({"motion": {"disturbance": {"angular_rate_dps": -1.0}}}, "angular_rate_dps"),
     ({"motion": {"disturbance": {"angular_rate_dps": 0.05, "bandwidth_hz": 0}}}, "bandwidth_hz"),
     ({"motion": {"lever_arm_m": [0, 0, 1e9]}}, "lever_arm_m"),
-    ({"motion": {"sway": {"roll_amplitude_deg": 1.0}}, "filter": {"kind": "ekf"}}, "velocity_reset"),
+    ({"motion": {"sway": {"roll_amplitude_deg": 1.0}}, "filter": {"kind": "ekf", "velocity_reset": "zupt"}},
+     "velocity_reset"),
     ({"ins": {"alignment": "inertial_frame", "coarse_window_s": 0.0051}}, "coarse_window_s"),
     ({"ins": {"alignment": "inertial_frame"}, "filter": {"p0": "triad"}}, "from: coarse"),
 ]

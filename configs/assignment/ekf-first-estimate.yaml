@@ -3,4 +3,4 @@
 # stays consistent (σ on the floor) and its RMS error is a third smaller (docs/algorithms.md §5).
 base: base.yaml
 name: ekf-first-estimate
-filter: {kind: ekf, jacobian: first_estimate}
+filter: {kind: ekf, ekf_reset: assignment, jacobian: first_estimate}

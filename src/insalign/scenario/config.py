@@ -350,8 +350,15 @@ class Filter(_Strict):
     reset: Literal["every_step", "every_n"] = Field(
         "every_step", description="EKF: reset after every update, or after every n-th (reset_every_n)")
     reset_every_n: int = Field(1, ge=1, le=100_000)
-    velocity_reset: Literal["zupt", "estimate"] = Field(
-        "zupt", description="EKF velocity reset: zero the INS velocity (assignment) or subtract ΔV̂")
+    ekf_reset: Literal["consistent", "assignment"] = Field(
+        "consistent", description="EKF reset, by name: consistent (the default: velocity_reset: estimate, "
+                                  "reset_covariance: none — consistent on static, turntable and moving bases and "
+                                  "with a heading error of 10°, where the Jacobian reset is not) "
+                                  "or assignment (the assignment's EKF: ZUPT, P unchanged by the reset); "
+                                  "velocity_reset and reset_covariance, when given, override it")
+    velocity_reset: Literal["zupt", "estimate"] | None = Field(
+        None, description="EKF velocity reset: zero the INS velocity (assignment) or subtract ΔV̂ "
+                          "(default: from ekf_reset)")
     velocity_sigma_mps: float = Field(1e-5, gt=0, description="σ of the INS-velocity measurement, m/s")
     p0: Annotated[P0Sigmas, BeforeValidator(lambda v: {"from": v} if isinstance(v, str) else v)] = P0Sigmas()
     qd: Annotated[QdSigmas, BeforeValidator(_qd_source)] = QdSigmas()
@@ -360,10 +367,11 @@ class Filter(_Strict):
                                        "IMU spec's correlation times (adds −1/τ to F); or turn_on_plus_instability: "
                                        "both, the turn-on bias a random constant and the instability a Gauss–Markov "
                                        "state of its own per axis (6 more states, σ and τ from the IMU spec)")
-    reset_covariance: Literal["none", "jacobian"] = Field(
-        "none", description="EKF: after a reset keep P (none, the assignment's), or map it through the reset's "
-                            "Jacobian P ← G P Gᵀ: the attitude's I + ½[ψ̂×] and, with velocity_reset: zupt, a "
-                            "velocity error that is then exactly zero (the second-order terms are always moved)")
+    reset_covariance: Literal["none", "jacobian"] | None = Field(
+        None, description="EKF: after a reset keep P (none, the assignment's), or map it through the reset's "
+                          "Jacobian P ← G P Gᵀ: the attitude's I + ½[ψ̂×] and, with velocity_reset: zupt, a "
+                          "velocity error that is then exactly zero (the second-order terms are always moved); "
+                          "default: from ekf_reset")
     jacobian: Literal["current", "first_estimate"] = Field(
         "current", description="attitude Φ's B(D) is evaluated at: the current INS attitude (assignment) or the "
                                "first estimate (TRIAD) for the whole run (keeps the EKF consistent)")
@@ -380,9 +388,16 @@ class Filter(_Strict):
     @model_validator(mode="after")
     def _reset_rules(self):
         if self.kind == "lkf" and (self.reset != "every_step" or self.reset_every_n != 1
-                                   or self.velocity_reset != "zupt" or self.reset_covariance != "none"):
-            raise ValueError("reset, reset_every_n, velocity_reset and reset_covariance apply only to kind: ekf "
-                             "(the LKF never resets)")
+                                   or self.velocity_reset not in (None, "zupt")
+                                   or self.reset_covariance not in (None, "none") or self.ekf_reset != "consistent"):
+            raise ValueError("reset, reset_every_n, ekf_reset, velocity_reset and reset_covariance apply only to "
+                             "kind: ekf (the LKF never resets)")
+        # the reset keys resolved once, here: what ekf_reset names, unless a key is given (the LKF's are inert)
+        named = ("estimate", "none") if self.kind == "ekf" and self.ekf_reset == "consistent" else ("zupt", "none")
+        if self.velocity_reset is None:
+            object.__setattr__(self, "velocity_reset", named[0])
+        if self.reset_covariance is None:
+            object.__setattr__(self, "reset_covariance", named[1])
         if self.reset == "every_step" and self.reset_every_n != 1:
             raise ValueError("reset_every_n needs reset: every_n")
         return self
@@ -717,8 +732,8 @@ class Scenario(_Strict):
             raise ValueError("imu scale factors with motion.sway or motion.disturbance are not modelled yet (their "
                              "effect changes with the rocking: a constant bias state cannot hold it)")
         if self.filter.kind == "ekf" and self.filter.velocity_reset == "zupt":
-            raise ValueError("filter.velocity_reset: zupt zeroes the INS velocity, but a swaying IMU moves: set "
-                             "filter.velocity_reset: estimate")
+            raise ValueError("filter.velocity_reset: zupt (ekf_reset: assignment) zeroes the INS velocity, but a "
+                             "swaying IMU moves: use the default ekf_reset: consistent (or velocity_reset: estimate)")
         return self
 
     @model_validator(mode="after")
