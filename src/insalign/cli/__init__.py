@@ -714,6 +714,8 @@ def process(
     out: Annotated[Path | None, typer.Option("--out", "-o", help="results file (default: DATA.aligned.h5)")] = None,
     gyro_unit: Annotated[str | None, typer.Option("--gyro-unit", help="unit of bare CSV gyro columns")] = None,
     accel_unit: Annotated[str | None, typer.Option("--accel-unit", help="unit of bare CSV accel columns")] = None,
+    calibration: Annotated[Path | None, typer.Option("--calibration", help="calibration file of align calibrate: "
+                                                                           "the log is compensated first")] = None,
     set_: Annotated[list[str], typer.Option("--set", help="override a scenario key")] = [],  # noqa: B006
     force: Annotated[bool, typer.Option("--force", help="overwrite an existing results file")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no summary table")] = False,
@@ -724,10 +726,20 @@ def process(
     scenario = _load(scenario_path, list(set_))
     _regular_file(data, "an IMU log (HDF5 or CSV)")
     target = out or data.with_name(data.stem + ".aligned.h5")
-    check_distinct([("the IMU log", data), *_scenario_inputs(scenario_path)], [("the results file", target)])
+    cal_input = [("the calibration file", calibration)] if calibration is not None else []
+    check_distinct([("the IMU log", data), *_scenario_inputs(scenario_path), *cal_input],
+                   [("the results file", target)])
     _check_writable(target)
     check_target(target, force, "results go to a regular file", replaced_on_success=True)
+    cal = None
+    if calibration is not None:                  # docs/calibrate.md: compensated before the data checks
+        from insalign.analysis.static_poses import compensate_log, read_calibration
+
+        _regular_file(calibration, "a calibration file (YAML)")
+        cal = read_calibration(calibration)
     log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
+    if cal is not None:
+        compensate_log(log, cal)
     # the store (and with it numba, ≈ 60 MB) only for a log that reads: a bad one is refused lean
     from insalign.io.store import held_by, open_results
 
@@ -747,7 +759,8 @@ def process(
     if not quiet:
         with open_results(res.path) as f:
             print_recorded_summary(recorded_summary(f))
-    typer.echo(f"results: {res.path}  ({log.n} samples, {log.kind}; align summary / align plot read it)")
+    compensated = f", compensated with {calibration}" if cal is not None else ""
+    typer.echo(f"results: {res.path}  ({log.n} samples, {log.kind}{compensated}; align summary / align plot read it)")
 
 
 def _file_state(path: Path) -> tuple | None:
@@ -845,7 +858,7 @@ def examples(
 
 #: Commands that live in a module of their own (``insalign.cli.<name>``, each with ``register(app)``
 #: adding its typer command); the verbs above move there one by one (one module per command).
-COMMAND_MODULES: tuple[str, ...] = ("characterise", "precompile")
+COMMAND_MODULES: tuple[str, ...] = ("calibrate", "characterise", "precompile")
 for _name in COMMAND_MODULES:
     importlib.import_module(f"{__name__}.{_name}").register(app)
 

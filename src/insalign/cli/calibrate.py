@@ -1,0 +1,157 @@
+"""``align calibrate LOG``: scale factors, misalignments and biases of both triads (and the
+accelerometers' k₂) from a log of static poses joined by rotations, without a turntable (thin:
+options, messages, the table; the work is in analysis.static_poses and physics.calibration)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from insalign.cli import BadInput
+from insalign.core.files import check_distinct, check_target
+
+#: (attribute, label, SI per printed unit, unit, axis names) of the table's rows, in order
+ROWS = (("accel_scale", "accel scale factor", 1e-6, "ppm", "xyz"),
+        ("accel_misalignment", "accel misalignment", None, "arcsec", ("yx", "zx", "zy")),
+        ("accel_bias", "accel bias", None, "mg", "xyz"),
+        ("accel_k2", "accel k2", None, "µg/g²", "xyz"),
+        ("gyro_scale", "gyro scale factor", 1e-6, "ppm", "xyz"),
+        ("gyro_misalignment", "gyro misalignment", None, "arcsec", ("xy", "xz", "yx", "yz", "zx", "zy")),
+        ("gyro_bias", "gyro bias", None, "°/h", "xyz"))
+
+
+def calibrate(
+    data: Annotated[Path, typer.Argument(help="IMU log of static poses joined by rotations: the HDF5 of align imu "
+                                              "or a CSV (docs/process.md, docs/calibrate.md)")],
+    *,
+    scenario_path: Annotated[Path | None, typer.Option("--scenario", help="scenario YAML: its site gives |g| "
+                                                                          "(else standard gravity)")] = None,
+    calibration_out: Annotated[Path | None, typer.Option("--calibration-out", help="calibration file "
+                                                         "(default: DATA.calibration.yaml)")] = None,
+    k2: Annotated[bool, typer.Option("--k2", help="fit the accelerometers' g² coefficients too")] = False,
+    min_pose_s: Annotated[float, typer.Option("--min-pose-s", help="shortest static pose kept, s")] = 1.0,
+    gyro_unit: Annotated[str | None, typer.Option("--gyro-unit", help="unit of bare CSV gyro columns")] = None,
+    accel_unit: Annotated[str | None, typer.Option("--accel-unit", help="unit of bare CSV accel columns")] = None,
+    force: Annotated[bool, typer.Option("--force", help="overwrite an existing calibration file")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no table")] = False,
+):
+    """Calibrate an IMU from static poses (IMU-TK): scale factors, misalignments, biases, k₂; writes a calibration
+    file that align process --calibration applies."""
+    import math
+
+    if not (math.isfinite(min_pose_s) and min_pose_s > 0):
+        raise BadInput(f"--min-pose-s {min_pose_s:g}: expected a number of seconds > 0")
+    target = calibration_out or data.with_name(data.stem + ".calibration.yaml")
+    inputs = [("the IMU log", data)]
+    site = None
+    if scenario_path is not None:
+        from insalign.scenario.config import load_scenario, scenario_files
+
+        site = load_scenario(scenario_path).site.model_dump()
+        files = scenario_files(scenario_path)
+        inputs += [("the scenario", files[0])] + [("the scenario's base file", f) for f in files[1:]]
+    check_distinct(inputs, [("--calibration-out", target)])
+    if target.suffix.lower() not in (".yaml", ".yml"):
+        raise BadInput(f"--calibration-out {target}: expected a .yaml file name")
+    if data.is_dir():
+        raise BadInput(f"{data}: is a directory, expected an IMU log (HDF5 or CSV)")
+    if data.exists() and not data.is_file():
+        from insalign.core.files import file_kind
+
+        raise BadInput(f"{data}: is {file_kind(data.stat().st_mode)}, expected an IMU log "
+                       "(only regular files are read)")
+    check_target(target, force, "expected a file name", directory="expected a file name", replaced_on_success=True)
+
+    from insalign.analysis.static_poses import calibrate_log, log_rates
+    from insalign.core.notice import slow_notice
+    from insalign.io.logs import read_log
+
+    with slow_notice(f"calibrate: reading {data.name} …", not quiet):
+        log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
+    site = site or log.site
+    dt, rate, force_ = log_rates(log)
+    gravity = _gravity(site)
+    with slow_notice(f"calibrate: {log.n} samples: static poses, accelerometer and gyro fits …", not quiet):
+        res = calibrate_log(rate, force_, dt, gravity_mps2=gravity, min_pose_s=min_pose_s, k2=k2, where=str(data),
+                            latitude_rad=None if site is None else math.radians(site["latitude_deg"]))
+    _provenance(res.calibration, log, site, len(res.segmentation.poses))
+    res.calibration.provenance["accel_k2_fitted"] = bool(k2)
+    from insalign.core.files import atomic_write
+    from insalign.physics.calibration import to_yaml
+
+    text = to_yaml(res.calibration)
+    with atomic_write(target) as tmp:
+        tmp.write_text(text)
+    for note in res.notes:
+        typer.echo(f"note: {data}: {note}", err=True)
+    if not quiet:
+        _table(res, log, dt, gravity, k2, earth=site is not None)
+    typer.echo(f"calibration: {target}  (align process --calibration {target} applies it)")
+
+
+def _gravity(site: dict | None) -> float:
+    from insalign.core import units
+    from insalign.core.earth import normal_gravity
+
+    if site is None:
+        return units.STANDARD_GRAVITY
+    return normal_gravity(site["latitude_deg"] * units.DEG, site["height_m"])
+
+
+def _provenance(cal, log, site, n_poses: int) -> None:
+    import datetime
+
+    from insalign import __version__
+
+    cal.provenance = {"log": log.path.name, "log_sha256": log.sha256(),
+                      "site": None if site is None else {k: float(site[k]) for k in
+                                                         ("latitude_deg", "longitude_deg", "height_m")},
+                      "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                      "insalign_version": __version__, "n_poses": int(n_poses)}
+
+
+def _scale(attr: str, per: float | None) -> float:
+    from insalign.core import units
+    from insalign.physics.calibration import UG_PER_G2
+
+    if per is not None:
+        return per
+    return {"accel_misalignment": units.ARCSEC, "gyro_misalignment": units.ARCSEC, "accel_bias": units.MILLI_G,
+            "accel_k2": UG_PER_G2, "gyro_bias": units.DEG_PER_HOUR}[attr]
+
+
+def _table(res, log, dt: float, gravity: float, k2: bool, earth: bool) -> None:
+    import numpy as np
+
+    from insalign.analysis.static_poses import correlations
+    from insalign.core import units
+
+    cal, seg = res.calibration, res.segmentation
+    dur = (seg.poses[:, 1] - seg.poses[:, 0]) * dt
+    typer.echo(f"{log.path.name}: {log.n} samples at {1 / dt:.6g} Hz; {len(seg.poses)} static poses "
+               f"({dur.min():.3g}–{dur.max():.3g} s), {len(seg.poses) - 1} rotations; |g| = {gravity:.6g} m/s²")
+    typer.echo(f"{'term':22s} {'axis':>4s} {'estimate':>14s} {'σ':>11s}  unit")
+    for attr, label, per, unit, axes in ROWS:
+        if attr == "accel_k2" and not k2:
+            continue
+        s = _scale(attr, per)
+        for a, v, sg in zip(axes, getattr(cal, attr), cal.sigma[attr], strict=True):
+            typer.echo(f"{label:22s} {a:>4s} {v / s:+14.6g} {sg / s:11.3g}  {unit}")
+    pairs = correlations(res.accel, at_least=0.3) + correlations(res.gyro, at_least=0.3)
+    pairs.sort(key=lambda p: -abs(p[2]))
+    typer.echo("largest correlations: " + ("; ".join(f"{a} / {b} {r:+.2f}" for a, b, r in pairs[:4])
+                                           or "none above 0.3"))
+    worst = float(np.max(np.abs(res.gravity_error_mps2) / res.gravity_sigma_mps2))
+    typer.echo(f"check: every pose's |f| − g within {worst:.2f} σ of its mean (largest "
+               f"{np.max(np.abs(res.gravity_error_mps2)) / units.MILLI_G:.3g} mg); rotations: gyro-integrated gravity "
+               f"direction within {np.degrees(res.rotation_error_rad.max()):.3g}° of the accelerometers'; "
+               f"residual scale s² {res.accel.s2:.3g} (accel), {res.gyro.s2:.3g} (gyro)")
+    rate_text = "Earth rate: see the note" if earth else "no site given: Earth rate not removed"
+    typer.echo("model: f̃ = (I + M_a) f + b_a + k₂ f², ω̃ = (I + M_g) ω + b_g; body frame = the accelerometer triad's; "
+               f"{rate_text} (docs/calibrate.md)")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("calibrate")(calibrate)
