@@ -1051,6 +1051,24 @@ CASES = [Case(*c) for c in [
     ("log-late-sample", "one interval 15 % long: a late sample, not a gap", scenario(), _log_late, PROCESS,
      "irregular time stamps"),
     # --- end of numerical-edge rows ---
+    # --- calibrate, precompile, design on a moving base (issues 34, 35, 38) ---
+    ("calibrate-one-pose", "`align calibrate` of a log that never moves (one pose)", None, _log_good,
+     ["calibrate", "{log}", "--calibration-out", "{dir}/cal.yaml"],
+     "{log}: 1 static pose(s) of at least 1 s found: a calibration needs 20–40 poses"),
+    ("calibrate-out-is-log", "`align calibrate` whose calibration output is the log itself", None, _log_good,
+     ["calibrate", "{log}", "--calibration-out", "{log}", "--force"],
+     "{log}: --calibration-out is also the IMU log (the same file)"),
+    ("process-calibration-not-one", "`align process --calibration` given a CSV log instead of a calibration file",
+     scenario(), _log_good, ["process", "{log}", "--scenario", "{cfg}", "-o", "{out}", "--force",
+                             "--calibration", "{log}"],
+     "expected a mapping of calibration terms (an align calibrate output)"),
+    ("precompile-jobs-zero", "`align precompile -j 0`", None, None, ["precompile", "-j", "0"],
+     "Invalid value for '--jobs' / '-j': Input should be greater than or equal to 1"),
+    ("design-moving-base", "`align design` of a scenario with a lever arm (the procedures are still-base ones)",
+     scenario(motion__lever_arm_m=[0.0, 0.0, 2.0]), None,
+     ["design", "--scenario", "{cfg}", "--target", "heading_deg=0.1"],
+     "motion.lever_arm_m: align design evaluates procedures on a still base and would drop the base motion"),
+    # --- end of calibrate rows ---
 ]]
 
 

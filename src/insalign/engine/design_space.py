@@ -176,6 +176,15 @@ def make_space(base: Scenario, *, targets: Sequence[str], imus: Sequence[str] = 
                switch_s: Sequence[str] | float = (60.0,), turn_deg: float = 90.0) -> Space:
     """The validated search space from option texts; defaults from the scenario (its IMU, its
     latitude, ``static``, its ``duration_s``)."""
+    mo = base.motion
+    if mo.base_moves or any(mo.lever_arm_m):
+        # the procedures are still-base ones (static, a turn, a magnetometer): a case would drop
+        # the sway, the rocking and the lever arm, and promise a σ the moving base does not reach
+        keys = [k for k, on in (("motion.sway", mo.sway is not None), ("motion.disturbance", mo.disturbance is not None),
+                                ("motion.lever_arm_m", any(mo.lever_arm_m))) if on]
+        raise ConfigError(f"{', '.join(keys)}: align design evaluates procedures on a still base and would drop "
+                          "the base motion; for this scenario's σ over time use align covariance (it follows the "
+                          "sway), or design without the motion keys")
     tg = [parse_target(t) for t in split_list(targets, "--target")] if targets else []
     if not tg:
         raise ConfigError("--target: at least one target is needed (e.g. --target heading_deg=0.1)")
