@@ -180,7 +180,8 @@ def make_space(base: Scenario, *, targets: Sequence[str], imus: Sequence[str] = 
     if mo.base_moves or any(mo.lever_arm_m):
         # the procedures are still-base ones (static, a turn, a magnetometer): a case would drop
         # the sway, the rocking and the lever arm, and promise a σ the moving base does not reach
-        keys = [k for k, on in (("motion.sway", mo.sway is not None), ("motion.disturbance", mo.disturbance is not None),
+        keys = [k for k, on in (("motion.sway", mo.sway is not None),
+                                ("motion.disturbance", mo.disturbance is not None),
                                 ("motion.lever_arm_m", any(mo.lever_arm_m))) if on]
         raise ConfigError(f"{', '.join(keys)}: align design evaluates procedures on a still base and would drop "
                           "the base motion; for this scenario's σ over time use align covariance (it follows the "
