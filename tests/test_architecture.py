@@ -75,12 +75,16 @@ def test_no_function_takes_more_than_eight_positional_parameters_outside_the_ker
         tree = ast.parse(p.read_text())
         kernels = {id(n) for f in ast.walk(tree) if isinstance(f, ast.FunctionDef) and _is_kernel_like(f)
                    for n in ast.walk(f)}
+        # a command module registers its typer command as ``app.command(...)(name)``
+        registered = {c.args[0].id for c in ast.walk(tree) if isinstance(c, ast.Call) and c.args
+                      and isinstance(c.args[0], ast.Name) and isinstance(c.func, ast.Call)
+                      and getattr(c.func.func, "attr", None) == "command"}
         for fn in ast.walk(tree):
             if not isinstance(fn, ast.FunctionDef) or id(fn) in kernels and not _is_kernel_like(fn):
                 continue
             if _is_kernel_like(fn) or fn.name == "advance":      # the loop's own signature is the kernels'
                 continue
-            if "command" in _decorators(fn):     # a typer command: its options are named on the command line
+            if "command" in _decorators(fn) or fn.name in registered:   # a typer command: options named on the line
                 continue
             pos = [a.arg for a in fn.args.posonlyargs + fn.args.args if a.arg not in ("self", "cls")]
             if len(pos) > MAX_POSITIONAL:

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from insalign.cli import BadInput
+from insalign.cli.common import BadInput
 from insalign.core.files import check_distinct, check_target
 
 #: (attribute, label, SI per printed unit, unit, axis names) of the table's rows, in order

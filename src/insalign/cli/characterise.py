@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from insalign.cli import BadInput
+from insalign.cli.common import BadInput
 from insalign.core.files import check_distinct, check_target
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
