@@ -28,7 +28,7 @@ import yaml
 
 from insalign.core import units
 from insalign.core.moved import correlation_factor, innovation_scale, moved_message, moved_spans
-from insalign.core.rotations import euler_from_C_ned_from_body
+from insalign.core.rotations import C_from_quat, euler_from_C_ned_from_body
 from insalign.core.states import PSI
 from insalign.engine.batch import engine_id, run_batch
 from insalign.engine.health import NoUsableRuns, check_batch
@@ -111,7 +111,7 @@ def _filter_log(log: ImuLog, scenario, engine: str | None, moved: str | None = N
     res, trust, notes, corr = None, "consistent", [], 1.0
     sigma0 = plan.velocity_sigma_mps
     for k in range(ADAPT_PASSES + 1):
-        res = run_batch(plan, np.array([0]), engine=engine, imu=RecordedImu(log, plan.imu_dt_s))
+        res = run_batch(plan, np.array([0]), engine=engine, imu=RecordedImu(log, plan.imu_dt_s, plan.n_coarse))
         scale, hi = innovation_scale(plan.time_s, res.innovation[0], res.innovation_sigma[0])
         if scale <= hi:
             break
@@ -170,6 +170,16 @@ def _inertial_frame_instead(scenario, log: ImuLog):
     return s if log.n >= need else None
 
 
+def final_true_attitude(log: ImuLog, plan: Plan) -> np.ndarray:
+    """True roll, pitch, yaw (3,) rad at the last record of ``plan`` (what the final estimate is
+    compared with): the truth's attitude on a still base, the stored history's on a moving one
+    (:meth:`RecordedImu.true_motion`, the engine's own truth)."""
+    moving = RecordedImu(log, plan.imu_dt_s, plan.n_coarse).true_motion(plan.time_s[-1:])
+    if moving is None:
+        return np.asarray(log.truth.euler_rad, float)
+    return euler_from_C_ned_from_body(C_from_quat(moving[0][0, 0]))
+
+
 def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None) -> ProcessResult:
     """Align and calibrate from a log (:func:`recorded_plan`), write ``target`` (``mode = "recorded"``).
 
@@ -226,8 +236,11 @@ def process(log: ImuLog, scenario, target: str | Path, engine: str | None = None
               "attitude_trust": trust, "velocity_sigma_used_mps": float(plan.velocity_sigma_mps),
               "innovation_correlation_factor": float(corr)}
     if log.truth is not None:
-        header.update({f"true_{k}_deg": float(v / units.DEG) for k, v in zip(("roll", "pitch", "yaw"),
-                                                                            log.truth.euler_rad, strict=True)})
+        true_rpy = final_true_attitude(log, plan)          # at the last record (a moving base's history)
+        header.update({f"true_{k}_deg": float(v / units.DEG) for k, v in zip(("roll", "pitch", "yaw"), true_rpy,
+                                                                            strict=True)})
+        if log.truth.q_history is not None:
+            header["true_attitude_time_s"] = float(plan.time_s[-1])
     with ResultsWriter(target, plan, engine=engine_id(engine), mode=MODE, truth=log.truth is not None,
                        header=header) as w:
         try:

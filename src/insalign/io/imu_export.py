@@ -10,14 +10,19 @@ File layout (``format = "insalign-imu"``, ``docs/imu-model.md``), every array SI
     /imu/dv_mps          (T, 3) velocity increments Δβ_j
     /site                attrs: latitude_deg, longitude_deg, height_m, gravity_mps2;
                          datasets gravity_ned_mps2 (3,), earth_rate_ned_rps (3,)
-    /truth               attrs: roll_deg, pitch_deg, yaw_deg, varies (bool);
-                         C_ned_from_body (3, 3), q_ned_from_body (4,),
-                         true_rate_body_rps (3,), true_specific_force_body_mps2 (3,),
+    /truth               attrs: roll_deg, pitch_deg, yaw_deg, varies (bool), moving (bool);
+                         C_ned_from_body (3, 3), q_ned_from_body (4,): the true attitude of a
+                         still base, the mean attitude a moving one sways about;
+                         true_rate_body_rps (3,), true_specific_force_body_mps2 (3,) at that attitude,
                          gyro_turn_on_bias_rps (3,), accel_turn_on_bias_mps2 (3,),
                          gyro_scale_factor (3,), accel_scale_factor (3,),
                          gyro_bias_rps (3,), accel_bias_mps2 (3,)   effective constant errors at rest
                          [when varies] gyro_bias_history_rps (T, 3), accel_bias_history_mps2 (T, 3):
                          the total effective bias of each sample (constant + Gauss–Markov + random walk)
+                         [when moving: motion.sway / motion.disturbance] q_ned_from_body_history (T, 4):
+                         the true attitude quaternion [w, x, y, z] (v_ned = C(q) v_body, w ≥ 0) at
+                         imu/time_s[j], the end of sample j; velocity_ned_history_mps (T, 3): the
+                         true velocity of the IMU over the ground there, m/s, NED (lever arm included)
     /spec                the SI error model (imu_spec.SensorSpec), arrays (6,) [gyro xyz | accel xyz]
 
 The noise-free model of each sample is ``α_j = (ω + ε_j) T``, ``Δβ_j = (f + ∇_j) T`` with the
@@ -49,7 +54,8 @@ FORMAT = "insalign-imu"
 FORMAT_VERSION = 1
 #: samples simulated per block (bounds the memory of a long export)
 BLOCK = 1 << 16
-#: longest export, s: 24 h at 100 Hz is 8.6 M samples, ≈ 0.4 GB of increments and truth
+#: longest export, s: 24 h at 100 Hz is 8.6 M samples, ≈ 0.4 GB of increments and truth (a moving base's
+#: attitude and velocity history ≈ 0.5 GB more)
 MAX_DURATION_S = 86400.0
 
 
@@ -66,6 +72,10 @@ class ImuRecording:
     accel_bias_mps2: np.ndarray   #: (3,)
     scale_factor: np.ndarray      #: (6,) [gyro | accel]
     bias_history: np.ndarray | None   #: (T, 6) [ε | ∇] total effective bias per sample, or None
+    #: (T, 4) true ``q_ned_from_body`` at the end of each sample on a moving base, or None (still)
+    q_history: np.ndarray | None = None
+    #: (T, 3) true IMU velocity over the ground at the end of each sample, m/s NED, or None (still)
+    velocity_history_mps: np.ndarray | None = None
 
     @property
     def rate(self) -> np.ndarray:
@@ -76,23 +86,36 @@ class ImuRecording:
 
 def simulate_recording(plan: Plan, duration_s: float, run: int = 0) -> ImuRecording:
     """Simulate run ``run`` of the scenario's seed for ``duration_s`` from t = 0 (no TRIAD window
-    or filter: the raw sensor output), block by block."""
+    or filter: the raw sensor output), block by block.
+
+    On a moving base (``motion.sway`` / ``motion.disturbance``) the truth history is the
+    simulator's own :meth:`~insalign.physics.imu.ImuSimulator.true_motion` at the end of every
+    sample: ``imu/time_s[j]`` is navigation time ``time_s[j] − window`` (the simulator's clock
+    starts the coarse window, ``plan.imu_site.samples_before_navigation`` samples, at power-on)."""
     n = int(round(duration_s / plan.imu_dt_s))
     streams = [run_streams(plan.scenario.monte_carlo.seed, int(run))]
     imu = make_simulator(plan, streams, total_samples=n)
     dth, dv = np.empty((n, 3)), np.empty((n, 3))
     hist = np.empty((n, 6)) if imu.time_varying_errors else None
+    time_s = np.arange(1, n + 1) * plan.imu_dt_s
+    nav0_s = plan.imu_site.samples_before_navigation * plan.imu_dt_s     # power-on → navigation time 0
+    q_hist = v_hist = None
     for j0 in range(0, n, BLOCK):
         m = min(BLOCK, n - j0)
         a, f = imu.increments(m)
         dth[j0:j0 + m], dv[j0:j0 + m] = a[0], f[0]
         if hist is not None:
             hist[j0:j0 + m] = imu.sensor_errors(imu.last_variation)[0]
+        moving = imu.true_motion(time_s[j0:j0 + m] - nav0_s)
+        if moving is not None:
+            if q_hist is None:
+                q_hist, v_hist = np.empty((n, 4)), np.empty((n, 3))
+            q_hist[j0:j0 + m], v_hist[j0:j0 + m] = moving[0][0], moving[1][0]
     const = imu.sensor_errors()[0]
     scale = np.zeros(6) if imu.scale_factor is None else np.asarray(imu.scale_factor, float)[0]
-    return ImuRecording(plan=plan, run=int(run), time_s=np.arange(1, n + 1) * plan.imu_dt_s,
+    return ImuRecording(plan=plan, run=int(run), time_s=time_s,
                         dtheta_rad=dth, dv_mps=dv, gyro_bias_rps=const[0:3], accel_bias_mps2=const[3:6],
-                        scale_factor=scale, bias_history=hist)
+                        scale_factor=scale, bias_history=hist, q_history=q_hist, velocity_history_mps=v_hist)
 
 
 def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> list[Path]:
@@ -125,7 +148,8 @@ def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> l
         site["earth_rate_ned_rps"] = p.earth_rate_ned_rps
         t = f.create_group("truth")
         t.attrs.update({"roll_deg": s.attitude.roll_deg, "pitch_deg": s.attitude.pitch_deg,
-                        "yaw_deg": s.attitude.yaw_deg, "varies": rec.bias_history is not None})
+                        "yaw_deg": s.attitude.yaw_deg, "varies": rec.bias_history is not None,
+                        "moving": rec.q_history is not None})
         sp = p.sensor_spec
         t["C_ned_from_body"] = p.C_body_from_ned.T
         t["q_ned_from_body"] = p.q_ned_from_body
@@ -140,6 +164,13 @@ def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> l
         if rec.bias_history is not None:
             t.create_dataset("gyro_bias_history_rps", data=rec.bias_history[:, 0:3], chunks=True)
             t.create_dataset("accel_bias_history_mps2", data=rec.bias_history[:, 3:6], chunks=True)
+        if rec.q_history is not None:           # a moving base: the truth at the end of every sample
+            d = t.create_dataset("q_ned_from_body_history", data=rec.q_history, chunks=True)
+            d.attrs.update({"unit": "1", "order": "w, x, y, z (w >= 0)",
+                            "meaning": "true attitude at imu/time_s[j]: v_ned = C(q) v_body"})
+            d = t.create_dataset("velocity_ned_history_mps", data=rec.velocity_history_mps, chunks=True)
+            d.attrs.update({"unit": "m/s", "meaning": "true velocity of the IMU over the ground at imu/time_s[j], "
+                                                      "NED (the centre's motion and the lever arm)"})
         spec = f.create_group("spec")
         spec.attrs["order"] = "gyro x, y, z (rad/s) | accel x, y, z (m/s^2)"
         spec.attrs["units"] = ("white: rad/s^0.5 | (m/s)/s^0.5; gm_sigma: rad/s | m/s^2; gm_tau_s: s (inf: none); "
@@ -166,7 +197,8 @@ LOG_AXES = {
               **{name: ("body",) for name in ("true_rate_body_rps", "true_specific_force_body_mps2", "gyro_bias_rps",
                                               "accel_bias_mps2", "gyro_scale_factor", "accel_scale_factor",
                                               "gyro_turn_on_bias_rps", "accel_turn_on_bias_mps2")},
-              "gyro_bias_history_rps": ("sample", "body"), "accel_bias_history_mps2": ("sample", "body")},
+              "gyro_bias_history_rps": ("sample", "body"), "accel_bias_history_mps2": ("sample", "body"),
+              "q_ned_from_body_history": ("sample", "quat"), "velocity_ned_history_mps": ("sample", "ned")},
     "spec": {fld.name: ("channel",) for fld in fields(SensorSpec)},
 }
 

@@ -26,10 +26,26 @@ class RecordedImu(ImuSource):
     ``bias_turn_on``/``drift_turn_on`` are the truth's effective constants and ``scale_factor``
     is None (zero) — the same sensed values at rest, so the truth of scale-factor states is 0;
     without a truth all of them are None.
+
+    A moving-base export (``truth/q_ned_from_body_history``, ``align imu`` of ``motion.sway`` /
+    ``motion.disturbance``) has the true attitude and IMU velocity at the end of every sample:
+    :meth:`true_motion` hands them to the engine exactly as the simulator's, so the errors are
+    taken against the attitude of each record's time, not the mean.
+
+    Parameters
+    ----------
+    log : ImuLog
+        The recording (SI, body axes).
+    T : float
+        IMU sample period, s.
+    samples_before_navigation : int
+        Samples of the coarse window before navigation time 0 (``plan.n_coarse``): navigation
+        time t is the end of the log's sample ``samples_before_navigation − 1 + t/T``.
     """
 
-    def __init__(self, log: ImuLog, T: float):
+    def __init__(self, log: ImuLog, T: float, samples_before_navigation: int = 0):
         self.T = float(T)
+        self.samples_before_navigation = int(samples_before_navigation)
         self.n_runs = 1
         self.sigma = np.zeros(6)
         self.scale_factor = None
@@ -47,6 +63,9 @@ class RecordedImu(ImuSource):
         self.bias_turn_on = None if t is None else self.bias.copy()
         self.drift_turn_on = None if t is None else self.drift.copy()
         self._history = None if t is None else t.history
+        #: (n, 4) true q_ned_from_body and (n, 3) IMU velocity (m/s NED) per sample; None: still base
+        self._q_history = None if t is None else t.q_history
+        self._v_history = None if t is None else t.velocity_history_mps
         #: the truth has a per-sample history of the sensor errors: record them per step
         self.time_varying_errors = self._history is not None
 
@@ -57,9 +76,20 @@ class RecordedImu(ImuSource):
     def draw(self, n: int) -> np.ndarray:
         return np.zeros((1, n, 6))
 
-    def true_motion(self, t_s) -> None:
-        """A recording's truth (if any) is one attitude: no per-record motion."""
-        return None
+    def true_motion(self, t_s) -> tuple[np.ndarray, np.ndarray] | None:
+        """True ``q_ned_from_body`` (1, r, 4) and IMU velocity (1, r, 3, m/s NED) at navigation
+        times t (r,) s, the stored history of a moving-base export at the end of the samples
+        ``samples_before_navigation − 1 + t/T``; None without one (a still base: the truth is
+        :attr:`q_true_ned_from_body`)."""
+        if self._q_history is None:
+            return None
+        k = np.asarray(t_s, float) / self.T
+        idx = np.rint(k).astype(np.int64) + self.samples_before_navigation - 1
+        if np.any(np.abs(k - np.rint(k)) > 1e-6) or np.any(idx < 0) or np.any(idx >= len(self._q_history)):
+            raise IndexError(f"the truth history holds the ends of samples 0 … {len(self._q_history) - 1}; asked "
+                             f"for navigation times {np.min(t_s):g} … {np.max(t_s):g} s with "
+                             f"{self.samples_before_navigation} samples before navigation")
+        return self._q_history[None, idx], self._v_history[None, idx]
 
     def motion_delta(self, n: int) -> None:
         """No simulated motion: whatever the vehicle did is in the recording."""

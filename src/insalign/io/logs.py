@@ -57,6 +57,11 @@ class LogTruth:
     gyro_bias_rps: np.ndarray         #: (3,) effective constant gyro error at rest
     accel_bias_mps2: np.ndarray       #: (3,)
     history: np.ndarray | None        #: (n, 6) [ε | ∇] of every sample, or None (constant)
+    #: (n, 4) true ``q_ned_from_body`` at the end of every sample of a moving base (then
+    #: :attr:`q_ned_from_body` is the mean attitude it sways about), or None: a still base
+    q_history: np.ndarray | None = None
+    #: (n, 3) true velocity of the IMU over the ground at the end of every sample, m/s NED, or None
+    velocity_history_mps: np.ndarray | None = None
 
 
 @dataclass
@@ -156,11 +161,18 @@ def _read_hdf5(path: Path) -> ImuLog:
                                        _numbers(path, f, "truth/accel_bias_history_mps2", 3)], axis=1)
                 if len(hist) != n:
                     raise DataError(f"{path}: truth/gyro_bias_history_rps: {len(hist)} samples, imu/time_s has {n}")
+            q_hist = v_hist = None
+            if "q_ned_from_body_history" in t or "velocity_ned_history_mps" in t:     # a moving base
+                q_hist = _numbers(path, f, "truth/q_ned_from_body_history", 4)
+                v_hist = _numbers(path, f, "truth/velocity_ned_history_mps", 3)
+                for name, arr in (("q_ned_from_body_history", q_hist), ("velocity_ned_history_mps", v_hist)):
+                    if len(arr) != n:
+                        raise DataError(f"{path}: truth/{name}: {len(arr)} samples, imu/time_s has {n}")
             truth = LogTruth(_numbers(path, f, "truth/q_ned_from_body", 4, vector=True),
                              np.array([_number_attr(path, t, "truth", k) for k in ("roll_deg", "pitch_deg", "yaw_deg")])
                              * units.DEG,
                              _numbers(path, f, "truth/gyro_bias_rps", 3, vector=True),
-                             _numbers(path, f, "truth/accel_bias_mps2", 3, vector=True), hist)
+                             _numbers(path, f, "truth/accel_bias_mps2", 3, vector=True), hist, q_hist, v_hist)
     return ImuLog(path, "hdf5", arrays["time_s"], arrays["dtheta_rad"], arrays["dv_mps"],
                   "increments dtheta_rad, dv_mps", truth=truth, site=site)
 

@@ -42,9 +42,10 @@ class ImuSource(Protocol):
     and NEES (a simulator always; a recording only with a truth in the file)."""
 
     q_true_ned_from_body: np.ndarray | None
-    """(4,) the true attitude quaternion ``q_ned_from_body`` of a recording with a truth; None:
-    the plan's true attitude (a simulator, :meth:`insalign.scenario.plan.Plan.true_attitude_q`),
-    or no truth."""
+    """(4,) the true attitude quaternion ``q_ned_from_body`` of a recording with a truth (on a
+    moving base the mean attitude: :meth:`true_motion` then gives each record's); None: the
+    plan's true attitude (a simulator, :meth:`insalign.scenario.plan.Plan.true_attitude_q`), or
+    no truth."""
 
     bias: np.ndarray | None
     """(B, 3) the true effective constant accelerometer bias ∇_b at rest, m/s², body axes
@@ -92,8 +93,9 @@ class ImuSource(Protocol):
         ...
 
     def true_motion(self, t_s) -> tuple[np.ndarray, np.ndarray] | None:
-        """True ``q_ned_from_body`` (B, r, 4) and velocity (B, r, 3) at navigation times t (r,) s on a
-        moving base, or None (the truth is then :attr:`q_true_ned_from_body` or the plan's)."""
+        """True ``q_ned_from_body`` (B, r, 4) and velocity (B, r, 3, m/s NED) at navigation times t
+        (r,) s on a moving base — the simulator's motion, or a moving-base export's stored
+        history — or None (the truth is then :attr:`q_true_ned_from_body` or the plan's)."""
         ...
 
     def increments(self, n: int) -> tuple[np.ndarray, np.ndarray]:
