@@ -16,8 +16,8 @@ from insalign.cli import main
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.scenario.config import load_scenario
 
-SCENARIO = {"name": "rel", "duration_s": 120.0, "monte_carlo": {"runs": 30, "n_jobs": 1, "batch_size": 1, "seed": 5},
-            "output": {"record_every": 10}}
+SCENARIO = {"name": "rel", "duration_s": 600.0, "monte_carlo": {"runs": 12, "n_jobs": 1, "batch_size": 1, "seed": 5},
+            "output": {"record_every": 50}}
 
 
 def _datasets(path):
@@ -164,8 +164,9 @@ def test_a_second_run_to_the_same_target_is_refused_and_the_first_completes(tmp_
     out.write_bytes(b"previous result")
     partial = out.with_name(out.name + ".partial")
     with open(tmp_path / "first.err", "w") as err:
-        first = _align_popen("run", cfg, "-o", out, "--force", "-q", "--set", "duration_s=400", cwd=tmp_path,
-                             stderr=err)
+        # 30 runs × 400 s: long enough that the first is still running for all three refusals
+        first = _align_popen("run", cfg, "-o", out, "--force", "-q", "--set", "duration_s=400", "--set",
+                             "monte_carlo.runs=30", cwd=tmp_path, stderr=err)
         try:
             t0 = time.time()
             while not partial.exists() and time.time() - t0 < 60:
@@ -173,7 +174,8 @@ def test_a_second_run_to_the_same_target_is_refused_and_the_first_completes(tmp_
                 time.sleep(0.05)
             for extra in (["--force"], ["--resume"], ["--resume", "--force"]):
                 t1 = time.time()
-                r = _align("run", cfg, "-o", out, "-q", "--set", "duration_s=400", *extra, cwd=tmp_path)
+                r = _align("run", cfg, "-o", out, "-q", "--set", "duration_s=400", "--set", "monte_carlo.runs=30",
+                           *extra, cwd=tmp_path)
                 _one_error_line(r)
                 assert f"{out}: in use by another run (pid {first.pid})" in r.stderr
                 assert time.time() - t1 < 30
@@ -183,7 +185,7 @@ def test_a_second_run_to_the_same_target_is_refused_and_the_first_completes(tmp_
             if first.poll() is None:
                 first.kill()
     with h5py.File(out, "r") as f:                      # complete, with every run of the first one
-        assert f.attrs["runs_done"] == SCENARIO["monte_carlo"]["runs"] and "stats" in f
+        assert f.attrs["runs_done"] == 30 and "stats" in f
     assert not partial.exists() and not out.with_name(out.name + ".lock").exists()
 
 
