@@ -80,7 +80,7 @@ TERMS = ("white", "gm", "rrw", "quantisation", "ramp")
 RESOLVE_EDF = 10.0
 RESOLVE_SHARE = 0.5
 #: a resolved term's estimate is at least this many of its σ (ν_c = 2ĉ²/s² ≥ 2)
-MIN_Z = 1.0
+MIN_Z = 2.0
 #: one-sided 95 % normal quantile (upper bounds) and two-sided (τ_c)
 Z_BOUND = 1.6448536269514722
 Z_TWO = 1.959963984540054
@@ -335,6 +335,27 @@ def fit_channel(avar: np.ndarray, m: np.ndarray, dt: float, n: int, quantisation
         if c2[k] > 3.0 * math.sqrt(max(cov2[k, k], 0.0)) and strong.any():
             use, tau_c, c, x2, w, var = trial, t2, c2, x22, w2, var2
     cov, var = _param_covariance(taus, m, dt, c, tau_c, w, use, var=var, len_log=n)
+    dropped = ~use[:3]
+    if dropped.any():
+        # a basic term fitted below 0 left the model, but the data do not say it is absent: a kept
+        # term is only as certain as it is in the fit that still holds the dropped one (at the τ_c
+        # of that fit) — else a short log's Gauss–Markov bump, dropped, reappears as a "resolved"
+        # random walk whose interval excludes the truth
+        # random walk; the Gauss–Markov term at its best τ_c and across the τ_c grid (below its peak
+        # a bump rises as a random walk does: only its turnover inside the record separates them)
+        full = use.copy()
+        full[:3] = True
+        t_best = _best_tau_c(avar, taus, w, full, grid)[0]
+        for t_full in (t_best, *np.exp(grid[::4]), math.exp(grid[-1])):
+            c_full = np.zeros(5)
+            c_full[full] = _wls(avar, term_basis(taus, t_full)[:, full], w)[0]
+            cov_full, _ = _param_covariance(taus, m, dt, np.maximum(c_full, 0.0), t_full, w, full, var=var,
+                                            len_log=n)
+            for k in np.flatnonzero(use):
+                # at the τ_c fitted every kept term; across the grid the random walk only (a bump at
+                # another τ_c is another term: below the record's τ it is white noise, which stays N)
+                if math.isfinite(cov_full[k, k]) and (t_full == t_best or k == 2):
+                    cov[k, k] = max(cov[k, k], cov_full[k, k])
     c_wide = _wls(avar, term_basis(taus, tau_c), w)[0]
     model = np.maximum(term_basis(taus, tau_c) @ c, 1e-300)
     return np.where(use, c, c_wide), tau_c, cov, x2, 2.0 * model**2 / var, use
