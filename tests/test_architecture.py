@@ -1,5 +1,7 @@
 """The house: the layers hold (import-linter's layers contract, pyproject.toml), an upward import
-breaks the build, and modules and signatures stay readable."""
+breaks the build, physics and filter take SI quantities (not the plan: no import from
+``insalign.scenario`` or above, ``if TYPE_CHECKING:`` ones included), and modules and signatures
+stay readable."""
 
 from __future__ import annotations
 
@@ -19,6 +21,9 @@ MAX_LINES = 600
 #: positional parameters a function may take; the per-lane kernels and their plain twins take
 #: their work arrays positionally (numba passes no keyword structs cheaply) and are exempt
 MAX_POSITIONAL = 8
+#: the layers that take SI quantities, and what they import nothing from (a type only, too)
+SI_LAYERS = ("physics", "filter")
+ABOVE_SI_LAYERS = ("scenario", "engine", "io", "analysis", "report", "cli")
 
 
 def _lint(cwd: Path, pythonpath: Path) -> subprocess.CompletedProcess:
@@ -29,7 +34,7 @@ def _lint(cwd: Path, pythonpath: Path) -> subprocess.CompletedProcess:
 def test_the_layers_contract_is_kept():
     r = _lint(ROOT, ROOT / "src")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "1 kept, 0 broken" in r.stdout
+    assert "2 kept, 0 broken" in r.stdout
 
 
 @pytest.mark.parametrize(("module", "upward"), [("core/units.py", "insalign.physics.imu"),
@@ -44,6 +49,54 @@ def test_an_upward_import_breaks_the_contract(tmp_path, module, upward):
     r = _lint(tmp_path, src)
     assert r.returncode == 1, r.stdout + r.stderr
     assert "BROKEN" in r.stdout and upward in r.stdout
+
+
+#: appended to a module: the circle physics once had (a type import the plain contract did not see)
+TYPE_ONLY_PLAN = ("\nfrom typing import TYPE_CHECKING  # noqa: E402\n"
+                  "if TYPE_CHECKING:\n    from insalign.scenario.plan import Plan  # noqa: F401\n")
+
+
+def _imports_from_above(pkg: Path) -> list[str]:
+    """Every import in ``pkg``'s physics and filter modules of a package in :data:`ABOVE_SI_LAYERS`,
+    wherever it stands (module level, ``if TYPE_CHECKING:``, a function), relative ones resolved."""
+    above = tuple(f"insalign.{name}" for name in ABOVE_SI_LAYERS)
+    found = []
+    for layer in SI_LAYERS:
+        for p in sorted((pkg / layer).rglob("*.py")):
+            package = ("insalign",) + p.relative_to(pkg).parts[:-1]
+            for node in ast.walk(ast.parse(p.read_text())):
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom):
+                    base = ".".join(package[:len(package) - node.level + 1] if node.level else ())
+                    module = ".".join(x for x in (base, node.module or "") if x)
+                    names = [module] + [f"{module}.{a.name}" for a in node.names]
+                else:
+                    continue
+                hits = sorted({n for n in names for a in above if n == a or n.startswith(a + ".")})
+                found += [f"{p.relative_to(pkg)}:{node.lineno} {n}" for n in hits[:1]]
+    return found
+
+
+def test_physics_and_filter_import_nothing_from_the_plan_or_above():
+    """Physics and filter take SI quantities (arrays, floats, their own records such as
+    ``ImuSite``, ``AidingSpec``), never a ``Plan`` or a ``Scenario``: no import of the layers above,
+    not even of a type under ``if TYPE_CHECKING:`` (the contract of pyproject.toml says it too)."""
+    assert not _imports_from_above(PKG)
+
+
+@pytest.mark.parametrize("module", ["physics/measurements.py", "filter/loop.py"])
+def test_a_type_import_of_the_plan_breaks_both_checks(tmp_path, module):
+    src = tmp_path / "src"
+    shutil.copytree(PKG, src / "insalign", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    target = src / "insalign" / module
+    target.write_text(target.read_text() + TYPE_ONLY_PLAN)
+    assert _imports_from_above(src / "insalign") == [f"{module}:{target.read_text().count(chr(10))} "
+                                                     "insalign.scenario.plan"]
+    r = _lint(tmp_path, src)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "physics and filter take SI quantities" in r.stdout and "BROKEN" in r.stdout
 
 
 def _modules():

@@ -194,7 +194,7 @@ def test_rocking_r_and_p0_carry_the_unknown_velocity():
     plan = make_plan(sway_scenario())
     from insalign.physics.measurements import Aiding
 
-    R = Aiding.of(plan).R
+    R = Aiding.of(plan.aiding_spec).R
     amp_w = np.array([1.0, 1.0, 0.5]) * 2 * np.pi / np.array([8.0, 9.0, 10.0])
     assert math.isclose(R[2], plan.velocity_sigma_mps ** 2 + amp_w[2] ** 2, rel_tol=1e-12)
     centre = plan.base_motion.centre_velocity_variance(60.0 * DEG)

@@ -80,7 +80,7 @@ def test_the_recorded_truth_follows_the_time_varying_bias():
     (TRIAD window + 4k samples), and it changes along the run."""
     plan = _plan(20.0, 2, 25, imu={"preset": "consumer-mems"})
     res = run_batch(plan, np.arange(2))
-    imu = make_simulator(plan, [run_streams(5, r) for r in range(2)])
+    imu = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, [run_streams(5, r) for r in range(2)])
     n = plan.n_coarse + plan.n_sub * plan.n_steps
     imu.increments(n)
     hist = imu.sensor_errors(imu.last_variation)                        # (B, n, 6) [ε | ∇]

@@ -23,7 +23,7 @@ T = 0.01
 def _simulator(**imu) -> tuple[ImuSimulator, object]:
     plan = make_plan(make_scenario(imu=imu))
     streams = [run_streams(7, r) for r in range(B)]
-    return make_simulator(plan, streams), plan
+    return make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, streams), plan
 
 
 @pytest.fixture
@@ -77,7 +77,7 @@ def test_the_engine_reads_only_what_the_protocol_declares(preset):
     from insalign.engine.batch import run_batch
     plan = make_plan(make_scenario(duration_s=2.0, imu={"preset": preset} if preset else {}))
     for engine in ("compiled", "reference"):
-        imu = make_simulator(plan, [run_streams(7, r) for r in range(2)])
+        imu = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, [run_streams(7, r) for r in range(2)])
         spy = _Spy(imu)
         run_batch(plan, [0, 1], engine=engine, imu=spy)
         assert spy.seen, "the spy saw nothing"
@@ -116,8 +116,8 @@ def test_simulator_mean_rate_is_gyro_then_accel_with_the_effective_constants(con
     imu, plan = constant
     m = imu.mean_rate
     assert m.shape == (B, 6)
-    np.testing.assert_allclose(m[:, 0:3], true_angular_rate_body(plan) + imu.drift, rtol=0, atol=1e-18)
-    np.testing.assert_allclose(m[:, 3:6], true_specific_force_body(plan) + imu.bias, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(m[:, 0:3], true_angular_rate_body(plan.imu_site) + imu.drift, rtol=0, atol=1e-18)
+    np.testing.assert_allclose(m[:, 3:6], true_specific_force_body(plan.imu_site) + imu.bias, rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.linalg.norm(m[:, 3:6], axis=1), plan.gravity_mps2, rtol=5e-3)
 
 
@@ -127,8 +127,9 @@ def test_simulator_effective_constants_are_turn_on_plus_scale_factor_times_truth
     assert sf.shape == (B, 6) and np.all(sf != 0)
     for a in (imu.bias, imu.drift, imu.bias_turn_on, imu.drift_turn_on):
         assert a.shape == (B, 3)
-    np.testing.assert_allclose(imu.drift - imu.drift_turn_on, sf[:, 0:3] * true_angular_rate_body(plan), atol=1e-20)
-    np.testing.assert_allclose(imu.bias - imu.bias_turn_on, sf[:, 3:6] * true_specific_force_body(plan), atol=1e-15)
+    site = plan.imu_site
+    np.testing.assert_allclose(imu.drift - imu.drift_turn_on, sf[:, 0:3] * true_angular_rate_body(site), atol=1e-20)
+    np.testing.assert_allclose(imu.bias - imu.bias_turn_on, sf[:, 3:6] * true_specific_force_body(site), atol=1e-15)
 
 
 def test_simulator_draw_is_standard_normal_per_run(constant):

@@ -38,8 +38,8 @@ def test_perfect_sensors_triad_exact_and_ins_at_rest_for_one_hour():
     psi0 = misalignment(C0, plan.q_ned_from_body)
     assert np.max(np.abs(psi0)) < 1e-12
     # constant increments: step them without the noise machinery for speed
-    a = np.broadcast_to(true_angular_rate_body(plan) * plan.imu_dt_s, (1, 4, 3))
-    f = np.broadcast_to(true_specific_force_body(plan) * plan.imu_dt_s, (1, 4, 3))
+    a = np.broadcast_to(true_angular_rate_body(plan.imu_site) * plan.imu_dt_s, (1, 4, 3))
+    f = np.broadcast_to(true_specific_force_body(plan.imu_site) * plan.imu_dt_s, (1, 4, 3))
     ins = StrapdownINS(C0, plan.gravity_ned, plan.earth_rate_ned_rps, plan.step_dt_s)
     for _ in range(plan.n_steps):
         ins.step(a, f)
@@ -52,8 +52,8 @@ def test_dropping_the_frame_rotation_term_creates_a_false_acceleration():
     plan = make_plan(make_scenario(imu=PERFECT_IMU, duration_s=60.0))
     imu = _imu(plan)
     C0 = initial_attitude(plan, imu)
-    a = np.broadcast_to(true_angular_rate_body(plan) * plan.imu_dt_s, (1, 4, 3))
-    f = np.broadcast_to(true_specific_force_body(plan) * plan.imu_dt_s, (1, 4, 3))
+    a = np.broadcast_to(true_angular_rate_body(plan.imu_site) * plan.imu_dt_s, (1, 4, 3))
+    f = np.broadcast_to(true_specific_force_body(plan.imu_site) * plan.imu_dt_s, (1, 4, 3))
     ins = StrapdownINS(C0, plan.gravity_ned, plan.earth_rate_ned_rps, plan.step_dt_s)
     ins.mech = ins.mech._replace(zeta=np.zeros(3))   # the mistake: drop −½ζ× from the velocity update only
     for _ in range(250):

@@ -103,9 +103,9 @@ def test_imu_increment_kernel_with_time_varying_biases_and_scale_factors_equals_
 
     plan = _plan(imu={"preset": "industrial-mems"}, monte_carlo={"runs": B, "seed": 3})
     streams = lambda: [run_streams(3, r) for r in range(B)]             # noqa: E731
-    ref = make_simulator(plan, streams())
+    ref = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, streams())
     ref_a, ref_f = ref.increments(8)
-    imu = make_simulator(plan, streams())
+    imu = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, streams())
     assert imu.walk is not None and imu.scale_factor is not None
     raw = np.ascontiguousarray(imu.draw(8))
     var = np.ascontiguousarray(imu.variation(8))
@@ -252,7 +252,7 @@ def _scaled(A, P):
 def test_filter_kernels_equal_the_plain_predict_and_joseph_update(rng, mag):
     plan = _plan(magnetometer={"enabled": mag, "field_ned_nT": FIELD})
     disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
-    aid = Aiding.of(plan)
+    aid = Aiding.of(plan.aiding_spec)
     H, R = aid.H, aid.R
     m = aid.m
     c = int(np.flatnonzero(np.any(H != 0, axis=0)).max()) + 1
@@ -300,7 +300,7 @@ def test_filter_kernels_equal_the_plain_predict_and_joseph_update(rng, mag):
 
 def test_measurement_kernels_equal_the_measurement_objects(rng):
     plan = _plan(magnetometer={"enabled": True, "field_ned_nT": FIELD}, ins={"velocity_noise_mps": 1e-3})
-    aid = Aiding.of(plan)
+    aid = Aiding.of(plan.aiding_spec)
     gens = [{"velocity": np.random.default_rng(i), "mag": np.random.default_rng(100 + i)} for i in range(B)]
     vel, mag = aid.simulate(gens, 5)
     v = rng.standard_normal((B, 3)) * 1e-3
@@ -321,7 +321,7 @@ def test_measurement_kernels_equal_the_measurement_objects(rng):
     # Aiding.samples lays the parts side by side from their own streams (zeros where none is drawn)
     fresh = [{"velocity": np.random.default_rng(i), "mag": np.random.default_rng(100 + i)} for i in range(B)]
     np.testing.assert_array_equal(aid.samples(fresh, 5), samples)
-    quiet = Aiding.of(_plan(magnetometer={"enabled": True, "field_ned_nT": FIELD}))
+    quiet = Aiding.of(_plan(magnetometer={"enabled": True, "field_ned_nT": FIELD}).aiding_spec)
     assert not quiet.samples(fresh, 5)[..., :3].any()
     # at the true attitude and without noise the magnetometer residual vanishes
     assert np.allclose(aid.part("magnetometer").z(v, np.broadcast_to(plan.C_body_from_ned.T, (B, 3, 3)),

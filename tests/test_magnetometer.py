@@ -27,7 +27,7 @@ def test_plan_takes_the_field_from_wmm_and_sigma_from_the_horizontal_intensity()
 def test_linearised_residual_matches_the_nonlinear_one_with_the_velocity_model_sign():
     plan = make_plan(make_scenario(magnetometer={"enabled": True}))
     m = plan.mag_field_ned_nT
-    H = Aiding.of(plan).H
+    H = Aiding.of(plan.aiding_spec).H
     F = error_model.system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, plan.C_body_from_ned.T)
     f_ned = -plan.gravity_ned
     for psi in (np.array([1e-4, 0, 0]), np.array([0, 0, 2e-4]), np.array([-3e-4, 2e-4, 5e-4])):

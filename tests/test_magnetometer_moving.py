@@ -29,7 +29,7 @@ def test_the_simulated_field_follows_the_true_attitude():
     """m̃_b − noise = C_bn(t) m_NED at each step: with zero noise the samples are the field turned
     into the body at the given attitudes."""
     plan = make_plan(make_scenario(magnetometer={**MAG, "heading_sigma_deg": 1e-6}, imu={"gyro_noise_dph": 0.0}))
-    aid = Aiding.of(plan)
+    aid = Aiding.of(plan.aiding_spec)
     mag = aid.part("magnetometer")
     rng = [np.random.default_rng(0)]
     C = np.stack([np.eye(3), np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1.0]])])[None]      # (1, 2, 3, 3)

@@ -102,7 +102,7 @@ def test_the_stored_history_is_the_simulators_truth(sway):
         assert f["truth"].attrs["moving"]
         seed, run = int(f.attrs["seed"]), int(f.attrs["run"])
     plan = make_plan(load_scenario(SWAY, EXPORT))
-    imu = make_simulator(plan, [run_streams(seed, run)])
+    imu = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, [run_streams(seed, run)])
     q_sim, v_sim = imu.true_motion(t_s - plan.n_coarse * plan.imu_dt_s)
     np.testing.assert_allclose(q, q_sim[0], rtol=0, atol=1e-15)
     np.testing.assert_allclose(v, v_sim[0], rtol=0, atol=1e-15)
@@ -115,7 +115,8 @@ def test_the_stored_history_is_the_simulators_truth(sway):
     pplan = make_plan(load_scenario(SWAY, {**EXPORT, "duration_s": LOG_S - 120.0}))
     times = pplan.time_s
     q_rec, v_rec = RecordedImu(log, pplan.imu_dt_s, pplan.n_coarse).true_motion(times)
-    q_mc, v_mc = make_simulator(pplan, [run_streams(seed, run)]).true_motion(times)
+    sim = make_simulator(pplan.imu_site, pplan.imu_truth, pplan.sensor_spec, [run_streams(seed, run)])
+    q_mc, v_mc = sim.true_motion(times)
     np.testing.assert_allclose(q_rec, q_mc, rtol=0, atol=1e-15)
     np.testing.assert_allclose(v_rec, v_mc, rtol=0, atol=1e-15)
 

@@ -58,7 +58,7 @@ def test_analytic_directions_are_unobservable(attitude):
     plan = make_plan(scenario(attitude))
     F = system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, plan.C_body_from_ned.T)
     U = analytic_null(plan)
-    assert np.abs(Aiding.of(plan).H @ U).max() == 0.0
+    assert np.abs(Aiding.of(plan.aiding_spec).H @ U).max() == 0.0
     assert np.abs(F @ U).max() < 1e-15 * np.abs(F).max() * np.abs(U).max()
 
 
@@ -80,7 +80,7 @@ def test_velocity_only_rank_9_and_basis_matches_analytic(attitude):
         assert np.linalg.norm(scaled((v.si - u)[:, None], plan)) < 1e-8 * np.linalg.norm(scaled(u[:, None], plan))
     # O u ≈ 0 relative to the largest singular value, with the plain (unscaled, τ = 1) O
     F = system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, plan.C_body_from_ned.T)
-    O = obs.observability_matrix(F, Aiding.of(plan).H)
+    O = obs.observability_matrix(F, Aiding.of(plan.aiding_spec).H)
     smax = np.linalg.svd(O, compute_uv=False)[0]
     for v in case.null:
         assert np.linalg.norm(O @ v.si) < 1e-12 * smax * np.linalg.norm(v.si)
@@ -126,7 +126,7 @@ def test_magnetometer_rank_11_rotation_about_field(attitude):
     u_an = analytic_null(plan) @ m
     assert np.max(subspace_angles(scaled(v.si[:, None], plan), scaled(u_an[:, None], plan))) < 1e-8
     assert "geomagnetic field" in v.relation
-    H = Aiding.of(plan).H
+    H = Aiding.of(plan.aiding_spec).H
     assert np.linalg.norm(H @ v.si) < 1e-12 * np.linalg.norm(H, 2) * np.linalg.norm(v.si)
 
 
@@ -270,7 +270,7 @@ def test_second_order_analytic_directions_satisfy_F_and_H(attitude):
     plan = make_plan(scenario(attitude, **SO))
     assert plan.layout.n == 15
     F, C = _F(plan, attitude)
-    H = Aiding.of(plan).H
+    H = Aiding.of(plan.aiding_spec).H
     assert H.shape[1] == 15
     U = np.hstack(analytic_null_so(plan))
     assert np.abs(H @ U).max() == 0.0
@@ -326,7 +326,7 @@ def test_second_order_magnetometer_rank_11_of_15():
     assert np.abs(rot.si[plan.layout.slice(SECOND_ORDER)]).max() < 1e-12          # c = 0 in the rotation
     U12, Uc = analytic_null_so(plan)
     assert _angle(np.array([v.si for v in case.null]).T, np.column_stack([U12 @ m, Uc]), plan) < 1e-8
-    H = Aiding.of(plan).H
+    H = Aiding.of(plan.aiding_spec).H
     for v in case.null:
         assert np.linalg.norm(H @ v.si) < 1e-12 * np.linalg.norm(H, 2) * np.linalg.norm(v.si)
 

@@ -37,7 +37,7 @@ def rocking_log(tmp_path_factory):
                       duration_s=LOG_S, monte_carlo={"runs": 1, "seed": 7})
     plan = make_plan(s)
     n = plan.n_coarse + plan.n_sub * plan.n_steps
-    imu = make_simulator(plan, [run_streams(7, 0)], total_samples=n)
+    imu = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, [run_streams(7, 0)], total_samples=n)
     a, f = imu.increments(n)
     T = plan.imu_dt_s
     np.savetxt(d / "parked.csv", np.column_stack([np.arange(1, n + 1) * T, a[0] / T, f[0] / T]), delimiter=",",
@@ -149,7 +149,8 @@ def test_triad_window_motion_is_silent_on_a_still_log_and_names_the_rocking():
     s = make_scenario(site=SITE, imu=NAV, duration_s=1.0, monte_carlo={"runs": 20, "seed": 3})
     plan = make_plan(s)
     n = plan.n_coarse
-    imu = make_simulator(plan, [run_streams(3, r) for r in range(20)], total_samples=n)
+    imu = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, [run_streams(3, r) for r in range(20)],
+                         total_samples=n)
     a, f = imu.increments(n)
     for r in range(20):
         log = ImuLog(path="still.h5", kind="hdf5", time_s=np.arange(1, n + 1) * plan.imu_dt_s, dtheta_rad=a[r],
@@ -159,7 +160,7 @@ def test_triad_window_motion_is_silent_on_a_still_log_and_names_the_rocking():
                          ins={"alignment": "triad"},
                          motion={"disturbance": {"angular_rate_dps": 0.05, "bandwidth_hz": 0.5}})
     rp = make_plan(rock)
-    ri = make_simulator(rp, [run_streams(3, 0)], total_samples=n)
+    ri = make_simulator(rp.imu_site, rp.imu_truth, rp.sensor_spec, [run_streams(3, 0)], total_samples=n)
     ra, rf = ri.increments(n)
     log = ImuLog(path="rock.h5", kind="hdf5", time_s=np.arange(1, n + 1) * plan.imu_dt_s, dtheta_rad=ra[0],
                  dv_mps=rf[0], columns="increments")

@@ -38,7 +38,7 @@ def test_triad_p0_matches_the_sample_covariance_of_simulated_triad_solutions():
     plan = make_plan(s)
     runs = range(3000)
     streams = [run_streams(1, r) for r in runs]
-    bias, drift = draw_truth(plan, [st["truth"] for st in streams])
+    bias, drift = draw_truth(plan.imu_truth, [st["truth"] for st in streams])
     imu = ImuSimulator(plan.imu_site, [st["imu"] for st in streams], bias, drift)
     psi0 = misalignment(initial_attitude(plan, imu), plan.q_ned_from_body)
     x0 = np.concatenate([psi0, bias, drift], axis=1)            # states 3..11

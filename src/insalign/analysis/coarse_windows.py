@@ -49,7 +49,7 @@ def _errors(scenario: Scenario, alignment: str, window_s: float, runs: int) -> n
             "filter.p0.from": "diagonal"}
     plan = make_plan(scenario_from_dict(base, over, source="coarse comparison"))
     streams = [run_streams(plan.scenario.monte_carlo.seed, r) for r in range(runs)]
-    imu = make_simulator(plan, streams, total_samples=plan.n_coarse)
+    imu = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, streams, total_samples=plan.n_coarse)
     a, f = imu.increments(plan.n_coarse)
     align = inertial_frame_alignment if alignment == "inertial_frame" else triad_from_increments
     C = align(a, f, plan.imu_dt_s, plan.gravity_ned, plan.earth_rate_ned_rps)

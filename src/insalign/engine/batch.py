@@ -139,7 +139,8 @@ class _Setup:
         self.streams = [run_streams(plan.scenario.monte_carlo.seed, int(r)) for r in runs]
         n_samples = plan.imu_site.samples_before_navigation + plan.n_sub * plan.n_steps
         self.mode = "monte_carlo" if imu is None else "recorded"
-        self.imu = make_simulator(plan, self.streams, total_samples=n_samples) if imu is None else imu
+        self.imu = imu if imu is not None else make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec,
+                                                              self.streams, total_samples=n_samples)
         self.truth = bool(self.imu.has_truth)
         self.q_true = None if imu is None else imu.q_true_ned_from_body      # None: the plan's
         # the sensor errors the bias states estimate: at rest the effective constants (turn-on
@@ -158,7 +159,7 @@ class _Setup:
         self.layout = plan.layout
         self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
                                          bias_rate_rps=plan.bias_rate_rps)
-        self.aiding = Aiding.of(plan)
+        self.aiding = Aiding.of(plan.aiding_spec)
         n, B = plan.layout.n, len(runs)
         if plan.p0_per_run:
             self.P0 = plan.initial_covariance(np.swapaxes(self.C_first, -1, -2))

@@ -84,7 +84,7 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
         raise ConfigError(f"record_every must be ≥ 1 (got {every})")
     total = int(sum(int(piece[1]) for piece in schedule))
     n_x = plan.layout.n
-    aiding = Aiding.of(plan)
+    aiding = Aiding.of(plan.aiding_spec)
     H, R = aiding.H, aiding.R
     Qd = plan.process_noise if plan.general_process_model else plan.qd_sigma ** 2
     P0 = np.asarray(plan.P0, float)
@@ -150,7 +150,7 @@ def sigma_history(plan: Plan, states: slice, schedule: Sequence[tuple] | None = 
     steps = rc.riccati_steps if backend == "compiled" else rc.riccati_steps_numpy
     pieces = transitions(plan, schedule)
     total = sum(n for _, n in pieces)
-    aiding = Aiding.of(plan)
+    aiding = Aiding.of(plan.aiding_spec)
     H, R = np.ascontiguousarray(aiding.H), np.ascontiguousarray(aiding.R, dtype=float)
     Qd = np.ascontiguousarray(plan.process_noise if plan.general_process_model else np.diag(plan.qd_sigma ** 2))
     P = np.array(plan.P0, float)

@@ -561,11 +561,11 @@ def analyse(scenario: Scenario) -> Report:
     if plan.magnetometer:
         configs.append(("velocity + magnetometer", plan))
     for label, p in configs:
-        rep.cases.append(analyse_case(plan, Aiding.of(p).H, [C_true], label,
+        rep.cases.append(analyse_case(plan, Aiding.of(p.aiding_spec).H, [C_true], label,
                                       att, horizon, n_h, p))
     positions, default = _positions(scenario)
     label, p = configs[-1]
-    rep.multi = analyse_case(plan, Aiding.of(p).H, [_C(q) for q in positions],
+    rep.multi = analyse_case(plan, Aiding.of(p.aiding_spec).H, [_C(q) for q in positions],
                              f"{label}, {len(positions)} positions", [(q.roll_deg, q.pitch_deg, q.yaw_deg)
                                                                       for q in positions], horizon, n_h, p)
     rep.positions_default = default

@@ -94,7 +94,7 @@ def simulate_recording(plan: Plan, duration_s: float, run: int = 0) -> ImuRecord
     starts the coarse window, ``plan.imu_site.samples_before_navigation`` samples, at power-on)."""
     n = int(round(duration_s / plan.imu_dt_s))
     streams = [run_streams(plan.scenario.monte_carlo.seed, int(run))]
-    imu = make_simulator(plan, streams, total_samples=n)
+    imu = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, streams, total_samples=n)
     dth, dv = np.empty((n, 3)), np.empty((n, 3))
     hist = np.empty((n, 6)) if imu.time_varying_errors else None
     time_s = np.arange(1, n + 1) * plan.imu_dt_s
@@ -153,14 +153,15 @@ def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> l
         sp = p.sensor_spec
         t["C_ned_from_body"] = p.C_body_from_ned.T
         t["q_ned_from_body"] = p.q_ned_from_body
-        t["true_rate_body_rps"] = true_angular_rate_body(p)
-        t["true_specific_force_body_mps2"] = true_specific_force_body(p)
+        w_true, f_true = true_angular_rate_body(p.imu_site), true_specific_force_body(p.imu_site)
+        t["true_rate_body_rps"] = w_true
+        t["true_specific_force_body_mps2"] = f_true
         t["gyro_bias_rps"] = rec.gyro_bias_rps
         t["accel_bias_mps2"] = rec.accel_bias_mps2
         t["gyro_scale_factor"] = rec.scale_factor[0:3]
         t["accel_scale_factor"] = rec.scale_factor[3:6]
-        t["gyro_turn_on_bias_rps"] = rec.gyro_bias_rps - rec.scale_factor[0:3] * true_angular_rate_body(p)
-        t["accel_turn_on_bias_mps2"] = rec.accel_bias_mps2 - rec.scale_factor[3:6] * true_specific_force_body(p)
+        t["gyro_turn_on_bias_rps"] = rec.gyro_bias_rps - rec.scale_factor[0:3] * w_true
+        t["accel_turn_on_bias_mps2"] = rec.accel_bias_mps2 - rec.scale_factor[3:6] * f_true
         if rec.bias_history is not None:
             t.create_dataset("gyro_bias_history_rps", data=rec.bias_history[:, 0:3], chunks=True)
             t.create_dataset("accel_bias_history_mps2", data=rec.bias_history[:, 3:6], chunks=True)

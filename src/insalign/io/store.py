@@ -432,7 +432,7 @@ class ResultsWriter:
 
 def aiding_parts(plan: Plan) -> tuple[tuple[str, int], ...]:
     """``(name, m)`` of each aiding measurement stacked on the ``meas`` axis."""
-    return tuple((part.name, part.m) for part in Aiding.of(plan).parts)
+    return tuple((part.name, part.m) for part in Aiding.of(plan.aiding_spec).parts)
 
 
 def _first_difference(a: str, b: str) -> str:

@@ -32,14 +32,14 @@ from insalign.core.states import CAL_ACCEL_SCALE, CAL_BIAS, CAL_DRIFT, CAL_GYRO_
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.motion import sensed_rates
 
-if TYPE_CHECKING:        # the plan is only a type here: physics does not import the layer above
-    from insalign.scenario.plan import Plan
+if TYPE_CHECKING:        # a type only: importing imu_spec (scipy.linalg) here would slow the CLI's start
+    from insalign.physics.imu_spec import SensorSpec
 
 
 @dataclass(frozen=True)
 class ImuSite:
-    """What the simulator needs of the site, the attitude and the sensor (SI, NED; built once by
-    the plan, :attr:`insalign.scenario.plan.Plan.imu_site`)."""
+    """What the simulator needs of the site, the attitude and the sensor (SI, NED; the plan builds
+    it, ``Plan.imu_site``)."""
 
     T: float                            #: IMU sample period, s
     C_body_from_ned: np.ndarray         #: (3, 3) the true attitude at the start ``D_b^t``
@@ -55,14 +55,50 @@ class ImuSite:
     euler_mean_rad: np.ndarray | None = None
 
 
-def true_specific_force_body(plan: Plan | ImuSite) -> np.ndarray:
-    """Specific force the accelerometers sense at rest, body axes, m/s²: ``D_b^t (−g_NED)``."""
-    return plan.C_body_from_ned @ (-plan.gravity_ned)
+@dataclass(frozen=True)
+class ImuTruth:
+    """The true constant sensor errors of a batch and how each run draws them (SI, body axes; the
+    plan builds it, ``Plan.imu_truth``)."""
+
+    accel_bias_body: np.ndarray                  #: (3,) the fixed part of ∇_b, m/s²
+    gyro_drift_body: np.ndarray                  #: (3,) the fixed part of ε_b, rad/s
+    #: each run draws 6 standard normals from its ``truth`` stream (drawn-truth mode), whether or
+    #: not a σ below is set: the draw order never depends on which terms are random
+    drawn: bool = False
+    accel_bias_sigma: np.ndarray | None = None   #: (3,) σ of the drawn part of ∇_b, m/s²; None: none
+    gyro_drift_sigma: np.ndarray | None = None   #: (3,) σ of the drawn part of ε_b, rad/s; None: none
 
 
-def true_angular_rate_body(plan: Plan | ImuSite) -> np.ndarray:
-    """Angular rate the gyros sense at rest (Earth rate), body axes, rad/s: ``D_b^t Ω_NED``."""
-    return plan.C_body_from_ned @ plan.earth_rate_ned_rps
+def true_specific_force_body(site: ImuSite) -> np.ndarray:
+    """Specific force the accelerometers sense at rest, body axes, m/s²: ``D_b^t (−g_NED)``.
+
+    Parameters
+    ----------
+    site : ImuSite
+        Its ``C_body_from_ned`` (3, 3) ``D_b^t`` and ``gravity_ned`` (3,) g_NED, m/s².
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        f_b, body axes, m/s².
+    """
+    return site.C_body_from_ned @ (-site.gravity_ned)
+
+
+def true_angular_rate_body(site: ImuSite) -> np.ndarray:
+    """Angular rate the gyros sense at rest (Earth rate), body axes, rad/s: ``D_b^t Ω_NED``.
+
+    Parameters
+    ----------
+    site : ImuSite
+        Its ``C_body_from_ned`` (3, 3) ``D_b^t`` and ``earth_rate_ned_rps`` (3,) Ω_NED, rad/s.
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        ω_b, body axes, rad/s.
+    """
+    return site.C_body_from_ned @ site.earth_rate_ned_rps
 
 
 class ImuSimulator(ImuSource):
@@ -164,7 +200,7 @@ class ImuSimulator(ImuSource):
 
     #: a simulator knows its sensor errors and attitude (a recorded log may not)
     has_truth = True
-    #: the true attitude is the plan's (:meth:`insalign.scenario.plan.Plan.true_attitude_q`)
+    #: the true attitude is the plan's (``Plan.true_attitude_q``)
     q_true_ned_from_body = None
 
     def true_motion(self, t_s) -> tuple[np.ndarray, np.ndarray] | None:
@@ -313,26 +349,57 @@ class BiasWalk:
         return out
 
 
-def draw_sensor_constants(plan: Plan, generators) -> tuple[np.ndarray, np.ndarray]:
+def draw_sensor_constants(spec: SensorSpec, generators) -> tuple[np.ndarray, np.ndarray]:
     """Per-run constants of the IMU spec from each run's ``sensor`` stream (12 normals per run,
-    always, whichever terms are set): scale factors ``[s_g | s_a]`` (B, 6) = fixed + σ z, and the
-    standard normals (B, 6) of the Gauss–Markov initial states (scaled by :class:`BiasWalk`)."""
-    sp = plan.sensor_spec
+    always, whichever terms are set).
+
+    Parameters
+    ----------
+    spec : SensorSpec
+        The IMU error model (SI): its ``scale_factor`` and ``scale_factor_sigma`` (6,) ``[gyro | accel]``, 1.
+    generators : list of numpy.random.Generator
+        Each run's ``sensor`` stream.
+
+    Returns
+    -------
+    scale_factor : ndarray, shape (B, 6)
+        ``[s_g | s_a]`` = fixed + σ z, 1 (body axes).
+    gm_normals : ndarray, shape (B, 6)
+        Standard normals of the Gauss–Markov initial states (scaled by :class:`BiasWalk`).
+    """
     z = np.stack([g.standard_normal(12) for g in generators]) if len(generators) else np.zeros((0, 12))
-    return sp.scale_factor + sp.scale_factor_sigma * z[:, 0:6], z[:, 6:12]
+    return spec.scale_factor + spec.scale_factor_sigma * z[:, 0:6], z[:, 6:12]
 
 
-def make_simulator(plan: Plan, streams, total_samples: int | None = None) -> ImuSimulator:
-    """The :class:`ImuSimulator` of a batch from its runs' streams (``seeds.run_streams``): the
-    truth draws, and the spec's scale factors and bias walk where the scenario sets them."""
-    bias, drift = draw_truth(plan, [s["truth"] for s in streams])
-    sp = plan.sensor_spec
+def make_simulator(site: ImuSite, truth: ImuTruth, spec: SensorSpec | None, streams,
+                   total_samples: int | None = None) -> ImuSimulator:
+    """The :class:`ImuSimulator` of a batch from its runs' streams: the truth draws, and the spec's
+    scale factors and bias walk where it sets them.
+
+    Parameters
+    ----------
+    site : ImuSite
+        Site, true attitude and white noise (SI, NED; ``Plan.imu_site``).
+    truth : ImuTruth
+        The true constant biases and their draws (SI, body axes; ``Plan.imu_truth``).
+    spec : SensorSpec or None
+        The IMU error model (SI; ``Plan.sensor_spec``): scale factors and the bias walk. None: neither.
+    streams : list of dict
+        Each run's named generators (:func:`insalign.core.seeds.run_streams`).
+    total_samples : int, optional
+        Samples the batch will draw per run (bounds the draw buffer); None: unknown.
+
+    Returns
+    -------
+    ImuSimulator
+    """
+    bias, drift = draw_truth(truth, [s["truth"] for s in streams])
+    sp = spec
     scale, walk = None, None
     if sp is not None and (sp.varies or np.any(sp.scale_factor != 0) or sp.drawn_scale_factor):
-        scale, gm0 = draw_sensor_constants(plan, [s["sensor"] for s in streams])
+        scale, gm0 = draw_sensor_constants(sp, [s["sensor"] for s in streams])
         if sp.varies:
-            walk = BiasWalk(sp, plan.imu_dt_s, [s["bias_walk"] for s in streams], gm0)
-    site = plan.imu_site
+            walk = BiasWalk(sp, site.T, [s["bias_walk"] for s in streams], gm0)
     moving = None
     if site.base_motion is not None:
         moving = site.base_motion.draw([s["motion"] for s in streams], site.euler_mean_rad, site.earth_rate_ned_rps,
@@ -341,18 +408,33 @@ def make_simulator(plan: Plan, streams, total_samples: int | None = None) -> Imu
                         scale_factor=scale, walk=walk, base_motion=moving)
 
 
-def draw_truth(plan: Plan, generators) -> tuple[np.ndarray, np.ndarray]:
-    """True ∇_b (m/s²) and ε_b (rad/s) of each run, (B, 3) each: the scenario's fixed values, plus
-    a Gaussian draw from the run's own truth stream in drawn-truth mode (``imu.*_sigma_*``)."""
+def draw_truth(truth: ImuTruth, generators) -> tuple[np.ndarray, np.ndarray]:
+    """True turn-on ∇_b and ε_b of each run: the fixed values, plus a Gaussian draw from the run's
+    own truth stream in drawn-truth mode (``imu.*_sigma_*``).
+
+    Parameters
+    ----------
+    truth : ImuTruth
+        The fixed values, the σ and whether runs draw (SI, body axes).
+    generators : list of numpy.random.Generator
+        Each run's ``truth`` stream.
+
+    Returns
+    -------
+    accel_bias_body : ndarray, shape (B, 3)
+        ∇_b, body axes, m/s².
+    gyro_drift_body : ndarray, shape (B, 3)
+        ε_b, body axes, rad/s.
+    """
     B = len(generators)
-    bias = np.broadcast_to(plan.accel_bias_body, (B, 3)).copy()
-    drift = np.broadcast_to(plan.gyro_drift_body, (B, 3)).copy()
-    if plan.truth_mode == "drawn":
+    bias = np.broadcast_to(truth.accel_bias_body, (B, 3)).copy()
+    drift = np.broadcast_to(truth.gyro_drift_body, (B, 3)).copy()
+    if truth.drawn:
         z = np.stack([g.standard_normal(6) for g in generators])   # same 6 draws per run always
-        if plan.accel_bias_sigma is not None:
-            bias += plan.accel_bias_sigma * z[:, 0:3]
-        if plan.gyro_drift_sigma is not None:
-            drift += plan.gyro_drift_sigma * z[:, 3:6]
+        if truth.accel_bias_sigma is not None:
+            bias += truth.accel_bias_sigma * z[:, 0:3]
+        if truth.gyro_drift_sigma is not None:
+            drift += truth.gyro_drift_sigma * z[:, 3:6]
     return bias, drift
 
 

@@ -4,7 +4,8 @@ A measurement is simulated from its own seed stream (:meth:`simulate`: the senso
 for the next n steps of every run), turned into a filter measurement by :meth:`z` (plain numpy)
 or its compiled per-lane form (``*_z_lanes``, with its plain twin ``*_z_lanes_numpy``), and
 modelled by a row block ``H`` (m, N) and variances ``R`` (m,): the :class:`Measurement`
-protocol. :class:`Aiding` stacks the measurements of a plan; the time loop's *measure* phase is
+protocol. :class:`Aiding` stacks the measurements of a plan (:meth:`Aiding.of` builds them
+from an :class:`AidingSpec`, SI numbers the plan derives once); the time loop's *measure* phase is
 :func:`aiding_z_lanes`, which runs each part's kernel on its rows. A new aiding sensor is one
 class here, its kernel and twin, and its branch in :func:`aiding_z_lanes` (and its twin): the
 engine and the loop do not change.
@@ -25,17 +26,14 @@ engine and the loop do not change.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from insalign.core.jit import kernel
 from insalign.core.rotations import skew
 from insalign.core.states import N_STATES, PSI, V
-
-if TYPE_CHECKING:        # the plan is only a type here: physics does not import the layer above
-    from insalign.scenario.plan import Plan
-
 
 #: The kinds the compiled measure phase (:func:`aiding_z_lanes`) dispatches on.
 VELOCITY, MAGNETOMETER, LEVER_ARM_VELOCITY = 0, 1, 2
@@ -186,6 +184,23 @@ class Magnetometer:
         return (C_ned_from_body @ sample[..., None])[..., 0] - self.field_ned_nT
 
 
+@dataclass(frozen=True)
+class AidingSpec:
+    """What the aiding measurements need (SI; NED and body axes; the plan builds it,
+    ``Plan.aiding_spec``): :meth:`Aiding.of` turns it into the stacked measurements."""
+
+    velocity_sigma_mps: float                       #: σ of the velocity measurement the filter assumes (R), m/s
+    earth_rate_ned_rps: np.ndarray                  #: (3,) Ω_NED, rad/s (the lever arm's ω̂_nb^b)
+    C_body_from_ned: np.ndarray                     #: (3, 3) the true attitude ``D_b^t`` (the magnetometer's m_b)
+    n_states: int = N_STATES                        #: the filter's state count (later groups: zero columns of H)
+    velocity_noise_mps: float = 0.0                 #: σ of the white noise simulated on z, m/s (0: none)
+    lever_arm_m: np.ndarray | None = None           #: (3,) IMU from the centre of rotation, body axes, m; None: 0
+    #: (3,) the centre's velocity variance per NED axis that R adds (a moving base), m²/s²; None: still
+    centre_velocity_var_mps2: np.ndarray | None = None
+    mag_field_ned_nT: np.ndarray | None = None      #: (3,) m_NED, nT; None: no magnetometer
+    mag_sigma_nT: float = 0.0                       #: σ of each magnetometer axis, nT
+
+
 class Aiding:
     """The measurements of a plan, stacked: velocity first, then the magnetometer."""
 
@@ -195,14 +210,26 @@ class Aiding:
         self.n_states = n_states          #: the filter's state count (later groups: zero columns)
 
     @classmethod
-    def of(cls, plan: Plan) -> Aiding:
-        bm, yaw = plan.base_motion, plan.scenario.attitude.yaw_deg * np.pi / 180.0
-        lever = np.asarray(plan.scenario.motion.lever_arm_m, float)
-        parts = [Velocity(plan.velocity_sigma_mps, plan.velocity_noise_mps, lever,
-                          None if bm is None else bm.centre_velocity_variance(yaw, peak=True), plan.earth_rate_ned_rps)]
-        if plan.magnetometer:
-            parts.append(Magnetometer(plan.mag_field_ned_nT, plan.mag_sigma_nT, plan.C_body_from_ned))
-        return cls(parts, plan.layout.n)
+    def of(cls, spec: AidingSpec) -> Aiding:
+        """The stacked measurements of an aiding specification.
+
+        Parameters
+        ----------
+        spec : AidingSpec
+            σ, lever arm, the centre's motion variance and the magnetometer's field (SI; NED and
+            body axes), and the filter's state count.
+
+        Returns
+        -------
+        Aiding
+            :class:`Velocity` (with its lever arm when set), then :class:`Magnetometer` when
+            ``spec.mag_field_ned_nT`` is set.
+        """
+        parts = [Velocity(spec.velocity_sigma_mps, spec.velocity_noise_mps, spec.lever_arm_m,
+                          spec.centre_velocity_var_mps2, spec.earth_rate_ned_rps)]
+        if spec.mag_field_ned_nT is not None:
+            parts.append(Magnetometer(spec.mag_field_ned_nT, spec.mag_sigma_nT, spec.C_body_from_ned))
+        return cls(parts, spec.n_states)
 
     def part(self, name: str):
         return next((p for p in self.parts if p.name == name), None)

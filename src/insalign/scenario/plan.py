@@ -28,7 +28,7 @@ from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
 from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
 from insalign.physics.error_model import second_order_moments, system_matrix
 from insalign.physics.geomag import geomagnetic_field
-from insalign.physics.imu import ImuSite
+from insalign.physics.imu import ImuSite, ImuTruth
 from insalign.physics.imu_spec import (
     GAUSS_MARKOV_MODELS,
     SensorSpec,
@@ -37,6 +37,7 @@ from insalign.physics.imu_spec import (
     process_noise,
     spec_from_config,
 )
+from insalign.physics.measurements import AidingSpec
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
@@ -114,6 +115,29 @@ class Plan:
         return ImuSite(self.imu_dt_s, self.C_body_from_ned, self.gravity_ned, self.earth_rate_ned_rps,
                        np.concatenate([self.gyro_noise_rps, self.accel_noise_mps2]), self.motion, before,
                        self.base_motion, np.array([a.roll_deg, a.pitch_deg, a.yaw_deg]) * units.DEG)
+
+    @property
+    def imu_truth(self) -> ImuTruth:
+        """The true constant sensor errors and their draws (:class:`insalign.physics.imu.ImuTruth`)."""
+        return ImuTruth(self.accel_bias_body, self.gyro_drift_body, self.truth_mode == "drawn",
+                        self.accel_bias_sigma, self.gyro_drift_sigma)
+
+    @property
+    def aiding_spec(self) -> AidingSpec:
+        """What the aiding measurements need of this plan (:class:`insalign.physics.measurements.AidingSpec`;
+        :meth:`insalign.physics.measurements.Aiding.of` builds them)."""
+        bm, yaw = self.base_motion, self.scenario.attitude.yaw_deg * np.pi / 180.0
+        return AidingSpec(
+            velocity_sigma_mps=self.velocity_sigma_mps,
+            earth_rate_ned_rps=self.earth_rate_ned_rps,
+            C_body_from_ned=self.C_body_from_ned,
+            n_states=self.layout.n,
+            velocity_noise_mps=self.velocity_noise_mps,
+            lever_arm_m=np.asarray(self.scenario.motion.lever_arm_m, float),
+            centre_velocity_var_mps2=None if bm is None else bm.centre_velocity_variance(yaw, peak=True),
+            mag_field_ned_nT=self.mag_field_ned_nT if self.magnetometer else None,
+            mag_sigma_nT=self.mag_sigma_nT,
+        )
 
     @property
     def moving(self) -> bool:
