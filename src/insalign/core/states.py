@@ -20,31 +20,39 @@ from insalign.core import units
 
 @dataclass(frozen=True)
 class StateGroup:
-    """Three components of one physical error, resolved in one frame."""
+    """The components of one physical error, resolved in one frame: three for a vector (a bias
+    per axis), one for a scalar (a declination error), or any other count (the six off-diagonal
+    terms of a gyro triad's misalignment matrix)."""
 
     name: str                      #: key used in files, JSON and file names: ``accel_bias``
     title: str                     #: human title: ``accelerometer bias``
     symbol: str                    #: Unicode symbol for tables: ``∇``
     tex: str                       #: matplotlib mathtext symbol: ``\nabla``, braced if it has a subscript
     state_prefix: str              #: ``bias`` → state names ``bias_x`` …
-    axes: tuple[str, str, str]     #: component names: ``("N", "E", "D")`` or ``("x", "y", "z")``
+    axes: tuple[str, ...]          #: component names: ``("N", "E", "D")``, ``("x", "y", "z")``, ``("",)`` for a scalar
     frame: str                     #: ``NED`` (computed navigation frame) or ``body``
     si_unit: str                   #: unit of the numbers in every array: ``m/s^2``
     display_unit: str              #: unit shown to engineers: ``mg``
     display_factor: float          #: SI × factor = display value
 
     @property
+    def size(self) -> int:
+        """Number of states (components) of the group."""
+        return len(self.axes)
+
+    @property
     def names(self) -> tuple[str, ...]:
-        return tuple(f"{self.state_prefix}_{a}" for a in self.axes)
+        """State names: ``bias_x`` …; a scalar group's (one unnamed axis) is its prefix."""
+        return tuple(f"{self.state_prefix}_{a}" if a else self.state_prefix for a in self.axes)
 
     @property
     def labels(self) -> tuple[str, ...]:
         """Unicode labels of the components: ``∇_x`` …"""
-        return tuple(f"{self.symbol}_{a}" for a in self.axes)
+        return tuple(f"{self.symbol}_{a}" if a else self.symbol for a in self.axes)
 
     @property
     def tex_labels(self) -> tuple[str, ...]:
-        return tuple(f"${self.tex}_{{{a}}}$" for a in self.axes)
+        return tuple(f"${self.tex}_{{{a}}}$" if a else f"${self.tex}$" for a in self.axes)
 
 
 VELOCITY = StateGroup("velocity", "velocity error", "ΔV", r"\Delta V", "dV", ("N", "E", "D"), "NED",
@@ -92,7 +100,16 @@ class StateLayout:
     @property
     def n(self) -> int:
         """Number of states."""
-        return 3 * len(self.groups)
+        return sum(g.size for g in self.groups)
+
+    @property
+    def starts(self) -> tuple[int, ...]:
+        """First state index of each group, in order."""
+        out, k = [], 0
+        for g in self.groups:
+            out.append(k)
+            k += g.size
+        return tuple(out)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -107,22 +124,25 @@ class StateLayout:
         return tuple(lab for g in self.groups for lab in g.tex_labels)
 
     def slice(self, group: str | StateGroup) -> slice:
-        """Slice of a group's three states in the state vector."""
+        """Slice of a group's states in the state vector."""
         name = group if isinstance(group, str) else group.name
-        for i, g in enumerate(self.groups):
+        for start, g in zip(self.starts, self.groups, strict=True):
             if g.name == name:
-                return slice(3 * i, 3 * i + 3)
+                return slice(start, start + g.size)
         raise KeyError(f"no state group {name!r} in this layout")
 
     def group(self, name: str) -> StateGroup:
-        return self.groups[self.slice(name).start // 3]
+        for g in self.groups:
+            if g.name == name:
+                return g
+        raise KeyError(f"no state group {name!r} in this layout")
 
     def group_of(self, state: int | str) -> StateGroup:
         """The group a state (index or name) belongs to."""
         i = self.names.index(state) if isinstance(state, str) else int(state)
         if not 0 <= i < self.n:
             raise IndexError(state)
-        return self.groups[i // 3]
+        return next(g for start, g in zip(self.starts, self.groups, strict=True) if start <= i < start + g.size)
 
     def index(self, name: str) -> int:
         return self.names.index(name)
@@ -136,7 +156,7 @@ class StateLayout:
         """SI → display factor of every state, (n,) array."""
         import numpy as np
 
-        return np.repeat([g.display_factor for g in self.groups], 3)
+        return np.repeat([g.display_factor for g in self.groups], [g.size for g in self.groups])
 
     def has(self, group: str | StateGroup) -> bool:
         name = group if isinstance(group, str) else group.name
@@ -159,7 +179,7 @@ class StateLayout:
     @property
     def n_calibration(self) -> int:
         """Length of the EKF's calibration vector: 6, or 12 with the scale factors."""
-        return 3 * len(self.calibration_groups)
+        return sum(g.size for g in self.calibration_groups)
 
     @property
     def gauss_markov(self) -> slice:
@@ -202,13 +222,13 @@ def layout_for(second_order: bool = False, scale_factors: bool = False, instabil
 def layout_from_names(state_names) -> StateLayout:
     """The layout whose state names are these (a results file's ``state_names``)."""
     names = tuple(n.decode() if isinstance(n, bytes) else str(n) for n in state_names)
-    by_prefix = {g.names: g for g in GROUPS.values()}
-    groups = []
-    for i in range(0, len(names), 3):
-        g = by_prefix.get(names[i:i + 3])
-        if g is None or len(names) % 3:
+    groups, i = [], 0
+    while i < len(names):      # state names are unique across groups: the group is the one that matches here
+        g = next((g for g in GROUPS.values() if names[i:i + g.size] == g.names), None)
+        if g is None:
             raise KeyError(f"state names {names} are not a sequence of known state groups")
         groups.append(g)
+        i += g.size
     return StateLayout(tuple(groups))
 
 #: The 12-state core (every layout starts with it; a layout's own size N reaches the kernels as a

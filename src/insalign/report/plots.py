@@ -205,9 +205,10 @@ def _envelope_figure(env: dict, group: str, sl: slice, yscale: str, layout):
     t, t_label = time_axis(env["time_s"])
     prior, post = env["prior"][:, sl], env["post"][:, sl]
     unit, k = display_unit(group, float(np.nanmax(prior)), layout)
-    fig = new_figure(7.0)
-    axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.9,
-                                                        "bottom": 0.14, "hspace": 0.14})
+    rows = sl.stop - sl.start
+    fig = new_figure(_panels_height(7.0, rows))
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.9,
+                                                                          "bottom": 0.14, "hspace": 0.14})[:, 0]
     for j, ax in enumerate(axes):
         i = sl.start + j
         hq = ax.plot(t, 3 * post[:, j] * k, t, -3 * post[:, j] * k, color=COLORS["post"], lw=1.0)
@@ -245,14 +246,15 @@ def group_figure(an: Analysis, group: str, sl: slice, runs: np.ndarray | None, y
 
     profile = profile_angles_deg(an)
     if profile is None:
-        fig = new_figure(7.6)
-        axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.125, "right": 0.975, "top": 0.905,
-                                                            "bottom": 0.2, "hspace": 0.14})
+        fig = new_figure(_panels_height(7.6, sl.stop - sl.start))
+        axes = fig.subplots(sl.stop - sl.start, 1, sharex=True, squeeze=False, gridspec_kw={
+            "left": 0.125, "right": 0.975, "top": 0.905, "bottom": 0.2, "hspace": 0.14})[:, 0]
     else:                                      # a turntable profile: the true attitude above the errors
-        fig = new_figure(9.2)
-        top, *axes = fig.subplots(4, 1, sharex=True, gridspec_kw={
+        rows = sl.stop - sl.start
+        fig = new_figure(_panels_height(9.2, rows))
+        top, *axes = fig.subplots(rows + 1, 1, sharex=True, gridspec_kw={
             "left": 0.125, "right": 0.975, "top": 0.92, "bottom": 0.17, "hspace": 0.14,
-            "height_ratios": [0.8, 1, 1, 1]})
+            "height_ratios": [0.8] + [1] * rows})
         for j, (lab, col, ls) in enumerate(zip(("roll", "pitch", "yaw"), ("tab:cyan", "tab:olive", "tab:pink"),
                                                ("-", "--", ":"), strict=True)):
             top.plot(t, profile[:, j], color=col, ls=ls, lw=1.1, label=lab)
@@ -424,7 +426,7 @@ def consistency_figure(an: Analysis):
     y0 = title_in + top_in
     if hidden is not None:
         honest = honest_groups(layout)
-        n_h = 3 * len(honest)
+        n_h = sum(g.size for g in honest)
         panels.append((fig.add_axes(rect(y0 + gap_in, top_in, None)),
                        f"{', '.join(g.symbol for g in honest)} (all but velocity), full-P NEES", hidden, n_h))
         y0 += gap_in + top_in
@@ -493,9 +495,16 @@ def consistency_figure(an: Analysis):
 
 # ============================================================================ comparison figures (report)
 
+def _panels_height(height_in: float, rows: int) -> float:
+    """A figure's height for ``rows`` stacked state panels, given its height for three (a group's
+    usual count: a scalar group gets one panel, the six gyro misalignments six)."""
+    return height_in + 1.8 * (rows - 3)
+
+
 def _state_grid(fig, layout, groups, top: float, bottom: float):
     rows = len(groups)
-    return fig.subplots(rows, 3, sharex=True, squeeze=False, gridspec_kw={
+    cols = max(layout.group(g.name if hasattr(g, "name") else g).size for g in groups)
+    return fig.subplots(rows, cols, sharex=True, squeeze=False, gridspec_kw={
         "left": 0.1, "right": 0.985, "top": top, "bottom": bottom, "hspace": 0.5, "wspace": 0.36})
 
 
@@ -568,7 +577,10 @@ def _sigma_and_error_figure(items, groups, error_of, dashed_label: str, title: s
     handles = []
     for r, g in enumerate(groups):
         sl = layout.slice(g)
-        for c in range(3):
+        for c in range(axes.shape[1]):
+            if c >= sl.stop - sl.start:            # a group with fewer states than the widest one
+                axes[r, c].set_visible(False)
+                continue
             ax, i = axes[r, c], sl.start + c
             big = max(float(np.nanmax(x.moments["sigma_post_mean"][1:, i])) for _, x in items)
             unit, k = display_unit(g.name, big, layout)
@@ -632,9 +644,10 @@ def _estimate_figure(rec: dict, group: str, sl: slice):
         if rec["error_post"] is not None and group != "velocity":
             truth = est[-1] - rec["error_post"][-1, sl]
     unit, k = display_unit(group, float(np.nanmax(np.abs(est) + 3 * sig)), rec["layout"])
-    fig = new_figure(7.0)
-    axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.14, "right": 0.975, "top": 0.9,
-                                                        "bottom": 0.14, "hspace": 0.09})
+    rows = sl.stop - sl.start
+    fig = new_figure(_panels_height(7.0, rows))
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False, gridspec_kw={"left": 0.14, "right": 0.975, "top": 0.9,
+                                                                          "bottom": 0.14, "hspace": 0.09})[:, 0]
     for j, ax in enumerate(axes):
         band = ax.fill_between(t, (est[:, j] - 3 * sig[:, j]) * k, (est[:, j] + 3 * sig[:, j]) * k,
                                color=COLORS["post"], alpha=0.2, lw=0)
