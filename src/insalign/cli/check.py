@@ -20,10 +20,15 @@ def check(config: Annotated[Path, typer.Argument(help="scenario YAML file")],
     """Validate a scenario and print it with every default filled in.
 
     YAML; ``--json``; or one value with ``--key`` (what a Makefile or script asks instead of
-    reading the YAML itself)."""
+    reading the YAML itself). The plan-level rule of an inertial-frame window on a moving base
+    (:func:`insalign.scenario.plan.check_coarse_window`) is checked too."""
     import json
 
     scenario = scenario_option(config, list(set_))
+    if scenario.ins.alignment == "inertial_frame" and scenario.motion.base_moves:
+        from insalign.scenario.plan import check_coarse_window  # the plan-level rule: the motion's physics
+
+        check_coarse_window(scenario)
     if key is not None:
         from insalign.scenario.config import resolved_value
 

@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-from insalign.core.rotations import C_from_rotvec, rotvec_from_C, skew
+from insalign.core.rotations import C_from_rotvec, C_ned_from_body_euler, rotvec_from_C, skew
 
 #: Spacing of the vectors Wahba's problem is solved on, s.
 VECTOR_SPACING_S = 1.0
@@ -102,6 +102,28 @@ def _body_integrals(dtheta: np.ndarray, dv: np.ndarray, T: float, every: int):
     return C, np.stack(out, axis=1)
 
 
+def _vector_points(n: int, imu_dt_s: float):
+    """Samples between the vectors and the vectors' times τ_k (K,), s, for a window of n samples."""
+    T = float(imu_dt_s)
+    every = max(1, int(round(VECTOR_SPACING_S / T)))
+    if n < 3 * every:
+        every = max(1, n // 3)
+    K = n // every
+    return every, (np.arange(1, K + 1) * every) * T
+
+
+def _gravity_sequence(tau: np.ndarray, gravity_ned, earth_rate_ned):
+    """The i0 side before projection: ``∫∫ C_n^i0 (−g_NED)`` integrated :data:`EXTRA_INTEGRATIONS`
+    times more (K, 3), and the orthonormal basis Q (K, 2 + EXTRA) of the base's initial-state
+    polynomials on the time index."""
+    _, _, R2 = earth_rotation_integrals(earth_rate_ned, tau)
+    Wi = R2 @ (-np.asarray(gravity_ned, float))                    # (K, 3) in i0
+    for _ in range(EXTRA_INTEGRATIONS):
+        Wi = _cumulative(Wi[None], tau)[0]
+    Q, _ = np.linalg.qr(np.stack([(tau / tau[-1]) ** k for k in range(2 + EXTRA_INTEGRATIONS)], axis=1))
+    return Wi, Q
+
+
 def inertial_frame_alignment(dtheta: np.ndarray, dv: np.ndarray, imu_dt_s: float, gravity_ned: np.ndarray,
                              earth_rate_ned: np.ndarray) -> np.ndarray:
     """``C_ned_from_body`` (B, 3, 3) at the END of a window of increments (B, n, 3) each (rad, m/s).
@@ -112,19 +134,12 @@ def inertial_frame_alignment(dtheta: np.ndarray, dv: np.ndarray, imu_dt_s: float
     dv = np.asarray(dv, float)
     n = dtheta.shape[-2]
     T = float(imu_dt_s)
-    every = max(1, int(round(VECTOR_SPACING_S / T)))
-    if n < 3 * every:
-        every = max(1, n // 3)
+    every, tau = _vector_points(n, T)
     C_end, Wb = _body_integrals(dtheta, dv, T, every)
-    K = Wb.shape[1]
-    tau = (np.arange(1, K + 1) * every) * T
-    _, _, R2 = earth_rotation_integrals(earth_rate_ned, tau)
-    Wi = R2 @ (-np.asarray(gravity_ned, float))                    # (K, 3) in i0
+    Wi, Q = _gravity_sequence(tau, gravity_ned, earth_rate_ned)
     for _ in range(EXTRA_INTEGRATIONS):
-        Wi = _cumulative(Wi[None], tau)[0]
         Wb = _cumulative(Wb, tau)
     # project out the polynomials of the base's initial state on the time index
-    Q, _ = np.linalg.qr(np.stack([(tau / tau[-1]) ** k for k in range(2 + EXTRA_INTEGRATIONS)], axis=1))
     Pb = Wb - np.einsum("kq,bqc->bkc", Q, np.einsum("kq,bkc->bqc", Q, Wb))
     Pi = Wi - Q @ (Q.T @ Wi)
     M = np.einsum("kc,bkd->bcd", Pi, Pb)                           # Σ a_k b_kᵀ (a in i0, b in b0)
@@ -220,3 +235,131 @@ def noise_covariance(N_f: np.ndarray, N_w: np.ndarray, accel_noise_var, gyro_noi
 def window_heading_floor(drift_east_rps: float, latitude_rad: float, earth_rate_rps: float) -> float:
     """ε_E/(Ω cos λ), rad: the heading a constant east drift leaves (TRIAD's and this method's)."""
     return drift_east_rps / (earth_rate_rps * math.cos(latitude_rad))
+
+
+# --- the base's motion left in the window (issue 34) -------------------------------------------------
+# Integrated twice, the specific force in i0 is gravity's sequence plus the IMU's own displacement
+# there, C_n^i0(τ) p(τ), less its initial position and velocity (the polynomials projected out). A
+# bounded oscillation of p survives the projection, attenuated by the two further integrations: it
+# is the sway's part of the error, which no sensor model holds. To first order in it, Wahba's
+# solution turns by θ = A⁻¹ Σ_k δ'_k × a_k (a_k the projected gravity vectors, δ'_k the projected
+# perturbation, A = Σ |a_k|² I − a_k a_kᵀ), so each vector's displacement maps to ψ by a 3×3 matrix.
+
+#: The largest σ of ψ (any axis) the motion's residual may leave, rad: 3σ within 2°, the bound beyond
+#: which ``align process`` calls the LKF's misalignment outside its small-angle model (and the
+#: first-order map below stays within a few per cent of the Monte Carlo there, tests).
+MOTION_SIGMA_LIMIT_RAD = math.radians(2.0) / 3.0
+
+
+def _cumulative_transpose(z: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """The transpose of :func:`_cumulative`'s linear map applied to z (K, 3): ``(Sᵀz)_j =
+    ½ dt_j R_j + ½ dt_{j+1} R_{j+1}`` with R the reverse cumulative sum of z."""
+    dt = np.diff(np.concatenate([[0.0], tau]))
+    R = np.cumsum(z[::-1], axis=0)[::-1]
+    out = 0.5 * dt[:, None] * R
+    out[:-1] += 0.5 * dt[1:, None] * R[1:]
+    return out
+
+
+def displacement_map(n_window: int, imu_dt_s: float, gravity_ned, earth_rate_ned):
+    """The first-order map from the IMU's displacement over the window to the coarse error.
+
+    Returns ``tau`` (K,), s, the vector times, and ``V`` (K, 3, 3): a displacement ``p(τ_k)`` of
+    the IMU (m, NED at the site, the window's start τ = 0) changes the alignment's ψ at the window's
+    end (rad, NED) by ``Σ_k V_k p(τ_k)`` (position and velocity at τ = 0 and the Earth's turn of
+    the frame included; their polynomials in τ leave ψ unchanged)."""
+    _, tau = _vector_points(int(n_window), imu_dt_s)
+    Wi, Q = _gravity_sequence(tau, gravity_ned, earth_rate_ned)
+    a = Wi - Q @ (Q.T @ Wi)                                        # projected gravity vectors (K, 3)
+    h = a
+    for _ in range(EXTRA_INTEGRATIONS):                            # Gᵀ a, G = P S S (P a = a)
+        h = _cumulative_transpose(h, tau)
+    A = np.einsum("kc,kc->", a, a) * np.eye(3) - a.T @ a
+    E, _, _ = earth_rotation_integrals(earth_rate_ned, tau)       # C_n^i0 at each τ_k
+    E_end, _, _ = earth_rotation_integrals(earth_rate_ned, int(n_window) * float(imu_dt_s))
+    # θ = A⁻¹ Σ δ_k × h_k, δ_k = E_k p_k;  ψ = −E_endᵀ θ = E_endᵀ A⁻¹ Σ [h_k×] E_k p_k
+    V = E_end.T @ np.linalg.solve(A, skew(h)) @ E
+    return tau, V
+
+
+def sinusoid_response(V: np.ndarray, tau: np.ndarray, direction_ned, rate_rps) -> np.ndarray:
+    """ψ (rad, NED; (..., 2, 3): the sine and cosine part) of a displacement ``u sin(ω τ + φ)``
+    = ``u (cos φ sin ωτ + sin φ cos ωτ)`` along ``direction_ned`` u (3,), m, at the angular
+    frequencies ``rate_rps`` (...,), rad/s; from :func:`displacement_map`'s V, tau."""
+    v = V @ np.asarray(direction_ned, float)                      # (K, 3)
+    arg = np.asarray(rate_rps, float)[..., None] * tau             # (..., K)
+    return np.stack([np.sin(arg) @ v, np.cos(arg) @ v], axis=-2)
+
+
+def _random_rate_covariance(v: np.ndarray, tau: np.ndarray, w_lo: float, w_hi: float) -> np.ndarray:
+    """``E_ω[(ψ_s ψ_sᵀ + ψ_c ψ_cᵀ)/ω²]`` (3, 3) for ω uniform in [w_lo, w_hi], of a displacement
+    whose per-vector response is v (K, 3): ``ψ_sψ_sᵀ + ψ_cψ_cᵀ = Σ_kl cos(ω(τ_k − τ_l)) v_k v_lᵀ``,
+    and ``∫ cos(Δω)/ω² dω = −cos(Δω)/ω − Δ Si(Δω)`` in closed form per lag."""
+    from scipy.special import sici                                # only with rocking
+
+    K = len(tau)
+    dtau = tau[1] - tau[0] if K > 1 else tau[0]
+    lag = np.arange(K) * dtau
+
+    def F(w):
+        return -np.cos(lag * w) / w - lag * sici(lag * w)[0]
+
+    g = (F(w_hi) - F(w_lo)) / (w_hi - w_lo)                        # E[cos(ω Δ)/ω²] per lag
+    # Σ_kl g(|k−l|) v_k v_lᵀ by the lagged products (FFT: O(K log K))
+    m = 1 << int(math.ceil(math.log2(2 * K)))
+    Fv = np.fft.rfft(v, m, axis=0)                                 # (m/2+1, 3)
+    cross = np.fft.irfft(Fv[:, :, None] * np.conj(Fv[:, None, :]), m, axis=0)[:K]   # c_d = Σ_k v_{k+d} v_kᵀ
+    out = g[0] * cross[0] + np.einsum("d,dij->ij", g[1:], cross[1:] + np.swapaxes(cross[1:], -1, -2))
+    return 0.5 * (out + out.T)
+
+
+def motion_covariance(spec, euler_mean_rad, n_window: int, imu_dt_s: float, gravity_ned,
+                      earth_rate_ned) -> np.ndarray:
+    """P_ψψ (3, 3), rad², of the base's motion left in an inertial-frame window, over the runs.
+
+    Parameters
+    ----------
+    spec : insalign.physics.base_motion.BaseMotionSpec
+        The sway (each sinusoid's phase uniform: its mean square over the phase, also for
+        ``phase: zero``, whose one phase is a draw the user does not know on a real base) and the
+        rocking (each component's frequency and phase drawn as :meth:`BaseMotionSpec.draw` does).
+    euler_mean_rad : array_like, shape (3,)
+        The mean roll, pitch, yaw the base sways about, rad.
+    n_window : int
+        Samples in the window; ``imu_dt_s`` their period, s.
+    gravity_ned, earth_rate_ned : array_like, shape (3,)
+        g_NED, m/s², and Ω_NED, rad/s, at the site.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        The covariance of ψ (NED, rad) at the window's end, to first order in the displacement
+        and in the attitude's excursion (the lever arm's ``C(e(τ)) r`` by ``∂C/∂e_i r``).
+    """
+    from insalign.physics.base_motion import DISTURBANCE_LOW     # physics: the motion's own constants
+
+    tau, V = displacement_map(n_window, imu_dt_s, gravity_ned, earth_rate_ned)
+    e0 = np.asarray(euler_mean_rad, float)
+    c, s = math.cos(e0[2]), math.sin(e0[2])
+    C_level = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    r = np.asarray(spec.lever_arm_m, float)
+    h = 1e-6                                                       # rad: central difference of C(e)
+    lever_dir = []
+    for i in range(3):
+        dp, dm = e0.copy(), e0.copy()
+        dp[i] += h
+        dm[i] -= h
+        lever_dir.append((C_ned_from_body_euler(*dp) - C_ned_from_body_euler(*dm)) @ r / (2 * h))
+    P = np.zeros((3, 3))
+    parts = [(C_level[:, i], spec.linear_amplitude_m[i], spec.linear_rate_rps[i]) for i in range(3)]
+    parts += [(lever_dir[i], spec.angle_amplitude_rad[i], spec.angle_rate_rps[i]) for i in range(3)]
+    for u, amp, rate in parts:
+        if amp > 0 and rate > 0 and np.any(u):
+            psi = sinusoid_response(V, tau, u, rate)               # (2, 3)
+            P += 0.5 * amp ** 2 * psi.T @ psi
+    if spec.disturbance_rate_rps > 0 and np.any(r):
+        w_hi = 2 * math.pi * spec.disturbance_bandwidth_hz
+        for i in range(3):
+            P += spec.disturbance_rate_rps ** 2 * _random_rate_covariance(V @ lever_dir[i], tau,
+                                                                           DISTURBANCE_LOW * w_hi, w_hi)
+    return 0.5 * (P + P.T)

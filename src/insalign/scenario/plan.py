@@ -24,7 +24,7 @@ from insalign.core.states import (
     layout_for,
 )
 from insalign.physics import inertial_frame
-from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
+from insalign.physics.base_motion import DISTURBANCE_LOW, BaseMotionSpec, nominal_motion
 from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
 from insalign.physics.error_model import second_order_moments, system_matrix
 from insalign.physics.geomag import geomagnetic_field
@@ -41,7 +41,10 @@ from insalign.physics.measurements import AidingSpec
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
-from insalign.scenario.config import Scenario
+from insalign.scenario.config import ConfigError, Scenario
+
+#: The longest coarse window a scenario may give (``ins.coarse_window_s``), s.
+MAX_WINDOW_S = 3600.0
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -243,13 +246,16 @@ class Plan:
         return 6 if self.magnetometer else 3
 
 
-def make_plan(scenario: Scenario) -> Plan:
+def make_plan(scenario: Scenario, *, check_window: bool = True) -> Plan:
     """Derive the SI plan from a validated scenario (geomagnetic model evaluated here).
 
     Parameters
     ----------
     scenario : Scenario
         A validated scenario (:func:`insalign.load_scenario`).
+    check_window : bool
+        Refuse an inertial-frame window too short for the base's motion
+        (:func:`check_coarse_window`); off only for diagnostics that show what such a window does.
 
     Returns
     -------
@@ -257,6 +263,8 @@ def make_plan(scenario: Scenario) -> Plan:
         Everything the engine needs in SI units (rad, m/s, s; NED navigation frame, body axes
         forward-right-down): site, truth, sensor and filter specification, aiding, run sizes."""
     s = scenario
+    if check_window:
+        check_coarse_window(s)
     lat = s.site.latitude_deg * units.DEG
     C_nb = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
                                  s.attitude.yaw_deg * units.DEG)
@@ -340,6 +348,70 @@ def base_motion_spec(s: Scenario) -> BaseMotionSpec | None:
                           np.asarray(m.lever_arm_m, float),
                           0.0 if di is None else di.angular_rate_dps * units.DEG,
                           0.5 if di is None else di.bandwidth_hz, window)
+
+
+def coarse_motion_covariance(s: Scenario, window_s: float | None = None) -> np.ndarray | None:
+    """P_ψψ (3, 3), rad², the base's motion leaves in the inertial-frame alignment over
+    ``window_s`` (default ``ins.coarse_window_s``) at the mean attitude
+    (:func:`insalign.physics.inertial_frame.motion_covariance`); None on a still base or with
+    another alignment."""
+    bm = base_motion_spec(s)
+    if bm is None or s.ins.alignment != "inertial_frame":
+        return None
+    n = coarse_window_samples(s) if window_s is None else int(round(window_s * s.imu.rate_hz))
+    lat = s.site.latitude_deg * units.DEG
+    euler = np.array([s.attitude.roll_deg, s.attitude.pitch_deg, s.attitude.yaw_deg]) * units.DEG
+    return inertial_frame.motion_covariance(bm, euler, n, 1.0 / s.imu.rate_hz, earth.gravity_ned(lat, s.site.height_m),
+                                            earth.earth_rate_ned(lat))
+
+
+def shortest_motion_window_s(s: Scenario) -> float:
+    """The shortest whole-second inertial-frame window, at least ``ins.coarse_window_s``, from
+    which the motion's σ (every axis) stays within
+    :data:`insalign.physics.inertial_frame.MOTION_SIGMA_LIMIT_RAD` for one longest period of the
+    motion (the σ ripples with the window by the motion's periods), s; searched in steps of 1 s or
+    1 % of the window, whichever is longer. :data:`MAX_WINDOW_S` when no window up to it will do."""
+    bm = base_motion_spec(s)
+    periods = [2 * np.pi / w for w in (*bm.angle_rate_rps, *bm.linear_rate_rps) if w > 0]
+    if bm.disturbance_rate_rps > 0:
+        periods.append(1.0 / (DISTURBANCE_LOW * bm.disturbance_bandwidth_hz))
+    span = max(periods, default=1.0)
+    limit = inertial_frame.MOTION_SIGMA_LIMIT_RAD
+    w = float(np.ceil(s.ins.coarse_window_s))
+    start = None
+    while w < MAX_WINDOW_S:
+        if np.sqrt(np.max(np.diag(coarse_motion_covariance(s, w)))) <= limit:
+            start = w if start is None else start
+            if w - start >= span:
+                return start
+        else:
+            start = None
+        w += max(1.0, float(np.floor(0.01 * w)))
+    return MAX_WINDOW_S if start is None else start
+
+
+def check_coarse_window(s: Scenario) -> None:
+    """Refuse an inertial-frame window whose residual of the base's motion puts the coarse error
+    beyond the fine alignment's small-angle model: the motion's σ of ψ must stay within
+    :data:`insalign.physics.inertial_frame.MOTION_SIGMA_LIMIT_RAD` (3σ within 2°); raises
+    :class:`~insalign.scenario.config.ConfigError` naming ``ins.coarse_window_s``, its value and the
+    shortest window the motion allows."""
+    P = coarse_motion_covariance(s)
+    if P is None:
+        return
+    sigma = np.sqrt(np.diag(P))
+    limit = inertial_frame.MOTION_SIGMA_LIMIT_RAD
+    if np.max(sigma) <= limit:
+        return
+    axis = int(np.argmax(sigma))
+    least = shortest_motion_window_s(s)
+    allowed = (f"the shortest window this motion allows is {least:g} s" if least < MAX_WINDOW_S
+               else f"no window up to {MAX_WINDOW_S:g} s is long enough for it")
+    raise ConfigError(f"ins.coarse_window_s: {s.ins.coarse_window_s:g} s is too short for the base's motion: what "
+                      f"the window does not average out leaves the inertial-frame alignment a "
+                      f"{('north tilt ψ_N', 'east tilt ψ_E', 'heading ψ_D')[axis]} σ of {np.degrees(sigma[axis]):.3g}° (at most "
+                      f"{np.degrees(limit):.3g}°, 3σ within the fine alignment's {np.degrees(3 * limit):.3g}° "
+                      f"small-angle model); {allowed}")
 
 
 def coarse_window_samples(s: Scenario) -> int:
@@ -509,7 +581,8 @@ def _inertial_frame_map(s: Scenario, J_f, J_w, gyro_noise, accel_noise):
     attitude(s): plus the difference the two maps have at the scenario's nominal attitude (the
     drift integrated over the window; the first-order maps of the constants otherwise agree,
     tests/test_inertial_frame.py), and the window noise's P_ψψ evaluated there (the attitude
-    enters it only through the axis mapping, a second-order effect for a coarse error of < 1°)."""
+    enters it only through the axis mapping, a second-order effect for a coarse error of < 1°), with
+    the base's motion left in the window on a moving base (:func:`coarse_motion_covariance`)."""
     lat = s.site.latitude_deg * units.DEG
     g_ned, w_ned = earth.gravity_ned(lat, s.site.height_m), earth.earth_rate_ned(lat)
     C0 = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
@@ -518,6 +591,9 @@ def _inertial_frame_map(s: Scenario, J_f, J_w, gyro_noise, accel_noise):
                                                            g_ned, w_ned)
     Tf0, Tw0 = error_jacobians(C0, g_ned, w_ned)
     noise = inertial_frame.noise_covariance(N_f, N_w, accel_noise ** 2, gyro_noise ** 2)
+    motion = coarse_motion_covariance(s)           # the sway's residual: independent of the sensor errors
+    if motion is not None:
+        noise = noise + motion
     return J_f + (Jf0 - Tf0), J_w + (Jw0 - Tw0), noise
 
 
