@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from insalign.core.seeds import run_streams
+from insalign.core.states import PSI
 from insalign.physics.error_model import misalignment
 from insalign.physics.imu import make_simulator
 from insalign.physics.inertial_frame import inertial_frame_alignment
@@ -42,12 +43,15 @@ class CoarseComparison:
                                                           "inertial_heading_rad")}}
 
 
-def _errors(scenario: Scenario, alignment: str, window_s: float, runs: int) -> np.ndarray:
+def _run_coarse(scenario: Scenario, alignment: str, window_s: float, runs: int, p0_from: str = "diagonal"):
+    """The misalignment ψ (runs, 3), rad NED, of ``alignment`` over ``window_s`` on the scenario's
+    first ``runs`` runs, and the plan it ran (``filter.p0.from: p0_from``; the window is checked
+    against the motion only for the error model, :func:`insalign.scenario.plan.check_coarse_window`)."""
     base = scenario.model_dump(mode="json", by_alias=True)
     key = "ins.coarse_window_s" if alignment == "inertial_frame" else "ins.triad_window_s"
     over = {"ins.alignment": alignment, key: window_s, "duration_s": 1.0 / scenario.ins.output_rate_hz,
-            "filter.p0.from": "diagonal"}
-    plan = make_plan(scenario_from_dict(base, over, source="coarse comparison"))
+            "filter.p0.from": p0_from}
+    plan = make_plan(scenario_from_dict(base, over, source="coarse comparison"), check_window=p0_from != "diagonal")
     streams = [run_streams(plan.scenario.monte_carlo.seed, r) for r in range(runs)]
     imu = make_simulator(plan.imu_site, plan.imu_truth, plan.sensor_spec, streams, total_samples=plan.n_coarse)
     a, f = imu.increments(plan.n_coarse)
@@ -55,7 +59,39 @@ def _errors(scenario: Scenario, alignment: str, window_s: float, runs: int) -> n
     C = align(a, f, plan.imu_dt_s, plan.gravity_ned, plan.earth_rate_ned_rps)
     moving = imu.true_motion(np.zeros(1))
     q_true = plan.q_ned_from_body if moving is None else moving[0][:, 0]
-    return misalignment(C, q_true)
+    return misalignment(C, q_true), plan
+
+
+def _errors(scenario: Scenario, alignment: str, window_s: float, runs: int) -> np.ndarray:
+    return _run_coarse(scenario, alignment, window_s, runs)[0]
+
+
+def inertial_frame_errors(scenario: Scenario, window_s: float, runs: int) -> tuple[np.ndarray, np.ndarray]:
+    """The inertial-frame alignment's ψ over ``window_s`` and what its error model holds.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A validated scenario (its motion, sensor and site; the alignment is set to ``inertial_frame``).
+    window_s : float
+        The window, s (``ins.coarse_window_s``).
+    runs : int
+        The scenario's first runs, each from its own seed streams.
+
+    Returns
+    -------
+    psi : ndarray, shape (runs, 3)
+        The misalignment at the window's end against each run's true attitude there, rad, NED.
+    P_psi : ndarray, shape (3, 3)
+        P(0)_ψψ of ``filter.p0.from: coarse`` (sensor errors, window noise and the base's motion), rad².
+
+    Raises
+    ------
+    insalign.scenario.config.ConfigError
+        The window is too short for the motion (:func:`insalign.scenario.plan.check_coarse_window`).
+    """
+    psi, plan = _run_coarse(scenario, "inertial_frame", float(window_s), int(runs), p0_from="coarse")
+    return psi, plan.P0[PSI, PSI]
 
 
 def compare_coarse(scenario: Scenario, runs: int = 20, windows_s=WINDOWS_S) -> CoarseComparison:

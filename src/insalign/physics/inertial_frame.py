@@ -40,6 +40,7 @@ import math
 import numpy as np
 
 from insalign.core.rotations import C_from_rotvec, C_ned_from_body_euler, rotvec_from_C, skew
+from insalign.physics.base_motion import DISTURBANCE_LOW
 
 #: Spacing of the vectors Wahba's problem is solved on, s.
 VECTOR_SPACING_S = 1.0
@@ -313,6 +314,35 @@ def _random_rate_covariance(v: np.ndarray, tau: np.ndarray, w_lo: float, w_hi: f
     return 0.5 * (out + out.T)
 
 
+def lever_arm_directions(euler_mean_rad, lever_arm_m) -> np.ndarray:
+    """``∂(C(e) r)/∂e_i`` (3, 3; column i for roll, pitch, yaw), m/rad, NED, at the mean Euler angles
+    e (rad): the IMU's displacement per radian of each angle's excursion (central differences)."""
+    e0 = np.asarray(euler_mean_rad, float)
+    r = np.asarray(lever_arm_m, float)
+    h = 1e-6                                                       # rad: truncation 1e-13, rounding 1e-10
+    cols = []
+    for i in range(3):
+        dp, dm = e0.copy(), e0.copy()
+        dp[i] += h
+        dm[i] -= h
+        cols.append((C_ned_from_body_euler(*dp) - C_ned_from_body_euler(*dm)) @ r / (2 * h))
+    return np.stack(cols, axis=1)
+
+
+def sway_displacements(spec, euler_mean_rad) -> list[tuple[np.ndarray, float, float]]:
+    """The sway's sinusoids of the IMU's displacement, to first order in the angles: (direction
+    (3,) NED, amplitude m, angular frequency rad/s) for each of the centre's surge, sway, heave
+    (along the level axes at the mean heading) and each angle's lever-arm term
+    (:func:`lever_arm_directions` × the angle's amplitude); phases as the sway's (``a sin(ωτ + φ)``)."""
+    e0 = np.asarray(euler_mean_rad, float)
+    c, s = math.cos(e0[2]), math.sin(e0[2])
+    C_level = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    lever = lever_arm_directions(e0, spec.lever_arm_m)
+    parts = [(C_level[:, i], float(spec.linear_amplitude_m[i]), float(spec.linear_rate_rps[i])) for i in range(3)]
+    parts += [(lever[:, i], float(spec.angle_amplitude_rad[i]), float(spec.angle_rate_rps[i])) for i in range(3)]
+    return [(u, a, w) for u, a, w in parts if a > 0 and w > 0 and np.any(u)]
+
+
 def motion_covariance(spec, euler_mean_rad, n_window: int, imu_dt_s: float, gravity_ned,
                       earth_rate_ned) -> np.ndarray:
     """P_ψψ (3, 3), rad², of the base's motion left in an inertial-frame window, over the runs.
@@ -336,30 +366,16 @@ def motion_covariance(spec, euler_mean_rad, n_window: int, imu_dt_s: float, grav
         The covariance of ψ (NED, rad) at the window's end, to first order in the displacement
         and in the attitude's excursion (the lever arm's ``C(e(τ)) r`` by ``∂C/∂e_i r``).
     """
-    from insalign.physics.base_motion import DISTURBANCE_LOW     # physics: the motion's own constants
-
     tau, V = displacement_map(n_window, imu_dt_s, gravity_ned, earth_rate_ned)
-    e0 = np.asarray(euler_mean_rad, float)
-    c, s = math.cos(e0[2]), math.sin(e0[2])
-    C_level = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    r = np.asarray(spec.lever_arm_m, float)
-    h = 1e-6                                                       # rad: central difference of C(e)
-    lever_dir = []
-    for i in range(3):
-        dp, dm = e0.copy(), e0.copy()
-        dp[i] += h
-        dm[i] -= h
-        lever_dir.append((C_ned_from_body_euler(*dp) - C_ned_from_body_euler(*dm)) @ r / (2 * h))
     P = np.zeros((3, 3))
-    parts = [(C_level[:, i], spec.linear_amplitude_m[i], spec.linear_rate_rps[i]) for i in range(3)]
-    parts += [(lever_dir[i], spec.angle_amplitude_rad[i], spec.angle_rate_rps[i]) for i in range(3)]
-    for u, amp, rate in parts:
-        if amp > 0 and rate > 0 and np.any(u):
-            psi = sinusoid_response(V, tau, u, rate)               # (2, 3)
-            P += 0.5 * amp ** 2 * psi.T @ psi
+    for u, amp, rate in sway_displacements(spec, euler_mean_rad):
+        psi = sinusoid_response(V, tau, u, rate)                   # (2, 3)
+        P += 0.5 * amp ** 2 * psi.T @ psi
+    r = np.asarray(spec.lever_arm_m, float)
     if spec.disturbance_rate_rps > 0 and np.any(r):
+        lever_dir = lever_arm_directions(euler_mean_rad, r)
         w_hi = 2 * math.pi * spec.disturbance_bandwidth_hz
         for i in range(3):
-            P += spec.disturbance_rate_rps ** 2 * _random_rate_covariance(V @ lever_dir[i], tau,
+            P += spec.disturbance_rate_rps ** 2 * _random_rate_covariance(V @ lever_dir[:, i], tau,
                                                                            DISTURBANCE_LOW * w_hi, w_hi)
     return 0.5 * (P + P.T)
