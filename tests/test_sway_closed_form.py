@@ -25,7 +25,6 @@ import numpy as np
 import pytest
 
 from insalign.core.seeds import run_streams
-from insalign.core.units import DEG
 from insalign.physics import base_motion
 from insalign.physics.base_motion import GAUSS_NODES, quadrature_error_bound
 from insalign.physics.imu import make_simulator

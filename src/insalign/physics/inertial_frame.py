@@ -296,7 +296,7 @@ def _random_rate_covariance(v: np.ndarray, tau: np.ndarray, w_lo: float, w_hi: f
     """``E_ω[(ψ_s ψ_sᵀ + ψ_c ψ_cᵀ)/ω²]`` (3, 3) for ω uniform in [w_lo, w_hi], of a displacement
     whose per-vector response is v (K, 3): ``ψ_sψ_sᵀ + ψ_cψ_cᵀ = Σ_kl cos(ω(τ_k − τ_l)) v_k v_lᵀ``,
     and ``∫ cos(Δω)/ω² dω = −cos(Δω)/ω − Δ Si(Δω)`` in closed form per lag."""
-    from scipy.special import sici                                # only with rocking
+    from scipy.special import sici  # only with rocking
 
     K = len(tau)
     dtau = tau[1] - tau[0] if K > 1 else tau[0]

@@ -404,12 +404,13 @@ def check_coarse_window(s: Scenario) -> None:
     if np.max(sigma) <= limit:
         return
     axis = int(np.argmax(sigma))
+    name = ("north tilt ψ_N", "east tilt ψ_E", "heading ψ_D")[axis]
     least = shortest_motion_window_s(s)
     allowed = (f"the shortest window this motion allows is {least:g} s" if least < MAX_WINDOW_S
                else f"no window up to {MAX_WINDOW_S:g} s is long enough for it")
     raise ConfigError(f"ins.coarse_window_s: {s.ins.coarse_window_s:g} s is too short for the base's motion: what "
                       f"the window does not average out leaves the inertial-frame alignment a "
-                      f"{('north tilt ψ_N', 'east tilt ψ_E', 'heading ψ_D')[axis]} σ of {np.degrees(sigma[axis]):.3g}° (at most "
+                      f"{name} σ of {np.degrees(sigma[axis]):.3g}° (at most "
                       f"{np.degrees(limit):.3g}°, 3σ within the fine alignment's {np.degrees(3 * limit):.3g}° "
                       f"small-angle model); {allowed}")
 
