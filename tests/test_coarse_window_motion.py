@@ -32,7 +32,7 @@ from insalign.physics.inertial_frame import (
     sway_displacements,
 )
 from insalign.scenario.config import ConfigError, load_scenario
-from insalign.scenario.plan import check_coarse_window, shortest_motion_window_s
+from insalign.scenario.motion_window import check_coarse_window, shortest_motion_window_s
 
 ROOT = Path(__file__).resolve().parents[1]
 T = 0.01

@@ -46,7 +46,7 @@ class CoarseComparison:
 def _run_coarse(scenario: Scenario, alignment: str, window_s: float, runs: int, p0_from: str = "diagonal"):
     """The misalignment ψ (runs, 3), rad NED, of ``alignment`` over ``window_s`` on the scenario's
     first ``runs`` runs, and the plan it ran (``filter.p0.from: p0_from``; the window is checked
-    against the motion only for the error model, :func:`insalign.scenario.plan.check_coarse_window`)."""
+    against the motion only for the error model, :func:`insalign.scenario.motion_window.check_coarse_window`)."""
     base = scenario.model_dump(mode="json", by_alias=True)
     key = "ins.coarse_window_s" if alignment == "inertial_frame" else "ins.triad_window_s"
     over = {"ins.alignment": alignment, key: window_s, "duration_s": 1.0 / scenario.ins.output_rate_hz,
@@ -88,7 +88,7 @@ def inertial_frame_errors(scenario: Scenario, window_s: float, runs: int) -> tup
     Raises
     ------
     insalign.scenario.config.ConfigError
-        The window is too short for the motion (:func:`insalign.scenario.plan.check_coarse_window`).
+        The window is too short for the motion (:func:`insalign.scenario.motion_window.check_coarse_window`).
     """
     psi, plan = _run_coarse(scenario, "inertial_frame", float(window_s), int(runs), p0_from="coarse")
     return psi, plan.P0[PSI, PSI]

@@ -21,12 +21,12 @@ def check(config: Annotated[Path, typer.Argument(help="scenario YAML file")],
 
     YAML; ``--json``; or one value with ``--key`` (what a Makefile or script asks instead of
     reading the YAML itself). The plan-level rule of an inertial-frame window on a moving base
-    (:func:`insalign.scenario.plan.check_coarse_window`) is checked too."""
+    (:func:`insalign.scenario.motion_window.check_coarse_window`) is checked too."""
     import json
 
     scenario = scenario_option(config, list(set_))
     if scenario.ins.alignment == "inertial_frame" and scenario.motion.base_moves:
-        from insalign.scenario.plan import check_coarse_window  # the plan-level rule: the motion's physics
+        from insalign.scenario.motion_window import check_coarse_window  # the motion's physics: only here
 
         check_coarse_window(scenario)
     if key is not None:

@@ -24,7 +24,7 @@ from insalign.core.states import (
     layout_for,
 )
 from insalign.physics import inertial_frame
-from insalign.physics.base_motion import DISTURBANCE_LOW, BaseMotionSpec, nominal_motion
+from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
 from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
 from insalign.physics.error_model import second_order_moments, system_matrix
 from insalign.physics.geomag import geomagnetic_field
@@ -41,10 +41,15 @@ from insalign.physics.measurements import AidingSpec
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
-from insalign.scenario.config import ConfigError, Scenario
-
-#: The longest coarse window a scenario may give (``ins.coarse_window_s``), s.
-MAX_WINDOW_S = 3600.0
+from insalign.scenario.config import Scenario
+from insalign.scenario.motion_window import (  # noqa: F401  (the plan's names since they began)
+    MAX_WINDOW_S,
+    base_motion_spec,
+    check_coarse_window,
+    coarse_motion_covariance,
+    coarse_window_samples,
+    shortest_motion_window_s,
+)
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -327,100 +332,6 @@ def make_plan(scenario: Scenario, *, check_window: bool = True) -> Plan:
         motion=_motion_profile(s, step_dt),
         base_motion=base_motion_spec(s),
     )
-
-
-def base_motion_spec(s: Scenario) -> BaseMotionSpec | None:
-    """The SI base motion of ``motion.sway`` / ``motion.disturbance`` (None: the base is still)."""
-    m = s.motion
-    if not m.base_moves:
-        return None
-    sw, di = m.sway, m.disturbance
-    zero = np.zeros(3)
-    if sw is not None:
-        amp = np.array([sw.roll_amplitude_deg, sw.pitch_amplitude_deg, sw.yaw_amplitude_deg]) * units.DEG
-        rate = 2 * np.pi / np.array([sw.roll_period_s, sw.pitch_period_s, sw.yaw_period_s])
-        lin, lin_rate = np.asarray(sw.linear_amplitude_m, float), 2 * np.pi / np.asarray(sw.linear_period_s, float)
-    else:
-        amp, rate, lin, lin_rate = zero, zero, zero, zero
-    window = coarse_window_samples(s) / s.imu.rate_hz if s.ins.alignment != "given" else 0.0
-    return BaseMotionSpec(np.where(amp > 0, amp, 0.0), np.where(amp > 0, rate, 0.0), lin,
-                          np.where(lin > 0, lin_rate, 0.0), sw is not None and sw.phase == "random",
-                          np.asarray(m.lever_arm_m, float),
-                          0.0 if di is None else di.angular_rate_dps * units.DEG,
-                          0.5 if di is None else di.bandwidth_hz, window)
-
-
-def coarse_motion_covariance(s: Scenario, window_s: float | None = None) -> np.ndarray | None:
-    """P_ψψ (3, 3), rad², the base's motion leaves in the inertial-frame alignment over
-    ``window_s`` (default ``ins.coarse_window_s``) at the mean attitude
-    (:func:`insalign.physics.inertial_frame.motion_covariance`); None on a still base or with
-    another alignment."""
-    bm = base_motion_spec(s)
-    if bm is None or s.ins.alignment != "inertial_frame":
-        return None
-    n = coarse_window_samples(s) if window_s is None else int(round(window_s * s.imu.rate_hz))
-    lat = s.site.latitude_deg * units.DEG
-    euler = np.array([s.attitude.roll_deg, s.attitude.pitch_deg, s.attitude.yaw_deg]) * units.DEG
-    return inertial_frame.motion_covariance(bm, euler, n, 1.0 / s.imu.rate_hz, earth.gravity_ned(lat, s.site.height_m),
-                                            earth.earth_rate_ned(lat))
-
-
-def shortest_motion_window_s(s: Scenario) -> float:
-    """The shortest whole-second inertial-frame window, at least ``ins.coarse_window_s``, from
-    which the motion's σ (every axis) stays within
-    :data:`insalign.physics.inertial_frame.MOTION_SIGMA_LIMIT_RAD` for one longest period of the
-    motion (the σ ripples with the window by the motion's periods), s; searched in steps of 1 s or
-    1 % of the window, whichever is longer. :data:`MAX_WINDOW_S` when no window up to it will do."""
-    bm = base_motion_spec(s)
-    periods = [2 * np.pi / w for w in (*bm.angle_rate_rps, *bm.linear_rate_rps) if w > 0]
-    if bm.disturbance_rate_rps > 0:
-        periods.append(1.0 / (DISTURBANCE_LOW * bm.disturbance_bandwidth_hz))
-    span = max(periods, default=1.0)
-    limit = inertial_frame.MOTION_SIGMA_LIMIT_RAD
-    w = float(np.ceil(s.ins.coarse_window_s))
-    start = None
-    while w < MAX_WINDOW_S:
-        if np.sqrt(np.max(np.diag(coarse_motion_covariance(s, w)))) <= limit:
-            start = w if start is None else start
-            if w - start >= span:
-                return start
-        else:
-            start = None
-        w += max(1.0, float(np.floor(0.01 * w)))
-    return MAX_WINDOW_S if start is None else start
-
-
-def check_coarse_window(s: Scenario) -> None:
-    """Refuse an inertial-frame window whose residual of the base's motion puts the coarse error
-    beyond the fine alignment's small-angle model: the motion's σ of ψ must stay within
-    :data:`insalign.physics.inertial_frame.MOTION_SIGMA_LIMIT_RAD` (3σ within 2°); raises
-    :class:`~insalign.scenario.config.ConfigError` naming ``ins.coarse_window_s``, its value and the
-    shortest window the motion allows."""
-    P = coarse_motion_covariance(s)
-    if P is None:
-        return
-    sigma = np.sqrt(np.diag(P))
-    limit = inertial_frame.MOTION_SIGMA_LIMIT_RAD
-    if np.max(sigma) <= limit:
-        return
-    axis = int(np.argmax(sigma))
-    name = ("north tilt ψ_N", "east tilt ψ_E", "heading ψ_D")[axis]
-    least = shortest_motion_window_s(s)
-    allowed = (f"the shortest window this motion allows is {least:g} s" if least < MAX_WINDOW_S
-               else f"no window up to {MAX_WINDOW_S:g} s is long enough for it")
-    raise ConfigError(f"ins.coarse_window_s: {s.ins.coarse_window_s:g} s is too short for the base's motion: what "
-                      f"the window does not average out leaves the inertial-frame alignment a "
-                      f"{name} σ of {np.degrees(sigma[axis]):.3g}° (at most "
-                      f"{np.degrees(limit):.3g}°, 3σ within the fine alignment's {np.degrees(3 * limit):.3g}° "
-                      f"small-angle model); {allowed}")
-
-
-def coarse_window_samples(s: Scenario) -> int:
-    """IMU samples in the coarse-alignment window (``ins.triad_window_s``, or ``ins.coarse_window_s``
-    for the inertial frame, at ``imu.rate_hz``): the one place the window's length is computed
-    (the plan's ``n_coarse``, the coarse P(0))."""
-    window = s.ins.coarse_window_s if s.ins.alignment == "inertial_frame" else s.ins.triad_window_s
-    return int(round(window * s.imu.rate_hz))
 
 
 def white_sigmas(s: Scenario, spec: SensorSpec) -> tuple[np.ndarray, np.ndarray]:
