@@ -37,8 +37,9 @@ BASE = {"name": "fuzz", "duration_s": 1.0, "monte_carlo": {"runs": 1, "n_jobs": 
         "ins": {"triad_window_s": 1.0}}
 #: where a key of a section is used: the section's base (merged over BASE)
 CONTEXT = {
+    # TRIAD: an inertial-frame window as short as 8 s is refused for this sway (its residual motion)
     "motion.sway": {"motion": {"sway": {"roll_amplitude_deg": 2.0, "linear_amplitude_m": [0.2, 0.2, 0.1]}},
-                    "ins": {"alignment": "inertial_frame", "coarse_window_s": 8.0},
+                    "ins": {"alignment": "triad"},
                     "filter": {"p0": {"from": "coarse"}}},
     "motion.disturbance": {"motion": {"disturbance": {"angular_rate_dps": 0.05}},
                            "ins": {"alignment": "inertial_frame", "coarse_window_s": 8.0}},
@@ -122,7 +123,11 @@ def _computes_or_refuses(data: dict) -> str:
     except ConfigError as e:
         assert "\n" not in str(e), e
         return "refused"
-    plan = make_plan(s)
+    try:
+        plan = make_plan(s)
+    except ConfigError as e:                    # a plan-level rule (e.g. the window against the motion)
+        assert "\n" not in str(e), e
+        return "refused"
     hist = riccati(plan)
     assert np.all(np.isfinite(hist.sigma_post)), data
     res = run_batch(plan, [0], engine="reference")
