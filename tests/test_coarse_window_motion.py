@@ -22,7 +22,7 @@ from insalign.analysis.coarse_windows import inertial_frame_errors
 from insalign.core import earth
 from insalign.core.rotations import rotvec_from_C
 from insalign.core.units import DEG
-from insalign.physics.base_motion import DISTURBANCE_LOW, BaseMotionSpec
+from insalign.physics.base_motion import DISTURBANCE_COMPONENTS, DISTURBANCE_LOW, BaseMotionSpec
 from insalign.physics.inertial_frame import (
     displacement_map,
     inertial_frame_alignment,
@@ -32,7 +32,12 @@ from insalign.physics.inertial_frame import (
     sway_displacements,
 )
 from insalign.scenario.config import ConfigError, load_scenario
-from insalign.scenario.motion_window import check_coarse_window, shortest_motion_window_s
+from insalign.scenario.motion_window import (
+    base_motion_spec,
+    check_coarse_window,
+    coarse_window_samples,
+    shortest_motion_window_s,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 T = 0.01
@@ -122,20 +127,53 @@ def test_window_too_short_for_the_motion_is_refused(name, window, refused):
         inertial_frame_errors(_scenario(name), window, 1)
 
 
+def _excess_kurtosis(s, P_psi: np.ndarray) -> np.ndarray:
+    """The excess kurtosis (3,) of ψ/σ per axis the model implies: the sensor errors and the noise
+    are Gaussian (no fourth cumulant); each motion component c = A cos(φ + α), φ uniform, adds
+    E c⁴ − 3 (E c²)² = (3/8) E A⁴ − (3/4) (E A²)² (a sway's fixed ω: −(3/8) A⁴, lighter tails than a
+    Gaussian's; the rocking's ω drawn, A ∝ 1/ω: heavier), summed over the independent components."""
+    bm = base_motion_spec(s)
+    e0 = np.array([s.attitude.roll_deg, s.attitude.pitch_deg, s.attitude.yaw_deg]) * DEG
+    lat = s.site.latitude_deg * DEG
+    T = 1.0 / s.imu.rate_hz
+    tau, V = displacement_map(coarse_window_samples(s), T, earth.gravity_ned(lat, s.site.height_m),
+                              earth.earth_rate_ned(lat))
+    k4 = np.zeros(3)
+    for u, a, w in sway_displacements(bm, e0):
+        A2 = a ** 2 * np.sum(sinusoid_response(V, tau, u, w) ** 2, axis=0)
+        k4 += 3 / 8 * A2 ** 2 - 3 / 4 * A2 ** 2
+    if bm.disturbance_rate_rps > 0:
+        K, w_hi = DISTURBANCE_COMPONENTS, 2 * np.pi * bm.disturbance_bandwidth_hz
+        edges = np.linspace(DISTURBANCE_LOW * w_hi, w_hi, 20_001)
+        w = 0.5 * (edges[1:] + edges[:-1])                       # ω uniform: the mean over a fine grid
+        lever = lever_arm_directions(e0, bm.lever_arm_m)
+        for i in range(3):
+            amp2 = 2.0 / K * (bm.disturbance_rate_rps / w) ** 2    # angle amplitude² of one component
+            A2 = amp2[:, None] * np.sum(sinusoid_response(V, tau, lever[:, i], w) ** 2, axis=1)
+            k4 += K * (3 / 8 * np.mean(A2 ** 2, axis=0) - 3 / 4 * np.mean(A2, axis=0) ** 2)
+    return k4 / np.diag(P_psi) ** 2
+
+
 def test_coarse_psi_over_sigma_in_its_chi2_band():
     """Coarse phase only, 20 runs per case, truth (biases 0.1 mg, 0.01 °/h) and phases drawn per run:
-    per window and axis Σ_runs (ψ/σ)² ~ χ²(20) if σ holds (bounded sway terms have lighter tails
-    than a Gaussian's: the band is then on the safe side). Family-wise 1 % over the 18 comparisons.
-    Before, ψ_D at 60 s was 62 σ; at the shortest windows (82 s, 33 s) the motion is 99 % of σ_D²."""
-    lo, hi = chi2.ppf(ALPHA / 2, RUNS), chi2.ppf(1 - ALPHA / 2, RUNS)
+    per window and axis Σ_runs (ψ/σ)² has mean N if σ holds, and variance N (κ − 1) for the kurtosis
+    κ of ψ/σ the model implies (:func:`_excess_kurtosis`; 3 for a Gaussian). The band is that of a
+    scaled χ², c χ²(N/c) with c = (κ − 1)/2 (moments matched), never narrower than the Gaussian's
+    (c ≥ 1: a bounded sway's lighter tails); family-wise 1 % over the 18 comparisons. Before, ψ_D at
+    60 s was 62 σ; at the shortest windows (82 s, 33 s) the motion is 93–99 % of σ_D²; the rocking's
+    random frequencies make its ψ heavy-tailed there (κ ≈ 6)."""
     bad = []
     for name, window, refused in CASES:
         if refused:
             continue
-        psi, P = inertial_frame_errors(_scenario(name), window, RUNS)
+        sc = _scenario(name)
+        psi, P = inertial_frame_errors(sc, window, RUNS)
+        s = sc.model_copy(update={"ins": sc.ins.model_copy(update={"coarse_window_s": window})})
+        c = np.maximum(1.0, (2.0 + _excess_kurtosis(s, P)) / 2.0)
         stat = np.sum(psi ** 2 / np.diag(P), axis=0)
         for axis in range(3):
+            lo, hi = c[axis] * chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], RUNS / c[axis])
             if not lo <= stat[axis] <= hi:
                 bad.append(f"{name} {window:g} s ψ_{'NED'[axis]}: χ² {stat[axis]:.1f} outside [{lo:.1f}, {hi:.1f}] "
-                           f"(std/σ {math.sqrt(stat[axis] / RUNS):.2f})")
+                           f"(std/σ {math.sqrt(stat[axis] / RUNS):.2f}, c {c[axis]:.2f})")
     assert not bad, "; ".join(bad)
