@@ -265,10 +265,24 @@ def _cumulative_transpose(z: np.ndarray, tau: np.ndarray) -> np.ndarray:
 def displacement_map(n_window: int, imu_dt_s: float, gravity_ned, earth_rate_ned):
     """The first-order map from the IMU's displacement over the window to the coarse error.
 
-    Returns ``tau`` (K,), s, the vector times, and ``V`` (K, 3, 3): a displacement ``p(τ_k)`` of
-    the IMU (m, NED at the site, the window's start τ = 0) changes the alignment's ψ at the window's
-    end (rad, NED) by ``Σ_k V_k p(τ_k)`` (position and velocity at τ = 0 and the Earth's turn of
-    the frame included; their polynomials in τ leave ψ unchanged)."""
+    Parameters
+    ----------
+    n_window : int
+        Samples in the window.
+    imu_dt_s : float
+        Their period, s.
+    gravity_ned, earth_rate_ned : array_like, shape (3,)
+        g_NED, m/s², and Ω_NED, rad/s, at the site.
+
+    Returns
+    -------
+    tau : ndarray, shape (K,)
+        The vector times from the window's start, s.
+    V : ndarray, shape (K, 3, 3)
+        A displacement ``p(τ_k)`` of the IMU (m, NED at the site; its position and velocity at
+        τ = 0, polynomials in τ, leave ψ unchanged) changes the alignment's ψ at the window's end
+        (rad, NED) by ``Σ_k V_k p(τ_k)``; the Earth's turn of the frame over the window included.
+    """
     _, tau = _vector_points(int(n_window), imu_dt_s)
     Wi, Q = _gravity_sequence(tau, gravity_ned, earth_rate_ned)
     a = Wi - Q @ (Q.T @ Wi)                                        # projected gravity vectors (K, 3)
@@ -284,9 +298,22 @@ def displacement_map(n_window: int, imu_dt_s: float, gravity_ned, earth_rate_ned
 
 
 def sinusoid_response(V: np.ndarray, tau: np.ndarray, direction_ned, rate_rps) -> np.ndarray:
-    """ψ (rad, NED; (..., 2, 3): the sine and cosine part) of a displacement ``u sin(ω τ + φ)``
-    = ``u (cos φ sin ωτ + sin φ cos ωτ)`` along ``direction_ned`` u (3,), m, at the angular
-    frequencies ``rate_rps`` (...,), rad/s; from :func:`displacement_map`'s V, tau."""
+    """The coarse error of a sinusoidal displacement ``u sin(ω τ + φ) = u (cos φ sin ωτ + sin φ cos ωτ)``.
+
+    Parameters
+    ----------
+    V, tau : ndarray
+        :func:`displacement_map`'s map (K, 3, 3) and vector times (K,), s.
+    direction_ned : array_like, shape (3,)
+        u, m (NED): the displacement's direction times its amplitude.
+    rate_rps : array_like, shape (...)
+        The angular frequencies ω, rad/s.
+
+    Returns
+    -------
+    ndarray, shape (..., 2, 3)
+        ψ (rad, NED) of ``u sin ωτ`` and of ``u cos ωτ``.
+    """
     v = V @ np.asarray(direction_ned, float)                      # (K, 3)
     arg = np.asarray(rate_rps, float)[..., None] * tau             # (..., K)
     return np.stack([np.sin(arg) @ v, np.cos(arg) @ v], axis=-2)
@@ -315,8 +342,20 @@ def _random_rate_covariance(v: np.ndarray, tau: np.ndarray, w_lo: float, w_hi: f
 
 
 def lever_arm_directions(euler_mean_rad, lever_arm_m) -> np.ndarray:
-    """``∂(C(e) r)/∂e_i`` (3, 3; column i for roll, pitch, yaw), m/rad, NED, at the mean Euler angles
-    e (rad): the IMU's displacement per radian of each angle's excursion (central differences)."""
+    """The IMU's displacement per radian of each Euler angle's excursion, ``∂(C(e) r)/∂e_i``.
+
+    Parameters
+    ----------
+    euler_mean_rad : array_like, shape (3,)
+        The mean roll, pitch, yaw e, rad (3-2-1, ``C_ned_from_body``).
+    lever_arm_m : array_like, shape (3,)
+        r, the IMU from the centre of rotation, body axes, m.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        Column i for roll, pitch, yaw: m/rad, NED (central differences, truncation 1e-13).
+    """
     e0 = np.asarray(euler_mean_rad, float)
     r = np.asarray(lever_arm_m, float)
     h = 1e-6                                                       # rad: truncation 1e-13, rounding 1e-10
@@ -330,10 +369,23 @@ def lever_arm_directions(euler_mean_rad, lever_arm_m) -> np.ndarray:
 
 
 def sway_displacements(spec, euler_mean_rad) -> list[tuple[np.ndarray, float, float]]:
-    """The sway's sinusoids of the IMU's displacement, to first order in the angles: (direction
-    (3,) NED, amplitude m, angular frequency rad/s) for each of the centre's surge, sway, heave
-    (along the level axes at the mean heading) and each angle's lever-arm term
-    (:func:`lever_arm_directions` × the angle's amplitude); phases as the sway's (``a sin(ωτ + φ)``)."""
+    """The sway's sinusoids of the IMU's displacement, to first order in the angles.
+
+    Parameters
+    ----------
+    spec : insalign.physics.base_motion.BaseMotionSpec
+        The sway (SI).
+    euler_mean_rad : array_like, shape (3,)
+        The mean roll, pitch, yaw, rad.
+
+    Returns
+    -------
+    list of (ndarray (3,), float, float)
+        (direction NED, amplitude, angular frequency rad/s) of each ``a sin(ωτ + φ)``: the centre's
+        surge, sway, heave along the level axes at the mean heading (direction a unit vector,
+        amplitude m) and each angle's lever-arm term (direction :func:`lever_arm_directions`' column,
+        m/rad; amplitude rad); the parts the sway does not set left out.
+    """
     e0 = np.asarray(euler_mean_rad, float)
     c, s = math.cos(e0[2]), math.sin(e0[2])
     C_level = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
