@@ -13,7 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 #: The child streams of a run, in the order of their spawn index.
-STREAMS = ("imu", "mag", "truth", "velocity", "sensor", "bias_walk", "motion")
+STREAMS = ("imu", "mag", "truth", "velocity", "sensor", "bias_walk", "motion",
+           # the magnetometer's per-run constants (``model_errors: realistic``), one stream each
+           "mag_declination", "mag_hard_iron", "mag_soft_iron")
 
 
 def run_seed_sequence(seed: int, run: int) -> np.random.SeedSequence:

@@ -81,9 +81,20 @@ ACCEL_INSTABILITY = StateGroup("accel_instability", "accelerometer bias instabil
                                "bias_gm", ("x", "y", "z"), "body", "m/s^2", "mg", 1.0 / units.MILLI_G)
 GYRO_INSTABILITY = StateGroup("gyro_instability", "gyro bias instability", "εᴳᴹ", r"{\varepsilon^{GM}}",
                               "drift_gm", ("x", "y", "z"), "body", "rad/s", "deg/h", 1.0 / units.DEG_PER_HOUR)
+#: The declination error of the field model (``magnetometer.model_errors: realistic``): the true
+#: field is the model's rotated about the down axis by δD, a random constant per run (no process
+#: noise); the magnetometer sees ψ_D − δD, the gyrocompass ψ_D (:mod:`insalign.physics.measurements`).
+DECLINATION = StateGroup("declination", "field-model declination error", "δD", r"\delta D", "declination", ("",),
+                         "NED", "rad", "deg", 1.0 / units.DEG)
+#: The magnetometer's hard iron, body axes, nT — on a still base with the soft iron's constant
+#: S m_b in it (the same constant body vector); a random constant, unobservable on a still base.
+HARD_IRON = StateGroup("hard_iron", "magnetometer hard iron", "h", "h", "hard_iron", ("x", "y", "z"), "body",
+                       "nT", "nT", 1.0)
 #: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
 GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER, ACCEL_SCALE,
-                              GYRO_SCALE, ACCEL_INSTABILITY, GYRO_INSTABILITY)}
+                              GYRO_SCALE, ACCEL_INSTABILITY, GYRO_INSTABILITY, DECLINATION, HARD_IRON)}
+#: The magnetometer's error groups (no IMU error: the EKF never feeds them back), in layout order.
+MAGNETOMETER_GROUPS = (DECLINATION, HARD_IRON)
 #: The groups the EKF feeds back into the INS's sensor compensation at a reset (the calibration),
 #: in this order: the random-constant sensor errors. The second-order terms are no sensor error and
 #: the instability states keep their estimate (it decays with the model, as a fed-back decaying
@@ -210,12 +221,15 @@ def layout_named(group_names) -> StateLayout:
         raise KeyError(f"unknown state group {e.args[0]!r} (known: {', '.join(GROUPS)})") from None
 
 
-def layout_for(second_order: bool = False, scale_factors: bool = False, instability: bool = False) -> StateLayout:
+def layout_for(second_order: bool = False, scale_factors: bool = False, instability: bool = False,
+               declination: bool = False, hard_iron: bool = False) -> StateLayout:
     """The filter's layout: the 12 assignment states, plus ``c`` with ``filter.second_order``, plus
     the accelerometer and gyro scale factors with ``filter.estimate_scale_factors``, plus the
-    bias-instability states with ``filter.bias_model: turn_on_plus_instability``."""
+    bias-instability states with ``filter.bias_model: turn_on_plus_instability``, then the
+    magnetometer's: δD when its σ > 0, the hard iron with ``magnetometer.estimate_hard_iron``."""
     extra = (((SECOND_ORDER,) if second_order else ()) + ((ACCEL_SCALE, GYRO_SCALE) if scale_factors else ())
-             + ((ACCEL_INSTABILITY, GYRO_INSTABILITY) if instability else ()))
+             + ((ACCEL_INSTABILITY, GYRO_INSTABILITY) if instability else ())
+             + ((DECLINATION,) if declination else ()) + ((HARD_IRON,) if hard_iron else ()))
     return LAYOUT.extended(*extra) if extra else LAYOUT
 
 

@@ -160,6 +160,7 @@ class _Setup:
         self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
                                          bias_rate_rps=plan.bias_rate_rps)
         self.aiding = Aiding.of(plan.aiding_spec)
+        self.aiding.draw_constants(self.streams)         # each run's magnetometer errors, its own streams
         n, B = plan.layout.n, len(runs)
         if plan.p0_per_run:
             self.P0 = plan.initial_covariance(np.swapaxes(self.C_first, -1, -2))
@@ -260,6 +261,8 @@ class _Recorder:
             truth[..., self.c] = second_order_term(truth[..., PSI], -self.plan.gravity_ned)
         if gm is not None:
             truth[..., self.instability] = gm
+        for i, value in s.aiding.true_states().items():     # the aiding's own constants (δD, hard iron)
+            truth[..., i] = value[:, None]
         e_prior = prior[..., n, :] - truth
         e_post = post[..., n, :] - truth
         if self.ekf and reset.any():

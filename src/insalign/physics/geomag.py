@@ -43,6 +43,7 @@ __all__ = [
     "MODEL_LIFESPAN_YEARS",
     "SUPPORTED_MODELS",
     "decimal_year",
+    "declination_sigma_deg",
     "geomagnetic_field",
 ]
 
@@ -63,6 +64,19 @@ _COEFFICIENTS = {
 # Releases that the generic name "wmm" may resolve to, newest first. WMM2015 is left out because
 # WMM2015v2 (2018 out-of-cycle release) supersedes it over the same window.
 _WMM_SEQUENCE = ("wmm2025", "wmm2020", "wmm2015v2", "wmm2010")
+
+#: The WMM error model of the declination, per release: ``σ_D = sqrt(offset² + (coef / H)²)`` deg with
+#: H the horizontal intensity in nT (``offset`` deg, ``coef`` nT·deg) — the "uncertainty estimates"
+#: of each release's technical report (WMM2025: Chulliat et al. 2025, NOAA NCEI / BGS, Table of
+#: uncertainties; WMM2020: doi:10.25923/ytk1-yx35; WMM2015: doi:10.7289/V5TB14V7), as NOAA's own
+#: geomagnetism library evaluates them (``MAG_WMMErrorCalc``: ``WMM_UNCERTAINTY_D_OFFSET``,
+#: ``WMM_UNCERTAINTY_D_COEF``). The reports publish no such formula for WMM2010.
+DECLINATION_ERROR_MODEL = {
+    "WMM2025": (0.26, 5417.0),
+    "WMM2020": (0.26, 5625.0),
+    "WMM2015v2": (0.24, 5432.0),
+    "WMM2015": (0.24, 5432.0),
+}
 
 #: Model names accepted by :func:`geomagnetic_field`.
 SUPPORTED_MODELS = ("wmm", *_COEFFICIENTS)
@@ -257,3 +271,39 @@ def geomagnetic_field(
     return GeomagneticField(
         model=display, epoch=epoch, decimal_year=t, ned_nT=np.array([res.x, res.y, res.z])
     )
+
+
+def declination_sigma_deg(horizontal_nT: float, model: str = "WMM2025") -> float:
+    """σ of the model's declination at a site from the WMM error model, degrees.
+
+    The WMM's published uncertainty of D grows as the horizontal intensity H falls (towards the
+    magnetic poles): ``σ_D = sqrt(offset² + (coef / H)²)`` (:data:`DECLINATION_ERROR_MODEL`; the
+    commission error of the main field, crustal and disturbance fields included, at 1 σ as the
+    reports state them). At the default site (H = 17 177 nT, WMM2025) σ_D = 0.41°.
+
+    Parameters
+    ----------
+    horizontal_nT : float
+        Horizontal intensity H of the field at the site, nT (> 0).
+    model : str, optional
+        The release that gave the field (:attr:`GeomagneticField.model`, e.g. ``"WMM2025"``).
+
+    Returns
+    -------
+    float
+        σ_D, degrees, capped at 180° (NOAA's cap near the poles).
+
+    Raises
+    ------
+    GeomagError
+        For a release without a published declination error model (WMM2010) or H ≤ 0.
+    """
+    key = str(model).replace("-", "").upper().replace("V2", "v2")
+    if key not in DECLINATION_ERROR_MODEL:
+        raise GeomagError(f"no published declination error model for {model} (known: "
+                          f"{', '.join(DECLINATION_ERROR_MODEL)}); give magnetometer.declination_sigma_deg")
+    h = float(horizontal_nT)
+    if not (math.isfinite(h) and h > 0.0):
+        raise GeomagError(f"horizontal intensity must be > 0 nT for a declination error, got {horizontal_nT!r}")
+    offset, coef = DECLINATION_ERROR_MODEL[key]
+    return min(math.hypot(offset, coef / h), 180.0)

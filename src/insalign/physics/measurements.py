@@ -21,12 +21,20 @@ engine and the loop do not change.
   configs/assignment/sway-inertial.yaml; 98.7 % and above with the peak square).
 * :class:`Magnetometer` — body-axes field ``m̃_b = D_b^t m_NED + n`` resolved with the INS
   attitude: ``z = D_p^b m̃_b − m_NED ≈ [m_NED×] ψ + noise``, ``H = [0 [m_NED×] 0 0]`` (the
-  derivation and the sign are in ``docs/algorithms.md``).
+  derivation and the sign are in ``docs/algorithms.md``). With its real errors
+  (:class:`MagnetometerErrors`, ``model_errors: realistic``) ``m̃_b = (I + S) D_b^t R_D(δD) m_NED + h + n``:
+  the true field is the model's rotated about the down axis by the declination error δD, so
+  ``z ≈ [m×] ψ + (e_D × m) δD + D_t^b (h + S m_b) + n`` — the δD column ``e_D × m = [−m_E, m_N, 0]``
+  is the ψ_D column's negative (the magnetometer sees ψ_D − δD; only the gyrocompass tells
+  them apart), the hard-iron columns are ``D_t^b`` at the plan's (still) attitude, and on a
+  still base the soft iron's ``S m_b`` is a constant body vector of the same form, so the
+  hard-iron states carry it (R stays the white noise's: a constant inflating R would be
+  averaged away by the filter, optimistic).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -139,6 +147,29 @@ class Velocity:
         return v_ned.copy() if sample is None else v_ned + sample
 
 
+@dataclass(frozen=True)
+class MagnetometerErrors:
+    """The magnetometer's constant errors, drawn per run (``model_errors: realistic``; SI but the
+    field in nT): the truth ``m̃_b = (I + S) D_b^t R_D(δD) m_NED + h + n``, and where the filter
+    carries them (state index of δD and of the hard iron's x, −1: not carried)."""
+
+    declination_sigma_rad: float = 0.0              #: σ of δD, rad (0: none)
+    hard_iron_nT: np.ndarray = field(default_factory=lambda: np.zeros(3))   #: (3,) fixed h, body, nT
+    hard_iron_sigma_nT: float = 0.0                 #: σ per axis of h drawn per run, nT
+    soft_iron: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  #: (3, 3) fixed S (fraction)
+    soft_iron_sigma: float = 0.0                    #: σ of each element of S drawn per run (fraction)
+    declination_state: int = -1                     #: state of δD in the filter, −1: none
+    hard_iron_state: int = -1                       #: first hard-iron state (x, y, z), −1: none
+
+
+def rotate_about_down(v_ned: np.ndarray, angle_rad) -> np.ndarray:
+    """``R_D(δ) v`` (..., 3): v (3,) NED rotated about the down axis by δ (...,) rad — a field whose
+    declination atan2(E, N) is δ larger."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    v = np.asarray(v_ned, float)
+    return np.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], np.broadcast_to(v[2], np.shape(c))], axis=-1)
+
+
 class Magnetometer:
     """A three-axis magnetometer resolved in the computed NED frame (nT)."""
 
@@ -148,10 +179,14 @@ class Magnetometer:
     kind = MAGNETOMETER
     needs_rates = False
 
-    def __init__(self, field_ned_nT: np.ndarray, sigma_nT: float, C_body_from_ned: np.ndarray):
+    def __init__(self, field_ned_nT: np.ndarray, sigma_nT: float, C_body_from_ned: np.ndarray,
+                 errors: MagnetometerErrors | None = None):
         self.field_ned_nT = np.asarray(field_ned_nT, float)
         self.sigma_nT = float(sigma_nT)
-        self.field_body_nT = np.asarray(C_body_from_ned, float) @ self.field_ned_nT   #: true m_b
+        self.C_body_from_ned = np.asarray(C_body_from_ned, float)
+        self.field_body_nT = self.C_body_from_ned @ self.field_ned_nT   #: true m_b
+        self.errors = errors
+        self.drawn = None          #: (δD (B,), h (B, 3), S (B, 3, 3)) of the batch (:meth:`draw_constants`)
 
     @property
     def constants(self) -> np.ndarray:
@@ -164,19 +199,78 @@ class Magnetometer:
         return H
 
     @property
+    def extra_columns(self) -> tuple:
+        """``(first state, (3, k) block)`` of H beyond the 12-state core: ∂z/∂δD = e_D × m_NED and
+        ∂z/∂h = D_t^b (the plan's attitude: the base is still whenever hard iron is modelled)."""
+        e, out = self.errors, []
+        if e is not None and e.declination_state >= 0:
+            m = self.field_ned_nT
+            out.append((e.declination_state, np.array([[-m[1]], [m[0]], [0.0]])))
+        if e is not None and e.hard_iron_state >= 0:
+            out.append((e.hard_iron_state, self.C_body_from_ned.T.copy()))
+        return tuple(out)
+
+    @property
     def R(self) -> np.ndarray:
         return np.full(self.m, self.sigma_nT ** 2)
+
+    def draw_constants(self, streams) -> None:
+        """Draw each run's δD, h and S from its own streams (``mag_declination``, ``mag_hard_iron``,
+        ``mag_soft_iron``; a σ of 0 draws nothing)."""
+        e, B = self.errors, len(streams)
+        if e is None:
+            return
+        dD = np.zeros(B)
+        h = np.broadcast_to(np.asarray(e.hard_iron_nT, float), (B, 3)).copy()
+        S = np.broadcast_to(np.asarray(e.soft_iron, float), (B, 3, 3)).copy()
+        for b, st in enumerate(streams):
+            if e.declination_sigma_rad > 0:
+                dD[b] = e.declination_sigma_rad * st["mag_declination"].standard_normal()
+            if e.hard_iron_sigma_nT > 0:
+                h[b] += e.hard_iron_sigma_nT * st["mag_hard_iron"].standard_normal(3)
+            if e.soft_iron_sigma > 0:
+                S[b] += e.soft_iron_sigma * st["mag_soft_iron"].standard_normal((3, 3))
+        self.drawn = (dD, h, S)
+
+    def true_states(self) -> dict:
+        """The true value of each carried error state per run, ``{state: (B,)}``: δD, and the
+        hard iron with the soft iron's ``S m_b`` (still base) — what the recorder compares with."""
+        if self.errors is None or self.drawn is None:
+            return {}
+        dD, h, S = self.drawn
+        out, e = {}, self.errors
+        if e.declination_state >= 0:
+            out[e.declination_state] = dD
+        if e.hard_iron_state >= 0:
+            m_b = rotate_about_down(self.field_ned_nT, dD) @ self.C_body_from_ned.T      # (B, 3) D_b^t R m
+            bias = h + np.einsum("bij,bj->bi", S, m_b)
+            for i in range(3):
+                out[e.hard_iron_state + i] = bias[:, i]
+        return out
 
     def simulate(self, generators, n: int, C_body_from_ned=None) -> np.ndarray:
         """The sensor's body-axes samples m̃_b for the next n steps, (B, n, 3) nT: the true field in
         body axes at each step's end — ``C_body_from_ned`` (B or 1, n, 3, 3) when the body turns
-        (a turntable, a moving base), else the one attitude's — plus the noise."""
+        (a turntable, a moving base), else the one attitude's — through the soft iron, plus the
+        hard iron (:meth:`draw_constants`) and the noise."""
         out = _draw(generators, n)
         out *= self.sigma_nT
+        if self.errors is None:
+            if C_body_from_ned is None:
+                out += self.field_body_nT
+            else:
+                out += np.asarray(C_body_from_ned, float) @ self.field_ned_nT
+            return out
+        if self.drawn is None:
+            raise RuntimeError("Magnetometer.simulate before draw_constants: the run's errors are not drawn")
+        dD, h, S = self.drawn
+        m_true = rotate_about_down(self.field_ned_nT, dD)                           # (B, 3) NED
         if C_body_from_ned is None:
-            out += self.field_body_nT
+            m_b = (m_true @ self.C_body_from_ned.T)[:, None, :]                       # (B, 1, 3)
         else:
-            out += np.asarray(C_body_from_ned, float) @ self.field_ned_nT
+            C = np.broadcast_to(np.asarray(C_body_from_ned, float), (len(dD),) + np.shape(C_body_from_ned)[1:])
+            m_b = np.einsum("bnij,bj->bni", C, m_true)
+        out += m_b + np.einsum("bij,bnj->bni", S, m_b) + h[:, None, :]
         return out
 
     def z(self, v_ned: np.ndarray, C_ned_from_body: np.ndarray, sample: np.ndarray) -> np.ndarray:
@@ -199,6 +293,7 @@ class AidingSpec:
     centre_velocity_var_mps2: np.ndarray | None = None
     mag_field_ned_nT: np.ndarray | None = None      #: (3,) m_NED, nT; None: no magnetometer
     mag_sigma_nT: float = 0.0                       #: σ of each magnetometer axis, nT
+    mag_errors: MagnetometerErrors | None = None    #: its constant errors (None: white noise only)
 
 
 class Aiding:
@@ -228,7 +323,8 @@ class Aiding:
         parts = [Velocity(spec.velocity_sigma_mps, spec.velocity_noise_mps, spec.lever_arm_m,
                           spec.centre_velocity_var_mps2, spec.earth_rate_ned_rps)]
         if spec.mag_field_ned_nT is not None:
-            parts.append(Magnetometer(spec.mag_field_ned_nT, spec.mag_sigma_nT, spec.C_body_from_ned))
+            parts.append(Magnetometer(spec.mag_field_ned_nT, spec.mag_sigma_nT, spec.C_body_from_ned,
+                                      spec.mag_errors))
         return cls(parts, spec.n_states)
 
     def part(self, name: str):
@@ -238,7 +334,26 @@ class Aiding:
     def H(self) -> np.ndarray:
         H = np.zeros((self.m, self.n_states))
         H[:, :N_STATES] = np.concatenate([p.H for p in self.parts])
+        r = 0
+        for p in self.parts:            # a part's columns beyond the core (the magnetometer's errors)
+            for c0, block in getattr(p, "extra_columns", ()):
+                H[r:r + p.m, c0:c0 + block.shape[1]] = block
+            r += p.m
         return H
+
+    def draw_constants(self, streams) -> None:
+        """Each part's per-run constants from the runs' streams (once per batch, before :meth:`samples`)."""
+        for p in self.parts:
+            if hasattr(p, "draw_constants"):
+                p.draw_constants(streams)
+
+    def true_states(self) -> dict:
+        """``{state index: (B,) true value}`` of the parts' own error states (the magnetometer's)."""
+        out = {}
+        for p in self.parts:
+            if hasattr(p, "true_states"):
+                out.update(p.true_states())
+        return out
 
     @property
     def R(self) -> np.ndarray:

@@ -41,6 +41,16 @@ MAX_DEPTH = 16
 MAX_SEED = 2**64 - 1
 #: Horizontal field below which a magnetometer gives no heading: the WMM's "blackout zone", nT.
 MIN_HORIZONTAL_NT = 2000.0
+#: Largest hard iron (fixed or σ) and magnetometer noise, nT: a magnetometer saturates long before 100 µT.
+MAX_MAG_NT = 100_000.0
+#: Smallest magnetometer noise σ, nT: below it R = σ² heads for a singular S.
+MIN_MAG_NOISE_NT = 1e-3
+#: Largest soft-iron element (fixed or σ), ppm (50 %).
+MAX_SOFT_IRON_PPM = 500_000.0
+#: Smallest det(I + S) of a fixed soft iron: near zero the sensor maps the field onto a plane.
+MIN_SOFT_IRON_DET = 0.05
+#: Largest declination σ, deg: the filter's model is linear in δD (second-order term δD²/2 · H).
+MAX_DECLINATION_SIGMA_DEG = 5.0
 #: R may not be smaller than this fraction of the prior velocity σ: below ~1e-8 the update
 #: P − K S Kᵀ cancels P's velocity variance to rounding and P loses positive definiteness.
 MIN_R_TO_PRIOR_SIGMA = 1e-6
@@ -451,6 +461,23 @@ class Magnetometer(_Strict):
     model: Literal["wmm"] = "wmm"
     field_ned_nT: Vec3 | None = Field(None, description="override the model's field, NED nT")
 
+    noise_nT: float | None = Field(None, gt=0, le=MAX_MAG_NT,
+                                   description="noise σ per axis, nT (instead of heading_sigma_deg)")
+    #: ``assignment``: white noise only (the assignment's model); ``realistic``: the errors below
+    model_errors: Literal["assignment", "realistic"] = "assignment"
+    declination_sigma_deg: float | Literal["wmm"] | None = Field(
+        None, description="σ of the model's declination error (a random constant per run), deg; "
+                          "'wmm': the WMM error model at the site (the default with model_errors: realistic)")
+    hard_iron_nT: Vec3 = Field((0.0, 0.0, 0.0), description="hard iron, body axes, nT (every run)")
+    hard_iron_sigma_nT: float = Field(0.0, ge=0, le=MAX_MAG_NT, description="hard iron σ per axis drawn per run, nT")
+    soft_iron_sigma_ppm: float = Field(0.0, ge=0, le=MAX_SOFT_IRON_PPM,
+                                       description="σ of each element of the soft-iron S (m = (I + S) m_b) drawn per run, ppm")
+    soft_iron_ppm: tuple[tuple[float, float, float], tuple[float, float, float],
+                         tuple[float, float, float]] | None = Field(None, description="fixed soft-iron S, ppm (rows)")
+    estimate_hard_iron: bool | None = Field(
+        None, description="the hard iron (+ the soft iron's constant S m_b at rest) as 3 body states; "
+                          "null: whenever either is simulated")
+
     @field_validator("heading_sigma_deg")
     @classmethod
     def _heading_sigma(cls, v):
@@ -458,6 +485,78 @@ class Magnetometer(_Strict):
             raise ValueError(f"must be ≥ 1e-6° (got {v:g}): below that no magnetometer resolves a heading, and "
                              "R = (H σ)² heads for a singular S")
         return v
+
+    @field_validator("noise_nT")
+    @classmethod
+    def _noise(cls, v):
+        if v is not None and v < MIN_MAG_NOISE_NT:
+            raise ValueError(f"must be ≥ {MIN_MAG_NOISE_NT:g} nT (got {v:g}): R = σ² heads for a singular S")
+        return v
+
+    @field_validator("declination_sigma_deg")
+    @classmethod
+    def _declination(cls, v):
+        if isinstance(v, float) and not 0.0 <= v <= MAX_DECLINATION_SIGMA_DEG:
+            raise ValueError(f"must be within [0, {MAX_DECLINATION_SIGMA_DEG:g}]° (got {v:g}): the filter is "
+                             "linear in the declination error")
+        return v
+
+    @field_validator("hard_iron_nT")
+    @classmethod
+    def _hard_iron(cls, v):
+        if max(abs(x) for x in v) > MAX_MAG_NT:
+            raise ValueError(f"each axis must be within ±{MAX_MAG_NT:g} nT (got {list(v)}): a magnetometer "
+                             "saturates long before")
+        return v
+
+    @field_validator("soft_iron_ppm")
+    @classmethod
+    def _soft_iron(cls, v):
+        if v is None:
+            return v
+        if max(abs(x) for row in v for x in row) > MAX_SOFT_IRON_PPM:
+            raise ValueError(f"each element must be within ±{MAX_SOFT_IRON_PPM:g} ppm")
+        a = [[(1.0 if i == j else 0.0) + v[i][j] * 1e-6 for j in range(3)] for i in range(3)]
+        det = (a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+               + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]))
+        if not det >= MIN_SOFT_IRON_DET:
+            raise ValueError(f"I + S is singular or reflecting (det {det:.3g} < {MIN_SOFT_IRON_DET:g}): no "
+                             "magnetometer maps the field so")
+        return v
+
+    @property
+    def realistic(self) -> bool:
+        return self.model_errors == "realistic"
+
+    @property
+    def iron(self) -> bool:
+        """Hard or soft iron is simulated."""
+        return (any(self.hard_iron_nT) or self.hard_iron_sigma_nT > 0 or self.soft_iron_sigma_ppm > 0
+                or (self.soft_iron_ppm is not None and any(x for row in self.soft_iron_ppm for x in row)))
+
+    @property
+    def hard_iron_states(self) -> bool:
+        """The filter carries the 3 hard-iron states (``estimate_hard_iron``, null: with iron simulated)."""
+        return self.enabled and self.realistic and (self.iron if self.estimate_hard_iron is None
+                                                    else self.estimate_hard_iron)
+
+    @model_validator(mode="after")
+    def _errors_named(self):
+        keys = ("declination_sigma_deg", "hard_iron_nT", "hard_iron_sigma_nT", "soft_iron_sigma_ppm", "soft_iron_ppm",
+                "estimate_hard_iron")
+        given = [k for k in keys if k in self.model_fields_set]
+        if not self.realistic and given:
+            raise ValueError(f"model_errors: assignment is white noise only; {', '.join(given)} needs "
+                             "model_errors: realistic")
+        if {"noise_nT", "heading_sigma_deg"} <= self.model_fields_set:
+            raise ValueError("noise_nT and heading_sigma_deg both set: give the noise one way")
+        if self.estimate_hard_iron is False and self.iron:
+            raise ValueError("estimate_hard_iron: false with hard or soft iron simulated: the filter would take a "
+                             "constant error of the field for none and be optimistic; leave it out or set true")
+        if self.estimate_hard_iron and not self.iron:
+            raise ValueError("estimate_hard_iron: true needs hard or soft iron (hard_iron_nT, hard_iron_sigma_nT, "
+                             "soft_iron_sigma_ppm or soft_iron_ppm)")
+        return self
 
 
 class MonteCarlo(_Strict):
@@ -858,6 +957,23 @@ class Scenario(_Strict):
                 f"{where}: horizontal intensity H = {horizontal:.4g} nT is below {MIN_HORIZONTAL_NT:g} nT (the WMM "
                 "blackout zone): no heading to measure, and the noise σ = H·heading_sigma ≈ 0 (degenerate H, "
                 "singular R)")
+        if m.realistic and m.declination_sigma_deg in (None, "wmm"):
+            if m.field_ned_nT is not None:
+                raise ValueError("magnetometer.declination_sigma_deg: a given field_ned_nT has no model error to take "
+                                 "σ_D from; give declination_sigma_deg in degrees")
+            from insalign.physics.geomag import GeomagError, declination_sigma_deg
+
+            try:
+                sd = declination_sigma_deg(horizontal, f.model)
+            except GeomagError as err:
+                raise ValueError(f"magnetometer.declination_sigma_deg: {err}") from None
+            if sd > MAX_DECLINATION_SIGMA_DEG:
+                raise ValueError(f"magnetometer.declination_sigma_deg: the {f.model} error model gives σ_D = {sd:.3g}° "
+                                 f"at H = {horizontal:.0f} nT, above {MAX_DECLINATION_SIGMA_DEG:g}° (the filter is "
+                                 "linear in δD); no magnetic heading to trust here")
+        if m.iron and (self.motion.kind == "positions" or self.motion.base_moves):
+            raise ValueError("magnetometer: hard or soft iron on a turning or moving body is not modelled (the "
+                             "hard-iron states' H follows the attitude); use a still base")
         return self
 
     @model_validator(mode="after")

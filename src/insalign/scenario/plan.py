@@ -5,6 +5,7 @@ Data flow: :mod:`config` (engineer units) → :class:`Plan` (SI, frames explicit
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,8 +16,10 @@ from insalign.core.states import (
     ACCEL_INSTABILITY,
     ACCEL_SCALE,
     BIAS,
+    DECLINATION,
     DRIFT,
     GYRO_SCALE,
+    HARD_IRON,
     LAYOUT,
     PSI,
     SECOND_ORDER,
@@ -27,7 +30,7 @@ from insalign.physics import inertial_frame
 from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
 from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
 from insalign.physics.error_model import second_order_moments, system_matrix
-from insalign.physics.geomag import geomagnetic_field
+from insalign.physics.geomag import declination_sigma_deg, geomagnetic_field
 from insalign.physics.imu import ImuSite, ImuTruth
 from insalign.physics.imu_spec import (
     GAUSS_MARKOV_MODELS,
@@ -37,7 +40,7 @@ from insalign.physics.imu_spec import (
     process_noise,
     spec_from_config,
 )
-from insalign.physics.measurements import AidingSpec
+from insalign.physics.measurements import AidingSpec, MagnetometerErrors
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
@@ -93,6 +96,7 @@ class Plan:
     mag_field_ned_nT: np.ndarray | None = None
     mag_sigma_nT: float = 0.0
     mag_info: dict = field(default_factory=dict)
+    mag_errors: MagnetometerErrors | None = None   #: hard/soft iron, δD (``model_errors: realistic``)
     n_sub: int = 4                          #: increments per step (4-sample algorithm)
     layout: StateLayout = LAYOUT            #: the filter's states (insalign.core.states)
     jacobian: str = "current"               #: Φ's B(D) at the 'current' INS attitude or the 'first_estimate'
@@ -137,6 +141,7 @@ class Plan:
             centre_velocity_var_mps2=None if bm is None else bm.centre_velocity_variance(yaw, peak=True),
             mag_field_ned_nT=self.mag_field_ned_nT if self.magnetometer else None,
             mag_sigma_nT=self.mag_sigma_nT,
+            mag_errors=None if self.mag_errors is None else _mag_errors_in(self.mag_errors, self.layout),
         )
 
     @property
@@ -267,8 +272,11 @@ def make_plan(scenario: Scenario) -> Plan:
         mag_kw = _magnetometer_plan(s)
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
+    mag_e = mag_kw.get("mag_errors")
     layout = layout_for(s.filter.second_order, s.filter.estimate_scale_factors,
-                        s.filter.bias_model == "turn_on_plus_instability")
+                        s.filter.bias_model == "turn_on_plus_instability",
+                        declination=mag_e is not None and mag_e.declination_sigma_rad > 0,
+                        hard_iron=s.magnetometer.hard_iron_states)
     spec = spec_from_config(s.imu, imu_dt)
     gyro_noise, accel_noise = white_sigmas(s, spec)
     model = _process_model(s, spec, layout, C_nb, lat, step_dt)
@@ -476,6 +484,8 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         P[..., i, i] += var
     if gm_var is not None:
         P = split_instability(P, layout, gm_var)
+    for i, var in magnetometer_prior(s, layout).items():      # δD, hard iron: independent of the rest
+        P[..., i, i] = var
     if layout.has(SECOND_ORDER):
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_moments(P[..., PSI, PSI], -g_ned)[1]
@@ -531,8 +541,39 @@ def _motion_profile(s: Scenario, step_dt: float) -> Profile | None:
     return Profile.build(Cs, dwell, s.motion.slew_rate_dps * units.DEG, step_dt)
 
 
+def _mag_errors_in(e: MagnetometerErrors, layout: StateLayout) -> MagnetometerErrors:
+    """The errors with the filter's state of δD and of the hard iron (−1: not in the layout)."""
+    return dataclasses.replace(e, declination_state=layout.slice(DECLINATION).start if layout.has(DECLINATION) else -1,
+                               hard_iron_state=layout.slice(HARD_IRON).start if layout.has(HARD_IRON) else -1)
+
+
+def magnetometer_prior(s: Scenario, layout: StateLayout) -> dict:
+    """P(0) of the magnetometer's error states, ``{state: variance}``: σ_D² for δD; per hard-iron
+    axis i ``σ_h² + h_i² + σ_S² |m|² + (S m_b)_i² + (1 nT)²`` — the second moment of the constant
+    body error ``h + S m_b`` at the scenario's attitude (a fixed value counts by its square: the
+    filter is told its size, not its value; the 1 nT keeps P(0) positive definite)."""
+    if not (layout.has(DECLINATION) or layout.has(HARD_IRON)):
+        return {}
+    kw = _magnetometer_plan(s)
+    e, m = kw["mag_errors"], kw["mag_field_ned_nT"]
+    out = {}
+    if layout.has(DECLINATION):
+        out[layout.slice(DECLINATION).start] = e.declination_sigma_rad ** 2
+    if layout.has(HARD_IRON):
+        C_bn = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
+                                     s.attitude.yaw_deg * units.DEG).T
+        m_b = C_bn @ m
+        var = (e.hard_iron_sigma_nT ** 2 + e.hard_iron_nT ** 2 + e.soft_iron_sigma ** 2 * (m @ m)
+               + (e.soft_iron @ m_b) ** 2 + 1.0)
+        for i in range(3):
+            out[layout.slice(HARD_IRON).start + i] = float(var[i])
+    return out
+
+
 def _magnetometer_plan(s: Scenario) -> dict:
-    """True field (model or override) and the per-axis noise σ = H · σ_heading (nT)."""
+    """True field (model or override), the per-axis noise σ (``noise_nT``, or H · σ_heading), nT,
+    and with ``model_errors: realistic`` the constant errors (δD's σ from the WMM error model at
+    the site unless given, :func:`insalign.physics.geomag.declination_sigma_deg`)."""
     m = s.magnetometer
     if m.field_ned_nT is not None:
         ned = np.asarray(m.field_ned_nT, float)
@@ -543,9 +584,21 @@ def _magnetometer_plan(s: Scenario) -> dict:
         ned = np.asarray(f.ned_nT, float)
         info = {"model": f.model, "epoch": float(f.epoch)}
     horizontal = float(np.hypot(ned[0], ned[1]))
+    errors = None
+    if m.realistic:
+        sd = m.declination_sigma_deg
+        if sd in (None, "wmm"):
+            sd = declination_sigma_deg(horizontal, info["model"])
+            info["declination_sigma"] = f"{info['model']} error model at H = {horizontal:.0f} nT"
+        errors = MagnetometerErrors(
+            declination_sigma_rad=float(sd) * units.DEG, hard_iron_nT=np.asarray(m.hard_iron_nT, float),
+            hard_iron_sigma_nT=m.hard_iron_sigma_nT,
+            soft_iron=np.zeros((3, 3)) if m.soft_iron_ppm is None else np.asarray(m.soft_iron_ppm, float) * 1e-6,
+            soft_iron_sigma=m.soft_iron_sigma_ppm * 1e-6)
     return {
         "magnetometer": True,
         "mag_field_ned_nT": ned,
-        "mag_sigma_nT": horizontal * m.heading_sigma_deg * units.DEG,
+        "mag_sigma_nT": m.noise_nT if m.noise_nT is not None else horizontal * m.heading_sigma_deg * units.DEG,
         "mag_info": info,
+        "mag_errors": errors,
     }
