@@ -242,8 +242,14 @@ class Magnetometer:
         if e.declination_state >= 0:
             out[e.declination_state] = dD
         if e.hard_iron_state >= 0:
-            m_b = rotate_about_down(self.field_ned_nT, dD) @ self.C_body_from_ned.T      # (B, 3) D_b^t R m
-            bias = h + np.einsum("bij,bj->bi", S, m_b)
+            # everything constant in body axes that the linear δD column leaves: h + S m_b and the
+            # rotation's second-order part D_b^t (R m − m − δD e_D × m) ≈ −δD²/2 m_H (0.4 nT at
+            # 0.4°: far above the 300-s mean of the noise along m, where h is all that is measured)
+            m = self.field_ned_nT
+            m_true = rotate_about_down(m, dD)
+            m_b = m_true @ self.C_body_from_ned.T                                        # (B, 3) D_b^t R m
+            rest = m_true - m - dD[:, None] * np.array([-m[1], m[0], 0.0])
+            bias = h + np.einsum("bij,bj->bi", S, m_b) + rest @ self.C_body_from_ned.T
             for i in range(3):
                 out[e.hard_iron_state + i] = bias[:, i]
         return out

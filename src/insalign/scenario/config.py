@@ -471,7 +471,7 @@ class Magnetometer(_Strict):
     hard_iron_nT: Vec3 = Field((0.0, 0.0, 0.0), description="hard iron, body axes, nT (every run)")
     hard_iron_sigma_nT: float = Field(0.0, ge=0, le=MAX_MAG_NT, description="hard iron σ per axis drawn per run, nT")
     soft_iron_sigma_ppm: float = Field(0.0, ge=0, le=MAX_SOFT_IRON_PPM,
-                                       description="σ of each element of the soft-iron S (m = (I + S) m_b) drawn per run, ppm")
+                                       description="σ of each element of S (m = (I + S) m_b) drawn per run, ppm")
     soft_iron_ppm: tuple[tuple[float, float, float], tuple[float, float, float],
                          tuple[float, float, float]] | None = Field(None, description="fixed soft-iron S, ppm (rows)")
     estimate_hard_iron: bool | None = Field(
