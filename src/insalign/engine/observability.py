@@ -33,6 +33,7 @@ those of the plan's state layout (``plan.layout``: the 12 assignment states, or 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -44,7 +45,9 @@ from insalign.core.earth import OMEGA_IE
 from insalign.core.rotations import C_ned_from_body_euler
 from insalign.core.states import (
     ACCEL_INSTABILITY,
+    DECLINATION,
     GYRO_INSTABILITY,
+    HARD_IRON,
     LAYOUT,
     MISALIGNMENT,
     SECOND_ORDER,
@@ -434,7 +437,23 @@ class Report:
             "multi_position": None if self.multi is None else self.multi.to_dict(),
             "multi_position_default": self.positions_default,
             "mag_field_ned_nT": None if self.field_ned_nT is None else self.field_ned_nT.tolist(),
+            "notes": self.notes,
         }
+
+    @property
+    def notes(self) -> list[str]:
+        """What the rank test cannot say by itself (the magnetometer's error states)."""
+        lay = self.cases[0].layout if self.cases else None
+        out = []
+        if lay is not None and lay.has(HARD_IRON):
+            out.append("hard iron h (with the soft iron's constant S m_b at rest): unobservable on a still base — "
+                       "the magnetometer sees D_t^b h + m × ψ + (e_D × m) δD, and D_t^b alone spans every direction; "
+                       "what σ(T) gains comes from the other states' prior, not from the data. The multi-position "
+                       "rows keep h's columns at the scenario attitude (hard iron on a turning body is not modelled)")
+        if lay is not None and lay.has(DECLINATION):
+            out.append("declination error δD: the magnetometer sees ψ_D − δD only; the Earth rate (gyrocompassing) "
+                       "observes ψ_D and with it δD, no better than ε_E/(Ω cos λ)")
+        return out
 
 
 def _C(att) -> np.ndarray:
@@ -557,6 +576,8 @@ def analyse(scenario: Scenario) -> Report:
     # velocity-only plan (same scenario with the magnetometer off) for the Riccati recursion
     plan_v = make_plan(scenario.model_copy(update={"magnetometer": scenario.magnetometer.model_copy(
         update={"enabled": False})})) if plan.magnetometer else plan
+    if plan_v.layout != plan.layout:         # the magnetometer's error states: kept, without its rows
+        plan_v = dataclasses.replace(plan, magnetometer=False)
     configs = [("velocity", plan_v)]
     if plan.magnetometer:
         configs.append(("velocity + magnetometer", plan))
@@ -624,3 +645,5 @@ def print_report(rep: Report) -> None:
             tab.add_row(lay.labels[i], "yes" if s.observable else "no", f"{s.null_weight:.1g}",
                         f"{s.sigma0 * k:.3g}", f"{s.sigmaT * k:.3g}", f"{s.ratio:.3g}", src, unit)
         text.print_table(tab, con)
+    for note in rep.notes:
+        con.print(f"\n[bold]note[/]: {note}")

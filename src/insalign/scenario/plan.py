@@ -543,15 +543,14 @@ def _motion_profile(s: Scenario, step_dt: float) -> Profile | None:
 
 def _mag_errors_in(e: MagnetometerErrors, layout: StateLayout) -> MagnetometerErrors:
     """The errors with the filter's state of δD and of the hard iron (−1: not in the layout)."""
-    return dataclasses.replace(e, declination_state=layout.slice(DECLINATION).start if layout.has(DECLINATION) else -1,
-                               hard_iron_state=layout.slice(HARD_IRON).start if layout.has(HARD_IRON) else -1)
+    first = {g: layout.slice(g).start if layout.has(g) else -1 for g in (DECLINATION, HARD_IRON)}
+    return dataclasses.replace(e, declination_state=first[DECLINATION], hard_iron_state=first[HARD_IRON])
 
 
 def magnetometer_prior(s: Scenario, layout: StateLayout) -> dict:
-    """P(0) of the magnetometer's error states, ``{state: variance}``: σ_D² for δD; per hard-iron
-    axis i ``σ_h² + h_i² + σ_S² |m|² + (S m_b)_i² + (1 nT)²`` — the second moment of the constant
-    body error ``h + S m_b`` at the scenario's attitude (a fixed value counts by its square: the
-    filter is told its size, not its value; the 1 nT keeps P(0) positive definite)."""
+    """P(0) of the magnetometer's error states ``{state: variance}``: σ_D²; per hard-iron axis the second
+    moment of ``h + S m_b`` at the scenario's attitude, ``σ_h² + h_i² + σ_S² |m|² + (S m_b)_i² + (1 nT)²``
+    (a fixed value counts by its square: its size, not its value; 1 nT keeps P(0) definite)."""
     if not (layout.has(DECLINATION) or layout.has(HARD_IRON)):
         return {}
     kw = _magnetometer_plan(s)
@@ -562,18 +561,15 @@ def magnetometer_prior(s: Scenario, layout: StateLayout) -> dict:
     if layout.has(HARD_IRON):
         C_bn = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
                                      s.attitude.yaw_deg * units.DEG).T
-        m_b = C_bn @ m
-        var = (e.hard_iron_sigma_nT ** 2 + e.hard_iron_nT ** 2 + e.soft_iron_sigma ** 2 * (m @ m)
-               + (e.soft_iron @ m_b) ** 2 + 1.0)
-        for i in range(3):
-            out[layout.slice(HARD_IRON).start + i] = float(var[i])
+        var = e.hard_iron_sigma_nT ** 2 + e.hard_iron_nT ** 2 + e.soft_iron_sigma ** 2 * (m @ m) + (
+            e.soft_iron @ C_bn @ m) ** 2 + 1.0
+        out.update({layout.slice(HARD_IRON).start + i: float(var[i]) for i in range(3)})
     return out
 
 
 def _magnetometer_plan(s: Scenario) -> dict:
-    """True field (model or override), the per-axis noise σ (``noise_nT``, or H · σ_heading), nT,
-    and with ``model_errors: realistic`` the constant errors (δD's σ from the WMM error model at
-    the site unless given, :func:`insalign.physics.geomag.declination_sigma_deg`)."""
+    """True field (model or override), noise σ per axis (``noise_nT`` or H · σ_heading), nT; ``realistic``:
+    the constant errors (σ_D from the WMM error model unless given, :func:`geomag.declination_sigma_deg`)."""
     m = s.magnetometer
     if m.field_ned_nT is not None:
         ned = np.asarray(m.field_ned_nT, float)
