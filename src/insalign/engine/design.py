@@ -261,8 +261,15 @@ def _reason(case: CaseResult, space: Space) -> tuple[str, str]:
             continue
         if case.procedure == "magnetometer" and t.quantity == "heading" and "field_inclination_deg" in case.extra:
             ex = case.extra
+            sd = ex.get("declination_sigma_deg", 0.0)
+            if sd > 0 and end >= 0.9 * sd:         # the field model's declination, not the noise, is the limit
+                bits.append(f"heading {end:.3g}° at {space.max_time_s:g} s, above {t.shown}: the field model's "
+                            f"declination σ {sd:.3g}° (the magnetometer sees ψ_D − δD; only gyrocompassing "
+                            "observes δD, and this IMU's drift does not)")
+                short.append(f"declination σ {sd:.3g}°")
+                continue
             bits.append(f"heading {end:.3g}° at {space.max_time_s:g} s, above {t.shown} (magnetometer σ "
-                        f"{ex['mag_heading_sigma_deg']:g}° per sample on H = {ex['field_horizontal_nT']:.0f} nT, "
+                        f"{ex['mag_heading_sigma_deg']:.3g}° per sample on H = {ex['field_horizontal_nT']:.0f} nT, "
                         f"inclination {ex['field_inclination_deg']:.1f}°)")
             short.append(_at_end(t.quantity, end))
             continue
@@ -310,8 +317,10 @@ def evaluate(case: CaseResult, plan: Plan, space: Space, backend: str = "compile
     if plan.magnetometer:
         B = plan.mag_field_ned_nT
         h = float(np.hypot(B[0], B[1]))
+        me = plan.mag_errors
         case.extra |= {"field_horizontal_nT": h, "field_inclination_deg": math.degrees(math.atan2(B[2], h)),
-                      "mag_heading_sigma_deg": plan.scenario.magnetometer.heading_sigma_deg}
+                      "mag_heading_sigma_deg": math.degrees(plan.mag_sigma_nT / h),
+                      "declination_sigma_deg": 0.0 if me is None else math.degrees(me.declination_sigma_rad)}
     if not case.met:
         case.reason, case.short = _reason(case, space)
     case.t_plot, case.heading_plot, case.tilt_plot = _decimate(t, heading, tilt)

@@ -462,7 +462,7 @@ class Magnetometer(_Strict):
     field_ned_nT: Vec3 | None = Field(None, description="override the model's field, NED nT")
 
     noise_nT: float | None = Field(None, gt=0, le=MAX_MAG_NT,
-                                   description="noise σ per axis, nT (instead of heading_sigma_deg)")
+                                   description="noise σ per axis, nT (when set, heading_sigma_deg is not used)")
     #: ``assignment``: white noise only (the assignment's model); ``realistic``: the errors below
     model_errors: Literal["assignment", "realistic"] = "assignment"
     declination_sigma_deg: float | Literal["wmm"] | None = Field(
@@ -542,14 +542,13 @@ class Magnetometer(_Strict):
 
     @model_validator(mode="after")
     def _errors_named(self):
-        keys = ("declination_sigma_deg", "hard_iron_nT", "hard_iron_sigma_nT", "soft_iron_sigma_ppm", "soft_iron_ppm",
-                "estimate_hard_iron")
-        given = [k for k in keys if k in self.model_fields_set]
+        # values, not presence: a scenario written out with every default (check, design) reads back the same
+        given = [k for k, off in (("declination_sigma_deg", None), ("hard_iron_nT", (0.0, 0.0, 0.0)),
+                                  ("hard_iron_sigma_nT", 0.0), ("soft_iron_sigma_ppm", 0.0), ("soft_iron_ppm", None),
+                                  ("estimate_hard_iron", None)) if getattr(self, k) != off]
         if not self.realistic and given:
             raise ValueError(f"model_errors: assignment is white noise only; {', '.join(given)} needs "
                              "model_errors: realistic")
-        if {"noise_nT", "heading_sigma_deg"} <= self.model_fields_set:
-            raise ValueError("noise_nT and heading_sigma_deg both set: give the noise one way")
         if self.estimate_hard_iron is False and self.iron:
             raise ValueError("estimate_hard_iron: false with hard or soft iron simulated: the filter would take a "
                              "constant error of the field for none and be optimistic; leave it out or set true")
