@@ -38,7 +38,8 @@ def test_wmm_declination_error_model_at_the_default_site():
     assert 0.38 < plan.mag_errors.declination_sigma_rad / units.DEG < 0.44          # "about 0.4°" (issue 34)
     # towards the magnetic poles H falls and σ_D grows without bound (capped at 180°)
     assert declination_sigma_deg(2000.0) > declination_sigma_deg(H) > declination_sigma_deg(40_000.0) > 0.26
-    assert plan.layout.has(DECLINATION) and not plan.layout.has(HARD_IRON)
+    # δD is a state, and so is the constant its rotation's second-order part leaves in body axes
+    assert plan.layout.has(DECLINATION) and plan.layout.has(HARD_IRON)
 
 
 def test_realistic_with_zero_errors_reproduces_the_assignment_model():

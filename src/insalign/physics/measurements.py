@@ -162,6 +162,23 @@ class MagnetometerErrors:
     hard_iron_state: int = -1                       #: first hard-iron state (x, y, z), −1: none
 
 
+def hard_iron_moments(e: MagnetometerErrors, field_ned_nT: np.ndarray, C_body_from_ned: np.ndarray,
+                      floor_nT: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Prior mean (3,) and covariance (3, 3) of the hard-iron states' truth ``b = h + S m_b + D_b^t (R_D m
+    − m − δD e_D × m)`` (:meth:`Magnetometer.true_states`) at a still attitude, nT: the drawn h, S
+    by their σ (``σ_h² + σ_S² |m|²`` per axis), a fixed h or S by its square (the filter is told its
+    size, not its value), and the rotation's second-order part ``(cos δD − 1) D_b^t m_H`` by its exact
+    moments for δD ~ N(0, σ²): mean ``−(1 − e^{−σ²/2})``, variance ``(1 − e^{−σ²})²/2`` (times H along
+    D_b^t m_H/H); ``floor_nT`` per axis keeps the covariance definite."""
+    m = np.asarray(field_ned_nT, float)
+    C = np.asarray(C_body_from_ned, float)
+    m_b, m_hb = C @ m, C @ np.array([m[0], m[1], 0.0])
+    var = e.hard_iron_sigma_nT ** 2 + e.soft_iron_sigma ** 2 * (m @ m) + e.hard_iron_nT ** 2 + (e.soft_iron @ m_b) ** 2
+    s2 = e.declination_sigma_rad ** 2
+    cov = np.diag(var + floor_nT ** 2) + 0.5 * (-np.expm1(-s2)) ** 2 * np.outer(m_hb, m_hb)
+    return np.expm1(-0.5 * s2) * m_hb, cov
+
+
 def rotate_about_down(v_ned: np.ndarray, angle_rad) -> np.ndarray:
     """``R_D(δ) v`` (..., 3): v (3,) NED rotated about the down axis by δ (...,) rad — a field whose
     declination atan2(E, N) is δ larger."""

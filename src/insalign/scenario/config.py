@@ -535,9 +535,16 @@ class Magnetometer(_Strict):
                 or (self.soft_iron_ppm is not None and any(x for row in self.soft_iron_ppm for x in row)))
 
     @property
+    def needs_hard_iron(self) -> bool:
+        """A constant body-axes error is simulated: iron, or a declination error (the rotation's
+        second-order part δD²/2·H along the horizontal field, ~0.4 nT: far above the long-run mean
+        of the noise, which would read it as tilt)."""
+        return self.realistic and (self.iron or self.declination_sigma_deg != 0.0)
+
+    @property
     def hard_iron_states(self) -> bool:
-        """The filter carries the 3 hard-iron states (``estimate_hard_iron``, null: with iron simulated)."""
-        return self.enabled and self.realistic and (self.iron if self.estimate_hard_iron is None
+        """The filter carries the 3 hard-iron states (``estimate_hard_iron``, null: when needed)."""
+        return self.enabled and self.realistic and (self.needs_hard_iron if self.estimate_hard_iron is None
                                                     else self.estimate_hard_iron)
 
     @model_validator(mode="after")
@@ -552,9 +559,12 @@ class Magnetometer(_Strict):
         if self.estimate_hard_iron is False and self.iron:
             raise ValueError("estimate_hard_iron: false with hard or soft iron simulated: the filter would take a "
                              "constant error of the field for none and be optimistic; leave it out or set true")
-        if self.estimate_hard_iron and not self.iron:
-            raise ValueError("estimate_hard_iron: true needs hard or soft iron (hard_iron_nT, hard_iron_sigma_nT, "
-                             "soft_iron_sigma_ppm or soft_iron_ppm)")
+        if self.estimate_hard_iron is False and self.needs_hard_iron:
+            raise ValueError("estimate_hard_iron: false with a declination error: its rotation's second-order part "
+                             "(δD²/2·H, a constant in body axes) would be read as tilt, optimistic; leave it out")
+        if self.estimate_hard_iron and not self.needs_hard_iron:
+            raise ValueError("estimate_hard_iron: true needs a constant error to carry (hard or soft iron, or a "
+                             "declination error)")
         return self
 
 

@@ -40,7 +40,7 @@ from insalign.physics.imu_spec import (
     process_noise,
     spec_from_config,
 )
-from insalign.physics.measurements import AidingSpec, MagnetometerErrors
+from insalign.physics.measurements import AidingSpec, MagnetometerErrors, hard_iron_moments
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
@@ -208,12 +208,14 @@ class Plan:
         return initial_covariance(self.scenario, self.layout, C_body_from_ned, self.sensor_spec)
 
     def initial_estimate(self, P0: np.ndarray) -> np.ndarray:
-        """x̂(0) (..., n) for the P(0) ``P0`` (..., n, n): zero but for the second-order states, which
-        start at their prior mean ``E[c]`` (:func:`insalign.physics.error_model.second_order_moments`)."""
+        """x̂(0) (..., n) for the P(0) ``P0`` (..., n, n): zero but for c and the hard iron, which start at
+        their prior means (``E[c]``: :func:`insalign.physics.error_model.second_order_moments`)."""
         P0 = np.asarray(P0, float)
         x = np.zeros(P0.shape[:-1])
         if self.layout.has(SECOND_ORDER):
             x[..., self.layout.slice(SECOND_ORDER)] = second_order_moments(P0[..., PSI, PSI], -self.gravity_ned)[0]
+        if self.layout.has(HARD_IRON):        # … and the hard iron at the mean of δD's second-order part
+            x[..., self.layout.slice(HARD_IRON)] = magnetometer_prior(self.scenario, self.layout)[1]
         return x
 
     @property
@@ -484,8 +486,10 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         P[..., i, i] += var
     if gm_var is not None:
         P = split_instability(P, layout, gm_var)
-    for i, var in magnetometer_prior(s, layout).items():      # δD, hard iron: independent of the rest
-        P[..., i, i] = var
+    var, _, cov = magnetometer_prior(s, layout)           # δD, hard iron: independent of the rest
+    P[..., list(var), list(var)] = list(var.values())
+    if cov is not None:
+        P[..., layout.slice(HARD_IRON), layout.slice(HARD_IRON)] = cov
     if layout.has(SECOND_ORDER):
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_moments(P[..., PSI, PSI], -g_ned)[1]
@@ -547,24 +551,20 @@ def _mag_errors_in(e: MagnetometerErrors, layout: StateLayout) -> MagnetometerEr
     return dataclasses.replace(e, declination_state=first[DECLINATION], hard_iron_state=first[HARD_IRON])
 
 
-def magnetometer_prior(s: Scenario, layout: StateLayout) -> dict:
-    """P(0) of the magnetometer's error states ``{state: variance}``: σ_D²; per hard-iron axis the second
-    moment of ``h + S m_b`` at the scenario's attitude, ``σ_h² + h_i² + σ_S² |m|² + (S m_b)_i² + (1 nT)²``
-    (a fixed value counts by its square: its size, not its value; 1 nT keeps P(0) definite)."""
+def magnetometer_prior(s: Scenario, layout: StateLayout) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Prior of the magnetometer's error states: ``{state: variance}`` of δD (σ_D²), and the
+    hard iron's mean (3,) and covariance (3, 3) at the scenario's attitude, nT
+    (:func:`insalign.physics.measurements.hard_iron_moments`); (``{}``, None, None) without them."""
     if not (layout.has(DECLINATION) or layout.has(HARD_IRON)):
-        return {}
+        return {}, None, None
     kw = _magnetometer_plan(s)
     e, m = kw["mag_errors"], kw["mag_field_ned_nT"]
-    out = {}
-    if layout.has(DECLINATION):
-        out[layout.slice(DECLINATION).start] = e.declination_sigma_rad ** 2
-    if layout.has(HARD_IRON):
-        C_bn = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
-                                     s.attitude.yaw_deg * units.DEG).T
-        var = e.hard_iron_sigma_nT ** 2 + e.hard_iron_nT ** 2 + e.soft_iron_sigma ** 2 * (m @ m) + (
-            e.soft_iron @ C_bn @ m) ** 2 + 1.0
-        out.update({layout.slice(HARD_IRON).start + i: float(var[i]) for i in range(3)})
-    return out
+    var = {layout.slice(DECLINATION).start: e.declination_sigma_rad ** 2} if layout.has(DECLINATION) else {}
+    if not layout.has(HARD_IRON):
+        return var, None, None
+    C_bn = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
+                                 s.attitude.yaw_deg * units.DEG).T
+    return (var, *hard_iron_moments(e, m, C_bn))
 
 
 def _magnetometer_plan(s: Scenario) -> dict:
