@@ -10,6 +10,7 @@ from insalign.core import units
 from insalign.core.seeds import run_streams
 from insalign.core.states import DECLINATION, HARD_IRON
 from insalign.engine.batch import run_batch
+from insalign.engine.covariance import riccati
 from insalign.engine.design import run_design
 from insalign.engine.design_space import make_space
 from insalign.engine.montecarlo import run_monte_carlo
@@ -144,3 +145,17 @@ def test_observability_reports_hard_iron_unobservable_on_a_still_base():
     assert all(not rows[n].observable for n in HARD_IRON.names)
     assert any("hard iron" in n and "unobservable" in n for n in rep.notes)
     assert case.layout.has(DECLINATION)
+
+
+def test_reference_engine_and_covariance_mode_agree_with_the_compiled_monte_carlo():
+    # the new columns of H reach both backends and the Riccati recursion alike
+    s = make_scenario(magnetometer=REALISTIC, duration_s=2.0, filter={"kind": "ekf"})
+    plan = make_plan(s)
+    a, b = run_batch(plan, np.arange(3)), run_batch(plan, np.arange(3), engine="reference")
+    for k in ("error_post", "sigma_post", "innovation"):
+        np.testing.assert_allclose(a.arrays[k], b.arrays[k], rtol=1e-7, atol=1e-12)
+    lin = make_scenario(magnetometer=REALISTIC, duration_s=2.0)     # LKF: P does not depend on the data
+    sig = riccati(make_plan(lin)).sigma_post[-1]
+    mc = run_batch(make_plan(lin), np.arange(2)).arrays["sigma_post"][:, -1]
+    # the Monte Carlo's P(0) is each run's own TRIAD map; the recursion's the true attitude's
+    np.testing.assert_allclose(mc, np.broadcast_to(sig, mc.shape), rtol=0.05)

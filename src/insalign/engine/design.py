@@ -56,6 +56,7 @@ from insalign.engine.design_space import (
     command_line,
     fold_scale_factors,
 )
+from insalign.physics.geomag import declination_sigma_deg
 from insalign.physics.triad import steady_state_sigma as triad_floor
 from insalign.scenario.config import ConfigError, Scenario
 from insalign.scenario.plan import Plan, make_plan
@@ -321,6 +322,12 @@ def evaluate(case: CaseResult, plan: Plan, space: Space, backend: str = "compile
         case.extra |= {"field_horizontal_nT": h, "field_inclination_deg": math.degrees(math.atan2(B[2], h)),
                       "mag_heading_sigma_deg": math.degrees(plan.mag_sigma_nT / h),
                       "declination_sigma_deg": 0.0 if me is None else math.degrees(me.declination_sigma_rad)}
+        if me is None and "note" not in case.extra and plan.mag_info.get("model") != "user":
+            # the white-noise magnetometer promises what no field model allows: say what it leaves out
+            sd = declination_sigma_deg(h, plan.mag_info["model"]) if plan.mag_info["model"] != "WMM2010" else math.nan
+            case.extra["note"] = (f"magnetometer white noise only (model_errors: assignment): no field-model "
+                                  f"declination error (the {plan.mag_info['model']} error model gives σ_D = {sd:.2g}° "
+                                  "here), no hard or soft iron; --set magnetometer.model_errors=realistic for them")
     if not case.met:
         case.reason, case.short = _reason(case, space)
     case.t_plot, case.heading_plot, case.tilt_plot = _decimate(t, heading, tilt)

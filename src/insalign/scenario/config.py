@@ -942,6 +942,17 @@ class Scenario(_Strict):
                              "inertial_frame), not a given ψ0")
         return self
 
+    @property
+    def turns(self) -> bool:
+        """The body turns during the run (a turntable profile, sway or rocking)."""
+        return self.motion.kind == "positions" or self.motion.base_moves
+
+    @property
+    def mag_hard_iron_states(self) -> bool:
+        """The filter carries the hard-iron states: when needed on a still base (on a turning one
+        only δD is carried; its second-order part is then left out, see docs/geomagnetic-model.md)."""
+        return self.magnetometer.hard_iron_states and not self.turns
+
     @model_validator(mode="after")
     def _magnetic_field(self):
         """With the magnetometer on: a date the model covers and a horizontal field to steer by."""
@@ -970,7 +981,7 @@ class Scenario(_Strict):
             if m.field_ned_nT is not None:
                 raise ValueError("magnetometer.declination_sigma_deg: a given field_ned_nT has no model error to take "
                                  "σ_D from; give declination_sigma_deg in degrees")
-            from insalign.physics.geomag import GeomagError, declination_sigma_deg
+            from insalign.physics.geomag import GeomagError, declination_sigma_deg  # start-up: only for WMM
 
             try:
                 sd = declination_sigma_deg(horizontal, f.model)
@@ -980,7 +991,7 @@ class Scenario(_Strict):
                 raise ValueError(f"magnetometer.declination_sigma_deg: the {f.model} error model gives σ_D = {sd:.3g}° "
                                  f"at H = {horizontal:.0f} nT, above {MAX_DECLINATION_SIGMA_DEG:g}° (the filter is "
                                  "linear in δD); no magnetic heading to trust here")
-        if m.iron and (self.motion.kind == "positions" or self.motion.base_moves):
+        if (m.iron or m.estimate_hard_iron) and self.turns:
             raise ValueError("magnetometer: hard or soft iron on a turning or moving body is not modelled (the "
                              "hard-iron states' H follows the attitude); use a still base")
         return self

@@ -278,7 +278,7 @@ def make_plan(scenario: Scenario) -> Plan:
     layout = layout_for(s.filter.second_order, s.filter.estimate_scale_factors,
                         s.filter.bias_model == "turn_on_plus_instability",
                         declination=mag_e is not None and mag_e.declination_sigma_rad > 0,
-                        hard_iron=s.magnetometer.hard_iron_states)
+                        hard_iron=s.mag_hard_iron_states)
     spec = spec_from_config(s.imu, imu_dt)
     gyro_noise, accel_noise = white_sigmas(s, spec)
     model = _process_model(s, spec, layout, C_nb, lat, step_dt)
