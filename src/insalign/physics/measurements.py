@@ -164,12 +164,30 @@ class MagnetometerErrors:
 
 def hard_iron_moments(e: MagnetometerErrors, field_ned_nT: np.ndarray, C_body_from_ned: np.ndarray,
                       floor_nT: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
-    """Prior mean (3,) and covariance (3, 3) of the hard-iron states' truth ``b = h + S m_b + D_b^t (R_D m
-    − m − δD e_D × m)`` (:meth:`Magnetometer.true_states`) at a still attitude, nT: the drawn h, S
-    by their σ (``σ_h² + σ_S² |m|²`` per axis), a fixed h or S by its square (the filter is told its
-    size, not its value), and the rotation's second-order part ``(cos δD − 1) D_b^t m_H`` by its exact
-    moments for δD ~ N(0, σ²): mean ``−(1 − e^{−σ²/2})``, variance ``(1 − e^{−σ²})²/2`` (times H along
-    D_b^t m_H/H); ``floor_nT`` per axis keeps the covariance definite."""
+    """Prior of the hard-iron states' truth ``b = h + S m_b + D_b^t (R_D m − m − δD e_D × m)``
+    (:meth:`Magnetometer.true_states`) at a still attitude.
+
+    The drawn h, S count by their σ (``σ_h² + σ_S² |m|²`` per axis), a fixed h or S by its square
+    (the filter is told its size, not its value), the rotation's second-order part
+    ``(cos δD − 1) D_b^t m_H`` by its exact moments for δD ~ N(0, σ²): mean ``−(1 − e^{−σ²/2})``,
+    variance ``(1 − e^{−σ²})²/2``, along ``D_b^t m_H`` (m_H the horizontal field).
+
+    Parameters
+    ----------
+    e : MagnetometerErrors
+        The errors (SI; field in nT).
+    field_ned_nT : numpy.ndarray
+        (3,) the model field m, NED, nT.
+    C_body_from_ned : numpy.ndarray
+        (3, 3) the still attitude ``D_b^t``.
+    floor_nT : float, optional
+        σ added on every axis so that the covariance is definite, nT.
+
+    Returns
+    -------
+    mean, cov : numpy.ndarray
+        (3,) nT and (3, 3) nT², body axes.
+    """
     m = np.asarray(field_ned_nT, float)
     C = np.asarray(C_body_from_ned, float)
     m_b, m_hb = C @ m, C @ np.array([m[0], m[1], 0.0])
@@ -180,8 +198,20 @@ def hard_iron_moments(e: MagnetometerErrors, field_ned_nT: np.ndarray, C_body_fr
 
 
 def rotate_about_down(v_ned: np.ndarray, angle_rad) -> np.ndarray:
-    """``R_D(δ) v`` (..., 3): v (3,) NED rotated about the down axis by δ (...,) rad — a field whose
-    declination atan2(E, N) is δ larger."""
+    """A NED vector rotated about the down axis: a field whose declination atan2(E, N) is δ larger.
+
+    Parameters
+    ----------
+    v_ned : numpy.ndarray
+        (3,) the vector, NED (any unit).
+    angle_rad : float or numpy.ndarray
+        δ (...,), rad, positive from north towards east.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``R_D(δ) v`` (..., 3), NED, v's unit.
+    """
     c, s = np.cos(angle_rad), np.sin(angle_rad)
     v = np.asarray(v_ned, float)
     return np.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], np.broadcast_to(v[2], np.shape(c))], axis=-1)
