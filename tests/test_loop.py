@@ -58,7 +58,7 @@ def _close(x, y, tol=1e-14):
 def test_compensation_and_mean_sensed_kernels_equal_their_twins(rng):
     a, f = rng.standard_normal((4, 3, W)) * 1e-4, rng.standard_normal((4, 3, W)) * 0.1
     calib = rng.standard_normal((N_CALIB, W)) * 1e-3
-    k, p = _both("compensate", a, f, calib, 0.01, W)
+    k, p = _both("compensate", a, f, calib, np.full(3, -1), 0.01, W)
     _close(k[0], p[0]), _close(k[1], p[1])
     assert np.abs(k[0] - a).max() > 0 and np.abs(k[1] - f).max() > 0       # it did compensate
     fb, wb = np.empty((3, W)), np.empty((3, W))

@@ -33,7 +33,8 @@ from numba.core import config as _numba_config  # noqa: E402
 ENGINE_ID = f"numba-{numba.__version__}"
 
 #: Modules whose kernels are compiled together (their sources key the cache folder).
-KERNEL_MODULES = ("core/jit", "core/rotations", "physics/imu", "physics/strapdown", "physics/error_model",
+KERNEL_MODULES = ("core/jit", "core/rotations", "physics/imu", "physics/sensor_model", "physics/strapdown",
+                  "physics/error_model",
                   "filter/kalman", "physics/measurements", "filter/phases", "filter/loop", "filter/kernels",
                   "io/store", "filter/riccati")
 

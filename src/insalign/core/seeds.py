@@ -2,7 +2,8 @@
 
 The run's sequence is split into independent child streams (IMU noise, magnetometer noise,
 truth draws, velocity-measurement noise, the IMU spec's per-run constants — scale factors and
-the Gauss–Markov initial states — its bias random walks, and the base motion's phases), so switching the magnetometer
+the Gauss–Markov initial states — its bias random walks, the base motion's phases, and the axis
+misalignments and k₂), so switching the magnetometer
 on does not change the IMU noise of a run, and a run's numbers never depend on its batch.
 Child i of a SeedSequence does not depend on how many children are spawned: streams appended
 here leave the draws of the earlier ones unchanged.
@@ -13,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 #: The child streams of a run, in the order of their spawn index.
-STREAMS = ("imu", "mag", "truth", "velocity", "sensor", "bias_walk", "motion")
+STREAMS = ("imu", "mag", "truth", "velocity", "sensor", "bias_walk", "motion", "calibration")
 
 
 def run_seed_sequence(seed: int, run: int) -> np.random.SeedSequence:

@@ -81,14 +81,35 @@ ACCEL_INSTABILITY = StateGroup("accel_instability", "accelerometer bias instabil
                                "bias_gm", ("x", "y", "z"), "body", "m/s^2", "mg", 1.0 / units.MILLI_G)
 GYRO_INSTABILITY = StateGroup("gyro_instability", "gyro bias instability", "εᴳᴹ", r"{\varepsilon^{GM}}",
                               "drift_gm", ("x", "y", "z"), "body", "rad/s", "deg/h", 1.0 / units.DEG_PER_HOUR)
+#: Axis misalignments (``filter.estimate_misalignment``), the off-diagonal terms of the sensor
+#: models ``ω̃ = (I + M_g) ω + b_g``, ``f̃ = (I + M_a) f + b_a + k₂ ⊙ f²`` (docs/imu-model.md, the one
+#: convention): component ``ij`` is M[i, j], sensor i's sensitivity to axis j (1, shown as the small
+#: angle in arcsec). The body frame is the accelerometer triad's, so M_a is lower-triangular (3
+#: terms) and M_g full (6). The component order is the calibration file's
+#: (:mod:`insalign.physics.calibration`); ``misalignment_pairs`` gives each one's (i, j).
+GYRO_MISALIGNMENT = StateGroup("gyro_misalignment", "gyro axis misalignment", "m_g", r"{m_g}", "mis_g",
+                               ("xy", "xz", "yx", "yz", "zx", "zy"), "body", "1", "arcsec", 1.0 / units.ARCSEC)
+ACCEL_MISALIGNMENT = StateGroup("accel_misalignment", "accelerometer axis misalignment", "m_a", r"{m_a}", "mis_a",
+                                ("yx", "zx", "zy"), "body", "1", "arcsec", 1.0 / units.ARCSEC)
+#: The accelerometers' second-order (g²) coefficient k₂ (``filter.estimate_k2``): f̃_i gains k₂_i f_i²;
+#: SI 1/(m/s²) (k₂ f² in m/s²), shown in µg/g².
+ACCEL_K2 = StateGroup("accel_k2", "accelerometer g² sensitivity", "k₂", r"{k_2}", "k2a", ("x", "y", "z"), "body",
+                      "s^2/m", "µg/g^2", units.STANDARD_GRAVITY / units.MICRO_G)
 #: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
 GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER, ACCEL_SCALE,
-                              GYRO_SCALE, ACCEL_INSTABILITY, GYRO_INSTABILITY)}
+                              GYRO_SCALE, ACCEL_INSTABILITY, GYRO_INSTABILITY, GYRO_MISALIGNMENT,
+                              ACCEL_MISALIGNMENT, ACCEL_K2)}
 #: The groups the EKF feeds back into the INS's sensor compensation at a reset (the calibration),
 #: in this order: the random-constant sensor errors. The second-order terms are no sensor error and
 #: the instability states keep their estimate (it decays with the model, as a fed-back decaying
-#: compensation would: in the linear model the two are the same filter).
-CALIBRATION_GROUPS = (ACCEL_BIAS, GYRO_DRIFT, ACCEL_SCALE, GYRO_SCALE)
+#: compensation would: in the linear model the two are the same filter). New groups are appended.
+CALIBRATION_GROUPS = (ACCEL_BIAS, GYRO_DRIFT, ACCEL_SCALE, GYRO_SCALE, GYRO_MISALIGNMENT, ACCEL_MISALIGNMENT,
+                      ACCEL_K2)
+
+
+def misalignment_pairs(group: StateGroup) -> tuple[tuple[int, int], ...]:
+    """(i, j) of M[i, j] for each component of a misalignment group (``"xy"`` → (0, 1))."""
+    return tuple(("xyz".index(a[0]), "xyz".index(a[1])) for a in group.axes)
 
 
 @dataclass(frozen=True)
@@ -178,8 +199,18 @@ class StateLayout:
 
     @property
     def n_calibration(self) -> int:
-        """Length of the EKF's calibration vector: 6, or 12 with the scale factors."""
+        """Length of the EKF's calibration vector: 6, 12 with the scale factors, + 6, 3, 3 with the
+        gyro and accelerometer misalignments and k₂."""
         return sum(g.size for g in self.calibration_groups)
+
+    def calibration_start(self, group: StateGroup) -> int:
+        """First index of a group's components in the EKF's calibration vector; −1: not in it."""
+        k = 0
+        for g in self.calibration_groups:
+            if g.name == group.name:
+                return k
+            k += g.size
+        return -1
 
     @property
     def gauss_markov(self) -> slice:
@@ -210,12 +241,15 @@ def layout_named(group_names) -> StateLayout:
         raise KeyError(f"unknown state group {e.args[0]!r} (known: {', '.join(GROUPS)})") from None
 
 
-def layout_for(second_order: bool = False, scale_factors: bool = False, instability: bool = False) -> StateLayout:
+def layout_for(second_order: bool = False, scale_factors: bool = False, instability: bool = False,
+               misalignment: bool = False, k2: bool = False) -> StateLayout:
     """The filter's layout: the 12 assignment states, plus ``c`` with ``filter.second_order``, plus
     the accelerometer and gyro scale factors with ``filter.estimate_scale_factors``, plus the
-    bias-instability states with ``filter.bias_model: turn_on_plus_instability``."""
+    bias-instability states with ``filter.bias_model: turn_on_plus_instability``, plus the gyro and
+    accelerometer misalignments with ``filter.estimate_misalignment`` and k₂ with ``filter.estimate_k2``."""
     extra = (((SECOND_ORDER,) if second_order else ()) + ((ACCEL_SCALE, GYRO_SCALE) if scale_factors else ())
-             + ((ACCEL_INSTABILITY, GYRO_INSTABILITY) if instability else ()))
+             + ((ACCEL_INSTABILITY, GYRO_INSTABILITY) if instability else ())
+             + ((GYRO_MISALIGNMENT, ACCEL_MISALIGNMENT) if misalignment else ()) + ((ACCEL_K2,) if k2 else ()))
     return LAYOUT.extended(*extra) if extra else LAYOUT
 
 
@@ -247,5 +281,5 @@ STATE_NAMES = LAYOUT.names
 IMU_GYRO, IMU_ACCEL = slice(0, 3), slice(3, 6)
 CAL_BIAS, CAL_DRIFT = slice(0, 3), slice(3, 6)
 #: … and, with the scale-factor states, the EKF calibration's scale factors (after ∇, ε: the order of
-#: :data:`CALIBRATION_GROUPS`).
+#: :data:`CALIBRATION_GROUPS`; the misalignments and k₂ follow, :meth:`StateLayout.calibration_start`).
 CAL_ACCEL_SCALE, CAL_GYRO_SCALE = slice(6, 9), slice(9, 12)

@@ -51,6 +51,8 @@ from insalign.core.schema import BatchResult
 from insalign.core.seeds import run_streams
 from insalign.core.states import (
     ACCEL_INSTABILITY,
+    ACCEL_K2,
+    ACCEL_MISALIGNMENT,
     ACCEL_SCALE,
     BIAS,
     CAL_ACCEL_SCALE,
@@ -58,6 +60,7 @@ from insalign.core.states import (
     CAL_DRIFT,
     CAL_GYRO_SCALE,
     DRIFT,
+    GYRO_MISALIGNMENT,
     GYRO_SCALE,
     IMU_ACCEL,
     IMU_GYRO,
@@ -81,11 +84,12 @@ from insalign.filter.loop import (
     from_lanes,
     to_lanes,
 )
-from insalign.physics.error_model import Discretisation, misalignment, second_order_term
+from insalign.physics.error_model import Discretisation, misalignment, second_order_term, sensed_terms
 from insalign.physics.imu import make_simulator
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.inertial_frame import inertial_frame_alignment
 from insalign.physics.measurements import Aiding
+from insalign.physics.sensor_model import calibration_gain, calibration_pairs
 from insalign.physics.strapdown import StrapdownINS
 from insalign.physics.triad import triad_from_increments
 from insalign.scenario.plan import Plan
@@ -152,6 +156,7 @@ class _Setup:
             self.bias, self.drift = self.imu.bias_turn_on, self.imu.drift_turn_on
             sf = np.zeros((len(runs), 6)) if self.imu.scale_factor is None else self.imu.scale_factor
             self.scale = np.concatenate([sf[:, IMU_ACCEL], sf[:, IMU_GYRO]], axis=1)   # → state order
+            self._calibration_truth(plan.layout, len(runs))
         C0 = initial_attitude(plan, self.imu)
         self.ins = StrapdownINS(C0, plan.gravity_ned, plan.earth_rate_ned_rps, plan.step_dt_s)
         #: the first estimate of the attitude (TRIAD): where ``jacobian: first_estimate`` keeps Φ
@@ -165,6 +170,24 @@ class _Setup:
             self.P0 = plan.initial_covariance(np.swapaxes(self.C_first, -1, -2))
         else:
             self.P0 = np.broadcast_to(plan.P0, (B, n, n)).copy()
+
+
+    def _calibration_truth(self, layout, B: int) -> None:
+        """Misalignments and k₂ (simulated, with scale-factor states): a term without states of its
+        own stays in the bias states' truth (its constant at rest); with states, the truth
+        ``misalignment`` (B, 9) and ``k2`` (B, 3) of :meth:`_Recorder._sensor_truth` (None: no such states)."""
+        imu = self.imu
+        self.misalignment = self.k2 = None
+        mis, k2 = getattr(imu, "misalignment", None), getattr(imu, "k2", None)
+        if layout.has(GYRO_MISALIGNMENT):
+            self.misalignment = np.zeros((B, 9)) if mis is None else mis
+        elif getattr(imu, "drift_misalignment", None) is not None:
+            self.drift = self.drift + imu.drift_misalignment
+            self.bias = self.bias + imu.bias_misalignment
+        if layout.has(ACCEL_K2):
+            self.k2 = np.zeros((B, 3)) if k2 is None else k2
+        elif getattr(imu, "bias_k2", None) is not None:
+            self.bias = self.bias + imu.bias_k2
 
 
 class _Recorder:
@@ -236,8 +259,8 @@ class _Recorder:
         else:
             bias, drift = sensor[..., IMU_ACCEL], sensor[..., IMU_GYRO]
             if s.scale is not None:           # the scale factors are states of their own: not s ⊙ (f, ω) at rest
-                bias = bias - (s.imu.bias - s.imu.bias_turn_on)[:, None]
-                drift = drift - (s.imu.drift - s.imu.drift_turn_on)[:, None]
+                bias = bias - (s.imu.bias - s.bias)[:, None]
+                drift = drift - (s.imu.drift - s.drift)[:, None]
         gm = None
         if self.instability is not None:         # the turn-on part is the rest ([accel | gyro] states)
             gm = (np.zeros(bias.shape[:1] + (1, 6)) if instability is None
@@ -301,6 +324,9 @@ class _Recorder:
             truth[..., BIAS] = bias - calib[..., CAL_BIAS]
             truth[..., DRIFT] = drift - calib[..., CAL_DRIFT]
             return
+        if s.misalignment is not None or s.k2 is not None:
+            self._matrix_truth(truth, bias, drift, calib)
+            return
         sa = s.layout.slice(ACCEL_SCALE)
         sg = s.layout.slice(GYRO_SCALE)
         ka, kg = 1.0 + calib[..., CAL_ACCEL_SCALE], 1.0 + calib[..., CAL_GYRO_SCALE]
@@ -308,6 +334,43 @@ class _Recorder:
         truth[..., DRIFT] = (drift - calib[..., CAL_DRIFT]) / kg
         truth[..., sa] = (s.scale[:, None, 0:3] - calib[..., CAL_ACCEL_SCALE]) / ka
         truth[..., sg] = (s.scale[:, None, 3:6] - calib[..., CAL_GYRO_SCALE]) / kg
+
+    def _matrix_truth(self, truth, bias, drift, calib) -> None:
+        """:meth:`_sensor_truth` with misalignment or k₂ states, for the compensation
+        ``K̂⁻¹ (x̃ − b̂ (− k̂₂ ⊙ f̃²))`` (K̂ = I + M̂, :func:`insalign.physics.sensor_model.compensate_lanes`):
+        the compensated sensor is ``x + K̂⁻¹(M − M̂) x + K̂⁻¹(b − b̂) (+ K̂⁻¹ diag(k₂ − k̂₂) f²)``, so the
+        residual matrix's diagonal and off-diagonal terms are the scale-factor and misalignment
+        truths, ``K̂⁻¹(b − b̂)`` the bias and drift, and ``(k₂ − k̂₂)/(K̂_a)_ii`` the k₂ (to O(M k₂))."""
+        s = self.setup
+        lay = s.layout
+        B = truth.shape[0]
+        zero9 = np.zeros((B, 9))
+        m_true = zero9 if s.misalignment is None else s.misalignment
+        sf_true = np.concatenate([s.scale[:, 3:6], s.scale[:, 0:3]], axis=1)            # → [gyro | accel]
+        K = calibration_gain(sf_true, m_true)[:, None]                                 # (B, 1, 6, 6)
+        cal = np.broadcast_to(calib, truth.shape[:2] + calib.shape[2:])
+        sf_hat = np.concatenate([cal[..., CAL_GYRO_SCALE], cal[..., CAL_ACCEL_SCALE]], axis=-1)
+        m_hat = np.zeros(cal.shape[:-1] + (9,))
+        if s.misalignment is not None:
+            g0, a0 = lay.calibration_start(GYRO_MISALIGNMENT), lay.calibration_start(ACCEL_MISALIGNMENT)
+            m_hat[..., 0:6], m_hat[..., 6:9] = cal[..., g0:g0 + 6], cal[..., a0:a0 + 3]
+        Kinv = np.linalg.inv(calibration_gain(sf_hat, m_hat))                          # (B, r, 6, 6)
+        R = Kinv @ (K - calibration_gain(sf_hat, m_hat))
+        b = np.concatenate([np.broadcast_to(drift, cal.shape[:-1] + (3,)) - cal[..., CAL_DRIFT],
+                            np.broadcast_to(bias, cal.shape[:-1] + (3,)) - cal[..., CAL_BIAS]], axis=-1)
+        br = (Kinv @ b[..., None])[..., 0]
+        truth[..., DRIFT], truth[..., BIAS] = br[..., 0:3], br[..., 3:6]
+        d = np.diagonal(R, axis1=-2, axis2=-1)
+        truth[..., lay.slice(GYRO_SCALE)], truth[..., lay.slice(ACCEL_SCALE)] = d[..., 0:3], d[..., 3:6]
+        if s.misalignment is not None:
+            pairs = calibration_pairs()
+            m_res = np.stack([R[..., r, c] for r, c in pairs], axis=-1)
+            truth[..., lay.slice(GYRO_MISALIGNMENT)], truth[..., lay.slice(ACCEL_MISALIGNMENT)] = (m_res[..., 0:6],
+                                                                                                  m_res[..., 6:9])
+        if s.k2 is not None:
+            k0 = lay.calibration_start(ACCEL_K2)
+            ka = np.diagonal(Kinv, axis1=-2, axis2=-1)[..., 3:6]
+            truth[..., lay.slice(ACCEL_K2)] = (s.k2[:, None] - cal[..., k0:k0 + 3]) * ka
 
     def finish(self, P_final: np.ndarray) -> BatchResult:
         self.res.arrays["P_post_final"][...] = P_final
@@ -410,12 +473,14 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
     gm0 = lay.gauss_markov.start - N_NAV                # M's column of the first Gauss–Markov state
     fb = Feedback(cal=np.array(lay.calibration_states, dtype=np.int64),
                   c0=lay.slice(SECOND_ORDER).start if lay.has(SECOND_ORDER) else -1,
-                  f_ned=-np.asarray(plan.gravity_ned, float), jacobian=plan.reset_covariance == "jacobian")
+                  f_ned=-np.asarray(plan.gravity_ned, float), jacobian=plan.reset_covariance == "jacobian",
+                  comp=np.array([lay.calibration_start(g) for g in (GYRO_MISALIGNMENT, ACCEL_MISALIGNMENT, ACCEL_K2)],
+                                dtype=np.int64))
     return FilterModel(PhiA=setup.disc.Phi_A.copy(), Gamma=setup.disc.Gamma.copy(), M0=setup.disc.constant_rows(),
                        Hc=np.ascontiguousarray(H[:, :c]), R=setup.aiding.R,
                        reset_every=int(plan.reset_every), zupt=bool(plan.zupt), record_every=int(plan.record_every),
                        scale=np.ascontiguousarray(scale), Gammas=np.ascontiguousarray(Gammas),
-                       sa=sa, sg=sg, gm0=gm0, feedback=fb)
+                       sa=sa, sg=sg, gm0=gm0, feedback=fb, terms=sensed_terms(lay))
 
 
 def variant_of(plan: Plan, setup: _Setup) -> Variant:

@@ -19,12 +19,13 @@ from insalign.physics.error_model import hold_attitude_lanes as hold_attitude
 from insalign.physics.error_model import mid_attitude_lanes as mid_attitude
 from insalign.physics.error_model import scale_factor_rows_lanes as scale_factor_rows
 from insalign.physics.error_model import scale_states_lanes as scale_states
+from insalign.physics.error_model import sensed_rows_lanes as sensed_rows
 from insalign.physics.error_model import transition_rows_gm_lanes as transition_rows_gm
 from insalign.physics.error_model import transition_rows_lanes as transition_rows
-from insalign.physics.imu import compensate_lanes as compensate
 from insalign.physics.imu import increments_lanes as increments
 from insalign.physics.imu import mean_sensed_lanes as mean_sensed
 from insalign.physics.measurements import aiding_z_lanes as measure
+from insalign.physics.sensor_model import compensate_lanes as compensate
 from insalign.physics.strapdown import step_lanes as mechanise
 
 #: the phase names, the same in both backends (tests/test_loop.py checks the signatures agree)
@@ -46,6 +47,7 @@ __all__ = [
     "record_reset",
     "scale_factor_rows",
     "scale_states",
+    "sensed_rows",
     "transition_rows",
     "transition_rows_gm",
     "update_direct",

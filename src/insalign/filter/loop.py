@@ -42,7 +42,7 @@ class Variant(NamedTuple):
     ekf: bool                 #: sensor compensation with the accumulated calibration, and resets
     first_estimate: bool      #: Φ at the first (TRIAD) attitude throughout
     general: bool             #: full Q_d and/or Gauss–Markov sensor states (FilterModel.scale…)
-    scale_factors: bool       #: Φ's scale-factor columns from the step's mean sensed f, ω
+    scale_factors: bool       #: Φ's scale-factor (misalignment, k₂) columns from the step's mean sensed f, ω
     midpoint: bool            #: a turning profile: Φ's B(D) at the step's mid attitude
     n_states: int             #: N: 12, 15 with the second-order states, + 6 with scale factors
     n_meas: int               #: m, the measurement rows (compiled literally, as N)
@@ -70,6 +70,8 @@ class FilterModel(NamedTuple):
     #: Gauss–Markov columns, if any, are the bias and drift's)
     gm0: int
     feedback: Feedback
+    #: (k, 4) int: the misalignment and k₂ columns (:func:`insalign.physics.error_model.sensed_terms`)
+    terms: np.ndarray
 
 
 class Feedback(NamedTuple):
@@ -79,6 +81,9 @@ class Feedback(NamedTuple):
     c0: int                   #: first second-order state, −1: none
     f_ned: np.ndarray         #: (3,) −g_NED, m/s² (the specific force c is made of)
     jacobian: bool            #: ``filter.reset_covariance: jacobian``
+    #: (3,) int: first calibration index of the gyro and accelerometer misalignments and k₂, −1: absent
+    #: (:func:`insalign.physics.sensor_model.compensate_lanes`)
+    comp: np.ndarray = np.full(3, -1, dtype=np.int64)
 
 
 class Sensors(NamedTuple):
@@ -102,7 +107,7 @@ class Lanes(NamedTuple):
     C_first: np.ndarray       #: (nb, 3, 3, W) the first estimate (TRIAD attitude)
     v: np.ndarray             #: (nb, 3, W)
     PX: np.ndarray            #: (nb, N + 1, N, W)
-    calib: np.ndarray         #: (nb, n_cal, W) accumulated [Σ∇̂ | Σε̂ (| Σŝ_a | Σŝ_g)] (state order)
+    calib: np.ndarray         #: (nb, n_cal, W) accumulated [Σ∇̂ | Σε̂ (| Σŝ_a | Σŝ_g (| Σm̂_g | Σm̂_a | Σk̂₂))]
     qd: np.ndarray            #: (nb, N, W) each run's diagonal of Q_d
     Q_off: np.ndarray         #: (nb, N, N, W) … and its off-diagonal (general process model; else (nb, 1, 1, W))
 
@@ -191,7 +196,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                 # calibrate: the step's four increments, compensated with the EKF's calibration
                 ph.increments(sens.raw, 4 * i, b0, nb, sens.sigma, mean, sens.var, T, a, f, W)
                 if ekf:
-                    ph.compensate(a, f, calib, T, W)
+                    ph.compensate(a, f, calib, fm.feedback.comp, T, W)
                 # linearise at D_p,INS,k−1^b (turning: at the step's mid attitude)
                 if midpoint:
                     ph.hold_attitude(C, Cm, W)
@@ -214,6 +219,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                 if scale_factors:
                     ph.mean_sensed(a, f, T, fb, wb, W)
                     ph.scale_factor_rows(M, fb, wb, fm.sa, fm.sg, W)
+                    ph.sensed_rows(M, fb, wb, fm.terms, W)
                 # propagate
                 ph.predict(PX, fm.PhiA, M, st.qd[blk], Y, W, N)
                 if general:

@@ -21,10 +21,11 @@ from insalign.physics.error_model import hold_attitude_lanes_numpy as hold_attit
 from insalign.physics.error_model import mid_attitude_lanes_numpy as mid_attitude
 from insalign.physics.error_model import scale_factor_rows_lanes_numpy as scale_factor_rows
 from insalign.physics.error_model import scale_states_lanes_numpy as scale_states
+from insalign.physics.error_model import sensed_rows_lanes_numpy as sensed_rows
 from insalign.physics.error_model import transition_rows_gm_lanes_numpy as transition_rows_gm
 from insalign.physics.error_model import transition_rows_lanes_numpy as transition_rows
-from insalign.physics.imu import compensate_lanes_numpy as compensate
 from insalign.physics.imu import increments_lanes_numpy as increments
 from insalign.physics.imu import mean_sensed_lanes_numpy as mean_sensed
 from insalign.physics.measurements import aiding_z_lanes_numpy as measure
+from insalign.physics.sensor_model import compensate_lanes_numpy as compensate
 from insalign.physics.strapdown import step_lanes_numpy as mechanise

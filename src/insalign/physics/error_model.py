@@ -33,6 +33,14 @@ large enough for the velocity to resolve it (:func:`second_order_term`,
 :func:`second_order_moments`).
 
 The misalignment Ψ of a computed attitude is defined here too (:func:`misalignment`).
+
+**Sensor terms that multiply the sensed value** (scale factors, axis misalignments, k₂;
+docs/imu-model.md §1a): with ``ω̃ = (I + M_g) ω + ε``, ``f̃ = (I + M_a) f + ∇ + k₂ ⊙ f²`` a term
+m_ij adds ``m_ij x_j`` to the bias (drift) of axis i, so its column of F (and of Φ, ZOH) is the
+bias (drift) column of axis i times the step's sensed component x_j; k₂_i's is the bias column i
+times f_i². :func:`sensed_terms` lists each such state once (its base column, component and power);
+:func:`sensed_rows_lanes` and its twin build the columns of the compiled loop from it, and
+:func:`system_matrix` and :meth:`Discretisation.transition` the same columns of F and Φ.
 """
 
 from __future__ import annotations
@@ -46,9 +54,12 @@ from scipy.linalg import expm
 from insalign.core.jit import kernel
 from insalign.core.rotations import quat_conjugate, quat_from_C, quat_multiply, rotvec_from_quat, skew
 from insalign.core.states import (
+    ACCEL_K2,
+    ACCEL_MISALIGNMENT,
     ACCEL_SCALE,
     BIAS,
     DRIFT,
+    GYRO_MISALIGNMENT,
     GYRO_SCALE,
     LAYOUT,
     N_NAV,
@@ -56,6 +67,7 @@ from insalign.core.states import (
     SECOND_ORDER,
     StateLayout,
     V,
+    misalignment_pairs,
 )
 
 
@@ -104,7 +116,40 @@ def system_matrix(earth_rate_ned, gravity_ned, C_ned_from_body, layout: StateLay
         f_b, w_b = _sensed_default(C, gravity_ned, earth_rate_ned, f_body, w_body)
         F[..., V, layout.slice(ACCEL_SCALE)] = C * f_b[..., None, :]          # D diag(f_b)
         F[..., PSI, layout.slice(GYRO_SCALE)] = -C * w_b[..., None, :]       # −D diag(ω_b)
+        _sensed_columns(F, layout, f_b, w_b)
     return F
+
+
+def sensed_terms(layout: StateLayout) -> np.ndarray:
+    """The states whose F and Φ columns are a bias or drift column times a sensed component (the
+    misalignments and k₂; the scale factors have their own kernel, :func:`scale_factor_rows_lanes`).
+
+    Returns
+    -------
+    ndarray of int64, shape (k, 4)
+        Per state: its index, the base column b (0…5 of ``[∇_x, ∇_y, ∇_z | ε_x, ε_y, ε_z]``), the
+        component j of the sensed ``f_b`` (b < 3) or ``ω_b`` (b ≥ 3) and the power p (1, or 2 for
+        k₂): column = base column × x_j^p.
+    """
+    rows = []
+    if layout.has(GYRO_MISALIGNMENT):
+        start = layout.slice(GYRO_MISALIGNMENT).start
+        rows += [(start + k, 3 + i, j, 1) for k, (i, j) in enumerate(misalignment_pairs(GYRO_MISALIGNMENT))]
+    if layout.has(ACCEL_MISALIGNMENT):
+        start = layout.slice(ACCEL_MISALIGNMENT).start
+        rows += [(start + k, i, j, 1) for k, (i, j) in enumerate(misalignment_pairs(ACCEL_MISALIGNMENT))]
+    if layout.has(ACCEL_K2):
+        start = layout.slice(ACCEL_K2).start
+        rows += [(start + i, i, i, 2) for i in range(3)]
+    return np.array(rows, dtype=np.int64).reshape(-1, 4)
+
+
+def _sensed_columns(out, layout: StateLayout, f_b, w_b) -> None:
+    """The columns of :func:`sensed_terms` in F or Φ (..., n, n), from its bias and drift columns and
+    the sensed specific force f_b, rate w_b (..., 3), in place."""
+    for state, base, j, p in sensed_terms(layout):
+        x = (np.asarray(f_b, float) if base < 3 else np.asarray(w_b, float))[..., j] ** p
+        out[..., :N_NAV, state] = out[..., :N_NAV, N_NAV + base] * x[..., None]
 
 
 def _sensed_default(C, gravity_ned, earth_rate_ned, f_body, w_body):
@@ -170,7 +215,8 @@ class Discretisation:
 
         With scale-factor states, ``f_body`` / ``w_body`` (..., 3) are the step's mean sensed
         specific force (m/s²) and rate (rad/s): ``F_V,s_a = D diag(f_b)``, ``F_ψ,s_g = −D diag(ω_b)``,
-        so Φ's columns are the bias and drift columns times diag(f_b), diag(ω_b)."""
+        so Φ's columns are the bias and drift columns times diag(f_b), diag(ω_b); the misalignment
+        and k₂ columns follow the same pattern (:func:`sensed_terms`)."""
         C = np.asarray(C_ned_from_body)
         n = self.layout.n
         if self.decay is not None:
@@ -190,6 +236,7 @@ class Discretisation:
             sa, sg = self.layout.slice(ACCEL_SCALE), self.layout.slice(GYRO_SCALE)
             out[..., :N_NAV, sa] = out[..., :N_NAV, BIAS] * np.asarray(f_body, float)[..., None, :]
             out[..., :N_NAV, sg] = out[..., :N_NAV, DRIFT] * np.asarray(w_body, float)[..., None, :]
+            _sensed_columns(out, self.layout, f_body, w_body)
         return out
 
 
@@ -425,6 +472,21 @@ def scale_factor_rows_lanes(M, fb, wb, sa, sg, W):
 
 
 @kernel
+def sensed_rows_lanes(M, fb, wb, terms, W):
+    """The misalignment and k₂ columns of M (6, N − 6, W): per row of ``terms``
+    (:func:`sensed_terms`, (k, 4): state, base column b, component j, power p) the bias (b < 3) or
+    drift column b of M times the step's mean sensed ``fb[j]`` or ``wb[j]`` (3, W) to the power p."""
+    for t in range(terms.shape[0]):
+        col, b, j, p = terms[t, 0] - N_NAV, terms[t, 1], terms[t, 2], terms[t, 3]
+        for w in range(W):
+            x = fb[j, w] if b < 3 else wb[j, w]
+            if p == 2:
+                x = x * x
+            for r in range(N_NAV):
+                M[r, col, w] = M[r, b, w] * x
+
+
+@kernel
 def transition_rows_lanes(C, Gamma, M, W):
     """``M = Γ B(D)`` (6, 6, W) for the INS attitudes C (3, 3, W): the part of the top block row
     ``[Φ_A  M]`` of :meth:`Discretisation.transition` that depends on the attitude.
@@ -472,6 +534,13 @@ def scale_factor_rows_lanes_numpy(M, fb, wb, sa, sg, W):
     """Plain twin of :func:`scale_factor_rows_lanes`."""
     M[:, sa - N_NAV:sa - N_NAV + 3] = M[:, 0:3] * fb[None]
     M[:, sg - N_NAV:sg - N_NAV + 3] = M[:, 3:6] * wb[None]
+
+
+def sensed_rows_lanes_numpy(M, fb, wb, terms, W):
+    """Plain twin of :func:`sensed_rows_lanes`."""
+    for state, b, j, p in terms:
+        x = (fb if b < 3 else wb)[j] ** p
+        M[:, state - N_NAV] = M[:, b] * x[None]
 
 
 @kernel

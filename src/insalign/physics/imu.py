@@ -5,6 +5,11 @@ For a vehicle at rest at a known position (assignment, "Simulação")::
     f_b = (1 + s_a) ⊙ D_b^t (−g_NED) + ∇_b + ∇_v(t) + n_a ,   Δβ_j = f_b T
     ω_b = (1 + s_g) ⊙ D_b^t Ω_NED    + ε_b + ε_v(t) + n_g ,   α_j  = ω_b T
 
+With axis misalignments and k₂ (``imu.*_misalignment_arcsec``, ``imu.accel_k2_ug_per_g2``) the
+scale factors become the diagonal of full matrices (docs/imu-model.md §1a)::
+
+    ω̃ = (I + M_g) ω + ε + n_g ,   f̃ = (I + M_a) f + ∇ + k₂ ⊙ f² + n_a
+
 ``n_a``, ``n_g`` are white Gaussian sequences with σ per sample (per axis); ``s`` the scale-factor
 errors and ``∇_v``, ``ε_v`` the time-varying biases (first-order Gauss–Markov bias instability
 plus rate random walk, :class:`BiasWalk`) of the IMU spec (:mod:`insalign.physics.imu_spec`); both are
@@ -28,9 +33,9 @@ import numpy as np
 
 from insalign.core.jit import kernel
 from insalign.core.rotations import quat_from_C
-from insalign.core.states import CAL_ACCEL_SCALE, CAL_BIAS, CAL_DRIFT, CAL_GYRO_SCALE
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.motion import sensed_rates
+from insalign.physics.sensor_model import calibration_gain, draw_calibration_terms
 
 if TYPE_CHECKING:        # a type only: importing imu_spec (scipy.linalg) here would slow the CLI's start
     from insalign.physics.imu_spec import SensorSpec
@@ -119,7 +124,7 @@ class ImuSimulator(ImuSource):
     """
 
     def __init__(self, site: ImuSite, generators, accel_bias_body, gyro_drift_body, total_samples: int | None = None,
-                 scale_factor=None, walk: BiasWalk | None = None, base_motion=None):
+                 scale_factor=None, walk: BiasWalk | None = None, base_motion=None, misalignment=None, k2=None):
         self.T = site.T
         self.generators = list(generators)
         #: B, the number of runs
@@ -135,6 +140,28 @@ class ImuSimulator(ImuSource):
             sf = self.scale_factor
             self.drift = self.drift + sf[:, 0:3] * self.w_true
             self.bias = self.bias + sf[:, 3:6] * self.f_true
+        #: (B, 9) the off-diagonal terms ``[M_g xy … zy | M_a yx, zx, zy]`` (1) and (B, 3) k₂ (1/(m/s²));
+        #: None: none. At rest they too add constants (their part of the effective bias, kept apart
+        #: so that the filter's bias states can be given the part they hold)
+        self.misalignment = None if misalignment is None else np.asarray(misalignment, float)
+        self.k2 = None if k2 is None else np.asarray(k2, float)
+        self.drift_misalignment = self.bias_misalignment = self.bias_k2 = None
+        #: (B, 6, 6) I + blockdiag(M_g, M_a) per run when misalignments or k₂ are simulated, else None
+        self.gain = None
+        if self.misalignment is not None or self.k2 is not None:
+            B = len(self.generators)
+            sf = np.zeros((B, 6)) if self.scale_factor is None else self.scale_factor
+            mis = np.zeros((B, 9)) if self.misalignment is None else self.misalignment
+            self.gain = calibration_gain(sf, mis)
+            off = self.gain - np.eye(6) * (1.0 + sf)[:, None, :]           # the off-diagonal part
+            r0 = np.concatenate([self.w_true, self.f_true])
+            moff = off @ r0
+            self.drift_misalignment, self.bias_misalignment = moff[:, 0:3], moff[:, 3:6]
+            self.drift = self.drift + self.drift_misalignment
+            self.bias = self.bias + self.bias_misalignment
+            kk = np.zeros((B, 3)) if self.k2 is None else self.k2
+            self.bias_k2 = kk * self.f_true**2
+            self.bias = self.bias + self.bias_k2
         self.walk = walk
         #: the biases vary in time (a bias walk): the engine records them per step
         self.time_varying_errors = walk is not None
@@ -187,6 +214,12 @@ class ImuSimulator(ImuSource):
                                        p.gravity_ned)
             out[first:, 0:3] -= self.w_true
             out[first:, 3:6] -= self.f_true
+        if self.gain is not None:             # (I + M)(r_j − r_0) and k₂ (f_j² − f_0²) = k₂ d (2 f_0 + d)
+            res = np.einsum("bij,nj->bni", self.gain, out)
+            if self.k2 is not None:
+                d = out[None, :, 3:6]
+                res[..., 3:6] += self.k2[:, None, :] * d * (2.0 * self.f_true + d)
+            return res
         if self.scale_factor is not None:
             return out[None] * (1.0 + self.scale_factor[:, None, :])
         return out
@@ -374,7 +407,7 @@ def draw_sensor_constants(spec: SensorSpec, generators) -> tuple[np.ndarray, np.
 def make_simulator(site: ImuSite, truth: ImuTruth, spec: SensorSpec | None, streams,
                    total_samples: int | None = None) -> ImuSimulator:
     """The :class:`ImuSimulator` of a batch from its runs' streams: the truth draws, and the spec's
-    scale factors and bias walk where it sets them.
+    scale factors, misalignments, k₂ and bias walk where it sets them.
 
     Parameters
     ----------
@@ -404,8 +437,11 @@ def make_simulator(site: ImuSite, truth: ImuTruth, spec: SensorSpec | None, stre
     if site.base_motion is not None:
         moving = site.base_motion.draw([s["motion"] for s in streams], site.euler_mean_rad, site.earth_rate_ned_rps,
                                        site.gravity_ned)
+    mis, k2 = None, None
+    if sp is not None and sp.has_calibration_terms:
+        mis, k2 = draw_calibration_terms(sp, [s["calibration"] for s in streams])
     return ImuSimulator(site, [s["imu"] for s in streams], bias, drift, total_samples=total_samples,
-                        scale_factor=scale, walk=walk, base_motion=moving)
+                        scale_factor=scale, walk=walk, base_motion=moving, misalignment=mis, k2=k2)
 
 
 def draw_truth(truth: ImuTruth, generators) -> tuple[np.ndarray, np.ndarray]:
@@ -475,32 +511,6 @@ def increments_lanes_numpy(raw, row0, b0, nb, sigma, mean, var, T, a, f, W):
     rows = rows * T
     a[...] = np.moveaxis(rows[..., 0:3], 0, -1)
     f[...] = np.moveaxis(rows[..., 3:6], 0, -1)
-
-
-@kernel
-def compensate_lanes(a, f, calib, T, W):
-    """Sensor compensation with the EKF's accumulated calibration ``calib = [Σ∇̂ | Σε̂ (| Σŝ_a | Σŝ_g)]``
-    (6 or 12, W) (state order, m/s², rad/s, 1): the inverse of the sensor model ``x̃ = (1 + s) x + b``,
-    ``α ← (α − Σε̂ T)/(1 + Σŝ_g)``, ``Δβ ← (Δβ − Σ∇̂ T)/(1 + Σŝ_a)``, for the step's four samples
-    a, f (4, 3, W) in place."""
-    scaled = calib.shape[0] > 6
-    for s in range(4):
-        for c in range(3):
-            for w in range(W):
-                a[s, c, w] = a[s, c, w] - calib[3 + c, w] * T
-                f[s, c, w] = f[s, c, w] - calib[c, w] * T
-                if scaled:
-                    a[s, c, w] = a[s, c, w] / (1.0 + calib[9 + c, w])
-                    f[s, c, w] = f[s, c, w] / (1.0 + calib[6 + c, w])
-
-
-def compensate_lanes_numpy(a, f, calib, T, W):
-    """Plain twin of :func:`compensate_lanes`."""
-    a -= (calib[CAL_DRIFT] * T)[None]
-    f -= (calib[CAL_BIAS] * T)[None]
-    if calib.shape[0] > 6:
-        a /= 1.0 + calib[CAL_GYRO_SCALE][None]
-        f /= 1.0 + calib[CAL_ACCEL_SCALE][None]
 
 
 @kernel

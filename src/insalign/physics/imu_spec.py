@@ -41,12 +41,13 @@ The presets (:data:`PRESETS`) are documented sets of such values per datasheet c
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import expm
 
 from insalign.core import units
+from insalign.physics.calibration import UG_PER_G2
 
 #: Allan deviation of the flicker floor per unit bias-instability coefficient B: √(2 ln 2 / π).
 FLICKER_FLOOR = math.sqrt(2.0 * math.log(2.0) / math.pi)
@@ -100,6 +101,10 @@ class SensorSpec:
     ``white``: N (rad/√s, (m/s)/√s); ``gm_sigma`` σ_GM and ``gm_tau_s`` τ_c (∞: no GM);
     ``rrw``: K; ``turn_on_mean`` / ``turn_on_sigma``: the fixed part and per-run σ of the
     turn-on bias; ``scale_factor`` / ``scale_factor_sigma``: fixed and per-run σ (1).
+
+    ``misalignment`` / ``misalignment_sigma`` (9,): the off-diagonal terms ``[M_g xy, xz, yx, yz,
+    zx, zy | M_a yx, zx, zy]`` (1, i.e. rad; docs/imu-model.md §1a); ``k2`` / ``k2_sigma`` (3,): the
+    accelerometers' k₂ (1/(m/s²)). Zero unless the scenario sets them.
     """
 
     white: np.ndarray
@@ -110,6 +115,16 @@ class SensorSpec:
     turn_on_sigma: np.ndarray
     scale_factor: np.ndarray
     scale_factor_sigma: np.ndarray
+    misalignment: np.ndarray = field(default_factory=lambda: np.zeros(9))
+    misalignment_sigma: np.ndarray = field(default_factory=lambda: np.zeros(9))
+    k2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    k2_sigma: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def has_calibration_terms(self) -> bool:
+        """Axis misalignments or k₂ are set (fixed or drawn): the simulator draws them."""
+        return bool(np.any(self.misalignment != 0) or np.any(self.misalignment_sigma > 0) or np.any(self.k2 != 0)
+                    or np.any(self.k2_sigma > 0))
 
     @property
     def has_gm(self) -> bool:
@@ -126,7 +141,9 @@ class SensorSpec:
 
     @property
     def drawn_scale_factor(self) -> bool:
-        return bool(np.any(self.scale_factor_sigma > 0))
+        """Per-run draws of the scale factors, misalignments or k₂."""
+        return bool(np.any(self.scale_factor_sigma > 0) or np.any(self.misalignment_sigma > 0)
+                    or np.any(self.k2_sigma > 0))
 
     def gm_phi(self, T: float) -> np.ndarray:
         """AR(1) coefficient e^{−T/τ_c} per channel (1 where there is no GM)."""
@@ -153,8 +170,17 @@ class SensorSpec:
         zero-mean prior must cover): ``μ² + σ_0² + σ_GM² + (s² + σ_s²) x²`` for the true sensed
         value x (6,) (rad/s, m/s²). The RRW starts at zero."""
         x = np.asarray(true_rate, float)
-        return (self.turn_on_mean**2 + self.turn_on_sigma**2 + np.where(np.isfinite(self.gm_tau_s),
-                self.gm_sigma**2, 0.0) + (self.scale_factor**2 + self.scale_factor_sigma**2) * x**2)
+        out = (self.turn_on_mean**2 + self.turn_on_sigma**2 + np.where(np.isfinite(self.gm_tau_s),
+               self.gm_sigma**2, 0.0) + (self.scale_factor**2 + self.scale_factor_sigma**2) * x**2)
+        if self.has_calibration_terms:     # + Σ_j m_ij² x_j² and k₂² f⁴ (independent terms)
+            from insalign.physics.sensor_model import calibration_pairs
+
+            m2 = self.misalignment**2 + self.misalignment_sigma**2
+            out = out.copy()
+            for k, (row, col) in enumerate(calibration_pairs()):
+                out[..., row] += m2[k] * x[..., col] ** 2
+            out[..., 3:6] += (self.k2**2 + self.k2_sigma**2) * x[..., 3:6] ** 4
+        return out
 
 
 def spec_from_config(imu, T: float) -> SensorSpec:
@@ -182,6 +208,13 @@ def spec_from_config(imu, T: float) -> SensorSpec:
         scale_factor=np.concatenate([v(imu.gyro_scale_factor_ppm, PPM), v(imu.accel_scale_factor_ppm, PPM)]),
         scale_factor_sigma=np.concatenate([v(imu.gyro_scale_factor_sigma_ppm, PPM),
                                            v(imu.accel_scale_factor_sigma_ppm, PPM)]),
+        misalignment=np.concatenate([np.asarray(imu.gyro_misalignment_arcsec, float) * units.ARCSEC,
+                                     v(imu.accel_misalignment_arcsec, units.ARCSEC)]),
+        misalignment_sigma=np.concatenate([np.zeros(6) if imu.gyro_misalignment_sigma_arcsec is None else
+                                           np.asarray(imu.gyro_misalignment_sigma_arcsec, float) * units.ARCSEC,
+                                           v(imu.accel_misalignment_sigma_arcsec, units.ARCSEC)]),
+        k2=v(imu.accel_k2_ug_per_g2, UG_PER_G2),
+        k2_sigma=v(imu.accel_k2_sigma_ug_per_g2, UG_PER_G2),
     )
 
 

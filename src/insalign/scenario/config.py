@@ -72,6 +72,24 @@ NonNegVec3 = Annotated[
     tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]],
     BeforeValidator(_to_vec3),
 ]
+
+
+def _scalar_to_vec6(v):
+    """A scalar (the same on all six components) or a list of six numbers (the gyro misalignments)."""
+    if isinstance(v, str):
+        try:
+            v = float(v)
+        except ValueError:
+            return v
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return (float(v),) * 6
+    return v
+
+
+Vec6 = Annotated[tuple[float, float, float, float, float, float], BeforeValidator(_scalar_to_vec6)]
+NonNegVec6 = Annotated[tuple[(Annotated[float, Field(ge=0)],) * 6], BeforeValidator(_scalar_to_vec6)]
+
+
 PosVec3 = Annotated[
     tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]],
     BeforeValidator(_to_vec3),
@@ -144,6 +162,18 @@ class Imu(_Strict):
     gyro_scale_factor_sigma_ppm: NonNegVec3 | None = Field(None, description="per-run draw N(fixed, σ²), ppm")
     accel_scale_factor_ppm: Vec3 = Field((0.0,) * 3, description="fixed scale-factor error, ppm")
     accel_scale_factor_sigma_ppm: NonNegVec3 | None = Field(None, description="per-run draw N(fixed, σ²), ppm")
+    # axis misalignments and k₂ (docs/imu-model.md §1a: M[i, j] = sensor i's sensitivity to axis j;
+    # the body frame is the accelerometer triad's, so M_a is lower-triangular)
+    gyro_misalignment_arcsec: Vec6 = Field(
+        (0.0,) * 6, description="fixed gyro misalignments M_g[i, j], order xy, xz, yx, yz, zx, zy, arcsec")
+    gyro_misalignment_sigma_arcsec: NonNegVec6 | None = Field(
+        None, description="per-run draw N(fixed, σ²) of each gyro misalignment, arcsec")
+    accel_misalignment_arcsec: Vec3 = Field(
+        (0.0,) * 3, description="fixed accelerometer misalignments M_a[i, j], order yx, zx, zy, arcsec")
+    accel_misalignment_sigma_arcsec: NonNegVec3 | None = Field(
+        None, description="per-run draw N(fixed, σ²) of each accelerometer misalignment, arcsec")
+    accel_k2_ug_per_g2: Vec3 = Field((0.0,) * 3, description="fixed second-order coefficient k₂ (f̃ += k₂ f²), µg/g²")
+    accel_k2_sigma_ug_per_g2: NonNegVec3 | None = Field(None, description="per-run draw N(fixed, σ²) of k₂, µg/g²")
 
     #: the per-sample σ the original keys default to (deg/h, mg)
     DEFAULT_GYRO_NOISE_DPH: ClassVar[float] = 0.01
@@ -205,6 +235,34 @@ class Imu(_Strict):
         if max(abs(x) for x in v) > 1e5:
             raise ValueError("each |value| ≤ 1e5 ppm (10 %)")
         return v
+
+    #: the largest |value| of the misalignment and k₂ keys (fixed part and σ): 20 000″ ≈ 0.1, the
+    #: scale factors' 10 %; 10 000 µg/g² = 10 mg at 1 g (beyond either the linear error model fails)
+    CALIBRATION_BOUNDS: ClassVar[dict[str, tuple[float, str]]] = {
+        "gyro_misalignment_arcsec": (2e4, "arcsec"), "gyro_misalignment_sigma_arcsec": (2e4, "arcsec"),
+        "accel_misalignment_arcsec": (2e4, "arcsec"), "accel_misalignment_sigma_arcsec": (2e4, "arcsec"),
+        "accel_k2_ug_per_g2": (1e4, "µg/g²"), "accel_k2_sigma_ug_per_g2": (1e4, "µg/g²")}
+
+    @field_validator(*CALIBRATION_BOUNDS)
+    @classmethod
+    def _calibration_bounds(cls, v, info):
+        top, unit = cls.CALIBRATION_BOUNDS[info.field_name]
+        if v is not None and max(abs(x) for x in v) > top:
+            raise ValueError(f"each |value| ≤ {top:g} {unit} (≈ 10 % of the sensed value; beyond that the linear "
+                             "error model fails)")
+        return v
+
+    @property
+    def has_misalignment(self) -> bool:
+        """The truth has axis misalignments (fixed or drawn)."""
+        return bool(any(self.gyro_misalignment_arcsec) or any(self.accel_misalignment_arcsec)
+                    or any(self.gyro_misalignment_sigma_arcsec or ())
+                    or any(self.accel_misalignment_sigma_arcsec or ()))
+
+    @property
+    def has_k2(self) -> bool:
+        """The truth has a k₂ term (fixed or drawn)."""
+        return bool(any(self.accel_k2_ug_per_g2) or any(self.accel_k2_sigma_ug_per_g2 or ()))
 
     @model_validator(mode="after")
     def _one_noise_key(self):
@@ -315,6 +373,13 @@ class P0Sigmas(StateSigmas):
     accel_scale_factor_ppm: NonNegVec3 = Field((100.0,) * 3, description="√diag P(0) of the accelerometer "
                                                "scale factors (filter.estimate_scale_factors), ppm")
     gyro_scale_factor_ppm: NonNegVec3 = Field((100.0,) * 3, description="√diag P(0) of the gyro scale factors, ppm")
+    gyro_misalignment_arcsec: NonNegVec6 | None = Field(
+        None, description="√diag P(0) of the gyro misalignments (filter.estimate_misalignment), xy xz yx yz zx zy, "
+                          "arcsec; default: from imu, √(fixed² + σ²)")
+    accel_misalignment_arcsec: NonNegVec3 | None = Field(
+        None, description="√diag P(0) of the accelerometer misalignments, yx zx zy, arcsec; default: from imu")
+    accel_k2_ug_per_g2: NonNegVec3 | None = Field(
+        None, description="√diag P(0) of k₂ (filter.estimate_k2), µg/g²; default: from imu")
 
 
 class QdSigmas(StateSigmas):
@@ -384,6 +449,19 @@ class Filter(_Strict):
         False, description="add the accelerometer and gyro scale-factor states (s_a, s_g; the EKF feeds them back "
                            "into its sensor compensation): observable when the specific force and rate change "
                            "direction in the body (motion.kind: positions)")
+    estimate_misalignment: bool = Field(
+        False, description="add the gyro (6) and accelerometer (3) axis-misalignment states (needs "
+                           "estimate_scale_factors: the diagonal of the same matrices); the EKF feeds them back")
+    estimate_k2: bool = Field(
+        False, description="add the accelerometers' g² coefficients k₂ (3 states; needs estimate_scale_factors)")
+
+    @model_validator(mode="after")
+    def _calibration_states_need_scale_factors(self):
+        for key in ("estimate_misalignment", "estimate_k2"):
+            if getattr(self, key) and not self.estimate_scale_factors:
+                raise ValueError(f"filter.{key} needs filter.estimate_scale_factors: true (the scale factors are "
+                                 "the diagonal of the same sensor matrices, fed back with them)")
+        return self
 
     @model_validator(mode="after")
     def _reset_rules(self):
@@ -720,6 +798,41 @@ class Scenario(_Strict):
                 or any(im.accel_bias_instability_mg or ()) or any(im.gyro_rrw_dph_rthr) or any(im.accel_rrw_mps2_rthr)):
             raise ValueError("filter.estimate_scale_factors needs constant biases (no bias instability or random "
                              "walk, bias_model: random_constant) or bias_model: turn_on_plus_instability")
+        return self
+
+    @model_validator(mode="after")
+    def _calibration_term_rules(self):
+        """Misalignment and k₂: not on a moving base (as the scale factors), states on a turntable
+        profile when the truth has them (their effect changes with the attitude), and a P(0) σ > 0
+        for every state (given, or the imu's √(fixed² + σ²))."""
+        im, fl = self.imu, self.filter
+        if self.motion.base_moves and (im.has_misalignment or im.has_k2 or fl.estimate_misalignment
+                                       or fl.estimate_k2):
+            raise ValueError("imu misalignments and k₂ with motion.sway or motion.disturbance are not modelled yet "
+                             "(their effect changes with the rocking: a constant bias state cannot hold it)")
+        if self.motion.kind == "positions":
+            for has, key, what in ((im.has_misalignment, "estimate_misalignment", "misalignments"),
+                                   (im.has_k2, "estimate_k2", "k₂")):
+                if has and not getattr(fl, key):
+                    raise ValueError(f"imu {what} with motion.kind: positions need filter.{key}: true (their effect "
+                                     "changes with the attitude: a constant bias state cannot hold it)")
+        groups = []
+        if fl.estimate_misalignment:
+            groups += [("gyro_misalignment_arcsec", im.gyro_misalignment_arcsec, im.gyro_misalignment_sigma_arcsec),
+                       ("accel_misalignment_arcsec", im.accel_misalignment_arcsec,
+                        im.accel_misalignment_sigma_arcsec)]
+        if fl.estimate_k2:
+            groups += [("accel_k2_ug_per_g2", im.accel_k2_ug_per_g2, im.accel_k2_sigma_ug_per_g2)]
+        for key, fixed, sigma in groups:
+            given = getattr(fl.p0, key)
+            if given is not None:
+                if min(given) <= 0:
+                    raise ValueError(f"filter.p0.{key}: every σ must be > 0 (P(0) must be positive definite)")
+                continue
+            sig = [math.hypot(a, b) for a, b in zip(fixed, sigma or (0.0,) * len(fixed), strict=True)]
+            if min(sig) <= 0:
+                raise ValueError(f"filter.p0.{key} is not given and imu.{key} and its σ leave a component at 0: "
+                                 f"give filter.p0.{key} (every σ > 0: P(0) must be positive definite)")
         return self
 
     @model_validator(mode="after")

@@ -13,9 +13,12 @@ from insalign.core import earth, units
 from insalign.core.rotations import C_ned_from_body_euler, quat_from_C
 from insalign.core.states import (
     ACCEL_INSTABILITY,
+    ACCEL_K2,
+    ACCEL_MISALIGNMENT,
     ACCEL_SCALE,
     BIAS,
     DRIFT,
+    GYRO_MISALIGNMENT,
     GYRO_SCALE,
     LAYOUT,
     PSI,
@@ -26,7 +29,7 @@ from insalign.core.states import (
 from insalign.physics import inertial_frame
 from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
 from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
-from insalign.physics.error_model import second_order_moments, system_matrix
+from insalign.physics.error_model import second_order_moments, sensed_terms, system_matrix
 from insalign.physics.geomag import geomagnetic_field
 from insalign.physics.imu import ImuSite, ImuTruth
 from insalign.physics.imu_spec import (
@@ -268,7 +271,8 @@ def make_plan(scenario: Scenario) -> Plan:
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
     layout = layout_for(s.filter.second_order, s.filter.estimate_scale_factors,
-                        s.filter.bias_model == "turn_on_plus_instability")
+                        s.filter.bias_model == "turn_on_plus_instability", s.filter.estimate_misalignment,
+                        s.filter.estimate_k2)
     spec = spec_from_config(s.imu, imu_dt)
     gyro_noise, accel_noise = white_sigmas(s, spec)
     model = _process_model(s, spec, layout, C_nb, lat, step_dt)
@@ -467,6 +471,9 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
             P[..., PSI, sg] = A_w @ Sg
             P[..., sa, PSI] = np.swapaxes(P[..., PSI, sa], -1, -2)
             P[..., sg, PSI] = np.swapaxes(P[..., PSI, sg], -1, -2)
+    if len(sensed_terms(layout)):
+        _calibration_term_covariance(P, s, spec, layout, C_bn, g_ned, lat,
+                                     None if s.filter.p0.from_ == "diagonal" else (J_f, J_w))
     bm = base_motion_spec(s)
     if bm is not None:
         # the INS starts at rest but the IMU moves: its velocity then is part of the velocity error
@@ -480,6 +487,46 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_moments(P[..., PSI, PSI], -g_ned)[1]
     return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
+
+
+def calibration_term_sigmas(s: Scenario, spec: SensorSpec) -> np.ndarray:
+    """√diag P(0) (SI) of the misalignment and k₂ states, 12 values ``[m_g xy … zy | m_a yx, zx, zy |
+    k₂ x, y, z]``: ``filter.p0``'s keys where given, else the IMU spec's √(fixed² + σ²)."""
+    from insalign.physics.calibration import UG_PER_G2
+
+    p0 = s.filter.p0
+    out = np.concatenate([np.hypot(spec.misalignment, spec.misalignment_sigma), np.hypot(spec.k2, spec.k2_sigma)])
+    for key, sl, factor in (("gyro_misalignment_arcsec", slice(0, 6), units.ARCSEC),
+                            ("accel_misalignment_arcsec", slice(6, 9), units.ARCSEC),
+                            ("accel_k2_ug_per_g2", slice(9, 12), UG_PER_G2)):
+        if getattr(p0, key) is not None:
+            out[sl] = np.asarray(getattr(p0, key), float) * factor
+    return out
+
+
+def _calibration_term_covariance(P, s: Scenario, spec: SensorSpec, layout: StateLayout, C_bn, g_ned, lat,
+                                 jacobians) -> None:
+    """The misalignment and k₂ block of P(0) in place: random constants with the σ of
+    :func:`calibration_term_sigmas`; with a TRIAD-type P(0) (``jacobians`` = (J_f, J_w)) the coarse
+    alignment sees each term's constant at rest (m_ij x_j, k₂_i f_i²) as more bias, so ψ0 gains
+    ``J[:, b] x_j^p`` times it (:func:`insalign.physics.error_model.sensed_terms`; as for the scale factors)."""
+    sig = calibration_term_sigmas(s, spec)
+    var = np.zeros(layout.n)
+    for group, first in ((GYRO_MISALIGNMENT, 0), (ACCEL_MISALIGNMENT, 6), (ACCEL_K2, 9)):
+        if layout.has(group):
+            var[layout.slice(group)] = sig[first:first + group.size] ** 2
+    f_b = C_bn @ -g_ned
+    w_b = C_bn @ earth.earth_rate_ned(lat)
+    for state, base, j, p in sensed_terms(layout):
+        v = var[state]
+        P[..., state, state] = v
+        if jacobians is None:
+            continue
+        J = jacobians[0][..., :, base] if base < 3 else jacobians[1][..., :, base - 3]
+        A = J * ((f_b if base < 3 else w_b)[..., j] ** p)[..., None]          # (..., 3)
+        P[..., PSI, PSI] += v * A[..., :, None] * A[..., None, :]
+        P[..., PSI, state] = v * A
+        P[..., state, PSI] = v * A
 
 
 def split_instability(P: np.ndarray, layout: StateLayout, gm_var: np.ndarray) -> np.ndarray:
