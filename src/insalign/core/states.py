@@ -94,7 +94,7 @@ ACCEL_MISALIGNMENT = StateGroup("accel_misalignment", "accelerometer axis misali
 #: The accelerometers' second-order (g²) coefficient k₂ (``filter.estimate_k2``): f̃_i gains k₂_i f_i²;
 #: SI 1/(m/s²) (k₂ f² in m/s²), shown in µg/g².
 ACCEL_K2 = StateGroup("accel_k2", "accelerometer g² sensitivity", "k₂", r"{k_2}", "k2a", ("x", "y", "z"), "body",
-                      "s^2/m", "µg/g^2", units.STANDARD_GRAVITY / units.MICRO_G)
+                      "s^2/m", "µg/g^2", units.STANDARD_GRAVITY / 1e-6)
 #: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
 GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER, ACCEL_SCALE,
                               GYRO_SCALE, ACCEL_INSTABILITY, GYRO_INSTABILITY, GYRO_MISALIGNMENT,
