@@ -201,7 +201,7 @@ def test_phi_columns_are_the_finite_differences_of_the_strapdown(group, componen
     prof, T = plan.motion, plan.imu_dt_s
     k0, k = 25, 150                                                # 1 s dwell, then 6 s of the roll slew
     r = sensed_rates(prof, 4 * k0, 4 * k, T, plan.earth_rate_ned_rps, plan.gravity_ned)
-    h = {GYRO_MISALIGNMENT: 200 * ARCSEC, ACCEL_MISALIGNMENT: 200 * ARCSEC, ACCEL_K2: 300 * calibration.UG_PER_G2}[group]
+    h = 300 * calibration.UG_PER_G2 if group is ACCEL_K2 else 200 * ARCSEC
     x = np.zeros(lay.n)
     x[state] = h
     mis = np.zeros(9)
