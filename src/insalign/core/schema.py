@@ -130,7 +130,8 @@ AXES = {a.name: a for a in (
                                "state_group, state_label"),
     Axis("meas", "meas", "", "aiding measurement component (velocity_N … magnetometer_D); coordinate meas_unit"),
     Axis("calib", "calib", "", "EKF calibration component (bias_x … drift_z, with scale factors also sfa_x … "
-                               "sfg_z); coordinate calib_unit"),
+                               "sfg_z, with misalignments and k₂ also mis_g_xy … mis_a_zy, k2a_x … k2a_z); "
+                               "coordinate calib_unit"),
     Axis("euler", "euler", "", "roll, pitch, yaw (3-2-1 Euler angles of C_ned_from_body)"),
     Axis("group", "group", "", "state group name (attrs state_groups)"),
     Axis("ned", "ned", "", "component in the local-level NED frame: N, E, D"),

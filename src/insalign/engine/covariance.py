@@ -317,7 +317,9 @@ def print_table(cases: Sequence[CovarianceCase]) -> None:
         for col in ("σ(0)", "σ(T)", "σ(T)/σ(0)"):
             table.add_column(col, justify="right")
     table.add_column("unit")
-    layout = max((layout_for(c.scenario.filter.second_order, c.scenario.filter.estimate_scale_factors)
+    layout = max((layout_for(c.scenario.filter.second_order, c.scenario.filter.estimate_scale_factors,
+                             c.scenario.filter.bias_model == "turn_on_plus_instability",
+                             c.scenario.filter.estimate_misalignment, c.scenario.filter.estimate_k2)
                   for c in cases), key=lambda lay: lay.n)
     for g in layout.groups:
         label, k = g.display_unit, g.display_factor

@@ -25,7 +25,6 @@ import numpy as np
 
 from insalign.core.schema import (
     AXES,
-    CALIB_LABELS,
     CONSISTENCY_AXES,
     FIXED_LABELS,
     REPEATED_SUFFIX,
@@ -123,6 +122,10 @@ def results_coordinates(f: h5py.File, n_runs: int | None = None,
     layout = layout_from_names(f.attrs["state_names"])
     units = [g.si_unit for g in layout.groups for _ in g.names]
     group_of = [g.name for g in layout.groups for _ in g.names]
+    # the calibration's components are the fed-back states' (their names and units, as CALIB_LABELS's 12)
+    cal = layout.calibration_states
+    calib_names = [layout.names[i] for i in cal]
+    calib_units = [units[i] for i in cal]
     ax = AXES
     out = {
         "time_s": Coordinate(f["time_s"][...], "s", ax["record"].description),
@@ -130,9 +133,8 @@ def results_coordinates(f: h5py.File, n_runs: int | None = None,
             "state_unit": (_strings(units), "SI unit of the state's numbers"),
             "state_group": (_strings(group_of), "the state's group (velocity, misalignment, …)"),
             "state_label": (_strings(layout.labels), "Unicode label of the state (ΔV_N …)")}),
-        "calib": Coordinate(_strings([c for c, _ in CALIB_LABELS[:layout.n_calibration]]), "", ax["calib"].description,
-                            {"calib_unit": (_strings([u for _, u in CALIB_LABELS[:layout.n_calibration]]),
-                                            "SI unit of the component")}),
+        "calib": Coordinate(_strings(calib_names), "", ax["calib"].description,
+                            {"calib_unit": (_strings(calib_units), "SI unit of the component")}),
         "group": Coordinate(_strings(layout.group_names), "", ax["group"].description),
         **{axis: fixed_coordinate(axis) for axis in ("euler", "ned", "body")},
     }
