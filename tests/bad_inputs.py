@@ -1069,6 +1069,35 @@ CASES = [Case(*c) for c in [
      ["design", "--scenario", "{cfg}", "--target", "heading_deg=0.1"],
      "motion.lever_arm_m: align design evaluates procedures on a still base and would drop the base motion"),
     # --- end of calibrate rows ---
+    # --- axis misalignment and k₂ (issue 35) ---
+    ("misalignment-gyro-length", "five gyro misalignments (the gyro triad has six: xy xz yx yz zx zy)",
+     scenario(imu__gyro_misalignment_arcsec=[1.0, 2.0, 3.0, 4.0, 5.0]), None, RUN,
+     "imu.gyro_misalignment_arcsec: expects one number or a list of 6 numbers [xy, xz, yx, yz, zx, zy]"),
+    ("misalignment-accel-length", "six accelerometer misalignments (M_a is lower-triangular: yx zx zy)",
+     scenario(imu__accel_misalignment_arcsec=[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]), None, RUN,
+     "imu.accel_misalignment_arcsec: expects one number or a list of 3 numbers [yx, zx, zy]"),
+    ("misalignment-nan", "a NaN gyro misalignment σ",
+     scenario(imu__gyro_misalignment_sigma_arcsec=[60.0, float("nan"), 60.0, 60.0, 60.0, 60.0]), None, RUN,
+     "imu.gyro_misalignment_sigma_arcsec: each value: Input should be a finite number"),
+    ("misalignment-huge", "a misalignment of 1e6″ (≈ 5 rad)",
+     scenario(imu__accel_misalignment_arcsec=[1e6, 0.0, 0.0]), None, RUN,
+     "imu.accel_misalignment_arcsec: each |value| ≤ 20000 arcsec"),
+    ("k2-huge", "a k₂ of 1e5 µg/g²", scenario(imu__accel_k2_ug_per_g2=1e5), None, RUN,
+     "imu.accel_k2_ug_per_g2: each |value| ≤ 10000 µg/g²"),
+    ("misalignment-states-without-scale", "misalignment states without the scale-factor states",
+     scenario(filter__estimate_misalignment=True), None, RUN,
+     "filter.estimate_misalignment needs filter.estimate_scale_factors: true"),
+    ("k2-states-zero-prior", "k₂ states with no imu k₂ and no filter.p0 σ (singular P(0))",
+     scenario(filter__estimate_scale_factors=True, filter__estimate_k2=True), None, RUN,
+     "filter.p0.accel_k2_ug_per_g2 is not given and imu.accel_k2_ug_per_g2 and its σ leave a component at 0"),
+    ("misalignment-on-profile-without-states", "IMU misalignments on a turning profile without misalignment states",
+     scenario(duration_s=300.0, imu__gyro_misalignment_arcsec=30.0, motion__kind="positions", motion__positions=[
+         {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 300.0}]), None, RUN,
+     "need filter.estimate_misalignment: true"),
+    ("misalignment-on-moving-base", "IMU misalignments with a swaying base",
+     scenario(imu__gyro_misalignment_arcsec=30.0, motion__sway__pitch_amplitude_deg=1.0), None, RUN,
+     "imu misalignments and k₂ with motion.sway or motion.disturbance are not modelled yet"),
+    # --- end of misalignment rows ---
 ]]
 
 

@@ -1021,6 +1021,12 @@ def resolved_value(scenario: Scenario, key: str):
     return node
 
 
+#: the vector keys whose components are not [x, y, z] (the misalignments' order, docs/imu-model.md §1a)
+_COMPONENTS = {k: "6 numbers [xy, xz, yx, yz, zx, zy]" for k in ("gyro_misalignment_arcsec",
+                                                                   "gyro_misalignment_sigma_arcsec")} | {
+    k: "3 numbers [yx, zx, zy]" for k in ("accel_misalignment_arcsec", "accel_misalignment_sigma_arcsec")}
+
+
 def _format_validation_error(err: ValidationError) -> str:
     """One line: the dotted field name and the rule it breaks (first error, count of the rest)."""
     errors = err.errors()
@@ -1030,8 +1036,9 @@ def _format_validation_error(err: ValidationError) -> str:
     msg = e["msg"].removeprefix("Value error, ")
     if e["type"] == "extra_forbidden":
         msg = "unknown key (check the spelling; see docs/scenario.md for the keys)"
-    elif any(isinstance(p, int) for p in e["loc"]) and e["type"] in ("missing", "too_long", "too_short", "tuple_type"):
-        msg = "expects one number or a list of 3 numbers [x, y, z]"
+    elif ((any(isinstance(p, int) for p in e["loc"]) or (names and names[-1] in _COMPONENTS))
+          and e["type"] in ("missing", "too_long", "too_short", "tuple_type")):
+        msg = f"expects one number or a list of {_COMPONENTS.get(names[-1] if names else '', '3 numbers [x, y, z]')}"
     elif any(isinstance(p, int) for p in e["loc"]):
         msg = f"each value: {msg}"
     # the other errors of the same field are the same complaint about other axes
