@@ -112,6 +112,13 @@ def misalignment_pairs(group: StateGroup) -> tuple[tuple[int, int], ...]:
     return tuple(("xyz".index(a[0]), "xyz".index(a[1])) for a in group.axes)
 
 
+def calibration_pairs() -> tuple[tuple[int, int], ...]:
+    """(row, column) in the IMU's 6-channel order ``[gyro | accel]`` of each misalignment term
+    ``[M_g xy, xz, yx, yz, zx, zy | M_a yx, zx, zy]`` (the order of the IMU spec's 9 misalignments)."""
+    return (misalignment_pairs(GYRO_MISALIGNMENT)
+            + tuple((3 + i, 3 + j) for i, j in misalignment_pairs(ACCEL_MISALIGNMENT)))
+
+
 @dataclass(frozen=True)
 class StateLayout:
     """An ordered set of state groups and everything derived from it."""

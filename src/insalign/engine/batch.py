@@ -68,6 +68,7 @@ from insalign.core.states import (
     PSI,
     SECOND_ORDER,
     V,
+    calibration_pairs,
 )
 from insalign.filter import kalman
 from insalign.filter.loop import (
@@ -89,7 +90,7 @@ from insalign.physics.imu import make_simulator
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.inertial_frame import inertial_frame_alignment
 from insalign.physics.measurements import Aiding
-from insalign.physics.sensor_model import calibration_gain, calibration_pairs
+from insalign.physics.sensor_model import calibration_gain
 from insalign.physics.strapdown import StrapdownINS
 from insalign.physics.triad import triad_from_increments
 from insalign.scenario.plan import Plan

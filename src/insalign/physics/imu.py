@@ -124,7 +124,7 @@ class ImuSimulator(ImuSource):
     """
 
     def __init__(self, site: ImuSite, generators, accel_bias_body, gyro_drift_body, total_samples: int | None = None,
-                 scale_factor=None, walk: BiasWalk | None = None, base_motion=None, misalignment=None, k2=None):
+                 scale_factor=None, walk: BiasWalk | None = None, base_motion=None, *, misalignment=None, k2=None):
         self.T = site.T
         self.generators = list(generators)
         #: B, the number of runs

@@ -47,6 +47,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from insalign.core import units
+from insalign.core.states import calibration_pairs
 from insalign.physics.calibration import UG_PER_G2
 
 #: Allan deviation of the flicker floor per unit bias-instability coefficient B: √(2 ln 2 / π).
@@ -173,8 +174,6 @@ class SensorSpec:
         out = (self.turn_on_mean**2 + self.turn_on_sigma**2 + np.where(np.isfinite(self.gm_tau_s),
                self.gm_sigma**2, 0.0) + (self.scale_factor**2 + self.scale_factor_sigma**2) * x**2)
         if self.has_calibration_terms:     # + Σ_j m_ij² x_j² and k₂² f⁴ (independent terms)
-            from insalign.physics.sensor_model import calibration_pairs
-
             m2 = self.misalignment**2 + self.misalignment_sigma**2
             out = out.copy()
             for k, (row, col) in enumerate(calibration_pairs()):

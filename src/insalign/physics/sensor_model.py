@@ -21,24 +21,15 @@ import numpy as np
 
 from insalign.core.jit import kernel
 from insalign.core.states import (
-    ACCEL_MISALIGNMENT,
     CAL_ACCEL_SCALE,
     CAL_BIAS,
     CAL_DRIFT,
     CAL_GYRO_SCALE,
-    GYRO_MISALIGNMENT,
-    misalignment_pairs,
+    calibration_pairs,
 )
 
 if TYPE_CHECKING:
     from insalign.physics.imu_spec import SensorSpec
-
-
-def calibration_pairs() -> tuple[tuple[int, int], ...]:
-    """(row, column) in the 6-channel order ``[gyro | accel]`` of each misalignment term
-    ``[M_g xy, xz, yx, yz, zx, zy | M_a yx, zx, zy]`` (the state groups' component order)."""
-    return (tuple(misalignment_pairs(GYRO_MISALIGNMENT))
-            + tuple((3 + i, 3 + j) for i, j in misalignment_pairs(ACCEL_MISALIGNMENT)))
 
 
 def calibration_gain(scale_factor: np.ndarray, misalignment: np.ndarray) -> np.ndarray:

@@ -29,6 +29,7 @@ from insalign.core.states import (
 from insalign.physics import inertial_frame
 from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
 from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
+from insalign.physics.calibration import UG_PER_G2
 from insalign.physics.error_model import second_order_moments, sensed_terms, system_matrix
 from insalign.physics.geomag import geomagnetic_field
 from insalign.physics.imu import ImuSite, ImuTruth
@@ -492,8 +493,6 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
 def calibration_term_sigmas(s: Scenario, spec: SensorSpec) -> np.ndarray:
     """√diag P(0) (SI) of the misalignment and k₂ states, 12 values ``[m_g xy … zy | m_a yx, zx, zy |
     k₂ x, y, z]``: ``filter.p0``'s keys where given, else the IMU spec's √(fixed² + σ²)."""
-    from insalign.physics.calibration import UG_PER_G2
-
     p0 = s.filter.p0
     out = np.concatenate([np.hypot(spec.misalignment, spec.misalignment_sigma), np.hypot(spec.k2, spec.k2_sigma)])
     for key, sl, factor in (("gyro_misalignment_arcsec", slice(0, 6), units.ARCSEC),
