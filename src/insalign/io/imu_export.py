@@ -76,6 +76,11 @@ class ImuRecording:
     q_history: np.ndarray | None = None
     #: (T, 3) true IMU velocity over the ground at the end of each sample, m/s NED, or None (still)
     velocity_history_mps: np.ndarray | None = None
+    #: (9,) the misalignments ``[M_g xy … zy | M_a yx, zx, zy]`` (1) and (3,) k₂ (1/(m/s²)); None: none
+    misalignment: np.ndarray | None = None
+    k2: np.ndarray | None = None
+    #: (6,) ``[ε | ∇]`` the misalignments' and k₂'s part of the effective bias at rest (0 without them)
+    calibration_bias: np.ndarray | None = None
 
     @property
     def rate(self) -> np.ndarray:
@@ -113,9 +118,16 @@ def simulate_recording(plan: Plan, duration_s: float, run: int = 0) -> ImuRecord
             q_hist[j0:j0 + m], v_hist[j0:j0 + m] = moving[0][0], moving[1][0]
     const = imu.sensor_errors()[0]
     scale = np.zeros(6) if imu.scale_factor is None else np.asarray(imu.scale_factor, float)[0]
+    extra = {}
+    if imu.gain is not None:                  # misalignments, k₂: their constants at rest are no turn-on bias
+        extra = {"misalignment": imu.misalignment[0] if imu.misalignment is not None else np.zeros(9),
+                 "k2": imu.k2[0] if imu.k2 is not None else np.zeros(3),
+                 "calibration_bias": np.concatenate([imu.drift_misalignment[0],
+                                                     imu.bias_misalignment[0] + imu.bias_k2[0]])}
     return ImuRecording(plan=plan, run=int(run), time_s=time_s,
                         dtheta_rad=dth, dv_mps=dv, gyro_bias_rps=const[0:3], accel_bias_mps2=const[3:6],
-                        scale_factor=scale, bias_history=hist, q_history=q_hist, velocity_history_mps=v_hist)
+                        scale_factor=scale, bias_history=hist, q_history=q_hist, velocity_history_mps=v_hist,
+                        **extra)
 
 
 def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> list[Path]:
@@ -162,6 +174,12 @@ def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> l
         t["accel_scale_factor"] = rec.scale_factor[3:6]
         t["gyro_turn_on_bias_rps"] = rec.gyro_bias_rps - rec.scale_factor[0:3] * w_true
         t["accel_turn_on_bias_mps2"] = rec.accel_bias_mps2 - rec.scale_factor[3:6] * f_true
+        if rec.misalignment is not None:      # docs/imu-model.md §1a: [M_g xy … zy | M_a yx, zx, zy], k₂
+            t["gyro_turn_on_bias_rps"][...] = t["gyro_turn_on_bias_rps"][...] - rec.calibration_bias[0:3]
+            t["accel_turn_on_bias_mps2"][...] = t["accel_turn_on_bias_mps2"][...] - rec.calibration_bias[3:6]
+            t["gyro_misalignment"] = rec.misalignment[0:6]
+            t["accel_misalignment"] = rec.misalignment[6:9]
+            t["accel_k2_per_mps2"] = rec.k2
         if rec.bias_history is not None:
             t.create_dataset("gyro_bias_history_rps", data=rec.bias_history[:, 0:3], chunks=True)
             t.create_dataset("accel_bias_history_mps2", data=rec.bias_history[:, 3:6], chunks=True)
@@ -200,8 +218,12 @@ LOG_AXES = {
                                               "gyro_turn_on_bias_rps", "accel_turn_on_bias_mps2")},
               "gyro_bias_history_rps": ("sample", "body"), "accel_bias_history_mps2": ("sample", "body"),
               "q_ned_from_body_history": ("sample", "quat"), "velocity_ned_history_mps": ("sample", "ned")},
-    "spec": {fld.name: ("channel",) for fld in fields(SensorSpec)},
+    "spec": {fld.name: ("channel",) for fld in fields(SensorSpec)} | {
+        "misalignment": ("misalignment_term",), "misalignment_sigma": ("misalignment_term",),
+        "k2": ("body",), "k2_sigma": ("body",)},
 }
+LOG_AXES["truth"] |= {"gyro_misalignment": ("gyro_misalignment_term",),
+                      "accel_misalignment": ("accel_misalignment_term",), "accel_k2_per_mps2": ("body",)}
 
 
 def _label(f) -> None:
@@ -217,7 +239,9 @@ def _label(f) -> None:
 
 def read_spec(group) -> SensorSpec:
     """The :class:`SensorSpec` stored in a file's ``/spec`` group."""
-    return SensorSpec(**{fld.name: np.asarray(group[fld.name][...], float) for fld in fields(SensorSpec)})
+    # a log written before the misalignments and k₂ has none of them: the spec's defaults (zero)
+    return SensorSpec(**{fld.name: np.asarray(group[fld.name][...], float) for fld in fields(SensorSpec)
+                         if fld.name in group})
 
 
 # --- Allan deviation ---------------------------------------------------------------------------
