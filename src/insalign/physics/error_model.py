@@ -220,7 +220,13 @@ class Discretisation:
         C = np.asarray(C_ned_from_body)
         n = self.layout.n
         if self.decay is not None:
-            return self._transition_gauss_markov(C)
+            out = self._transition_gauss_markov(C)
+            if self.layout.has(ACCEL_SCALE) and f_body is not None:   # as the compiled loop: bias columns × f, ω
+                sa, sg = self.layout.slice(ACCEL_SCALE), self.layout.slice(GYRO_SCALE)
+                out[..., :N_NAV, sa] = out[..., :N_NAV, BIAS] * np.asarray(f_body, float)[..., None, :]
+                out[..., :N_NAV, sg] = out[..., :N_NAV, DRIFT] * np.asarray(w_body, float)[..., None, :]
+                _sensed_columns(out, self.layout, f_body, w_body)
+            return out
         if out is None:
             out = np.zeros(C.shape[:-2] + (n, n))
             out[..., N_NAV:, N_NAV:] = np.eye(n - N_NAV)

@@ -581,8 +581,12 @@ class Observability(_Strict):
 
 
 class Position(Attitude):
-    """An attitude held for ``dwell_s`` seconds (a whole number of navigation steps)."""
+    """An attitude held for ``dwell_s`` seconds (a whole number of navigation steps). Pitch ±90°
+    is allowed here (an axis straight up or down, as a calibration sequence needs): the DCM of
+    3-2-1 angles is regular there, only roll and yaw are no longer apart (the first position,
+    which is also the scenario's attitude, keeps |pitch| < 90°)."""
 
+    pitch_deg: float = Field(-3.0, ge=-90.0, le=90.0)
     dwell_s: float = Field(..., gt=0, le=30 * 86400.0, description="time held at this attitude, s")
 
 
