@@ -1086,7 +1086,7 @@ CASES = [Case(*c) for c in [
      "imu.accel_k2_ug_per_g2: each |value| ≤ 10000 µg/g²"),
     ("misalignment-states-without-scale", "misalignment states without the scale-factor states",
      scenario(filter__estimate_misalignment=True), None, RUN,
-     "filter.estimate_misalignment needs filter.estimate_scale_factors: true"),
+     "filter: estimate_misalignment needs estimate_scale_factors: true"),
     ("k2-states-zero-prior", "k₂ states with no imu k₂ and no filter.p0 σ (singular P(0))",
      scenario(filter__estimate_scale_factors=True, filter__estimate_k2=True), None, RUN,
      "filter.p0.accel_k2_ug_per_g2 is not given and imu.accel_k2_ug_per_g2 and its σ leave a component at 0"),

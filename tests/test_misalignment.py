@@ -244,7 +244,7 @@ def test_phi_columns_are_the_finite_differences_of_the_strapdown(group, componen
 
 
 def test_calibration_term_rules():
-    with pytest.raises(ConfigError, match="needs filter.estimate_scale_factors"):
+    with pytest.raises(ConfigError, match="estimate_misalignment needs estimate_scale_factors"):
         make_scenario(filter={"estimate_misalignment": True})
     with pytest.raises(ConfigError, match="need filter.estimate_misalignment"):
         make_scenario(motion=six_positions(2.0), duration_s=None, attitude=None,

@@ -459,7 +459,7 @@ class Filter(_Strict):
     def _calibration_states_need_scale_factors(self):
         for key in ("estimate_misalignment", "estimate_k2"):
             if getattr(self, key) and not self.estimate_scale_factors:
-                raise ValueError(f"filter.{key} needs filter.estimate_scale_factors: true (the scale factors are "
+                raise ValueError(f"{key} needs estimate_scale_factors: true (the scale factors are "
                                  "the diagonal of the same sensor matrices, fed back with them)")
         return self
 
