@@ -292,3 +292,23 @@ def test_six_position_monte_carlo_is_consistent_on_every_calibration_term():
     k = binom.ppf(1 - 0.01 / len(cal), n, 2 * chi2.sf(9.0, 1) / 2)
     outside = (z > 3).sum(axis=0)
     assert outside.max() <= k, dict(zip(np.array(lay.names)[cal], outside, strict=True))
+
+
+def test_positions_may_point_an_axis_straight_up_or_down():
+    """pitch ±90° in motion.positions (the x axis vertical): the profile ends each slew on the
+    position's DCM; the first position (the scenario attitude) keeps |pitch| < 90°."""
+    from insalign.core.rotations import C_ned_from_body_euler
+
+    motion = {"kind": "positions", "slew_rate_dps": 10.0, "positions": [
+        {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 2.0},
+        {"roll_deg": 0.0, "pitch_deg": 90.0, "yaw_deg": 0.0, "dwell_s": 2.0},
+        {"roll_deg": 0.0, "pitch_deg": -90.0, "yaw_deg": 0.0, "dwell_s": 2.0}]}
+    plan = make_plan(make_scenario(motion=motion, duration_s=None, attitude=None))
+    prof = plan.motion
+    for seg, pitch in ((prof.segments[2], 90.0), (prof.segments[4], -90.0)):
+        np.testing.assert_allclose(seg.C_start, C_ned_from_body_euler(0.0, pitch * DEG, 0.0), atol=1e-14)
+        # the x axis is vertical: it senses ∓g
+        f_x = (seg.C_start.T @ -plan.gravity_ned)[0]
+        assert abs(abs(f_x) - plan.gravity_mps2) < 1e-9
+    with pytest.raises(ConfigError, match="pitch_deg"):
+        make_scenario(motion={**motion, "positions": [{**motion["positions"][1]}]}, duration_s=None, attitude=None)
