@@ -312,3 +312,21 @@ def test_positions_may_point_an_axis_straight_up_or_down():
         assert abs(abs(f_x) - plan.gravity_mps2) < 1e-9
     with pytest.raises(ConfigError, match="pitch_deg"):
         make_scenario(motion={**motion, "positions": [{**motion["positions"][1]}]}, duration_s=None, attitude=None)
+
+
+def test_covariance_names_the_terms_a_sequence_does_not_calibrate():
+    from insalign.engine.covariance import CovarianceHistory, calibration_verdict
+
+    lay = LAYOUT
+    s0 = np.ones(lay.n)
+    s1 = np.full(lay.n, 0.1)
+    k2 = lay.slice(ACCEL_K2)
+    s1[k2] = [0.92, 0.4, 0.63]
+    s1[lay.slice("accel_bias")] = 0.9                      # a bias is no calibration term of the sequence
+    h = CovarianceHistory(np.zeros(2), np.stack([s0, s1]), np.stack([s0, s1]), np.eye(lay.n))
+    assert calibration_verdict(lay, h) == ("not calibrated by this sequence (σ(T)/σ(0) > 0.5): "
+                                           "k₂_x 0.92, k₂_z 0.63")
+    s1[k2] = 0.5
+    h = CovarianceHistory(np.zeros(2), np.stack([s0, s1]), np.stack([s0, s1]), np.eye(lay.n))
+    assert calibration_verdict(lay, h).startswith("every scale factor, misalignment and k₂ calibrated")
+    assert calibration_verdict(layout_for(scale_factors=True), h) is None      # no misalignment or k₂ states

@@ -32,7 +32,7 @@ import numpy as np
 import yaml
 
 from insalign.core.files import atomic_write
-from insalign.core.states import layout_for, layout_from_names
+from insalign.core.states import ACCEL_K2, GYRO_MISALIGNMENT, layout_for, layout_from_names
 from insalign.core.text import print_table as print_rich_table
 from insalign.filter import kalman
 from insalign.filter import riccati as rc
@@ -333,6 +333,28 @@ def print_table(cases: Sequence[CovarianceCase]) -> None:
                 cells = [f"{s0 * k:.4g}", f"{s1 * k:.4g}", f"{s1 / s0:.3g}"]
             table.add_row(layout.labels[i], *cells, label)
     print_rich_table(table)
+    if not sweep:
+        line = calibration_verdict(layout, cases[0].history)
+        if line:
+            print(line)
+
+
+#: σ(T)/σ(0) above which a calibration term is "not calibrated by this sequence" (issue 35)
+NOT_CALIBRATED_RATIO = 0.5
+
+
+def calibration_verdict(layout, history: CovarianceHistory) -> str | None:
+    """One line naming the fed-back sensor terms a sequence leaves with σ(T)/σ(0) >
+    :data:`NOT_CALIBRATED_RATIO` (layouts with misalignment or k₂ states; None otherwise)."""
+    if not (layout.has(GYRO_MISALIGNMENT) or layout.has(ACCEL_K2)):
+        return None
+    cal = [i for i in layout.calibration_states if layout.group_of(i).name not in ("accel_bias", "gyro_drift")]
+    ratio = history.sigma_post[-1] / history.sigma_post[0]
+    bad = [f"{layout.labels[i]} {ratio[i]:.2f}" for i in cal if ratio[i] > NOT_CALIBRATED_RATIO]
+    if not bad:
+        return (f"every scale factor, misalignment and k₂ calibrated by this sequence "
+                f"(σ(T)/σ(0) ≤ {NOT_CALIBRATED_RATIO:g})")
+    return f"not calibrated by this sequence (σ(T)/σ(0) > {NOT_CALIBRATED_RATIO:g}): " + ", ".join(bad)
 
 
 def print_final_sigma(f) -> None:
