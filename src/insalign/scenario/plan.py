@@ -5,7 +5,6 @@ Data flow: :mod:`config` (engineer units) → :class:`Plan` (SI, frames explicit
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,10 +13,12 @@ from insalign.core import earth, units
 from insalign.core.rotations import C_ned_from_body_euler, quat_from_C
 from insalign.core.states import (
     ACCEL_INSTABILITY,
+    ACCEL_K2,
+    ACCEL_MISALIGNMENT,
     ACCEL_SCALE,
     BIAS,
-    DECLINATION,
     DRIFT,
+    GYRO_MISALIGNMENT,
     GYRO_SCALE,
     HARD_IRON,
     LAYOUT,
@@ -29,8 +30,8 @@ from insalign.core.states import (
 from insalign.physics import inertial_frame
 from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
 from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
-from insalign.physics.error_model import second_order_moments, system_matrix
-from insalign.physics.geomag import declination_sigma_deg, geomagnetic_field
+from insalign.physics.calibration import UG_PER_G2
+from insalign.physics.error_model import second_order_moments, sensed_terms, system_matrix
 from insalign.physics.imu import ImuSite, ImuTruth
 from insalign.physics.imu_spec import (
     GAUSS_MARKOV_MODELS,
@@ -40,11 +41,12 @@ from insalign.physics.imu_spec import (
     process_noise,
     spec_from_config,
 )
-from insalign.physics.measurements import AidingSpec, MagnetometerErrors, hard_iron_moments
+from insalign.physics.measurements import AidingSpec, MagnetometerErrors
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
 from insalign.scenario.config import Scenario
+from insalign.scenario.magnetometer_plan import mag_errors_in, magnetometer_plan, magnetometer_prior
 from insalign.scenario.motion_window import (  # noqa: F401  (the plan's names since they began)
     MAX_WINDOW_S,
     base_motion_spec,
@@ -149,7 +151,7 @@ class Plan:
             centre_velocity_var_mps2=None if bm is None else bm.centre_velocity_variance(yaw, peak=True),
             mag_field_ned_nT=self.mag_field_ned_nT if self.magnetometer else None,
             mag_sigma_nT=self.mag_sigma_nT,
-            mag_errors=None if self.mag_errors is None else _mag_errors_in(self.mag_errors, self.layout),
+            mag_errors=None if self.mag_errors is None else mag_errors_in(self.mag_errors, self.layout),
         )
 
     @property
@@ -284,12 +286,13 @@ def make_plan(scenario: Scenario, *, check_window: bool = True) -> Plan:
     step_dt = 1.0 / s.ins.output_rate_hz
     mag_kw = {}
     if s.magnetometer.enabled:
-        mag_kw = _magnetometer_plan(s)
+        mag_kw = magnetometer_plan(s)
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
     mag_e = mag_kw.get("mag_errors")
     layout = layout_for(s.filter.second_order, s.filter.estimate_scale_factors,
-                        s.filter.bias_model == "turn_on_plus_instability",
+                        s.filter.bias_model == "turn_on_plus_instability", s.filter.estimate_misalignment,
+                        s.filter.estimate_k2,
                         declination=mag_e is not None and mag_e.declination_sigma_rad > 0,
                         hard_iron=s.mag_hard_iron_states)
     spec = spec_from_config(s.imu, imu_dt)
@@ -461,6 +464,9 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
             P[..., PSI, sg] = A_w @ Sg
             P[..., sa, PSI] = np.swapaxes(P[..., PSI, sa], -1, -2)
             P[..., sg, PSI] = np.swapaxes(P[..., PSI, sg], -1, -2)
+    if len(sensed_terms(layout)):
+        _calibration_term_covariance(P, s, spec, layout, C_bn, g_ned, lat,
+                                     None if s.filter.p0.from_ == "diagonal" else (J_f, J_w))
     bm = base_motion_spec(s)
     if bm is not None:
         # the INS starts at rest but the IMU moves: its velocity then is part of the velocity error
@@ -478,6 +484,44 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_moments(P[..., PSI, PSI], -g_ned)[1]
     return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
+
+
+def calibration_term_sigmas(s: Scenario, spec: SensorSpec) -> np.ndarray:
+    """√diag P(0) (SI) of the misalignment and k₂ states, 12 values ``[m_g xy … zy | m_a yx, zx, zy |
+    k₂ x, y, z]``: ``filter.p0``'s keys where given, else the IMU spec's √(fixed² + σ²)."""
+    p0 = s.filter.p0
+    out = np.concatenate([np.hypot(spec.misalignment, spec.misalignment_sigma), np.hypot(spec.k2, spec.k2_sigma)])
+    for key, sl, factor in (("gyro_misalignment_arcsec", slice(0, 6), units.ARCSEC),
+                            ("accel_misalignment_arcsec", slice(6, 9), units.ARCSEC),
+                            ("accel_k2_ug_per_g2", slice(9, 12), UG_PER_G2)):
+        if getattr(p0, key) is not None:
+            out[sl] = np.asarray(getattr(p0, key), float) * factor
+    return out
+
+
+def _calibration_term_covariance(P, s: Scenario, spec: SensorSpec, layout: StateLayout, C_bn, g_ned, lat,
+                                 jacobians) -> None:
+    """The misalignment and k₂ block of P(0) in place: random constants with the σ of
+    :func:`calibration_term_sigmas`; with a TRIAD-type P(0) (``jacobians`` = (J_f, J_w)) the coarse
+    alignment sees each term's constant at rest (m_ij x_j, k₂_i f_i²) as more bias, so ψ0 gains
+    ``J[:, b] x_j^p`` times it (:func:`insalign.physics.error_model.sensed_terms`; as for the scale factors)."""
+    sig = calibration_term_sigmas(s, spec)
+    var = np.zeros(layout.n)
+    for group, first in ((GYRO_MISALIGNMENT, 0), (ACCEL_MISALIGNMENT, 6), (ACCEL_K2, 9)):
+        if layout.has(group):
+            var[layout.slice(group)] = sig[first:first + group.size] ** 2
+    f_b = C_bn @ -g_ned
+    w_b = C_bn @ earth.earth_rate_ned(lat)
+    for state, base, j, p in sensed_terms(layout):
+        v = var[state]
+        P[..., state, state] = v
+        if jacobians is None:
+            continue
+        J = jacobians[0][..., :, base] if base < 3 else jacobians[1][..., :, base - 3]
+        A = J * ((f_b if base < 3 else w_b)[..., j] ** p)[..., None]          # (..., 3)
+        P[..., PSI, PSI] += v * A[..., :, None] * A[..., None, :]
+        P[..., PSI, state] = v * A
+        P[..., state, PSI] = v * A
 
 
 def split_instability(P: np.ndarray, layout: StateLayout, gm_var: np.ndarray) -> np.ndarray:
@@ -531,58 +575,3 @@ def _motion_profile(s: Scenario, step_dt: float) -> Profile | None:
           for p in s.motion.positions]
     dwell = [int(round(p.dwell_s / step_dt)) for p in s.motion.positions]
     return Profile.build(Cs, dwell, s.motion.slew_rate_dps * units.DEG, step_dt)
-
-
-def _mag_errors_in(e: MagnetometerErrors, layout: StateLayout) -> MagnetometerErrors:
-    """The errors with the filter's state of δD and of the hard iron (−1: not in the layout)."""
-    first = {g: layout.slice(g).start if layout.has(g) else -1 for g in (DECLINATION, HARD_IRON)}
-    return dataclasses.replace(e, declination_state=first[DECLINATION], hard_iron_state=first[HARD_IRON])
-
-
-def magnetometer_prior(s: Scenario, layout: StateLayout) -> tuple[dict, np.ndarray, np.ndarray]:
-    """Prior of the magnetometer's error states: ``{state: variance}`` of δD (σ_D²), and the
-    hard iron's mean (3,) and covariance (3, 3) at the scenario's attitude, nT
-    (:func:`insalign.physics.measurements.hard_iron_moments`); (``{}``, None, None) without them."""
-    if not (layout.has(DECLINATION) or layout.has(HARD_IRON)):
-        return {}, None, None
-    kw = _magnetometer_plan(s)
-    e, m = kw["mag_errors"], kw["mag_field_ned_nT"]
-    var = {layout.slice(DECLINATION).start: e.declination_sigma_rad ** 2} if layout.has(DECLINATION) else {}
-    if not layout.has(HARD_IRON):
-        return var, None, None
-    C_bn = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
-                                 s.attitude.yaw_deg * units.DEG).T
-    return (var, *hard_iron_moments(e, m, C_bn))
-
-
-def _magnetometer_plan(s: Scenario) -> dict:
-    """True field (model or override), noise σ per axis (``noise_nT`` or H · σ_heading), nT; ``realistic``:
-    the constant errors (σ_D from the WMM error model unless given, :func:`geomag.declination_sigma_deg`)."""
-    m = s.magnetometer
-    if m.field_ned_nT is not None:
-        ned = np.asarray(m.field_ned_nT, float)
-        info = {"model": "user", "epoch": float("nan")}
-    else:
-        f = geomagnetic_field(s.site.latitude_deg, s.site.longitude_deg, s.site.height_m,
-                              s.site.date, model=m.model)
-        ned = np.asarray(f.ned_nT, float)
-        info = {"model": f.model, "epoch": float(f.epoch)}
-    horizontal = float(np.hypot(ned[0], ned[1]))
-    errors = None
-    if m.realistic:
-        sd = m.declination_sigma_deg
-        if sd in (None, "wmm"):
-            sd = declination_sigma_deg(horizontal, info["model"])
-            info["declination_sigma"] = f"{info['model']} error model at H = {horizontal:.0f} nT"
-        errors = MagnetometerErrors(
-            declination_sigma_rad=float(sd) * units.DEG, hard_iron_nT=np.asarray(m.hard_iron_nT, float),
-            hard_iron_sigma_nT=m.hard_iron_sigma_nT,
-            soft_iron=np.zeros((3, 3)) if m.soft_iron_ppm is None else np.asarray(m.soft_iron_ppm, float) * 1e-6,
-            soft_iron_sigma=m.soft_iron_sigma_ppm * 1e-6)
-    return {
-        "magnetometer": True,
-        "mag_field_ned_nT": ned,
-        "mag_sigma_nT": m.noise_nT if m.noise_nT is not None else horizontal * m.heading_sigma_deg * units.DEG,
-        "mag_info": info,
-        "mag_errors": errors,
-    }
