@@ -103,7 +103,7 @@ def _meas_parts(f) -> tuple[tuple[str, int], ...] | None:
     """The aiding parts of a file without a ``runs/meas`` scale (written before the scales)."""
     if "runs/innovation" not in f or "runs/meas" in f:
         return None
-    return (("velocity", 3),) + ((("magnetometer", 3),) if bool(f.attrs.get("magnetometer", False)) else ())
+    return tuple((name, 3) for name in store.aiding_names(f))        # those files knew these two
 
 
 def _coords(xr, coords: dict[str, Coordinate]) -> dict:

@@ -37,7 +37,7 @@ from insalign.analysis.consistency import ANEES_LEVEL, K_SIGMA, across_run_momen
 from insalign.core.schema import STATS_MOMENTS, STATS_STATE_MOMENTS
 from insalign.core.states import LAYOUT, StateLayout, layout_from_names
 from insalign.core.text import plural
-from insalign.io.store import ResultsError
+from insalign.io.store import ResultsError, aiding_names
 from insalign.physics.triad import steady_state_misalignment
 
 #: Memory bound for one block of run data read from a results file (all arrays of a block).
@@ -353,7 +353,7 @@ def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
     try:
         time_s = np.asarray(f["time_s"][...], dtype=float)
         attrs = {"name": str(_attr(f, "name", "results")), "filter_kind": str(_attr(f, "filter_kind", "?")),
-                 "magnetometer": bool(_attr(f, "magnetometer", False))}
+                 "magnetometer": "magnetometer" in aiding_names(f)}
         planned = int(_attr(f, "runs_planned", f["runs/done"].shape[0]))
         site = f["site"]
     except (KeyError, OSError, TypeError, ValueError) as err:

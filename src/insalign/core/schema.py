@@ -33,7 +33,8 @@ from insalign.core.states import LAYOUT
 PER_STATE = "SI per state"
 #: The unit of a covariance (``state`` × ``state``): the product of its row's and its column's units.
 PER_STATE_PAIR = "SI"
-#: The unit of the stacked aiding measurements (``meas`` axis): each component's :data:`MEAS_UNITS`.
+#: The unit of the stacked aiding measurements (``meas`` axis): each component's own, the ``meas_unit``
+#: coordinate (:data:`insalign.physics.measurements.MEASUREMENTS`).
 PER_MEAS = "m/s; nT"
 #: The unit of the EKF calibration (``calib`` axis): each component's :data:`CALIB_LABELS` unit.
 PER_CALIB = "m/s^2; rad/s; 1"
@@ -142,8 +143,6 @@ AXES = {a.name: a for a in (
 )}
 #: Suffix of the second dimension of a square array (P: ``state`` × ``state_col``).
 REPEATED_SUFFIX = "_col"
-#: The unit of each aiding measurement's components (its name in :class:`insalign.physics.measurements.Aiding`).
-MEAS_UNITS = {"velocity": "m/s", "magnetometer": "nT"}
 #: Components of the EKF calibration axis and their SI units.
 CALIB_LABELS = (("bias_x", "m/s^2"), ("bias_y", "m/s^2"), ("bias_z", "m/s^2"),
                 ("drift_x", "rad/s"), ("drift_y", "rad/s"), ("drift_z", "rad/s"),
@@ -164,13 +163,6 @@ def dimensions(axes: tuple[str, ...]) -> tuple[str, ...]:
         d = AXES[ax].dim if ax in AXES else ax
         out.append(d + REPEATED_SUFFIX if d in out else d)
     return tuple(out)
-
-
-def meas_labels(parts: tuple[tuple[str, int], ...]) -> tuple[tuple[str, str], ...]:
-    """``(label, unit)`` of each stacked measurement component, from the aiding parts' ``(name, m)``:
-    NED components (both the velocity and the magnetometer are resolved in the computed NED frame)."""
-    return tuple((f"{name}_{'NED'[i]}" if m == 3 else f"{name}_{i}", MEAS_UNITS.get(name, ""))
-                 for name, m in parts for i in range(m))
 
 
 #: The ``site/`` datasets: name, axes, meaning (SI; scalars have no axes).

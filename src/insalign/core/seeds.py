@@ -6,6 +6,12 @@ the Gauss–Markov initial states — its bias random walks, and the base motion
 on does not change the IMU noise of a run, and a run's numbers never depend on its batch.
 Child i of a SeedSequence does not depend on how many children are spawned: streams appended
 here leave the draws of the earlier ones unchanged.
+
+A stream not in :data:`STREAMS` (a new measurement's, named in its row of
+:data:`insalign.physics.measurements.MEASUREMENTS`) is made on first use from its name
+(:func:`named_stream`): its spawn key ``(run, NAMED, *name bytes)`` is longer than any spawned
+child's ``(run, i)``, so it is independent of them and of every other name, and adding one
+changes no existing draw.
 """
 
 from __future__ import annotations
@@ -21,7 +27,32 @@ def run_seed_sequence(seed: int, run: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(seed, spawn_key=(run,))
 
 
-def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:
-    """Independent generators of one run, child i of its SeedSequence for ``STREAMS[i]``."""
+#: The spawn-key word that marks a named stream (beyond :data:`STREAMS`).
+NAMED = 0xFFFFFFFF
+
+
+def named_stream(seed: int, run: int, name: str) -> np.random.Generator:
+    """Run ``run``'s generator of the stream called ``name`` that is not one of :data:`STREAMS`."""
+    key = (run, NAMED, *name.encode())
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key)))
+
+
+class RunStreams(dict):
+    """A run's generators by name: :data:`STREAMS` made up front, any other name on first use
+    (:func:`named_stream`)."""
+
+    def __init__(self, seed: int, run: int, streams: dict):
+        super().__init__(streams)
+        self.seed, self.run = seed, run
+
+    def __missing__(self, name: str) -> np.random.Generator:
+        g = self[name] = named_stream(self.seed, self.run, name)
+        return g
+
+
+def run_streams(seed: int, run: int) -> RunStreams:
+    """Independent generators of one run, child i of its SeedSequence for ``STREAMS[i]`` (and a
+    named stream for any other name asked for)."""
     children = run_seed_sequence(seed, run).spawn(len(STREAMS))
-    return {name: np.random.Generator(np.random.PCG64(c)) for name, c in zip(STREAMS, children, strict=True)}
+    return RunStreams(seed, run, {name: np.random.Generator(np.random.PCG64(c))
+                                  for name, c in zip(STREAMS, children, strict=True)})

@@ -420,10 +420,11 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
 
 def variant_of(plan: Plan, setup: _Setup) -> Variant:
     """Which phases the loop runs for this plan (:class:`insalign.filter.loop.Variant`)."""
-    return Variant(direct=kalman.is_direct(setup.aiding.H), ekf=plan.kind == "ekf",
+    rows = setup.aiding.attitude_rows
+    return Variant(direct=kalman.is_direct(setup.aiding.H) and not rows, ekf=plan.kind == "ekf",
                    first_estimate=plan.jacobian == "first_estimate", general=bool(plan.general_process_model),
                    scale_factors=setup.layout.has(ACCEL_SCALE), midpoint=plan.moving,
-                   n_states=setup.layout.n, n_meas=setup.aiding.m)
+                   n_states=setup.layout.n, n_meas=setup.aiding.m, attitude_rows=rows)
 
 
 def plan_variant(plan: Plan) -> Variant:
@@ -497,8 +498,9 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
         C_true = None
         if aiding.needs_attitude and plan.moving and setup.truth:     # the field turns in the body
             C_true = true_attitude_body_from_ned(plan, imu, np.arange(k + 1, k + n + 1))
+        samples = aiding.samples(setup.streams, n, rates, setup.C_first, C_true, k0=k)
         sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
-                       parts, aiding.samples(setup.streams, n, rates, setup.C_first, C_true), consts)
+                       parts, samples, consts)
         loop(mech, fm, sens, st, raw_rec, B, k, n)
         steps = np.arange(k + 1, k + n + 1)
         ks = steps[steps % re == 0]
@@ -509,6 +511,11 @@ def _run(setup: _Setup, rec: _Recorder, PX0: np.ndarray, backend: str) -> np.nda
             rows = plan.n_sub * (ks - k) - 1
             sensor = imu.step_sensor_errors(var, rows)
             instability = imu.step_instability(rows) if rec.instability is not None and sensor is not None else None
-            rec.write(ks // re, raw_rec.head(r), reset, sensor, instability)
+            head = raw_rec.head(r)
+            missing = np.isnan(samples[:, ks - k - 1])          # no measurement there: no innovation
+            if missing.any():
+                head.nu[missing] = np.nan
+                head.S[missing] = np.nan
+            rec.write(ks // re, head, reset, sensor, instability)
         k += n
     return from_lanes(st.PX, B)[:, :n_x].copy()

@@ -71,7 +71,8 @@ def update(x: np.ndarray, P: np.ndarray, innovation: np.ndarray, H: np.ndarray, 
     """Measurement update with innovation ``ν = z − H x⁻``; Joseph-form covariance.
 
     ``H`` with the identity in its first m columns and zeros elsewhere (a direct measurement of
-    the first m states, e.g. the INS velocity) takes a fast path that only slices P.
+    the first m states, e.g. the INS velocity) takes a fast path that only slices P; ``H`` may
+    also be (B, m, n), each run's own rows (a measurement linearised at each run's attitude).
 
     Returns
     -------
@@ -79,13 +80,14 @@ def update(x: np.ndarray, P: np.ndarray, innovation: np.ndarray, H: np.ndarray, 
     S : ndarray, shape (B, m, m)
         Innovation covariance ``H P⁻ Hᵀ + R``.
     """
-    m, n = H.shape
-    direct = is_direct(H)
+    m, n = H.shape[-2:]
+    direct = H.ndim == 2 and is_direct(H)                    # H (B, m, n): each run's own rows
+    HT = np.swapaxes(H, -1, -2)
     if direct:
         PHT = P[..., :, :m]                                  # (B, n, m)
         S = PHT[..., :m, :].copy()
     else:
-        PHT = np.matmul(P, H.T)
+        PHT = np.matmul(P, HT)
         S = np.matmul(H, PHT)
     S.reshape(S.shape[:-2] + (m * m,))[..., :: m + 1] += R_diag
     K = np.matmul(PHT, _inverse_spd(S))                      # (B, n, m)
@@ -93,7 +95,7 @@ def update(x: np.ndarray, P: np.ndarray, innovation: np.ndarray, H: np.ndarray, 
     # Joseph form with A = I − K H:  A P Aᵀ = (P − K (H P)) − ((P − K H P) Hᵀ) Kᵀ
     HP = P[..., :m, :] if direct else np.matmul(H, P)        # (B, m, n)
     AP = P - np.matmul(K, HP)
-    APHT = AP[..., :, :m] if direct else np.matmul(AP, H.T)
+    APHT = AP[..., :, :m] if direct else np.matmul(AP, HT)
     P = AP - np.matmul(APHT, np.swapaxes(K, -1, -2)) + np.matmul(K * R_diag, np.swapaxes(K, -1, -2))
     P += np.swapaxes(P, -1, -2)
     P *= 0.5
@@ -452,6 +454,15 @@ def update_joseph_lanes(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N, m)
                     S[a, b, w] += R[a]
         for w in range(W):
             nu[a, w] = z[a, w] - PHT[N, a, w]
+    joseph_tail_lanes(PX, S, Sinv, PHT, K, WT, T, work, nu, W, N, m)
+
+
+@kernel
+def joseph_tail_lanes(PX, S, Sinv, PHT, K, WT, T, work, nu, W, N, m):
+    """The common end of :func:`update_joseph_lanes` and :func:`update_joseph_rows_lanes` once
+    ``[P Hᵀ ; (H x)ᵀ]`` (PHT), S and ν are in place: K = P Hᵀ S⁻¹, the Joseph form, x̂ += K ν."""
+    literally(N)
+    literally(m)
     inverse_spd_lanes(S, m, Sinv, work, W)
     for r in range(N):
         for a in range(m):
@@ -483,6 +494,36 @@ def update_joseph_lanes(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W, N, m)
                 s += -nu[a, w] * K[k, a, w]
             PX[N, k, w] -= s
     symmetrise_lanes(PX, T, W, N)
+
+
+@kernel
+def update_joseph_rows_lanes(PX, z, Hl, R, S, Sinv, PHT, K, WT, T, work, nu, W, N, m):
+    """:func:`update_joseph_lanes` with each lane's own rows ``H = [H_c 0]``, Hl (m, c, W) (a
+    measurement linearised at each run's INS attitude, :func:`insalign.physics.measurements.aiding_rows_lanes`);
+    a zero row with z = 0 (no measurement at this step) leaves P and x̂ as they were."""
+    literally(N)
+    literally(m)
+    c_cols = Hl.shape[1]
+    for r in range(N + 1):                    # [P Hᵀ ; (H x)ᵀ]
+        for a in range(m):
+            for w in range(W):
+                PHT[r, a, w] = 0.0
+            for k in range(c_cols):
+                for w in range(W):
+                    PHT[r, a, w] += PX[r, k, w] * Hl[a, k, w]
+    for a in range(m):
+        for b in range(m):
+            for w in range(W):
+                S[a, b, w] = 0.0
+            for k in range(c_cols):
+                for w in range(W):
+                    S[a, b, w] += Hl[a, k, w] * PHT[k, b, w]
+            if a == b:
+                for w in range(W):
+                    S[a, b, w] += R[a]
+        for w in range(W):
+            nu[a, w] = z[a, w] - PHT[N, a, w]
+    joseph_tail_lanes(PX, S, Sinv, PHT, K, WT, T, work, nu, W, N, m)
 
 
 # --- plain twins of the per-lane forms (the reference engine's phases; same signatures) ----------
@@ -538,4 +579,11 @@ def update_joseph_lanes_numpy(PX, z, Hc, R, S, Sinv, PHT, K, WT, T, work, nu, W,
     """Plain twin of :func:`update_joseph_lanes`: :func:`update` with H = [H_c 0]."""
     H = np.zeros((Hc.shape[0], N))
     H[:, :Hc.shape[1]] = Hc
+    _update_numpy(PX, z, H, R, S, nu)
+
+
+def update_joseph_rows_lanes_numpy(PX, z, Hl, R, S, Sinv, PHT, K, WT, T, work, nu, W, N, m):
+    """Plain twin of :func:`update_joseph_rows_lanes`: :func:`update` with each run's H = [H_c 0]."""
+    H = np.zeros((W, Hl.shape[0], N))
+    H[:, :, :Hl.shape[1]] = np.moveaxis(Hl, -1, 0)
     _update_numpy(PX, z, H, R, S, nu)

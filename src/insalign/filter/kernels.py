@@ -9,6 +9,7 @@ from insalign.filter.kalman import add_off_diagonal_lanes as add_off_diagonal
 from insalign.filter.kalman import predict_lanes as predict
 from insalign.filter.kalman import update_direct_lanes as update_direct
 from insalign.filter.kalman import update_joseph_lanes as update_joseph
+from insalign.filter.kalman import update_joseph_rows_lanes as update_joseph_rows
 from insalign.filter.phases import constant_rows_lanes as constant_rows
 from insalign.filter.phases import decay_calibration_lanes as decay_calibration
 from insalign.filter.phases import ekf_reset_lanes as ekf_reset
@@ -24,6 +25,7 @@ from insalign.physics.error_model import transition_rows_lanes as transition_row
 from insalign.physics.imu import compensate_lanes as compensate
 from insalign.physics.imu import increments_lanes as increments
 from insalign.physics.imu import mean_sensed_lanes as mean_sensed
+from insalign.physics.measurements import aiding_rows_lanes as measure_rows
 from insalign.physics.measurements import aiding_z_lanes as measure
 from insalign.physics.strapdown import step_lanes as mechanise
 
@@ -37,6 +39,7 @@ __all__ = [
     "hold_attitude",
     "increments",
     "measure",
+    "measure_rows",
     "mean_sensed",
     "mechanise",
     "mid_attitude",
@@ -50,4 +53,5 @@ __all__ = [
     "transition_rows_gm",
     "update_direct",
     "update_joseph",
+    "update_joseph_rows",
 ]

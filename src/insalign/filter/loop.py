@@ -46,6 +46,9 @@ class Variant(NamedTuple):
     midpoint: bool            #: a turning profile: Φ's B(D) at the step's mid attitude
     n_states: int             #: N: 12, 15 with the second-order states, + 6 with scale factors
     n_meas: int               #: m, the measurement rows (compiled literally, as N)
+    #: a measurement's H rows depend on the INS attitude: each lane's own rows, written by the
+    #: measure phase (:attr:`insalign.physics.measurements.Aiding.attitude_rows`)
+    attitude_rows: bool = False
 
 
 class FilterModel(NamedTuple):
@@ -144,7 +147,7 @@ def from_lanes(a: np.ndarray, B: int) -> np.ndarray:
     return np.moveaxis(a, -1, 1).reshape((-1,) + a.shape[1:-1])[:B]
 
 
-def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_states, n_meas):
+def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_states, n_meas, attitude_rows=False):
     """The loop of one variant (the flags are the closure's constants)."""
 
     def advance(mech, fm, sens, st, rec, B, k0, n):
@@ -173,6 +176,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
         work = np.empty((m, 2 * m, W))
         nu = np.empty((m, W))
         z = np.empty((m, W))
+        Hl = np.empty((m, fm.Hc.shape[1], W))
         E = np.empty((6, 3, W))
         Gw = np.empty((6, N, W))
         T = sens.T
@@ -220,11 +224,15 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                     ph.add_off_diagonal(PX, st.Q_off[blk], W)
                 # measure: each part of the aiding set on its rows
                 ph.measure(sens.parts, v, C, sens.meas, sens.meas_const, i, b0, nb, z, W)
+                if attitude_rows:
+                    ph.measure_rows(sens.parts, C, fm.Hc, sens.meas, i, b0, nb, Hl, W)
                 record = k % fm.record_every == 0
                 if record:
                     ph.record_prior(rec, r_i, b0, nb, PX, q, v, calib, N)
                 # update
-                if direct:
+                if attitude_rows:
+                    ph.update_joseph_rows(PX, z, Hl, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W, N, m)
+                elif direct:
                     ph.update_direct(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W, N)
                 else:
                     ph.update_joseph(PX, z, fm.Hc, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W, N, m)

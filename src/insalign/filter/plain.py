@@ -8,6 +8,7 @@ from insalign.filter.kalman import add_off_diagonal_lanes_numpy as add_off_diago
 from insalign.filter.kalman import predict_lanes_numpy as predict
 from insalign.filter.kalman import update_direct_lanes_numpy as update_direct
 from insalign.filter.kalman import update_joseph_lanes_numpy as update_joseph
+from insalign.filter.kalman import update_joseph_rows_lanes_numpy as update_joseph_rows
 
 #: the same names as the compiled backend (one list: tests/test_loop.py checks each signature)
 from insalign.filter.kernels import __all__
@@ -26,5 +27,6 @@ from insalign.physics.error_model import transition_rows_lanes_numpy as transiti
 from insalign.physics.imu import compensate_lanes_numpy as compensate
 from insalign.physics.imu import increments_lanes_numpy as increments
 from insalign.physics.imu import mean_sensed_lanes_numpy as mean_sensed
+from insalign.physics.measurements import aiding_rows_lanes_numpy as measure_rows
 from insalign.physics.measurements import aiding_z_lanes_numpy as measure
 from insalign.physics.strapdown import step_lanes_numpy as mechanise

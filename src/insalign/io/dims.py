@@ -31,11 +31,11 @@ from insalign.core.schema import (
     REPEATED_SUFFIX,
     SITE_AXES,
     dimensions,
-    meas_labels,
     run_axes,
     stats_axes,
 )
 from insalign.core.states import layout_from_names
+from insalign.physics.measurements import meas_labels
 
 
 @dataclass

@@ -13,6 +13,7 @@ import numpy as np
 from insalign.core import units
 from insalign.core.states import DRIFT
 from insalign.io.logs import TIME_UNITS, DataError, ImuLog, declare_hint, to_increments, unit_suggestion
+from insalign.physics.measurements import MEASUREMENTS
 from insalign.scenario.config import ConfigError
 from insalign.scenario.plan import Plan
 
@@ -36,8 +37,9 @@ MOTION_SIGMAS = 5.0
 def check_scenario(plan: Plan) -> None:
     """The scenario keys a recording cannot honour."""
     s = plan.scenario
-    if s.magnetometer.enabled:
-        raise ConfigError("magnetometer.enabled: align process reads no magnetometer samples; set it to false")
+    for row in MEASUREMENTS:                    # a recording brings IMU samples only
+        if row.section is not None and getattr(s, row.section).enabled:
+            raise ConfigError(f"{row.section}.enabled: align process reads no {row.name} samples; set it to false")
     if s.ins.alignment == "given":
         raise ConfigError("ins.alignment: given needs the true attitude; align process aligns with triad or "
                           "inertial_frame (sway-tolerant)")

@@ -137,3 +137,18 @@ def open_results(path: str | Path) -> h5py.File:
         f.close()
         raise
     return f
+
+
+def aiding_names(f: h5py.File) -> tuple[str, ...]:
+    """The aiding measurements of an open results file, in stacking order (``velocity``,
+    ``magnetometer``, …): the stems of its ``runs/meas`` labels (``velocity_N`` → ``velocity``);
+    a file without that coordinate (written before the dimension scales, or with no runs: a
+    covariance-mode file) from its ``magnetometer`` attribute. Readers ask this, not the attribute."""
+    if "runs/meas" in f:
+        out: list[str] = []
+        for label in f["runs/meas"][...]:
+            stem = (label.decode() if isinstance(label, bytes) else str(label)).rsplit("_", 1)[0]
+            if stem not in out:
+                out.append(stem)
+        return tuple(out)
+    return ("velocity",) + (("magnetometer",) if bool(f.attrs.get("magnetometer", False)) else ())

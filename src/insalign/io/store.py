@@ -27,7 +27,14 @@ from insalign.core.interrupts import raise_if_interrupted
 from insalign.core.jit import kernel
 from insalign.core.schema import STATS_MOMENTS, BatchResult, recorded, shape, stats_axes
 from insalign.io.dims import label_group, label_results, results_coordinates
-from insalign.io.results_file import FORMAT, FORMAT_VERSION, ResultsError, check_results, open_results  # noqa: F401
+from insalign.io.results_file import (  # noqa: F401
+    FORMAT,
+    FORMAT_VERSION,
+    ResultsError,
+    aiding_names,
+    check_results,
+    open_results,
+)
 from insalign.physics.measurements import Aiding
 from insalign.scenario.plan import Plan
 
@@ -431,8 +438,9 @@ class ResultsWriter:
 
 
 def aiding_parts(plan: Plan) -> tuple[tuple[str, int], ...]:
-    """``(name, m)`` of each aiding measurement stacked on the ``meas`` axis."""
-    return tuple((part.name, part.m) for part in Aiding.of(plan.aiding_spec).parts)
+    """``(name, m)`` of each aiding measurement stacked on the ``meas`` axis (its labels and units:
+    :data:`insalign.physics.measurements.MEASUREMENTS`)."""
+    return Aiding.of(plan.aiding_spec).names
 
 
 def _first_difference(a: str, b: str) -> str:

@@ -70,11 +70,11 @@ class Measurement(Protocol):
         """z (B, m) after a step from the INS velocity (B, 3) m/s, attitude (B, 3, 3) and the sample."""
 
 
-def _draw(generators, n: int) -> np.ndarray:
-    """(B, n, 3) standard normals: run b's next (n, 3) draws of its own stream."""
-    out = np.empty((len(generators), n, 3))
+def _draw(generators, n: int, m: int = 3) -> np.ndarray:
+    """(B, n, m) standard normals: run b's next (n, m) draws of its own stream."""
+    out = np.empty((len(generators), n, m))
     for b, g in enumerate(generators):
-        g.standard_normal((n, 3), out=out[b])
+        g.standard_normal((n, m), out=out[b])
     return out
 
 
@@ -199,10 +199,80 @@ class AidingSpec:
     centre_velocity_var_mps2: np.ndarray | None = None
     mag_field_ned_nT: np.ndarray | None = None      #: (3,) m_NED, nT; None: no magnetometer
     mag_sigma_nT: float = 0.0                       #: σ of each magnetometer axis, nT
+    #: ``(name, SI record)`` of each measurement a scenario section switched on that the fields
+    #: above do not cover (the section's ``si()``, built by the plan; its row's ``build`` reads it)
+    sections: tuple = ()
+    step_dt_s: float = 0.04                         #: the filter's step, s (a measurement's own rate)
+
+    def section(self, name: str):
+        """The SI record of the measurement ``name`` (None: its section is off)."""
+        return dict(self.sections).get(name)
+
+
+@dataclass(frozen=True)
+class MeasurementRow:
+    """One kind of aiding measurement: everything about it that is not its physics.
+
+    :data:`MEASUREMENTS` holds one row per :class:`Measurement` class; the stacked set's row
+    count, labels, units, seed streams, whether its samples follow the true attitude, and the
+    results file's ``meas`` coordinate all follow from it (``tests/test_architecture.py`` checks
+    that every class implementing the protocol has its row, and every row its stream, unit and
+    labels)."""
+
+    name: str                       #: the parts' ``name``: the stem of its ``meas`` labels
+    cls: type                       #: the class (a :class:`Measurement`)
+    kinds: tuple[int, ...]          #: its branches of :func:`aiding_z_lanes`
+    stream: str                     #: its seed stream (:func:`insalign.core.seeds.run_streams`)
+    unit: str                       #: the unit of each component (SI, as stored)
+    labels: tuple[str, ...]         #: its components: ``meas`` labels ``<name>_<label>``
+    section: str | None             #: the scenario section that switches it on (None: always on)
+    #: ``build(spec)``: the part from an :class:`AidingSpec`, or None when the spec leaves it off
+    build: object
+    needs_attitude: bool = False    #: its simulated samples follow the true attitude (a moving body)
+    #: its H rows depend on the INS attitude: the loop's *measure* phase writes them per lane
+    #: (:func:`aiding_rows_lanes`) and the update takes each lane's own rows
+    attitude_rows: bool = False
+
+
+def _velocity(spec: AidingSpec):
+    return Velocity(spec.velocity_sigma_mps, spec.velocity_noise_mps, spec.lever_arm_m,
+                    spec.centre_velocity_var_mps2, spec.earth_rate_ned_rps)
+
+
+def _magnetometer(spec: AidingSpec):
+    if spec.mag_field_ned_nT is None:
+        return None
+    return Magnetometer(spec.mag_field_ned_nT, spec.mag_sigma_nT, spec.C_body_from_ned)
+
+
+#: The measurement table, in stacking order (the ``meas`` axis: velocity first).
+MEASUREMENTS: tuple[MeasurementRow, ...] = (
+    MeasurementRow("velocity", Velocity, (VELOCITY, LEVER_ARM_VELOCITY), "velocity", "m/s", ("N", "E", "D"),
+                   None, _velocity),
+    MeasurementRow("magnetometer", Magnetometer, (MAGNETOMETER,), "mag", "nT", ("N", "E", "D"),
+                   "magnetometer", _magnetometer, needs_attitude=True),
+)
+_ROWS = {r.name: r for r in MEASUREMENTS}
+
+
+def row_of(name: str) -> MeasurementRow:
+    """The table row of the measurement called ``name`` (KeyError: none)."""
+    return _ROWS[name]
+
+
+def meas_labels(parts) -> tuple[tuple[str, str], ...]:
+    """``(label, unit)`` of each stacked component, from the parts' ``(name, m)`` (a results file's
+    ``meas`` coordinate): the table's labels and unit (a name not in the table: ``<name>_<i>``, no unit)."""
+    out = []
+    for name, m in parts:
+        row = _ROWS.get(name)
+        suffixes = row.labels if row is not None and len(row.labels) == m else tuple(str(i) for i in range(m))
+        out += [(f"{name}_{x}", "" if row is None else row.unit) for x in suffixes]
+    return tuple(out)
 
 
 class Aiding:
-    """The measurements of a plan, stacked: velocity first, then the magnetometer."""
+    """The measurements of a plan, stacked in the order of :data:`MEASUREMENTS`."""
 
     def __init__(self, parts, n_states: int = N_STATES):
         self.parts = tuple(parts)
@@ -222,14 +292,12 @@ class Aiding:
         Returns
         -------
         Aiding
-            :class:`Velocity` (with its lever arm when set), then :class:`Magnetometer` when
-            ``spec.mag_field_ned_nT`` is set.
+            Each row's part of :data:`MEASUREMENTS` that the spec switches on, in the table's
+            order: :class:`Velocity` (with its lever arm when set), then :class:`Magnetometer`
+            when ``spec.mag_field_ned_nT`` is set, …
         """
-        parts = [Velocity(spec.velocity_sigma_mps, spec.velocity_noise_mps, spec.lever_arm_m,
-                          spec.centre_velocity_var_mps2, spec.earth_rate_ned_rps)]
-        if spec.mag_field_ned_nT is not None:
-            parts.append(Magnetometer(spec.mag_field_ned_nT, spec.mag_sigma_nT, spec.C_body_from_ned))
-        return cls(parts, spec.n_states)
+        parts = (row.build(spec) for row in MEASUREMENTS)
+        return cls([p for p in parts if p is not None], spec.n_states)
 
     def part(self, name: str):
         return next((p for p in self.parts if p.name == name), None)
@@ -267,15 +335,36 @@ class Aiding:
 
     @property
     def needs_attitude(self) -> bool:
-        """A part's simulated samples follow the true attitude (the magnetometer's field in body axes)."""
-        return any(p.kind == MAGNETOMETER for p in self.parts)
+        """A part's simulated samples follow the true attitude (its row's ``needs_attitude``: the
+        magnetometer's field in body axes)."""
+        return any(_ROWS[p.name].needs_attitude for p in self.parts)
 
-    def samples(self, streams, n: int, rates=None, C_first=None, C_body_from_ned=None) -> np.ndarray:
-        """(B, n, m) every part's samples side by side for the next n steps (zeros for a part that
-        draws none: its z kernel then adds exact zeros). ``rates`` (B, n, 3): the gyro rate at
-        each step's end, and ``C_first`` (B, 3, 3) the coarse attitude, when :attr:`needs_rates`;
-        ``C_body_from_ned`` (B or 1, n, 3, 3) the true attitude at each step's end when the body
-        turns (None: it does not)."""
+    @property
+    def attitude_rows(self) -> bool:
+        """A part's H rows depend on the INS attitude (its row's ``attitude_rows``)."""
+        return any(_ROWS[p.name].attitude_rows for p in self.parts)
+
+    @property
+    def names(self) -> tuple[tuple[str, int], ...]:
+        """``(name, m)`` of each part, in stacking order (what :func:`meas_labels` reads)."""
+        return tuple((p.name, p.m) for p in self.parts)
+
+    @property
+    def labels(self) -> tuple[tuple[str, str], ...]:
+        """``(label, unit)`` of each stacked component (the results' ``meas`` coordinate)."""
+        return meas_labels(self.names)
+
+    def samples(self, streams, n: int, rates=None, C_first=None, C_body_from_ned=None, k0: int = 0) -> np.ndarray:
+        """(B, n, m) every part's samples side by side for the next n steps k0 + 1 … k0 + n (zeros
+        for a part that draws none: its z kernel then adds exact zeros). ``rates`` (B, n, 3): the
+        gyro rate at each step's end, and ``C_first`` (B, 3, 3) the coarse attitude, when
+        :attr:`needs_rates`; ``C_body_from_ned`` (B or 1, n, 3, 3) the true attitude at each step's
+        end when the body turns (None: it does not).
+
+        NaN in a part's columns: no measurement at that step (a part with ``every_steps`` > 1 has
+        one at the steps that are multiples of it; its simulate may leave others out too). Its
+        kernels then give z = 0 and a zero H row, which the update passes over, and the engine
+        records NaN for that innovation."""
         out = np.zeros((len(streams), n, self.m))
         r = 0
         for p, x in zip(self.parts, self.simulate(streams, n, C_body_from_ned), strict=True):
@@ -283,6 +372,9 @@ class Aiding:
                 x = p.lever_samples(x, rates, C_first)
             if x is not None:
                 out[:, :, r:r + p.m] = x
+            every = getattr(p, "every_steps", 1)          # drawn at every step, so chunks do not matter
+            if every > 1:
+                out[:, (k0 + 1 + np.arange(n)) % every != 0, r:r + p.m] = np.nan
             r += p.m
         return out
 
@@ -375,3 +467,23 @@ def aiding_z_lanes_numpy(parts, v, C, samples, consts, i, b0, nb, z, W):
             magnetometer_z_lanes_numpy(C, samples, r0, i, b0, nb, consts, z, r0, W)
         elif kind == LEVER_ARM_VELOCITY:
             lever_arm_velocity_z_lanes_numpy(v, C, samples, r0, i, b0, nb, z, r0, W)
+
+
+@kernel
+def aiding_rows_lanes(parts, C, Hc, samples, i, b0, nb, Hl, W):
+    """The *measure* phase's rows when a part's H depends on the INS attitude
+    (:attr:`Aiding.attitude_rows`): Hl (m, c, W) is H_c (m, c) for every lane, then each such
+    part writes its own rows from the INS attitudes C (3, 3, W) (a zero row where its sample at
+    step i is NaN: no measurement)."""
+    for a in range(Hc.shape[0]):
+        for k in range(Hc.shape[1]):
+            for w in range(W):
+                Hl[a, k, w] = Hc[a, k]
+    for j in range(parts.shape[0]):
+        if parts[j, 0] < 0:                         # no kind has attitude-dependent rows yet
+            pass
+
+
+def aiding_rows_lanes_numpy(parts, C, Hc, samples, i, b0, nb, Hl, W):
+    """Plain twin of :func:`aiding_rows_lanes`."""
+    Hl[...] = Hc[..., None]

@@ -27,7 +27,7 @@ from insalign.core.moved import MOVED_ALPHA, MOVED_WINDOW_S, moved_spans, normal
 from insalign.core.rotations import euler_from_C_ned_from_body
 from insalign.core.states import LAYOUT
 from insalign.core.text import plural
-from insalign.io.store import open_results
+from insalign.io.store import aiding_names, open_results
 from insalign.scenario.config import scenario_from_dict
 from insalign.scenario.plan import make_plan
 
@@ -155,7 +155,7 @@ def plot_results(path: str | Path, out_dir: str | Path | None = None, formats="p
             an = None
         elif f.attrs.get("mode") == "covariance":
             env = {"name": str(f.attrs["name"]), "kind": str(f.attrs["filter_kind"]),
-                   "mag": bool(f.attrs["magnetometer"]), "time_s": f["time_s"][...],
+                   "mag": "magnetometer" in aiding_names(f), "time_s": f["time_s"][...],
                    "prior": f["stats/sigma_prior_mean"][...], "post": f["stats/sigma_post_mean"][...]}
             an = None
         else:

@@ -21,7 +21,7 @@ from insalign.analysis.results import file_layout
 from insalign.analysis.summary import final_rows, summary_layout
 from insalign.core.states import LAYOUT, StateLayout
 from insalign.core.text import plural, print_table
-from insalign.io.store import open_results
+from insalign.io.store import aiding_names, open_results
 from insalign.report.render import Tree, render
 
 
@@ -157,7 +157,7 @@ def print_final_summary(path) -> None:
         t_end = float(f["time_s"][-1])
         n_runs = int(f["stats"].attrs["n_runs"])
         title = (f"{f.attrs['name']}: {f.attrs['filter_kind'].upper()}, {plural(n_runs, 'run')}, "
-                 f"magnetometer {'on' if f.attrs['magnetometer'] else 'off'} — posterior at t = {t_end:g} s")
+                 f"magnetometer {'on' if 'magnetometer' in aiding_names(f) else 'off'} — posterior at t = {t_end:g} s")
     table = Table(title=title)
     for col in ("state", "mean error", "MC std", "filter σ", "unit"):
         table.add_column(col, justify="right" if col != "state" else "left")

@@ -442,6 +442,19 @@ class Filter(_Strict):
         return self
 
 
+class AidingSection(_Strict):
+    """A section that switches on an aiding measurement (its row of
+    :data:`insalign.physics.measurements.MEASUREMENTS` names the section): ``enabled``, and
+    :meth:`si`, the SI record the row's constructor reads (the plan calls it; the plan needs no
+    edit for a new measurement)."""
+
+    enabled: bool = False
+
+    def si(self, step_dt_s: float):
+        """The measurement's SI record (the filter's step ``step_dt_s``, s, for a rate of its own)."""
+        raise NotImplementedError
+
+
 class Magnetometer(_Strict):
     """Three-axis magnetometer aiding (assignment Part 1 c)."""
 

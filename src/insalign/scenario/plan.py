@@ -37,11 +37,11 @@ from insalign.physics.imu_spec import (
     process_noise,
     spec_from_config,
 )
-from insalign.physics.measurements import AidingSpec
+from insalign.physics.measurements import MEASUREMENTS, Aiding, AidingSpec
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
-from insalign.scenario.config import Scenario
+from insalign.scenario.config import AidingSection, Scenario
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -137,7 +137,20 @@ class Plan:
             centre_velocity_var_mps2=None if bm is None else bm.centre_velocity_variance(yaw, peak=True),
             mag_field_ned_nT=self.mag_field_ned_nT if self.magnetometer else None,
             mag_sigma_nT=self.mag_sigma_nT,
+            sections=self.aiding_sections,
+            step_dt_s=self.step_dt_s,
         )
+
+    @property
+    def aiding_sections(self) -> tuple:
+        """``(name, SI record)`` of each measurement of :data:`MEASUREMENTS` whose scenario section
+        (an :class:`~insalign.scenario.config.AidingSection`) is enabled: the section's ``si()``."""
+        out = []
+        for row in MEASUREMENTS:
+            sec = getattr(self.scenario, row.section) if row.section else None
+            if isinstance(sec, AidingSection) and sec.enabled:
+                out.append((row.name, sec.si(self.step_dt_s)))
+        return tuple(out)
 
     @property
     def moving(self) -> bool:
@@ -240,7 +253,8 @@ class Plan:
 
     @property
     def n_meas(self) -> int:
-        return 6 if self.magnetometer else 3
+        """m, the stacked aiding rows (:attr:`insalign.physics.measurements.Aiding.m`)."""
+        return Aiding.of(self.aiding_spec).m
 
 
 def make_plan(scenario: Scenario) -> Plan:
