@@ -22,6 +22,13 @@ engine and the loop do not change.
 * :class:`Magnetometer` — body-axes field ``m̃_b = D_b^t m_NED + n`` resolved with the INS
   attitude: ``z = D_p^b m̃_b − m_NED ≈ [m_NED×] ψ + noise``, ``H = [0 [m_NED×] 0 0]`` (the
   derivation and the sign are in ``docs/algorithms.md``).
+* :class:`HeadingFix` — an external heading (a dual-antenna GNSS baseline along body x, a
+  surveyed mark): ``z = wrap(yaw(D_p^b) − ψ̃)`` with ψ̃ the true yaw plus noise. With
+  ``D_p^b = (I − [ψ×]) D_t^b`` and yaw = atan2(C₁₀, C₀₀) of ``C = D_p^b``, to first order
+  ``δyaw = C₂₀ (C₀₀ ψ_N + C₁₀ ψ_E)/(C₀₀² + C₁₀²) − ψ_D``, so ``H = [0 h 0 0]`` with
+  ``h = [−tanθ cos ψ, −tanθ sin ψ, −1]`` at pitch θ and yaw ψ: level it is ``[0, 0, −1]``, but
+  pitched a tilt error is a heading error too (× tan 80° = 5.7 at pitch 80°). H depends on the
+  attitude, so the loop takes each lane's rows at its INS attitude (:func:`aiding_rows_lanes`).
 """
 
 from __future__ import annotations
@@ -36,7 +43,9 @@ from insalign.core.rotations import skew
 from insalign.core.states import N_STATES, PSI, V
 
 #: The kinds the compiled measure phase (:func:`aiding_z_lanes`) dispatches on.
-VELOCITY, MAGNETOMETER, LEVER_ARM_VELOCITY = 0, 1, 2
+VELOCITY, MAGNETOMETER, LEVER_ARM_VELOCITY, HEADING_FIX = 0, 1, 2, 3
+#: The first ψ column of H (the kernels index it as a number).
+PSI0 = PSI.start
 
 
 @runtime_checkable
@@ -185,6 +194,72 @@ class Magnetometer:
 
 
 @dataclass(frozen=True)
+class HeadingFixSpec:
+    """An external heading fix (SI; the ``heading_fix`` section's ``si()`` builds it)."""
+
+    sigma_rad: float            #: σ the filter assumes (R = σ²), rad
+    noise_rad: float            #: σ of the noise drawn on the fix, rad (0: an exact fix)
+    every_steps: int = 1        #: a fix every n-th filter step
+    max_pitch_rad: float = 85.0 * np.pi / 180.0   #: no fix while the true |pitch| exceeds it (baseline near vertical)
+
+
+def heading_rows(C_ned_from_body: np.ndarray) -> np.ndarray:
+    """∂yaw/∂ψ (..., 3) of the attitude ``C_ned_from_body`` (..., 3, 3) = D_p^b under
+    ``D_p^b ← (I − [ψ×]) D_p^b``: ``[C₂₀C₀₀, C₂₀C₁₀, −(C₀₀² + C₁₀²)]/(C₀₀² + C₁₀²)``
+    (= ``[−tanθ cos ψ, −tanθ sin ψ, −1]``), 1/1 (rad per rad)."""
+    C = np.asarray(C_ned_from_body, float)
+    c00, c10, c20 = C[..., 0, 0], C[..., 1, 0], C[..., 2, 0]
+    h2 = c00 * c00 + c10 * c10
+    return np.stack([c20 * c00 / h2, c20 * c10 / h2, -np.ones_like(h2)], axis=-1)
+
+
+class HeadingFix:
+    """An external heading fix: the true yaw (3-2-1, of the body x axis) plus noise, rad."""
+
+    name = "heading_fix"
+    stream = "heading_fix"
+    m = 1
+    kind = HEADING_FIX
+    needs_rates = False
+    constants = np.zeros(1)
+
+    def __init__(self, spec: HeadingFixSpec, C_body_from_ned: np.ndarray):
+        self.sigma_rad, self.noise_rad = float(spec.sigma_rad), float(spec.noise_rad)
+        self.every_steps = int(spec.every_steps)          #: a fix every n-th step (Aiding.samples)
+        self.max_pitch_rad = float(spec.max_pitch_rad)
+        self.C_body_from_ned = np.asarray(C_body_from_ned, float)     #: the true attitude when still
+
+    @property
+    def H(self) -> np.ndarray:
+        """(1, 12) at the true attitude (the loop evaluates it at each run's INS attitude)."""
+        H = np.zeros((1, N_STATES))
+        H[0, PSI] = heading_rows(self.C_body_from_ned.T)
+        return H
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.full(1, self.sigma_rad ** 2)
+
+    def simulate(self, generators, n: int, C_body_from_ned=None) -> np.ndarray:
+        """The fixes ψ̃ for the next n steps, (B, n, 1) rad: the true yaw at each step's end
+        (``C_body_from_ned`` (B or 1, n, 3, 3) when the body turns) plus the noise; NaN (no fix)
+        while the true |pitch| exceeds ``max_pitch_rad``."""
+        C = self.C_body_from_ned[None, None] if C_body_from_ned is None else np.asarray(C_body_from_ned, float)
+        yaw = np.arctan2(C[..., 0, 1], C[..., 0, 0])                 # C_nb[1, 0], C_nb[0, 0]
+        steep = np.abs(C[..., 0, 2]) > np.sin(self.max_pitch_rad)    # |sin θ| = |C_nb[2, 0]|
+        out = np.broadcast_to(np.where(steep, np.nan, yaw)[..., None], (len(generators), n, 1)).copy()
+        if self.noise_rad > 0:
+            out += self.noise_rad * _draw(generators, n, 1)
+        return out
+
+    def z(self, v_ned: np.ndarray, C_ned_from_body: np.ndarray, sample: np.ndarray) -> np.ndarray:
+        """z (B, 1): ``yaw(D_p^b) − ψ̃`` wrapped to [−π, π) (0 where there is no fix)."""
+        d = np.arctan2(C_ned_from_body[:, 1, 0], C_ned_from_body[:, 0, 0])[:, None] - sample
+        d -= 2 * np.pi * np.floor((d + np.pi) / (2 * np.pi))
+        return np.where(np.isnan(sample), 0.0, d)
+
+
+@dataclass(frozen=True)
 class AidingSpec:
     """What the aiding measurements need (SI; NED and body axes; the plan builds it,
     ``Plan.aiding_spec``): :meth:`Aiding.of` turns it into the stacked measurements."""
@@ -251,6 +326,10 @@ MEASUREMENTS: tuple[MeasurementRow, ...] = (
                    None, _velocity),
     MeasurementRow("magnetometer", Magnetometer, (MAGNETOMETER,), "mag", "nT", ("N", "E", "D"),
                    "magnetometer", _magnetometer, needs_attitude=True),
+    MeasurementRow("heading_fix", HeadingFix, (HEADING_FIX,), "heading_fix", "rad", ("yaw",), "heading_fix",
+                   lambda spec: None if spec.section("heading_fix") is None
+                   else HeadingFix(spec.section("heading_fix"), spec.C_body_from_ned),
+                   needs_attitude=True, attitude_rows=True),
 )
 _ROWS = {r.name: r for r in MEASUREMENTS}
 
@@ -444,6 +523,50 @@ def magnetometer_z_lanes_numpy(C, samples, col0, i, b0, nb, consts, z, row0, W):
 
 
 @kernel
+def heading_fix_z_lanes(C, samples, col0, i, b0, nb, z, row0, W):
+    """:meth:`HeadingFix.z` into row row0 of z (m, W): the INS yaw atan2(C₁₀, C₀₀) of C (3, 3, W)
+    less the fix in column col0 of samples (B, n, m) at step i, wrapped to [−π, π); 0 for a NaN
+    fix (none at this step)."""
+    for w in range(W):
+        s = samples[b0 + min(w, nb - 1), i, col0]
+        if np.isnan(s):
+            z[row0, w] = 0.0
+        else:
+            d = np.arctan2(C[1, 0, w], C[0, 0, w]) - s
+            z[row0, w] = d - 2 * np.pi * np.floor((d + np.pi) / (2 * np.pi))
+
+
+def heading_fix_z_lanes_numpy(C, samples, col0, i, b0, nb, z, row0, W):
+    """Plain twin of :func:`heading_fix_z_lanes`."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    Cb = np.ascontiguousarray(np.moveaxis(C, -1, 0))
+    z[row0] = HeadingFix.z(None, None, Cb, samples[bb, i, col0:col0 + 1])[:, 0]
+
+
+@kernel
+def heading_fix_rows_lanes(C, samples, col0, i, b0, nb, Hl, row0, W):
+    """Row row0 of Hl (m, c, W): :func:`heading_rows` of each lane's INS attitude C (3, 3, W) in
+    the ψ columns (a zero row for a NaN fix)."""
+    for w in range(W):
+        if np.isnan(samples[b0 + min(w, nb - 1), i, col0]):
+            for k in range(PSI0, PSI0 + 3):
+                Hl[row0, k, w] = 0.0
+        else:
+            c00, c10, c20 = C[0, 0, w], C[1, 0, w], C[2, 0, w]
+            h2 = c00 * c00 + c10 * c10
+            Hl[row0, PSI0, w] = c20 * c00 / h2
+            Hl[row0, PSI0 + 1, w] = c20 * c10 / h2
+            Hl[row0, PSI0 + 2, w] = -1.0
+
+
+def heading_fix_rows_lanes_numpy(C, samples, col0, i, b0, nb, Hl, row0, W):
+    """Plain twin of :func:`heading_fix_rows_lanes`."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    h = heading_rows(np.moveaxis(C, -1, 0))                         # (W, 3)
+    Hl[row0, PSI] = np.where(np.isnan(samples[bb, i, col0])[:, None], 0.0, h).T
+
+
+@kernel
 def aiding_z_lanes(parts, v, C, samples, consts, i, b0, nb, z, W):
     """The loop's *measure* phase: z (m, W) of the aiding set after step i of the chunk, each part
     (``parts`` (k, 2): kind, first row; :attr:`Aiding.part_rows`) on its rows, from its columns of
@@ -456,6 +579,8 @@ def aiding_z_lanes(parts, v, C, samples, consts, i, b0, nb, z, W):
             magnetometer_z_lanes(C, samples, r0, i, b0, nb, consts, z, r0, W)
         elif kind == LEVER_ARM_VELOCITY:
             lever_arm_velocity_z_lanes(v, C, samples, r0, i, b0, nb, z, r0, W)
+        elif kind == HEADING_FIX:
+            heading_fix_z_lanes(C, samples, r0, i, b0, nb, z, r0, W)
 
 
 def aiding_z_lanes_numpy(parts, v, C, samples, consts, i, b0, nb, z, W):
@@ -467,6 +592,8 @@ def aiding_z_lanes_numpy(parts, v, C, samples, consts, i, b0, nb, z, W):
             magnetometer_z_lanes_numpy(C, samples, r0, i, b0, nb, consts, z, r0, W)
         elif kind == LEVER_ARM_VELOCITY:
             lever_arm_velocity_z_lanes_numpy(v, C, samples, r0, i, b0, nb, z, r0, W)
+        elif kind == HEADING_FIX:
+            heading_fix_z_lanes_numpy(C, samples, r0, i, b0, nb, z, r0, W)
 
 
 @kernel
@@ -480,10 +607,14 @@ def aiding_rows_lanes(parts, C, Hc, samples, i, b0, nb, Hl, W):
             for w in range(W):
                 Hl[a, k, w] = Hc[a, k]
     for j in range(parts.shape[0]):
-        if parts[j, 0] < 0:                         # no kind has attitude-dependent rows yet
-            pass
+        kind, r0 = parts[j, 0], parts[j, 1]
+        if kind == HEADING_FIX:
+            heading_fix_rows_lanes(C, samples, r0, i, b0, nb, Hl, r0, W)
 
 
 def aiding_rows_lanes_numpy(parts, C, Hc, samples, i, b0, nb, Hl, W):
     """Plain twin of :func:`aiding_rows_lanes`."""
     Hl[...] = Hc[..., None]
+    for kind, r0 in parts:
+        if kind == HEADING_FIX:
+            heading_fix_rows_lanes_numpy(C, samples, r0, i, b0, nb, Hl, r0, W)

@@ -30,6 +30,7 @@ from pydantic import (
 
 from insalign.core.errors import BadInputError
 from insalign.core.files import file_kind
+from insalign.physics.measurements import HeadingFixSpec
 
 #: Newest scenario format this version reads.
 FORMAT_VERSION = 1
@@ -473,6 +474,24 @@ class Magnetometer(_Strict):
         return v
 
 
+class HeadingFix(AidingSection):
+    """An external heading fix: a dual-antenna GNSS heading (baseline along body x) or a
+    surveyed mark — the yaw of the body x axis, measured against the INS's."""
+
+    sigma_deg: float = Field(0.1, ge=1e-6, le=30.0, description="σ of the fix the filter assumes (R), deg")
+    every_s: float | None = Field(None, gt=0, le=86400.0,
+                                  description="one fix every … s (whole filter steps); null: every step")
+    noise: Literal["drawn", "none"] = Field("drawn", description="drawn: σ_deg noise on each fix; none: exact")
+    max_pitch_deg: float = Field(85.0, gt=0, lt=90.0,
+                                 description="no fix while the true |pitch| exceeds it (yaw undefined at 90°), deg")
+
+    def si(self, step_dt_s: float) -> HeadingFixSpec:
+        every = 1 if self.every_s is None else max(1, int(round(self.every_s / step_dt_s)))
+        sigma = self.sigma_deg * math.pi / 180.0
+        return HeadingFixSpec(sigma, sigma if self.noise == "drawn" else 0.0, every,
+                              self.max_pitch_deg * math.pi / 180.0)
+
+
 class MonteCarlo(_Strict):
     """Independent realisations: run r draws only from SeedSequence(seed).spawn(runs)[r]."""
 
@@ -675,6 +694,7 @@ class Scenario(_Strict):
     ins: Ins = Ins()
     filter: Filter = Filter()
     magnetometer: Magnetometer = Magnetometer()
+    heading_fix: HeadingFix = HeadingFix()
     duration_s: float = Field(600.0, gt=0, le=30 * 86400.0)
     monte_carlo: MonteCarlo = MonteCarlo()
     output: Output = Output()
