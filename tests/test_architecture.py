@@ -161,3 +161,36 @@ def test_imports_of_the_package_inside_functions_say_why():
                     if "# start-up:" not in lines[node.lineno - 1]:
                         unexplained.append(f"{p.relative_to(PKG)}:{node.lineno} {node.module}")
     assert not unexplained, unexplained
+
+
+def test_the_measurement_table_is_complete():
+    """Every class in physics/ that implements the Measurement protocol has its row in
+    MEASUREMENTS, and every row names its class's stream, a unit, as many labels as the class has
+    rows, the kinds its class takes, and (if any) a scenario section that exists: the count,
+    labels, units, streams and needs_attitude that follow from the table are then complete."""
+    import importlib
+    import inspect
+
+    from insalign.core.seeds import STREAMS
+    from insalign.physics import measurements as ms
+    from insalign.scenario.config import Scenario
+
+    members = set(ms.Measurement.__annotations__) | {k for k in vars(ms.Measurement) if not k.startswith("_")}
+    found = set()
+    for p in sorted((PKG / "physics").glob("*.py")):
+        mod = importlib.import_module(f"insalign.physics.{p.stem}")
+        for _, cls in inspect.getmembers(mod, inspect.isclass):
+            if cls.__module__ == mod.__name__ and cls is not ms.Measurement and all(hasattr(cls, a) for a in members):
+                found.add(cls)
+    rows = {r.cls: r for r in ms.MEASUREMENTS}
+    assert found and found == set(rows), (found, set(rows))
+    assert len({r.name for r in ms.MEASUREMENTS}) == len(ms.MEASUREMENTS)
+    assert len({r.stream for r in ms.MEASUREMENTS}) == len(ms.MEASUREMENTS)
+    kinds = [k for r in ms.MEASUREMENTS for k in r.kinds]
+    assert len(set(kinds)) == len(kinds)
+    for r in ms.MEASUREMENTS:
+        assert r.name == r.cls.name and r.stream == r.cls.stream and r.cls.kind in r.kinds, r
+        assert r.unit and r.labels and len(r.labels) == r.cls.m, r
+        assert r.stream in STREAMS or r.stream.isidentifier(), r           # a named stream otherwise
+        assert r.section is None or r.section in Scenario.model_fields, r
+        assert callable(r.build), r

@@ -1,5 +1,9 @@
 """Aiding measurements: each one gives (z, H, R) for a batch of runs.
 
+Long because: the measurement table, each measurement's class with its compiled kernels and
+their plain twins (the kernels' test oracle) side by side, and the measure phase that dispatches
+on them — what a new measurement edits is here and nowhere else in physics.
+
 A measurement is simulated from its own seed stream (:meth:`simulate`: the sensor's samples
 for the next n steps of every run), turned into a filter measurement by :meth:`z` (plain numpy)
 or its compiled per-lane form (``*_z_lanes``, with its plain twin ``*_z_lanes_numpy``), and
