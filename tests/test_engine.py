@@ -44,6 +44,9 @@ VARIANTS = {
         "motion": {"kind": "positions", "slew_rate_dps": 30.0, "positions": [
             {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 12.0},
             {"roll_deg": 90.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 12.0}]}},
+    # a measurement whose H rows are each run's own (at its INS attitude), a fix every 5th step
+    "ekf+heading-fix-pitched": {"filter": {"kind": "ekf"}, "attitude": {"pitch_deg": 80.0},
+                                "heading_fix": {"enabled": True, "sigma_deg": 0.05, "every_s": 0.2}},
     "ekf-turntable": {
         "filter": {"kind": "ekf"}, "duration_s": None,
         "motion": {"kind": "positions", "slew_rate_dps": 30.0, "positions": [

@@ -197,7 +197,8 @@ ROOT_ATTRS = (
     ("insalign_version, created_utc", "str", "package version, ISO-8601 UTC creation time"),
     ("engine", "str", "the engine that computed the runs: `numba-<version>` (compiled, the default) or "
                       "`reference-numpy-<version>` (`INSALIGN_ENGINE=reference`); `--resume` refuses another engine"),
-    ("name, filter_kind, magnetometer", "str, str, bool", 'scenario name, `"lkf"`/`"ekf"`, magnetometer aiding'),
+    ("name, filter_kind, magnetometer", "str, str, bool", 'scenario name, `"lkf"`/`"ekf"`, magnetometer aiding '
+     '(readers: the `meas` coordinate names every aiding measurement)'),
     ("runs_planned, runs_done, seed", "int", "planned runs, runs stored, root seed"),
     ("state_names, state_groups", "bytes[n], bytes[n/3]", "the state order, and its groups (`velocity`, "
                                                          "`misalignment`, `accel_bias`, `gyro_drift`, `second_order`)"),
