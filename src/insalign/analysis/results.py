@@ -343,8 +343,10 @@ class Analysis:
         a = self.attrs
         runs = (plural(self.n_runs, "run") if not self.partial
                 else f"{self.n_runs} of {self.runs_planned} runs finished")
+        others = "".join(f", {name.replace('_', ' ')} on" for name in a.get("aiding", ())
+                         if name not in ("velocity", "magnetometer"))
         return (f"{a['name']}: {str(a['filter_kind']).upper()}, {runs}, "
-                f"magnetometer {'on' if a['magnetometer'] else 'off'}")
+                f"magnetometer {'on' if a['magnetometer'] else 'off'}{others}")
 
 
 def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
@@ -353,7 +355,7 @@ def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
     try:
         time_s = np.asarray(f["time_s"][...], dtype=float)
         attrs = {"name": str(_attr(f, "name", "results")), "filter_kind": str(_attr(f, "filter_kind", "?")),
-                 "magnetometer": "magnetometer" in aiding_names(f)}
+                 "magnetometer": "magnetometer" in aiding_names(f), "aiding": aiding_names(f)}
         planned = int(_attr(f, "runs_planned", f["runs/done"].shape[0]))
         site = f["site"]
     except (KeyError, OSError, TypeError, ValueError) as err:
@@ -365,7 +367,7 @@ def analyse(f, budget: int = READ_BUDGET_BYTES) -> Analysis:
     truth, truth_from = truth_of(f, config)
     moments = read_moments(f, rows, budget)
     psi_ss = None
-    if not attrs["magnetometer"] and not is_moving(config):       # the one-attitude theory of Ψ_ss
+    if attrs["aiding"] == ("velocity",) and not is_moving(config):   # the one-attitude, velocity-only Ψ_ss
         t0 = moments["truth_mean"][0]
         bias, drift = t0[layout.slice("accel_bias")], t0[layout.slice("gyro_drift")]
         ok = np.all(np.isfinite(bias)) and np.all(np.isfinite(drift))

@@ -312,7 +312,10 @@ def group_figure(an: Analysis, group: str, sl: slice, runs: np.ndarray | None, y
     fig.legend(list(handles.values()), list(handles), loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=2,
                fontsize=7, frameon=False)
     if group == "misalignment" and theory is None:
-        axes[0].set_title("magnetometer on: no velocity-only steady-state line", fontsize=7, loc="right")
+        aiding = an.attrs.get("aiding", ())
+        what = ("magnetometer on" if an.attrs["magnetometer"] or len(aiding) < 2
+                else " + ".join(a.replace("_", " ") for a in aiding))
+        axes[0].set_title(f"{what}: no velocity-only steady-state line", fontsize=7, loc="right")
     return fig
 
 
