@@ -281,7 +281,6 @@ class AidingSpec:
     #: ``(name, SI record)`` of each measurement a scenario section switched on that the fields
     #: above do not cover (the section's ``si()``, built by the plan; its row's ``build`` reads it)
     sections: tuple = ()
-    step_dt_s: float = 0.04                         #: the filter's step, s (a measurement's own rate)
 
     def section(self, name: str):
         """The SI record of the measurement ``name`` (None: its section is off)."""

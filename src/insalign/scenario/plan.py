@@ -138,7 +138,6 @@ class Plan:
             mag_field_ned_nT=self.mag_field_ned_nT if self.magnetometer else None,
             mag_sigma_nT=self.mag_sigma_nT,
             sections=self.aiding_sections,
-            step_dt_s=self.step_dt_s,
         )
 
     @property
