@@ -150,3 +150,26 @@ def test_anees_is_in_band_on_a_six_position_run_with_the_fix():
         "heading_fix.enabled": True, "heading_fix.sigma_deg": 0.05}))
     assert plan.moving and plan.n_meas == 4
     _anees_in_band(plan, N)
+
+
+def test_the_covariance_mode_takes_the_fix_at_its_rate_and_attitude():
+    """``align covariance``'s Riccati recursion (H at the true attitude, zero rows between fixes)
+    against the engine's own P (H at the INS attitude, which ``alignment: given`` with ψ0 = 0 holds
+    at the true one to the drift, ≈ 1e-7 rad in 20 s: σ agree to 1e-4); a fix at every step (5
+    times as many) leaves the σ of the combination it measures, h ψ, well below (≈ 1/√5)."""
+    from insalign.engine.covariance import riccati
+
+    over = {"monte_carlo.runs": 1, "attitude.pitch_deg": 80.0, "duration_s": 20.0, "output.record_every": 5,
+            "ins.alignment": "given", "ins.initial_misalignment_deg": 0.0,
+            "heading_fix.enabled": True, "heading_fix.sigma_deg": 0.05, "heading_fix.every_s": 0.2}
+    plan = make_plan(load_scenario(ROOT / "configs/default.yaml", overrides=over))
+    hist = riccati(plan)
+    res = run_batch(plan, np.arange(1))
+    np.testing.assert_allclose(hist.sigma_post, res.sigma_post[0], rtol=1e-4)
+    every = make_plan(load_scenario(ROOT / "configs/default.yaml", overrides={**over, "heading_fix.every_s": None}))
+    h = ms.heading_rows(plan.C_body_from_ned.T)
+
+    def sigma_h(history):
+        return np.sqrt(h @ history.P_post_final[3:6, 3:6] @ h)
+
+    assert sigma_h(riccati(every)) < 0.6 * sigma_h(hist)

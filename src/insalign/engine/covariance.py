@@ -97,10 +97,12 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     prior[0] = post[0] = kalman.sigmas(P)[0]
     A = np.eye(n_x) if track_p0 else None
     k = 0
-    for Phi, n in transitions(plan, schedule):
+    for (Phi, n), piece in zip(transitions(plan, schedule), schedule, strict=True):
         Phi = Phi[None]
         for _ in range(n):
             k += 1
+            if aiding.varies:               # H at the piece's attitude, rows without a measurement zero
+                H = aiding.H_at(np.asarray(piece[0], float), k)
             x, P = kalman.predict(x, P, Phi, Qd)
             P_prior = P
             rec = k % every == 0

@@ -244,6 +244,13 @@ class HeadingFix:
     def R(self) -> np.ndarray:
         return np.full(1, self.sigma_rad ** 2)
 
+    def rows_at(self, C_ned_from_body: np.ndarray) -> np.ndarray:
+        """(1, 12) H at the attitude ``C_ned_from_body`` (3, 3) (a zero row above ``max_pitch_rad``)."""
+        H = np.zeros((1, N_STATES))
+        if abs(C_ned_from_body[2, 0]) <= np.sin(self.max_pitch_rad):
+            H[0, PSI] = heading_rows(C_ned_from_body)
+        return H
+
     def simulate(self, generators, n: int, C_body_from_ned=None) -> np.ndarray:
         """The fixes ψ̃ for the next n steps, (B, n, 1) rad: the true yaw at each step's end
         (``C_body_from_ned`` (B or 1, n, 3, 3) when the body turns) plus the noise; NaN (no fix)
@@ -393,6 +400,23 @@ class Aiding:
     @property
     def R(self) -> np.ndarray:
         return np.concatenate([p.R for p in self.parts])
+
+    @property
+    def varies(self) -> bool:
+        """H changes from step to step: a part's rows follow the attitude, or it has a rate of its own."""
+        return self.attitude_rows or any(getattr(p, "every_steps", 1) > 1 for p in self.parts)
+
+    def H_at(self, C_ned_from_body: np.ndarray, k: int) -> np.ndarray:
+        """(m, n) H at step k for the attitude ``C_ned_from_body`` (3, 3) (``align covariance``'s
+        linearisation): a part with ``rows_at`` evaluated there, zero rows for a part without a
+        measurement at step k (``every_steps``)."""
+        H = np.zeros((self.m, self.n_states))
+        r = 0
+        for p in self.parts:
+            if k % getattr(p, "every_steps", 1) == 0:
+                H[r:r + p.m, :N_STATES] = p.rows_at(C_ned_from_body) if hasattr(p, "rows_at") else p.H
+            r += p.m
+        return H
 
     def simulate(self, streams, n: int, C_body_from_ned=None) -> list:
         """Samples of every part for the next n steps (each (B, n, 3) or None); ``C_body_from_ned``
