@@ -1,5 +1,9 @@
 """Aiding measurements: each one gives (z, H, R) for a batch of runs.
 
+Long because: the measurement table, each measurement's class with its compiled kernels and
+their plain twins (the kernels' test oracle) side by side, and the measure phase that dispatches
+on them — what a new measurement edits is here and nowhere else in physics.
+
 A measurement is simulated from its own seed stream (:meth:`simulate`: the sensor's samples
 for the next n steps of every run), turned into a filter measurement by :meth:`z` (plain numpy)
 or its compiled per-lane form (``*_z_lanes``, with its plain twin ``*_z_lanes_numpy``), and
@@ -30,6 +34,13 @@ engine and the loop do not change.
   still base the soft iron's ``S m_b`` is a constant body vector of the same form, so the
   hard-iron states carry it (R stays the white noise's: a constant inflating R would be
   averaged away by the filter, optimistic).
+* :class:`HeadingFix` — an external heading (a dual-antenna GNSS baseline along body x, a
+  surveyed mark): ``z = wrap(yaw(D_p^b) − ψ̃)`` with ψ̃ the true yaw plus noise. With
+  ``D_p^b = (I − [ψ×]) D_t^b`` and yaw = atan2(C₁₀, C₀₀) of ``C = D_p^b``, to first order
+  ``δyaw = C₂₀ (C₀₀ ψ_N + C₁₀ ψ_E)/(C₀₀² + C₁₀²) − ψ_D``, so ``H = [0 h 0 0]`` with
+  ``h = [−tanθ cos ψ, −tanθ sin ψ, −1]`` at pitch θ and yaw ψ: level it is ``[0, 0, −1]``, but
+  pitched a tilt error is a heading error too (× tan 80° = 5.7 at pitch 80°). H depends on the
+  attitude, so the loop takes each lane's rows at its INS attitude (:func:`aiding_rows_lanes`).
 """
 
 from __future__ import annotations
@@ -44,7 +55,9 @@ from insalign.core.rotations import skew
 from insalign.core.states import N_STATES, PSI, V
 
 #: The kinds the compiled measure phase (:func:`aiding_z_lanes`) dispatches on.
-VELOCITY, MAGNETOMETER, LEVER_ARM_VELOCITY = 0, 1, 2
+VELOCITY, MAGNETOMETER, LEVER_ARM_VELOCITY, HEADING_FIX = 0, 1, 2, 3
+#: The first ψ column of H (the kernels index it as a number).
+PSI0 = PSI.start
 
 
 @runtime_checkable
@@ -78,11 +91,11 @@ class Measurement(Protocol):
         """z (B, m) after a step from the INS velocity (B, 3) m/s, attitude (B, 3, 3) and the sample."""
 
 
-def _draw(generators, n: int) -> np.ndarray:
-    """(B, n, 3) standard normals: run b's next (n, 3) draws of its own stream."""
-    out = np.empty((len(generators), n, 3))
+def _draw(generators, n: int, m: int = 3) -> np.ndarray:
+    """(B, n, m) standard normals: run b's next (n, m) draws of its own stream."""
+    out = np.empty((len(generators), n, m))
     for b, g in enumerate(generators):
-        g.standard_normal((n, 3), out=out[b])
+        g.standard_normal((n, m), out=out[b])
     return out
 
 
@@ -332,6 +345,79 @@ class Magnetometer:
 
 
 @dataclass(frozen=True)
+class HeadingFixSpec:
+    """An external heading fix (SI; the ``heading_fix`` section's ``si()`` builds it)."""
+
+    sigma_rad: float            #: σ the filter assumes (R = σ²), rad
+    noise_rad: float            #: σ of the noise drawn on the fix, rad (0: an exact fix)
+    every_steps: int = 1        #: a fix every n-th filter step
+    max_pitch_rad: float = 85.0 * np.pi / 180.0   #: no fix while the true |pitch| exceeds it (baseline near vertical)
+
+
+def heading_rows(C_ned_from_body: np.ndarray) -> np.ndarray:
+    """∂yaw/∂ψ (..., 3) of the attitude ``C_ned_from_body`` (..., 3, 3) = D_p^b under
+    ``D_p^b ← (I − [ψ×]) D_p^b``: ``[C₂₀C₀₀, C₂₀C₁₀, −(C₀₀² + C₁₀²)]/(C₀₀² + C₁₀²)``
+    (= ``[−tanθ cos ψ, −tanθ sin ψ, −1]``), 1/1 (rad per rad)."""
+    C = np.asarray(C_ned_from_body, float)
+    c00, c10, c20 = C[..., 0, 0], C[..., 1, 0], C[..., 2, 0]
+    h2 = c00 * c00 + c10 * c10
+    return np.stack([c20 * c00 / h2, c20 * c10 / h2, -np.ones_like(h2)], axis=-1)
+
+
+class HeadingFix:
+    """An external heading fix: the true yaw (3-2-1, of the body x axis) plus noise, rad."""
+
+    name = "heading_fix"
+    stream = "heading_fix"
+    m = 1
+    kind = HEADING_FIX
+    needs_rates = False
+    constants = np.zeros(1)
+
+    def __init__(self, spec: HeadingFixSpec, C_body_from_ned: np.ndarray):
+        self.sigma_rad, self.noise_rad = float(spec.sigma_rad), float(spec.noise_rad)
+        self.every_steps = int(spec.every_steps)          #: a fix every n-th step (Aiding.samples)
+        self.max_pitch_rad = float(spec.max_pitch_rad)
+        self.C_body_from_ned = np.asarray(C_body_from_ned, float)     #: the true attitude when still
+
+    @property
+    def H(self) -> np.ndarray:
+        """(1, 12) at the true attitude (the loop evaluates it at each run's INS attitude)."""
+        H = np.zeros((1, N_STATES))
+        H[0, PSI] = heading_rows(self.C_body_from_ned.T)
+        return H
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.full(1, self.sigma_rad ** 2)
+
+    def rows_at(self, C_ned_from_body: np.ndarray) -> np.ndarray:
+        """(1, 12) H at the attitude ``C_ned_from_body`` (3, 3) (a zero row above ``max_pitch_rad``)."""
+        H = np.zeros((1, N_STATES))
+        if abs(C_ned_from_body[2, 0]) <= np.sin(self.max_pitch_rad):
+            H[0, PSI] = heading_rows(C_ned_from_body)
+        return H
+
+    def simulate(self, generators, n: int, C_body_from_ned=None) -> np.ndarray:
+        """The fixes ψ̃ for the next n steps, (B, n, 1) rad: the true yaw at each step's end
+        (``C_body_from_ned`` (B or 1, n, 3, 3) when the body turns) plus the noise; NaN (no fix)
+        while the true |pitch| exceeds ``max_pitch_rad``."""
+        C = self.C_body_from_ned[None, None] if C_body_from_ned is None else np.asarray(C_body_from_ned, float)
+        yaw = np.arctan2(C[..., 0, 1], C[..., 0, 0])                 # C_nb[1, 0], C_nb[0, 0]
+        steep = np.abs(C[..., 0, 2]) > np.sin(self.max_pitch_rad)    # |sin θ| = |C_nb[2, 0]|
+        out = np.broadcast_to(np.where(steep, np.nan, yaw)[..., None], (len(generators), n, 1)).copy()
+        if self.noise_rad > 0:
+            out += self.noise_rad * _draw(generators, n, 1)
+        return out
+
+    def z(self, v_ned: np.ndarray, C_ned_from_body: np.ndarray, sample: np.ndarray) -> np.ndarray:
+        """z (B, 1): ``yaw(D_p^b) − ψ̃`` wrapped to [−π, π) (0 where there is no fix)."""
+        d = np.arctan2(C_ned_from_body[:, 1, 0], C_ned_from_body[:, 0, 0])[:, None] - sample
+        d -= 2 * np.pi * np.floor((d + np.pi) / (2 * np.pi))
+        return np.where(np.isnan(sample), 0.0, d)
+
+
+@dataclass(frozen=True)
 class AidingSpec:
     """What the aiding measurements need (SI; NED and body axes; the plan builds it,
     ``Plan.aiding_spec``): :meth:`Aiding.of` turns it into the stacked measurements."""
@@ -347,10 +433,83 @@ class AidingSpec:
     mag_field_ned_nT: np.ndarray | None = None      #: (3,) m_NED, nT; None: no magnetometer
     mag_sigma_nT: float = 0.0                       #: σ of each magnetometer axis, nT
     mag_errors: MagnetometerErrors | None = None    #: its constant errors (None: white noise only)
+    #: ``(name, SI record)`` of each measurement a scenario section switched on that the fields
+    #: above do not cover (the section's ``si()``, built by the plan; its row's ``build`` reads it)
+    sections: tuple = ()
+
+    def section(self, name: str):
+        """The SI record of the measurement ``name`` (None: its section is off)."""
+        return dict(self.sections).get(name)
+
+
+@dataclass(frozen=True)
+class MeasurementRow:
+    """One kind of aiding measurement: everything about it that is not its physics.
+
+    :data:`MEASUREMENTS` holds one row per :class:`Measurement` class; the stacked set's row
+    count, labels, units, seed streams, whether its samples follow the true attitude, and the
+    results file's ``meas`` coordinate all follow from it (``tests/test_architecture.py`` checks
+    that every class implementing the protocol has its row, and every row its stream, unit and
+    labels)."""
+
+    name: str                       #: the parts' ``name``: the stem of its ``meas`` labels
+    cls: type                       #: the class (a :class:`Measurement`)
+    kinds: tuple[int, ...]          #: its branches of :func:`aiding_z_lanes`
+    stream: str                     #: its seed stream (:func:`insalign.core.seeds.run_streams`)
+    unit: str                       #: the unit of each component (SI, as stored)
+    labels: tuple[str, ...]         #: its components: ``meas`` labels ``<name>_<label>``
+    section: str | None             #: the scenario section that switches it on (None: always on)
+    #: ``build(spec)``: the part from an :class:`AidingSpec`, or None when the spec leaves it off
+    build: object
+    needs_attitude: bool = False    #: its simulated samples follow the true attitude (a moving body)
+    #: its H rows depend on the INS attitude: the loop's *measure* phase writes them per lane
+    #: (:func:`aiding_rows_lanes`) and the update takes each lane's own rows
+    attitude_rows: bool = False
+
+
+def _velocity(spec: AidingSpec):
+    return Velocity(spec.velocity_sigma_mps, spec.velocity_noise_mps, spec.lever_arm_m,
+                    spec.centre_velocity_var_mps2, spec.earth_rate_ned_rps)
+
+
+def _magnetometer(spec: AidingSpec):
+    if spec.mag_field_ned_nT is None:
+        return None
+    return Magnetometer(spec.mag_field_ned_nT, spec.mag_sigma_nT, spec.C_body_from_ned, spec.mag_errors)
+
+
+#: The measurement table, in stacking order (the ``meas`` axis: velocity first).
+MEASUREMENTS: tuple[MeasurementRow, ...] = (
+    MeasurementRow("velocity", Velocity, (VELOCITY, LEVER_ARM_VELOCITY), "velocity", "m/s", ("N", "E", "D"),
+                   None, _velocity),
+    MeasurementRow("magnetometer", Magnetometer, (MAGNETOMETER,), "mag", "nT", ("N", "E", "D"),
+                   "magnetometer", _magnetometer, needs_attitude=True),
+    MeasurementRow("heading_fix", HeadingFix, (HEADING_FIX,), "heading_fix", "rad", ("yaw",), "heading_fix",
+                   lambda spec: None if spec.section("heading_fix") is None
+                   else HeadingFix(spec.section("heading_fix"), spec.C_body_from_ned),
+                   needs_attitude=True, attitude_rows=True),
+)
+_ROWS = {r.name: r for r in MEASUREMENTS}
+
+
+def row_of(name: str) -> MeasurementRow:
+    """The table row of the measurement called ``name`` (KeyError: none)."""
+    return _ROWS[name]
+
+
+def meas_labels(parts) -> tuple[tuple[str, str], ...]:
+    """``(label, unit)`` of each stacked component, from the parts' ``(name, m)`` (a results file's
+    ``meas`` coordinate): the table's labels and unit (a name not in the table: ``<name>_<i>``, no unit)."""
+    out = []
+    for name, m in parts:
+        row = _ROWS.get(name)
+        suffixes = row.labels if row is not None and len(row.labels) == m else tuple(str(i) for i in range(m))
+        out += [(f"{name}_{x}", "" if row is None else row.unit) for x in suffixes]
+    return tuple(out)
 
 
 class Aiding:
-    """The measurements of a plan, stacked: velocity first, then the magnetometer."""
+    """The measurements of a plan, stacked in the order of :data:`MEASUREMENTS`."""
 
     def __init__(self, parts, n_states: int = N_STATES):
         self.parts = tuple(parts)
@@ -370,15 +529,12 @@ class Aiding:
         Returns
         -------
         Aiding
-            :class:`Velocity` (with its lever arm when set), then :class:`Magnetometer` when
-            ``spec.mag_field_ned_nT`` is set.
+            Each row's part of :data:`MEASUREMENTS` that the spec switches on, in the table's
+            order: :class:`Velocity` (with its lever arm when set), then :class:`Magnetometer`
+            when ``spec.mag_field_ned_nT`` is set, …
         """
-        parts = [Velocity(spec.velocity_sigma_mps, spec.velocity_noise_mps, spec.lever_arm_m,
-                          spec.centre_velocity_var_mps2, spec.earth_rate_ned_rps)]
-        if spec.mag_field_ned_nT is not None:
-            parts.append(Magnetometer(spec.mag_field_ned_nT, spec.mag_sigma_nT, spec.C_body_from_ned,
-                                      spec.mag_errors))
-        return cls(parts, spec.n_states)
+        parts = (row.build(spec) for row in MEASUREMENTS)
+        return cls([p for p in parts if p is not None], spec.n_states)
 
     def part(self, name: str):
         return next((p for p in self.parts if p.name == name), None)
@@ -412,6 +568,23 @@ class Aiding:
     def R(self) -> np.ndarray:
         return np.concatenate([p.R for p in self.parts])
 
+    @property
+    def varies(self) -> bool:
+        """H changes from step to step: a part's rows follow the attitude, or it has a rate of its own."""
+        return self.attitude_rows or any(getattr(p, "every_steps", 1) > 1 for p in self.parts)
+
+    def H_at(self, C_ned_from_body: np.ndarray, k: int) -> np.ndarray:
+        """(m, n) H at step k for the attitude ``C_ned_from_body`` (3, 3) (``align covariance``'s
+        linearisation): a part with ``rows_at`` evaluated there, zero rows for a part without a
+        measurement at step k (``every_steps``)."""
+        H = np.zeros((self.m, self.n_states))
+        r = 0
+        for p in self.parts:
+            if k % getattr(p, "every_steps", 1) == 0:
+                H[r:r + p.m, :N_STATES] = p.rows_at(C_ned_from_body) if hasattr(p, "rows_at") else p.H
+            r += p.m
+        return H
+
     def simulate(self, streams, n: int, C_body_from_ned=None) -> list:
         """Samples of every part for the next n steps (each (B, n, 3) or None); ``C_body_from_ned``
         (B or 1, n, 3, 3): the true attitude at each step's end when the body turns."""
@@ -435,15 +608,36 @@ class Aiding:
 
     @property
     def needs_attitude(self) -> bool:
-        """A part's simulated samples follow the true attitude (the magnetometer's field in body axes)."""
-        return any(p.kind == MAGNETOMETER for p in self.parts)
+        """A part's simulated samples follow the true attitude (its row's ``needs_attitude``: the
+        magnetometer's field in body axes)."""
+        return any(_ROWS[p.name].needs_attitude for p in self.parts)
 
-    def samples(self, streams, n: int, rates=None, C_first=None, C_body_from_ned=None) -> np.ndarray:
-        """(B, n, m) every part's samples side by side for the next n steps (zeros for a part that
-        draws none: its z kernel then adds exact zeros). ``rates`` (B, n, 3): the gyro rate at
-        each step's end, and ``C_first`` (B, 3, 3) the coarse attitude, when :attr:`needs_rates`;
-        ``C_body_from_ned`` (B or 1, n, 3, 3) the true attitude at each step's end when the body
-        turns (None: it does not)."""
+    @property
+    def attitude_rows(self) -> bool:
+        """A part's H rows depend on the INS attitude (its row's ``attitude_rows``)."""
+        return any(_ROWS[p.name].attitude_rows for p in self.parts)
+
+    @property
+    def names(self) -> tuple[tuple[str, int], ...]:
+        """``(name, m)`` of each part, in stacking order (what :func:`meas_labels` reads)."""
+        return tuple((p.name, p.m) for p in self.parts)
+
+    @property
+    def labels(self) -> tuple[tuple[str, str], ...]:
+        """``(label, unit)`` of each stacked component (the results' ``meas`` coordinate)."""
+        return meas_labels(self.names)
+
+    def samples(self, streams, n: int, rates=None, C_first=None, C_body_from_ned=None, k0: int = 0) -> np.ndarray:
+        """(B, n, m) every part's samples side by side for the next n steps k0 + 1 … k0 + n (zeros
+        for a part that draws none: its z kernel then adds exact zeros). ``rates`` (B, n, 3): the
+        gyro rate at each step's end, and ``C_first`` (B, 3, 3) the coarse attitude, when
+        :attr:`needs_rates`; ``C_body_from_ned`` (B or 1, n, 3, 3) the true attitude at each step's
+        end when the body turns (None: it does not).
+
+        NaN in a part's columns: no measurement at that step (a part with ``every_steps`` > 1 has
+        one at the steps that are multiples of it; its simulate may leave others out too). Its
+        kernels then give z = 0 and a zero H row, which the update passes over, and the engine
+        records NaN for that innovation."""
         out = np.zeros((len(streams), n, self.m))
         r = 0
         for p, x in zip(self.parts, self.simulate(streams, n, C_body_from_ned), strict=True):
@@ -451,6 +645,9 @@ class Aiding:
                 x = p.lever_samples(x, rates, C_first)
             if x is not None:
                 out[:, :, r:r + p.m] = x
+            every = getattr(p, "every_steps", 1)          # drawn at every step, so chunks do not matter
+            if every > 1:
+                out[:, (k0 + 1 + np.arange(n)) % every != 0, r:r + p.m] = np.nan
             r += p.m
         return out
 
@@ -520,6 +717,50 @@ def magnetometer_z_lanes_numpy(C, samples, col0, i, b0, nb, consts, z, row0, W):
 
 
 @kernel
+def heading_fix_z_lanes(C, samples, col0, i, b0, nb, z, row0, W):
+    """:meth:`HeadingFix.z` into row row0 of z (m, W): the INS yaw atan2(C₁₀, C₀₀) of C (3, 3, W)
+    less the fix in column col0 of samples (B, n, m) at step i, wrapped to [−π, π); 0 for a NaN
+    fix (none at this step)."""
+    for w in range(W):
+        s = samples[b0 + min(w, nb - 1), i, col0]
+        if np.isnan(s):
+            z[row0, w] = 0.0
+        else:
+            d = np.arctan2(C[1, 0, w], C[0, 0, w]) - s
+            z[row0, w] = d - 2 * np.pi * np.floor((d + np.pi) / (2 * np.pi))
+
+
+def heading_fix_z_lanes_numpy(C, samples, col0, i, b0, nb, z, row0, W):
+    """Plain twin of :func:`heading_fix_z_lanes`."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    Cb = np.ascontiguousarray(np.moveaxis(C, -1, 0))
+    z[row0] = HeadingFix.z(None, None, Cb, samples[bb, i, col0:col0 + 1])[:, 0]
+
+
+@kernel
+def heading_fix_rows_lanes(C, samples, col0, i, b0, nb, Hl, row0, W):
+    """Row row0 of Hl (m, c, W): :func:`heading_rows` of each lane's INS attitude C (3, 3, W) in
+    the ψ columns (a zero row for a NaN fix)."""
+    for w in range(W):
+        if np.isnan(samples[b0 + min(w, nb - 1), i, col0]):
+            for k in range(PSI0, PSI0 + 3):
+                Hl[row0, k, w] = 0.0
+        else:
+            c00, c10, c20 = C[0, 0, w], C[1, 0, w], C[2, 0, w]
+            h2 = c00 * c00 + c10 * c10
+            Hl[row0, PSI0, w] = c20 * c00 / h2
+            Hl[row0, PSI0 + 1, w] = c20 * c10 / h2
+            Hl[row0, PSI0 + 2, w] = -1.0
+
+
+def heading_fix_rows_lanes_numpy(C, samples, col0, i, b0, nb, Hl, row0, W):
+    """Plain twin of :func:`heading_fix_rows_lanes`."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    h = heading_rows(np.moveaxis(C, -1, 0))                         # (W, 3)
+    Hl[row0, PSI] = np.where(np.isnan(samples[bb, i, col0])[:, None], 0.0, h).T
+
+
+@kernel
 def aiding_z_lanes(parts, v, C, samples, consts, i, b0, nb, z, W):
     """The loop's *measure* phase: z (m, W) of the aiding set after step i of the chunk, each part
     (``parts`` (k, 2): kind, first row; :attr:`Aiding.part_rows`) on its rows, from its columns of
@@ -532,6 +773,8 @@ def aiding_z_lanes(parts, v, C, samples, consts, i, b0, nb, z, W):
             magnetometer_z_lanes(C, samples, r0, i, b0, nb, consts, z, r0, W)
         elif kind == LEVER_ARM_VELOCITY:
             lever_arm_velocity_z_lanes(v, C, samples, r0, i, b0, nb, z, r0, W)
+        elif kind == HEADING_FIX:
+            heading_fix_z_lanes(C, samples, r0, i, b0, nb, z, r0, W)
 
 
 def aiding_z_lanes_numpy(parts, v, C, samples, consts, i, b0, nb, z, W):
@@ -543,3 +786,29 @@ def aiding_z_lanes_numpy(parts, v, C, samples, consts, i, b0, nb, z, W):
             magnetometer_z_lanes_numpy(C, samples, r0, i, b0, nb, consts, z, r0, W)
         elif kind == LEVER_ARM_VELOCITY:
             lever_arm_velocity_z_lanes_numpy(v, C, samples, r0, i, b0, nb, z, r0, W)
+        elif kind == HEADING_FIX:
+            heading_fix_z_lanes_numpy(C, samples, r0, i, b0, nb, z, r0, W)
+
+
+@kernel
+def aiding_rows_lanes(parts, C, Hc, samples, i, b0, nb, Hl, W):
+    """The *measure* phase's rows when a part's H depends on the INS attitude
+    (:attr:`Aiding.attitude_rows`): Hl (m, c, W) is H_c (m, c) for every lane, then each such
+    part writes its own rows from the INS attitudes C (3, 3, W) (a zero row where its sample at
+    step i is NaN: no measurement)."""
+    for a in range(Hc.shape[0]):
+        for k in range(Hc.shape[1]):
+            for w in range(W):
+                Hl[a, k, w] = Hc[a, k]
+    for j in range(parts.shape[0]):
+        kind, r0 = parts[j, 0], parts[j, 1]
+        if kind == HEADING_FIX:
+            heading_fix_rows_lanes(C, samples, r0, i, b0, nb, Hl, r0, W)
+
+
+def aiding_rows_lanes_numpy(parts, C, Hc, samples, i, b0, nb, Hl, W):
+    """Plain twin of :func:`aiding_rows_lanes`."""
+    Hl[...] = Hc[..., None]
+    for kind, r0 in parts:
+        if kind == HEADING_FIX:
+            heading_fix_rows_lanes_numpy(C, samples, r0, i, b0, nb, Hl, r0, W)

@@ -41,11 +41,11 @@ from insalign.physics.imu_spec import (
     process_noise,
     spec_from_config,
 )
-from insalign.physics.measurements import AidingSpec, MagnetometerErrors
+from insalign.physics.measurements import MEASUREMENTS, Aiding, AidingSpec, MagnetometerErrors
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
-from insalign.scenario.config import Scenario
+from insalign.scenario.config import AidingSection, Scenario
 from insalign.scenario.magnetometer_plan import mag_errors_in, magnetometer_plan, magnetometer_prior
 from insalign.scenario.motion_window import (  # noqa: F401  (the plan's names since they began)
     MAX_WINDOW_S,
@@ -152,7 +152,19 @@ class Plan:
             mag_field_ned_nT=self.mag_field_ned_nT if self.magnetometer else None,
             mag_sigma_nT=self.mag_sigma_nT,
             mag_errors=None if self.mag_errors is None else mag_errors_in(self.mag_errors, self.layout),
+            sections=self.aiding_sections,
         )
+
+    @property
+    def aiding_sections(self) -> tuple:
+        """``(name, SI record)`` of each measurement of :data:`MEASUREMENTS` whose scenario section
+        (an :class:`~insalign.scenario.config.AidingSection`) is enabled: the section's ``si()``."""
+        out = []
+        for row in MEASUREMENTS:
+            sec = getattr(self.scenario, row.section) if row.section else None
+            if isinstance(sec, AidingSection) and sec.enabled:
+                out.append((row.name, sec.si(self.step_dt_s)))
+        return tuple(out)
 
     @property
     def moving(self) -> bool:
@@ -257,7 +269,8 @@ class Plan:
 
     @property
     def n_meas(self) -> int:
-        return 6 if self.magnetometer else 3
+        """m, the stacked aiding rows (:attr:`insalign.physics.measurements.Aiding.m`)."""
+        return Aiding.of(self.aiding_spec).m
 
 
 def make_plan(scenario: Scenario, *, check_window: bool = True) -> Plan:
