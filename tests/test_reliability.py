@@ -45,7 +45,10 @@ def _interrupt(cfg, out, sig, extra=()):
     """Start `align run`, wait until at least one batch is flushed to the partial file, signal it."""
     partial = out.with_name(out.name + ".partial")
     proc = subprocess.Popen([sys.executable, "-m", "insalign.cli", "run", str(cfg), "--out", str(out), "-q",
-                             "--force", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--force", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # the run at a lower priority than this poll: on a loaded machine the poll
+                            # still sees the partial file between the first runs and the last
+                            preexec_fn=lambda: os.nice(10))
     t0 = time.time()
     while time.time() - t0 < 60 and proc.poll() is None:
         try:            # the writer flushes after every batch: peek at runs/done without locking
