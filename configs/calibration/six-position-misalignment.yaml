@@ -2,7 +2,7 @@
 # triads (σ 60″), scale factors (σ 300 ppm) and the accelerometers' k₂ (σ 30 µg/g²) drawn per run
 # and estimated beside biases and drifts (docs/imu-model.md §1a). Which of the 15 + 3 terms this
 # sequence calibrates: `align covariance` of this file (σ/σ₀ per term, docs/imu-model.md §1a).
-base: six-position.yaml
+base: ../assignment/six-position.yaml
 name: six-position-misalignment
 imu:
   accel_scale_factor_sigma_ppm: 300.0
