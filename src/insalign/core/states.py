@@ -81,9 +81,21 @@ ACCEL_INSTABILITY = StateGroup("accel_instability", "accelerometer bias instabil
                                "bias_gm", ("x", "y", "z"), "body", "m/s^2", "mg", 1.0 / units.MILLI_G)
 GYRO_INSTABILITY = StateGroup("gyro_instability", "gyro bias instability", "εᴳᴹ", r"{\varepsilon^{GM}}",
                               "drift_gm", ("x", "y", "z"), "body", "rad/s", "deg/h", 1.0 / units.DEG_PER_HOUR)
+#: The centre of rotation's velocity on a swaying base (``motion.centre_model: oscillator``), one
+#: group per level axis that moves (surge, sway, heave: forward, right, down at the mean heading):
+#: an undamped oscillator ``[v_c, v_q]`` at the sway's ω, ``v_c = a ω cos(ω τ + φ)``,
+#: ``v_q = a ω sin(ω τ + φ)`` (:mod:`insalign.physics.error_model`, :func:`rotate_pairs_lanes`).
+CENTRE_SURGE = StateGroup("centre_surge", "centre surge velocity", "v_cx", "{v_{cx}}", "vc_surge", ("i", "q"),
+                          "level", "m/s", "m/s", 1.0)
+CENTRE_SWAY = StateGroup("centre_sway", "centre sway velocity", "v_cy", "{v_{cy}}", "vc_sway", ("i", "q"),
+                         "level", "m/s", "m/s", 1.0)
+CENTRE_HEAVE = StateGroup("centre_heave", "centre heave velocity", "v_cz", "{v_{cz}}", "vc_heave", ("i", "q"),
+                          "level", "m/s", "m/s", 1.0)
+#: The three, in level-axis order (index = the axis of ``linear_amplitude_m``).
+CENTRE_GROUPS = (CENTRE_SURGE, CENTRE_SWAY, CENTRE_HEAVE)
 #: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
 GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER, ACCEL_SCALE,
-                              GYRO_SCALE, ACCEL_INSTABILITY, GYRO_INSTABILITY)}
+                              GYRO_SCALE, ACCEL_INSTABILITY, GYRO_INSTABILITY, *CENTRE_GROUPS)}
 #: The groups the EKF feeds back into the INS's sensor compensation at a reset (the calibration),
 #: in this order: the random-constant sensor errors. The second-order terms are no sensor error and
 #: the instability states keep their estimate (it decays with the model, as a fed-back decaying
@@ -182,6 +194,11 @@ class StateLayout:
         return sum(g.size for g in self.calibration_groups)
 
     @property
+    def centre_axes(self) -> tuple[int, ...]:
+        """The level axes (0 surge, 1 sway, 2 heave) whose centre-velocity oscillator is in the layout."""
+        return tuple(k for k, g in enumerate(CENTRE_GROUPS) if self.has(g))
+
+    @property
     def gauss_markov(self) -> slice:
         """The six states ``[accel x, y, z | gyro x, y, z]`` a Gauss–Markov bias model decays: the
         instability states (``turn_on_plus_instability``) when the layout has them, else ∇, ε
@@ -210,12 +227,15 @@ def layout_named(group_names) -> StateLayout:
         raise KeyError(f"unknown state group {e.args[0]!r} (known: {', '.join(GROUPS)})") from None
 
 
-def layout_for(second_order: bool = False, scale_factors: bool = False, instability: bool = False) -> StateLayout:
+def layout_for(second_order: bool = False, scale_factors: bool = False, instability: bool = False,
+               centre_axes=()) -> StateLayout:
     """The filter's layout: the 12 assignment states, plus ``c`` with ``filter.second_order``, plus
     the accelerometer and gyro scale factors with ``filter.estimate_scale_factors``, plus the
-    bias-instability states with ``filter.bias_model: turn_on_plus_instability``."""
+    bias-instability states with ``filter.bias_model: turn_on_plus_instability``, plus a
+    centre-velocity oscillator per level axis in ``centre_axes`` (0 surge, 1 sway, 2 heave)."""
     extra = (((SECOND_ORDER,) if second_order else ()) + ((ACCEL_SCALE, GYRO_SCALE) if scale_factors else ())
-             + ((ACCEL_INSTABILITY, GYRO_INSTABILITY) if instability else ()))
+             + ((ACCEL_INSTABILITY, GYRO_INSTABILITY) if instability else ())
+             + tuple(CENTRE_GROUPS[k] for k in sorted(centre_axes)))
     return LAYOUT.extended(*extra) if extra else LAYOUT
 
 

@@ -57,6 +57,7 @@ from insalign.core.states import (
     CAL_BIAS,
     CAL_DRIFT,
     CAL_GYRO_SCALE,
+    CENTRE_GROUPS,
     DRIFT,
     GYRO_SCALE,
     IMU_ACCEL,
@@ -85,7 +86,7 @@ from insalign.physics.error_model import Discretisation, misalignment, second_or
 from insalign.physics.imu import make_simulator
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.inertial_frame import inertial_frame_alignment
-from insalign.physics.measurements import Aiding
+from insalign.physics.measurements import LEVER_ARM_VELOCITY, Aiding
 from insalign.physics.strapdown import StrapdownINS
 from insalign.physics.triad import triad_from_increments
 from insalign.scenario.plan import Plan
@@ -158,7 +159,8 @@ class _Setup:
         self.C_first = self.ins.C_ned_from_body.copy()
         self.layout = plan.layout
         self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
-                                         bias_rate_rps=plan.bias_rate_rps)
+                                         bias_rate_rps=plan.bias_rate_rps,
+                                         centre_rate_rps=plan.centre_rate_rps)
         self.aiding = Aiding.of(plan.aiding_spec)
         n, B = plan.layout.n, len(runs)
         if plan.p0_per_run:
@@ -260,6 +262,8 @@ class _Recorder:
             truth[..., self.c] = second_order_term(truth[..., PSI], -self.plan.gravity_ned)
         if gm is not None:
             truth[..., self.instability] = gm
+        if s.layout.centre_axes:
+            self._centre_truth(truth, steps)
         e_prior = prior[..., n, :] - truth
         e_post = post[..., n, :] - truth
         if self.ekf and reset.any():
@@ -290,6 +294,15 @@ class _Recorder:
             # the velocity is measured directly with a noise-free z and R a regulariser: its σ is
             # pessimistic by construction; the NEES of the other states judges the filter honestly
             a[f"nees_{tag}"][:, j], a[f"nees_hidden_{tag}"][:, j] = kalman.nees(e, P, first=N_MEASURED)
+
+    def _centre_truth(self, truth, steps) -> None:
+        """The centre oscillators' true states (the simulator's sway; zeros when the source does
+        not know it: a recording brings no centre motion)."""
+        s = self.setup
+        bm = getattr(s.imu, "base_motion", None)
+        for k in s.layout.centre_axes:
+            sl = s.layout.slice(CENTRE_GROUPS[k])
+            truth[..., sl] = 0.0 if bm is None else bm.centre_states(steps * self.plan.step_dt_s)[:, :, k]
 
     def _sensor_truth(self, truth, bias, drift, calib) -> None:
         """The true fed-back sensor states in ``truth`` (..., n): what the calibration ``calib``
@@ -406,6 +419,7 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
         else:
             scale, Gammas = setup.disc.predict_factors()
     sa, sg = _scale_factor_columns(setup.layout)
+    pairs, pair_cs = setup.disc.centre_rotation()
     lay = setup.layout
     gm0 = lay.gauss_markov.start - N_NAV                # M's column of the first Gauss–Markov state
     fb = Feedback(cal=np.array(lay.calibration_states, dtype=np.int64),
@@ -415,7 +429,9 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
                        Hc=np.ascontiguousarray(H[:, :c]), R=setup.aiding.R,
                        reset_every=int(plan.reset_every), zupt=bool(plan.zupt), record_every=int(plan.record_every),
                        scale=np.ascontiguousarray(scale), Gammas=np.ascontiguousarray(Gammas),
-                       sa=sa, sg=sg, gm0=gm0, feedback=fb)
+                       sa=sa, sg=sg, gm0=gm0, feedback=fb, pairs=pairs, pair_cs=pair_cs,
+                       g_ned=np.asarray(plan.gravity_ned, float), step_dt=float(plan.step_dt_s),
+                       lever=bool(setup.aiding.parts[0].kind == LEVER_ARM_VELOCITY))
 
 
 def variant_of(plan: Plan, setup: _Setup) -> Variant:
@@ -423,7 +439,8 @@ def variant_of(plan: Plan, setup: _Setup) -> Variant:
     return Variant(direct=kalman.is_direct(setup.aiding.H), ekf=plan.kind == "ekf",
                    first_estimate=plan.jacobian == "first_estimate", general=bool(plan.general_process_model),
                    scale_factors=setup.layout.has(ACCEL_SCALE), midpoint=plan.moving,
-                   n_states=setup.layout.n, n_meas=setup.aiding.m)
+                   n_states=setup.layout.n, n_meas=setup.aiding.m,
+                   moving_base=plan.moving_base_model)
 
 
 def plan_variant(plan: Plan) -> Variant:

@@ -125,7 +125,8 @@ def transitions(plan: Plan, schedule: Sequence[tuple] | None = None) -> list[tup
     if schedule is None:
         schedule = plan.linearisation_schedule()
     disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
-                                bias_rate_rps=plan.bias_rate_rps)
+                                bias_rate_rps=plan.bias_rate_rps,
+                                         centre_rate_rps=plan.centre_rate_rps)
     out = []
     for piece in schedule:
         C, n = np.asarray(piece[0], float), int(piece[1])

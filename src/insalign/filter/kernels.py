@@ -15,6 +15,10 @@ from insalign.filter.phases import ekf_reset_lanes as ekf_reset
 from insalign.filter.phases import record_post_lanes as record_post
 from insalign.filter.phases import record_prior_lanes as record_prior
 from insalign.filter.phases import record_reset_lanes as record_reset
+from insalign.physics.centre_motion import dynamics_shear_lanes as dynamics_shear
+from insalign.physics.centre_motion import measurement_shear_lanes as measurement_shear
+from insalign.physics.centre_motion import rotate_pairs_lanes as rotate_pairs
+from insalign.physics.centre_motion import shear_lanes as shear
 from insalign.physics.error_model import hold_attitude_lanes as hold_attitude
 from insalign.physics.error_model import mid_attitude_lanes as mid_attitude
 from insalign.physics.error_model import scale_factor_rows_lanes as scale_factor_rows
@@ -33,19 +37,23 @@ __all__ = [
     "compensate",
     "constant_rows",
     "decay_calibration",
+    "dynamics_shear",
     "ekf_reset",
     "hold_attitude",
     "increments",
     "measure",
     "mean_sensed",
+    "measurement_shear",
     "mechanise",
     "mid_attitude",
     "predict",
     "record_post",
     "record_prior",
     "record_reset",
+    "rotate_pairs",
     "scale_factor_rows",
     "scale_states",
+    "shear",
     "transition_rows",
     "transition_rows_gm",
     "update_direct",

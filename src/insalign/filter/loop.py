@@ -46,6 +46,9 @@ class Variant(NamedTuple):
     midpoint: bool            #: a turning profile: Φ's B(D) at the step's mid attitude
     n_states: int             #: N: 12, 15 with the second-order states, + 6 with scale factors
     n_meas: int               #: m, the measurement rows (compiled literally, as N)
+    #: a moving base's terms (:mod:`insalign.physics.centre_motion`): the centre oscillators turn,
+    #: Φ's [f×] follows the sensed specific force, and with a lever arm H's ψ columns −[u×]
+    moving_base: bool = False
 
 
 class FilterModel(NamedTuple):
@@ -70,6 +73,13 @@ class FilterModel(NamedTuple):
     #: Gauss–Markov columns, if any, are the bias and drift's)
     gm0: int
     feedback: Feedback
+    #: the centre oscillators (:meth:`Discretisation.centre_rotation`): first state of each pair
+    #: (k,) int64 and its (cos ωT, sin ωT) (k, 2); empty without them
+    pairs: np.ndarray = np.zeros(0, dtype=np.int64)
+    pair_cs: np.ndarray = np.zeros((0, 2))
+    g_ned: np.ndarray = np.zeros(3)       #: (3,) g_NED, m/s² (the moving base's f^n + g)
+    step_dt: float = 0.0                  #: the filter step, s
+    lever: bool = False                   #: the velocity part has a lever arm (its samples are ω̂ × r)
 
 
 class Feedback(NamedTuple):
@@ -144,7 +154,7 @@ def from_lanes(a: np.ndarray, B: int) -> np.ndarray:
     return np.moveaxis(a, -1, 1).reshape((-1,) + a.shape[1:-1])[:B]
 
 
-def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_states, n_meas):
+def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_states, n_meas, moving_base):
     """The loop of one variant (the flags are the closure's constants)."""
 
     def advance(mech, fm, sens, st, rec, B, k0, n):
@@ -175,6 +185,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
         z = np.empty((m, W))
         E = np.empty((6, 3, W))
         Gw = np.empty((6, N, W))
+        Kd = np.zeros((3, 3, W))
         T = sens.T
         for blk in range(st.q.shape[0]):
             b0 = blk * W
@@ -204,6 +215,8 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                     ph.scale_states(PX, fm.scale, W)
                     if ekf:
                         ph.decay_calibration(calib, fm.feedback.cal, fm.scale, W)
+                if moving_base:                                # Φ = Φ' R: the oscillators turn
+                    ph.rotate_pairs(PX, fm.pairs, fm.pair_cs, W)
                 ph.mechanise(mech, a, f, q, C, v, phi, dvb, r4, W)
                 if midpoint:
                     ph.mid_attitude(Cm, C, W)
@@ -218,16 +231,25 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
                 ph.predict(PX, fm.PhiA, M, st.qd[blk], Y, W, N)
                 if general:
                     ph.add_off_diagonal(PX, st.Q_off[blk], W)
+                if moving_base:                                # Φ's [f×]: the sensed f, not −g
+                    ph.mean_sensed(a, f, T, fb, wb, W)
+                    ph.dynamics_shear(Cm, fb, fm.g_ned, fm.step_dt, Kd, W)
+                    ph.shear(PX, Kd, 1.0, W)
                 # measure: each part of the aiding set on its rows
                 ph.measure(sens.parts, v, C, sens.meas, sens.meas_const, i, b0, nb, z, W)
                 record = k % fm.record_every == 0
                 if record:
                     ph.record_prior(rec, r_i, b0, nb, PX, q, v, calib, N)
-                # update
+                # update (a lever arm on a moving base: on the state sheared by H's −[u×] ψ columns)
+                if moving_base and fm.lever:
+                    ph.measurement_shear(C, sens.meas, i, b0, nb, Kd, W)
+                    ph.shear(PX, Kd, 1.0, W)
                 if direct:
                     ph.update_direct(PX, z, fm.R, S, Sinv, K, WT, Tm, nu, W, N)
                 else:
                     ph.update_joseph(PX, z, fm.Hc, fm.R, S, Sinv, PHT, K, WT, Tm, work, nu, W, N, m)
+                if moving_base and fm.lever:
+                    ph.shear(PX, Kd, -1.0, W)
                 if record:
                     ph.record_post(rec, r_i, b0, nb, PX, nu, S, N)
                 # reset

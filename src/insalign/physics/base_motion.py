@@ -192,6 +192,14 @@ class BaseMotion:
         acc = ac + (C @ (np.cross(dw, self.r) + np.cross(w, wr))[..., None])[..., 0]
         return C, w, dw, vel, acc
 
+    def centre_states(self, t_s) -> np.ndarray:
+        """The centre oscillators' true states (B, r, 3, 2) at navigation times t (r,) s: per level
+        axis ``[a ω cos(ω τ + φ), a ω sin(ω τ + φ)]``, m/s (:data:`insalign.core.states.CENTRE_GROUPS`)."""
+        tau = np.asarray(t_s, float) + self.window_s
+        arg = self.lin_rate[:, None] * tau[None, :, None] + self.lin_phase[:, None]     # (B, r, 3)
+        aw = (self.lin_amp * self.lin_rate)[:, None]
+        return np.stack([aw * np.cos(arg), aw * np.sin(arg)], -1)
+
     def attitude(self, t_s) -> np.ndarray:
         """True ``C_ned_from_body`` (B, r, 3, 3) at navigation times t (s)."""
         return self.kinematics(t_s)[0]

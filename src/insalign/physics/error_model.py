@@ -37,6 +37,7 @@ The misalignment Ψ of a computed attitude is defined here too (:func:`misalignm
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,7 @@ from insalign.core.rotations import quat_conjugate, quat_from_C, quat_multiply, 
 from insalign.core.states import (
     ACCEL_SCALE,
     BIAS,
+    CENTRE_GROUPS,
     DRIFT,
     GYRO_SCALE,
     LAYOUT,
@@ -131,10 +133,39 @@ class Discretisation:
     #: (6, 6, 6); None: random constants
     decay: np.ndarray | None = None
     Gammas: np.ndarray | None = None
+    #: (3,) ω of the centre's oscillation per level axis, rad/s (the layout's centre groups,
+    #: :data:`insalign.core.states.CENTRE_GROUPS`); None: no centre states
+    centre_rate_rps: np.ndarray | None = None
 
     @classmethod
     def build(cls, earth_rate_ned, gravity_ned, T: float, layout: StateLayout = LAYOUT,
-              bias_rate_rps=None) -> Discretisation:
+              bias_rate_rps=None, centre_rate_rps=None) -> Discretisation:
+        d = cls._build(earth_rate_ned, gravity_ned, T, layout, bias_rate_rps)
+        if centre_rate_rps is None or not layout.centre_axes:
+            return d
+        return dataclasses.replace(d, centre_rate_rps=np.asarray(centre_rate_rps, float))
+
+    def centre_rotation(self) -> tuple[np.ndarray, np.ndarray]:
+        """The centre oscillators' transition: each pair's first state (k,) int64 and
+        ``(cos ωT, sin ωT)`` (k, 2): ``[v_c, v_q] ← [[c, −s], [s, c]] [v_c, v_q]``, the exact
+        step of ``v̇_c = −ω v_q, v̇_q = ω v_c`` (no process noise: a sinusoid of fixed amplitude)."""
+        axes = self.layout.centre_axes
+        idx = np.array([self.layout.slice(CENTRE_GROUPS[k]).start for k in axes], dtype=np.int64)
+        if not axes:
+            return idx, np.zeros((0, 2))
+        w = self.centre_rate_rps[list(axes)] * self.T
+        return idx, np.ascontiguousarray(np.stack([np.cos(w), np.sin(w)], -1))
+
+    def _with_centre(self, out: np.ndarray) -> np.ndarray:
+        """Φ's centre-oscillator blocks (rotations; their nav rows stay zero: v_c enters only H)."""
+        if self.centre_rate_rps is None:
+            return out
+        for i, (c, s) in zip(*self.centre_rotation(), strict=True):
+            out[..., i, i], out[..., i, i + 1], out[..., i + 1, i], out[..., i + 1, i + 1] = c, -s, s, c
+        return out
+
+    @classmethod
+    def _build(cls, earth_rate_ned, gravity_ned, T, layout, bias_rate_rps) -> Discretisation:
         A = navigation_block(earth_rate_ned, gravity_ned)
         # expm([[A, I], [0, 0]] T) = [[e^{AT}, Γ], [0, I]]  (Van Loan)
         M = np.zeros((12, 12))
@@ -174,7 +205,7 @@ class Discretisation:
         C = np.asarray(C_ned_from_body)
         n = self.layout.n
         if self.decay is not None:
-            return self._transition_gauss_markov(C)
+            return self._with_centre(self._transition_gauss_markov(C))
         if out is None:
             out = np.zeros(C.shape[:-2] + (n, n))
             out[..., N_NAV:, N_NAV:] = np.eye(n - N_NAV)
@@ -190,7 +221,7 @@ class Discretisation:
             sa, sg = self.layout.slice(ACCEL_SCALE), self.layout.slice(GYRO_SCALE)
             out[..., :N_NAV, sa] = out[..., :N_NAV, BIAS] * np.asarray(f_body, float)[..., None, :]
             out[..., :N_NAV, sg] = out[..., :N_NAV, DRIFT] * np.asarray(w_body, float)[..., None, :]
-        return out
+        return self._with_centre(out)
 
 
     def _transition_gauss_markov(self, C: np.ndarray) -> np.ndarray:

@@ -14,11 +14,12 @@ engine and the loop do not change.
   ``z = V_INS (+ white noise if simulated)``, ``H = [I 0 0 0]``.
 * :class:`Velocity` with a lever arm r (an IMU off the centre of a swaying or rocking base): the
   IMU moves by ``ω_nb^b × r`` about the centre, so ``z = V_INS − D_p^b (ω̂_nb^b × r)`` with ω̂ the
-  gyros' rate at the step's end less the Earth rate; the centre's own bounded motion is not
-  measured (the filter has no position states to carry it) and enters R at its peak square
-  ``(a ω)²`` per axis, twice its mean square: the sinusoid is far from white at 25 Hz, and with
-  the mean square alone ∇_z and V_D were optimistic (3σ containment 94 %, 30 runs of
-  configs/assignment/sway-inertial.yaml; 98.7 % and above with the peak square).
+  gyros' rate at the step's end less the Earth rate. The centre's own motion (a sway's surge,
+  sway, heave) is in z too: by default (``motion.centre_model: oscillator``) it is a state
+  group per moving axis, an undamped oscillator whose in-phase state enters the velocity rows
+  (``AidingSpec.centre_H``); with ``centre_model: white_peak`` it enters R at its peak square
+  ``(a ω)²`` per axis instead (the earlier model: pessimistic at the end, optimistic in the
+  first minute, docs/base-motion.md §4).
 * :class:`Magnetometer` — body-axes field ``m̃_b = D_b^t m_NED + n`` resolved with the INS
   attitude: ``z = D_p^b m̃_b − m_NED ≈ [m_NED×] ψ + noise``, ``H = [0 [m_NED×] 0 0]`` (the
   derivation and the sign are in ``docs/algorithms.md``).
@@ -197,6 +198,9 @@ class AidingSpec:
     lever_arm_m: np.ndarray | None = None           #: (3,) IMU from the centre of rotation, body axes, m; None: 0
     #: (3,) the centre's velocity variance per NED axis that R adds (a moving base), m²/s²; None: still
     centre_velocity_var_mps2: np.ndarray | None = None
+    #: (3, n_states) the velocity rows' columns of the centre-velocity states (``v_c`` in NED:
+    #: ``C_level`` on each in-phase state), None: the centre is in R or does not move
+    centre_H: np.ndarray | None = None
     mag_field_ned_nT: np.ndarray | None = None      #: (3,) m_NED, nT; None: no magnetometer
     mag_sigma_nT: float = 0.0                       #: σ of each magnetometer axis, nT
 
@@ -229,7 +233,11 @@ class Aiding:
                           spec.centre_velocity_var_mps2, spec.earth_rate_ned_rps)]
         if spec.mag_field_ned_nT is not None:
             parts.append(Magnetometer(spec.mag_field_ned_nT, spec.mag_sigma_nT, spec.C_body_from_ned))
-        return cls(parts, spec.n_states)
+        out = cls(parts, spec.n_states)
+        out.centre_H = spec.centre_H
+        return out
+
+    centre_H = None       #: (3, n) the centre states' columns of the velocity rows (None: none)
 
     def part(self, name: str):
         return next((p for p in self.parts if p.name == name), None)
@@ -238,6 +246,8 @@ class Aiding:
     def H(self) -> np.ndarray:
         H = np.zeros((self.m, self.n_states))
         H[:, :N_STATES] = np.concatenate([p.H for p in self.parts])
+        if self.centre_H is not None:            # z = ΔV + v_c: the velocity part is first
+            H[0:3] += self.centre_H
         return H
 
     @property

@@ -581,6 +581,9 @@ class Motion(_Strict):
     sway: Sway | None = Field(None, description="periodic base motion on top of kind: static")
     disturbance: Disturbance | None = Field(None, description="random rocking on top of kind: static")
     lever_arm_m: Vec3 = Field((0.0, 0.0, 0.0), description="the IMU from the centre of rotation, body axes, m")
+    centre_model: Literal["oscillator", "white_peak"] = Field(
+        "oscillator", description="how the filter models the sway's centre velocity (surge, sway, heave): "
+                                  "oscillator states per moving axis, or white noise at its peak square in R")
 
     @property
     def base_moves(self) -> bool:

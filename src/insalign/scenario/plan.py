@@ -15,12 +15,14 @@ from insalign.core.states import (
     ACCEL_INSTABILITY,
     ACCEL_SCALE,
     BIAS,
+    CENTRE_GROUPS,
     DRIFT,
     GYRO_SCALE,
     LAYOUT,
     PSI,
     SECOND_ORDER,
     StateLayout,
+    V,
     layout_for,
 )
 from insalign.physics import inertial_frame
@@ -142,10 +144,25 @@ class Plan:
             n_states=self.layout.n,
             velocity_noise_mps=self.velocity_noise_mps,
             lever_arm_m=np.asarray(self.scenario.motion.lever_arm_m, float),
-            centre_velocity_var_mps2=None if bm is None else bm.centre_velocity_variance(yaw, peak=True),
+            centre_velocity_var_mps2=(None if bm is None or self.layout.centre_axes
+                                      else bm.centre_velocity_variance(yaw, peak=True)),
+            centre_H=centre_columns(self.layout, yaw) if self.layout.centre_axes else None,
             mag_field_ned_nT=self.mag_field_ned_nT if self.magnetometer else None,
             mag_sigma_nT=self.mag_sigma_nT,
         )
+
+    @property
+    def centre_rate_rps(self) -> np.ndarray | None:
+        """(3,) ω of the centre's oscillation per level axis, rad/s, when the filter carries it
+        (the layout's centre groups); else None."""
+        return None if not self.layout.centre_axes else np.asarray(self.base_motion.linear_rate_rps, float)
+
+    @property
+    def moving_base_model(self) -> bool:
+        """The filter carries a moving base's terms (:mod:`insalign.physics.centre_motion`): the
+        base sways or rocks and ``motion.centre_model`` is ``oscillator`` (``white_peak``: the
+        earlier model, the centre's peak velocity in R and the still-base couplings)."""
+        return self.base_motion is not None and self.scenario.motion.centre_model == "oscillator"
 
     @property
     def moving(self) -> bool:
@@ -281,7 +298,7 @@ def make_plan(scenario: Scenario, *, check_window: bool = True) -> Plan:
     psi0 = (None if s.ins.initial_misalignment_deg is None
             else np.asarray(s.ins.initial_misalignment_deg, float) * units.DEG)
     layout = layout_for(s.filter.second_order, s.filter.estimate_scale_factors,
-                        s.filter.bias_model == "turn_on_plus_instability")
+                        s.filter.bias_model == "turn_on_plus_instability", centre_axes(s))
     spec = spec_from_config(s.imu, imu_dt)
     gyro_noise, accel_noise = white_sigmas(s, spec)
     model = _process_model(s, spec, layout, C_nb, lat, step_dt)
@@ -458,12 +475,52 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         var = bm.centre_velocity_variance(s.attitude.yaw_deg * units.DEG) + bm.lever_arm_velocity_variance(C_nb)
         i = np.arange(3)
         P[..., i, i] += var
+        if layout.centre_axes:
+            _centre_prior(P, s, layout, bm)
     if gm_var is not None:
         P = split_instability(P, layout, gm_var)
     if layout.has(SECOND_ORDER):
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_moments(P[..., PSI, PSI], -g_ned)[1]
     return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
+
+
+def centre_axes(s: Scenario) -> tuple[int, ...]:
+    """The level axes (0 surge, 1 sway, 2 heave) whose centre velocity the filter carries as an
+    oscillator (``motion.centre_model: oscillator`` and a sway moving that axis)."""
+    sw = s.motion.sway
+    if sw is None or s.motion.centre_model != "oscillator":
+        return ()
+    return tuple(k for k, a in enumerate(sw.linear_amplitude_m) if a > 0)
+
+
+def _level_axes(yaw_rad: float) -> np.ndarray:
+    """Level axes (forward, right, down at the mean heading) → NED."""
+    c, s_ = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def centre_columns(layout: StateLayout, yaw_rad: float) -> np.ndarray:
+    """(3, n) the velocity rows' columns of the centre oscillators: ``z = ΔV + C_level v_c``, each
+    axis's in-phase state on its level axis turned to NED (the quadrature state is not measured)."""
+    H = np.zeros((3, layout.n))
+    C = _level_axes(yaw_rad)
+    for k in layout.centre_axes:
+        H[:, layout.slice(CENTRE_GROUPS[k]).start] = C[:, k]
+    return H
+
+
+def _centre_prior(P: np.ndarray, s: Scenario, layout: StateLayout, bm) -> None:
+    """P(0) of the centre oscillators in place: with the phase uniform, ``v_c`` and ``v_q`` are
+    uncorrelated with variance ½(a ω)² each; the INS starts at rest, so ΔV(0) = −(C_level v_c + …)
+    and ``Cov(ΔV, v_c) = −C_level[:, k] ½(a ω)²`` (P_VV holds the centre's variance already)."""
+    C = _level_axes(s.attitude.yaw_deg * units.DEG)
+    var = 0.5 * (bm.linear_amplitude_m * bm.linear_rate_rps) ** 2
+    for k in layout.centre_axes:
+        i = layout.slice(CENTRE_GROUPS[k]).start
+        P[..., i, i] = P[..., i + 1, i + 1] = var[k]
+        P[..., V, i] = -C[:, k] * var[k]
+        P[..., i, V] = -C[:, k] * var[k]
 
 
 def split_instability(P: np.ndarray, layout: StateLayout, gm_var: np.ndarray) -> np.ndarray:

@@ -1,0 +1,139 @@
+"""The filter's moving-base terms: the centre oscillators' step and the two couplings of ψ that a
+swaying IMU adds to the still-base error model.
+
+On a still base the specific force is −g and the zero-velocity measurement does not see ψ; on a
+swaying one neither holds, and with σ_v = 1e-5 m/s the misses are tens of σ:
+
+* **dynamics**: ``ΔV̇ = [f^n×] ψ + …`` with the *sensed* specific force ``f^n = a_IMU + 2Ω×v − g``,
+  not −g: the centre's acceleration (a ω², 0.6 m/s² for 1 m at 8 s) times a heading error of
+  1e-3 rad is 6e-4 m/s². Φ = (I + K_f) Φ₀ with ``K_f[V, ψ] = [(D f̂^b + g_NED)×] T`` (first order
+  in T: the step's mean sensed f at its mid attitude; :func:`dynamics_shear_lanes`).
+* **measurement**: ``z = V_INS − D_p^b (ω̂ × r) = ΔV + v_c + ψ × u``, ``u = D_p^b (ω̂ × r)``
+  (``D_p = (I − [ψ×]) D_t``): H has ``−[u×]`` in the ψ columns of the velocity rows, per step.
+  The constant-H update runs on the sheared state ``x'' = (I + K_u) x`` with
+  ``K_u[V, ψ] = −[u×]`` and the result is sheared back (``(I + K)⁻¹ = I − K``: K maps ψ into V
+  only, K² = 0; :func:`measurement_shear_lanes`).
+* **centre oscillators** (:data:`insalign.core.states.CENTRE_GROUPS`): ``[v_c, v_q]`` per moving
+  level axis turned by ωT each step (:func:`rotate_pairs_lanes`), no process noise.
+
+Each kernel has its plain twin (``*_numpy``), the reference engine's phase and the test oracle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from insalign.core.jit import kernel
+from insalign.core.rotations import skew
+
+
+@kernel
+def rotate_pairs_lanes(PX, idx, cs, W):
+    """``[P ; xᵀ] ← [R P Rᵀ ; (R x)ᵀ]`` for the block rotation R of the centre oscillators: pair
+    (idx[k], idx[k] + 1) turned by ``[[c, −s], [s, c]]``, cs[k] = (c, s)
+    (:meth:`insalign.physics.error_model.Discretisation.centre_rotation`). Their columns of Φ's
+    top rows are zero, so ``Φ = Φ' R`` with Φ' the random-constant structure: applied before the
+    predict. PX (n + 1, n, W) in place."""
+    n = PX.shape[1]
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        c, s = cs[k, 0], cs[k, 1]
+        for r in range(n):                          # rows of P: R P
+            for w in range(W):
+                a, b = PX[i, r, w], PX[i + 1, r, w]
+                PX[i, r, w] = c * a - s * b
+                PX[i + 1, r, w] = s * a + c * b
+        for r in range(n + 1):                      # columns of P and x: (R P) Rᵀ, (R x)ᵀ
+            for w in range(W):
+                a, b = PX[r, i, w], PX[r, i + 1, w]
+                PX[r, i, w] = c * a - s * b
+                PX[r, i + 1, w] = s * a + c * b
+
+
+def rotate_pairs_lanes_numpy(PX, idx, cs, W):
+    """Plain twin of :func:`rotate_pairs_lanes`: R built whole."""
+    n = PX.shape[1]
+    R = np.eye(n)
+    for i, (c, s) in zip(idx, cs, strict=True):
+        R[i:i + 2, i:i + 2] = [[c, -s], [s, c]]
+    P = np.moveaxis(PX[:n], -1, 0)
+    x = PX[n].T
+    PX[:n] = np.moveaxis(R @ P @ R.T, 0, -1)
+    PX[n] = (x @ R.T).T
+
+
+@kernel
+def shear_lanes(PX, K, sign, W):
+    """``[P ; xᵀ] ← [G P Gᵀ ; (G x)ᵀ]`` with ``G = I + sign·K``, K (3, 3, W) in the velocity rows
+    and ψ columns (states 0…2, 3…5) only. PX (n + 1, n, W) in place."""
+    n = PX.shape[1]
+    for a in range(3):                              # rows: G P (rows of ψ unchanged)
+        for c in range(n):
+            for w in range(W):
+                PX[a, c, w] += sign * (K[a, 0, w] * PX[3, c, w] + K[a, 1, w] * PX[4, c, w]
+                                       + K[a, 2, w] * PX[5, c, w])
+    for r in range(n + 1):                          # columns: (G P) Gᵀ and (G x)ᵀ
+        for a in range(3):
+            for w in range(W):
+                PX[r, a, w] += sign * (PX[r, 3, w] * K[a, 0, w] + PX[r, 4, w] * K[a, 1, w]
+                                       + PX[r, 5, w] * K[a, 2, w])
+    for a in range(3):                              # the changed block, mirrored exactly
+        for c in range(a + 1, n):
+            for w in range(W):
+                s = 0.5 * (PX[a, c, w] + PX[c, a, w])
+                PX[a, c, w] = s
+                PX[c, a, w] = s
+
+
+def shear_lanes_numpy(PX, K, sign, W):
+    """Plain twin of :func:`shear_lanes`."""
+    n = PX.shape[1]
+    G = np.broadcast_to(np.eye(n), (W, n, n)).copy()
+    G[:, 0:3, 3:6] += sign * np.moveaxis(K, -1, 0)
+    P = np.moveaxis(PX[:n], -1, 0)
+    P = G @ P @ np.swapaxes(G, -1, -2)
+    x = np.moveaxis(PX[n], -1, 0)
+    PX[:n] = np.moveaxis(0.5 * (P + np.swapaxes(P, -1, -2)), 0, -1)
+    PX[n] = np.moveaxis((G @ x[..., None])[..., 0], 0, -1)
+
+
+@kernel
+def dynamics_shear_lanes(C, fb, g, T, K, W):
+    """K (3, 3, W) ← ``[(D f̂^b + g_NED)×] T``: the specific force's departure from −g at the
+    attitude C (3, 3, W), from the step's mean sensed fb (3, W), m/s²; g (3,) g_NED."""
+    for w in range(W):
+        d0 = (C[0, 0, w] * fb[0, w] + C[0, 1, w] * fb[1, w] + C[0, 2, w] * fb[2, w] + g[0]) * T
+        d1 = (C[1, 0, w] * fb[0, w] + C[1, 1, w] * fb[1, w] + C[1, 2, w] * fb[2, w] + g[1]) * T
+        d2 = (C[2, 0, w] * fb[0, w] + C[2, 1, w] * fb[1, w] + C[2, 2, w] * fb[2, w] + g[2]) * T
+        K[0, 0, w], K[0, 1, w], K[0, 2, w] = 0.0, -d2, d1
+        K[1, 0, w], K[1, 1, w], K[1, 2, w] = d2, 0.0, -d0
+        K[2, 0, w], K[2, 1, w], K[2, 2, w] = -d1, d0, 0.0
+
+
+def dynamics_shear_lanes_numpy(C, fb, g, T, K, W):
+    """Plain twin of :func:`dynamics_shear_lanes`."""
+    d = (np.moveaxis(C, -1, 0) @ np.moveaxis(fb, -1, 0)[..., None])[..., 0] + g
+    K[...] = np.moveaxis(skew(d * T), 0, -1)
+
+
+@kernel
+def measurement_shear_lanes(C, samples, i, b0, nb, K, W):
+    """K (3, 3, W) ← ``−[u×]``, ``u = D_p^b s`` with s = ω̂ × r (body axes, m/s) in columns 0…2 of
+    samples (B, n, m) at step i of the chunk (the lever-arm velocity part), C (3, 3, W) the INS
+    attitude the measurement resolves it with."""
+    for w in range(W):
+        bb = b0 + min(w, nb - 1)
+        s0, s1, s2 = samples[bb, i, 0], samples[bb, i, 1], samples[bb, i, 2]
+        u0 = C[0, 0, w] * s0 + C[0, 1, w] * s1 + C[0, 2, w] * s2
+        u1 = C[1, 0, w] * s0 + C[1, 1, w] * s1 + C[1, 2, w] * s2
+        u2 = C[2, 0, w] * s0 + C[2, 1, w] * s1 + C[2, 2, w] * s2
+        K[0, 0, w], K[0, 1, w], K[0, 2, w] = 0.0, u2, -u1
+        K[1, 0, w], K[1, 1, w], K[1, 2, w] = -u2, 0.0, u0
+        K[2, 0, w], K[2, 1, w], K[2, 2, w] = u1, -u0, 0.0
+
+
+def measurement_shear_lanes_numpy(C, samples, i, b0, nb, K, W):
+    """Plain twin of :func:`measurement_shear_lanes`."""
+    bb = b0 + np.minimum(np.arange(W), nb - 1)
+    u = (np.moveaxis(C, -1, 0) @ np.ascontiguousarray(samples[bb, i, 0:3])[..., None])[..., 0]
+    K[...] = np.moveaxis(skew(-u), 0, -1)
