@@ -137,12 +137,14 @@ def test_step_end_rate_extrapolation_is_exact_for_a_linear_rate():
 
 def consistency(res, n):
     """3σ containment per ψ/∇/ε state over every record, against its binomial 99.9 % floor, and
-    the final hidden-state ANEES against its χ² 99.9 % band."""
+    the final hidden-state ANEES (every state after the velocity: with the centre oscillators of
+    the sway, 15) against its χ² 99.9 % band."""
     hidden = slice(3, 12)
     inside = (np.abs(res.error_post) <= 3 * res.sigma_post).mean(axis=0)[1:, hidden]
     least = 1.0 - binom.ppf(0.999, n, chi2.sf(9.0, 1)) / n
     anees = res.nees_hidden_post[:, -1].mean()
-    lo, hi = chi2.ppf([0.0005, 0.9995], 9 * n) / n
+    dof = res.error_post.shape[-1] - 3
+    lo, hi = chi2.ppf([0.0005, 0.9995], dof * n) / n
     return inside.mean(axis=0), least, anees, (lo, hi)
 
 
@@ -151,8 +153,7 @@ def test_filters_stay_consistent_on_a_swaying_base(kind):
     """Issue 24 (CI size: 16 runs of the acceptance's 300 s coarse window + 600 s): navigation grade
     at 34° N on the sway, inertial-frame coarse alignment, P(0) from its model, LKF and EKF: every
     ψ/∇/ε state's 3σ containment over every record above its binomial floor and the final ANEES
-    in its χ² band. (Over the first two minutes the vertical channel is optimistic — the heave's
-    velocity is a sinusoid, not white noise, docs/base-motion.md — so the horizon is the issue's.)"""
+    in its χ² band (the first minute: tests/test_centre_motion.py)."""
     n = 16
     filt = {"kind": kind, "p0": P0, **({"velocity_reset": "estimate"} if kind == "ekf" else {})}
     plan = make_plan(sway_scenario(imu=NAV, ins={"alignment": "inertial_frame", "coarse_window_s": 300.0},
@@ -189,9 +190,9 @@ def test_moving_base_rules():
 
 
 def test_rocking_r_and_p0_carry_the_unknown_velocity():
-    """R adds the centre's peak-square velocity per axis and P(0)_VV the IMU's velocity variance
-    (the INS starts at rest while the IMU moves)."""
-    plan = make_plan(sway_scenario())
+    """With ``centre_model: white_peak`` R adds the centre's peak-square velocity per axis; P(0)_VV
+    the IMU's velocity variance (the INS starts at rest while the IMU moves)."""
+    plan = make_plan(sway_scenario(motion={"sway": SWAY, "lever_arm_m": LEVER, "centre_model": "white_peak"}))
     from insalign.physics.measurements import Aiding
 
     R = Aiding.of(plan.aiding_spec).R
