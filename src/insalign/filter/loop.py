@@ -154,8 +154,9 @@ def from_lanes(a: np.ndarray, B: int) -> np.ndarray:
     return np.moveaxis(a, -1, 1).reshape((-1,) + a.shape[1:-1])[:B]
 
 
-def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_states, n_meas, moving_base):
+def _loop(variant: Variant):
     """The loop of one variant (the flags are the closure's constants)."""
+    direct, ekf, first_estimate, general, scale_factors, midpoint, n_states, n_meas, moving_base = variant
 
     def advance(mech, fm, sens, st, rec, B, k0, n):
         """Advance every run of the batch by n steps from global step k0 (``st`` in place); per
@@ -266,7 +267,7 @@ def _loop(direct, ekf, first_estimate, general, scale_factors, midpoint, n_state
 def advance(variant: Variant, backend: str = "compiled"):
     """The loop of ``variant`` in ``backend`` (``compiled`` | ``reference``), called as
     ``advance(variant, backend)(mech, fm, sens, st, rec, B, k0, n)``."""
-    fn = _loop(*variant)
+    fn = _loop(variant)
     if backend == "compiled":
         return kernel(fn)
     if backend != "reference":
