@@ -32,12 +32,14 @@ import numpy as np
 import yaml
 
 from insalign.core.files import atomic_write
+from insalign.core.rotations import skew
 from insalign.core.states import layout_for, layout_from_names
 from insalign.core.text import print_table as print_rich_table
 from insalign.filter import kalman
 from insalign.filter import riccati as rc
 from insalign.io.dims import label_results
 from insalign.io.store import write_header
+from insalign.physics.base_motion import nominal_motion
 from insalign.physics.error_model import Discretisation
 from insalign.physics.measurements import Aiding
 from insalign.scenario.config import ConfigError, Scenario, scenario_from_dict
@@ -77,6 +79,7 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
         state (the "error distribution" of Yan's PSINS ``kfstat``): with ``A = Π (I − K H) Φ``,
         ``share[i, j] = A_ij (A P0)_ij / P_ii`` (``= A_ij² P0_jj / P_ii`` for a diagonal P(0)).
     """
+    own = schedule is None
     if schedule is None:
         schedule = plan.linearisation_schedule()
     every = plan.record_every if record_every is None else int(record_every)
@@ -96,11 +99,18 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     post = np.empty((K, n_x))
     prior[0] = post[0] = kalman.sigmas(P)[0]
     A = np.eye(n_x) if track_p0 else None
+    K_f, K_u = moving_base_terms(plan, total) if own and plan.moving_base_model else (None, None)
+    H0 = H
     k = 0
-    for Phi, n in transitions(plan, schedule):
-        Phi = Phi[None]
+    for Phi0, n in transitions(plan, schedule):
+        Phi = Phi0[None]
         for _ in range(n):
             k += 1
+            if K_f is not None:                    # the sensed f in Φ's [f×], H's −[u×] (centre_motion)
+                Phi = Phi0[None].copy()
+                Phi[0, 0:3] += K_f[k - 1] @ Phi0[3:6]
+                H = H0.copy()
+                H[0:3, 3:6] += K_u[k - 1]
             x, P = kalman.predict(x, P, Phi, Qd)
             P_prior = P
             rec = k % every == 0
@@ -117,6 +127,22 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
         share = A * (A @ P0) / np.diag(P[0])[:, None]
     return CovarianceHistory(time_s=np.arange(K) * every * plan.step_dt_s, sigma_prior=prior,
                              sigma_post=post, P_post_final=P[0].copy(), p0_share=share)
+
+
+def moving_base_terms(plan: Plan, total: int) -> tuple[np.ndarray, np.ndarray]:
+    """Along the nominal motion (phases zero, what :func:`riccati` linearises along), per step
+    k = 1 … total: ``K_f = [(f^n + g)×] T`` at the step's middle and ``K_u = −[u×]``,
+    ``u = D (ω_nb × r)`` at its end (the filter's per-step terms, :mod:`insalign.physics.centre_motion`),
+    each (total, 3, 3)."""
+    site = plan.imu_site
+    motion = nominal_motion(plan.base_motion, site.euler_mean_rad, plan.earth_rate_ned_rps, plan.gravity_ned)
+    T = plan.step_dt_s
+    k = np.arange(1, total + 1, dtype=float)
+    _, _, _, vel, acc = motion.kinematics((k - 0.5) * T)
+    d = acc[0] + 2.0 * np.cross(plan.earth_rate_ned_rps, vel[0])          # f^n + g = p̈ + 2Ω × ṗ
+    C, w, _, _, _ = motion.kinematics(k * T)
+    u = (C[0] @ np.cross(w[0], motion.r)[..., None])[..., 0]
+    return skew(d * T), skew(-u)
 
 
 def transitions(plan: Plan, schedule: Sequence[tuple] | None = None) -> list[tuple[np.ndarray, int]]:
