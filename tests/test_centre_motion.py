@@ -64,6 +64,12 @@ def test_moving_base_kernels_equal_their_twins(rng):
     samples = rng.standard_normal((W, 4, 3))
     k, p = _both("measurement_shear", C, samples, 2, 0, W, np.empty((3, 3, W)), W)
     _close(k[5], p[5])
+    C1 = np.moveaxis(np.linalg.qr(rng.standard_normal((W, 3, 3)))[0], 0, -1).copy()
+    w_ned, r = np.array([6e-5, 0.0, -4e-5]), np.array([12.0, -8.0, -20.0])
+    zk, zp = _both("lever_earth_rate", np.zeros((3, W)), C, C1, w_ned, r, W)
+    _close(zk[0], zp[0])
+    ze, _ = _both("lever_earth_rate", np.zeros((3, W)), C, C.copy(), w_ned, r, W)
+    assert np.abs(ze[0]).max() < 1e-18                           # at the coarse attitude: nothing to add
     # −[u×] ψ = ψ × u: the lever-arm velocity resolved with D_p = (I − [ψ×]) D_t
     u = np.einsum("rcw,wc->wr", C, samples[:, 2])
     psi = rng.standard_normal((W, 3))

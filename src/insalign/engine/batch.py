@@ -431,7 +431,9 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
                        scale=np.ascontiguousarray(scale), Gammas=np.ascontiguousarray(Gammas),
                        sa=sa, sg=sg, gm0=gm0, feedback=fb, pairs=pairs, pair_cs=pair_cs,
                        g_ned=np.asarray(plan.gravity_ned, float), step_dt=float(plan.step_dt_s),
-                       lever=bool(setup.aiding.parts[0].kind == LEVER_ARM_VELOCITY))
+                       lever=bool(setup.aiding.parts[0].kind == LEVER_ARM_VELOCITY),
+                       lever_arm=np.asarray(setup.aiding.parts[0].lever_arm_m, float),
+                       earth_rate=np.asarray(plan.earth_rate_ned_rps, float))
 
 
 def variant_of(plan: Plan, setup: _Setup) -> Variant:

@@ -16,6 +16,7 @@ from insalign.filter.phases import record_post_lanes as record_post
 from insalign.filter.phases import record_prior_lanes as record_prior
 from insalign.filter.phases import record_reset_lanes as record_reset
 from insalign.physics.centre_motion import dynamics_shear_lanes as dynamics_shear
+from insalign.physics.centre_motion import lever_earth_rate_lanes as lever_earth_rate
 from insalign.physics.centre_motion import measurement_shear_lanes as measurement_shear
 from insalign.physics.centre_motion import rotate_pairs_lanes as rotate_pairs
 from insalign.physics.centre_motion import shear_lanes as shear
@@ -41,6 +42,7 @@ __all__ = [
     "ekf_reset",
     "hold_attitude",
     "increments",
+    "lever_earth_rate",
     "measure",
     "mean_sensed",
     "measurement_shear",

@@ -80,6 +80,8 @@ class FilterModel(NamedTuple):
     g_ned: np.ndarray = np.zeros(3)       #: (3,) g_NED, m/s² (the moving base's f^n + g)
     step_dt: float = 0.0                  #: the filter step, s
     lever: bool = False                   #: the velocity part has a lever arm (its samples are ω̂ × r)
+    lever_arm: np.ndarray = np.zeros(3)   #: (3,) r, body axes, m
+    earth_rate: np.ndarray = np.zeros(3)  #: (3,) Ω_NED, rad/s
 
 
 class Feedback(NamedTuple):
@@ -238,6 +240,8 @@ def _loop(variant: Variant):
                     ph.shear(PX, Kd, 1.0, W)
                 # measure: each part of the aiding set on its rows
                 ph.measure(sens.parts, v, C, sens.meas, sens.meas_const, i, b0, nb, z, W)
+                if moving_base and fm.lever:                   # ω_nb's Earth rate at the INS attitude
+                    ph.lever_earth_rate(z, C, st.C_first[blk], fm.earth_rate, fm.lever_arm, W)
                 record = k % fm.record_every == 0
                 if record:
                     ph.record_prior(rec, r_i, b0, nb, PX, q, v, calib, N)

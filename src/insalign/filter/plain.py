@@ -18,6 +18,7 @@ from insalign.filter.phases import record_post_lanes_numpy as record_post
 from insalign.filter.phases import record_prior_lanes_numpy as record_prior
 from insalign.filter.phases import record_reset_lanes_numpy as record_reset
 from insalign.physics.centre_motion import dynamics_shear_lanes_numpy as dynamics_shear
+from insalign.physics.centre_motion import lever_earth_rate_lanes_numpy as lever_earth_rate
 from insalign.physics.centre_motion import measurement_shear_lanes_numpy as measurement_shear
 from insalign.physics.centre_motion import rotate_pairs_lanes_numpy as rotate_pairs
 from insalign.physics.centre_motion import shear_lanes_numpy as shear

@@ -137,3 +137,35 @@ def measurement_shear_lanes_numpy(C, samples, i, b0, nb, K, W):
     bb = b0 + np.minimum(np.arange(W), nb - 1)
     u = (np.moveaxis(C, -1, 0) @ np.ascontiguousarray(samples[bb, i, 0:3])[..., None])[..., 0]
     K[...] = np.moveaxis(skew(-u), 0, -1)
+
+
+@kernel
+def lever_earth_rate_lanes(z, C, C_first, w_ned, r, W):
+    """The lever-arm velocity's Earth rate at the INS attitude instead of the coarse one: the
+    samples hold ``(ω̂_ib − C_firstᵀ Ω) × r`` (drawn before the loop, :meth:`Velocity.lever_samples`),
+    while ``ω_nb = ω_ib − D_tᵀ Ω``; the sway turns D by degrees, so the difference
+    ``((D C_firstᵀ − I) Ω) × (D r)`` (0.1 rad × 7e-5 rad/s × 25 m = 2e-4 m/s, 20 σ_v) is taken out of
+    z (3 rows of z (m, W); C, C_first (3, 3, W); w_ned Ω (3,); r (3,) body axes, m)."""
+    for w in range(W):
+        e = np.zeros(3)
+        cr = np.zeros(3)
+        for a in range(3):
+            s = 0.0
+            for b in range(3):
+                m = 0.0                                   # (D C_firstᵀ)[a, b]
+                for c in range(3):
+                    m += C[a, c, w] * C_first[b, c, w]
+                s += m * w_ned[b]
+                cr[a] += C[a, b, w] * r[b]
+            e[a] = s - w_ned[a]
+        z[0, w] -= e[1] * cr[2] - e[2] * cr[1]
+        z[1, w] -= e[2] * cr[0] - e[0] * cr[2]
+        z[2, w] -= e[0] * cr[1] - e[1] * cr[0]
+
+
+def lever_earth_rate_lanes_numpy(z, C, C_first, w_ned, r, W):
+    """Plain twin of :func:`lever_earth_rate_lanes`."""
+    D = np.moveaxis(C, -1, 0)
+    D1 = np.moveaxis(C_first, -1, 0)
+    e = (D @ np.swapaxes(D1, -1, -2) @ w_ned) - w_ned
+    z[0:3] -= np.cross(e, D @ r).T
