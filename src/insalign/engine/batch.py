@@ -86,7 +86,7 @@ from insalign.physics.error_model import Discretisation, misalignment, second_or
 from insalign.physics.imu import make_simulator
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.inertial_frame import inertial_frame_alignment
-from insalign.physics.measurements import LEVER_ARM_VELOCITY, Aiding
+from insalign.physics.measurements import LEVER_ARM_VELOCITY, Aiding, step_end_weights
 from insalign.physics.strapdown import StrapdownINS
 from insalign.physics.triad import triad_from_increments
 from insalign.scenario.plan import Plan
@@ -463,16 +463,14 @@ def true_attitude_body_from_ned(plan: Plan, imu: ImuSource, steps: np.ndarray) -
 
 def step_end_rates(raw, sigma, mean_rate, var, n_sub: int) -> np.ndarray:
     """The gyro rate ω_ib^b (B, n, 3) rad/s at the end of each step of a chunk, extrapolated from its
-    n_sub samples by their least-squares line (the samples' centres at (i + ½) T; the INS velocity
-    the filter measures is the step end's)."""
+    n_sub samples by their least-squares quadratic (:func:`insalign.physics.measurements.step_end_weights`;
+    the samples' centres at (i + ½) T; the INS velocity the filter measures is the step end's)."""
     B = raw.shape[0]
     w = raw[..., 0:3] * sigma[0:3] + mean_rate[:, None, 0:3]
     if var is not None:
         w = w + var[..., 0:3]
     w = w.reshape(B, -1, n_sub, 3)
-    c = np.arange(n_sub) + 0.5 - 0.5 * n_sub                     # sample centres from the step's middle
-    weights = 1.0 / n_sub + c * (0.5 * n_sub) / np.sum(c * c)     # mean + slope × (end − middle)
-    return np.einsum("bnsc,s->bnc", w, weights)
+    return np.einsum("bnsc,s->bnc", w, step_end_weights(n_sub))
 
 
 def _scale_factor_columns(layout) -> tuple[int, int]:

@@ -71,6 +71,19 @@ class Measurement(Protocol):
         """z (B, m) after a step from the INS velocity (B, 3) m/s, attitude (B, 3, 3) and the sample."""
 
 
+def step_end_weights(n_sub: int) -> np.ndarray:
+    """(n_sub,) weights of the gyro rate at a step's end from its n_sub samples (centres at
+    (i + ½) T): the least-squares quadratic through them evaluated at the end (a line for two or
+    three samples). A line left the sway's curvature in ω̂: for four samples ``1.375 T² ω̈``, on a
+    5° roll at 15 s and a 25 m lever arm 1e-5 m/s, σ_v, with the sway's phase; the quadratic's
+    miss is third order."""
+    c = np.arange(n_sub) + 0.5 - 0.5 * n_sub                  # sample centres from the step's middle
+    deg = 2 if n_sub >= 4 else 1
+    X = np.vander(c, deg + 1, increasing=True)
+    end = (0.5 * n_sub) ** np.arange(deg + 1)
+    return end @ np.linalg.pinv(X)
+
+
 def _draw(generators, n: int) -> np.ndarray:
     """(B, n, 3) standard normals: run b's next (n, 3) draws of its own stream."""
     out = np.empty((len(generators), n, 3))

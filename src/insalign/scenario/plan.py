@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from insalign.core import earth, units
-from insalign.core.rotations import C_ned_from_body_euler, quat_from_C
+from insalign.core.rotations import C_ned_from_body_euler, quat_from_C, skew
 from insalign.core.states import (
     ACCEL_INSTABILITY,
     ACCEL_SCALE,
@@ -39,7 +39,7 @@ from insalign.physics.imu_spec import (
     process_noise,
     spec_from_config,
 )
-from insalign.physics.measurements import AidingSpec
+from insalign.physics.measurements import AidingSpec, step_end_weights
 from insalign.physics.motion import Profile
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
@@ -144,7 +144,7 @@ class Plan:
             n_states=self.layout.n,
             velocity_noise_mps=self.velocity_noise_mps,
             lever_arm_m=np.asarray(self.scenario.motion.lever_arm_m, float),
-            centre_velocity_var_mps2=(None if bm is None or self.layout.centre_axes
+            centre_velocity_var_mps2=(None if bm is None else self.lever_noise_variance if self.moving_base_model
                                       else bm.centre_velocity_variance(yaw, peak=True)),
             centre_H=centre_columns(self.layout, yaw) if self.layout.centre_axes else None,
             mag_field_ned_nT=self.mag_field_ned_nT if self.magnetometer else None,
@@ -156,6 +156,18 @@ class Plan:
         """(3,) ω of the centre's oscillation per level axis, rad/s, when the filter carries it
         (the layout's centre groups); else None."""
         return None if not self.layout.centre_axes else np.asarray(self.base_motion.linear_rate_rps, float)
+
+    @property
+    def lever_noise_variance(self) -> np.ndarray:
+        """(3,) per NED axis, m²/s²: the gyro noise in the lever-arm velocity ω̂ × r that R adds with
+        the moving-base model — ω̂ is the step's samples weighted by
+        :func:`insalign.physics.measurements.step_end_weights` (variance Σ w² σ²), each step its
+        own samples (white), ``Cov = D [r×] Σ_ω [r×]ᵀ Dᵀ`` at the mean attitude."""
+        w2 = float(np.sum(step_end_weights(self.n_sub) ** 2))
+        rx = skew(np.asarray(self.scenario.motion.lever_arm_m, float))
+        D = self.C_body_from_ned.T
+        A = D @ rx
+        return np.diag(A @ np.diag(w2 * self.gyro_noise_rps ** 2) @ A.T).copy()
 
     @property
     def moving_base_model(self) -> bool:
