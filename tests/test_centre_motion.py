@@ -119,15 +119,20 @@ def test_the_oscillator_steps_the_sways_own_centre_velocity():
 
 def test_p0_correlates_the_velocity_error_with_the_centre_and_r_is_the_sensor_alone():
     """The INS starts at rest: ΔV(0) = −(C_level v_c + ω × r), so ΔV + C_level v_c carries only the
-    lever arm's velocity variance (the centre's cancels); R holds σ_v² alone (the centre is in
-    the states), and ``centre_model: white_peak`` keeps the earlier peak-square R."""
+    lever arm's velocity variance (the centre's cancels); R holds σ_v² and the gyro noise of the
+    lever-arm velocity (the centre is in the states), and ``centre_model: white_peak`` keeps the
+    earlier peak-square R."""
     plan = make_plan(load_scenario(SWAY))
     H = Aiding.of(plan.aiding_spec).H[0:3]
     P = plan.P0
     S = H @ P @ H.T                                              # Cov of ΔV + C v_c
     lever = plan.base_motion.lever_arm_velocity_variance(plan.C_body_from_ned.T)
     np.testing.assert_allclose(np.diag(S), 1e-6 + lever, rtol=1e-9)
-    np.testing.assert_allclose(Aiding.of(plan.aiding_spec).R, plan.velocity_sigma_mps ** 2, rtol=1e-15)
+    # R: σ_v² and the gyro noise of ω̂ × r (white: each step its own samples), nothing of the centre
+    np.testing.assert_allclose(Aiding.of(plan.aiding_spec).R, plan.velocity_sigma_mps ** 2 + plan.lever_noise_variance,
+                               rtol=1e-15)
+    noise = plan.lever_noise_variance
+    assert np.all(noise > 0) and np.all(noise < 1e-2 * plan.velocity_sigma_mps ** 2)
     old = make_plan(load_scenario(SWAY, {"motion.centre_model": "white_peak"}))
     assert old.layout.n == 12 and not old.moving_base_model
     assert np.all(Aiding.of(old.aiding_spec).R > 0.09)          # (a ω)² of 0.5 m at 10 s, and more
