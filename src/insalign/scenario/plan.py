@@ -15,14 +15,12 @@ from insalign.core.states import (
     ACCEL_INSTABILITY,
     ACCEL_SCALE,
     BIAS,
-    CENTRE_GROUPS,
     DRIFT,
     GYRO_SCALE,
     LAYOUT,
     PSI,
     SECOND_ORDER,
     StateLayout,
-    V,
     layout_for,
 )
 from insalign.physics import inertial_frame
@@ -52,6 +50,7 @@ from insalign.scenario.motion_window import (  # noqa: F401  (the plan's names s
     coarse_window_samples,
     shortest_motion_window_s,
 )
+from insalign.scenario.moving_base import centre_axes, centre_columns, centre_prior
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -488,51 +487,13 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         i = np.arange(3)
         P[..., i, i] += var
         if layout.centre_axes:
-            _centre_prior(P, s, layout, bm)
+            centre_prior(P, s, layout, bm)
     if gm_var is not None:
         P = split_instability(P, layout, gm_var)
     if layout.has(SECOND_ORDER):
         c = layout.slice(SECOND_ORDER)
         P[..., c, c] = second_order_moments(P[..., PSI, PSI], -g_ned)[1]
     return 0.5 * (P + np.swapaxes(P, -1, -2))        # exactly symmetric (J Σ Jᵀ is to rounding)
-
-
-def centre_axes(s: Scenario) -> tuple[int, ...]:
-    """The level axes (0 surge, 1 sway, 2 heave) whose centre velocity the filter carries as an
-    oscillator (``motion.centre_model: oscillator`` and a sway moving that axis)."""
-    sw = s.motion.sway
-    if sw is None or s.motion.centre_model != "oscillator":
-        return ()
-    return tuple(k for k, a in enumerate(sw.linear_amplitude_m) if a > 0)
-
-
-def _level_axes(yaw_rad: float) -> np.ndarray:
-    """Level axes (forward, right, down at the mean heading) → NED."""
-    c, s_ = np.cos(yaw_rad), np.sin(yaw_rad)
-    return np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def centre_columns(layout: StateLayout, yaw_rad: float) -> np.ndarray:
-    """(3, n) the velocity rows' columns of the centre oscillators: ``z = ΔV + C_level v_c``, each
-    axis's in-phase state on its level axis turned to NED (the quadrature state is not measured)."""
-    H = np.zeros((3, layout.n))
-    C = _level_axes(yaw_rad)
-    for k in layout.centre_axes:
-        H[:, layout.slice(CENTRE_GROUPS[k]).start] = C[:, k]
-    return H
-
-
-def _centre_prior(P: np.ndarray, s: Scenario, layout: StateLayout, bm) -> None:
-    """P(0) of the centre oscillators in place: with the phase uniform, ``v_c`` and ``v_q`` are
-    uncorrelated with variance ½(a ω)² each; the INS starts at rest, so ΔV(0) = −(C_level v_c + …)
-    and ``Cov(ΔV, v_c) = −C_level[:, k] ½(a ω)²`` (P_VV holds the centre's variance already)."""
-    C = _level_axes(s.attitude.yaw_deg * units.DEG)
-    var = 0.5 * (bm.linear_amplitude_m * bm.linear_rate_rps) ** 2
-    for k in layout.centre_axes:
-        i = layout.slice(CENTRE_GROUPS[k]).start
-        P[..., i, i] = P[..., i + 1, i + 1] = var[k]
-        P[..., V, i] = -C[:, k] * var[k]
-        P[..., i, V] = -C[:, k] * var[k]
 
 
 def split_instability(P: np.ndarray, layout: StateLayout, gm_var: np.ndarray) -> np.ndarray:
