@@ -17,7 +17,7 @@ from insalign.core.states import BIAS, DRIFT, PSI, SECOND_ORDER, layout_for
 from insalign.engine.batch import run_batch
 from insalign.engine.covariance import riccati
 from insalign.filter.kalman import nees
-from insalign.physics.error_model import second_order_moments, second_order_term
+from insalign.physics.second_order import second_order_moments, second_order_term
 from insalign.scenario.config import scenario_from_dict
 from insalign.scenario.plan import make_plan
 

@@ -113,7 +113,8 @@ def test_ekf_reset_moves_the_second_order_states_to_the_new_attitude(rng, jacobi
     """With c states (at 12) the reset maps P through G (kernel = twin = reset_jacobian), moves ĉ by
     −c(ψ̂) and, with scale-factor calibration (12 components), feeds those states back too."""
     from insalign.core.rotations import C_from_quat, quat_from_rotvec
-    from insalign.physics.error_model import reset_jacobian, second_order_term
+    from insalign.physics.error_model import reset_jacobian
+    from insalign.physics.second_order import second_order_term
     n = 21
     A = rng.standard_normal((W, n, n)) * 1e-3
     P = A @ np.swapaxes(A, 1, 2)
@@ -146,7 +147,8 @@ def test_the_reset_jacobian_maps_the_error_through_the_reset(rng):
     """G of :func:`reset_jacobian` against the exact reset of random misalignments Ψ = ψ̂ + δψ: the
     new Ψ' (D ← exp([ψ̂×]) D) and c' = c(Ψ') are G times the old error (ψ̂ removed) to second order."""
     from insalign.core.rotations import C_from_rotvec, quat_from_C
-    from insalign.physics.error_model import misalignment, reset_jacobian, second_order_term
+    from insalign.physics.error_model import misalignment, reset_jacobian
+    from insalign.physics.second_order import second_order_term
     f = np.array([0.0, 0.0, -9.8])
     psi_hat = np.array([2e-3, -1e-3, 5e-3])
     Ct = np.eye(3)

@@ -9,7 +9,7 @@ from scipy.stats import norm
 
 from insalign.core.states import SECOND_ORDER
 from insalign.engine.batch import run_batch
-from insalign.physics.error_model import second_order_moments
+from insalign.physics.second_order import second_order_moments
 from insalign.scenario.plan import make_plan
 
 from .conftest import make_scenario

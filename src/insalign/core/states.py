@@ -104,10 +104,22 @@ DECLINATION = StateGroup("declination", "field-model declination error", "δD", 
 #: S m_b in it (the same constant body vector); a random constant, unobservable on a still base.
 HARD_IRON = StateGroup("hard_iron", "magnetometer hard iron", "h", "h", "hard_iron", ("x", "y", "z"), "body",
                        "nT", "nT", 1.0)
+#: The centre of rotation's velocity on a swaying base (``motion.centre_model: oscillator``), one
+#: group per level axis that moves (surge, sway, heave: forward, right, down at the mean heading):
+#: an undamped oscillator ``[v_c, v_q]`` at the sway's ω, ``v_c = a ω cos(ω τ + φ)``,
+#: ``v_q = a ω sin(ω τ + φ)`` (:mod:`insalign.physics.error_model`, :func:`rotate_pairs_lanes`).
+CENTRE_SURGE = StateGroup("centre_surge", "centre surge velocity", "v_cx", "{v_{cx}}", "vc_surge", ("i", "q"),
+                          "level", "m/s", "m/s", 1.0)
+CENTRE_SWAY = StateGroup("centre_sway", "centre sway velocity", "v_cy", "{v_{cy}}", "vc_sway", ("i", "q"),
+                         "level", "m/s", "m/s", 1.0)
+CENTRE_HEAVE = StateGroup("centre_heave", "centre heave velocity", "v_cz", "{v_{cz}}", "vc_heave", ("i", "q"),
+                          "level", "m/s", "m/s", 1.0)
+#: The three, in level-axis order (index = the axis of ``linear_amplitude_m``).
+CENTRE_GROUPS = (CENTRE_SURGE, CENTRE_SWAY, CENTRE_HEAVE)
 #: Every group a layout can hold, by name (how a file's layout is rebuilt from its group names).
 GROUPS = {g.name: g for g in (VELOCITY, MISALIGNMENT, ACCEL_BIAS, GYRO_DRIFT, SECOND_ORDER, ACCEL_SCALE,
                               GYRO_SCALE, ACCEL_INSTABILITY, GYRO_INSTABILITY, GYRO_MISALIGNMENT,
-                              ACCEL_MISALIGNMENT, ACCEL_K2, DECLINATION, HARD_IRON)}
+                              ACCEL_MISALIGNMENT, ACCEL_K2, DECLINATION, HARD_IRON, *CENTRE_GROUPS)}
 #: The magnetometer's error groups (no IMU error: the EKF never feeds them back), in layout order.
 MAGNETOMETER_GROUPS = (DECLINATION, HARD_IRON)
 #: The groups the EKF feeds back into the INS's sensor compensation at a reset (the calibration),
@@ -231,6 +243,11 @@ class StateLayout:
         return -1
 
     @property
+    def centre_axes(self) -> tuple[int, ...]:
+        """The level axes (0 surge, 1 sway, 2 heave) whose centre-velocity oscillator is in the layout."""
+        return tuple(k for k, g in enumerate(CENTRE_GROUPS) if self.has(g))
+
+    @property
     def gauss_markov(self) -> slice:
         """The six states ``[accel x, y, z | gyro x, y, z]`` a Gauss–Markov bias model decays: the
         instability states (``turn_on_plus_instability``) when the layout has them, else ∇, ε
@@ -261,16 +278,18 @@ def layout_named(group_names) -> StateLayout:
 
 def layout_for(second_order: bool = False, scale_factors: bool = False, instability: bool = False,
                misalignment: bool = False, k2: bool = False, declination: bool = False,
-               hard_iron: bool = False) -> StateLayout:
+               hard_iron: bool = False, centre_axes=()) -> StateLayout:
     """The filter's layout: the 12 assignment states, plus ``c`` with ``filter.second_order``, plus
     the accelerometer and gyro scale factors with ``filter.estimate_scale_factors``, plus the
     bias-instability states with ``filter.bias_model: turn_on_plus_instability``, plus the gyro and
     accelerometer misalignments with ``filter.estimate_misalignment`` and k₂ with ``filter.estimate_k2``,
-    then the magnetometer's: δD when its σ > 0, the hard iron with ``magnetometer.estimate_hard_iron``."""
+    then the magnetometer's: δD when its σ > 0, the hard iron with ``magnetometer.estimate_hard_iron``,
+    then a centre-velocity oscillator per level axis in ``centre_axes`` (0 surge, 1 sway, 2 heave)."""
     extra = (((SECOND_ORDER,) if second_order else ()) + ((ACCEL_SCALE, GYRO_SCALE) if scale_factors else ())
              + ((ACCEL_INSTABILITY, GYRO_INSTABILITY) if instability else ())
              + ((GYRO_MISALIGNMENT, ACCEL_MISALIGNMENT) if misalignment else ()) + ((ACCEL_K2,) if k2 else ())
-             + ((DECLINATION,) if declination else ()) + ((HARD_IRON,) if hard_iron else ()))
+             + ((DECLINATION,) if declination else ()) + ((HARD_IRON,) if hard_iron else ())
+             + tuple(CENTRE_GROUPS[k] for k in sorted(centre_axes)))
     return LAYOUT.extended(*extra) if extra else LAYOUT
 
 

@@ -54,12 +54,7 @@ from insalign.core.states import (
     ACCEL_K2,
     ACCEL_MISALIGNMENT,
     ACCEL_SCALE,
-    BIAS,
-    CAL_ACCEL_SCALE,
-    CAL_BIAS,
-    CAL_DRIFT,
-    CAL_GYRO_SCALE,
-    DRIFT,
+    CENTRE_GROUPS,
     GYRO_MISALIGNMENT,
     GYRO_SCALE,
     IMU_ACCEL,
@@ -68,8 +63,8 @@ from insalign.core.states import (
     PSI,
     SECOND_ORDER,
     V,
-    calibration_pairs,
 )
+from insalign.engine.truth import sensor_truth
 from insalign.filter import kalman
 from insalign.filter.loop import (
     BACKENDS,
@@ -85,12 +80,12 @@ from insalign.filter.loop import (
     from_lanes,
     to_lanes,
 )
-from insalign.physics.error_model import Discretisation, misalignment, second_order_term, sensed_terms
+from insalign.physics.error_model import Discretisation, misalignment, sensed_terms
 from insalign.physics.imu import make_simulator
 from insalign.physics.imu_source import ImuSource
 from insalign.physics.inertial_frame import inertial_frame_alignment
-from insalign.physics.measurements import Aiding
-from insalign.physics.sensor_model import calibration_gain
+from insalign.physics.measurements import LEVER_ARM_VELOCITY, Aiding, step_end_weights
+from insalign.physics.second_order import second_order_term
 from insalign.physics.strapdown import StrapdownINS
 from insalign.physics.triad import triad_from_increments
 from insalign.scenario.plan import Plan
@@ -164,7 +159,8 @@ class _Setup:
         self.C_first = self.ins.C_ned_from_body.copy()
         self.layout = plan.layout
         self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
-                                         bias_rate_rps=plan.bias_rate_rps)
+                                         bias_rate_rps=plan.bias_rate_rps,
+                                         centre_rate_rps=plan.centre_rate_rps)
         self.aiding = Aiding.of(plan.aiding_spec)
         self.aiding.draw_constants(self.streams)         # each run's magnetometer errors, its own streams
         n, B = plan.layout.n, len(runs)
@@ -177,7 +173,8 @@ class _Setup:
     def _calibration_truth(self, layout, B: int) -> None:
         """Misalignments and k₂ (simulated, with scale-factor states): a term without states of its
         own stays in the bias states' truth (its constant at rest); with states, the truth
-        ``misalignment`` (B, 9) and ``k2`` (B, 3) of :meth:`_Recorder._sensor_truth` (None: no such states)."""
+        ``misalignment`` (B, 9) and ``k2`` (B, 3) of :func:`insalign.engine.truth.sensor_truth`
+        (None: no such states)."""
         imu = self.imu
         self.misalignment = self.k2 = None
         mis, k2 = getattr(imu, "misalignment", None), getattr(imu, "k2", None)
@@ -280,13 +277,15 @@ class _Recorder:
         else:
             q_true = self.plan.true_attitude_q(steps) if s.q_true is None else s.q_true
         truth[..., PSI] = misalignment(q, q_true)
-        self._sensor_truth(truth, bias, drift, calib)
+        sensor_truth(self.setup, truth, bias, drift, calib)
         if self.c is not None:
             truth[..., self.c] = second_order_term(truth[..., PSI], -self.plan.gravity_ned)
         if gm is not None:
             truth[..., self.instability] = gm
         for i, value in s.aiding.true_states().items():     # the aiding's own constants (δD, hard iron)
             truth[..., i] = value[:, None]
+        if s.layout.centre_axes:
+            self._centre_truth(truth, steps)
         e_prior = prior[..., n, :] - truth
         e_post = post[..., n, :] - truth
         if self.ekf and reset.any():
@@ -300,7 +299,7 @@ class _Recorder:
             left = np.empty_like(e)
             b_r = bias if bias.shape[1] == 1 else bias[:, reset]
             d_r = drift if drift.shape[1] == 1 else drift[:, reset]
-            self._sensor_truth(left, b_r, d_r, calib_post[:, reset])
+            sensor_truth(self.setup, left, b_r, d_r, calib_post[:, reset])
             cal = list(s.layout.calibration_states)
             e[..., cal] = -left[..., cal]
             if self.c is not None:
@@ -318,63 +317,14 @@ class _Recorder:
             # pessimistic by construction; the NEES of the other states judges the filter honestly
             a[f"nees_{tag}"][:, j], a[f"nees_hidden_{tag}"][:, j] = kalman.nees(e, P, first=N_MEASURED)
 
-    def _sensor_truth(self, truth, bias, drift, calib) -> None:
-        """The true fed-back sensor states in ``truth`` (..., n): what the calibration ``calib``
-        leaves of the turn-on bias, drift (and scale factors) — exactly, for the compensation
-        ``(x̃ − b̂)/(1 + ŝ)`` of :func:`insalign.physics.imu.compensate_lanes`: ``(b − b̂)/(1 + ŝ)`` and
-        ``(s − ŝ)/(1 + ŝ)`` (the LKF's calibration is zero)."""
+    def _centre_truth(self, truth, steps) -> None:
+        """The centre oscillators' true states (the simulator's sway; zeros when the source does
+        not know it: a recording brings no centre motion)."""
         s = self.setup
-        if s.scale is None:
-            truth[..., BIAS] = bias - calib[..., CAL_BIAS]
-            truth[..., DRIFT] = drift - calib[..., CAL_DRIFT]
-            return
-        if s.misalignment is not None or s.k2 is not None:
-            self._matrix_truth(truth, bias, drift, calib)
-            return
-        sa = s.layout.slice(ACCEL_SCALE)
-        sg = s.layout.slice(GYRO_SCALE)
-        ka, kg = 1.0 + calib[..., CAL_ACCEL_SCALE], 1.0 + calib[..., CAL_GYRO_SCALE]
-        truth[..., BIAS] = (bias - calib[..., CAL_BIAS]) / ka
-        truth[..., DRIFT] = (drift - calib[..., CAL_DRIFT]) / kg
-        truth[..., sa] = (s.scale[:, None, 0:3] - calib[..., CAL_ACCEL_SCALE]) / ka
-        truth[..., sg] = (s.scale[:, None, 3:6] - calib[..., CAL_GYRO_SCALE]) / kg
-
-    def _matrix_truth(self, truth, bias, drift, calib) -> None:
-        """:meth:`_sensor_truth` with misalignment or k₂ states, for the compensation
-        ``K̂⁻¹ (x̃ − b̂ (− k̂₂ ⊙ f̃²))`` (K̂ = I + M̂, :func:`insalign.physics.sensor_model.compensate_lanes`):
-        the compensated sensor is ``x + K̂⁻¹(M − M̂) x + K̂⁻¹(b − b̂) (+ K̂⁻¹ diag(k₂ − k̂₂) f²)``, so the
-        residual matrix's diagonal and off-diagonal terms are the scale-factor and misalignment
-        truths, ``K̂⁻¹(b − b̂)`` the bias and drift, and ``(k₂ − k̂₂)/(K̂_a)_ii`` the k₂ (to O(M k₂))."""
-        s = self.setup
-        lay = s.layout
-        B = truth.shape[0]
-        zero9 = np.zeros((B, 9))
-        m_true = zero9 if s.misalignment is None else s.misalignment
-        sf_true = np.concatenate([s.scale[:, 3:6], s.scale[:, 0:3]], axis=1)            # → [gyro | accel]
-        K = calibration_gain(sf_true, m_true)[:, None]                                 # (B, 1, 6, 6)
-        cal = np.broadcast_to(calib, truth.shape[:2] + calib.shape[2:])
-        sf_hat = np.concatenate([cal[..., CAL_GYRO_SCALE], cal[..., CAL_ACCEL_SCALE]], axis=-1)
-        m_hat = np.zeros(cal.shape[:-1] + (9,))
-        if s.misalignment is not None:
-            g0, a0 = lay.calibration_start(GYRO_MISALIGNMENT), lay.calibration_start(ACCEL_MISALIGNMENT)
-            m_hat[..., 0:6], m_hat[..., 6:9] = cal[..., g0:g0 + 6], cal[..., a0:a0 + 3]
-        Kinv = np.linalg.inv(calibration_gain(sf_hat, m_hat))                          # (B, r, 6, 6)
-        R = Kinv @ (K - calibration_gain(sf_hat, m_hat))
-        b = np.concatenate([np.broadcast_to(drift, cal.shape[:-1] + (3,)) - cal[..., CAL_DRIFT],
-                            np.broadcast_to(bias, cal.shape[:-1] + (3,)) - cal[..., CAL_BIAS]], axis=-1)
-        br = (Kinv @ b[..., None])[..., 0]
-        truth[..., DRIFT], truth[..., BIAS] = br[..., 0:3], br[..., 3:6]
-        d = np.diagonal(R, axis1=-2, axis2=-1)
-        truth[..., lay.slice(GYRO_SCALE)], truth[..., lay.slice(ACCEL_SCALE)] = d[..., 0:3], d[..., 3:6]
-        if s.misalignment is not None:
-            pairs = calibration_pairs()
-            m_res = np.stack([R[..., r, c] for r, c in pairs], axis=-1)
-            truth[..., lay.slice(GYRO_MISALIGNMENT)], truth[..., lay.slice(ACCEL_MISALIGNMENT)] = (m_res[..., 0:6],
-                                                                                                  m_res[..., 6:9])
-        if s.k2 is not None:
-            k0 = lay.calibration_start(ACCEL_K2)
-            ka = np.diagonal(Kinv, axis1=-2, axis2=-1)[..., 3:6]
-            truth[..., lay.slice(ACCEL_K2)] = (s.k2[:, None] - cal[..., k0:k0 + 3]) * ka
+        bm = getattr(s.imu, "base_motion", None)
+        for k in s.layout.centre_axes:
+            sl = s.layout.slice(CENTRE_GROUPS[k])
+            truth[..., sl] = 0.0 if bm is None else bm.centre_states(steps * self.plan.step_dt_s)[:, :, k]
 
     def finish(self, P_final: np.ndarray) -> BatchResult:
         self.res.arrays["P_post_final"][...] = P_final
@@ -473,6 +423,7 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
         else:
             scale, Gammas = setup.disc.predict_factors()
     sa, sg = _scale_factor_columns(setup.layout)
+    pairs, pair_cs = setup.disc.centre_rotation()
     lay = setup.layout
     gm0 = lay.gauss_markov.start - N_NAV                # M's column of the first Gauss–Markov state
     fb = Feedback(cal=np.array(lay.calibration_states, dtype=np.int64),
@@ -484,7 +435,11 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
                        Hc=np.ascontiguousarray(H[:, :c]), R=setup.aiding.R,
                        reset_every=int(plan.reset_every), zupt=bool(plan.zupt), record_every=int(plan.record_every),
                        scale=np.ascontiguousarray(scale), Gammas=np.ascontiguousarray(Gammas),
-                       sa=sa, sg=sg, gm0=gm0, feedback=fb, terms=sensed_terms(lay))
+                       sa=sa, sg=sg, gm0=gm0, feedback=fb, terms=sensed_terms(lay), pairs=pairs, pair_cs=pair_cs,
+                       g_ned=np.asarray(plan.gravity_ned, float), step_dt=float(plan.step_dt_s),
+                       lever=bool(setup.aiding.parts[0].kind == LEVER_ARM_VELOCITY),
+                       lever_arm=np.asarray(setup.aiding.parts[0].lever_arm_m, float),
+                       earth_rate=np.asarray(plan.earth_rate_ned_rps, float))
 
 
 def variant_of(plan: Plan, setup: _Setup) -> Variant:
@@ -493,7 +448,8 @@ def variant_of(plan: Plan, setup: _Setup) -> Variant:
     return Variant(direct=kalman.is_direct(setup.aiding.H) and not rows, ekf=plan.kind == "ekf",
                    first_estimate=plan.jacobian == "first_estimate", general=bool(plan.general_process_model),
                    scale_factors=setup.layout.has(ACCEL_SCALE), midpoint=plan.moving,
-                   n_states=setup.layout.n, n_meas=setup.aiding.m, attitude_rows=rows)
+                   n_states=setup.layout.n, n_meas=setup.aiding.m, attitude_rows=rows,
+                   moving_base=plan.moving_base_model)
 
 
 def plan_variant(plan: Plan) -> Variant:
@@ -514,16 +470,14 @@ def true_attitude_body_from_ned(plan: Plan, imu: ImuSource, steps: np.ndarray) -
 
 def step_end_rates(raw, sigma, mean_rate, var, n_sub: int) -> np.ndarray:
     """The gyro rate ω_ib^b (B, n, 3) rad/s at the end of each step of a chunk, extrapolated from its
-    n_sub samples by their least-squares line (the samples' centres at (i + ½) T; the INS velocity
-    the filter measures is the step end's)."""
+    n_sub samples by their least-squares quadratic (:func:`insalign.physics.measurements.step_end_weights`;
+    the samples' centres at (i + ½) T; the INS velocity the filter measures is the step end's)."""
     B = raw.shape[0]
     w = raw[..., 0:3] * sigma[0:3] + mean_rate[:, None, 0:3]
     if var is not None:
         w = w + var[..., 0:3]
     w = w.reshape(B, -1, n_sub, 3)
-    c = np.arange(n_sub) + 0.5 - 0.5 * n_sub                     # sample centres from the step's middle
-    weights = 1.0 / n_sub + c * (0.5 * n_sub) / np.sum(c * c)     # mean + slope × (end − middle)
-    return np.einsum("bnsc,s->bnc", w, weights)
+    return np.einsum("bnsc,s->bnc", w, step_end_weights(n_sub))
 
 
 def _scale_factor_columns(layout) -> tuple[int, int]:

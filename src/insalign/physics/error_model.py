@@ -29,7 +29,7 @@ states ``c = ½[Ψ×]²f`` (NED, f = −g_NED), the second-order part of the spe
 ``(exp(−[Ψ×]) − I) f ≈ [f×]Ψ + ½[Ψ×]²f``, modelled as random constants entering ``ΔV̇``
 directly: ``F_V,c = I``, so ``Φ_nav,c = Γ[:, V]``, a constant (:func:`constant_rows`).
 Its vertical part ``½ g |Ψ_h|²`` is what the linear model misses once the tilt (≈ |∇_h|/g) is
-large enough for the velocity to resolve it (:func:`second_order_term`,
+large enough for the velocity to resolve it  (:func:`insalign.physics.second_order.second_order_term`,
 :func:`second_order_moments`).
 
 The misalignment Ψ of a computed attitude is defined here too (:func:`misalignment`).
@@ -45,6 +45,7 @@ times f_i². :func:`sensed_terms` lists each such state once (its base column, c
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,7 @@ from insalign.core.states import (
     ACCEL_MISALIGNMENT,
     ACCEL_SCALE,
     BIAS,
+    CENTRE_GROUPS,
     DRIFT,
     GYRO_MISALIGNMENT,
     GYRO_SCALE,
@@ -69,6 +71,7 @@ from insalign.core.states import (
     V,
     misalignment_pairs,
 )
+from insalign.physics.second_order import second_order_term
 
 
 def navigation_block(earth_rate_ned: np.ndarray, gravity_ned: np.ndarray) -> np.ndarray:
@@ -176,10 +179,39 @@ class Discretisation:
     #: (6, 6, 6); None: random constants
     decay: np.ndarray | None = None
     Gammas: np.ndarray | None = None
+    #: (3,) ω of the centre's oscillation per level axis, rad/s (the layout's centre groups,
+    #: :data:`insalign.core.states.CENTRE_GROUPS`); None: no centre states
+    centre_rate_rps: np.ndarray | None = None
 
     @classmethod
     def build(cls, earth_rate_ned, gravity_ned, T: float, layout: StateLayout = LAYOUT,
-              bias_rate_rps=None) -> Discretisation:
+              bias_rate_rps=None, centre_rate_rps=None) -> Discretisation:
+        d = cls._build(earth_rate_ned, gravity_ned, T, layout, bias_rate_rps)
+        if centre_rate_rps is None or not layout.centre_axes:
+            return d
+        return dataclasses.replace(d, centre_rate_rps=np.asarray(centre_rate_rps, float))
+
+    def centre_rotation(self) -> tuple[np.ndarray, np.ndarray]:
+        """The centre oscillators' transition: each pair's first state (k,) int64 and
+        ``(cos ωT, sin ωT)`` (k, 2): ``[v_c, v_q] ← [[c, −s], [s, c]] [v_c, v_q]``, the exact
+        step of ``v̇_c = −ω v_q, v̇_q = ω v_c`` (no process noise: a sinusoid of fixed amplitude)."""
+        axes = self.layout.centre_axes
+        idx = np.array([self.layout.slice(CENTRE_GROUPS[k]).start for k in axes], dtype=np.int64)
+        if not axes:
+            return idx, np.zeros((0, 2))
+        w = self.centre_rate_rps[list(axes)] * self.T
+        return idx, np.ascontiguousarray(np.stack([np.cos(w), np.sin(w)], -1))
+
+    def _with_centre(self, out: np.ndarray) -> np.ndarray:
+        """Φ's centre-oscillator blocks (rotations; their nav rows stay zero: v_c enters only H)."""
+        if self.centre_rate_rps is None:
+            return out
+        for i, (c, s) in zip(*self.centre_rotation(), strict=True):
+            out[..., i, i], out[..., i, i + 1], out[..., i + 1, i], out[..., i + 1, i + 1] = c, -s, s, c
+        return out
+
+    @classmethod
+    def _build(cls, earth_rate_ned, gravity_ned, T, layout, bias_rate_rps) -> Discretisation:
         A = navigation_block(earth_rate_ned, gravity_ned)
         # expm([[A, I], [0, 0]] T) = [[e^{AT}, Γ], [0, I]]  (Van Loan)
         M = np.zeros((12, 12))
@@ -226,7 +258,7 @@ class Discretisation:
                 out[..., :N_NAV, sa] = out[..., :N_NAV, BIAS] * np.asarray(f_body, float)[..., None, :]
                 out[..., :N_NAV, sg] = out[..., :N_NAV, DRIFT] * np.asarray(w_body, float)[..., None, :]
                 _sensed_columns(out, self.layout, f_body, w_body)
-            return out
+            return self._with_centre(out)
         if out is None:
             out = np.zeros(C.shape[:-2] + (n, n))
             out[..., N_NAV:, N_NAV:] = np.eye(n - N_NAV)
@@ -243,7 +275,7 @@ class Discretisation:
             out[..., :N_NAV, sa] = out[..., :N_NAV, BIAS] * np.asarray(f_body, float)[..., None, :]
             out[..., :N_NAV, sg] = out[..., :N_NAV, DRIFT] * np.asarray(w_body, float)[..., None, :]
             _sensed_columns(out, self.layout, f_body, w_body)
-        return out
+        return self._with_centre(out)
 
 
     def _transition_gauss_markov(self, C: np.ndarray) -> np.ndarray:
@@ -271,37 +303,6 @@ class Discretisation:
         gm0 = self.layout.gauss_markov.start
         scale[gm0:gm0 + 6] = self.decay
         return scale, self.Gammas / self.decay[:, None, None]
-
-
-def second_order_term(psi: np.ndarray, f_ned: np.ndarray) -> np.ndarray:
-    """``c = ½[Ψ×]²f = ½(Ψ (Ψ·f) − f |Ψ|²)`` (m/s², NED) for misalignments Ψ (..., 3), rad.
-
-    With ``f = −g_NED = (0, 0, −g)``: ``c = (−½ g Ψ_D Ψ_N, −½ g Ψ_D Ψ_E, ½ g (Ψ_N² + Ψ_E²))``.
-    """
-    psi = np.asarray(psi, float)
-    f = np.asarray(f_ned, float)
-    return 0.5 * (psi * (psi @ f)[..., None] - f * np.sum(psi * psi, axis=-1)[..., None])
-
-
-def second_order_moments(P_psi: np.ndarray, f_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``E[c]`` (..., 3) and ``Cov(c)`` (..., 3, 3) of :func:`second_order_term` for Ψ ~ N(0, P_ψψ).
-
-    Each component is a quadratic form ``c_i = Ψᵀ A_i Ψ`` with ``A_i = ½ (sym(e_i fᵀ) − f_i I)``;
-    for a zero-mean Gaussian (Isserlis) ``E[c_i] = tr(A_i P)`` and
-    ``E[c_i c_j] = tr(A_i P) tr(A_j P) + 2 tr(A_i P A_j P)``, so ``Cov(c_i, c_j) = 2 tr(A_i P A_j P)``.
-    With f = −g_NED: ``E[c] = ½ g (−P_DN, −P_DE, P_NN + P_EE)`` — the vertical part is never zero.
-    c is uncorrelated with Ψ and with any state jointly Gaussian with it (odd moments vanish). The
-    filter starts its c states at ``E[c]`` with this covariance (an unbiased prior; starting at 0
-    with ``E[ccᵀ]`` biased every c and scale-factor estimate by −0.7 … −0.8 σ, issue 25).
-    """
-    P = np.asarray(P_psi, float)
-    f = np.asarray(f_ned, float)
-    E = np.eye(3)
-    A = 0.5 * (0.5 * (E[:, :, None] * f[None, None, :] + f[None, :, None] * E[:, None, :]) - f[:, None, None] * E)
-    AP = np.einsum("iab,...bc->...iac", A, P)                     # A_i P
-    mean = np.einsum("...iaa->...i", AP)
-    cross = np.einsum("...iab,...jba->...ij", AP, AP)
-    return mean, 2.0 * cross
 
 
 def reset_jacobian(psi_hat: np.ndarray, f_ned: np.ndarray, n: int, c0: int = -1, attitude: bool = False,

@@ -18,11 +18,12 @@ engine and the loop do not change.
   ``z = V_INS (+ white noise if simulated)``, ``H = [I 0 0 0]``.
 * :class:`Velocity` with a lever arm r (an IMU off the centre of a swaying or rocking base): the
   IMU moves by ``ω_nb^b × r`` about the centre, so ``z = V_INS − D_p^b (ω̂_nb^b × r)`` with ω̂ the
-  gyros' rate at the step's end less the Earth rate; the centre's own bounded motion is not
-  measured (the filter has no position states to carry it) and enters R at its peak square
-  ``(a ω)²`` per axis, twice its mean square: the sinusoid is far from white at 25 Hz, and with
-  the mean square alone ∇_z and V_D were optimistic (3σ containment 94 %, 30 runs of
-  configs/assignment/sway-inertial.yaml; 98.7 % and above with the peak square).
+  gyros' rate at the step's end less the Earth rate. The centre's own motion (a sway's surge,
+  sway, heave) is in z too: by default (``motion.centre_model: oscillator``) it is a state
+  group per moving axis, an undamped oscillator whose in-phase state enters the velocity rows
+  (``AidingSpec.centre_H``); with ``centre_model: white_peak`` it enters R at its peak square
+  ``(a ω)²`` per axis instead (the earlier model: pessimistic at the end, optimistic in the
+  first minute, docs/base-motion.md §4).
 * :class:`Magnetometer` — body-axes field ``m̃_b = D_b^t m_NED + n`` resolved with the INS
   attitude: ``z = D_p^b m̃_b − m_NED ≈ [m_NED×] ψ + noise``, ``H = [0 [m_NED×] 0 0]`` (the
   derivation and the sign are in ``docs/algorithms.md``). With its real errors
@@ -89,6 +90,19 @@ class Measurement(Protocol):
 
     def z(self, v_ned: np.ndarray, C_ned_from_body: np.ndarray, sample: np.ndarray | None) -> np.ndarray:
         """z (B, m) after a step from the INS velocity (B, 3) m/s, attitude (B, 3, 3) and the sample."""
+
+
+def step_end_weights(n_sub: int) -> np.ndarray:
+    """(n_sub,) weights of the gyro rate at a step's end from its n_sub samples (centres at
+    (i + ½) T): the least-squares quadratic through them evaluated at the end (a line for two or
+    three samples). A line left the sway's curvature in ω̂: for four samples ``1.375 T² ω̈``, on a
+    5° roll at 15 s and a 25 m lever arm 1e-5 m/s, σ_v, with the sway's phase; the quadratic's
+    miss is third order."""
+    c = np.arange(n_sub) + 0.5 - 0.5 * n_sub                  # sample centres from the step's middle
+    deg = 2 if n_sub >= 4 else 1
+    X = np.vander(c, deg + 1, increasing=True)
+    end = (0.5 * n_sub) ** np.arange(deg + 1)
+    return end @ np.linalg.pinv(X)
 
 
 def _draw(generators, n: int, m: int = 3) -> np.ndarray:
@@ -430,6 +444,9 @@ class AidingSpec:
     lever_arm_m: np.ndarray | None = None           #: (3,) IMU from the centre of rotation, body axes, m; None: 0
     #: (3,) the centre's velocity variance per NED axis that R adds (a moving base), m²/s²; None: still
     centre_velocity_var_mps2: np.ndarray | None = None
+    #: (3, n_states) the velocity rows' columns of the centre-velocity states (``v_c`` in NED:
+    #: ``C_level`` on each in-phase state), None: the centre is in R or does not move
+    centre_H: np.ndarray | None = None
     mag_field_ned_nT: np.ndarray | None = None      #: (3,) m_NED, nT; None: no magnetometer
     mag_sigma_nT: float = 0.0                       #: σ of each magnetometer axis, nT
     mag_errors: MagnetometerErrors | None = None    #: its constant errors (None: white noise only)
@@ -534,7 +551,11 @@ class Aiding:
             when ``spec.mag_field_ned_nT`` is set, …
         """
         parts = (row.build(spec) for row in MEASUREMENTS)
-        return cls([p for p in parts if p is not None], spec.n_states)
+        out = cls([p for p in parts if p is not None], spec.n_states)
+        out.centre_H = spec.centre_H
+        return out
+
+    centre_H = None       #: (3, n) the centre states' columns of the velocity rows (None: none)
 
     def part(self, name: str):
         return next((p for p in self.parts if p.name == name), None)
@@ -548,6 +569,8 @@ class Aiding:
             for c0, block in getattr(p, "extra_columns", ()):
                 H[r:r + p.m, c0:c0 + block.shape[1]] = block
             r += p.m
+        if self.centre_H is not None:            # z = ΔV + v_c: the velocity part is first
+            H[0:3] += self.centre_H
         return H
 
     def draw_constants(self, streams) -> None:

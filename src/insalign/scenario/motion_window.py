@@ -10,8 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from insalign.core import earth, units
+from insalign.core.rotations import C_ned_from_body_euler
 from insalign.physics import inertial_frame
 from insalign.physics.base_motion import DISTURBANCE_LOW, BaseMotionSpec
+from insalign.physics.triad import error_jacobians
 from insalign.scenario.config import ConfigError, Scenario
 
 #: The longest coarse window a scenario may give (``ins.coarse_window_s``), s.
@@ -110,3 +112,24 @@ def coarse_window_samples(s: Scenario) -> int:
     (the plan's ``n_coarse``, the coarse P(0))."""
     window = s.ins.coarse_window_s if s.ins.alignment == "inertial_frame" else s.ins.triad_window_s
     return int(round(window * s.imu.rate_hz))
+
+
+def inertial_frame_map(s: Scenario, J_f, J_w, gyro_noise, accel_noise):
+    """The inertial-frame alignment's error map from TRIAD's ``J_f``, ``J_w`` at the filter's own
+    attitude(s): plus the difference the two maps have at the scenario's nominal attitude (the
+    drift integrated over the window; the first-order maps of the constants otherwise agree,
+    tests/test_inertial_frame.py), and the window noise's P_ψψ evaluated there (the attitude
+    enters it only through the axis mapping, a second-order effect for a coarse error of < 1°), with
+    the base's motion left in the window on a moving base (:func:`coarse_motion_covariance`)."""
+    lat = s.site.latitude_deg * units.DEG
+    g_ned, w_ned = earth.gravity_ned(lat, s.site.height_m), earth.earth_rate_ned(lat)
+    C0 = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
+                               s.attitude.yaw_deg * units.DEG).T
+    Jf0, Jw0, N_f, N_w = inertial_frame.cached_error_model(C0, coarse_window_samples(s), 1.0 / s.imu.rate_hz,
+                                                           g_ned, w_ned)
+    Tf0, Tw0 = error_jacobians(C0, g_ned, w_ned)
+    noise = inertial_frame.noise_covariance(N_f, N_w, accel_noise ** 2, gyro_noise ** 2)
+    motion = coarse_motion_covariance(s)           # the sway's residual: independent of the sensor errors
+    if motion is not None:
+        noise = noise + motion
+    return J_f + (Jf0 - Tf0), J_w + (Jw0 - Tw0), noise

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from insalign.core import earth, units
-from insalign.core.rotations import C_ned_from_body_euler, quat_from_C
+from insalign.core.rotations import C_ned_from_body_euler, quat_from_C, skew
 from insalign.core.states import (
     ACCEL_INSTABILITY,
     ACCEL_K2,
@@ -27,11 +27,10 @@ from insalign.core.states import (
     StateLayout,
     layout_for,
 )
-from insalign.physics import inertial_frame
 from insalign.physics.base_motion import BaseMotionSpec, nominal_motion
 from insalign.physics.base_motion import linearisation_schedule as base_motion_schedule
 from insalign.physics.calibration import UG_PER_G2
-from insalign.physics.error_model import second_order_moments, sensed_terms, system_matrix
+from insalign.physics.error_model import sensed_terms, system_matrix
 from insalign.physics.imu import ImuSite, ImuTruth
 from insalign.physics.imu_spec import (
     GAUSS_MARKOV_MODELS,
@@ -41,8 +40,9 @@ from insalign.physics.imu_spec import (
     process_noise,
     spec_from_config,
 )
-from insalign.physics.measurements import MEASUREMENTS, Aiding, AidingSpec, MagnetometerErrors
+from insalign.physics.measurements import MEASUREMENTS, Aiding, AidingSpec, MagnetometerErrors, step_end_weights
 from insalign.physics.motion import Profile
+from insalign.physics.second_order import second_order_moments
 from insalign.physics.triad import error_jacobians
 from insalign.physics.triad import initial_covariance as triad_covariance
 from insalign.scenario.config import AidingSection, Scenario
@@ -53,8 +53,10 @@ from insalign.scenario.motion_window import (  # noqa: F401  (the plan's names s
     check_coarse_window,
     coarse_motion_covariance,
     coarse_window_samples,
+    inertial_frame_map,
     shortest_motion_window_s,
 )
+from insalign.scenario.moving_base import centre_axes, centre_columns, centre_prior
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -148,7 +150,9 @@ class Plan:
             n_states=self.layout.n,
             velocity_noise_mps=self.velocity_noise_mps,
             lever_arm_m=np.asarray(self.scenario.motion.lever_arm_m, float),
-            centre_velocity_var_mps2=None if bm is None else bm.centre_velocity_variance(yaw, peak=True),
+            centre_velocity_var_mps2=(None if bm is None else self.lever_noise_variance if self.moving_base_model
+                                      else bm.centre_velocity_variance(yaw, peak=True)),
+            centre_H=centre_columns(self.layout, yaw) if self.layout.centre_axes else None,
             mag_field_ned_nT=self.mag_field_ned_nT if self.magnetometer else None,
             mag_sigma_nT=self.mag_sigma_nT,
             mag_errors=None if self.mag_errors is None else mag_errors_in(self.mag_errors, self.layout),
@@ -165,6 +169,31 @@ class Plan:
             if isinstance(sec, AidingSection) and sec.enabled:
                 out.append((row.name, sec.si(self.step_dt_s)))
         return tuple(out)
+
+    @property
+    def centre_rate_rps(self) -> np.ndarray | None:
+        """(3,) ω of the centre's oscillation per level axis, rad/s, when the filter carries it
+        (the layout's centre groups); else None."""
+        return None if not self.layout.centre_axes else np.asarray(self.base_motion.linear_rate_rps, float)
+
+    @property
+    def lever_noise_variance(self) -> np.ndarray:
+        """(3,) per NED axis, m²/s²: the gyro noise in the lever-arm velocity ω̂ × r that R adds with
+        the moving-base model — ω̂ is the step's samples weighted by
+        :func:`insalign.physics.measurements.step_end_weights` (variance Σ w² σ²), each step its
+        own samples (white), ``Cov = D [r×] Σ_ω [r×]ᵀ Dᵀ`` at the mean attitude."""
+        w2 = float(np.sum(step_end_weights(self.n_sub) ** 2))
+        rx = skew(np.asarray(self.scenario.motion.lever_arm_m, float))
+        D = self.C_body_from_ned.T
+        A = D @ rx
+        return np.diag(A @ np.diag(w2 * self.gyro_noise_rps ** 2) @ A.T).copy()
+
+    @property
+    def moving_base_model(self) -> bool:
+        """The filter carries a moving base's terms (:mod:`insalign.physics.centre_motion`): the
+        base sways or rocks and ``motion.centre_model`` is ``oscillator`` (``white_peak``: the
+        earlier model, the centre's peak velocity in R and the still-base couplings)."""
+        return self.base_motion is not None and self.scenario.motion.centre_model == "oscillator"
 
     @property
     def moving(self) -> bool:
@@ -231,7 +260,7 @@ class Plan:
 
     def initial_estimate(self, P0: np.ndarray) -> np.ndarray:
         """x̂(0) (..., n) for the P(0) ``P0`` (..., n, n): zero but for c and the hard iron, which start at
-        their prior means (``E[c]``: :func:`insalign.physics.error_model.second_order_moments`)."""
+        their prior means (``E[c]``: :func:`insalign.physics.second_order.second_order_moments`)."""
         P0 = np.asarray(P0, float)
         x = np.zeros(P0.shape[:-1])
         if self.layout.has(SECOND_ORDER):
@@ -307,7 +336,7 @@ def make_plan(scenario: Scenario, *, check_window: bool = True) -> Plan:
                         s.filter.bias_model == "turn_on_plus_instability", s.filter.estimate_misalignment,
                         s.filter.estimate_k2,
                         declination=mag_e is not None and mag_e.declination_sigma_rad > 0,
-                        hard_iron=s.mag_hard_iron_states)
+                        hard_iron=s.mag_hard_iron_states, centre_axes=centre_axes(s))
     spec = spec_from_config(s.imu, imu_dt)
     gyro_noise, accel_noise = white_sigmas(s, spec)
     model = _process_model(s, spec, layout, C_nb, lat, step_dt)
@@ -447,7 +476,7 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         n_window = coarse_window_samples(s)
         noise = None
         if s.ins.alignment == "inertial_frame":
-            J_f, J_w, noise = _inertial_frame_map(s, J_f, J_w, gyro_noise, accel_noise)
+            J_f, J_w, noise = inertial_frame_map(s, J_f, J_w, gyro_noise, accel_noise)
         if sig.ndim == 1:
             P[..., :LAYOUT.n, :LAYOUT.n] = triad_covariance(
                 J_f, J_w, bias_var=sig[BIAS] ** 2, drift_var=sig[DRIFT] ** 2,
@@ -487,6 +516,8 @@ def initial_covariance(s: Scenario, layout: StateLayout, C_body_from_ned: np.nda
         var = bm.centre_velocity_variance(s.attitude.yaw_deg * units.DEG) + bm.lever_arm_velocity_variance(C_nb)
         i = np.arange(3)
         P[..., i, i] += var
+        if layout.centre_axes:
+            centre_prior(P, s, layout, bm)
     if gm_var is not None:
         P = split_instability(P, layout, gm_var)
     var, _, cov = magnetometer_prior(s, layout)           # δD, hard iron: independent of the rest
@@ -557,27 +588,6 @@ def split_instability(P: np.ndarray, layout: StateLayout, gm_var: np.ndarray) ->
     Bu[..., g, np.arange(6)] = 1.0
     U = (r * (1.0 - r) * total)[..., None, :] * Bu                            # B diag(var_u)
     return A @ P @ np.swapaxes(A, -1, -2) + U @ np.swapaxes(Bu, -1, -2)
-
-
-def _inertial_frame_map(s: Scenario, J_f, J_w, gyro_noise, accel_noise):
-    """The inertial-frame alignment's error map from TRIAD's ``J_f``, ``J_w`` at the filter's own
-    attitude(s): plus the difference the two maps have at the scenario's nominal attitude (the
-    drift integrated over the window; the first-order maps of the constants otherwise agree,
-    tests/test_inertial_frame.py), and the window noise's P_ψψ evaluated there (the attitude
-    enters it only through the axis mapping, a second-order effect for a coarse error of < 1°), with
-    the base's motion left in the window on a moving base (:func:`coarse_motion_covariance`)."""
-    lat = s.site.latitude_deg * units.DEG
-    g_ned, w_ned = earth.gravity_ned(lat, s.site.height_m), earth.earth_rate_ned(lat)
-    C0 = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
-                               s.attitude.yaw_deg * units.DEG).T
-    Jf0, Jw0, N_f, N_w = inertial_frame.cached_error_model(C0, coarse_window_samples(s), 1.0 / s.imu.rate_hz,
-                                                           g_ned, w_ned)
-    Tf0, Tw0 = error_jacobians(C0, g_ned, w_ned)
-    noise = inertial_frame.noise_covariance(N_f, N_w, accel_noise ** 2, gyro_noise ** 2)
-    motion = coarse_motion_covariance(s)           # the sway's residual: independent of the sensor errors
-    if motion is not None:
-        noise = noise + motion
-    return J_f + (Jf0 - Tf0), J_w + (Jw0 - Tw0), noise
 
 
 def _motion_profile(s: Scenario, step_dt: float) -> Profile | None:
