@@ -46,7 +46,7 @@ from insalign.analysis.results import READ_BUDGET_BYTES, Analysis, analyse
 from insalign.analysis.summary import observable_directions, summarize
 from insalign.core.errors import BadInputError
 from insalign.core.files import atomic_write, write_together
-from insalign.core.states import GROUPS, LAYOUT
+from insalign.core.states import CENTRE_GROUPS, GROUPS, LAYOUT
 from insalign.io.store import ResultsError, open_results
 from insalign.report import plots
 from insalign.report.coarse_figure import coarse_window_figure
@@ -207,6 +207,13 @@ class Experiment:
     def honest(self):
         """The groups the verdicts judge (all but velocity, :func:`~insalign.analysis.consistency.honest_groups`)."""
         return honest_groups(self.layout)
+
+    @property
+    def error_groups(self):
+        """The groups the report tabulates state by state: the navigation and sensor errors, not a
+        moving base's centre oscillators (shaping states of the base's motion, judged in the
+        ANEES with the rest; their own figures are drawn by ``align plot``)."""
+        return tuple(g for g in self.layout.groups if g not in CENTRE_GROUPS)
 
     # ---------------------------------------------------------------- what the template reads
     @property
