@@ -18,7 +18,7 @@ run: $(STAMP)
 	$(BIN)/align run configs/default.yaml --force
 
 ## test: the whole test suite (what CI runs), test files spread over the cores (pytest-xdist;
-##   ≈ 8 min on 2 cores, ≈ 15 min in one process: make test PYTEST_ARGS=)
+##   ≈ 12 min on 2 cores, ≈ 24 min of CPU in all: make test PYTEST_ARGS= runs it in one process)
 PYTEST_ARGS ?= -n auto --dist loadfile
 test: $(STAMP)
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
