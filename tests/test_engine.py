@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -158,3 +159,29 @@ def test_kernels_cache_in_their_own_folder_and_leave_numba_config_alone():
     assert numba_config.CACHE_DIR == ""
     assert jit.source_hash() in str(jit.cache_dir())
     assert kalman.predict_lanes._cache._cache_path.startswith(str(jit.cache_dir()))
+
+
+def test_the_cache_key_covers_every_module_a_kernel_reads(tmp_path):
+    """numba keys a cache entry on its own file: the folder's hash must cover every kernel module,
+    and every module they import in the low layers (a constant of core/states.py is frozen into the
+    compiled loop) — physics/centre_motion.py's kernels were once left out. A new kernel module
+    joins the key by itself."""
+    import shutil
+
+    from insalign.core import jit
+
+    root = Path(jit.__file__).resolve().parent.parent
+    mods = set(jit.kernel_modules())
+    with_kernels = {p.relative_to(root).with_suffix("").as_posix() for p in root.rglob("*.py")
+                    if "@kernel" in p.read_text(encoding="utf-8")}
+    assert with_kernels and with_kernels <= mods
+    assert {"core/states", "physics/centre_motion", "filter/loop", "filter/kernels", "physics/second_order"} <= mods
+    assert not any(m.startswith(("scenario/", "engine/", "cli/", "report/")) for m in mods)
+    # a copy of the package: editing an imported, kernel-free module changes the key
+    copy = tmp_path / "insalign"
+    shutil.copytree(root, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = jit.kernel_modules(copy)
+    assert before == sorted(mods)
+    (copy / "physics" / "extra_kernel.py").write_text("from insalign.core.jit import kernel\n@kernel\ndef f(x):\n"
+                                                     "    return x\n")
+    assert "physics/extra_kernel" in jit.kernel_modules(copy)

@@ -8,7 +8,7 @@ lane (no fast-math, no FMA contraction: ``fastmath=False``).
 
 Cache: numba keys a cached function on its own source file only, so a kernel calling a changed
 kernel of another module would load stale code. The cache therefore lives in a folder named
-after a hash of all the package's kernel sources and the numba version
+after a hash of the kernel modules' sources, those of the modules they import, and the numba version
 (``$NUMBA_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/insalign/numba-<hash>`` or
 ``~/.cache/...``): only the first run on a machine compiles, and an edited source compiles anew.
 The folder is set for insalign's own kernels only (numba's global setting is left alone). The
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from pathlib import Path
 
 # LLVM -O2: the kernels run as fast as at numba's default -O3 (measured, docs/performance.md)
@@ -32,24 +33,55 @@ from numba.core import config as _numba_config  # noqa: E402
 #: The engine that produced a results file (root attribute ``engine``).
 ENGINE_ID = f"numba-{numba.__version__}"
 
-#: Modules whose kernels are compiled together (their sources key the cache folder).
-KERNEL_MODULES = ("core/jit", "core/rotations", "physics/imu", "physics/sensor_model", "physics/strapdown",
-                  "physics/error_model",
-                  "filter/kalman", "physics/measurements", "filter/phases", "filter/loop", "filter/kernels",
-                  "io/store", "filter/riccati")
+#: The packages whose modules a kernel may read at compile time (their globals are frozen into
+#: the compiled code): the import closure of the kernel modules is followed inside these only.
+KERNEL_LAYERS = ("core", "physics", "filter", "io")
 
 OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy", "boundscheck": False}
 
+_IMPORT = re.compile(r"^\s*(?:from|import)\s+insalign\.([a-z_.]+)", re.M)
+
+
+def kernel_modules(root: Path | None = None) -> list[str]:
+    """The modules whose sources key the cache: every module that defines a kernel (``@kernel``),
+    the loop that binds them, and everything they import inside :data:`KERNEL_LAYERS`, transitively.
+
+    numba keys a cached function on its own file only; a kernel reading a constant of
+    ``core/states.py`` or calling a kernel of another module would otherwise load stale code
+    after that module changed. Paths are ``package/module`` relative to the package root.
+    """
+    root = root or Path(__file__).resolve().parent.parent          # the package root
+    todo = [p.relative_to(root).with_suffix("").as_posix()
+            for layer in KERNEL_LAYERS for p in sorted((root / layer).glob("*.py"))
+            if "@kernel" in p.read_text(encoding="utf-8")]
+    todo += ["core/jit", "filter/loop", "filter/kernels"]
+    seen: set[str] = set()
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        path = root / f"{name}.py"
+        if not path.is_file():
+            if (root / name / "__init__.py").is_file():
+                path, name = root / name / "__init__.py", f"{name}/__init__"
+            else:
+                continue
+        seen.add(name)
+        for dotted in _IMPORT.findall(path.read_text(encoding="utf-8")):
+            mod = dotted.replace(".", "/")
+            if mod.split("/")[0] in KERNEL_LAYERS:
+                todo.append(mod)
+    return sorted(seen)
+
 
 def source_hash() -> str:
-    """Hash of the kernel modules' sources and the numba version (names the cache folder)."""
+    """Hash of the kernel modules' sources (:func:`kernel_modules`) and the numba version (names
+    the cache folder)."""
     h = hashlib.sha1(numba.__version__.encode())
     here = Path(__file__).resolve().parent.parent          # the package root
-    for name in KERNEL_MODULES:
-        try:
-            h.update((here / f"{name}.py").read_bytes())
-        except OSError:
-            h.update(name.encode())
+    for name in kernel_modules(here):
+        h.update(name.encode())
+        h.update((here / f"{name}.py").read_bytes())
     return h.hexdigest()[:16]
 
 
