@@ -27,9 +27,14 @@ def calibrate(
                                               "or a CSV (docs/process.md, docs/calibrate.md)")],
     *,
     scenario_path: Annotated[Path | None, typer.Option("--scenario", help="scenario YAML: its site gives |g| "
-                                                                          "(else standard gravity)")] = None,
+                                                                          "(else standard gravity); with --filter "
+                                                                          "its IMU spec and priors")] = None,
     calibration_out: Annotated[Path | None, typer.Option("--calibration-out", help="calibration file "
                                                          "(default: DATA.calibration.yaml)")] = None,
+    filter_: Annotated[bool, typer.Option("--filter", help="then the EKF through the rotations (a turntable or "
+                                                           "indexed-fixture log; needs --scenario)")] = False,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="with --filter: results file (default: "
+                                                                 "DATA.calibrated.h5)")] = None,
     k2: Annotated[bool, typer.Option("--k2", help="fit the accelerometers' g² coefficients too")] = False,
     min_pose_s: Annotated[float, typer.Option("--min-pose-s", help="shortest static pose kept, s")] = 1.0,
     gyro_unit: Annotated[str | None, typer.Option("--gyro-unit", help="unit of bare CSV gyro columns")] = None,
@@ -44,15 +49,26 @@ def calibrate(
     if not (math.isfinite(min_pose_s) and min_pose_s > 0):
         raise BadInput(f"--min-pose-s {min_pose_s:g}: expected a number of seconds > 0")
     target = calibration_out or data.with_name(data.stem + ".calibration.yaml")
+    if out is not None and not filter_:
+        raise BadInput(f"--out {out}: the results file is the filter stage's: add --filter")
+    if filter_ and scenario_path is None:
+        raise BadInput("--filter: the filter stage takes its IMU spec and priors from a scenario: add --scenario")
+    results = (out or data.with_name(data.stem + ".calibrated.h5")) if filter_ else None
     inputs = [("the IMU log", data)]
-    site = None
+    site = scenario = None
     if scenario_path is not None:
         from insalign.scenario.config import load_scenario, scenario_files
 
-        site = load_scenario(scenario_path).site.model_dump()
+        scenario = load_scenario(scenario_path)
+        site = scenario.site.model_dump()
         files = scenario_files(scenario_path)
         inputs += [("the scenario", files[0])] + [("the scenario's base file", f) for f in files[1:]]
-    check_distinct(inputs, [("--calibration-out", target)])
+    check_distinct(inputs, [("--calibration-out", target)] + ([("--out", results)] if filter_ else []))
+    if filter_:
+        from insalign.engine.calibrate_log import check_priors
+
+        check_priors(scenario, k2)
+        check_target(results, force, "results go to a regular file", replaced_on_success=True)
     if target.suffix.lower() not in (".yaml", ".yml"):
         raise BadInput(f"--calibration-out {target}: expected a .yaml file name")
     if data.is_dir():
@@ -72,23 +88,63 @@ def calibrate(
         log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
     site = site or log.site
     dt, rate, force_ = log_rates(log)
+    if filter_:
+        from insalign.engine.calibrate_log import slew_check
+
+        slew_check(rate, dt, str(data), noisy=bool(scenario.imu.gyro_noise_dph))
     gravity = _gravity(site)
     with slow_notice(f"calibrate: {log.n} samples: static poses, accelerometer and gyro fits …", not quiet):
-        res = calibrate_log(rate, force_, dt, gravity_mps2=gravity, min_pose_s=min_pose_s, k2=k2, where=str(data),
+        res = calibrate_log(rate, force_, dt, gravity_mps2=gravity, min_pose_s=min_pose_s, k2=k2 and not filter_,
+                            where=str(data),
                             latitude_rad=None if site is None else math.radians(site["latitude_deg"]))
     _provenance(res.calibration, log, site, len(res.segmentation.poses))
-    res.calibration.provenance["accel_k2_fitted"] = bool(k2)
+    res.calibration.provenance["accel_k2_fitted"] = bool(k2)     # with --filter: by the EKF (the LSQ fits none)
     from insalign.core.files import atomic_write
     from insalign.physics.calibration import to_yaml
 
-    text = to_yaml(res.calibration)
+    final, stage, comb = res.calibration, None, None
+    if filter_:
+        final, stage, comb = _filter(res, log, scenario, results, k2, quiet)
+    text = to_yaml(final)
     with atomic_write(target) as tmp:
         tmp.write_text(text)
     for note in res.notes:
         typer.echo(f"note: {data}: {note}", err=True)
     if not quiet:
-        _table(res, log, dt, gravity, k2, earth=site is not None)
+        _table(res, log, dt, gravity, k2, earth=site is not None, combined=comb)
+    if stage is not None:
+        typer.echo(f"results: {results}  (the filter stage over {stage.plan.n_steps * stage.plan.step_dt_s:g} s; "
+                   "align summary / align plot read it)")
     typer.echo(f"calibration: {target}  (align process --calibration {target} applies it)")
+
+
+def _filter(res, log, scenario, results: Path, k2: bool, quiet: bool):
+    """The filter stage (docs/calibrate.md): the log compensated with the least-squares terms, the EKF
+    through the rotations, the two combined; writes the results file. Returns the final calibration, the stage and the combination."""
+    from insalign.analysis.calibration_filter import combine
+    from insalign.analysis.static_poses import compensate_log
+    from insalign.core.notice import announce_compiles, slow_notice
+    from insalign.engine.calibrate_log import filter_stage, write_stage
+    from insalign.physics.calibration import to_yaml
+
+    lsq = res.calibration
+    if not (res.earth_rate is not None and res.earth_rate.resolved and res.earth_rate.consistent):
+        # the bias then holds the Earth rate's mean projection (≤ 15 °/h): the filter, which knows the
+        # Earth rate, estimates the whole bias from its prior instead
+        import numpy as np
+
+        lsq.gyro_bias = np.zeros(3)
+        lsq.sigma["gyro_bias"] = np.zeros(3)
+    compensate_log(log, lsq)
+    announce_compiles(not quiet)
+    with slow_notice(f"calibrate: the filter stage: INS and EKF through {len(res.segmentation.poses)} poses …",
+                     not quiet):
+        stage = filter_stage(log, scenario, k2=k2, first_pose_samples=int(res.segmentation.poses[0, 1]))
+    comb = combine(lsq, stage.plan.layout, stage.estimate, stage.covariance)
+    comb.calibration.provenance["stages"] = "least squares (static poses) + EKF through the rotations"
+    write_stage(stage, log, results, {"calibration_lsq_yaml": to_yaml(lsq),
+                                      "calibration_final_yaml": to_yaml(comb.calibration)})
+    return comb.calibration, stage, comb
 
 
 def _gravity(site: dict | None) -> float:
@@ -122,13 +178,13 @@ def _scale(attr: str, per: float | None) -> float:
             "accel_k2": UG_PER_G2, "gyro_bias": units.DEG_PER_HOUR}[attr]
 
 
-def _table(res, log, dt: float, gravity: float, k2: bool, earth: bool) -> None:
+def _table(res, log, dt: float, gravity: float, k2: bool, earth: bool, combined=None) -> None:
     import numpy as np
 
     from insalign.analysis.static_poses import correlations
     from insalign.core import units
 
-    cal, seg = res.calibration, res.segmentation
+    cal, seg = (res.calibration if combined is None else combined.calibration), res.segmentation
     dur = (seg.poses[:, 1] - seg.poses[:, 0]) * dt
     typer.echo(f"{log.path.name}: {log.n} samples at {1 / dt:.6g} Hz; {len(seg.poses)} static poses "
                f"({dur.min():.3g}–{dur.max():.3g} s), {len(seg.poses) - 1} rotations; |g| = {gravity:.6g} m/s²")
@@ -139,7 +195,13 @@ def _table(res, log, dt: float, gravity: float, k2: bool, earth: bool) -> None:
         s = _scale(attr, per)
         for a, v, sg in zip(axes, getattr(cal, attr), cal.sigma[attr], strict=True):
             typer.echo(f"{label:22s} {a:>4s} {v / s:+14.6g} {sg / s:11.3g}  {unit}")
-    pairs = correlations(res.accel, at_least=0.3) + correlations(res.gyro, at_least=0.3)
+    if combined is None:
+        pairs = correlations(res.accel, at_least=0.3) + correlations(res.gyro, at_least=0.3)
+    else:
+        from insalign.analysis.calibration_filter import correlations as final_correlations
+
+        pairs = final_correlations(combined.covariance)
+        typer.echo("estimate: least squares + the EKF's residual; σ: the EKF's (docs/calibrate.md)")
     pairs.sort(key=lambda p: -abs(p[2]))
     typer.echo("largest correlations: " + ("; ".join(f"{a} / {b} {r:+.2f}" for a, b, r in pairs[:4])
                                            or "none above 0.3"))
