@@ -154,3 +154,42 @@ def correlations(P: np.ndarray, at_least: float = 0.3, limit: int = 4) -> list[t
     order = np.argsort(-np.abs(R[i, j]))
     return [(str(names[i[k]]), str(names[j[k]]), float(R[i[k], j[k]])) for k in order[:limit]
             if abs(R[i[k], j[k]]) >= at_least]
+
+
+def run_filter_stage(res, log, scenario, *, k2: bool, engine: str | None = None):
+    """The filter stage after the least-squares one (``res``:
+    :func:`insalign.analysis.static_poses.calibrate_log` of ``log``): the log compensated in place
+    with the least-squares terms, :func:`insalign.engine.calibrate_log.filter_stage`, and
+    :func:`combine`. Returns (:class:`Combined`, the stage).
+
+    The least-squares gyro bias is kept only when it had the Earth rate taken out (its note): else
+    it holds the Earth rate's mean projection over the poses (≤ 15 °/h), and the filter, which
+    knows the Earth rate, estimates the whole bias from its prior instead."""
+    from insalign.analysis.static_poses import compensate_log
+    from insalign.engine.calibrate_log import filter_stage
+
+    lsq = res.calibration
+    er = res.earth_rate
+    if not (er is not None and er.resolved and er.consistent):
+        lsq.gyro_bias = np.zeros(3)
+        lsq.sigma["gyro_bias"] = np.zeros(3)
+    compensate_log(log, lsq)
+    stage = filter_stage(log, scenario, k2=k2, first_pose=tuple(int(i) for i in res.segmentation.poses[0]), engine=engine)
+    comb = combine(lsq, stage.plan.layout, stage.estimate, stage.covariance)
+    comb.calibration.provenance["stages"] = "least squares (static poses) + EKF through the rotations"
+    return comb, stage
+
+
+def results_header(comb: Combined) -> dict:
+    """What the results file of the filter stage adds to its header: both calibrations (the
+    calibration file's YAML) and the final terms' covariance (24, 24) SI in :data:`VECTOR` order
+    with their names."""
+    from insalign.physics.calibration import to_yaml
+
+    lsq = from_vector(comb.lsq)
+    lsq.provenance = dict(comb.calibration.provenance, stages="least squares (static poses)")
+    return {"calibration_lsq_yaml": to_yaml(lsq),
+            "calibration_final_yaml": to_yaml(comb.calibration),
+            "calibration_final_covariance": comb.covariance,
+            "calibration_terms": np.array(term_names(), dtype="S")}
+

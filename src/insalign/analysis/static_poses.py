@@ -189,6 +189,15 @@ def detect_poses(rate: np.ndarray, force: np.ndarray, dt: float, min_pose_s: flo
         static &= v <= thr
     edges = np.flatnonzero(np.diff(np.concatenate([[0], static.astype(np.int8), [0]])))
     runs = edges.reshape(-1, 2)
+    # a real motion spreads over the whole window (≥ w samples above the threshold): a shorter
+    # break is one window's noise beyond the false-alarm quantile, and the pose goes on
+    merged = [list(runs[0])] if len(runs) else []
+    for a, b in runs[1:]:
+        if a - merged[-1][1] < w:
+            merged[-1][1] = b
+        else:
+            merged.append([a, b])
+    runs = np.array(merged, dtype=np.int64).reshape(-1, 2)
     keep = (runs[:, 1] - runs[:, 0] >= 2) & ((runs[:, 1] - runs[:, 0]) * dt >= min_pose_s)
     return Segmentation(runs[keep], w, (thresholds[0], thresholds[1]))
 

@@ -120,30 +120,17 @@ def calibrate(
 
 def _filter(res, log, scenario, results: Path, k2: bool, quiet: bool):
     """The filter stage (docs/calibrate.md): the log compensated with the least-squares terms, the EKF
-    through the rotations, the two combined; writes the results file. Returns the final calibration, the stage and the combination."""
-    from insalign.analysis.calibration_filter import combine
-    from insalign.analysis.static_poses import compensate_log
+    through the rotations, the two combined; writes the results file. Returns the final calibration,
+    the stage and the combination."""
+    from insalign.analysis.calibration_filter import results_header, run_filter_stage
     from insalign.core.notice import announce_compiles, slow_notice
-    from insalign.engine.calibrate_log import filter_stage, write_stage
-    from insalign.physics.calibration import to_yaml
+    from insalign.engine.calibrate_log import write_stage
 
-    lsq = res.calibration
-    if not (res.earth_rate is not None and res.earth_rate.resolved and res.earth_rate.consistent):
-        # the bias then holds the Earth rate's mean projection (≤ 15 °/h): the filter, which knows the
-        # Earth rate, estimates the whole bias from its prior instead
-        import numpy as np
-
-        lsq.gyro_bias = np.zeros(3)
-        lsq.sigma["gyro_bias"] = np.zeros(3)
-    compensate_log(log, lsq)
     announce_compiles(not quiet)
     with slow_notice(f"calibrate: the filter stage: INS and EKF through {len(res.segmentation.poses)} poses …",
                      not quiet):
-        stage = filter_stage(log, scenario, k2=k2, first_pose_samples=int(res.segmentation.poses[0, 1]))
-    comb = combine(lsq, stage.plan.layout, stage.estimate, stage.covariance)
-    comb.calibration.provenance["stages"] = "least squares (static poses) + EKF through the rotations"
-    write_stage(stage, log, results, {"calibration_lsq_yaml": to_yaml(lsq),
-                                      "calibration_final_yaml": to_yaml(comb.calibration)})
+        comb, stage = run_filter_stage(res, log, scenario, k2=k2)
+    write_stage(stage, log, results, results_header(comb))
     return comb.calibration, stage, comb
 
 

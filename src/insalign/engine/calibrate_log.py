@@ -83,9 +83,10 @@ def _rate_check(log: ImuLog, scenario) -> float:
     return 1.0 / want
 
 
-def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose_samples: int) -> Plan:
+def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose: tuple[int, int]) -> Plan:
     """The plan of the filter stage (module docstring). ``log`` holds increments (SI, body axes);
-    ``first_pose_samples``: the first static pose's length, which must hold the coarse window."""
+    ``first_pose``: the first static pose's first and last + 1 sample, which must hold the coarse
+    window from the log's start."""
     check_priors(scenario, k2)
     T = _rate_check(log, scenario)
     base = yaml.safe_load(scenario.to_yaml())
@@ -98,11 +99,12 @@ def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose_samples: int
         static["filter.jacobian"] = "current"
     plan0 = make_plan(scenario_from_dict(base, static, source="align calibrate"))
     check_scenario(plan0)
-    if first_pose_samples < plan0.n_coarse:
+    a, b = first_pose
+    if a > 0.01 * plan0.n_coarse or b < plan0.n_coarse:
         key = "coarse_window_s" if scenario.ins.alignment == "inertial_frame" else "triad_window_s"
-        raise DataError(f"{log.path}: the first static pose lasts {first_pose_samples * T:g} s; the coarse "
-                        f"alignment's window (ins.{key}) needs {plan0.n_coarse * T:g} s at rest: record the first "
-                        "position longer, or shorten the window")
+        raise DataError(f"{log.path}: the first static pose spans {a * T:g}–{b * T:g} s; the coarse alignment's "
+                        f"window (ins.{key}) needs the log's first {plan0.n_coarse * T:g} s at rest: record the "
+                        "first position longer from the start, or shorten the window")
     n_steps = (log.n - plan0.n_coarse) // plan0.n_sub
     if n_steps < 1:
         raise DataError(f"{log.path}: {log.n * T:g} s of data: the coarse window and one filter step need more")
@@ -122,14 +124,14 @@ def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose_samples: int
         raise ConfigError(f"align calibrate's filter stage: {err}") from None
 
 
-def filter_stage(log: ImuLog, scenario, *, k2: bool, first_pose_samples: int,
+def filter_stage(log: ImuLog, scenario, *, k2: bool, first_pose: tuple[int, int],
                  engine: str | None = None) -> FilterStage:
     """Run the EKF over ``log`` (compensated already; rates or increments): :func:`calibration_plan`,
     :class:`RecordedImu` without its truth, :func:`run_batch`. Refuses a run whose filter failed
     (:class:`~insalign.engine.health.NoUsableRuns`)."""
     T = 1.0 / scenario.imu.rate_hz
     to_increments(log, T)
-    plan = calibration_plan(log, scenario, k2=k2, first_pose_samples=first_pose_samples)
+    plan = calibration_plan(log, scenario, k2=k2, first_pose=first_pose)
     truth, log.truth = log.truth, None          # the filter sees no truth; the file records estimates
     try:
         imu = RecordedImu(log, plan.imu_dt_s, plan.n_coarse)
