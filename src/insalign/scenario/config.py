@@ -724,8 +724,10 @@ class Position(Attitude):
     """An attitude held for ``dwell_s`` seconds (a whole number of navigation steps). Pitch ±90°
     is allowed here (an axis straight up or down, as a calibration sequence needs): the DCM of
     3-2-1 angles is regular there, only roll and yaw are no longer apart (the first position,
-    which is also the scenario's attitude, keeps |pitch| < 90°)."""
+    which is also the scenario's attitude, keeps |pitch| < 90°). Roll, like yaw, may go round to
+    ±360°: a sequence of turns about x (0, 90, 180, 270, 360) keeps every step ≤ 180°."""
 
+    roll_deg: float = Field(2.0, ge=-360.0, le=360.0)
     pitch_deg: float = Field(-3.0, ge=-90.0, le=90.0)
     dwell_s: float = Field(..., gt=0, le=30 * 86400.0, description="time held at this attitude, s")
 
