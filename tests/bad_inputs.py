@@ -238,6 +238,42 @@ def _log_good(path):
     _csv(path, *_static_log())
 
 
+def _log_fast_slew(path):
+    """A static log with one 1-s turn at 300 °/s about y (3° a sample at 100 Hz)."""
+    t, w, f = _static_log()
+    w[500:600, 1] += np.radians(300.0)
+    _csv(path, t, w, f)
+
+
+def _log_clipped_slew(path):
+    """A static log with a turn about x whose rate is held at the gyro's range, 50 °/s, for 1 s."""
+    t, w, f = _static_log()
+    w[400:450, 0] += np.radians(np.linspace(0.0, 49.0, 50))
+    w[450:550, 0] = np.radians(50.0)
+    _csv(path, t, w, f)
+
+
+def _calibration_file(path, edit):
+    """A good log and, beside it, ``cal.yaml``: a calibration file of align calibrate, edited by ``edit``."""
+    from insalign.physics.calibration import Calibration, to_yaml
+
+    _log_good(path)
+    doc = yaml.safe_load(to_yaml(Calibration(sigma={k: np.zeros(6 if k == "gyro_misalignment" else 3) for k in (
+        "accel_scale", "accel_misalignment", "accel_bias", "accel_k2", "gyro_scale", "gyro_misalignment",
+        "gyro_bias")})))
+    edit(doc)
+    path.with_name("cal.yaml").write_text(yaml.safe_dump(doc))
+
+
+def _cal_full_accel_matrix(path):
+    """Another IMU layout: six accelerometer misalignments (a full M_a, not the accelerometer triad's frame)."""
+    _calibration_file(path, lambda d: d.update(accel_misalignment_arcsec=[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]))
+
+
+def _cal_missing_term(path):
+    _calibration_file(path, lambda d: d.pop("gyro_bias_dph"))
+
+
 def _export_elsewhere(path):
     """An `align imu` export of GOOD recorded at latitude 10° (the scenario says −23.2°)."""
     from insalign.io.imu_export import simulate_recording, write_recording
@@ -409,6 +445,13 @@ TURNS = [{"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 2.0},
 
 
 RUN = ["run", "{cfg}", "-o", "{out}", "--force"]
+#: a scenario with the priors the filter stage of align calibrate needs
+CAL_PRIORS = scenario(imu__accel_scale_factor_sigma_ppm=300.0,
+                        imu__gyro_scale_factor_sigma_ppm=300.0,
+                        imu__accel_misalignment_sigma_arcsec=60.0,
+                        imu__gyro_misalignment_sigma_arcsec=60.0,
+                        filter__estimate_scale_factors=True,
+                        filter__estimate_misalignment=True)
 PROCESS = ["process", "{log}", "--scenario", "{cfg}", "--out", "{out}", "--force"]
 
 # argv placeholders: {cfg} scenario file, {out} an existing results file, {res} the bad results file,
@@ -1138,6 +1181,34 @@ CASES = [Case(*c) for c in [
      scenario(motion__lever_arm_m=[0.0, 0.0, 2.0]), None,
      ["design", "--scenario", "{cfg}", "--target", "heading_deg=0.1"],
      "motion.lever_arm_m: align design evaluates procedures on a still base and would drop the base motion"),
+    # --- the filter stage of align calibrate (issue 35) ---
+    ("calibrate-filter-no-priors", "`align calibrate --filter` with a scenario that gives no σ of the calibration "
+     "terms (P(0) of the filter stage)", scenario(), _log_good,
+     ["calibrate", "{log}", "--scenario", "{cfg}", "--filter", "--calibration-out", "{dir}/cal.yaml"],
+     "imu.accel_misalignment_sigma_arcsec: the filter stage of align calibrate takes its prior"),
+    ("calibrate-slew-too-fast", "`align calibrate --filter` of a log turning 300 °/s at 100 Hz (3° a sample)",
+     CAL_PRIORS, _log_fast_slew,
+     ["calibrate", "{log}", "--scenario", "{cfg}", "--filter", "--calibration-out", "{dir}/cal.yaml"],
+     "rotations too fast for the sample rate"),
+    ("calibrate-slew-saturated", "`align calibrate --filter` of a log whose gyro is clipped at its range in a slew",
+     CAL_PRIORS, _log_clipped_slew,
+     ["calibrate", "{log}", "--scenario", "{cfg}", "--filter", "--calibration-out", "{dir}/cal.yaml"],
+     "gyro x saturated: 100 consecutive samples at +50 °/s"),
+    ("calibrate-out-is-calibration-out", "`align calibrate --filter` whose results file is its calibration file",
+     CAL_PRIORS, _log_good, ["calibrate", "{log}", "--scenario", "{cfg}", "--filter", "-o", "{dir}/c.yaml",
+                             "--calibration-out", "{dir}/c.yaml"],
+     "--out is also --calibration-out (the same file)"),
+    ("calibrate-out-without-filter", "`align calibrate --out` without the filter stage (the results file is its)",
+     None, _log_good, ["calibrate", "{log}", "-o", "{dir}/r.h5"], "add --filter"),
+    ("calibration-other-layout", "`align process --calibration` of a file for another IMU layout (six "
+     "accelerometer misalignments: a full M_a)", scenario(), _cal_full_accel_matrix, PROCESS + [
+         "--calibration", "{dir}/../cal.yaml"], "accel_misalignment_arcsec: 6 values, expected a list of 3 numbers"),
+    ("calibration-missing-term", "`align process --calibration` of a file without the gyro bias", scenario(),
+     _cal_missing_term, PROCESS + ["--calibration", "{dir}/../cal.yaml"], "gyro_bias_dph: missing"),
+    ("calibration-is-its-output", "`align process` whose results file is its calibration file", scenario(),
+     _cal_missing_term, ["process", "{log}", "--scenario", "{cfg}", "--out", "{dir}/../cal.yaml", "--force",
+                         "--calibration", "{dir}/../cal.yaml"],
+     "the results file is also the calibration file (the same file)"),
     # --- end of calibrate rows ---
     # --- axis misalignment and k₂ (issue 35) ---
     ("misalignment-gyro-length", "five gyro misalignments (the gyro triad has six: xy xz yx yz zx zy)",

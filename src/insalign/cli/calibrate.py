@@ -91,7 +91,9 @@ def calibrate(
     if filter_:
         from insalign.engine.calibrate_log import slew_check
 
-        slew_check(rate, dt, str(data), noisy=bool(scenario.imu.gyro_noise_dph))
+        from insalign.scenario.plan import make_plan
+
+        slew_check(rate, dt, str(data), noisy=bool(max(make_plan(scenario).gyro_noise_rps) > 0))
     gravity = _gravity(site)
     with slow_notice(f"calibrate: {log.n} samples: static poses, accelerometer and gyro fits …", not quiet):
         res = calibrate_log(rate, force_, dt, gravity_mps2=gravity, min_pose_s=min_pose_s, k2=k2 and not filter_,

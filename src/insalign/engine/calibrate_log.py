@@ -67,7 +67,8 @@ def check_priors(scenario, k2: bool) -> None:
         given = getattr(p0, p0_key, None)
         if given is not None and np.min(given) > 0:
             continue
-        if np.min(getattr(imu, imu_key, 0.0)) > 0:
+        sigma = getattr(imu, imu_key, None)
+        if sigma is not None and np.min(sigma) > 0:
             continue
         raise BadInputError(f"imu.{imu_key}: the filter stage of align calibrate takes its prior (P(0)) of the "
                             f"{what} from the scenario: set imu.{imu_key} (or filter.p0.{p0_key}) > 0")
