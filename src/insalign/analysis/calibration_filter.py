@@ -114,6 +114,8 @@ class Combined:
     residual: np.ndarray
     residual_covariance: np.ndarray
     covariance: np.ndarray
+    #: (24, 24) the filter's P(0) of the terms (σ₀: what a term with σ/σ₀ > 0.5 is not calibrated against)
+    prior_covariance: np.ndarray | None = None
 
 
 def combine(lsq: Calibration, layout, estimate: np.ndarray, covariance: np.ndarray) -> Combined:
@@ -156,11 +158,51 @@ def correlations(P: np.ndarray, at_least: float = 0.3, limit: int = 4) -> list[t
             if abs(R[i[k], j[k]]) >= at_least]
 
 
-def run_filter_stage(res, log, scenario, *, k2: bool, engine: str | None = None):
-    """The filter stage after the least-squares one (``res``:
-    :func:`insalign.analysis.static_poses.calibrate_log` of ``log``): the log compensated in place
-    with the least-squares terms, :func:`insalign.engine.calibrate_log.filter_stage`, and
-    :func:`combine`. Returns (:class:`Combined`, the stage).
+@dataclass
+class LeastSquares:
+    """The least-squares stage as the filter stage takes it: the fit (None when skipped), the
+    segmentation, the calibration the log is compensated with (zeros when skipped), whether its
+    gyro bias had the Earth rate taken out, and a note when it was skipped."""
+
+    fit: object
+    segmentation: object
+    calibration: Calibration
+    earth_removed: bool
+    note: str | None = None
+
+
+def least_squares_stage(rate, force, dt: float, *, gravity_mps2: float, min_pose_s: float,
+                        latitude_rad: float | None, where: str) -> LeastSquares:
+    """:func:`insalign.analysis.static_poses.calibrate_log` (no k₂: the filter estimates it) ahead of the
+    filter stage. When the poses do not separate its terms — a turntable sequence of axis-aligned
+    positions only: |f| = g sees an accelerometer misalignment only to second order — the stage is
+    skipped with a note and the filter starts from the scenario's priors (the log is then expected to
+    be within them); fewer than two poses is refused as before."""
+    from insalign.analysis.static_poses import calibrate_log, detect_poses
+    from insalign.core.errors import BadInputError
+
+    try:
+        res = calibrate_log(rate, force, dt, gravity_mps2=gravity_mps2, min_pose_s=min_pose_s, k2=False,
+                            latitude_rad=latitude_rad, where=where)
+    except BadInputError as err:
+        msg = str(err)
+        if "not observable" not in msg and "needs at least" not in msg:
+            raise
+        seg = detect_poses(rate, force, dt, min_pose_s)
+        cal = Calibration(sigma={a: np.zeros(n) for a, n in VECTOR})
+        why = msg.split(": ", 1)[1] if msg.startswith(where) else msg
+        return LeastSquares(None, seg, cal, False, f"least-squares stage skipped ({why[:160]}…); the filter "
+                                                   "starts from the scenario's priors")
+    er = res.earth_rate
+    return LeastSquares(res, res.segmentation, res.calibration,
+                        bool(er is not None and er.resolved and er.consistent))
+
+
+def run_filter_stage(ls: LeastSquares, log, scenario, *, k2: bool, engine: str | None = None):
+    """The filter stage after the least-squares one (:func:`least_squares_stage` of ``log``): the log
+    compensated in place with the least-squares terms,
+    :func:`insalign.engine.calibrate_log.filter_stage`, and :func:`combine`. Returns
+    (:class:`Combined`, the stage).
 
     The least-squares gyro bias is kept only when it had the Earth rate taken out (its note): else
     it holds the Earth rate's mean projection over the poses (≤ 15 °/h), and the filter, which
@@ -168,15 +210,19 @@ def run_filter_stage(res, log, scenario, *, k2: bool, engine: str | None = None)
     from insalign.analysis.static_poses import compensate_log
     from insalign.engine.calibrate_log import filter_stage
 
-    lsq = res.calibration
-    er = res.earth_rate
-    if not (er is not None and er.resolved and er.consistent):
+    lsq = ls.calibration
+    if not ls.earth_removed:
         lsq.gyro_bias = np.zeros(3)
         lsq.sigma["gyro_bias"] = np.zeros(3)
     compensate_log(log, lsq)
-    stage = filter_stage(log, scenario, k2=k2, first_pose=tuple(int(i) for i in res.segmentation.poses[0]), engine=engine)
+    stage = filter_stage(log, scenario, k2=k2, first_pose=tuple(int(i) for i in ls.segmentation.poses[0]),
+                         engine=engine)
     comb = combine(lsq, stage.plan.layout, stage.estimate, stage.covariance)
-    comb.calibration.provenance["stages"] = "least squares (static poses) + EKF through the rotations"
+    comb.calibration.provenance["stages"] = ("least squares (static poses) + EKF through the rotations"
+                                             if ls.fit is not None else "EKF through the rotations (least squares "
+                                             "skipped: the poses do not separate its terms)")
+    comb.prior_covariance = filter_vector(stage.plan.layout, np.zeros(len(stage.estimate)),
+                                     stage.plan.P0[np.ix_(*[list(stage.plan.layout.calibration_states)] * 2)])[1]
     return comb, stage
 
 

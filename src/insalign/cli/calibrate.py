@@ -95,32 +95,42 @@ def calibrate(
 
         slew_check(rate, dt, str(data), noisy=bool(max(make_plan(scenario).gyro_noise_rps) > 0))
     gravity = _gravity(site)
+    latitude = None if site is None else math.radians(site["latitude_deg"])
     with slow_notice(f"calibrate: {log.n} samples: static poses, accelerometer and gyro fits …", not quiet):
-        res = calibrate_log(rate, force_, dt, gravity_mps2=gravity, min_pose_s=min_pose_s, k2=k2 and not filter_,
-                            where=str(data),
-                            latitude_rad=None if site is None else math.radians(site["latitude_deg"]))
-    _provenance(res.calibration, log, site, len(res.segmentation.poses))
-    res.calibration.provenance["accel_k2_fitted"] = bool(k2)     # with --filter: by the EKF (the LSQ fits none)
+        if filter_:
+            from insalign.analysis.calibration_filter import least_squares_stage
+
+            ls = least_squares_stage(rate, force_, dt, gravity_mps2=gravity, min_pose_s=min_pose_s,
+                                     latitude_rad=latitude, where=str(data))
+            res, seg, lsq = ls.fit, ls.segmentation, ls.calibration
+        else:
+            res = calibrate_log(rate, force_, dt, gravity_mps2=gravity, min_pose_s=min_pose_s, k2=k2,
+                                where=str(data), latitude_rad=latitude)
+            seg, lsq = res.segmentation, res.calibration
+    _provenance(lsq, log, site, len(seg.poses))
+    lsq.provenance["accel_k2_fitted"] = bool(k2)     # with --filter: by the EKF (the LSQ fits none)
     from insalign.core.files import atomic_write
     from insalign.physics.calibration import to_yaml
 
-    final, stage, comb = res.calibration, None, None
+    final, stage, comb = lsq, None, None
+    notes = [] if res is None else list(res.notes)
     if filter_:
-        final, stage, comb = _filter(res, log, scenario, results, k2, quiet)
+        notes += [ls.note] if ls.note else []
+        final, stage, comb = _filter(ls, log, scenario, results, k2, quiet)
     text = to_yaml(final)
     with atomic_write(target) as tmp:
         tmp.write_text(text)
-    for note in res.notes:
+    for note in notes:
         typer.echo(f"note: {data}: {note}", err=True)
     if not quiet:
-        _table(res, log, dt, gravity, k2, earth=site is not None, combined=comb)
+        _table(res, seg, final, log, dt, gravity, k2, earth=site is not None, combined=comb)
     if stage is not None:
         typer.echo(f"results: {results}  (the filter stage over {stage.plan.n_steps * stage.plan.step_dt_s:g} s; "
                    "align summary / align plot read it)")
     typer.echo(f"calibration: {target}  (align process --calibration {target} applies it)")
 
 
-def _filter(res, log, scenario, results: Path, k2: bool, quiet: bool):
+def _filter(ls, log, scenario, results: Path, k2: bool, quiet: bool):
     """The filter stage (docs/calibrate.md): the log compensated with the least-squares terms, the EKF
     through the rotations, the two combined; writes the results file. Returns the final calibration,
     the stage and the combination."""
@@ -129,9 +139,9 @@ def _filter(res, log, scenario, results: Path, k2: bool, quiet: bool):
     from insalign.engine.calibrate_log import write_stage
 
     announce_compiles(not quiet)
-    with slow_notice(f"calibrate: the filter stage: INS and EKF through {len(res.segmentation.poses)} poses …",
+    with slow_notice(f"calibrate: the filter stage: INS and EKF through {len(ls.segmentation.poses)} poses …",
                      not quiet):
-        comb, stage = run_filter_stage(res, log, scenario, k2=k2)
+        comb, stage = run_filter_stage(ls, log, scenario, k2=k2)
     write_stage(stage, log, results, results_header(comb))
     return comb.calibration, stage, comb
 
@@ -167,39 +177,55 @@ def _scale(attr: str, per: float | None) -> float:
             "accel_k2": UG_PER_G2, "gyro_bias": units.DEG_PER_HOUR}[attr]
 
 
-def _table(res, log, dt: float, gravity: float, k2: bool, earth: bool, combined=None) -> None:
+def _table(res, seg, cal, log, dt: float, gravity: float, k2: bool, earth: bool, combined=None) -> None:
+    """The terms (estimate, σ, unit), the correlations that matter, the least-squares checks; with
+    the filter stage the combined terms, and "not calibrated by this sequence" where σ/σ₀ > 0.5."""
     import numpy as np
 
     from insalign.analysis.static_poses import correlations
     from insalign.core import units
 
-    cal, seg = (res.calibration if combined is None else combined.calibration), res.segmentation
     dur = (seg.poses[:, 1] - seg.poses[:, 0]) * dt
     typer.echo(f"{log.path.name}: {log.n} samples at {1 / dt:.6g} Hz; {len(seg.poses)} static poses "
                f"({dur.min():.3g}–{dur.max():.3g} s), {len(seg.poses) - 1} rotations; |g| = {gravity:.6g} m/s²")
     typer.echo(f"{'term':22s} {'axis':>4s} {'estimate':>14s} {'σ':>11s}  unit")
+    ratio = None
+    if combined is not None and combined.prior_covariance is not None:
+        from insalign.analysis.calibration_filter import SLICES
+
+        s0 = np.sqrt(np.diag(combined.prior_covariance))
+        s1 = np.sqrt(np.diag(combined.residual_covariance))
+        ratio = {a: np.where(s0[sl] > 0, s1[sl] / np.where(s0[sl] > 0, s0[sl], 1.0), 0.0) for a, sl in SLICES.items()}
     for attr, label, per, unit, axes in ROWS:
         if attr == "accel_k2" and not k2:
             continue
         s = _scale(attr, per)
-        for a, v, sg in zip(axes, getattr(cal, attr), cal.sigma[attr], strict=True):
-            typer.echo(f"{label:22s} {a:>4s} {v / s:+14.6g} {sg / s:11.3g}  {unit}")
+        for i, (a, v, sg) in enumerate(zip(axes, getattr(cal, attr), cal.sigma[attr], strict=True)):
+            flag = ""
+            if ratio is not None and attr in ratio and ratio[attr][i] > 0.5 and not attr.endswith("bias"):
+                flag = f"  not calibrated by this sequence (σ/σ₀ {ratio[attr][i]:.2f})"
+            typer.echo(f"{label:22s} {a:>4s} {v / s:+14.6g} {sg / s:11.3g}  {unit}{flag}")
     if combined is None:
         pairs = correlations(res.accel, at_least=0.3) + correlations(res.gyro, at_least=0.3)
     else:
         from insalign.analysis.calibration_filter import correlations as final_correlations
 
         pairs = final_correlations(combined.covariance)
-        typer.echo("estimate: least squares + the EKF's residual; σ: the EKF's (docs/calibrate.md)")
+        typer.echo(f"estimate: {'least squares + ' if res is not None else ''}the EKF's residual; σ: the EKF's "
+                   "(docs/calibrate.md)")
     pairs.sort(key=lambda p: -abs(p[2]))
     typer.echo("largest correlations: " + ("; ".join(f"{a} / {b} {r:+.2f}" for a, b, r in pairs[:4])
                                            or "none above 0.3"))
-    worst = float(np.max(np.abs(res.gravity_error_mps2) / res.gravity_sigma_mps2))
-    typer.echo(f"check: every pose's |f| − g within {worst:.2f} σ of its mean (largest "
-               f"{np.max(np.abs(res.gravity_error_mps2)) / units.MILLI_G:.3g} mg); rotations: gyro-integrated gravity "
-               f"direction within {np.degrees(res.rotation_error_rad.max()):.3g}° of the accelerometers'; "
-               f"residual scale s² {res.accel.s2:.3g} (accel), {res.gyro.s2:.3g} (gyro)")
+    if res is not None:
+        worst = float(np.max(np.abs(res.gravity_error_mps2) / res.gravity_sigma_mps2))
+        typer.echo(f"check{' (least squares)' if combined is not None else ''}: every pose's |f| − g within "
+                   f"{worst:.2f} σ of its mean (largest {np.max(np.abs(res.gravity_error_mps2)) / units.MILLI_G:.3g} "
+                   "mg); rotations: gyro-integrated gravity direction within "
+                   f"{np.degrees(res.rotation_error_rad.max()):.3g}° of the accelerometers'; residual scale s² "
+                   f"{res.accel.s2:.3g} (accel), {res.gyro.s2:.3g} (gyro)")
     rate_text = "Earth rate: see the note" if earth else "no site given: Earth rate not removed"
+    if combined is not None:
+        rate_text = "the EKF's INS holds the Earth rate"
     typer.echo("model: f̃ = (I + M_a) f + b_a + k₂ f², ω̃ = (I + M_g) ω + b_g; body frame = the accelerometer triad's; "
                f"{rate_text} (docs/calibrate.md)")
 
