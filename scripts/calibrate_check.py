@@ -74,7 +74,8 @@ def check(errors: np.ndarray, covs: np.ndarray, alpha: float = 0.01) -> bool:
         nees = float(e[used] @ np.linalg.solve(P[np.ix_(used, used)], e[used]))
         inside = lo <= nees <= hi
         ok &= inside
-        print(f"seed {k + 1}: NEES of the {n} terms {nees:7.2f}  band [{lo:.2f}, {hi:.2f}]  {'ok' if inside else 'OUT'}")
+        verdict = "ok" if inside else "OUT"
+        print(f"seed {k + 1}: NEES of the {n} terms {nees:7.2f}  band [{lo:.2f}, {hi:.2f}]  {verdict}")
     z = errors[:, used] / sig[:, used]
     a = alpha / n
     blo, bhi = np.sqrt(chi2.ppf([a / 2, 1 - a / 2], N) / N)

@@ -31,7 +31,8 @@ def scenario(seed: int, **imu) -> dict:
     return {"name": "twelve-ci", "monte_carlo": {"runs": 1, "n_jobs": 1, "seed": seed},
             "site": {"latitude_deg": -23.2, "longitude_deg": -45.86, "height_m": 600.0},
             # the default noise (0.01 °/h, 0.05 mg per sample) and Q_d σ (matched to it)
-            "imu": {"accel_bias_mg": 0.0, "gyro_drift_dph": 0.0, "accel_bias_sigma_mg": 1.0, "gyro_drift_sigma_dph": 0.01,
+            "imu": {"accel_bias_mg": 0.0, "gyro_drift_dph": 0.0, "accel_bias_sigma_mg": 1.0,
+                    "gyro_drift_sigma_dph": 0.01,
                     "accel_scale_factor_sigma_ppm": 300.0, "gyro_scale_factor_sigma_ppm": 300.0,
                     "gyro_misalignment_sigma_arcsec": 60.0, "accel_misalignment_sigma_arcsec": 60.0,
                     "accel_k2_sigma_ug_per_g2": 30.0, **imu},

@@ -90,7 +90,6 @@ def calibrate(
     dt, rate, force_ = log_rates(log)
     if filter_:
         from insalign.engine.calibrate_log import slew_check
-
         from insalign.scenario.plan import make_plan
 
         slew_check(rate, dt, str(data), noisy=bool(max(make_plan(scenario).gyro_noise_rps) > 0))
