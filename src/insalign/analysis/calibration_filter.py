@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from insalign.analysis.static_poses import calibrate_log, compensate_log, detect_poses
+from insalign.core.errors import BadInputError
 from insalign.core.states import (
     ACCEL_BIAS,
     ACCEL_K2,
@@ -29,7 +31,9 @@ from insalign.core.states import (
     GYRO_MISALIGNMENT,
     GYRO_SCALE,
 )
-from insalign.physics.calibration import Calibration, accel_matrix, gyro_matrix
+from insalign.physics.calibration import ACCEL_MISALIGNMENT as ACCEL_PAIRS
+from insalign.physics.calibration import GYRO_MISALIGNMENT as GYRO_PAIRS
+from insalign.physics.calibration import Calibration, accel_matrix, gyro_matrix, to_yaml
 
 #: the file's terms in one vector: (Calibration attribute, length), in order (24 in all)
 VECTOR = (("accel_scale", 3), ("accel_misalignment", 3), ("accel_bias", 3), ("accel_k2", 3),
@@ -138,10 +142,7 @@ def combine(lsq: Calibration, layout, estimate: np.ndarray, covariance: np.ndarr
 
 def term_names() -> list[str]:
     """The (24,) names ``"accel scale factor x"`` … ``"gyro bias z"`` of :data:`VECTOR`."""
-    from insalign.physics.calibration import ACCEL_MISALIGNMENT as AM
-    from insalign.physics.calibration import GYRO_MISALIGNMENT as GM
-
-    axes = {"accel_misalignment": [n for n, _ in AM], "gyro_misalignment": [n for n, _ in GM]}
+    axes = {"accel_misalignment": [n for n, _ in ACCEL_PAIRS], "gyro_misalignment": [n for n, _ in GYRO_PAIRS]}
     return [f"{a.replace('_', ' ').replace('scale', 'scale factor')} {x}" for a, n in VECTOR
             for x in axes.get(a, "xyz")]
 
@@ -178,9 +179,6 @@ def least_squares_stage(rate, force, dt: float, *, gravity_mps2: float, min_pose
     positions only: |f| = g sees an accelerometer misalignment only to second order — the stage is
     skipped with a note and the filter starts from the scenario's priors (the log is then expected to
     be within them); fewer than two poses is refused as before."""
-    from insalign.analysis.static_poses import calibrate_log, detect_poses
-    from insalign.core.errors import BadInputError
-
     try:
         res = calibrate_log(rate, force, dt, gravity_mps2=gravity_mps2, min_pose_s=min_pose_s, k2=False,
                             latitude_rad=latitude_rad, where=where)
@@ -207,8 +205,7 @@ def run_filter_stage(ls: LeastSquares, log, scenario, *, k2: bool, engine: str |
     The least-squares gyro bias is kept only when it had the Earth rate taken out (its note): else
     it holds the Earth rate's mean projection over the poses (≤ 15 °/h), and the filter, which
     knows the Earth rate, estimates the whole bias from its prior instead."""
-    from insalign.analysis.static_poses import compensate_log
-    from insalign.engine.calibrate_log import filter_stage
+    from insalign.engine.calibrate_log import filter_stage  # start-up: the engine (numba) for this stage only
 
     lsq = ls.calibration
     if not ls.earth_removed:
@@ -230,8 +227,6 @@ def results_header(comb: Combined) -> dict:
     """What the results file of the filter stage adds to its header: both calibrations (the
     calibration file's YAML) and the final terms' covariance (24, 24) SI in :data:`VECTOR` order
     with their names."""
-    from insalign.physics.calibration import to_yaml
-
     lsq = from_vector(comb.lsq)
     lsq.provenance = dict(comb.calibration.provenance, stages="least squares (static poses)")
     return {"calibration_lsq_yaml": to_yaml(lsq),

@@ -176,7 +176,7 @@ def _scale(attr: str, per: float | None) -> float:
             "accel_k2": UG_PER_G2, "gyro_bias": units.DEG_PER_HOUR}[attr]
 
 
-def _table(res, seg, cal, log, dt: float, gravity: float, k2: bool, earth: bool, combined=None) -> None:
+def _table(res, seg, cal, log, dt: float, gravity: float, k2: bool, *, earth: bool, combined=None) -> None:
     """The terms (estimate, σ, unit), the correlations that matter, the least-squares checks; with
     the filter stage the combined terms, and "not calibrated by this sequence" where σ/σ₀ > 0.5."""
     import numpy as np
