@@ -178,13 +178,13 @@ def least_squares_stage(rate, force, dt: float, *, gravity_mps2: float, min_pose
     filter stage. When the poses do not separate its terms — a turntable sequence of axis-aligned
     positions only: |f| = g sees an accelerometer misalignment only to second order — the stage is
     skipped with a note and the filter starts from the scenario's priors (the log is then expected to
-    be within them); fewer than two poses is refused as before."""
+    be within them); too few poses (fewer than its 9 unknowns + 1) is refused as without the filter."""
     try:
         res = calibrate_log(rate, force, dt, gravity_mps2=gravity_mps2, min_pose_s=min_pose_s, k2=False,
                             latitude_rad=latitude_rad, where=where)
     except BadInputError as err:
         msg = str(err)
-        if "not observable" not in msg and "needs at least" not in msg:
+        if "not observable" not in msg:          # too few poses: refused as without the filter
             raise
         seg = detect_poses(rate, force, dt, min_pose_s)
         cal = Calibration(sigma={a: np.zeros(n) for a, n in VECTOR})
