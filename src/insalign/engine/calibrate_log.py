@@ -98,6 +98,8 @@ def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose: tuple[int, 
               "filter.estimate_k2": bool(k2)}
     if scenario.filter.jacobian == "first_estimate":
         static["filter.jacobian"] = "current"
+    if not k2:                  # the imu block's k₂ simulates a truth; the log brings its own, the filter has none
+        static.update({"imu.accel_k2_ug_per_g2": [0.0, 0.0, 0.0], "imu.accel_k2_sigma_ug_per_g2": None})
     plan0 = make_plan(scenario_from_dict(base, static, source="align calibrate"))
     check_scenario(plan0)
     a, b = first_pose
