@@ -80,7 +80,7 @@ def _rate_check(log: ImuLog, scenario) -> float:
     want = scenario.imu.rate_hz
     if abs(1.0 / dt / want - 1.0) > RATE_TOLERANCE:
         raise DataError(f"{where}: sampled at {1 / dt:.6g} Hz, the scenario's imu.rate_hz is {want:g} Hz: set "
-                        f"imu.rate_hz: {1 / dt:.6g} and ins.output_rate_hz: {0.25 / dt:.6g} (--set)")
+                        f"imu.rate_hz: {1 / dt:.6g} and ins.output_rate_hz: {0.25 / dt:.6g} in the scenario")
     return 1.0 / want
 
 
@@ -102,6 +102,11 @@ def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose: tuple[int, 
         static.update({"imu.accel_k2_ug_per_g2": [0.0, 0.0, 0.0], "imu.accel_k2_sigma_ug_per_g2": None})
     plan0 = make_plan(scenario_from_dict(base, static, source="align calibrate"))
     check_scenario(plan0)
+    for key, tol in (("latitude_deg", 1e-6), ("longitude_deg", 1e-6), ("height_m", 1e-3)):
+        mine, theirs = getattr(scenario.site, key), (log.site or {}).get(key)
+        if theirs is not None and abs(mine - theirs) > tol:   # the Earth rate and g of another site
+            raise DataError(f"{log.path}: site.{key}: the log was recorded at {theirs:g}, the scenario says "
+                            f"{mine:g}: set site.{key}: {theirs:g} in the scenario")
     a, b = first_pose
     if a > 0.01 * plan0.n_coarse or b < plan0.n_coarse:
         key = "coarse_window_s" if scenario.ins.alignment == "inertial_frame" else "triad_window_s"
