@@ -89,9 +89,10 @@ def calibrate(
     site = site or log.site
     dt, rate, force_ = log_rates(log)
     if filter_:
-        from insalign.engine.calibrate_log import slew_check
+        from insalign.engine.calibrate_log import check_log_against, slew_check
         from insalign.scenario.plan import make_plan
 
+        check_log_against(log, scenario)
         slew_check(rate, dt, str(data), noisy=bool(max(make_plan(scenario).gyro_noise_rps) > 0))
     gravity = _gravity(site)
     latitude = None if site is None else math.radians(site["latitude_deg"])

@@ -74,7 +74,14 @@ def check_priors(scenario, k2: bool) -> None:
                             f"{what} from the scenario: set imu.{imu_key} (or filter.p0.{p0_key}) > 0")
 
 
-def _rate_check(log: ImuLog, scenario) -> float:
+def check_log_against(log: ImuLog, scenario) -> float:
+    """Refuse (one line) a log recorded at another rate or site (an HDF5 log's ``/site``) than the
+    scenario's; returns the sample period, s."""
+    for key, tol in (("latitude_deg", 1e-6), ("longitude_deg", 1e-6), ("height_m", 1e-3)):
+        mine, theirs = getattr(scenario.site, key), (log.site or {}).get(key)
+        if theirs is not None and abs(mine - theirs) > tol:   # the Earth rate and g of another site
+            raise DataError(f"{log.path}: site.{key}: the log was recorded at {theirs:g}, the scenario says "
+                            f"{mine:g}: set site.{key}: {theirs:g} in the scenario")
     where = str(log.path)
     dt = float(np.median(np.diff(log.time_s)))
     want = scenario.imu.rate_hz
@@ -89,7 +96,7 @@ def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose: tuple[int, 
     ``first_pose``: the first static pose's first and last + 1 sample, which must hold the coarse
     window from the log's start."""
     check_priors(scenario, k2)
-    T = _rate_check(log, scenario)
+    T = check_log_against(log, scenario)
     base = yaml.safe_load(scenario.to_yaml())
     base.pop("base", None)
     static = {"monte_carlo.runs": 1, "motion": {"kind": "static", "lever_arm_m": list(scenario.motion.lever_arm_m)},
@@ -102,11 +109,6 @@ def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose: tuple[int, 
         static.update({"imu.accel_k2_ug_per_g2": [0.0, 0.0, 0.0], "imu.accel_k2_sigma_ug_per_g2": None})
     plan0 = make_plan(scenario_from_dict(base, static, source="align calibrate"))
     check_scenario(plan0)
-    for key, tol in (("latitude_deg", 1e-6), ("longitude_deg", 1e-6), ("height_m", 1e-3)):
-        mine, theirs = getattr(scenario.site, key), (log.site or {}).get(key)
-        if theirs is not None and abs(mine - theirs) > tol:   # the Earth rate and g of another site
-            raise DataError(f"{log.path}: site.{key}: the log was recorded at {theirs:g}, the scenario says "
-                            f"{mine:g}: set site.{key}: {theirs:g} in the scenario")
     a, b = first_pose
     if a > 0.01 * plan0.n_coarse or b < plan0.n_coarse:
         key = "coarse_window_s" if scenario.ins.alignment == "inertial_frame" else "triad_window_s"
