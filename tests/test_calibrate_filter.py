@@ -169,3 +169,28 @@ def test_slews_too_fast_or_clipped_are_refused():
     with pytest.raises(BadInputError, match="gyro x saturated"):
         slew_check(clipped, dt, "log")
     slew_check(clipped, dt, "log", noisy=False)             # a noise-free simulation repeats its values
+
+
+def test_axis_aligned_poses_skip_the_least_squares_and_too_few_are_refused():
+    """Positions with every axis up and down and nothing between (the 19-position sequence's kind):
+    |f| = g sees an accelerometer misalignment only to second order, so the least squares cannot
+    separate its terms and is skipped (the filter starts from the priors); three poses are refused."""
+    from insalign.core.errors import BadInputError
+    from insalign.io.imu_export import simulate_recording
+    from insalign.scenario.config import scenario_from_dict
+    from insalign.scenario.plan import make_plan
+
+    data = scenario(3)
+    data["motion"]["positions"] = [{"roll_deg": r, "pitch_deg": p, "yaw_deg": 0.0, "dwell_s": 12.0} for r, p in (
+        (0, 0), (0, 90), (180, 0), (180, -90), (180, 0), (0, 90), (0, 0), (90, 0), (180, 0), (270, 0), (180, 0),
+        (90, 0), (0, 0))]
+    plan = make_plan(scenario_from_dict(data))
+    rec = simulate_recording(plan, plan.scenario.duration_s + 10.0)
+    rate, force = rec.dtheta_rad / plan.imu_dt_s, rec.dv_mps / plan.imu_dt_s
+    kw = {"gravity_mps2": plan.gravity_mps2, "min_pose_s": 1.0, "latitude_rad": plan.latitude_rad, "where": "log"}
+    ls = cf.least_squares_stage(rate, force, plan.imu_dt_s, **kw)
+    assert ls.fit is None and "not observable" in ls.note and len(ls.segmentation.poses) == 13
+    assert not cf.to_vector(ls.calibration).any()
+    n = int(round((10.0 + 3 * 12.0 + 2 * 18.0) / plan.imu_dt_s))          # window, three poses, two slews
+    with pytest.raises(BadInputError, match="needs at least 10 poses"):
+        cf.least_squares_stage(rate[:n], force[:n], plan.imu_dt_s, **kw)
