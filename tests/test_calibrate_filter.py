@@ -2,8 +2,8 @@
 the EKF through the rotations on the compensated log, combined. CI size of
 ``scripts/calibrate_check.py``: ``align imu`` of a twelve-position sequence (20-s dwells, truth
 drawn per seed: misalignments 60″, scale factors 300 ppm, k₂ 30 µg/g²) exported as a log, then
-``align calibrate``; the NEES of all 24 terms against the final covariance is inside its χ² band
-(two seeds, family-wise 1 %). The filter is the 33-state EKF variant tests/test_misalignment.py
+``align calibrate``; the NEES of all 24 terms against the final covariance is inside its χ² 99 %
+band (one seed; the script runs five at full size). The filter is the 33-state EKF variant tests/test_misalignment.py
 compiles (diagonal Q_d, second order, every calibration state)."""
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def run_align(*args):
 def calibrated(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("calfilter")
     out = []
-    for seed in (11, 12):
+    for seed in (11,):                    # one seed: the script runs five (docs/calibrate.md)
         cfg, log = export(tmp, seed)
         cal, res = tmp / f"cal-{seed}.yaml", tmp / f"cal-{seed}.h5"
         r = run_align("calibrate", log, "--scenario", cfg, "--filter", "--k2", "-o", res, "--calibration-out", cal)
@@ -89,7 +89,7 @@ def calibrated(tmp_path_factory):
 
 def test_the_nees_of_every_term_is_inside_its_band(calibrated):
     """Both stages together: e = final − truth over the 24 terms, NEES against the results file's
-    final covariance inside the χ²(24) band at 1 % family-wise over the seeds; the σ the file
+    final covariance inside the χ²(24) 99 % band (family-wise over the seeds); the σ the file
     gives is the covariance's."""
     a = 0.01 / len(calibrated)
     lo, hi = chi2.ppf([a / 2, 1 - a / 2], cf.N_TERMS)
@@ -182,14 +182,13 @@ def test_axis_aligned_poses_skip_the_least_squares_and_too_few_are_refused():
 
     data = scenario(3)
     data["motion"]["positions"] = [{"roll_deg": r, "pitch_deg": p, "yaw_deg": 0.0, "dwell_s": 12.0} for r, p in (
-        (0, 0), (0, 90), (180, 0), (180, -90), (180, 0), (0, 90), (0, 0), (90, 0), (180, 0), (270, 0), (180, 0),
-        (90, 0), (0, 0))]
+        (0, 0), (0, 90), (180, 0), (180, -90), (180, 0), (0, 90), (0, 0), (90, 0), (180, 0), (270, 0))]
     plan = make_plan(scenario_from_dict(data))
     rec = simulate_recording(plan, plan.scenario.duration_s + 10.0)
     rate, force = rec.dtheta_rad / plan.imu_dt_s, rec.dv_mps / plan.imu_dt_s
     kw = {"gravity_mps2": plan.gravity_mps2, "min_pose_s": 1.0, "latitude_rad": plan.latitude_rad, "where": "log"}
     ls = cf.least_squares_stage(rate, force, plan.imu_dt_s, **kw)
-    assert ls.fit is None and "not observable" in ls.note and len(ls.segmentation.poses) == 13
+    assert ls.fit is None and "not observable" in ls.note and len(ls.segmentation.poses) == 10
     assert not cf.to_vector(ls.calibration).any()
     n = int(round((10.0 + 3 * 12.0 + 2 * 18.0) / plan.imu_dt_s))          # window, three poses, two slews
     with pytest.raises(BadInputError, match="needs at least 10 poses"):
