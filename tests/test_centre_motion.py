@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 from scipy.stats import binom, chi2
 
+from insalign.core.seeds import run_streams
 from insalign.core.states import CENTRE_GROUPS, V
 from insalign.engine.batch import run_batch
 from insalign.filter import kernels, plain
+from insalign.physics.centre_motion import oscillator_step
 from insalign.physics.error_model import Discretisation
 from insalign.physics.measurements import Aiding
 from insalign.scenario.config import load_scenario
@@ -50,9 +53,12 @@ def _px(rng, n):
 def test_moving_base_kernels_equal_their_twins(rng):
     n = 18
     PX = _px(rng, n)
-    idx, cs = np.array([12, 14, 16]), np.array([[np.cos(a), np.sin(a)] for a in (0.1, -0.7, 2.0)])
-    k, p = _both("rotate_pairs", PX, idx, cs, W)
+    idx = np.array([12, 14, 16])
+    phi, q = oscillator_step(np.array([0.1, -0.7, 2.0]) / 0.04, 0.2, 0.04, np.array([0.3, 0.2, 0.05]))
+    phi4, q3 = phi.reshape(-1, 4), np.stack([q[:, 0, 0], q[:, 0, 1], q[:, 1, 1]], -1)
+    k, p = _both("step_pairs", PX, idx, phi4, q3, W)
     _close(k[0], p[0])
+    assert np.abs(q3).min() > 0                                  # the noise is in the test
     K = rng.standard_normal((3, 3, W))
     k, p = _both("shear", PX, K, 1.0, W)
     _close(k[0], p[0])
@@ -88,15 +94,15 @@ def test_a_shear_and_its_inverse_restore_p_and_x(rng):
     _close(out, PX, 1e-12)
 
 
-def test_the_oscillator_steps_the_sways_own_centre_velocity():
-    """Φ's centre blocks carry each run's true [a ω cos, a ω sin] of the sway exactly from one
-    step to the next (no process noise: the model is the kinematics), and H maps the in-phase
-    states to the centre's NED velocity of :class:`BaseMotion`."""
-    plan = make_plan(load_scenario(SWAY, {"duration_s": 10.0}))
+def test_the_undamped_oscillator_steps_the_sways_own_centre_velocity():
+    """With ``linear_damping_ratio: 0`` Φ's centre blocks carry each run's true [a ω cos, a ω sin]
+    of the sway exactly from one step to the next (no process noise: the model is the
+    kinematics), and H maps the in-phase states to the centre's NED velocity of :class:`BaseMotion`."""
+    plan = make_plan(load_scenario(SWAY, {"duration_s": 10.0, "motion.sway.linear_damping_ratio": 0.0}))
     lay = plan.layout
     assert lay.centre_axes == (0, 1, 2) and lay.n == 18
     disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, lay,
-                                centre_rate_rps=plan.centre_rate_rps)
+                                **plan.centre_oscillators)
     Phi = disc.transition(plan.C_body_from_ned.T)
     a = plan.scenario.attitude
     euler = np.radians([a.roll_deg, a.pitch_deg, a.yaw_deg])
@@ -115,6 +121,64 @@ def test_the_oscillator_steps_the_sways_own_centre_velocity():
     for k in range(3):
         state[..., lay.slice(CENTRE_GROUPS[k])] = x[:, :, k]
     np.testing.assert_allclose(state @ H[0:3].T, vc_ned, atol=1e-14)
+
+
+def test_the_damped_oscillators_step_is_van_loans_discretisation():
+    """Φ and Q_d of ``d̈ + 2ζω ḋ + ω² d = w`` in ``[ḋ, ω d]`` (closed form, Q_d from stationarity)
+    against Van Loan's ``expm([[−F, G q Gᵀ], [0, Fᵀ]] T)`` (an independent discretisation), and
+    the stationary variance ½(a ω)² that fixes q = 4ζω σ² (P(0) is unchanged by the damping)."""
+    w, z, T = np.array([2 * np.pi / 8, 2 * np.pi / 9, 2 * np.pi / 10]), 0.1, 0.04
+    var = 0.5 * (np.array([1.0, 1.0, 0.5]) * w) ** 2
+    phi, q = oscillator_step(w, z, T, var)
+    for a in range(3):
+        F = np.array([[-2 * z * w[a], -w[a]], [w[a], 0.0]])
+        M = np.zeros((4, 4))
+        M[:2, :2], M[:2, 2:], M[2:, 2:] = -F, np.diag([4 * z * w[a] * var[a], 0.0]), F.T
+        E = expm(M * T)
+        np.testing.assert_allclose(phi[a], E[2:, 2:].T, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(q[a], E[2:, 2:].T @ E[:2, 2:], rtol=0, atol=1e-12 * q[a, 0, 0])
+        # the stationary covariance σ² I solves the continuous Lyapunov equation
+        np.testing.assert_allclose(F * var[a] + var[a] * F.T + np.diag([4 * z * w[a] * var[a], 0.0]), 0, atol=1e-15)
+    phi0, q0 = oscillator_step(w, 0.0, T, var)                    # undamped: the exact rotation, no noise
+    assert np.all(q0 == 0) and np.all(phi0[:, 0, 0] == np.cos(w * T)) and np.all(phi0[:, 1, 0] == np.sin(w * T))
+
+
+def test_the_random_centre_is_drawn_from_the_filters_own_model():
+    """With the default damping the simulator's centre is the oscillator's Markov chain at the
+    filter's steps: ``x_{k+1} − Φ x_k`` whitened by Q_d is white N(0, I) — its sum of squares in
+    the χ²(dof) band (0.1 % two-sided), its lag-1 correlation within 4/√count, x_0 stationary —
+    and between the steps the velocity the IMU senses is the line between them (the acceleration
+    the chain's slope)."""
+    plan = make_plan(load_scenario(SWAY, {"duration_s": 100.0}))
+    assert plan.base_motion.linear_damping == 0.1 and plan.base_motion.centre_random
+    B = 8
+    streams = [run_streams(7, r) for r in range(B)]
+    a = plan.scenario.attitude
+    euler = np.radians([a.roll_deg, a.pitch_deg, a.yaw_deg])
+    motion = plan.base_motion.draw([s["motion"] for s in streams], euler, plan.earth_rate_ned_rps, plan.gravity_ned,
+                                   [s["centre_motion"] for s in streams])
+    T = plan.step_dt_s
+    x = motion.centre_states(np.arange(-int(motion.window_s / T), plan.n_steps + 1) * T)      # (B, r, 3, 2)
+    o = plan.centre_oscillators
+    phi, q = oscillator_step(o["centre_rate_rps"], o["centre_damping"], T, o["centre_variance"])
+    e = []
+    for k in range(3):
+        r = x[:, 1:, k] - np.einsum("ij,brj->bri", phi[k], x[:, :-1, k])
+        e.append(np.linalg.solve(np.linalg.cholesky(q[k]), r[..., None])[..., 0])
+    e = np.stack(e, 2)                                            # (B, r − 1, 3, 2)
+    dof = e.size
+    lo, hi = chi2.ppf([0.0005, 0.9995], dof)
+    assert lo <= np.sum(e ** 2) <= hi, (np.sum(e ** 2) / dof, lo / dof, hi / dof)
+    rho = np.mean(e[:, 1:] * e[:, :-1])
+    assert abs(rho) < 4 / np.sqrt(e[:, 1:].size), rho
+    x0 = x[:, 0] / np.sqrt(o["centre_variance"])[:, None]
+    lo0, hi0 = chi2.ppf([0.0005, 0.9995], x0.size)
+    assert lo0 <= np.sum(x0 ** 2) <= hi0
+    t = (np.arange(40) + 0.3) * T                                 # inside steps: velocity linear, acceleration its slope
+    v_lo, _ = motion._centre(t - 0.1 * T + motion.window_s)
+    v_hi, _ = motion._centre(t + 0.1 * T + motion.window_s)
+    _, acc = motion._centre(t + motion.window_s)
+    np.testing.assert_allclose((v_hi - v_lo) / (0.2 * T), acc, rtol=1e-9, atol=1e-9)
 
 
 def test_p0_correlates_the_velocity_error_with_the_centre_and_r_is_the_sensor_alone():

@@ -106,8 +106,9 @@ HARD_IRON = StateGroup("hard_iron", "magnetometer hard iron", "h", "h", "hard_ir
                        "nT", "nT", 1.0)
 #: The centre of rotation's velocity on a swaying base (``motion.centre_model: oscillator``), one
 #: group per level axis that moves (surge, sway, heave: forward, right, down at the mean heading):
-#: an undamped oscillator ``[v_c, v_q]`` at the sway's ω, ``v_c = a ω cos(ω τ + φ)``,
-#: ``v_q = a ω sin(ω τ + φ)`` (:mod:`insalign.physics.error_model`, :func:`rotate_pairs_lanes`).
+#: an oscillator ``[v_c, v_q] = [ḋ, ω d]`` at the sway's ω (d the centre's displacement; undamped,
+#: ``v_c = a ω cos(ω τ + φ)``, ``v_q = a ω sin(ω τ + φ)``; lightly damped and driven by white noise
+#: with ``motion.sway.linear_damping_ratio`` > 0: :func:`insalign.physics.centre_motion.oscillator_step`).
 CENTRE_SURGE = StateGroup("centre_surge", "centre surge velocity", "v_cx", "{v_{cx}}", "vc_surge", ("i", "q"),
                           "level", "m/s", "m/s", 1.0)
 CENTRE_SWAY = StateGroup("centre_sway", "centre sway velocity", "v_cy", "{v_{cy}}", "vc_sway", ("i", "q"),

@@ -160,7 +160,7 @@ class _Setup:
         self.layout = plan.layout
         self.disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
                                          bias_rate_rps=plan.bias_rate_rps,
-                                         centre_rate_rps=plan.centre_rate_rps)
+                                         **plan.centre_oscillators)
         self.aiding = Aiding.of(plan.aiding_spec)
         self.aiding.draw_constants(self.streams)         # each run's magnetometer errors, its own streams
         n, B = plan.layout.n, len(runs)
@@ -423,7 +423,7 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
         else:
             scale, Gammas = setup.disc.predict_factors()
     sa, sg = _scale_factor_columns(setup.layout)
-    pairs, pair_cs = setup.disc.centre_rotation()
+    pairs, pair_phi, pair_q = setup.disc.centre_step()
     lay = setup.layout
     gm0 = lay.gauss_markov.start - N_NAV                # M's column of the first Gauss–Markov state
     fb = Feedback(cal=np.array(lay.calibration_states, dtype=np.int64),
@@ -435,7 +435,8 @@ def _filter_model(plan: Plan, setup: _Setup) -> FilterModel:
                        Hc=np.ascontiguousarray(H[:, :c]), R=setup.aiding.R,
                        reset_every=int(plan.reset_every), zupt=bool(plan.zupt), record_every=int(plan.record_every),
                        scale=np.ascontiguousarray(scale), Gammas=np.ascontiguousarray(Gammas),
-                       sa=sa, sg=sg, gm0=gm0, feedback=fb, terms=sensed_terms(lay), pairs=pairs, pair_cs=pair_cs,
+                       sa=sa, sg=sg, gm0=gm0, feedback=fb, terms=sensed_terms(lay),
+                       pairs=pairs, pair_phi=pair_phi, pair_q=pair_q,
                        g_ned=np.asarray(plan.gravity_ned, float), step_dt=float(plan.step_dt_s),
                        lever=bool(setup.aiding.parts[0].kind == LEVER_ARM_VELOCITY),
                        lever_arm=np.asarray(setup.aiding.parts[0].lever_arm_m, float),

@@ -90,6 +90,10 @@ def riccati(plan: Plan, schedule: Sequence[tuple[np.ndarray, int]] | None = None
     aiding = Aiding.of(plan.aiding_spec)
     H, R = aiding.H, aiding.R
     Qd = plan.process_noise if plan.general_process_model else plan.qd_sigma ** 2
+    if plan.layout.centre_axes:                 # the centre oscillators' Q_d blocks (centre_motion)
+        Qd = (Qd if np.ndim(Qd) == 2 else np.diag(Qd)) + Discretisation.build(
+            plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
+            **plan.centre_oscillators).centre_process_noise()
     P0 = np.asarray(plan.P0, float)
     P = P0[None].copy()
     x = np.zeros((1, n_x))
@@ -154,7 +158,7 @@ def transitions(plan: Plan, schedule: Sequence[tuple] | None = None) -> list[tup
         schedule = plan.linearisation_schedule()
     disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s, plan.layout,
                                 bias_rate_rps=plan.bias_rate_rps,
-                                         centre_rate_rps=plan.centre_rate_rps)
+                                **plan.centre_oscillators)
     out = []
     for piece in schedule:
         C, n = np.asarray(piece[0], float), int(piece[1])

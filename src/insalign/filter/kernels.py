@@ -19,8 +19,8 @@ from insalign.filter.phases import record_reset_lanes as record_reset
 from insalign.physics.centre_motion import dynamics_shear_lanes as dynamics_shear
 from insalign.physics.centre_motion import lever_earth_rate_lanes as lever_earth_rate
 from insalign.physics.centre_motion import measurement_shear_lanes as measurement_shear
-from insalign.physics.centre_motion import rotate_pairs_lanes as rotate_pairs
 from insalign.physics.centre_motion import shear_lanes as shear
+from insalign.physics.centre_motion import step_pairs_lanes as step_pairs
 from insalign.physics.error_model import hold_attitude_lanes as hold_attitude
 from insalign.physics.error_model import mid_attitude_lanes as mid_attitude
 from insalign.physics.error_model import scale_factor_rows_lanes as scale_factor_rows
@@ -56,11 +56,11 @@ __all__ = [
     "record_post",
     "record_prior",
     "record_reset",
-    "rotate_pairs",
     "scale_factor_rows",
     "scale_states",
     "sensed_rows",
     "shear",
+    "step_pairs",
     "transition_rows",
     "transition_rows_gm",
     "update_direct",

@@ -78,10 +78,11 @@ class FilterModel(NamedTuple):
     feedback: Feedback
     #: (k, 4) int: the misalignment and k₂ columns (:func:`insalign.physics.error_model.sensed_terms`)
     terms: np.ndarray
-    #: the centre oscillators (:meth:`Discretisation.centre_rotation`): first state of each pair
-    #: (k,) int64 and its (cos ωT, sin ωT) (k, 2); empty without them
+    #: the centre oscillators (:meth:`Discretisation.centre_step`): first state of each pair
+    #: (k,) int64, its Φ (Φ00, Φ01, Φ10, Φ11) (k, 4) and Q_d (Q00, Q01, Q11) (k, 3); empty without them
     pairs: np.ndarray = np.zeros(0, dtype=np.int64)
-    pair_cs: np.ndarray = np.zeros((0, 2))
+    pair_phi: np.ndarray = np.zeros((0, 4))
+    pair_q: np.ndarray = np.zeros((0, 3))
     g_ned: np.ndarray = np.zeros(3)       #: (3,) g_NED, m/s² (the moving base's f^n + g)
     step_dt: float = 0.0                  #: the filter step, s
     lever: bool = False                   #: the velocity part has a lever arm (its samples are ω̂ × r)
@@ -228,8 +229,8 @@ def _loop(variant: Variant):
                     ph.scale_states(PX, fm.scale, W)
                     if ekf:
                         ph.decay_calibration(calib, fm.feedback.cal, fm.scale, W)
-                if moving_base:                                # Φ = Φ' R: the oscillators turn
-                    ph.rotate_pairs(PX, fm.pairs, fm.pair_cs, W)
+                if moving_base:                                # Φ = Φ' R: the oscillators step (+ their Q_d)
+                    ph.step_pairs(PX, fm.pairs, fm.pair_phi, fm.pair_q, W)
                 ph.mechanise(mech, a, f, q, C, v, phi, dvb, r4, W)
                 if midpoint:
                     ph.mid_attitude(Cm, C, W)

@@ -21,8 +21,8 @@ from insalign.filter.phases import record_reset_lanes_numpy as record_reset
 from insalign.physics.centre_motion import dynamics_shear_lanes_numpy as dynamics_shear
 from insalign.physics.centre_motion import lever_earth_rate_lanes_numpy as lever_earth_rate
 from insalign.physics.centre_motion import measurement_shear_lanes_numpy as measurement_shear
-from insalign.physics.centre_motion import rotate_pairs_lanes_numpy as rotate_pairs
 from insalign.physics.centre_motion import shear_lanes_numpy as shear
+from insalign.physics.centre_motion import step_pairs_lanes_numpy as step_pairs
 from insalign.physics.error_model import hold_attitude_lanes_numpy as hold_attitude
 from insalign.physics.error_model import mid_attitude_lanes_numpy as mid_attitude
 from insalign.physics.error_model import scale_factor_rows_lanes_numpy as scale_factor_rows

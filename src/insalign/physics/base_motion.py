@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from insalign.core.rotations import C_ned_from_body_euler
+from insalign.physics.centre_motion import oscillator_step
 
 #: Gauss–Legendre nodes per IMU sample (error ∝ (ωT)^{2n}: n = 4 is at rounding for sway rates).
 GAUSS_NODES = 4
@@ -46,6 +47,8 @@ GAUSS_NODES = 4
 DISTURBANCE_COMPONENTS = 6
 #: The lowest disturbance frequency as a fraction of the bandwidth (keeps the angles bounded).
 DISTURBANCE_LOW = 0.1
+#: Knots of a random centre drawn at a time (:class:`CentreChain`; speed only: no effect on the numbers).
+CHAIN_BLOCK = 4096
 #: Samples evaluated at once by :meth:`BaseMotion.sensed_rates` (memory only: no effect on the numbers).
 SAMPLES_PER_BLOCK = 256
 
@@ -63,6 +66,11 @@ class BaseMotionSpec:
     disturbance_rate_rps: float         #: RMS of the random angular rate per axis, rad/s (0: none)
     disturbance_bandwidth_hz: float     #: its upper frequency, Hz
     window_s: float                     #: the coarse window before navigation (τ = t + window)
+    #: relative damping ζ of the centre's surge/sway/heave (``motion.sway.linear_damping_ratio``):
+    #: 0 the exact sinusoids, else a narrow-band random process drawn per run from the filter's
+    #: own oscillator model at the knots ``centre_step_s`` apart (:class:`CentreChain`)
+    linear_damping: float = 0.0
+    centre_step_s: float = 0.0          #: the knots' spacing, s (the filter's step)
 
     @property
     def max_rate_rps(self) -> float:
@@ -92,9 +100,16 @@ class BaseMotionSpec:
                           var_w[0] * r2[1] + var_w[1] * r2[0]])
         return (np.asarray(C_ned_from_body, float) ** 2) @ var_b
 
-    def draw(self, generators, euler_mean_rad, earth_rate_ned, gravity_ned) -> BaseMotion:
+    @property
+    def centre_random(self) -> bool:
+        """The centre moves as a narrow-band random process (damping > 0 on a moving axis)."""
+        return self.linear_damping > 0 and bool(np.any(self.linear_amplitude_m * self.linear_rate_rps > 0))
+
+    def draw(self, generators, euler_mean_rad, earth_rate_ned, gravity_ned, centre_generators=None) -> BaseMotion:
         """The batch's motion: one set of components per run, random parts from each run's own
-        stream (``generators``, one per run; a run draws the same numbers whatever its batch)."""
+        stream (``generators``, one per run; a run draws the same numbers whatever its batch); the
+        random centre (:attr:`centre_random`) from ``centre_generators`` (each run's
+        ``centre_motion`` stream)."""
         B = len(generators)
         amp, rate, phase = [], [], []
         amp.append(np.broadcast_to(self.angle_amplitude_rad, (B, 3))[..., None])
@@ -125,7 +140,8 @@ class BaseMotionSpec:
                           lever_arm_m=np.asarray(self.lever_arm_m, float),
                           euler_mean_rad=np.asarray(euler_mean_rad, float),
                           earth_rate_ned=np.asarray(earth_rate_ned, float), gravity_ned=np.asarray(gravity_ned, float),
-                          window_s=self.window_s)
+                          window_s=self.window_s,
+                          centre=(CentreChain(self, centre_generators) if self.centre_random else None))
 
 
 class BaseMotion:
@@ -134,7 +150,8 @@ class BaseMotion:
     Methods take navigation times t (s, 0 = end of the coarse window; negative inside it)."""
 
     def __init__(self, amp, rate, phase, *, lin_amp, lin_rate, lin_phase, lever_arm_m, euler_mean_rad,
-                 earth_rate_ned, gravity_ned, window_s):
+                 earth_rate_ned, gravity_ned, window_s, centre=None):
+        self.centre = centre            #: :class:`CentreChain` of a random centre, None: sinusoids
         self.amp, self.rate, self.phase = amp, rate, phase
         self.lin_amp, self.lin_rate, self.lin_phase = lin_amp, lin_rate, lin_phase
         self.r = lever_arm_m
@@ -162,6 +179,9 @@ class BaseMotion:
 
     def _centre(self, tau):
         """Centre velocity and acceleration (B, r, 3) in NED."""
+        if self.centre is not None:
+            x, acc = self.centre.at(np.asarray(tau, float) - self.window_s)
+            return x[..., 0] @ self.C_level.T, acc @ self.C_level.T
         arg = self.lin_rate[:, None] * tau[..., None] + self.lin_phase[:, None]    # (B, r, 3)
         a, w = self.lin_amp[:, None], self.lin_rate[:, None]
         vel = a * w * np.cos(arg)
@@ -195,6 +215,8 @@ class BaseMotion:
     def centre_states(self, t_s) -> np.ndarray:
         """The centre oscillators' true states (B, r, 3, 2) at navigation times t (r,) s: per level
         axis ``[a ω cos(ω τ + φ), a ω sin(ω τ + φ)]``, m/s (:data:`insalign.core.states.CENTRE_GROUPS`)."""
+        if self.centre is not None:
+            return self.centre.at(t_s)[0]
         tau = np.asarray(t_s, float) + self.window_s
         arg = self.lin_rate[:, None] * tau[None, :, None] + self.lin_phase[:, None]     # (B, r, 3)
         aw = (self.lin_amp * self.lin_rate)[:, None]
@@ -233,12 +255,70 @@ class BaseMotion:
         return out
 
 
+class CentreChain:
+    """A random centre (``linear_damping`` > 0): per run and level axis the oscillator states
+    ``[v_c, v_q] = [ḋ, ω d]`` drawn at knots ``t_j = (j0 + j) T`` (navigation time, the filter's
+    steps; ``j0 T`` at or before the coarse window's start) from the filter's own exact discrete
+    model (:func:`insalign.physics.centre_motion.oscillator_step`): ``x_0 ~ N(0, σ² I)``, the
+    stationary law, then ``x_{j+1} = Φ x_j + w_j``, ``w_j ~ N(0, Q_d)``, each run from its own
+    ``centre_motion`` stream, drawn on demand in blocks of :data:`CHAIN_BLOCK` knots (a run's
+    numbers do not depend on its batch or on how far a caller reads). Between knots the velocity
+    is linear (its acceleration constant over each step, whose ends are IMU-sample boundaries, so
+    the sample's quadrature is exact): at the steps, where the filter measures and the truth is
+    compared, the states follow the filter's model exactly."""
+
+    def __init__(self, spec: BaseMotionSpec, generators):
+        if generators is None:
+            raise ValueError("a random centre (linear_damping > 0) needs each run's centre_motion stream")
+        self.T = float(spec.centre_step_s)
+        self.j0 = -int(math.ceil(spec.window_s / self.T - 1e-9))
+        w = np.asarray(spec.linear_rate_rps, float)
+        var = 0.5 * (np.asarray(spec.linear_amplitude_m, float) * w) ** 2
+        phi, q = oscillator_step(np.where(w > 0, w, 1.0), spec.linear_damping, self.T, np.where(w > 0, var, 0.0))
+        self.phi = phi                                            # (3, 2, 2)
+        ev, U = np.linalg.eigh(q)                                 # Q_d^{1/2} (PSD; exact zeros stay zero)
+        self.L = U * np.sqrt(np.clip(ev, 0.0, None))[..., None, :]
+        self.sigma = np.sqrt(np.where(w > 0, var, 0.0))
+        self.g = list(generators)
+        self.x = np.empty((0, len(self.g), 3, 2))
+
+    def _extend(self, n_knots: int) -> None:
+        while self.x.shape[0] < n_knots:              # time-major (knot, run, axis, state): steps contiguous
+            z = np.ascontiguousarray(np.stack([g.standard_normal((CHAIN_BLOCK, 3, 2)) for g in self.g], 1))
+            w = np.matmul(self.L, z[..., None])[..., 0]                                 # Q_d^{1/2} z
+            out = np.empty_like(z)
+            first = self.x.shape[0] == 0
+            if first:                                                        # x_0 ~ N(0, σ² I)
+                out[0] = self.sigma[:, None] * z[0]
+            v, q = (out[0, ..., 0], out[0, ..., 1]) if first else (self.x[-1, ..., 0], self.x[-1, ..., 1])
+            (p00, p01), (p10, p11) = self.phi[:, 0].T, self.phi[:, 1].T
+            for k in range(1 if first else 0, CHAIN_BLOCK):
+                v, q = p00 * v + p01 * q + w[k, ..., 0], p10 * v + p11 * q + w[k, ..., 1]
+                out[k, ..., 0], out[k, ..., 1] = v, q
+            self.x = np.concatenate([self.x, out], 0)
+
+    def at(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        """States (B, r, 3, 2) and the centre's acceleration ``v̇_c`` (B, r, 3) (level axes) at
+        navigation times t (B, r) or (r,)."""
+        u = np.asarray(t_s, float) / self.T - self.j0
+        if u.ndim == 1:
+            u = np.broadcast_to(u, (self.x.shape[1], u.size))
+        j = np.floor(u).astype(np.int64)
+        if j.min() < 0:
+            raise ValueError("a time before the coarse window's start")
+        self._extend(int(j.max()) + 2)
+        f = (u - j)[..., None, None]
+        b = np.arange(self.x.shape[1]).reshape((-1,) + (1,) * (j.ndim - 1))
+        x0, x1 = self.x[j, b], self.x[j + 1, b]
+        return x0 + f * (x1 - x0), (x1[..., 0] - x0[..., 0]) / self.T
+
+
 def nominal_motion(spec: BaseMotionSpec, euler_mean_rad, earth_rate_ned, gravity_ned, seed: int = 0) -> BaseMotion:
     """One realisation of the base motion with the sway's phases at zero and the disturbance drawn
     from a fixed stream (``seed``): what the covariance mode and the observability analysis
     linearise along (a run's own phases differ; the σ depend on them only through the attitude's
     excursions, a few degrees)."""
-    fixed = BaseMotionSpec(**{**spec.__dict__, "random_phase": False})
+    fixed = BaseMotionSpec(**{**spec.__dict__, "random_phase": False, "linear_damping": 0.0})
     return fixed.draw([np.random.default_rng(seed)], euler_mean_rad, earth_rate_ned, gravity_ned)
 
 

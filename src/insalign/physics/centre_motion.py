@@ -13,8 +13,10 @@ swaying one neither holds, and with σ_v = 1e-5 m/s the misses are tens of σ:
   The constant-H update runs on the sheared state ``x'' = (I + K_u) x`` with
   ``K_u[V, ψ] = −[u×]`` and the result is sheared back (``(I + K)⁻¹ = I − K``: K maps ψ into V
   only, K² = 0; :func:`measurement_shear_lanes`).
-* **centre oscillators** (:data:`insalign.core.states.CENTRE_GROUPS`): ``[v_c, v_q]`` per moving
-  level axis turned by ωT each step (:func:`rotate_pairs_lanes`), no process noise.
+* **centre oscillators** (:data:`insalign.core.states.CENTRE_GROUPS`): ``[v_c, v_q] = [ḋ, ω d]``
+  per moving level axis, a lightly damped oscillator driven by white noise (a narrow-band random
+  surge, sway, heave; :func:`oscillator_step`), stepped with its exact Φ and Q_d
+  (:func:`step_pairs_lanes`); damping 0 is the undamped rotation by ωT without noise.
 
 Each kernel has its plain twin (``*_numpy``), the reference engine's phase and the test oracle.
 """
@@ -27,38 +29,94 @@ from insalign.core.jit import kernel
 from insalign.core.rotations import skew
 
 
+def oscillator_step(rate_rps, damping: float, T: float, variance) -> tuple[np.ndarray, np.ndarray]:
+    """The exact step of the centre oscillators over T: Φ (k, 2, 2) and Q_d (k, 2, 2).
+
+    Per level axis the centre's displacement d is a lightly damped oscillator driven by white
+    noise w of PSD q (Fossen's linear wave-response model, docs/base-motion.md §4):
+    ``d̈ + 2ζω ḋ + ω² d = w``. In the states ``x = [v_c, v_q] = [ḋ, ω d]``::
+
+        ẋ = F x + [1, 0]ᵀ w,   F = [[−2ζω, −ω], [ω, 0]]
+
+    whose stationary covariance is ``σ² I`` with ``q = 4ζω σ²``: σ² (``variance``, m²/s²) is the
+    sway's ``½ (a ω)²`` and P(0) stays what it was. With ``ω_d = ω √(1 − ζ²)``
+    (``(F + ζω I)² = −ω_d² I``)::
+
+        Φ = e^{−ζωT} [cos(ω_d T) I + sin(ω_d T)/ω_d (F + ζω I)],   Q_d = σ² (I − Φ Φᵀ)
+
+    the second exact because the process is stationary (``P∞ = Φ P∞ Φᵀ + Q_d``). ζ = 0 is the
+    undamped oscillator, a sinusoid of fixed amplitude: Φ the rotation by ωT exactly and Q_d = 0.
+
+    Parameters
+    ----------
+    rate_rps : array_like, shape (k,)
+        ω of each axis, rad/s.
+    damping : float
+        Relative damping ζ, 0 ≤ ζ < 1 (dimensionless).
+    T : float
+        The step, s.
+    variance : array_like, shape (k,)
+        Stationary variance σ² of v_c (and v_q), m²/s².
+    """
+    w = np.asarray(rate_rps, float)
+    var = np.asarray(variance, float)
+    wT = w * T
+    if damping == 0.0:                      # exactly the rotation (bit for bit the undamped model)
+        c, s = np.cos(wT), np.sin(wT)
+        phi = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+        return phi, np.zeros(phi.shape)
+    z = float(damping)
+    wd = w * np.sqrt(1.0 - z * z)
+    e = np.exp(-z * wT)
+    c, s = np.cos(wd * T), np.sin(wd * T)
+    r = w / wd
+    phi = e[:, None, None] * np.stack([np.stack([c - z * r * s, -r * s], -1),
+                                       np.stack([r * s, c + z * r * s], -1)], -2)
+    q = var[:, None, None] * (np.eye(2) - phi @ np.swapaxes(phi, -1, -2))
+    return phi, 0.5 * (q + np.swapaxes(q, -1, -2))
+
+
 @kernel
-def rotate_pairs_lanes(PX, idx, cs, W):
-    """``[P ; xᵀ] ← [R P Rᵀ ; (R x)ᵀ]`` for the block rotation R of the centre oscillators: pair
-    (idx[k], idx[k] + 1) turned by ``[[c, −s], [s, c]]``, cs[k] = (c, s)
-    (:meth:`insalign.physics.error_model.Discretisation.centre_rotation`). Their columns of Φ's
-    top rows are zero, so ``Φ = Φ' R`` with Φ' the random-constant structure: applied before the
+def step_pairs_lanes(PX, idx, phi, q, W):
+    """``[P ; xᵀ] ← [R P Rᵀ + Q ; (R x)ᵀ]`` for the centre oscillators: R and Q block diagonal
+    on the pairs (idx[k], idx[k] + 1), ``phi[k] = (Φ00, Φ01, Φ10, Φ11)`` and
+    ``q[k] = (Q00, Q01, Q11)`` (:func:`oscillator_step`,
+    :meth:`insalign.physics.error_model.Discretisation.centre_step`). Their columns of Φ's top
+    rows are zero and the other states' rows do not read them, so ``Φ P Φᵀ + Q_d =
+    Φ' (R P Rᵀ + Q_c) Φ'ᵀ + Q_rest`` with Φ' the still-base structure: applied before the
     predict. PX (n + 1, n, W) in place."""
     n = PX.shape[1]
     for k in range(idx.shape[0]):
         i = idx[k]
-        c, s = cs[k, 0], cs[k, 1]
+        p00, p01, p10, p11 = phi[k, 0], phi[k, 1], phi[k, 2], phi[k, 3]
         for r in range(n):                          # rows of P: R P
             for w in range(W):
                 a, b = PX[i, r, w], PX[i + 1, r, w]
-                PX[i, r, w] = c * a - s * b
-                PX[i + 1, r, w] = s * a + c * b
+                PX[i, r, w] = p00 * a + p01 * b
+                PX[i + 1, r, w] = p10 * a + p11 * b
         for r in range(n + 1):                      # columns of P and x: (R P) Rᵀ, (R x)ᵀ
             for w in range(W):
                 a, b = PX[r, i, w], PX[r, i + 1, w]
-                PX[r, i, w] = c * a - s * b
-                PX[r, i + 1, w] = s * a + c * b
+                PX[r, i, w] = p00 * a + p01 * b
+                PX[r, i + 1, w] = p10 * a + p11 * b
+        for w in range(W):                          # + Q of the pair
+            PX[i, i, w] += q[k, 0]
+            PX[i, i + 1, w] += q[k, 1]
+            PX[i + 1, i, w] += q[k, 1]
+            PX[i + 1, i + 1, w] += q[k, 2]
 
 
-def rotate_pairs_lanes_numpy(PX, idx, cs, W):
-    """Plain twin of :func:`rotate_pairs_lanes`: R built whole."""
+def step_pairs_lanes_numpy(PX, idx, phi, q, W):
+    """Plain twin of :func:`step_pairs_lanes`: R and Q built whole."""
     n = PX.shape[1]
     R = np.eye(n)
-    for i, (c, s) in zip(idx, cs, strict=True):
-        R[i:i + 2, i:i + 2] = [[c, -s], [s, c]]
+    Q = np.zeros((n, n))
+    for i, f, qq in zip(idx, phi, q, strict=True):
+        R[i:i + 2, i:i + 2] = np.reshape(f, (2, 2))
+        Q[i:i + 2, i:i + 2] = [[qq[0], qq[1]], [qq[1], qq[2]]]
     P = np.moveaxis(PX[:n], -1, 0)
     x = PX[n].T
-    PX[:n] = np.moveaxis(R @ P @ R.T, 0, -1)
+    PX[:n] = np.moveaxis(R @ P @ R.T + Q, 0, -1)
     PX[n] = (x @ R.T).T
 
 

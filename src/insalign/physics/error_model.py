@@ -71,6 +71,7 @@ from insalign.core.states import (
     V,
     misalignment_pairs,
 )
+from insalign.physics.centre_motion import oscillator_step
 from insalign.physics.second_order import second_order_term
 
 
@@ -182,32 +183,52 @@ class Discretisation:
     #: (3,) ω of the centre's oscillation per level axis, rad/s (the layout's centre groups,
     #: :data:`insalign.core.states.CENTRE_GROUPS`); None: no centre states
     centre_rate_rps: np.ndarray | None = None
+    #: the oscillators' relative damping ζ (0: undamped, no process noise) and (3,) stationary
+    #: variance σ² = ½ (a ω)² per level axis, m²/s² (:func:`insalign.physics.centre_motion.oscillator_step`)
+    centre_damping: float = 0.0
+    centre_variance: np.ndarray | None = None
 
     @classmethod
     def build(cls, earth_rate_ned, gravity_ned, T: float, layout: StateLayout = LAYOUT,
-              bias_rate_rps=None, centre_rate_rps=None) -> Discretisation:
+              bias_rate_rps=None, centre_rate_rps=None, centre_damping: float = 0.0,
+              centre_variance=None) -> Discretisation:
         d = cls._build(earth_rate_ned, gravity_ned, T, layout, bias_rate_rps)
         if centre_rate_rps is None or not layout.centre_axes:
             return d
-        return dataclasses.replace(d, centre_rate_rps=np.asarray(centre_rate_rps, float))
+        var = np.zeros(3) if centre_variance is None else np.asarray(centre_variance, float)
+        return dataclasses.replace(d, centre_rate_rps=np.asarray(centre_rate_rps, float),
+                                   centre_damping=float(centre_damping), centre_variance=var)
 
-    def centre_rotation(self) -> tuple[np.ndarray, np.ndarray]:
-        """The centre oscillators' transition: each pair's first state (k,) int64 and
-        ``(cos ωT, sin ωT)`` (k, 2): ``[v_c, v_q] ← [[c, −s], [s, c]] [v_c, v_q]``, the exact
-        step of ``v̇_c = −ω v_q, v̇_q = ω v_c`` (no process noise: a sinusoid of fixed amplitude)."""
+    def centre_step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The centre oscillators' exact step: each pair's first state (k,) int64, its Φ
+        ``(Φ00, Φ01, Φ10, Φ11)`` (k, 4) and Q_d ``(Q00, Q01, Q11)`` (k, 3)
+        (:func:`insalign.physics.centre_motion.oscillator_step`; undamped: the rotation by ωT,
+        no process noise)."""
         axes = self.layout.centre_axes
         idx = np.array([self.layout.slice(CENTRE_GROUPS[k]).start for k in axes], dtype=np.int64)
         if not axes:
-            return idx, np.zeros((0, 2))
-        w = self.centre_rate_rps[list(axes)] * self.T
-        return idx, np.ascontiguousarray(np.stack([np.cos(w), np.sin(w)], -1))
+            return idx, np.zeros((0, 4)), np.zeros((0, 3))
+        phi, q = oscillator_step(self.centre_rate_rps[list(axes)], self.centre_damping, self.T,
+                                 self.centre_variance[list(axes)])
+        return (idx, np.ascontiguousarray(phi.reshape(-1, 4)),
+                np.ascontiguousarray(np.stack([q[:, 0, 0], q[:, 0, 1], q[:, 1, 1]], -1)))
 
-    def _with_centre(self, out: np.ndarray) -> np.ndarray:
-        """Φ's centre-oscillator blocks (rotations; their nav rows stay zero: v_c enters only H)."""
+    def centre_process_noise(self) -> np.ndarray:
+        """(n, n) the centre oscillators' Q_d blocks (zero elsewhere), SI: what the covariance
+        mode adds to the diagonal Q_d."""
+        out = np.zeros((self.layout.n, self.layout.n))
         if self.centre_rate_rps is None:
             return out
-        for i, (c, s) in zip(*self.centre_rotation(), strict=True):
-            out[..., i, i], out[..., i, i + 1], out[..., i + 1, i], out[..., i + 1, i + 1] = c, -s, s, c
+        for i, _, (q0, q1, q2) in zip(*self.centre_step(), strict=True):
+            out[i:i + 2, i:i + 2] = [[q0, q1], [q1, q2]]
+        return out
+
+    def _with_centre(self, out: np.ndarray) -> np.ndarray:
+        """Φ's centre-oscillator blocks (their nav rows stay zero: v_c enters only H)."""
+        if self.centre_rate_rps is None:
+            return out
+        for i, f, _ in zip(*self.centre_step(), strict=True):
+            out[..., i, i], out[..., i, i + 1], out[..., i + 1, i], out[..., i + 1, i + 1] = f
         return out
 
     @classmethod

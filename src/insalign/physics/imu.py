@@ -435,8 +435,9 @@ def make_simulator(site: ImuSite, truth: ImuTruth, spec: SensorSpec | None, stre
             walk = BiasWalk(sp, site.T, [s["bias_walk"] for s in streams], gm0)
     moving = None
     if site.base_motion is not None:
-        moving = site.base_motion.draw([s["motion"] for s in streams], site.euler_mean_rad, site.earth_rate_ned_rps,
-                                       site.gravity_ned)
+        bm = site.base_motion
+        moving = bm.draw([s["motion"] for s in streams], site.euler_mean_rad, site.earth_rate_ned_rps,
+                         site.gravity_ned, [s["centre_motion"] for s in streams] if bm.centre_random else None)
     mis, k2 = None, None
     if sp is not None and sp.has_calibration_terms:
         mis, k2 = draw_calibration_terms(sp, [s["calibration"] for s in streams])

@@ -332,8 +332,28 @@ def _random_rate_covariance(v: np.ndarray, tau: np.ndarray, w_lo: float, w_hi: f
     def F(w):
         return -np.cos(lag * w) / w - lag * sici(lag * w)[0]
 
-    g = (F(w_hi) - F(w_lo)) / (w_hi - w_lo)                        # E[cos(ω Δ)/ω²] per lag
-    # Σ_kl g(|k−l|) v_k v_lᵀ by the lagged products (FFT: O(K log K))
+    return _lag_sum(v, (F(w_hi) - F(w_lo)) / (w_hi - w_lo))         # E[cos(ω Δ)/ω²] per lag
+
+
+def _damped_covariance(v: np.ndarray, tau: np.ndarray, amp: float, rate: float, damping: float) -> np.ndarray:
+    """The coarse error's covariance (3, 3) of a random centre displacement along one level axis
+    (``linear_damping`` > 0: the oscillator ``d̈ + 2ζω ḋ + ω² d = w`` of stationary variance ½a²,
+    :func:`insalign.physics.centre_motion.oscillator_step`), per-vector response v (K, 3): its
+    autocovariance ``½a² e^{−ζω|Δ|} (cos ω_d Δ + ζ/√(1 − ζ²) sin ω_d |Δ|)`` at each lag. Unlike
+    a sinusoid's, its spectrum is not zero at low frequency — a slow wander that the window's
+    projection does not remove (on the shipped sway at ζ = 0.1 it doubles the 300 s heading σ)."""
+    K = len(tau)
+    lag = np.arange(K) * (tau[1] - tau[0] if K > 1 else tau[0])
+    wd = rate * math.sqrt(1.0 - damping * damping)
+    R = 0.5 * amp ** 2 * np.exp(-damping * rate * lag) * (np.cos(wd * lag)
+                                                          + damping / math.sqrt(1.0 - damping ** 2) * np.sin(wd * lag))
+    return _lag_sum(v, R)
+
+
+def _lag_sum(v: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``Σ_kl g(|k − l|) v_k v_lᵀ`` (3, 3) for vectors v (K, 3) at equal spacing, g (K,) per lag,
+    by the lagged products (FFT: O(K log K))."""
+    K = len(v)
     m = 1 << int(math.ceil(math.log2(2 * K)))
     Fv = np.fft.rfft(v, m, axis=0)                                 # (m/2+1, 3)
     cross = np.fft.irfft(Fv[:, :, None] * np.conj(Fv[:, None, :]), m, axis=0)[:K]   # c_d = Σ_k v_{k+d} v_kᵀ
@@ -368,7 +388,8 @@ def lever_arm_directions(euler_mean_rad, lever_arm_m) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def sway_displacements(spec, euler_mean_rad) -> list[tuple[np.ndarray, float, float]]:
+def sway_displacements(spec, euler_mean_rad, centre_only: bool = False,
+                       angles_only: bool = False) -> list[tuple[np.ndarray, float, float]]:
     """The sway's sinusoids of the IMU's displacement, to first order in the angles.
 
     Parameters
@@ -384,14 +405,17 @@ def sway_displacements(spec, euler_mean_rad) -> list[tuple[np.ndarray, float, fl
         (direction NED, amplitude, angular frequency rad/s) of each ``a sin(ωτ + φ)``: the centre's
         surge, sway, heave along the level axes at the mean heading (direction a unit vector,
         amplitude m) and each angle's lever-arm term (direction :func:`lever_arm_directions`' column,
-        m/rad; amplitude rad); the parts the sway does not set left out.
+        m/rad; amplitude rad); the parts the sway does not set left out. ``centre_only`` /
+        ``angles_only``: the centre's three or the angles' three alone.
     """
     e0 = np.asarray(euler_mean_rad, float)
     c, s = math.cos(e0[2]), math.sin(e0[2])
     C_level = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     lever = lever_arm_directions(e0, spec.lever_arm_m)
-    parts = [(C_level[:, i], float(spec.linear_amplitude_m[i]), float(spec.linear_rate_rps[i])) for i in range(3)]
-    parts += [(lever[:, i], float(spec.angle_amplitude_rad[i]), float(spec.angle_rate_rps[i])) for i in range(3)]
+    parts = [] if angles_only else [(C_level[:, i], float(spec.linear_amplitude_m[i]), float(spec.linear_rate_rps[i]))
+                                    for i in range(3)]
+    if not centre_only:
+        parts += [(lever[:, i], float(spec.angle_amplitude_rad[i]), float(spec.angle_rate_rps[i])) for i in range(3)]
     return [(u, a, w) for u, a, w in parts if a > 0 and w > 0 and np.any(u)]
 
 
@@ -420,7 +444,11 @@ def motion_covariance(spec, euler_mean_rad, n_window: int, imu_dt_s: float, grav
     """
     tau, V = displacement_map(n_window, imu_dt_s, gravity_ned, earth_rate_ned)
     P = np.zeros((3, 3))
-    for u, amp, rate in sway_displacements(spec, euler_mean_rad):
+    damped = getattr(spec, "linear_damping", 0.0) > 0              # a random centre: its own spectrum
+    centre = sway_displacements(spec, euler_mean_rad, centre_only=True) if damped else []
+    for u, amp, rate in centre:
+        P += _damped_covariance(V @ u, tau, amp, rate, spec.linear_damping)
+    for u, amp, rate in sway_displacements(spec, euler_mean_rad, angles_only=damped):
         psi = sinusoid_response(V, tau, u, rate)                   # (2, 3)
         P += 0.5 * amp ** 2 * psi.T @ psi
     r = np.asarray(spec.lever_arm_m, float)

@@ -743,6 +743,14 @@ class Sway(_Strict):
     linear_amplitude_m: NonNegVec3 = Field((0.0, 0.0, 0.0), description="surge, sway, heave amplitude of the centre, m")
     linear_period_s: PosVec3 = Field((10.0, 10.0, 10.0), description="their periods, s (1 … 3600 s)")
     phase: Literal["random", "zero"] = Field("random", description="each sinusoid's phase: drawn per run, or 0")
+    #: the JONSWAP spectrum's (γ = 3.3) least-squares fit by Fossen's linear wave-response model
+    #: (docs/base-motion.md §4; the Pierson–Moskowitz spectrum's is 0.26)
+    DEFAULT_DAMPING: ClassVar[float] = 0.10
+    linear_damping_ratio: float = Field(
+        DEFAULT_DAMPING, ge=0.0, le=0.9,
+        description="relative damping ζ of the centre's surge/sway/heave, a narrow-band random process of "
+                    "half-power half-width ≈ ζ/period (0: exact sinusoids; the filter's oscillators then "
+                    "carry no process noise)")
 
     @model_validator(mode="after")
     def _bounded(self):

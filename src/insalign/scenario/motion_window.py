@@ -38,7 +38,9 @@ def base_motion_spec(s: Scenario) -> BaseMotionSpec | None:
                           np.where(lin > 0, lin_rate, 0.0), sw is not None and sw.phase == "random",
                           np.asarray(m.lever_arm_m, float),
                           0.0 if di is None else di.angular_rate_dps * units.DEG,
-                          0.5 if di is None else di.bandwidth_hz, window)
+                          0.5 if di is None else di.bandwidth_hz, window,
+                          linear_damping=0.0 if sw is None else sw.linear_damping_ratio,
+                          centre_step_s=1.0 / s.ins.output_rate_hz)
 
 
 def coarse_motion_covariance(s: Scenario, window_s: float | None = None) -> np.ndarray | None:

@@ -20,6 +20,18 @@ def centre_axes(s: Scenario) -> tuple[int, ...]:
     return tuple(k for k, a in enumerate(sw.linear_amplitude_m) if a > 0)
 
 
+def centre_oscillators(layout: StateLayout, bm) -> dict:
+    """:meth:`insalign.physics.error_model.Discretisation.build`'s keywords for the centre
+    oscillators of ``layout`` on the base motion ``bm`` (:class:`BaseMotionSpec`): ω per level
+    axis (rad/s), the damping ζ (``motion.sway.linear_damping_ratio``) and the stationary variance
+    ½ (a ω)² (m²/s²); empty when the layout has none."""
+    if not layout.centre_axes:
+        return {}
+    w = np.asarray(bm.linear_rate_rps, float)
+    return {"centre_rate_rps": w, "centre_damping": float(bm.linear_damping),
+            "centre_variance": 0.5 * (np.asarray(bm.linear_amplitude_m, float) * w) ** 2}
+
+
 def level_axes(yaw_rad: float) -> np.ndarray:
     """Level axes (forward, right, down at the mean heading) → NED."""
     c, s_ = np.cos(yaw_rad), np.sin(yaw_rad)

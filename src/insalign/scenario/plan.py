@@ -56,7 +56,7 @@ from insalign.scenario.motion_window import (  # noqa: F401  (the plan's names s
     inertial_frame_map,
     shortest_motion_window_s,
 )
-from insalign.scenario.moving_base import centre_axes, centre_columns, centre_prior
+from insalign.scenario.moving_base import centre_axes, centre_columns, centre_oscillators, centre_prior
 
 
 def _sigmas_si(s) -> np.ndarray:
@@ -171,10 +171,10 @@ class Plan:
         return tuple(out)
 
     @property
-    def centre_rate_rps(self) -> np.ndarray | None:
-        """(3,) ω of the centre's oscillation per level axis, rad/s, when the filter carries it
-        (the layout's centre groups); else None."""
-        return None if not self.layout.centre_axes else np.asarray(self.base_motion.linear_rate_rps, float)
+    def centre_oscillators(self) -> dict:
+        """The centre oscillators' keywords of :meth:`Discretisation.build` (ω, ζ, σ² per level axis;
+        empty without them: :func:`insalign.scenario.moving_base.centre_oscillators`)."""
+        return centre_oscillators(self.layout, self.base_motion)
 
     @property
     def lever_noise_variance(self) -> np.ndarray:
