@@ -168,7 +168,7 @@ def test_covariance_mode_follows_the_sway():
     """The covariance recursion along the nominal sway is the Monte Carlo filter's σ (the runs'
     phases differ from the nominal ones only in where the few-degree excursions fall)."""
     n = 8
-    plan = make_plan(sway_scenario(imu=NAV, ins={"alignment": "inertial_frame", "coarse_window_s": 120.0},
+    plan = make_plan(sway_scenario(imu=NAV, ins={"alignment": "inertial_frame", "coarse_window_s": 160.0},
                                    filter={"p0": P0}, duration_s=120.0, monte_carlo={"runs": n, "n_jobs": 1}))
     hist = riccati(plan)
     res = run_batch(plan, range(n))

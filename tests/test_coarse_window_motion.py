@@ -98,9 +98,12 @@ def test_rocking_average_over_frequencies_in_closed_form():
 
 
 #: (scenario, window s, refused?): the issue's windows and the shortest each motion allows
-#: (82 s and 33 s, :func:`shortest_motion_window_s`, asserted below)
+#: (82 s and 33 s, :func:`shortest_motion_window_s`, asserted below); "sway-inertial" is the
+#: shipped sway with its centre as exact sinusoids (``linear_damping_ratio: 0``), "sway-damped" the
+#: shipped sway as it is (a narrow-band random centre, ζ = 0.1: its slow wander needs 152 s)
 CASES = [("sway-inertial", 30.0, True), ("sway-inertial", 60.0, True), ("sway-inertial", 82.0, False),
          ("sway-inertial", 120.0, False), ("sway-inertial", 300.0, False),
+         ("sway-damped", 120.0, True), ("sway-damped", 152.0, False), ("sway-damped", 300.0, False),
          ("rocking-inertial", 30.0, True), ("rocking-inertial", 33.0, False), ("rocking-inertial", 60.0, False),
          ("rocking-inertial", 120.0, False)]
 RUNS = 20
@@ -110,7 +113,10 @@ ALPHA = 0.01 / N_COMPARED
 
 
 def _scenario(name):
-    return load_scenario(ROOT / "configs" / "assignment" / f"{name}.yaml")
+    if name == "sway-damped":
+        return load_scenario(ROOT / "configs" / "assignment" / "sway-inertial.yaml")
+    keys = {"motion.sway.linear_damping_ratio": 0.0} if name == "sway-inertial" else {}
+    return load_scenario(ROOT / "configs" / "assignment" / f"{name}.yaml", keys)
 
 
 @pytest.mark.parametrize("name, window, refused", [c for c in CASES if c[2]])
@@ -122,7 +128,7 @@ def test_window_too_short_for_the_motion_is_refused(name, window, refused):
     least = shortest_motion_window_s(s)
     assert f"ins.coarse_window_s: {window:g} s is too short" in str(err.value)
     assert f"the shortest window this motion allows is {least:g} s" in str(err.value)
-    assert least == {"sway-inertial": 82.0, "rocking-inertial": 33.0}[name]
+    assert least == {"sway-inertial": 82.0, "sway-damped": 152.0, "rocking-inertial": 33.0}[name]
     with pytest.raises(ConfigError):
         inertial_frame_errors(_scenario(name), window, 1)
 
@@ -139,7 +145,7 @@ def _excess_kurtosis(s, P_psi: np.ndarray) -> np.ndarray:
     tau, V = displacement_map(coarse_window_samples(s), T, earth.gravity_ned(lat, s.site.height_m),
                               earth.earth_rate_ned(lat))
     k4 = np.zeros(3)
-    for u, a, w in sway_displacements(bm, e0):
+    for u, a, w in sway_displacements(bm, e0, angles_only=bm.linear_damping > 0):   # a random centre: Gaussian
         A2 = a ** 2 * np.sum(sinusoid_response(V, tau, u, w) ** 2, axis=0)
         k4 += 3 / 8 * A2 ** 2 - 3 / 4 * A2 ** 2
     if bm.disturbance_rate_rps > 0:
@@ -159,7 +165,7 @@ def test_coarse_psi_over_sigma_in_its_chi2_band():
     per window and axis Σ_runs (ψ/σ)² has mean N if σ holds, and variance N (κ − 1) for the kurtosis
     κ of ψ/σ the model implies (:func:`_excess_kurtosis`; 3 for a Gaussian). The band is that of a
     scaled χ², c χ²(N/c) with c = (κ − 1)/2 (moments matched), never narrower than the Gaussian's
-    (c ≥ 1: a bounded sway's lighter tails); family-wise 1 % over the 18 comparisons. Before, ψ_D at
+    (c ≥ 1: a bounded sway's lighter tails); family-wise 1 % over the 24 comparisons. Before, ψ_D at
     60 s was 62 σ; at the shortest windows (82 s, 33 s) the motion is 93–99 % of σ_D²; the rocking's
     random frequencies make its ψ heavy-tailed there (κ ≈ 6)."""
     bad = []
