@@ -192,7 +192,8 @@ def test_moving_base_rules():
 def test_rocking_r_and_p0_carry_the_unknown_velocity():
     """With ``centre_model: white_peak`` R adds the centre's peak-square velocity per axis; P(0)_VV
     the IMU's velocity variance (the INS starts at rest while the IMU moves)."""
-    plan = make_plan(sway_scenario(motion={"sway": SWAY, "lever_arm_m": LEVER, "centre_model": "white_peak"}))
+    plan = make_plan(sway_scenario(motion={"sway": SWAY, "lever_arm_m": LEVER, "centre_model": "white_peak"},
+                                   ins={"alignment": "inertial_frame", "coarse_window_s": 160.0}))
     from insalign.physics.measurements import Aiding
 
     R = Aiding.of(plan.aiding_spec).R
