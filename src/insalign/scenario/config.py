@@ -747,13 +747,16 @@ class Sway(_Strict):
     #: (docs/base-motion.md §4; the Pierson–Moskowitz spectrum's is 0.26)
     DEFAULT_DAMPING: ClassVar[float] = 0.10
     linear_damping_ratio: float = Field(
-        DEFAULT_DAMPING, ge=0.0, le=0.9,
+        DEFAULT_DAMPING, ge=0.0,
         description="relative damping ζ of the centre's surge/sway/heave, a narrow-band random process of "
                     "half-power half-width ≈ ζ/period (0: exact sinusoids; the filter's oscillators then "
                     "carry no process noise)")
 
     @model_validator(mode="after")
     def _bounded(self):
+        if self.linear_damping_ratio > 0.9:     # Φ's closed form is the underdamped one (ζ < 1)
+            raise ValueError(f"linear_damping_ratio: {self.linear_damping_ratio:g} is no narrow-band sea motion "
+                             "(at most 0.9; fits of sea spectra give 0.1 for JONSWAP, 0.26 for Pierson–Moskowitz)")
         for i, (a, p) in enumerate(zip(self.linear_amplitude_m, self.linear_period_s, strict=True)):
             if a > 100.0:
                 raise ValueError(f"linear_amplitude_m.{i}: {a:g} m is not a vehicle at rest (at most 100 m)")
