@@ -174,7 +174,7 @@ def test_the_random_centre_is_drawn_from_the_filters_own_model():
     x0 = x[:, 0] / np.sqrt(o["centre_variance"])[:, None]
     lo0, hi0 = chi2.ppf([0.0005, 0.9995], x0.size)
     assert lo0 <= np.sum(x0 ** 2) <= hi0
-    t = (np.arange(40) + 0.3) * T                                 # inside steps: velocity linear, acceleration its slope
+    t = (np.arange(40) + 0.3) * T                         # inside steps: velocity linear, slope = acceleration
     v_lo, _ = motion._centre(t - 0.1 * T + motion.window_s)
     v_hi, _ = motion._centre(t + 0.1 * T + motion.window_s)
     _, acc = motion._centre(t + motion.window_s)

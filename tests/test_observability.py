@@ -401,3 +401,32 @@ def test_cli_json_second_order(tmp_path, capsys):
         else:
             assert b["vector_per_arcmin_engineer_units"][name] == pytest.approx(1.0)
             assert "pivot_unit" not in b
+
+
+@pytest.mark.parametrize("damping", [0.1, 0.0])
+def test_the_sways_centre_oscillators_are_observable(damping):
+    """Issue 34: the centre oscillators' quadrature states are seen through ``H F`` (``v̇_c =
+    −2ζω v_c − ω v_q``, v_c measured), so on the shipped sway the pair has the still base's three
+    unobservable directions and no more (15 of 18), every oscillator state individually observable
+    and absent from the null vectors. Independent check: the PBH test of the oscillator block
+    alone, ``rank [λI − F; H] = 6`` at each of its eigenvalues. Before, F lacked the oscillators'
+    blocks and one Krylov weighting for all states let the exact zeros of v_q take the gap: 16 of
+    18 with the quadrature states "unobservable" and ψ, ∇, ε "observable"."""
+    from insalign.core.states import CENTRE_GROUPS
+    from insalign.scenario.config import load_scenario
+
+    from .conftest import ROOT
+
+    sc = load_scenario(ROOT / "configs" / "assignment" / "sway-inertial.yaml",
+                       {"duration_s": 20.0, "motion.sway.linear_damping_ratio": damping})
+    case = obs.analyse(sc).cases[0]
+    plan = make_plan(sc)
+    lay = plan.layout
+    osc = np.concatenate([np.arange(lay.n)[lay.slice(CENTRE_GROUPS[k])] for k in lay.centre_axes])
+    assert lay.n == 18 and case.rank.rank == 15
+    assert all(case.states[i].observable for i in osc)
+    assert all(np.all(v.si[osc] == 0) for v in case.null)
+    F = obs._with_centre(np.zeros((lay.n, lay.n)), plan)[np.ix_(osc, osc)]
+    H = Aiding.of(plan.aiding_spec).H[0:3][:, osc]
+    for lam in np.linalg.eigvals(F):
+        assert np.linalg.matrix_rank(np.vstack([lam * np.eye(6) - F, H]), tol=1e-9) == 6

@@ -45,6 +45,7 @@ from insalign.core.earth import OMEGA_IE
 from insalign.core.rotations import C_ned_from_body_euler
 from insalign.core.states import (
     ACCEL_INSTABILITY,
+    CENTRE_GROUPS,
     DECLINATION,
     GYRO_INSTABILITY,
     HARD_IRON,
@@ -56,6 +57,7 @@ from insalign.core.states import (
     StateLayout,
 )
 from insalign.engine.covariance import riccati
+from insalign.physics.centre_motion import oscillator_matrix
 from insalign.physics.error_model import system_matrix
 from insalign.physics.measurements import Aiding
 from insalign.scenario.config import Attitude, Scenario
@@ -479,6 +481,44 @@ def _positions(scenario: Scenario) -> tuple[list, bool]:
     return [a, Attitude(roll_deg=a.roll_deg, pitch_deg=a.pitch_deg, yaw_deg=yaw)], True
 
 
+def _with_centre(F: np.ndarray, plan: Plan) -> np.ndarray:
+    """F with the centre oscillators' blocks (:func:`insalign.physics.centre_motion.oscillator_matrix`;
+    decoupled from the other states, which they reach only through H)."""
+    osc = plan.centre_oscillators
+    if not osc:
+        return F
+    lay = plan.layout
+    Fk = oscillator_matrix(osc["centre_rate_rps"], osc["centre_damping"])
+    for k in lay.centre_axes:
+        sl = lay.slice(CENTRE_GROUPS[k])
+        F[sl, sl] = Fk[k]
+    return F
+
+
+def _scaled_blocks(F: np.ndarray, H: np.ndarray, sigma: np.ndarray, tau: float, plan: Plan) -> np.ndarray:
+    """The scaled observability matrix; with centre oscillators block diagonal — the other states
+    at τ, the oscillators at their own time scale ``1/ω_min``. F is block diagonal in the two groups
+    and their spectra are disjoint (0, ±jΩ, −1/τ_GM against −ζω ± jω_d), so the unobservable
+    subspace is the direct sum of the two blocks' (the PBH test per eigenvalue) and the rank is
+    the sum; one Krylov weighting for both buried the oscillators' quadrature states, whose
+    blocks grow as (ωτ)^k/k! (≈ 1e30 at 600 s), under the rounding of the others (they were
+    reported unobservable; ``H F`` sees them: ``v̇_c = −2ζω v_c − ω v_q``)."""
+    lay = plan.layout
+    if not lay.centre_axes:
+        return scaled_observability_matrix(F, H, sigma, tau)
+    osc = np.concatenate([np.arange(lay.n)[lay.slice(CENTRE_GROUPS[k])] for k in lay.centre_axes])
+    rest = np.setdiff1d(np.arange(lay.n), osc)
+    assert not np.any(F[np.ix_(rest, osc)]) and not np.any(F[np.ix_(osc, rest)])
+    Ho = H[:, osc]
+    seen = np.any(Ho != 0, axis=1)                                 # rows that see the centre (velocity)
+    w_min = float(np.min(plan.centre_oscillators["centre_rate_rps"][list(lay.centre_axes)]))
+    Oa = scaled_observability_matrix(F[np.ix_(rest, rest)], H[:, rest], sigma[rest], tau)
+    Ob = scaled_observability_matrix(F[np.ix_(osc, osc)], Ho[seen], sigma[osc], 1.0 / w_min)
+    O = np.zeros((Oa.shape[0] + Ob.shape[0], lay.n))
+    O[:Oa.shape[0], rest], O[Oa.shape[0]:, osc] = Oa, Ob
+    return O
+
+
 def horizon_steps(scenario: Scenario, plan: Plan) -> tuple[float, int]:
     h = scenario.observability.horizon_s or scenario.duration_s
     return h, max(1, int(round(h / plan.step_dt_s)))
@@ -499,9 +539,9 @@ def analyse_case(plan: Plan, H: np.ndarray, Cs: list[np.ndarray], label: str,
     n_x = layout.n
     sigma = plan.p0_sigma
     tau = tau_for(horizon_s)
-    Fs = [system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, C, layout, bias_rate_rps=plan.bias_rate_rps)
-          for C in Cs]
-    blocks = [scaled_observability_matrix(F, H, sigma, tau) for F in Fs]
+    Fs = [_with_centre(system_matrix(plan.earth_rate_ned_rps, plan.gravity_ned, C, layout,
+                                     bias_rate_rps=plan.bias_rate_rps), plan) for C in Cs]
+    blocks = [_scaled_blocks(F, H, sigma, tau, plan) for F in Fs]
     O = np.vstack(blocks)
     test, Nt = svd_rank(O)
     s_max = test.singular_values[0]

@@ -29,6 +29,15 @@ from insalign.core.jit import kernel
 from insalign.core.rotations import skew
 
 
+def oscillator_matrix(rate_rps, damping: float) -> np.ndarray:
+    """F (k, 2, 2) of the centre oscillators in ``[v_c, v_q] = [ḋ, ω d]``: ``[[−2ζω, −ω], [ω, 0]]``
+    per axis (ω rad/s, ζ dimensionless; :func:`oscillator_step` is its exact step)."""
+    w = np.asarray(rate_rps, float)
+    F = np.zeros(w.shape + (2, 2))
+    F[..., 0, 0], F[..., 0, 1], F[..., 1, 0] = -2.0 * damping * w, -w, w
+    return F
+
+
 def oscillator_step(rate_rps, damping: float, T: float, variance) -> tuple[np.ndarray, np.ndarray]:
     """The exact step of the centre oscillators over T: Φ (k, 2, 2) and Q_d (k, 2, 2).
 
