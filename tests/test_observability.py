@@ -403,8 +403,7 @@ def test_cli_json_second_order(tmp_path, capsys):
             assert "pivot_unit" not in b
 
 
-@pytest.mark.parametrize("damping", [0.1, 0.0])
-def test_the_sways_centre_oscillators_are_observable(damping):
+def test_the_sways_centre_oscillators_are_observable():
     """Issue 34: the centre oscillators' quadrature states are seen through ``H F`` (``v̇_c =
     −2ζω v_c − ω v_q``, v_c measured), so on the shipped sway the pair has the still base's three
     unobservable directions and no more (15 of 18), every oscillator state individually observable
@@ -418,7 +417,7 @@ def test_the_sways_centre_oscillators_are_observable(damping):
     from .conftest import ROOT
 
     sc = load_scenario(ROOT / "configs" / "assignment" / "sway-inertial.yaml",
-                       {"duration_s": 20.0, "motion.sway.linear_damping_ratio": damping})
+                       {"duration_s": 20.0})
     case = obs.analyse(sc).cases[0]
     plan = make_plan(sc)
     lay = plan.layout

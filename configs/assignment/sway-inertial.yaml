@@ -1,7 +1,8 @@
 # A navigation-grade IMU on a ship at its mooring (34° N): roll/pitch/yaw sway, surge/sway/heave
 # of the centre and the IMU 2.3 m from it. The inertial-frame coarse alignment over 300 s (the
 # gyros track the sway), then the Kalman fine alignment from its error model (p0: coarse), with
-# the lever-arm velocity taken out of the zero-velocity measurement and the centre's velocity in R.
+# the lever-arm velocity taken out of the zero-velocity measurement and the centre's surge/sway/heave
+# as oscillator states (a narrow-band random process, motion.sway.linear_damping_ratio 0.10 by default).
 base: base.yaml
 name: sway-inertial
 site: {latitude_deg: 34.0, longitude_deg: 0.0, height_m: 0.0, date: 2026-12-01}

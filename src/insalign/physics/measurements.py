@@ -20,7 +20,7 @@ engine and the loop do not change.
   IMU moves by ``ω_nb^b × r`` about the centre, so ``z = V_INS − D_p^b (ω̂_nb^b × r)`` with ω̂ the
   gyros' rate at the step's end less the Earth rate. The centre's own motion (a sway's surge,
   sway, heave) is in z too: by default (``motion.centre_model: oscillator``) it is a state
-  group per moving axis, an undamped oscillator whose in-phase state enters the velocity rows
+  group per moving axis, a lightly damped, noise-driven oscillator whose in-phase state enters the velocity rows
   (``AidingSpec.centre_H``); with ``centre_model: white_peak`` it enters R at its peak square
   ``(a ω)²`` per axis instead (the earlier model: pessimistic at the end, optimistic in the
   first minute, docs/base-motion.md §4).
