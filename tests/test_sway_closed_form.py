@@ -42,7 +42,9 @@ NODES = 16                         #: the closed form's quadrature: its own erro
 SINGLE = {"roll_amplitude_deg": 8.0, "roll_period_s": 6.0, "phase": "random"}
 THREE = {"roll_amplitude_deg": 5.0, "roll_period_s": 15.0, "pitch_amplitude_deg": 3.0, "pitch_period_s": 12.0,
          "yaw_amplitude_deg": 2.0, "yaw_period_s": 30.0, "linear_amplitude_m": [1.0, 1.0, 0.5],
-         "linear_period_s": [8.0, 9.0, 10.0], "phase": "random"}
+         "linear_period_s": [8.0, 9.0, 10.0], "phase": "random",
+         "linear_damping_ratio": 0.0}       # the centre as exact sinusoids: the closed form's (a random
+#                                             centre is its own Markov chain: tests/test_centre_motion.py)
 CASES = {"single-axis": (SINGLE, [0.0, 0.0, -12.0], 34.0), "three-axis": (THREE, [1.0, 0.5, -2.0], -23.2)}
 
 
