@@ -58,7 +58,7 @@ def test_magnetometer_on_a_two_position_profile():
 def test_magnetometer_on_a_swaying_base():
     """The same on the sway (inertial-frame coarse alignment): containment above its floor."""
     n = 16
-    s = make_scenario(site=SITE, imu=NAV, ins={"alignment": "inertial_frame", "coarse_window_s": 120.0},
+    s = make_scenario(site=SITE, imu=NAV, ins={"alignment": "inertial_frame", "coarse_window_s": 160.0},
                       motion={"sway": SWAY, "lever_arm_m": LEVER}, filter={"p0": P0}, magnetometer=MAG,
                       duration_s=120.0, output={"path": "unused.h5", "record_every": 25},
                       monte_carlo={"runs": n, "n_jobs": 1})
