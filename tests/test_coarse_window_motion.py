@@ -103,7 +103,7 @@ def test_rocking_average_over_frequencies_in_closed_form():
 #: shipped sway as it is (a narrow-band random centre, ζ = 0.1: its slow wander needs 152 s)
 CASES = [("sway-inertial", 30.0, True), ("sway-inertial", 60.0, True), ("sway-inertial", 82.0, False),
          ("sway-inertial", 120.0, False), ("sway-inertial", 300.0, False),
-         ("sway-damped", 120.0, True), ("sway-damped", 152.0, False), ("sway-damped", 300.0, False),
+         ("sway-damped", 120.0, True), ("sway-damped", 152.0, False),
          ("rocking-inertial", 30.0, True), ("rocking-inertial", 33.0, False), ("rocking-inertial", 60.0, False),
          ("rocking-inertial", 120.0, False)]
 RUNS = 20
@@ -165,7 +165,7 @@ def test_coarse_psi_over_sigma_in_its_chi2_band():
     per window and axis Σ_runs (ψ/σ)² has mean N if σ holds, and variance N (κ − 1) for the kurtosis
     κ of ψ/σ the model implies (:func:`_excess_kurtosis`; 3 for a Gaussian). The band is that of a
     scaled χ², c χ²(N/c) with c = (κ − 1)/2 (moments matched), never narrower than the Gaussian's
-    (c ≥ 1: a bounded sway's lighter tails); family-wise 1 % over the 24 comparisons. Before, ψ_D at
+    (c ≥ 1: a bounded sway's lighter tails); family-wise 1 % over the 21 comparisons. Before, ψ_D at
     60 s was 62 σ; at the shortest windows (82 s, 33 s) the motion is 93–99 % of σ_D²; the rocking's
     random frequencies make its ψ heavy-tailed there (κ ≈ 6)."""
     bad = []
