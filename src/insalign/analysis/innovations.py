@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import chi2
 
 from insalign.core import units
 from insalign.core.moved import moved_spans, normalised_innovations
@@ -27,6 +26,8 @@ def innovation_test(innovation: np.ndarray, innovation_sigma: np.ndarray, level:
     dof = z.size
     mean_sq = float(np.mean(z**2)) if dof else math.nan
     a = (1.0 - level) / 2.0
+    from scipy.stats import chi2  # here, not at the top: scipy.stats adds ≈ 0.5 s to every command's start
+
     lo, hi = (float(chi2.ppf(a, dof) / dof), float(chi2.ppf(1 - a, dof) / dof)) if dof else (math.nan, math.nan)
     verdict = ("consistent" if lo <= mean_sq <= hi else "too large (the data do not fit the model: noise above "
                "the spec, or motion)" if mean_sq > hi else

@@ -9,7 +9,6 @@ file; :mod:`insalign.analysis.innovations` and the plots read the same numbers b
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2
 
 #: Sliding window of the "vehicle moved" test, s, and its false-alarm probability per log.
 MOVED_WINDOW_S = 10.0
@@ -39,6 +38,8 @@ def moved_spans(time_s: np.ndarray, innovation: np.ndarray, innovation_sigma: np
     c = np.concatenate([[0.0], np.cumsum(q)])
     win = c[W:] - c[:-W]                                   # window ending at record i + W − 1
     n_windows = max(1, len(t) // W)
+    from scipy.stats import chi2  # here, not at the top: scipy.stats adds ≈ 0.5 s to every command's start
+
     bound = float(chi2.ppf(1.0 - alpha / n_windows, W * m))
     hits = np.flatnonzero(win > bound)
     spans = []
@@ -75,6 +76,8 @@ def innovation_scale(time_s: np.ndarray, innovation: np.ndarray, innovation_sigm
     k = len(z) // W
     means = (z[:k * W] ** 2).reshape(k, W, -1).mean(axis=(1, 2))
     dof = W * z.shape[1]
+    from scipy.stats import chi2
+
     return float(np.median(means)), float(chi2.ppf(0.995, dof) / dof)
 
 

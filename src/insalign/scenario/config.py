@@ -15,7 +15,7 @@ import math
 import os
 import stat
 from pathlib import Path
-from typing import Annotated, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
 import yaml
 from pydantic import (
@@ -30,7 +30,9 @@ from pydantic import (
 
 from insalign.core.errors import BadInputError
 from insalign.core.files import file_kind
-from insalign.physics.measurements import HeadingFixSpec
+
+if TYPE_CHECKING:
+    from insalign.physics.measurements import HeadingFixSpec
 
 #: Newest scenario format this version reads.
 FORMAT_VERSION = 1
@@ -672,6 +674,10 @@ class HeadingFix(AidingSection):
                                  description="no fix while the true |pitch| exceeds it (yaw undefined at 90°), deg")
 
     def si(self, step_dt_s: float) -> HeadingFixSpec:
+        # here, not at the top: the measurements module compiles kernels (numba), and a config
+        # that is only validated (align check, a refused input) should not pay for importing it
+        from insalign.physics.measurements import HeadingFixSpec
+
         every = 1 if self.every_s is None else max(1, int(round(self.every_s / step_dt_s)))
         sigma = self.sigma_deg * math.pi / 180.0
         return HeadingFixSpec(sigma, sigma if self.noise == "drawn" else 0.0, every,
