@@ -7,11 +7,12 @@ has the short versions). Prints one table per check; ``--check NAME`` runs one o
   the bump (ν from Greenhall's EDF there), and whether an unresolved term's bound covers it.
 * ``day``: a 24 h, 200 Hz industrial-MEMS log (generated block by block into the ``align imu``
   HDF5 layout) characterised by the console script: peak RSS, wall time, B and K against the truth.
+* ``short``: 600-s industrial-MEMS logs: no "resolved" random walk, every bound covering the truth.
 * ``loop``: characterise → the written ``imu:`` block → ``align imu`` again → its ADEV inside the
   first log's 95 % intervals (the fraction of τ).
 * ``speed``: the Allan computation against ``allantools.oadev`` on 2 h and 24 h at 100 Hz.
 
-Usage: ``.venv/bin/python scripts/characterise_check.py [--check recovery|day|loop|speed] [--seeds 40]
+Usage: ``.venv/bin/python scripts/characterise_check.py [--check recovery|day|loop|speed|short] [--seeds 40]
 [--preset tactical|navigation]``
 """
 
@@ -81,6 +82,26 @@ def recovery(seeds: int, presets=("tactical", "navigation"), hours: float = 2.0)
                 nres = int(res.sum())
                 print(f"{CHANNELS[c]:8s} {key:9s} {err * 100:9.1f}% {nres:5d}/{seeds} {cov:5d}/{nres} "
                       f"{width:>13s} {ref:>18s} {bound:5d}/{seeds - nres}")
+
+
+def short(seeds: int = 6, duration_s: float = 600.0) -> None:
+    """600-s industrial-MEMS logs: the random walk K is never "resolved" (the bump at τ_c = 60 s peaks
+    near the log's longest τ and rises there as a random walk does) and every bound covers the truth."""
+    plan = plan_of("industrial-mems")
+    sp, dt = plan.sensor_spec, plan.imu_dt_s
+    truth = {"rrw": sp.rrw, "gm_sigma": sp.gm_sigma}
+    count = {k: [0, 0, 0] for k in truth}                    # resolved, resolved and covering, bound covering
+    for k in range(seeds):
+        fits = characterise(StaticRecord.from_rates(simulate_recording(plan, duration_s, run=k).rate, dt))
+        for c, f in enumerate(fits):
+            for key, tr in truth.items():
+                t = f.terms[key]
+                count[key][0] += t.resolved
+                count[key][1] += t.resolved and t.low <= tr[c] <= t.high
+                count[key][2] += (not t.resolved) and t.high >= tr[c]
+    print(f"\nindustrial-mems, {duration_s:g} s logs, {seeds} seeds × 6 channels")
+    for key, (res, cov, bound) in count.items():
+        print(f"  {key:9s} resolved {res:2d}/{6 * seeds} (covering {cov}), bound covers {bound}/{6 * seeds - res}")
 
 
 def _write_day_log(path: Path, hours: float, rate_hz: float, seed: int):
@@ -192,11 +213,11 @@ def speed() -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--check", choices=("recovery", "day", "loop", "speed"), action="append")
+    ap.add_argument("--check", choices=("recovery", "day", "loop", "speed", "short"), action="append")
     ap.add_argument("--seeds", type=int, default=40)
     ap.add_argument("--preset", action="append", help="recovery: tactical and/or navigation (default both)")
     args = ap.parse_args()
-    for name in args.check or ("speed", "loop", "recovery", "day"):
+    for name in args.check or ("speed", "loop", "recovery", "day", "short"):
         if name == "recovery":
             recovery(args.seeds, tuple(args.preset or ("tactical", "navigation")))
         else:

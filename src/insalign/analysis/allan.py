@@ -50,9 +50,9 @@ of that estimator when the Â have the covariance C. A term of squared amplitude
 
 **Resolved or a bound** (the rule of issue 36): a term is resolved when at some τ with ν ≥ 10 its
 asymptote is ≥ 50 % of the model's A and its interval excludes 0 — the χ²(ν_c) interval, whose
-lower end is ≥ ĉ/5 when ν_c ≥ 2 (ĉ ≥ s) and tends to 0 below; else it is reported as the 95 %
-upper bound ``√(max(ĉ, 0) + 1.645 s)``, or the ADEV's envelope when smaller (no asymptote exceeds
-any τ's upper end; the Gauss–Markov one at the fitted τ_c).
+lower end is ≥ ĉ/5 when ν_c ≥ 2 (ĉ ≥ s) and tends to 0 below; else it is reported as its 95 %
+upper bound from the profile χ² (:mod:`insalign.analysis.allan_profile`: the other terms re-fitted
+≥ 0, τ_c free over a grid, the Δχ² calibrated to the sandwich), the same rule for every term.
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from insalign.analysis.allan_covariance import correlation
+from insalign.analysis.allan_profile import profile_bounds
 from insalign.io.log_chunks import CHANNELS, StaticRecord
 from insalign.io.logs import DataError
 from insalign.physics.allan import chi2_ratio_interval, edf_overlapping, oavar_phase, octave_taus
@@ -86,6 +87,8 @@ Z_BOUND = 1.6448536269514722
 Z_TWO = 1.959963984540054
 #: the longest τ as a fraction of the log (the estimate still averages n/2 second differences)
 LONGEST = 0.25
+#: τ_c of the profile bounds' grid, from a third of the shortest τ to three times the longest
+PROFILE_TAU_C = 121
 #: σ_GM = this × B (the simulator's convention, imu_spec)
 GM_PER_B = float(gm_sigma_from_bias_instability(1.0))
 
@@ -251,7 +254,7 @@ def _ramp_inflation(taus, c, tau_c) -> np.ndarray:
 def _param_covariance(taus, m, dt, c, tau_c, w, use, *, var, len_log):
     """(6, 6) covariance of (c, ln τ_c) of the fit with the terms ``use`` (sandwich with the model's
     covariance of the Â); a term left out gets the variance it has in the fit with every term.
-    Returns (cov, the variances of the Â used)."""
+    Returns (cov, the variances of the Â used, their covariance C)."""
     rho, var_long = correlation(m, dt, c, tau_c, len_log)
     # Greenhall's ν is exact for a power law with the record's edges; the long-record value sees the
     # model's own spectrum (a Gauss–Markov bump is no power law): the larger variance of the two
@@ -266,7 +269,7 @@ def _param_covariance(taus, m, dt, c, tau_c, w, use, *, var, len_log):
     cov_wide[np.ix_(wide, wide)] = _sandwich(J[:, wide], w, C)
     for k in np.flatnonzero(~use):
         cov[k, k] = cov_wide[k, k]
-    return cov, var
+    return cov, var, C
 
 
 def fit_channel(avar: np.ndarray, m: np.ndarray, dt: float, n: int, quantisation: bool = True,
@@ -291,10 +294,10 @@ def fit_channel(avar: np.ndarray, m: np.ndarray, dt: float, n: int, quantisation
 
     Returns
     -------
-    (c, tau_c, cov, chi2, edf, use)
+    (c, tau_c, cov, chi2, edf, use, bounds)
         Squared amplitudes (5,) (a term left out: its estimate in the fit with every term),
-        τ_c (s), covariance (6, 6) of (c, ln τ_c), the weighted χ², ν at each τ and the terms
-        kept (bool (5,)).
+        τ_c (s), covariance (6, 6) of (c, ln τ_c), the weighted χ², ν at each τ, the terms
+        kept (bool (5,)) and each term's 95 % profile-χ² upper bound (5,) (squared amplitudes).
     """
     taus = m * dt
     n_phase = n + 1
@@ -327,14 +330,14 @@ def fit_channel(avar: np.ndarray, m: np.ndarray, dt: float, n: int, quantisation
         t2, c2, x22, w2, var2, trial = iterate(trial, w, 2)
         if not trial[k]:
             continue
-        cov2, v2 = _param_covariance(taus, m, dt, c2, t2, w2, trial, var=var2, len_log=n)
+        cov2, v2, _ = _param_covariance(taus, m, dt, c2, t2, w2, trial, var=var2, len_log=n)
         model2 = np.maximum(term_basis(taus, t2) @ c2, 1e-300)
         strong = (2.0 * model2**2 / v2 >= RESOLVE_EDF) & (term_basis(taus, t2)[:, k] * c2[k] >= RESOLVE_SHARE * model2)
         # kept when it would be resolved (and 3 σ above 0): a random walk over a short log looks like
         # a ramp at its longest τ, where ν is small
         if c2[k] > 3.0 * math.sqrt(max(cov2[k, k], 0.0)) and strong.any():
             use, tau_c, c, x2, w, var = trial, t2, c2, x22, w2, var2
-    cov, var = _param_covariance(taus, m, dt, c, tau_c, w, use, var=var, len_log=n)
+    cov, var, C = _param_covariance(taus, m, dt, c, tau_c, w, use, var=var, len_log=n)
     dropped = ~use[:3]
     if dropped.any():
         # a basic term fitted below 0 left the model, but the data do not say it is absent: a kept
@@ -349,7 +352,7 @@ def fit_channel(avar: np.ndarray, m: np.ndarray, dt: float, n: int, quantisation
         for t_full in (t_best, *np.exp(grid[::4]), math.exp(grid[-1])):
             c_full = np.zeros(5)
             c_full[full] = _wls(avar, term_basis(taus, t_full)[:, full], w)[0]
-            cov_full, _ = _param_covariance(taus, m, dt, np.maximum(c_full, 0.0), t_full, w, full, var=var,
+            cov_full, _, _ = _param_covariance(taus, m, dt, np.maximum(c_full, 0.0), t_full, w, full, var=var,
                                             len_log=n)
             for k in np.flatnonzero(use):
                 # at the τ_c fitted every kept term; across the grid the random walk only (a bump at
@@ -358,7 +361,13 @@ def fit_channel(avar: np.ndarray, m: np.ndarray, dt: float, n: int, quantisation
                     cov[k, k] = max(cov[k, k], cov_full[k, k])
     c_wide = _wls(avar, term_basis(taus, tau_c), w)[0]
     model = np.maximum(term_basis(taus, tau_c) @ c, 1e-300)
-    return np.where(use, c, c_wide), tau_c, cov, x2, 2.0 * model**2 / var, use
+    # every term's 95 % upper bound from the profile χ² (the others re-fitted, τ_c free)
+    grid_fine = np.r_[np.linspace(grid[0], grid[-1], PROFILE_TAU_C), math.log(tau_c)]
+    bases = np.stack([term_basis(taus, math.exp(lt)) for lt in grid_fine])
+    model_terms = use.copy()
+    model_terms[:3] = True
+    bounds = profile_bounds(avar, w, C, bases, model_terms, list(range(5)))
+    return np.where(use, c, c_wide), tau_c, cov, x2, 2.0 * model**2 / var, use, bounds
 
 
 # --------------------------------------------------------------------------------------------- a channel
@@ -405,11 +414,36 @@ def characterise_channel(rec: StaticRecord, c_index: int, name: str, detrend: bo
     if ok.sum() < 4:
         raise DataError(f"{rec.path}: {name}: the same value throughout (a stuck or missing channel): "
                         "nothing to characterise")
-    m, avar = m[ok], avar[ok]
+    return fit_adev(avar[ok], m[ok], dt, n, name, detrend=detrend)
+
+
+def fit_adev(avar: np.ndarray, m: np.ndarray, dt: float, n: int, name: str, detrend: bool = False) -> ChannelFit:
+    """The fit, intervals and bounds of one channel from its overlapping Allan variance (the part of
+    :func:`characterise_channel` after the estimate).
+
+    Parameters
+    ----------
+    avar : numpy.ndarray
+        Overlapping Allan variance (rate unit², > 0) at τ = m·dt, m increasing.
+    m : numpy.ndarray
+        Averaging factors, samples.
+    dt : float
+        Sample period, s.
+    n : int
+        Samples of the log.
+    name : str
+        The channel's label.
+    detrend : bool
+        The log was detrended (the ramp term is then not fitted).
+
+    Returns
+    -------
+    ChannelFit
+    """
     # the fit on every second τ (and the last): neighbours at 2^¼ are correlated ≈ 0.9 and add
     # little, but four times the pairs of the covariance
     sub = np.unique(np.r_[np.arange(0, len(m), 2), len(m) - 1])
-    c, tau_c, cov, x2, _, use = fit_channel(avar[sub], m[sub], dt, n, ramp=not detrend)
+    c, tau_c, cov, x2, _, use, bounds = fit_channel(avar[sub], m[sub], dt, n, ramp=not detrend)
     taus = m * dt
     model = np.maximum(term_basis(taus, tau_c) @ np.where(use, c, 0.0), 1e-300)
     var = _model_weights(taus, m, n + 1, np.where(use, c, 0.0), tau_c)[2]
@@ -422,18 +456,14 @@ def characterise_channel(rec: StaticRecord, c_index: int, name: str, detrend: bo
     strong = (edf[:, None] >= RESOLVE_EDF) & (share >= RESOLVE_SHARE)
     adev = np.sqrt(avar)
     ratio = np.array([chi2_ratio_interval(e) for e in edf])
-    # no term's asymptote exceeds the Allan deviation: each τ's upper end bounds every term (the
-    # Gauss–Markov one at the fitted τ_c), a bound of its own beside the fit's
-    high_avar = (adev * ratio[:, 1]) ** 2
-    envelope = np.sqrt(np.min(high_avar[:, None] / np.maximum(term_basis(taus, tau_c), 1e-300), axis=0))
     terms = {}
     for k, key in enumerate(TERMS):
         lo, hi, nu = _interval(c[k], s[k])
         # "its 95 % interval excludes 0": the χ²(ν_c) interval reported, whose lower end is a
         # fifth of ĉ or more from ν_c = 2 (ĉ ≥ s) on and tends to 0 below
         resolved = bool(use[k] and strong[:, k].any() and c[k] >= MIN_Z * s[k])
-        if not resolved:
-            lo, hi = 0.0, min(math.sqrt(max(c[k], 0.0) + Z_BOUND * s[k]), float(envelope[k]))
+        if not resolved:                          # the profile-χ² bound (allan_profile)
+            lo, hi = 0.0, math.sqrt(bounds[k])
         terms[key] = Term(key, math.sqrt(max(c[k], 0.0)), lo, hi, resolved, nu)
     gm = terms.pop("gm")
     terms["gm_sigma"] = gm
