@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import binom
 
 from insalign.analysis.allan import GM_PER_B, characterise
 from insalign.io.imu_export import simulate_recording
@@ -63,7 +64,7 @@ def recovery(seeds: int, presets=("tactical", "navigation"), hours: float = 2.0)
                     rows[c][key].append((t.value, t.low, t.high, t.resolved))
         print(f"\n{preset}, {hours:g} h at {1 / dt:g} Hz, {seeds} seeds ({time.perf_counter() - t0:.0f} s)")
         print(f"{'channel':8s} {'term':9s} {'median err':>10s} {'resolved':>8s} {'covered':>8s} "
-              f"{'width −/+':>13s} {'χ²(ν) at bump −/+':>18s} {'bound covers':>12s}")
+              f"{'width −/+':>13s} {'χ²(ν) at bump −/+':>18s} {'bound covers (≥ Bin 1 %)':>24s}")
         for c in range(6):
             tau_b = GM_PEAK_TAU_RATIO * sp.gm_tau_s[c]
             m_b = int(round(tau_b / dt))
@@ -80,8 +81,10 @@ def recovery(seeds: int, presets=("tactical", "navigation"), hours: float = 2.0)
                          f"{(np.median(v[res, 2] / v[res, 0]) - 1) * 100:.0f} %") if res.any() else "—"
                 ref = f"−{(1 - lo_r) * 100:.0f}/+{(hi_r - 1) * 100:.0f} % (ν {edf:.0f})" if key != "white" else ""
                 nres = int(res.sum())
+                # the fewest covering bounds of Bin(unresolved, 0.95) but with probability 1 %
+                need = int(binom.ppf(0.01, seeds - nres, 0.95)) if nres < seeds else 0
                 print(f"{CHANNELS[c]:8s} {key:9s} {err * 100:9.1f}% {nres:5d}/{seeds} {cov:5d}/{nres} "
-                      f"{width:>13s} {ref:>18s} {bound:5d}/{seeds - nres}")
+                      f"{width:>13s} {ref:>18s} {bound:5d}/{seeds - nres} (≥ {need})")
 
 
 def short(seeds: int = 6, duration_s: float = 600.0) -> None:
