@@ -21,6 +21,7 @@ from scipy.stats import binom, chi2
 
 from insalign.analysis import allan as fa
 from insalign.analysis.allan_covariance import phase_spectrum
+from insalign.analysis.allan_profile import profile_bounds
 from insalign.io import log_chunks
 from insalign.io.log_chunks import StaticRecord, read_static_log
 from insalign.io.logs import DataError
@@ -143,6 +144,39 @@ def test_an_absent_term_is_a_bound_that_covers_the_truth():
         assert not any(t[key].resolved for key in ("rrw", "gm_sigma", "quantisation", "ramp")), t
         covered += t["rrw"].bound >= 1e-7
     assert covered >= coverage_floor(k)
+
+
+def test_the_profile_bound_is_the_sandwich_bound_where_the_chi2_surface_is_a_paraboloid():
+    """One τ_c, every coefficient far from 0: Q(v) is a parabola, and the calibrated profile bound is
+    v̂ + 1.645 √S_vv with S the sandwich covariance of the weighted fit under correlated Â (an
+    oracle written out here); with uncorrelated Â (κ = 1) it is v̂ + 1.645 √(H⁻¹)_vv."""
+    taus = np.geomspace(0.1, 1000.0, 24)
+    B = fa.term_basis(taus, 30.0)
+    c = np.array([2.5e-7, 4e-7, 1e-10, 0.0, 0.0])
+    y = B @ c
+    var = 2.0 * y**2 / np.geomspace(1e5, 30.0, len(taus))             # ν from 10⁵ down to 30
+    lag = np.abs(np.subtract.outer(np.arange(len(taus)), np.arange(len(taus))))
+    for C in (0.8**lag * np.sqrt(np.outer(var, var)), np.diag(var)):
+        terms = np.array([True, True, True, False, False])
+        got = profile_bounds(y, 1.0 / var, C, B[None], terms, [0, 1, 2])
+        X = B[:, :3] / np.sqrt(var)[:, None]
+        H = np.linalg.inv(X.T @ X)
+        S = H @ X.T @ (C / np.sqrt(np.outer(var, var))) @ X @ H
+        np.testing.assert_allclose(got, c[:3] + 1.6448536 * np.sqrt(np.diag(S)), rtol=1e-6)
+
+
+def test_an_unresolved_bump_is_bounded_over_every_correlation_time():
+    """12-min logs at 100 Hz of white noise and a Gauss–Markov bump with 24 correlation times in the
+    record (the navigation preset's accelerometer, time scaled by 1/10): on these seeds the fitted τ_c
+    fell to a fifth to two thirds of the truth and the ADEV envelope at it — the old bound — excludes
+    the truth; the profile bound, with τ_c free, covers it."""
+    dt, n, truth = 0.01, 72000, {"white": 3.33e-5, "gm_sigma": 1.65e-4, "gm_tau": 30.0}
+    for seed in (1, 3, 10):
+        fit = fa.characterise_channel(record(noise(n, dt, rng(99, seed), **truth), dt), 3, "accel x")
+        gm, tau_c = fit.terms["gm_sigma"], fit.terms["gm_tau_s"].value
+        envelope = math.sqrt(np.min(fit.adev_high**2 / gm_allan_variance(1.0, tau_c, fit.taus_s)))
+        assert not gm.resolved and envelope < truth["gm_sigma"] and tau_c < truth["gm_tau"], (seed, tau_c)
+        assert gm.bound >= truth["gm_sigma"], (seed, gm.bound / truth["gm_sigma"])
 
 
 def test_quantisation_and_a_rate_ramp_are_found():
