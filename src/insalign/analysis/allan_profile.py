@@ -2,11 +2,12 @@
 the 95 % upper bound of an unresolved term's squared amplitude, with every other term re-fitted
 (non-negative) and the Gauss–Markov correlation time free over a grid.
 
-**Why a profile.** The fit's linearised σ of a term is taken at the fitted τ_c. When the record
-holds few correlation times, or the bump is near the white or random-walk floor, the χ² surface in
-(σ_GM², τ_c) is banana-shaped: a larger σ_GM fits nearly as well at another τ_c, with less white
-noise or random walk beside it. The linearised σ misses that and its bound covered the truth on
-21–28 of 33 navigation-preset logs (issue 36).
+**Why a profile.** The fit's linearised σ of a term, and the Allan deviation's envelope of a bump,
+are taken at the fitted τ_c. When the record holds few correlation times, or the bump is near the
+white or random-walk floor, the χ² surface in (σ_GM², τ_c) is banana-shaped: a larger σ_GM fits
+nearly as well at another τ_c, with less white noise or random walk beside it. Taken at a τ_c
+fitted low, the smaller of those two bounds covered the truth on 21–28 of 33 navigation-preset
+logs (issue 36).
 
 **The profile.** For a trial value v of the term's squared amplitude, the weighted χ²
 ``Q(v) = min Σ w_i (Â_i − v b_i(τ_c) − Σ_l c_l b_il(τ_c))²`` over the other amplitudes c_l ≥ 0 and
