@@ -462,8 +462,9 @@ def fit_adev(avar: np.ndarray, m: np.ndarray, dt: float, n: int, name: str, detr
         # "its 95 % interval excludes 0": the χ²(ν_c) interval reported, whose lower end is a
         # fifth of ĉ or more from ν_c = 2 (ĉ ≥ s) on and tends to 0 below
         resolved = bool(use[k] and strong[:, k].any() and c[k] >= MIN_Z * s[k])
-        if not resolved:                          # the profile-χ² bound (allan_profile)
-            lo, hi = 0.0, math.sqrt(bounds[k])
+        if not resolved:                          # the profile-χ² bound (allan_profile); the
+            # linearised one only if no parabola curves (a column the others span exactly)
+            lo, hi = 0.0, math.sqrt(bounds[k] if math.isfinite(bounds[k]) else max(c[k], 0.0) + Z_BOUND * s[k])
         terms[key] = Term(key, math.sqrt(max(c[k], 0.0)), lo, hi, resolved, nu)
     gm = terms.pop("gm")
     terms["gm_sigma"] = gm
