@@ -52,7 +52,7 @@ def recovery(seeds: int, presets=("tactical", "navigation"), hours: float = 2.0)
         plan = plan_of(preset)
         sp, dt = plan.sensor_spec, plan.imu_dt_s
         n = int(round(hours * 3600 / dt))
-        truth = {"white": sp.white, "gm_sigma": sp.gm_sigma, "gm_tau_s": sp.gm_tau_s}
+        truth = {"white": sp.white, "gm_sigma": sp.gm_sigma, "gm_tau_s": sp.gm_tau_s, "rrw": sp.rrw}
         rows = {c: {k: [] for k in truth} for c in range(6)}
         t0 = time.perf_counter()
         for k in range(seeds):
@@ -74,12 +74,12 @@ def recovery(seeds: int, presets=("tactical", "navigation"), hours: float = 2.0)
                 v = np.array(rows[c][key], dtype=float)
                 tr = truth[key][c]
                 res = v[:, 3] > 0
-                err = np.median(v[res, 0] / tr - 1) if res.any() else math.nan
+                err = np.median(v[res, 0] / tr - 1) if res.any() and tr > 0 else math.nan
                 cov = int(np.sum(res & (v[:, 1] <= tr) & (tr <= v[:, 2])))
                 bound = int(np.sum(~res & (v[:, 2] >= tr)))
                 width = (f"−{(1 - np.median(v[res, 1] / v[res, 0])) * 100:.0f}/+"
                          f"{(np.median(v[res, 2] / v[res, 0]) - 1) * 100:.0f} %") if res.any() else "—"
-                ref = f"−{(1 - lo_r) * 100:.0f}/+{(hi_r - 1) * 100:.0f} % (ν {edf:.0f})" if key != "white" else ""
+                ref = f"−{(1 - lo_r) * 100:.0f}/+{(hi_r - 1) * 100:.0f} % (ν {edf:.0f})" if key.startswith("gm") else ""
                 nres = int(res.sum())
                 # the fewest covering bounds of Bin(unresolved, 0.95) but with probability 1 %
                 need = int(binom.ppf(0.01, seeds - nres, 0.95)) if nres < seeds else 0
