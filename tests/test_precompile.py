@@ -27,6 +27,19 @@ def test_the_variants_cover_every_shipped_scenario():
         assert v in variants, rel
 
 
+def test_the_variants_cover_align_calibrate_filter_on_the_shipped_sequences():
+    """The filter stage of ``align calibrate --filter`` runs its own variant (the consistent EKF with
+    every calibration state): it is precompiled too, whatever the log's first attitude and length."""
+    from insalign.engine.calibrate_log import stage_plan
+
+    variants = shipped_variants()
+    for name in ("twelve-position", "nineteen-position"):
+        s = load_scenario(ROOT / "configs" / "calibration" / f"{name}.yaml")
+        for k2 in (False, True):
+            plan = stage_plan(s, k2=k2, attitude_deg=(1.5, -2.0, 33.0), duration_s=1234 * 0.04)
+            assert plan.layout.n >= 24 and plan_variant(plan) in variants, (name, k2)
+
+
 def test_after_precompile_a_first_run_of_a_shipped_variant_only_loads_the_cache():
     r = subprocess.run([ALIGN, "precompile", "-q"], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0 and r.stderr == "", r.stderr

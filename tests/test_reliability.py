@@ -50,14 +50,20 @@ def _interrupt(cfg, out, sig, extra=()):
                             # still sees the partial file between the first runs and the last
                             preexec_fn=lambda: os.nice(10))
     t0 = time.time()
-    while time.time() - t0 < 60 and proc.poll() is None:
+    seen = False
+    # a generous wait: at nice 10 on a loaded machine the child's first runs can take minutes
+    while not seen and time.time() - t0 < 600 and proc.poll() is None:
         try:            # the writer flushes after every batch: peek at runs/done without locking
             with h5py.File(partial, "r", locking=False) as f:
-                if f["runs/done"][...].sum() >= 2:
-                    break
+                seen = f["runs/done"][...].sum() >= 2
         except (OSError, KeyError):
             pass
-        time.sleep(0.02)
+        if not seen:
+            time.sleep(0.02)
+    if not seen:
+        proc.kill()
+        _, err = proc.communicate(timeout=60)
+        pytest.fail(f"the run never showed 2 finished runs in its partial file (exit {proc.returncode}): {err[-500:]}")
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     return proc.returncode, err, partial
@@ -192,6 +198,16 @@ def test_a_second_run_to_the_same_target_is_refused_and_the_first_completes(tmp_
     assert not partial.exists() and not out.with_name(out.name + ".lock").exists()
 
 
+def _cmdline(p) -> str:
+    """A process's command line, empty for one that is gone or a zombie (psutil raises)."""
+    import psutil
+
+    try:
+        return " ".join(p.cmdline())
+    except psutil.Error:
+        return ""
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_worker_processes_never_outlive_the_parent(tmp_path, cfg, sig):
     psutil = pytest.importorskip("psutil")
@@ -206,7 +222,7 @@ def test_worker_processes_never_outlive_the_parent(tmp_path, cfg, sig):
         t0 = time.time()
         while len(workers) < 2 and time.time() - t0 < 60:
             assert proc.poll() is None, (tmp_path / "err").read_text()
-            workers = [p for p in parent.children(recursive=True) if "loky" in " ".join(p.cmdline())]
+            workers = [p for p in parent.children(recursive=True) if "loky" in _cmdline(p)]
             time.sleep(0.1)
         assert len(workers) >= 2
         time.sleep(0.5)                                  # the workers are busy with batches
@@ -215,7 +231,7 @@ def test_worker_processes_never_outlive_the_parent(tmp_path, cfg, sig):
         proc.wait(timeout=60)
         gone, alive = psutil.wait_procs(children, timeout=10)
         alive = [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
-        assert not alive, [" ".join(p.cmdline())[:80] for p in alive]
+        assert not alive, [_cmdline(p)[:80] for p in alive]
     finally:
         for p in parent.children(recursive=True) if proc.poll() is None else []:
             p.kill()

@@ -97,16 +97,7 @@ def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose: tuple[int, 
     window from the log's start."""
     check_priors(scenario, k2)
     T = check_log_against(log, scenario)
-    base = yaml.safe_load(scenario.to_yaml())
-    base.pop("base", None)
-    static = {"monte_carlo.runs": 1, "motion": {"kind": "static", "lever_arm_m": list(scenario.motion.lever_arm_m)},
-              "attitude": {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0}, "duration_s": 1.0,
-              "filter.kind": "ekf", "filter.estimate_scale_factors": True, "filter.estimate_misalignment": True,
-              "filter.estimate_k2": bool(k2)}
-    if scenario.filter.jacobian == "first_estimate":
-        static["filter.jacobian"] = "current"
-    if not k2:                  # the imu block's k₂ simulates a truth; the log brings its own, the filter has none
-        static.update({"imu.accel_k2_ug_per_g2": [0.0, 0.0, 0.0], "imu.accel_k2_sigma_ug_per_g2": None})
+    base, static = _stage_overrides(scenario, k2)
     plan0 = make_plan(scenario_from_dict(base, static, source="align calibrate"))
     check_scenario(plan0)
     a, b = first_pose
@@ -122,12 +113,45 @@ def calibration_plan(log: ImuLog, scenario, *, k2: bool, first_pose: tuple[int, 
     C0 = coarse(log.dtheta_rad[None, :plan0.n_coarse], log.dv_mps[None, :plan0.n_coarse],
                 plan0.imu_dt_s, plan0.gravity_ned, plan0.earth_rate_ned_rps)[0]
     roll, pitch, yaw = (float(a) for a in euler_from_C_ned_from_body(C0) / units.DEG)
-    duration = n_steps * plan0.step_dt_s
-    first = {"roll_deg": roll, "pitch_deg": pitch, "yaw_deg": yaw}
-    over = {**static, "attitude": first, "duration_s": duration,
+    return stage_plan(scenario, k2=k2, attitude_deg=(roll, pitch, yaw), duration_s=n_steps * plan0.step_dt_s)
+
+
+def _stage_overrides(scenario, k2: bool) -> tuple[dict, dict]:
+    """(the scenario as a dict, the filter stage's overrides of it before the log is seen)."""
+    base = yaml.safe_load(scenario.to_yaml())
+    base.pop("base", None)
+    static = {"monte_carlo.runs": 1, "motion": {"kind": "static", "lever_arm_m": list(scenario.motion.lever_arm_m)},
+              "attitude": {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0}, "duration_s": 1.0,
+              "filter.kind": "ekf", "filter.estimate_scale_factors": True, "filter.estimate_misalignment": True,
+              "filter.estimate_k2": bool(k2)}
+    if scenario.filter.jacobian == "first_estimate":
+        static["filter.jacobian"] = "current"
+    if not k2:                  # the imu block's k₂ simulates a truth; the log brings its own, the filter has none
+        static.update({"imu.accel_k2_ug_per_g2": [0.0, 0.0, 0.0], "imu.accel_k2_sigma_ug_per_g2": None})
+    return base, static
+
+
+def stage_plan(scenario, *, k2: bool, attitude_deg: tuple[float, float, float], duration_s: float) -> Plan:
+    """The filter stage's plan: the scenario with the stage's overrides (one run of the consistent EKF
+    with every calibration state) and the log as a one-position turntable profile.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The user's scenario (its site, IMU spec and priors).
+    k2 : bool
+        Estimate the accelerometers' k₂ as well.
+    attitude_deg : (float, float, float)
+        Roll, pitch, yaw of the first pose (the coarse alignment's), deg.
+    duration_s : float
+        The navigation time after the coarse window, s (whole filter steps).
+    """
+    base, static = _stage_overrides(scenario, k2)
+    first = dict(zip(("roll_deg", "pitch_deg", "yaw_deg"), (float(a) for a in attitude_deg), strict=True))
+    over = {**static, "attitude": first, "duration_s": duration_s,
             "motion": {"kind": "positions", "slew_rate_dps": scenario.motion.slew_rate_dps,
                        "lever_arm_m": list(scenario.motion.lever_arm_m),
-                       "positions": [{**first, "dwell_s": duration}]}}
+                       "positions": [{**first, "dwell_s": duration_s}]}}
     try:
         return make_plan(scenario_from_dict(base, over, source="align calibrate"))
     except ConfigError as err:
