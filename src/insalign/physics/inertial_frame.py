@@ -39,6 +39,7 @@ import math
 
 import numpy as np
 
+from insalign.core.memo import memoised
 from insalign.core.rotations import C_from_rotvec, C_ned_from_body_euler, rotvec_from_C, skew
 from insalign.physics.base_motion import DISTURBANCE_LOW
 
@@ -46,6 +47,8 @@ from insalign.physics.base_motion import DISTURBANCE_LOW
 VECTOR_SPACING_S = 1.0
 #: Blocks of samples over which the noise sensitivity is evaluated (:func:`error_model`).
 NOISE_BLOCKS = 12
+#: the modules whose code decides :func:`error_model` (the key of its result kept on disk)
+MODEL_SOURCES = ("physics/inertial_frame", "core/rotations")
 EXTRA_INTEGRATIONS = 2
 
 
@@ -216,12 +219,16 @@ def error_model(C_body_from_ned: np.ndarray, n_window: int, imu_dt_s: float, gra
 @functools.lru_cache(maxsize=16)
 def _cached_model(key: bytes, n_window: int, imu_dt_s: float):
     C, g, w = np.frombuffer(key, float).reshape(5, 3)[:3], *np.frombuffer(key, float).reshape(5, 3)[3:]
-    return error_model(C, n_window, imu_dt_s, g, w)
+    inputs = key + np.array([n_window, NOISE_BLOCKS], np.int64).tobytes() + np.array([imu_dt_s]).tobytes()
+    return memoised("inertial-frame-error-model", MODEL_SOURCES, inputs,
+                    lambda: error_model(C, n_window, imu_dt_s, g, w))
 
 
 def cached_error_model(C_body_from_ned, n_window: int, imu_dt_s: float, gravity_ned, earth_rate_ned):
-    """:func:`error_model`, computed once per attitude, window and site in a process (a plan is
-    built several times per command)."""
+    """:func:`error_model`, computed once per attitude, window and site on a machine
+    (:func:`insalign.core.memo.memoised`: a 300-s window at 100 Hz costs seconds, and every command
+    that builds the plan of an inertial-frame scenario needs it) and kept in the process (a plan
+    is built several times per command)."""
     key = np.concatenate([np.asarray(C_body_from_ned, float).ravel(), np.asarray(gravity_ned, float),
                           np.asarray(earth_rate_ned, float)]).tobytes()
     return _cached_model(key, int(n_window), float(imu_dt_s))
