@@ -8,9 +8,12 @@ of the summed RSS of the whole process tree (parent + loky workers), sampled eve
 
 Roofline (--roofline): the unavoidable work alone, on the same runs, batch size and number of
 worker processes — drawing the IMU's Gaussian numbers from each run's own stream (TRIAD window
-included) and one batched dense 12×12 ``Φ P Φᵀ + Q`` per step in the fastest numpy form (stacked
-``np.matmul`` with preallocated outputs; the fastest of the candidate forms is picked and
-named). "ratio" = end-to-end wall time / roofline wall time.
+included) and one batched dense N×N ``Φ P Φᵀ + Q`` per step at the variant's own state count N, in
+the fastest numpy form (stacked ``np.matmul`` with preallocated outputs; the fastest of the
+candidate forms is picked and named); a variant with more than the velocity's 3 measurement rows
+(the magnetometer's 6) adds one batched dense m-row update per step (``S = H P Hᵀ + R``,
+``K = P Hᵀ S⁻¹`` by a Cholesky solve, ``P −= K (H P)``), the work its extra rows cannot avoid.
+"ratio" = end-to-end wall time / roofline wall time.
 
     python scripts/bench.py                      # the fixed scenario, 1 and 2 jobs
     python scripts/bench.py --roofline --variants   # + roofline, + EKF / magnetometer rows
@@ -85,14 +88,12 @@ ROOF = textwrap.dedent("""
     import multiprocessing as mp
     import numpy as np
 
-    def best_predict(B):
+    def best_predict(B, N):
         rng = np.random.default_rng(0)
-        Phi = np.eye(12) + 1e-3 * rng.standard_normal((B, 12, 12))
+        Phi = np.eye(N) + 1e-3 * rng.standard_normal((B, N, N))
         PhiT = np.ascontiguousarray(np.swapaxes(Phi, 1, 2))
-        P = np.broadcast_to(np.eye(12), (B, 12, 12)).copy()
+        P = np.broadcast_to(np.eye(N), (B, N, N)).copy()
         tmp, out = np.empty_like(P), np.empty_like(P)
-        q = np.full(12, 1e-12)
-        diag = out.reshape(B, 144)[:, ::13]
         forms = {
             "matmul(matmul(Φ,P),Φᵀ contiguous)": lambda: (np.matmul(Phi, P, out=tmp), np.matmul(tmp, PhiT, out=out)),
             "matmul(Φ,matmul(P,Φᵀ contiguous))": lambda: (np.matmul(P, PhiT, out=tmp), np.matmul(Phi, tmp, out=out)),
@@ -118,19 +119,29 @@ ROOF = textwrap.dedent("""
         from insalign.scenario.plan import make_plan
         plan = make_plan(scenario_from_dict(cfg["scenario"]))
         disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
-        Phi0 = disc.transition(plan.C_body_from_ned.T)
+        N, m = plan.layout.n, plan.n_meas
+        Phi0 = np.eye(N)
+        Phi0[:12, :12] = disc.transition(plan.C_body_from_ned.T)
         seed = plan.scenario.monte_carlo.seed
         samples = plan.n_coarse + plan.n_sub * plan.n_steps
-        Qd = plan.qd_sigma ** 2
+        Qd = np.resize(np.asarray(plan.qd_sigma, float) ** 2, N)
+        H0 = np.zeros((m, N))
+        H0[:, :m] = np.eye(m)
+        H0[3:, 6:9] = 0.1                               # rows that read the attitude as well
         t0 = time.perf_counter()
         for runs in batches:
             B = len(runs)
             gens = [run_streams(seed, int(r))["imu"] for r in runs]
-            Phi = np.broadcast_to(Phi0, (B, 12, 12)).copy()
+            Phi = np.broadcast_to(Phi0, (B, N, N)).copy()
             PhiT = np.ascontiguousarray(np.swapaxes(Phi, 1, 2))
-            P = np.broadcast_to(plan.P0, (B, 12, 12)).copy()
+            P = np.broadcast_to(plan.P0, (B, N, N)).copy()
             tmp = np.empty_like(P)
-            diag = P.reshape(B, 144)[:, ::13]
+            diag = P.reshape(B, N * N)[:, ::N + 1]
+            H = np.broadcast_to(H0, (B, m, N)).copy()
+            HT = np.ascontiguousarray(np.swapaxes(H, 1, 2))
+            PHT, HP, S = np.empty((B, N, m)), np.empty((B, m, N)), np.empty((B, m, m))
+            KHP = np.empty_like(P)
+            Rm = np.eye(m) * 1e-4
             buf = np.empty((B, 512, 6))
             done_s, k = 0, 0
             while done_s < samples or k < plan.n_steps:
@@ -144,12 +155,18 @@ ROOF = textwrap.dedent("""
                         np.matmul(P, PhiT, out=tmp); np.matmul(Phi, tmp, out=P)
                     elif form.startswith("einsum"):
                         np.einsum("bij,bjk,blk->bil", Phi, P, Phi, optimize=True, out=tmp); P, tmp = tmp, P
-                        diag = P.reshape(B, 144)[:, ::13]
+                        diag = P.reshape(B, N * N)[:, ::N + 1]
                     elif "swapaxes" in form:
                         np.matmul(Phi, P, out=tmp); np.matmul(tmp, np.swapaxes(Phi, 1, 2), out=P)
                     else:
                         np.matmul(Phi, P, out=tmp); np.matmul(tmp, PhiT, out=P)
                     diag += Qd
+                    if m > 3:                           # the update its extra rows need
+                        np.matmul(P, HT, out=PHT); np.matmul(H, P, out=HP)
+                        np.matmul(H, PHT, out=S); S += Rm
+                        L = np.linalg.cholesky(S)
+                        K = np.swapaxes(np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, HP)), 1, 2)
+                        np.matmul(K, HP, out=KHP); P -= KHP
                 k += min(128, plan.n_steps - k)
         q.put(time.perf_counter() - t0)
 
@@ -166,17 +183,25 @@ ROOF = textwrap.dedent("""
         jobs = effective_n_jobs(cfg["n_jobs"])
         bs = choose_batch_size(plan, jobs, quantum=math.lcm(LANES, RUN_CHUNK), chunk=RUN_CHUNK)
         tasks = batches(plan.scenario.monte_carlo.runs, bs)
-        form = best_predict(bs)
+        form = best_predict(bs, plan.layout.n)
         ctx = mp.get_context("spawn")
         q = ctx.Queue()
         procs = [ctx.Process(target=worker, args=(cfg, tasks[w::jobs], form, q)) for w in range(jobs)]
         for p in procs:
             p.start()
-        times = [q.get(timeout=7200) for _ in procs]
+        times = []
+        while len(times) < len(procs):             # a worker that dies must not leave us waiting
+            try:
+                times.append(q.get(timeout=5))
+            except Exception:
+                dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+                if dead:
+                    sys.exit(f"roofline worker failed (exit {dead[0]})")
         for p in procs:
             p.join()
         print(json.dumps({"wall_s": max(times), "batch": bs, "form": form,
-                          "steps": plan.scenario.monte_carlo.runs * plan.n_steps}))
+                          "steps": plan.scenario.monte_carlo.runs * plan.n_steps,
+                          "n_states": plan.layout.n, "n_meas": plan.n_meas}))
 """)
 
 VARIANTS = {"lkf": ("lkf", False), "lkf+mag": ("lkf", True), "ekf": ("ekf", False), "ekf+mag": ("ekf", True)}
