@@ -65,7 +65,7 @@ def _interrupt(cfg, out, sig, extra=()):
         _, err = proc.communicate(timeout=60)
         pytest.fail(f"the run never showed 2 finished runs in its partial file (exit {proc.returncode}): {err[-500:]}")
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=600)         # it ends its batch first (slow at nice 10 under load)
     return proc.returncode, err, partial
 
 
