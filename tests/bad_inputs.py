@@ -1250,6 +1250,22 @@ CASES = [Case(*c) for c in [
      scenario(imu__gyro_misalignment_arcsec=30.0, motion__sway__pitch_amplitude_deg=1.0), None, RUN,
      "imu misalignments and k₂ with motion.sway or motion.disturbance are not modelled yet"),
     # --- end of misalignment rows ---
+    # --- the hand-placed poses motion and raw counts (issue 35) ---
+    ("poses-run", "`align run` of a hand-placed pose sequence (`motion.kind: poses`, a log for align imu)",
+     scenario(duration_s=None, motion__kind="poses", motion__poses={"count": 4, "dwell_range_s": [1.0, 2.0]}),
+     None, RUN, "motion.kind: poses: a hand-placed pose log for align imu (then align calibrate); align run cannot"),
+    ("poses-duration", "`duration_s` other than the drawn pose sequence's length",
+     scenario(duration_s=5.0, motion__kind="poses", motion__poses={"count": 4, "dwell_range_s": [1.0, 2.0]}),
+     None, ["check", "{cfg}"], "duration_s: 5 s differs from the drawn pose sequence's length"),
+    ("poses-without-kind", "`motion.poses` with `motion.kind: static`",
+     scenario(motion__poses={"count": 4}), None, ["check", "{cfg}"], "motion: poses apply only to "
+                                                                     "kind: poses"),
+    ("poses-dwell-range", "a pose dwell range whose shortest exceeds its longest",
+     scenario(duration_s=None, motion__kind="poses", motion__poses={"count": 4, "dwell_range_s": [5.0, 3.0]}),
+     None, ["check", "{cfg}"], "dwell_range_s: [5, 3]: expected 0 < shortest ≤ longest ≤ 3600 s"),
+    ("lsb-run", "`align run` with raw counts (`imu.gyro_lsb_dps`: a log's resolution, for align imu)",
+     scenario(imu__gyro_lsb_dps=0.01), None, RUN, "imu.gyro_lsb_dps: the resolution of a log align imu writes"),
+    # --- end of poses rows ---
 ]]
 
 

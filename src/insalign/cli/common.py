@@ -43,6 +43,21 @@ def scenario_option(config: Path, overrides: list[str], **options):
     return load_scenario(config, values, origins)
 
 
+def refuse_poses(scenario, command: str) -> None:
+    """``motion.kind: poses`` is a log for ``align imu`` (then ``align calibrate``): a command that runs
+    the filter along it refuses it in one line, as it refuses the raw-count keys ``imu.*_lsb_*`` (the hand rotations turn at up to 2Θ/rotation_s,
+    180 °/s for 180° in 2 s, 7° per 25 Hz step, and a hand-calibrated part's percent scale errors
+    and degree misalignments are beyond the filter's small-error model)."""
+    if scenario.motion.kind == "poses":
+        raise BadInput(f"motion.kind: poses: a hand-placed pose log for align imu (then align calibrate); "
+                       f"align {command} cannot run the filter along it (hand rotations at up to 180 °/s and "
+                       "percent-level sensor errors are beyond its small-error model)")
+    for key in ("gyro_lsb_dps", "accel_lsb_mg"):
+        if getattr(scenario.imu, key) is not None:
+            raise BadInput(f"imu.{key}: the resolution of a log align imu writes (raw counts); align {command} "
+                           "does not model quantisation: leave it out")
+
+
 def scenario_inputs(config: Path, label: str = "the scenario") -> list[tuple[str, Path]]:
     """The scenario file and its ``base:`` files, labelled for :func:`check_distinct`."""
     from insalign.scenario.config import scenario_files

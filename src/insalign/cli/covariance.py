@@ -10,6 +10,7 @@ import typer
 from insalign.cli.common import (
     Stopped,
     check_writable,
+    refuse_poses,
     scenario_inputs,
     scenario_option,
 )
@@ -30,7 +31,9 @@ def covariance(
     """Riccati recursion alone (no simulation): σ histories in the results layout, mode=covariance."""
     from insalign.engine.covariance import plan_cases, print_table, run_cases
 
-    cases = plan_cases(scenario_option(config, list(set_)), out, sweep)
+    scenario = scenario_option(config, list(set_))
+    refuse_poses(scenario, "covariance")
+    cases = plan_cases(scenario, out, sweep)
     check_distinct(scenario_inputs(config), [("a covariance file", c.path) for c in cases])
     for c in cases:
         check_writable(c.path)

@@ -10,6 +10,7 @@ import typer
 from insalign.cli.common import (
     BadInput,
     check_writable,
+    refuse_poses,
     scenario_inputs,
     scenario_option,
 )
@@ -48,6 +49,7 @@ def design(
 
     if scenario is not None:
         base = scenario_option(scenario, list(set_))
+        refuse_poses(base, "design")
     else:
         from insalign.scenario.config import parse_override, scenario_from_dict
 

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from insalign.cli.common import (
+    refuse_poses,
     scenario_option,
 )
 
@@ -23,6 +24,7 @@ def observability(
     from insalign.engine.observability import analyse, print_report
 
     scenario = scenario_option(config, list(set_))
+    refuse_poses(scenario, "observability")
     with slow_notice("observability: the rank test and the filter's covariance over the horizon …", not quiet):
         rep = analyse(scenario)
     if json_:

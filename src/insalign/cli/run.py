@@ -12,6 +12,7 @@ from insalign.cli.common import (
     BadInput,
     Stopped,
     check_writable,
+    refuse_poses,
     scenario_inputs,
     scenario_option,
 )
@@ -43,6 +44,7 @@ def run(
                               "backend": f"--backend {backend}", "scheduler": f"--scheduler {scheduler}"},
                        n_jobs=n_jobs, batch_size=batch_size, backend=backend, scheduler=scheduler)
     scenario = scenario_option(config, list(set_), **{"monte_carlo.runs": ("--runs", runs)})
+    refuse_poses(scenario, "run")
     if explain_p0:
         from insalign.report.summary_text import print_covariance
         from insalign.scenario.plan import make_plan

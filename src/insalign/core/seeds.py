@@ -3,7 +3,7 @@
 The run's sequence is split into independent child streams (IMU noise, magnetometer noise,
 truth draws, velocity-measurement noise, the IMU spec's per-run constants — scale factors and
 the Gauss–Markov initial states — its bias random walks, the base motion's phases, and the axis
-misalignments and k₂), so switching the magnetometer
+misalignments and k₂, and the hand-placed pose sequence), so switching the magnetometer
 on does not change the IMU noise of a run, and a run's numbers never depend on its batch.
 Child i of a SeedSequence does not depend on how many children are spawned: streams appended
 here leave the draws of the earlier ones unchanged.
@@ -24,7 +24,9 @@ STREAMS = ("imu", "mag", "truth", "velocity", "sensor", "bias_walk", "motion",
            # the magnetometer's per-run constants (``model_errors: realistic``), one stream each
            "mag_declination", "mag_hard_iron", "mag_soft_iron",
            # the IMU's axis misalignments and k2, drawn per run
-           "calibration")
+           "calibration",
+           # motion.kind: poses — the hand-placed sequence, drawn once per seed from run 0's
+           "poses")
 
 
 def run_seed_sequence(seed: int, run: int) -> np.random.SeedSequence:

@@ -116,6 +116,7 @@ def simulate_recording(plan: Plan, duration_s: float, run: int = 0) -> ImuRecord
             if q_hist is None:
                 q_hist, v_hist = np.empty((n, 4)), np.empty((n, 3))
             q_hist[j0:j0 + m], v_hist[j0:j0 + m] = moving[0][0], moving[1][0]
+    _quantise(plan.scenario.imu, plan.imu_dt_s, dth, dv)
     const = imu.sensor_errors()[0]
     scale = np.zeros(6) if imu.scale_factor is None else np.asarray(imu.scale_factor, float)[0]
     extra = {}
@@ -128,6 +129,15 @@ def simulate_recording(plan: Plan, duration_s: float, run: int = 0) -> ImuRecord
                         dtheta_rad=dth, dv_mps=dv, gyro_bias_rps=const[0:3], accel_bias_mps2=const[3:6],
                         scale_factor=scale, bias_history=hist, q_history=q_hist, velocity_history_mps=v_hist,
                         **extra)
+
+
+def _quantise(imu, T: float, dth: np.ndarray, dv: np.ndarray) -> None:
+    """Raw counts (``imu.gyro_lsb_dps``, ``imu.accel_lsb_mg``): each sample's mean rate rounded to a
+    whole number of counts, in place (the increments stay SI: counts × LSB × T)."""
+    for inc, lsb in ((dth, imu.gyro_lsb_dps and imu.gyro_lsb_dps * units.DEG),
+                     (dv, imu.accel_lsb_mg and imu.accel_lsb_mg * units.MILLI_G)):
+        if lsb:
+            inc[...] = np.round(inc / (lsb * T)) * (lsb * T)
 
 
 def write_recording(path: str | Path, rec: ImuRecording, csv: bool = False) -> list[Path]:

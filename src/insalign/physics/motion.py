@@ -16,6 +16,12 @@ What the IMU senses over a sample interval [t_a, t_b] is exact (no quadrature): 
 (angular and velocity increments; Coriolis is zero at zero velocity, Earth's centripetal term is
 in g). :func:`sensed_rates` returns them divided by T, the mean rates the IMU model scales and
 corrupts. Time 0 is the end of the TRIAD window, which is spent at the first attitude.
+
+A **hand rotation** (``motion.kind: poses``, :func:`poses_profile`) turns about the same fixed
+body axis by Θ with θ(τ) = Θ (u − sin 2πu / 2π), u = τ / D: zero rate and zero angular
+acceleration at both ends, as a hand lets go. Its sample's rate is the exact mean Θ Δu / T
+(no coning about a fixed axis), its specific force and Earth rate those at the attitude of the
+mean of the sample's end angles (second order in T: the rotation lasts seconds, a sample 10 ms).
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from insalign.core.rotations import C_from_rotvec, C_ned_from_body_euler, rotvec_from_C, skew
+from insalign.core.rotations import C_from_quat, C_from_rotvec, C_ned_from_body_euler, rotvec_from_C, skew
 from insalign.core.units import DEG
 
 
@@ -36,7 +42,19 @@ class Segment:
     n_steps: int
     C_start: np.ndarray             #: C_ned_from_body at the start
     axis_body: np.ndarray           #: unit rotation axis, body axes (zeros for a dwell)
-    rate_rps: float                 #: ω, rad/s (0 for a dwell)
+    rate_rps: float                 #: ω, rad/s (0 for a dwell); a hand rotation's mean rate Θ / D
+    smooth: bool = False            #: a hand rotation θ(τ) = Θ (u − sin 2πu / 2π), not a constant rate
+
+    def angle(self, tau_s):
+        """Angle turned τ (s) after the segment's start, rad."""
+        tau = np.asarray(tau_s, float)
+        if not self.smooth:
+            return self.rate_rps * tau
+        duration = self.n_steps * self._step_s
+        return self.rate_rps * duration * _ease(tau / duration)
+
+    #: the step of the profile the segment belongs to, s (set by :meth:`Profile.build`)
+    _step_s: float = 0.0
 
     @property
     def end_step(self) -> int:
@@ -56,9 +74,11 @@ class Profile:
         return self.segments[-1].end_step
 
     @classmethod
-    def build(cls, attitudes, dwell_steps, slew_rate_rps: float, step_dt_s: float) -> Profile:
+    def build(cls, attitudes, dwell_steps, slew_rate_rps: float, step_dt_s: float,
+              rotation_steps: int | None = None) -> Profile:
         """From held attitudes (C_ned_from_body each), their dwell lengths in steps, and the
-        largest slew rate (rad/s)."""
+        largest slew rate (rad/s); with ``rotation_steps`` each slew is a hand rotation of that
+        many steps instead (the rate then unused)."""
         segs, k = [], 0
         Cs = [np.asarray(C, float) for C in attitudes]
         for i, (C, n) in enumerate(zip(Cs, dwell_steps, strict=True)):
@@ -67,8 +87,10 @@ class Profile:
                 phi = rotvec_from_C(rel)
                 theta = float(np.linalg.norm(phi))
                 if theta > 0:
-                    n_slew = slew_steps(theta, slew_rate_rps, step_dt_s)
-                    segs.append(Segment(k, n_slew, Cs[i - 1], phi / theta, theta / (n_slew * step_dt_s)))
+                    smooth = rotation_steps is not None
+                    n_slew = int(rotation_steps) if smooth else slew_steps(theta, slew_rate_rps, step_dt_s)
+                    segs.append(Segment(k, n_slew, Cs[i - 1], phi / theta, theta / (n_slew * step_dt_s), smooth,
+                                        float(step_dt_s)))
                     k += n_slew
             segs.append(Segment(k, int(n), C, np.zeros(3), 0.0))
             k += int(n)
@@ -90,7 +112,7 @@ class Profile:
         for idx, tt in np.ndenumerate(t):
             s = self.segment_at(float(tt))
             tau = tt - s.start_step * self.step_dt_s
-            out[idx] = s.C_start @ C_from_rotvec(s.axis_body * s.rate_rps * tau)
+            out[idx] = s.C_start @ C_from_rotvec(s.axis_body * s.angle(tau))
         return out.reshape(np.shape(t_s) + (3, 3))
 
     def linearisation_schedule(self, imu_dt_s: float, earth_rate_ned, gravity_ned) -> list[tuple]:
@@ -157,11 +179,97 @@ def sensed_rates(profile: Profile, first_sample: int, n: int, imu_dt_s: float,
         s = profile.segments[i]
         sel = seg_of == i
         t0 = s.start_step * profile.step_dt_s
+        if s.smooth:
+            out[sel] = _smooth_rates(s, t_a[sel] - t0, imu_dt_s, w_n, f_n)
+            continue
         I = rotation_integral(s.axis_body, s.rate_rps, t_a[sel] - t0, t_a[sel] + imu_dt_s - t0)
         CbT = s.C_start.T
         out[sel, 0:3] = (s.rate_rps * imu_dt_s * s.axis_body + I @ (CbT @ w_n)) / imu_dt_s
         out[sel, 3:6] = (I @ (CbT @ f_n)) / imu_dt_s
     return out
+
+
+def _ease(u):
+    """A hand rotation's fraction of its angle at u = τ / D ∈ [0, 1]: u − sin 2πu / 2π."""
+    u = np.clip(np.asarray(u, float), 0.0, 1.0)
+    return u - np.sin(2 * np.pi * u) / (2 * np.pi)
+
+
+def _smooth_rates(s: Segment, tau_a: np.ndarray, T: float, w_n: np.ndarray, f_n: np.ndarray) -> np.ndarray:
+    """``[ω | f]`` (n, 6) of the samples starting τ_a after a hand rotation's start: the exact mean
+    rate of the turn, the Earth rate and −g at the mid-sample attitude."""
+    mid = 0.5 * (s.angle(tau_a) + s.angle(tau_a + T))                 # the mean of the ends' angles
+    Cm = s.C_start @ C_from_rotvec(mid[:, None] * s.axis_body)          # (n, 3, 3)
+    turn = (s.angle(tau_a + T) - s.angle(tau_a)) / T
+    return np.concatenate([turn[:, None] * s.axis_body + np.einsum("nji,j->ni", Cm, w_n),
+                           np.einsum("nji,j->ni", Cm, f_n)], axis=1)
+
+
+def cover_sphere(n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` attitudes C_ned_from_body (n, 3, 3) whose "up" directions in the body cover the sphere:
+    a Fibonacci lattice of n points (largest gap ≈ 3.8/√n rad, so every axis points within it of
+    up and of down), turned by one uniform random rotation, in random order, each with a random
+    heading. The draws: one rotation (4 normals), a permutation, n headings."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    lon = np.pi * (1.0 + 5 ** 0.5) * i
+    up = np.column_stack([np.sqrt(1 - z**2) * np.cos(lon), np.sqrt(1 - z**2) * np.sin(lon), z])
+    q = rng.standard_normal(4)
+    up = up @ C_from_quat(q / np.linalg.norm(q)).T
+    up = up[rng.permutation(n)]
+    heading = rng.uniform(-np.pi, np.pi, n)
+    out = np.empty((n, 3, 3))
+    for k in range(n):
+        # the body's up u_b is NED's −z: C_ned_from_body u_b = (0, 0, −1); any C with that, then a heading
+        a = np.cross(up[k], [0.0, 0.0, -1.0])
+        s_, c = np.linalg.norm(a), float(up[k] @ [0.0, 0.0, -1.0])
+        tilt = C_from_rotvec(a / s_ * np.arctan2(s_, c)) if s_ > 1e-12 else (np.eye(3) if c > 0 else
+                                                                               np.diag([1.0, -1.0, -1.0]))
+        out[k] = C_from_rotvec(np.array([0.0, 0.0, heading[k]])) @ tilt
+    return out
+
+
+@dataclass(frozen=True)
+class PosesSpec:
+    """A hand-placed pose sequence (``motion.kind: poses``, SI): ``count`` poses, dwells drawn
+    uniformly in ``dwell_range_s`` (whole steps), hand rotations of ``rotation_s`` between them."""
+
+    count: int
+    dwell_range_s: tuple[float, float]
+    rotation_s: float
+
+
+def poses_profile(spec: PosesSpec, first: np.ndarray, seed: int, step_dt_s: float) -> Profile:
+    """The :class:`Profile` of a pose sequence: the first pose ``first`` (C_ned_from_body, the
+    scenario's attitude), the other ``count − 1`` from :func:`cover_sphere`, joined by hand
+    rotations of whole steps. Draws from the seed's ``poses`` stream (:func:`poses_stream`), in
+    order: the dwells (``count`` uniforms, rounded to whole steps), then the attitudes."""
+    rng = poses_stream(seed)
+    dwell = _poses_dwells(spec, rng, step_dt_s)
+    Cs = [np.asarray(first, float)] + list(cover_sphere(spec.count - 1, rng))
+    return Profile.build(Cs, dwell, 1.0, step_dt_s, rotation_steps=_rotation_steps(spec, step_dt_s))
+
+
+def poses_stream(seed: int) -> np.random.Generator:
+    """The generator a scenario seed's pose sequence is drawn from (run 0's ``poses`` stream)."""
+    from insalign.core.seeds import run_streams
+
+    return run_streams(int(seed), 0)["poses"]
+
+
+def poses_length_s(spec: PosesSpec, seed: int, step_dt_s: float) -> float:
+    """Length (s) of the pose sequence seed ``seed`` draws: its dwells and ``count − 1`` rotations
+    (the dwells are the stream's first draws, so the attitudes need not be drawn)."""
+    dwell = _poses_dwells(spec, poses_stream(seed), step_dt_s)
+    return float(dwell.sum() + (spec.count - 1) * _rotation_steps(spec, step_dt_s)) * step_dt_s
+
+
+def _poses_dwells(spec: PosesSpec, rng: np.random.Generator, step_dt_s: float) -> np.ndarray:
+    return np.maximum(1, np.rint(rng.uniform(*spec.dwell_range_s, spec.count) / step_dt_s)).astype(int)
+
+
+def _rotation_steps(spec: PosesSpec, step_dt_s: float) -> int:
+    return max(1, int(round(spec.rotation_s / step_dt_s)))
 
 
 def profile_length_s(positions, slew_rate_dps: float, step_dt_s: float) -> float:

@@ -1,13 +1,12 @@
 """A hand-placed multi-pose IMU log with a known calibration truth (pure numpy): static poses of
-random orientation joined by smooth rotations, what ``align calibrate`` is made for.
+random orientation joined by smooth rotations, what ``align calibrate`` is made for (the tests'
+quick log; ``align imu`` of ``motion.kind: poses`` writes the same physics through the simulator).
 
-Each rotation turns about one axis fixed in the body by the relative rotation of the two poses,
-with the angle θ(t) = Θ (τ − sin 2πτ / 2π), τ = t / rotation_s: zero rate and zero angular
-acceleration at both ends, as a hand lets go. The body rate is then θ̇ times the axis, and each
-sample's gyro output is the *mean* rate over its interval (the exact angle increment over the
-sample divided by the period: no coning for a fixed axis). The specific force is gravity's
+The rotations are :mod:`insalign.physics.motion`'s hand rotations (one sample per step): about
+one axis fixed in the body by the relative rotation of the two poses, θ(t) = Θ (τ − sin 2πτ / 2π),
+each sample's gyro output the *mean* rate over its interval, the specific force gravity's
 reaction −g_n seen in the body at the middle of the sample (the IMU at the centre of rotation;
-no Earth rate, as for a MEMS part). The truth's error model is
+no Earth rate by default, as for a MEMS part). The truth's error model is
 :func:`insalign.physics.calibration.sense`; white noise (ARW, VRW) and optional quantisation
 follow.
 """
@@ -21,8 +20,9 @@ import numpy as np
 
 from insalign.core import units
 from insalign.core.files import atomic_write
-from insalign.core.rotations import C_from_quat, C_from_rotvec, rotvec_from_C
+from insalign.core.rotations import C_from_quat
 from insalign.physics.calibration import Calibration, sense
+from insalign.physics.motion import Profile, sensed_rates
 
 #: the CSV header :func:`write_pose_csv` writes (rates and specific force, SI: ``docs/process.md``)
 CSV_HEADER = "time_s,gyro_x_rps,gyro_y_rps,gyro_z_rps,accel_x_mps2,accel_y_mps2,accel_z_mps2"
@@ -100,27 +100,12 @@ def simulate_pose_log(n_poses: int, pose_s: tuple[float, float], rotation_s: flo
     dt = 1.0 / float(rate_hz)
     C = random_attitudes(int(n_poses), rng) if attitudes is None else np.asarray(attitudes, float)
     dwell = np.rint(rng.uniform(pose_s[0], pose_s[1], n_poses) / dt).astype(int)
-    n_rot = int(round(rotation_s / dt))
-    f_ned = np.array([0.0, 0.0, -gravity_mps2])
+    # the motion's own hand rotations (physics.motion), one sample per step
+    profile = Profile.build(C, dwell, 1.0, dt, rotation_steps=int(round(rotation_s / dt)))
     omega = np.zeros(3) if earth_rate_ned is None else np.asarray(earth_rate_ned, float)
-    rates, forces, poses, j = [], [], [], 0
-    for k in range(n_poses):
-        poses.append((j, j + dwell[k]))
-        rates.append(np.tile(C[k].T @ omega, (dwell[k], 1)))
-        forces.append(np.tile(C[k].T @ f_ned, (dwell[k], 1)))
-        j += dwell[k]
-        if k + 1 == n_poses:
-            break
-        phi = rotvec_from_C(C[k].T @ C[k + 1])                      # body-k axis × angle to pose k+1
-        tau = np.arange(n_rot + 1) / n_rot
-        frac = tau - np.sin(2 * np.pi * tau) / (2 * np.pi)
-        mid = 0.5 * (frac[1:] + frac[:-1])
-        Cm = C[k] @ C_from_rotvec(mid[:, None] * phi)                # (n_rot, 3, 3) attitude mid-sample
-        rates.append(np.diff(frac)[:, None] * phi / dt             # exact mean rate of each sample
-                     + np.einsum("nji,j->ni", Cm, omega))
-        forces.append(np.einsum("nji,j->ni", Cm, f_ned))
-        j += n_rot
-    w, f = sense(truth, np.concatenate(rates), np.concatenate(forces))
+    true = sensed_rates(profile, 0, profile.n_steps, dt, omega, np.array([0.0, 0.0, gravity_mps2]))
+    poses = np.array([(seg.start_step, seg.end_step) for seg in profile.segments if seg.rate_rps == 0])
+    w, f = sense(truth, true[:, 0:3], true[:, 3:6])
     w = w + rng.standard_normal(w.shape) * noise[0] / np.sqrt(dt)
     f = f + rng.standard_normal(f.shape) * noise[1] / np.sqrt(dt)
     if counts is not None:

@@ -185,6 +185,11 @@ class Imu(_Strict):
         None, description="per-run draw N(fixed, σ²) of each accelerometer misalignment, arcsec")
     accel_k2_ug_per_g2: Vec3 = Field((0.0,) * 3, description="fixed second-order coefficient k₂ (f̃ += k₂ f²), µg/g²")
     accel_k2_sigma_ug_per_g2: NonNegVec3 | None = Field(None, description="per-run draw N(fixed, σ²) of k₂, µg/g²")
+    # raw counts: the exported log's resolution (align imu only; the filter commands refuse them)
+    gyro_lsb_dps: float | None = Field(None, gt=0, le=10.0, description="one gyro count, deg/s: align imu rounds "
+                                                                        "each sample's mean rate to whole counts")
+    accel_lsb_mg: float | None = Field(None, gt=0, le=100.0, description="one accelerometer count, mg: align imu "
+                                                                         "rounds each sample's mean specific force")
 
     #: the per-sample σ the original keys default to (deg/h, mg)
     DEFAULT_GYRO_NOISE_DPH: ClassVar[float] = 0.01
@@ -789,19 +794,49 @@ class Disturbance(_Strict):
         return self
 
 
+class Poses(_Strict):
+    """``motion.kind: poses``: an IMU placed by hand in ``count`` static poses (the first the
+    scenario's ``attitude``, the others' up directions covering the sphere, each with a random
+    heading: :func:`insalign.physics.motion.cover_sphere`), each held for a dwell drawn uniformly
+    in ``dwell_range_s``, joined by hand rotations of ``rotation_s``. The sequence is drawn once
+    per scenario seed from its own stream (``poses``, run 0): every run and ``align imu --run``
+    see the same poses, as they see the same turntable profile. For ``align imu`` (a log that
+    ``align calibrate`` calibrates): ``align run`` refuses it."""
+
+    count: int = Field(30, ge=2, le=200, description="number of static poses")
+    dwell_range_s: tuple[float, float] = Field((3.0, 10.0), description="shortest and longest dwell of a pose, s")
+    rotation_s: float = Field(2.0, gt=0, le=60.0, description="duration of each hand rotation between poses, s")
+
+    @model_validator(mode="after")
+    def _dwell_range(self):
+        lo, hi = self.dwell_range_s
+        if not 0 < lo <= hi <= 3600.0:
+            raise ValueError(f"dwell_range_s: [{lo:g}, {hi:g}]: expected 0 < shortest ≤ longest ≤ 3600 s")
+        return self
+
+    def si(self):
+        """The SI record the motion reads (:class:`insalign.physics.motion.PosesSpec`)."""
+        from insalign.physics.motion import PosesSpec  # start-up: numba, only with poses
+
+        return PosesSpec(int(self.count), (float(self.dwell_range_s[0]), float(self.dwell_range_s[1])),
+                         float(self.rotation_s))
+
+
 class Motion(_Strict):
     """Turntable profile (:mod:`insalign.physics.motion`). ``static``: the scenario ``attitude`` for
     ``duration_s``. ``positions``: the attitudes held in turn, the first one also the TRIAD
     position; between them a slew about the rotation's own axis at no more than
     ``slew_rate_dps``. ``attitude`` is then the first position and ``duration_s`` the profile's
-    length (dwells + slews): both are filled in, and must agree if given."""
+    length (dwells + slews): both are filled in, and must agree if given. ``poses``: a
+    hand-placed pose sequence (:class:`Poses`; ``duration_s`` filled in likewise)."""
 
-    kind: Literal["static", "positions"] = "static"
+    kind: Literal["static", "positions", "poses"] = "static"
     # ≥ 0.01 °/s: slower is no turntable move (the Earth turns at 0.0042 °/s), and a slew of 180° then
     # takes days (a rate of 5e-324 divides by zero)
     slew_rate_dps: float = Field(10.0, ge=0.01, le=1000.0, description="largest turntable rate of a slew, deg/s "
                                                                       "(0.01 … 1000)")
     positions: list[Position] = Field(default_factory=list, max_length=24)
+    poses: Poses | None = Field(None, description="the hand-placed sequence of kind: poses (default: Poses())")
     sway: Sway | None = Field(None, description="periodic base motion on top of kind: static")
     disturbance: Disturbance | None = Field(None, description="random rocking on top of kind: static")
     lever_arm_m: Vec3 = Field((0.0, 0.0, 0.0), description="the IMU from the centre of rotation, body axes, m")
@@ -810,20 +845,27 @@ class Motion(_Strict):
                                   "oscillator states per moving axis, or white noise at its peak square in R")
 
     @property
+    def poses_si(self):
+        """The SI record of ``kind: poses`` (:class:`insalign.physics.motion.PosesSpec`)."""
+        return (self.poses or Poses()).si()
+
+    @property
     def base_moves(self) -> bool:
         """The base sways or rocks (``sway`` or ``disturbance`` set)."""
         return self.sway is not None or self.disturbance is not None
 
     @model_validator(mode="after")
     def _positions_given(self):
-        if self.kind == "positions" and self.base_moves:
+        if self.kind != "static" and self.base_moves:
             raise ValueError("sway and disturbance apply to kind: static (a turntable on a swaying base is not "
                              "modelled yet)")
+        if self.poses is not None and self.kind != "poses":
+            raise ValueError("poses apply only to kind: poses")
         if any(abs(x) > 50.0 for x in self.lever_arm_m):
             raise ValueError(f"lever_arm_m: {list(self.lever_arm_m)} m: each component must be within ±50 m")
         if self.kind == "positions" and not self.positions:
             raise ValueError("kind: positions needs at least one entry in positions")
-        if self.kind == "static" and self.positions:
+        if self.kind != "positions" and self.positions:
             raise ValueError("positions apply only to kind: positions")
         return self
 
@@ -857,6 +899,8 @@ def _profile_defaults(data):
     profile's length, filled in when absent (left alone when the input is not yet valid: the
     field validators then say what is wrong)."""
     m = data.get("motion") if isinstance(data, dict) else None
+    if isinstance(m, dict) and m.get("kind") == "poses":
+        return _poses_defaults(data, m)
     if not (isinstance(m, dict) and m.get("kind") == "positions" and isinstance(m.get("positions"), list)
             and m["positions"]):
         return data
@@ -875,6 +919,26 @@ def _profile_defaults(data):
     if out.get("duration_s") is None:
         out["duration_s"] = length
     out["_profile_length_s"] = length
+    return out
+
+
+def _poses_defaults(data: dict, m: dict):
+    """``motion.kind: poses``: ``duration_s`` = the drawn sequence's length (left alone when the
+    input is not yet valid: the validators then say what is wrong)."""
+    try:
+        from insalign.physics.motion import poses_length_s  # start-up: numba, only with poses
+
+        spec = Poses(**(m.get("poses") or {})).si()
+        rate = float((data.get("ins") or {}).get("output_rate_hz", Ins.model_fields["output_rate_hz"].default))
+        seed = int((data.get("monte_carlo") or {}).get("seed", MonteCarlo.model_fields["seed"].default))
+        length = poses_length_s(spec, seed, 1.0 / rate)
+    except (TypeError, ValueError, KeyError, AttributeError, ArithmeticError):
+        # a null duration_s would hide what is wrong: the poses section's validators say it
+        return {k: v for k, v in data.items() if not (k == "duration_s" and v is None)}
+    out = dict(data)
+    if out.get("duration_s") is None:
+        out["duration_s"] = length
+    out["_poses_length_s"] = length
     return out
 
 
@@ -901,6 +965,16 @@ class Scenario(_Strict):
     def _motion_profile(cls, data):
         data = _auto_alignment(data)
         data = _profile_defaults(data)
+        if isinstance(data, dict) and "_poses_length_s" in data:
+            data = dict(data)
+            length = data.pop("_poses_length_s")
+            try:
+                given = float(data["duration_s"])
+            except (TypeError, ValueError):
+                return data
+            if abs(given - length) > 1e-6 * max(1.0, length):
+                raise ValueError(f"duration_s: {given:g} s differs from the drawn pose sequence's length {length:g} s "
+                                 "(dwells + rotations; leave duration_s out to use it)")
         if isinstance(data, dict) and "_profile_length_s" in data:
             data = dict(data)
             length = data.pop("_profile_length_s")
@@ -1100,7 +1174,7 @@ class Scenario(_Strict):
     @property
     def turns(self) -> bool:
         """The body turns during the run (a turntable profile, sway or rocking)."""
-        return self.motion.kind == "positions" or self.motion.base_moves
+        return self.motion.kind != "static" or self.motion.base_moves
 
     @property
     def mag_hard_iron_states(self) -> bool:

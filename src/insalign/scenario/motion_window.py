@@ -1,4 +1,5 @@
-"""The coarse window against the base's motion: the SI motion spec of a scenario, the window's
+"""The motion of a scenario in SI (the turntable profile or the hand-placed poses, the base's sway
+and rocking) and the coarse window against the base's motion: the window's
 samples, the motion's part of the inertial-frame coarse σ and the plan-level rule that refuses a
 window too short for the motion (issue 34; :mod:`insalign.physics.inertial_frame` does the physics).
 
@@ -13,11 +14,30 @@ from insalign.core import earth, units
 from insalign.core.rotations import C_ned_from_body_euler
 from insalign.physics import inertial_frame
 from insalign.physics.base_motion import DISTURBANCE_LOW, BaseMotionSpec
+from insalign.physics.motion import Profile, poses_profile
 from insalign.physics.triad import error_jacobians
 from insalign.scenario.config import ConfigError, Scenario
 
 #: The longest coarse window a scenario may give (``ins.coarse_window_s``), s.
 MAX_WINDOW_S = 3600.0
+
+
+def scenario_attitude(s: Scenario) -> np.ndarray:
+    """The scenario's ``attitude`` as C_ned_from_body (3, 3)."""
+    return C_ned_from_body_euler(*(getattr(s.attitude, k) * units.DEG for k in ("roll_deg", "pitch_deg", "yaw_deg")))
+
+
+def motion_profile(s: Scenario, step_dt: float) -> Profile | None:
+    """The turntable profile of ``motion.kind: positions``, the hand-placed sequence of ``poses``
+    (its first pose the scenario's attitude, drawn from the seed), None when static."""
+    if s.motion.kind == "poses":
+        return poses_profile(s.motion.poses_si, scenario_attitude(s), s.monte_carlo.seed, step_dt)
+    if s.motion.kind != "positions":
+        return None
+    Cs = [C_ned_from_body_euler(p.roll_deg * units.DEG, p.pitch_deg * units.DEG, p.yaw_deg * units.DEG)
+          for p in s.motion.positions]
+    dwell = [int(round(p.dwell_s / step_dt)) for p in s.motion.positions]
+    return Profile.build(Cs, dwell, s.motion.slew_rate_dps * units.DEG, step_dt)
 
 
 def base_motion_spec(s: Scenario) -> BaseMotionSpec | None:

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from insalign.core import earth, units
-from insalign.core.rotations import C_ned_from_body_euler, quat_from_C, skew
+from insalign.core.rotations import quat_from_C, skew
 from insalign.core.states import (
     ACCEL_INSTABILITY,
     ACCEL_K2,
@@ -54,6 +54,8 @@ from insalign.scenario.motion_window import (  # noqa: F401  (the plan's names s
     coarse_motion_covariance,
     coarse_window_samples,
     inertial_frame_map,
+    motion_profile,
+    scenario_attitude,
     shortest_motion_window_s,
 )
 from insalign.scenario.moving_base import centre_axes, centre_columns, centre_prior
@@ -322,8 +324,7 @@ def make_plan(scenario: Scenario, *, check_window: bool = True) -> Plan:
     if check_window:
         check_coarse_window(s)
     lat = s.site.latitude_deg * units.DEG
-    C_nb = C_ned_from_body_euler(s.attitude.roll_deg * units.DEG, s.attitude.pitch_deg * units.DEG,
-                                 s.attitude.yaw_deg * units.DEG)
+    C_nb = scenario_attitude(s)
     imu_dt = 1.0 / s.imu.rate_hz
     step_dt = 1.0 / s.ins.output_rate_hz
     mag_kw = {}
@@ -384,7 +385,7 @@ def make_plan(scenario: Scenario, *, check_window: bool = True) -> Plan:
         sensor_spec=spec,
         **model,
         **mag_kw,
-        motion=_motion_profile(s, step_dt),
+        motion=motion_profile(s, step_dt),
         base_motion=base_motion_spec(s),
     )
 
@@ -588,13 +589,3 @@ def split_instability(P: np.ndarray, layout: StateLayout, gm_var: np.ndarray) ->
     Bu[..., g, np.arange(6)] = 1.0
     U = (r * (1.0 - r) * total)[..., None, :] * Bu                            # B diag(var_u)
     return A @ P @ np.swapaxes(A, -1, -2) + U @ np.swapaxes(Bu, -1, -2)
-
-
-def _motion_profile(s: Scenario, step_dt: float) -> Profile | None:
-    """The turntable profile of ``motion.kind: positions`` (None when static)."""
-    if s.motion.kind != "positions":
-        return None
-    Cs = [C_ned_from_body_euler(p.roll_deg * units.DEG, p.pitch_deg * units.DEG, p.yaw_deg * units.DEG)
-          for p in s.motion.positions]
-    dwell = [int(round(p.dwell_s / step_dt)) for p in s.motion.positions]
-    return Profile.build(Cs, dwell, s.motion.slew_rate_dps * units.DEG, step_dt)
