@@ -21,9 +21,10 @@ def test_the_variants_cover_every_shipped_scenario():
     variants = shipped_variants()
     assert len(variants) >= 5                  # LKF, EKF, magnetometer, turntable, instability differ
     for rel in shipped():
-        if rel.endswith("base.yaml"):
+        scenario = load_scenario(ROOT / "configs" / rel)
+        if rel.endswith("base.yaml") or scenario.motion.kind == "poses":     # poses: align imu only
             continue
-        v = plan_variant(make_plan(load_scenario(ROOT / "configs" / rel)))
+        v = plan_variant(make_plan(scenario))
         assert v in variants, rel
 
 

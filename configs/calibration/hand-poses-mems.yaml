@@ -1,5 +1,5 @@
 # A MEMS IMU calibrated by hand on a desk (issue 35, IMU-TK style): 30 static poses of 3–10 s whose
-# up directions cover the sphere (every axis within ≈ 40° of up and of down at least once —
+# up directions cover the sphere (every axis within ≈ 30° of up and of down at least once —
 # physics.motion.cover_sphere), joined by 2-s hand rotations; raw counts (0.01 °/s, 1 mg), scale
 # errors up to ±5 %, misalignments of 1–2°, white noise ARW 0.3 °/√h and VRW 0.1 (m/s)/√h, constant
 # biases. For `align imu` (then `align calibrate`, which needs neither site nor heading):

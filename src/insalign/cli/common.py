@@ -45,7 +45,8 @@ def scenario_option(config: Path, overrides: list[str], **options):
 
 def refuse_poses(scenario, command: str) -> None:
     """``motion.kind: poses`` is a log for ``align imu`` (then ``align calibrate``): a command that runs
-    the filter along it refuses it in one line, as it refuses the raw-count keys ``imu.*_lsb_*`` (the hand rotations turn at up to 2Θ/rotation_s,
+    the filter along it refuses it in one line, as it refuses the raw-count keys ``imu.*_lsb_*``
+    (the hand rotations turn at up to 2Θ/rotation_s,
     180 °/s for 180° in 2 s, 7° per 25 Hz step, and a hand-calibrated part's percent scale errors
     and degree misalignments are beyond the filter's small-error model)."""
     if scenario.motion.kind == "poses":

@@ -32,8 +32,12 @@ def _shipped_paths() -> list[Path]:
 
 
 def _variant_key(path: Path):
-    """(variant, path) of one shipped scenario: which compiled loop it runs."""
-    return plan_variant(make_plan(load_scenario(path))), path
+    """(variant, path) of one shipped scenario: which compiled loop it runs (None: it runs none —
+    ``motion.kind: poses`` is a log for ``align imu``, which the filter commands refuse)."""
+    scenario = load_scenario(path)
+    if scenario.motion.kind == "poses":
+        return None, path
+    return plan_variant(make_plan(scenario)), path
 
 
 def _compile(path: str) -> str:
@@ -47,7 +51,8 @@ def shipped_variants() -> dict:
     out: dict = {}
     for path in _shipped_paths():
         variant, p = _variant_key(path)
-        out.setdefault(variant, p)
+        if variant is not None:
+            out.setdefault(variant, p)
     return out
 
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from insalign.core.rotations import C_from_quat, C_from_rotvec, C_ned_from_body_euler, rotvec_from_C, skew
+from insalign.core.seeds import run_streams
 from insalign.core.units import DEG
 
 
@@ -207,7 +208,7 @@ def _smooth_rates(s: Segment, tau_a: np.ndarray, T: float, w_n: np.ndarray, f_n:
 
 def cover_sphere(n: int, rng: np.random.Generator) -> np.ndarray:
     """``n`` attitudes C_ned_from_body (n, 3, 3) whose "up" directions in the body cover the sphere:
-    a Fibonacci lattice of n points (largest gap ≈ 3.8/√n rad, so every axis points within it of
+    a Fibonacci lattice of n points (covering radius ≈ 2.73/√n rad, so every axis points within it of
     up and of down), turned by one uniform random rotation, in random order, each with a random
     heading. The draws: one rotation (4 normals), a permutation, n headings."""
     i = np.arange(n) + 0.5
@@ -252,8 +253,6 @@ def poses_profile(spec: PosesSpec, first: np.ndarray, seed: int, step_dt_s: floa
 
 def poses_stream(seed: int) -> np.random.Generator:
     """The generator a scenario seed's pose sequence is drawn from (run 0's ``poses`` stream)."""
-    from insalign.core.seeds import run_streams
-
     return run_streams(int(seed), 0)["poses"]
 
 
