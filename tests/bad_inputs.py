@@ -270,6 +270,11 @@ def _cal_full_accel_matrix(path):
     _calibration_file(path, lambda d: d.update(accel_misalignment_arcsec=[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]))
 
 
+def _cal_misalignment(path):
+    """A calibration that found a gyro misalignment of 30″ (the scenario's IMU has none: −30″ is left)."""
+    _calibration_file(path, lambda d: d["gyro_misalignment_arcsec"].update(xy=30.0))
+
+
 def _cal_missing_term(path):
     _calibration_file(path, lambda d: d.pop("gyro_bias_dph"))
 
@@ -1265,6 +1270,20 @@ CASES = [Case(*c) for c in [
      None, ["check", "{cfg}"], "dwell_range_s: [5, 3]: expected 0 < shortest ≤ longest ≤ 3600 s"),
     ("lsb-run", "`align run` with raw counts (`imu.gyro_lsb_dps`: a log's resolution, for align imu)",
      scenario(imu__gyro_lsb_dps=0.01), None, RUN, "imu.gyro_lsb_dps: the resolution of a log align imu writes"),
+    ("run-calibration-leaves-misalignment", "`align run --calibration` whose file leaves misalignments on a "
+     "turntable profile without misalignment states",
+     scenario(duration_s=None, motion__kind="positions",
+              motion__positions=[{"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 2.0}]),
+     _cal_misalignment, RUN + ["--calibration", "{dir}/../cal.yaml"],
+     "cal.yaml: the scenario compensated with it: imu misalignments with motion.kind: positions need "
+     "filter.estimate_misalignment: true"),
+    ("run-calibration-is-results", "`align run` whose results file is its calibration file", scenario(),
+     _cal_misalignment, ["run", "{cfg}", "--calibration", "{dir}/../cal.yaml", "-o", "{dir}/../cal.yaml", "--force"],
+     "the results file is also the calibration file (the same file)"),
+    ("calibrate-calibration-is-output", "`align calibrate --calibration` whose output is that calibration file",
+     None, _cal_misalignment, ["calibrate", "{log}", "--calibration", "{dir}/../cal.yaml", "--calibration-out",
+                               "{dir}/../cal.yaml", "--force"],
+     "--calibration-out is also the calibration file (the same file)"),
     # --- end of poses rows ---
 ]]
 

@@ -39,6 +39,8 @@ def calibrate(
     min_pose_s: Annotated[float, typer.Option("--min-pose-s", help="shortest static pose kept, s")] = 1.0,
     gyro_unit: Annotated[str | None, typer.Option("--gyro-unit", help="unit of bare CSV gyro columns")] = None,
     accel_unit: Annotated[str | None, typer.Option("--accel-unit", help="unit of bare CSV accel columns")] = None,
+    calibration: Annotated[Path | None, typer.Option("--calibration", help="a previous calibration file: the log is "
+                                                     "compensated with it first, the result composed")] = None,
     force: Annotated[bool, typer.Option("--force", help="overwrite an existing calibration file")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no table")] = False,
 ):
@@ -54,7 +56,7 @@ def calibrate(
     if filter_ and scenario_path is None:
         raise BadInput("--filter: the filter stage takes its IMU spec and priors from a scenario: add --scenario")
     results = (out or data.with_name(data.stem + ".calibrated.h5")) if filter_ else None
-    inputs = [("the IMU log", data)]
+    inputs = [("the IMU log", data)] + ([("the calibration file", calibration)] if calibration is not None else [])
     site = scenario = None
     if scenario_path is not None:
         from insalign.scenario.config import load_scenario, scenario_files
@@ -84,8 +86,17 @@ def calibrate(
     from insalign.core.notice import slow_notice
     from insalign.io.logs import read_log
 
+    previous = None
+    if calibration is not None:              # read (and refused) before the log
+        from insalign.analysis.static_poses import compensate_log, read_calibration
+        from insalign.cli.common import regular_file
+
+        regular_file(calibration, "a calibration file (YAML)")
+        previous = read_calibration(calibration)
     with slow_notice(f"calibrate: reading {data.name} …", not quiet):
         log = read_log(data, gyro_unit=gyro_unit, accel_unit=accel_unit)
+    if previous is not None:
+        compensate_log(log, previous)
     site = site or log.site
     dt, rate, force_ = log_rates(log)
     if filter_:
@@ -117,6 +128,12 @@ def calibrate(
     if filter_:
         notes += [ls.note] if ls.note else []
         final, stage, comb = _filter(ls, log, scenario, results, k2, quiet)
+    if previous is not None:                 # docs/calibrate.md: starting from a previous calibration
+        from insalign.physics.calibration import compose
+
+        final = compose(previous, final)
+        final.provenance["previous_calibration"] = {"file": calibration.name,
+                                                    "sha256": _sha256(calibration)}
     text = to_yaml(final)
     with atomic_write(target) as tmp:
         tmp.write_text(text)
@@ -144,6 +161,12 @@ def _filter(ls, log, scenario, results: Path, k2: bool, quiet: bool):
         comb, stage = run_filter_stage(ls, log, scenario, k2=k2)
     write_stage(stage, log, results, results_header(comb))
     return comb.calibration, stage, comb
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _gravity(site: dict | None) -> float:

@@ -13,6 +13,7 @@ from insalign.cli.common import (
     Stopped,
     check_writable,
     refuse_poses,
+    regular_file,
     scenario_inputs,
     scenario_option,
 )
@@ -35,6 +36,8 @@ def run(
     backend: Annotated[str | None, typer.Option(help="loky (local processes) or dask")] = None,
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, tcp://HOST:8786")] = None,
     yes: Annotated[bool, typer.Option("--yes", help="run even if the file may not fit on the disk")] = False,
+    calibration: Annotated[Path | None, typer.Option("--calibration", help="calibration file of align calibrate: "
+                                                     "the simulated IMU keeps the errors it leaves")] = None,
 ):
     """Run the Monte Carlo alignment experiment of a scenario and write an HDF5 results file."""
     from insalign.scenario.config import run_options
@@ -45,6 +48,12 @@ def run(
                        n_jobs=n_jobs, batch_size=batch_size, backend=backend, scheduler=scheduler)
     scenario = scenario_option(config, list(set_), **{"monte_carlo.runs": ("--runs", runs)})
     refuse_poses(scenario, "run")
+    if calibration is not None:               # docs/calibrate.md: what a calibration file means in a simulation
+        from insalign.analysis.static_poses import read_calibration
+        from insalign.scenario.calibrated import calibrated_scenario
+
+        regular_file(calibration, "a calibration file (YAML)")
+        scenario = calibrated_scenario(scenario, read_calibration(calibration), str(calibration))
     if explain_p0:
         from insalign.report.summary_text import print_covariance
         from insalign.scenario.plan import make_plan
@@ -54,7 +63,8 @@ def run(
     from insalign.io.store import held_by
 
     target = out or Path(scenario.output.path)
-    check_distinct(scenario_inputs(config), [("the results file", target)])
+    cal_input = [("the calibration file", calibration)] if calibration is not None else []
+    check_distinct(scenario_inputs(config) + cal_input, [("the results file", target)])
     check_writable(target)
     # busy first: a running run's partial file is not "left by an interrupted run", and --force
     # would not help

@@ -174,6 +174,41 @@ def apply(calibration: Calibration, rate: np.ndarray, specific_force: np.ndarray
 
 # --------------------------------------------------------------------------------------------- file
 
+def residual(truth: Calibration, estimate: Calibration) -> Calibration:
+    """The errors a log of the sensor ``truth`` keeps after :func:`apply` with ``estimate``:
+    ``K̂⁻¹ (K x + b − b̂) = (I + M_r) x + b_r`` with K = I + M, so ``I + M_r = K̂⁻¹ K`` and
+    ``b_r = K̂⁻¹ (b − b̂)`` exactly (K̂⁻¹ K stays lower-triangular for the accelerometers); k₂ to
+    first order, ``k₂ − k̂₂`` (its products with the other errors are below 10⁻⁴ of it). No σ."""
+    Ka, Kg = np.eye(3) + estimate.M_a, np.eye(3) + estimate.M_g
+    Ma = np.linalg.solve(Ka, np.eye(3) + truth.M_a) - np.eye(3)
+    Mg = np.linalg.solve(Kg, np.eye(3) + truth.M_g) - np.eye(3)
+    return Calibration(accel_scale=np.diag(Ma).copy(),
+                       accel_misalignment=np.array([Ma[ij] for _, ij in ACCEL_MISALIGNMENT]),
+                       accel_bias=np.linalg.solve(Ka, truth.accel_bias - estimate.accel_bias),
+                       accel_k2=truth.accel_k2 - estimate.accel_k2, gyro_scale=np.diag(Mg).copy(),
+                       gyro_misalignment=np.array([Mg[ij] for _, ij in GYRO_MISALIGNMENT]),
+                       gyro_bias=np.linalg.solve(Kg, truth.gyro_bias - estimate.gyro_bias))
+
+
+def compose(first: Calibration, second: Calibration) -> Calibration:
+    """The calibration that :func:`apply` of ``first`` then of ``second`` amounts to: with
+    K = I + M, ``K₂⁻¹ (K₁⁻¹ (x̃ − b₁) − b₂) = (K₁ K₂)⁻¹ (x̃ − b₁ − K₁ b₂)``, so K = K₁ K₂ and
+    b = b₁ + K₁ b₂ exactly (K₁ K₂ stays lower-triangular for the accelerometers); k₂ to first order,
+    k₂₁ + k₂₂. σ, covariance and provenance are ``second``'s: the error of ``first`` is what the
+    second calibration estimated, and what is left is the second's error."""
+    Ka, Kg = np.eye(3) + first.M_a, np.eye(3) + first.M_g
+    Ma = Ka @ (np.eye(3) + second.M_a) - np.eye(3)
+    Mg = Kg @ (np.eye(3) + second.M_g) - np.eye(3)
+    return Calibration(accel_scale=np.diag(Ma).copy(),
+                       accel_misalignment=np.array([Ma[ij] for _, ij in ACCEL_MISALIGNMENT]),
+                       accel_bias=first.accel_bias + Ka @ second.accel_bias,
+                       accel_k2=first.accel_k2 + second.accel_k2, gyro_scale=np.diag(Mg).copy(),
+                       gyro_misalignment=np.array([Mg[ij] for _, ij in GYRO_MISALIGNMENT]),
+                       gyro_bias=first.gyro_bias + Kg @ second.gyro_bias,
+                       sigma=dict(second.sigma), covariance=dict(second.covariance),
+                       provenance=dict(second.provenance))
+
+
 def _file_values(c: Calibration, attr: str, scale: float, sigma: bool) -> np.ndarray:
     v = c.sigma.get(attr) if sigma else getattr(c, attr)
     if v is None:
