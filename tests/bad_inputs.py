@@ -1284,6 +1284,21 @@ CASES = [Case(*c) for c in [
      None, _cal_misalignment, ["calibrate", "{log}", "--calibration", "{dir}/../cal.yaml", "--calibration-out",
                                "{dir}/../cal.yaml", "--force"],
      "--calibration-out is also the calibration file (the same file)"),
+    ("slew-disagrees", "a position giving a named slew and angles it does not reach",
+     scenario(duration_s=None, motion__kind="positions", motion__positions=[
+         {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 1.0},
+         {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 45.0, "dwell_s": 1.0, "slew": {"axis": "z", "angle_deg": 90}}]),
+     None, ["check", "{cfg}"], "motion.positions.1: slew z 90° from the previous position ends at roll 0°, pitch 0°, "
+                               "yaw 90°, 45° from the angles given: give one of the two"),
+    ("slew-first-position", "a named slew on the first position (nothing to turn from)",
+     scenario(duration_s=None, motion__kind="positions", motion__positions=[
+         {"dwell_s": 1.0, "slew": {"axis": "x", "angle_deg": 90}}]),
+     None, ["check", "{cfg}"], "motion.positions.0.slew: the first position has no previous attitude"),
+    ("slew-axis", "a named slew about an axis that is not x, y or z",
+     scenario(duration_s=2.0, motion__kind="positions", motion__positions=[
+         {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 1.0},
+         {"dwell_s": 1.0, "slew": {"axis": "w", "angle_deg": 90}}]),
+     None, ["check", "{cfg}"], "motion.positions.slew.axis: each value: Input should be 'x', 'y' or 'z'"),
     # --- end of poses rows ---
 ]]
 

@@ -108,3 +108,50 @@ def test_align_imu_of_hand_poses_then_align_calibrate(tmp_path):
     for attr, key in pairs:
         e = getattr(cal, attr) - t[key]
         assert np.all(np.abs(e) <= z * cal.sigma[attr]), (attr, e / cal.sigma[attr])
+
+
+# --------------------------------------------------------------------------------------------- named slews
+
+ABSOLUTE = [(0, 0, 0), (90, 0, 0), (0, 0, 0), (0, 60, 0), (0, -60, 0), (0, 0, 0), (0, 0, 120), (0, 0, 220)]
+#: the same turns named: each a rotation about one body axis (3-2-1: x turns roll; y, at roll 0, pitch;
+#: z, at roll and pitch 0, yaw)
+NAMED = [("x", 90), ("x", -90), ("y", 60), ("y", -120), ("y", 60), ("z", 120), ("z", 100)]
+
+
+def _turntable(positions):
+    from insalign.scenario.config import scenario_from_dict
+
+    return make_plan(scenario_from_dict({"name": "t", "monte_carlo": {"runs": 1},
+                                         "motion": {"kind": "positions", "positions": positions}}))
+
+
+def test_a_named_slew_gives_the_profile_of_its_absolute_angles():
+    """Where both forms apply (every turn below 180° about one body axis), the same segments:
+    lengths, start attitudes, axes and rates to rounding, and the same sensed rates."""
+    absolute = [{"roll_deg": r, "pitch_deg": p, "yaw_deg": y, "dwell_s": 2.0} for r, p, y in ABSOLUTE]
+    named = [absolute[0]] + [{"slew": {"axis": a, "angle_deg": d}, "dwell_s": 2.0} for a, d in NAMED]
+    pa, pn = _turntable(absolute), _turntable(named)
+    assert pa.n_steps == pn.n_steps and len(pa.motion.segments) == len(pn.motion.segments) == 15
+    for a, b in zip(pa.motion.segments, pn.motion.segments, strict=True):
+        assert (a.start_step, a.n_steps) == (b.start_step, b.n_steps)
+        assert np.allclose(a.C_start, b.C_start, rtol=0, atol=1e-12) and np.allclose(a.axis_body, b.axis_body,
+                                                                                    rtol=0, atol=1e-12)
+        assert a.rate_rps == pytest.approx(b.rate_rps, rel=1e-12)
+    n = pa.n_steps * pa.n_sub
+    args = (pa.imu_dt_s, pa.earth_rate_ned_rps, pa.gravity_ned)
+    assert np.allclose(sensed_rates(pa.motion, 0, n, *args), sensed_rates(pn.motion, 0, n, *args), rtol=0, atol=1e-12)
+    # mixed: a slew with the angles it reaches is accepted and changes nothing
+    mixed = [absolute[0], {**absolute[1], "slew": {"axis": "x", "angle_deg": 90}}] + absolute[2:]
+    assert _turntable(mixed).motion.segments[1].rate_rps == pytest.approx(pa.motion.segments[1].rate_rps, rel=1e-12)
+
+
+def test_a_named_full_turn_is_turned_and_sensed():
+    """A 360° slew about z, which the absolute form cannot name (no rotation between equal
+    attitudes): the gyro's mean rates integrate to 2π about z plus the Earth rate."""
+    first = {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 2.0}
+    p = _turntable([first, {"slew": {"axis": "z", "angle_deg": 360.0}, "dwell_s": 2.0}])
+    turn = p.motion.segments[1]
+    assert turn.n_steps * p.step_dt_s == pytest.approx(36.0) and np.allclose(p.motion.positions[1], np.eye(3))
+    n0, n = turn.start_step * p.n_sub, turn.n_steps * p.n_sub
+    w = sensed_rates(p.motion, n0, n, p.imu_dt_s, np.zeros(3), p.gravity_ned)[:, 0:3]
+    assert np.allclose(w.sum(axis=0) * p.imu_dt_s, [0.0, 0.0, 2 * np.pi], rtol=0, atol=1e-12)

@@ -30,7 +30,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from insalign.core.rotations import C_from_quat, C_from_rotvec, C_ned_from_body_euler, rotvec_from_C, skew
+from insalign.core.rotations import (
+    C_from_quat,
+    C_from_rotvec,
+    C_ned_from_body_euler,
+    euler_from_C_ned_from_body,
+    rotvec_from_C,
+    skew,
+)
 from insalign.core.seeds import run_streams
 from insalign.core.units import DEG
 
@@ -76,16 +83,19 @@ class Profile:
 
     @classmethod
     def build(cls, attitudes, dwell_steps, slew_rate_rps: float, step_dt_s: float,
-              rotation_steps: int | None = None) -> Profile:
+              rotation_steps: int | None = None, slews=None) -> Profile:
         """From held attitudes (C_ned_from_body each), their dwell lengths in steps, and the
         largest slew rate (rad/s); with ``rotation_steps`` each slew is a hand rotation of that
-        many steps instead (the rate then unused)."""
+        many steps instead (the rate then unused). ``slews``: per attitude None (the shortest
+        rotation from the previous one) or the rotation vector (3,) body axes, rad, that a named
+        slew turns through (any angle, a full turn included; it must end on the attitude)."""
         segs, k = [], 0
         Cs = [np.asarray(C, float) for C in attitudes]
+        slews = [None] * len(Cs) if slews is None else list(slews)
         for i, (C, n) in enumerate(zip(Cs, dwell_steps, strict=True)):
             if i:
                 rel = Cs[i - 1].T @ C                             # exp([u×] θ), body axes
-                phi = rotvec_from_C(rel)
+                phi = rotvec_from_C(rel) if slews[i] is None else np.asarray(slews[i], float)
                 theta = float(np.linalg.norm(phi))
                 if theta > 0:
                     smooth = rotation_steps is not None
@@ -271,14 +281,62 @@ def _rotation_steps(spec: PosesSpec, step_dt_s: float) -> int:
     return max(1, int(round(spec.rotation_s / step_dt_s)))
 
 
+#: a named slew's body axis → unit vector
+AXES = {"x": np.array([1.0, 0.0, 0.0]), "y": np.array([0.0, 1.0, 0.0]), "z": np.array([0.0, 0.0, 1.0])}
+
+
+def slew_rotvec(slew) -> np.ndarray:
+    """The rotation vector (3,) body axes, rad, of a named slew ``{axis: x|y|z, angle_deg}``."""
+    return AXES[str(slew["axis"])] * float(slew["angle_deg"]) * DEG
+
+
+def resolve_slews(positions, defaults: dict) -> list[dict]:
+    """Raw positions (dicts) with each named slew's attitude filled in: the previous position's
+    attitude turned by the slew about its body axis, C_k = C_k−1 exp([u×] θ), as 3-2-1 angles
+    (roll and yaw unwrapped to within 180° of the previous's, inside ±360°). A position that gives
+    both a slew and angles must agree with it (1e-6 rad): else ``ValueError`` naming it. Angles
+    missing elsewhere are ``defaults``'."""
+    keys = ("roll_deg", "pitch_deg", "yaw_deg")
+    out, prev = [], None
+    for i, p in enumerate(positions):
+        q = dict(p)
+        slew = q.get("slew")
+        if slew is not None:
+            if prev is None:
+                raise ValueError("motion.positions.0.slew: the first position has no previous attitude to turn "
+                                 "from: give its angles")
+            C = C_ned_from_body_euler(*(float(prev[k]) * DEG for k in keys)) @ C_from_rotvec(slew_rotvec(slew))
+            eul = np.round(np.degrees(euler_from_C_ned_from_body(C)), 12) + 0.0     # no −0 or 1e-15° left
+            for j in (0, 2):                                        # roll, yaw: nearest the previous's
+                eul[j] += 360.0 * np.round((float(prev[keys[j]]) - eul[j]) / 360.0)
+                eul[j] = eul[j] - 360.0 * np.sign(eul[j]) if abs(eul[j]) > 360.0 else eul[j]
+            given = [k for k in keys if k in q]
+            if given:
+                Cg = C_ned_from_body_euler(*(float(q.get(k, defaults[k])) * DEG for k in keys))
+                off = float(np.linalg.norm(rotvec_from_C(Cg.T @ C)))
+                if off > 1e-6:
+                    raise ValueError(f"motion.positions.{i}: slew {slew['axis']} {float(slew['angle_deg']):g}° "
+                                     f"from the previous position ends at roll {eul[0]:.6g}°, pitch {eul[1]:.6g}°, "
+                                     f"yaw {eul[2]:.6g}°, {np.degrees(off):.3g}° from the angles given: give one "
+                                     "of the two")
+            else:
+                q.update({k: float(v) for k, v in zip(keys, eul, strict=True)})
+        out.append(q)
+        prev = {k: q.get(k, defaults[k]) for k in keys}
+    return out
+
+
 def profile_length_s(positions, slew_rate_dps: float, step_dt_s: float) -> float:
     """Length (s) of a profile from its raw positions (dicts with ``roll_deg``, ``pitch_deg``,
-    ``yaw_deg``, ``dwell_s``; missing angles 0): the dwells plus the whole-step slews."""
+    ``yaw_deg``, ``dwell_s``, optionally a named ``slew``; missing angles 0): the dwells plus the
+    whole-step slews."""
     Cs = [C_ned_from_body_euler(*(float(p.get(k, 0.0)) * DEG for k in ("roll_deg", "pitch_deg", "yaw_deg")))
           for p in positions]
     steps = sum(round(float(p["dwell_s"]) / step_dt_s) for p in positions)
-    for a, b in zip(Cs[:-1], Cs[1:], strict=True):
-        theta = float(np.linalg.norm(rotvec_from_C(a.T @ b)))
+    for a, b, p in zip(Cs[:-1], Cs[1:], positions[1:], strict=True):
+        named = p.get("slew")
+        theta = (float(np.linalg.norm(slew_rotvec(named))) if named is not None
+                 else float(np.linalg.norm(rotvec_from_C(a.T @ b))))
         if theta > 0:
             steps += slew_steps(theta, slew_rate_dps * DEG, step_dt_s)
     return steps * step_dt_s

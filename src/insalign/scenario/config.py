@@ -725,6 +725,21 @@ class Observability(_Strict):
                                     description="time for σ(T)/σ(0) and the position dwell; null = duration_s")
 
 
+class Slew(_Strict):
+    """A slew named by its body axis and angle: the rotation from the previous position's attitude
+    about the body ``axis`` (right-handed), any angle — a full turn included."""
+
+    axis: Literal["x", "y", "z"]
+    angle_deg: float = Field(..., ge=-720.0, le=720.0)
+
+    @field_validator("angle_deg")
+    @classmethod
+    def _turns(cls, v):
+        if v == 0:
+            raise ValueError("a slew of 0° is no slew: leave it out")
+        return v
+
+
 class Position(Attitude):
     """An attitude held for ``dwell_s`` seconds (a whole number of navigation steps). Pitch ±90°
     is allowed here (an axis straight up or down, as a calibration sequence needs): the DCM of
@@ -735,6 +750,8 @@ class Position(Attitude):
     roll_deg: float = Field(2.0, ge=-360.0, le=360.0)
     pitch_deg: float = Field(-3.0, ge=-90.0, le=90.0)
     dwell_s: float = Field(..., gt=0, le=30 * 86400.0, description="time held at this attitude, s")
+    slew: Slew | None = Field(None, description="the slew to this position named by its body axis and angle "
+                                                "(instead of, or agreeing with, the angles)")
 
 
 class Sway(_Strict):
@@ -922,6 +939,27 @@ def _profile_defaults(data):
     return out
 
 
+def _named_slews(data):
+    """Each position's attitude reached by a named slew (``slew: {axis, angle_deg}``) filled in as
+    angles (:func:`insalign.physics.motion.resolve_slews`), so that the rest of the scenario sees
+    angles; left alone when the input is not yet valid (the field validators say what is wrong)."""
+    m = data.get("motion") if isinstance(data, dict) else None
+    if not (isinstance(m, dict) and isinstance(m.get("positions"), list)
+            and any(isinstance(p, dict) and p.get("slew") is not None for p in m["positions"])):
+        return data
+    from insalign.physics.motion import resolve_slews  # start-up: numba, only with named slews
+
+    try:
+        for p in m["positions"]:
+            if isinstance(p, dict) and p.get("slew") is not None:
+                Slew.model_validate(p["slew"])
+        defaults = {k: Position.model_fields[k].default for k in ("roll_deg", "pitch_deg", "yaw_deg")}
+        positions = resolve_slews([dict(p) for p in m["positions"]], defaults)
+    except (TypeError, KeyError, AttributeError, ArithmeticError, ValidationError):
+        return data
+    return {**data, "motion": {**m, "positions": positions}}
+
+
 def _poses_defaults(data: dict, m: dict):
     """``motion.kind: poses``: ``duration_s`` = the drawn sequence's length (left alone when the
     input is not yet valid: the validators then say what is wrong)."""
@@ -963,6 +1001,7 @@ class Scenario(_Strict):
     @model_validator(mode="before")
     @classmethod
     def _motion_profile(cls, data):
+        data = _named_slews(data)
         data = _auto_alignment(data)
         data = _profile_defaults(data)
         if isinstance(data, dict) and "_poses_length_s" in data:
@@ -1089,7 +1128,10 @@ class Scenario(_Strict):
         for i, (a, b) in enumerate(zip(self.motion.positions[:-1], self.motion.positions[1:], strict=True),
                                    start=1):
             # a slew takes the shortest rotation between the two attitudes: a 360° step would be
-            # no turn at all (and a gyro scale-factor calibration needs the full turn)
+            # no turn at all (and a gyro scale-factor calibration needs the full turn) — unless it
+            # names its axis and angle
+            if b.slew is not None:
+                continue
             for k in ("roll_deg", "pitch_deg", "yaw_deg"):
                 step = getattr(b, k) - getattr(a, k)
                 if abs(step) > 180.0:

@@ -14,7 +14,7 @@ from insalign.core import earth, units
 from insalign.core.rotations import C_ned_from_body_euler
 from insalign.physics import inertial_frame
 from insalign.physics.base_motion import DISTURBANCE_LOW, BaseMotionSpec
-from insalign.physics.motion import Profile, poses_profile
+from insalign.physics.motion import Profile, poses_profile, slew_rotvec
 from insalign.physics.triad import error_jacobians
 from insalign.scenario.config import ConfigError, Scenario
 
@@ -37,7 +37,8 @@ def motion_profile(s: Scenario, step_dt: float) -> Profile | None:
     Cs = [C_ned_from_body_euler(p.roll_deg * units.DEG, p.pitch_deg * units.DEG, p.yaw_deg * units.DEG)
           for p in s.motion.positions]
     dwell = [int(round(p.dwell_s / step_dt)) for p in s.motion.positions]
-    return Profile.build(Cs, dwell, s.motion.slew_rate_dps * units.DEG, step_dt)
+    slews = [None if p.slew is None else slew_rotvec(p.slew.model_dump()) for p in s.motion.positions]
+    return Profile.build(Cs, dwell, s.motion.slew_rate_dps * units.DEG, step_dt, slews=slews)
 
 
 def base_motion_spec(s: Scenario) -> BaseMotionSpec | None:
