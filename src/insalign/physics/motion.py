@@ -123,7 +123,9 @@ class Profile:
         for idx, tt in np.ndenumerate(t):
             s = self.segment_at(float(tt))
             tau = tt - s.start_step * self.step_dt_s
-            out[idx] = s.C_start @ C_from_rotvec(s.axis_body * s.angle(tau))
+            # a constant-rate slew in its own order of operations (results bit-identical to before)
+            phi = s.axis_body * s.angle(tau) if s.smooth else s.axis_body * s.rate_rps * tau
+            out[idx] = s.C_start @ C_from_rotvec(phi)
         return out.reshape(np.shape(t_s) + (3, 3))
 
     def linearisation_schedule(self, imu_dt_s: float, earth_rate_ned, gravity_ned) -> list[tuple]:
