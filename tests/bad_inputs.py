@@ -270,6 +270,11 @@ def _cal_full_accel_matrix(path):
     _calibration_file(path, lambda d: d.update(accel_misalignment_arcsec=[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]))
 
 
+def _cal_misalignment(path):
+    """A calibration that found a gyro misalignment of 30″ (the scenario's IMU has none: −30″ is left)."""
+    _calibration_file(path, lambda d: d["gyro_misalignment_arcsec"].update(xy=30.0))
+
+
 def _cal_missing_term(path):
     _calibration_file(path, lambda d: d.pop("gyro_bias_dph"))
 
@@ -1253,6 +1258,51 @@ CASES = [Case(*c) for c in [
      scenario(imu__gyro_misalignment_arcsec=30.0, motion__sway__pitch_amplitude_deg=1.0), None, RUN,
      "imu misalignments and k₂ with motion.sway or motion.disturbance are not modelled yet"),
     # --- end of misalignment rows ---
+    # --- the hand-placed poses motion and raw counts (issue 35) ---
+    ("poses-run", "`align run` of a hand-placed pose sequence (`motion.kind: poses`, a log for align imu)",
+     scenario(duration_s=None, motion__kind="poses", motion__poses={"count": 4, "dwell_range_s": [1.0, 2.0]}),
+     None, RUN, "motion.kind: poses: a hand-placed pose log for align imu (then align calibrate); align run cannot"),
+    ("poses-duration", "`duration_s` other than the drawn pose sequence's length",
+     scenario(duration_s=5.0, motion__kind="poses", motion__poses={"count": 4, "dwell_range_s": [1.0, 2.0]}),
+     None, ["check", "{cfg}"], "duration_s: 5 s differs from the drawn pose sequence's length"),
+    ("poses-without-kind", "`motion.poses` with `motion.kind: static`",
+     scenario(motion__poses={"count": 4}), None, ["check", "{cfg}"], "motion: poses apply only to "
+                                                                     "kind: poses"),
+    ("poses-dwell-range", "a pose dwell range whose shortest exceeds its longest",
+     scenario(duration_s=None, motion__kind="poses", motion__poses={"count": 4, "dwell_range_s": [5.0, 3.0]}),
+     None, ["check", "{cfg}"], "dwell_range_s: [5, 3]: expected 0 < shortest ≤ longest ≤ 3600 s"),
+    ("lsb-run", "`align run` with raw counts (`imu.gyro_lsb_dps`: a log's resolution, for align imu)",
+     scenario(imu__gyro_lsb_dps=0.01), None, RUN, "imu.gyro_lsb_dps: the resolution of a log align imu writes"),
+    ("run-calibration-leaves-misalignment", "`align run --calibration` whose file leaves misalignments on a "
+     "turntable profile without misalignment states",
+     scenario(duration_s=None, motion__kind="positions",
+              motion__positions=[{"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 2.0}]),
+     _cal_misalignment, RUN + ["--calibration", "{dir}/../cal.yaml"],
+     "cal.yaml: the scenario compensated with it: imu misalignments with motion.kind: positions need "
+     "filter.estimate_misalignment: true"),
+    ("run-calibration-is-results", "`align run` whose results file is its calibration file", scenario(),
+     _cal_misalignment, ["run", "{cfg}", "--calibration", "{dir}/../cal.yaml", "-o", "{dir}/../cal.yaml", "--force"],
+     "the results file is also the calibration file (the same file)"),
+    ("calibrate-calibration-is-output", "`align calibrate --calibration` whose output is that calibration file",
+     None, _cal_misalignment, ["calibrate", "{log}", "--calibration", "{dir}/../cal.yaml", "--calibration-out",
+                               "{dir}/../cal.yaml", "--force"],
+     "--calibration-out is also the calibration file (the same file)"),
+    ("slew-disagrees", "a position giving a named slew and angles it does not reach",
+     scenario(duration_s=None, motion__kind="positions", motion__positions=[
+         {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0, "dwell_s": 1.0},
+         {"roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 45.0, "dwell_s": 1.0, "slew": {"axis": "z", "angle_deg": 90}}]),
+     None, ["check", "{cfg}"], "motion.positions.1: slew z 90° from the previous position ends at roll 0°, pitch 0°, "
+                               "yaw 90°, 45° from the angles given: give one of the two"),
+    ("slew-first-position", "a named slew on the first position (nothing to turn from)",
+     scenario(duration_s=None, motion__kind="positions", motion__positions=[
+         {"dwell_s": 1.0, "slew": {"axis": "x", "angle_deg": 90}}]),
+     None, ["check", "{cfg}"], "motion.positions.0.slew: the first position has no previous attitude"),
+    ("slew-axis", "a named slew about an axis that is not x, y or z",
+     scenario(duration_s=2.0, motion__kind="positions", motion__positions=[
+         {"roll_deg": 2.0, "pitch_deg": -3.0, "yaw_deg": 60.0, "dwell_s": 1.0},
+         {"dwell_s": 1.0, "slew": {"axis": "w", "angle_deg": 90}}]),
+     None, ["check", "{cfg}"], "motion.positions.slew.axis: each value: Input should be 'x', 'y' or 'z'"),
+    # --- end of poses rows ---
 ]]
 
 

@@ -3,7 +3,7 @@
 The run's sequence is split into independent child streams (IMU noise, magnetometer noise,
 truth draws, velocity-measurement noise, the IMU spec's per-run constants — scale factors and
 the Gauss–Markov initial states — its bias random walks, the base motion's phases, the axis
-misalignments and k₂, and a swaying base's random centre), so switching the magnetometer
+misalignments and k₂, a swaying base's random centre and the hand-placed pose sequence), so switching the magnetometer
 on does not change the IMU noise of a run, and a run's numbers never depend on its batch.
 Child i of a SeedSequence does not depend on how many children are spawned: streams appended
 here leave the draws of the earlier ones unchanged.
@@ -26,7 +26,9 @@ STREAMS = ("imu", "mag", "truth", "velocity", "sensor", "bias_walk", "motion",
            # the IMU's axis misalignments and k2, drawn per run
            "calibration",
            # a swaying base's random centre (``motion.sway.linear_damping_ratio`` > 0)
-           "centre_motion")
+           "centre_motion",
+           # motion.kind: poses — the hand-placed sequence, drawn once per seed from run 0's
+           "poses")
 
 
 def run_seed_sequence(seed: int, run: int) -> np.random.SeedSequence:

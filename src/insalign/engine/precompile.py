@@ -40,8 +40,12 @@ MODES = ("run", "calibrate", "calibrate-k2")
 
 def _plan(path: str | Path, mode: str):
     """The plan a command builds from the shipped scenario at ``path`` in ``mode`` (:data:`MODES`);
-    None for a calibrate mode the scenario cannot run (not a turntable sequence, no priors)."""
+    None where the command runs no filter: a calibrate mode the scenario cannot run (not a turntable
+    sequence, no priors), and ``motion.kind: poses`` (a log for ``align imu``, which the filter
+    commands refuse)."""
     scenario = load_scenario(path)
+    if scenario.motion.kind == "poses":
+        return None
     if mode == "run":
         return make_plan(scenario)
     from insalign.core.errors import BadInputError
