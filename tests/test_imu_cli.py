@@ -65,3 +65,16 @@ def test_the_default_scenario_exports_constant_errors_without_histories(tmp_path
         np.testing.assert_allclose(f["truth/accel_bias_mps2"][...], np.array([1.0, -0.5, 0.8]) * 9.80665e-3,
                                    rtol=1e-15)
     assert main(["imu", str(cfg), "--duration-s", "1", "--out", str(out)]) == 2       # exists, no --force
+
+
+def test_without_duration_the_log_is_the_scenarios_whole_run(tmp_path):
+    """No --duration-s: the coarse window and duration_s, the samples ``align run`` simulates."""
+    from insalign.scenario.config import load_scenario
+    from insalign.scenario.plan import make_plan
+
+    out, cfg = tmp_path / "imu.h5", tmp_path / "s.yaml"
+    cfg.write_text("name: d\nduration_s: 12.0\nins: {triad_window_s: 3.0}\n")
+    assert main(["imu", str(cfg), "--out", str(out)]) == 0
+    plan = make_plan(load_scenario(cfg))
+    with h5py.File(out) as f:
+        assert f["imu/dtheta_rad"].shape[0] == plan.n_coarse + plan.n_sub * plan.n_steps == 1500

@@ -41,7 +41,9 @@ def test_a_hand_rotation_ends_on_the_next_pose_and_integrates_to_it():
     first = random_attitudes(1, np.random.default_rng(1))[0]
     prof = poses_profile(PosesSpec(6, (1.0, 2.0), 1.5), first, 7, T)
     r = sensed_rates(prof, 0, prof.n_steps, T, np.zeros(3), np.array([0.0, 0.0, g]))
-    assert np.allclose(np.linalg.norm(r[:, 3:6], axis=1), g, rtol=0, atol=1e-12)
+    # |f| = g to rounding: the attitude is composed over the profile's hundreds of steps, so allow
+    # ~ n_steps ulp of g (1.5e-12 = 700 ulp seen on a 1724-step profile)
+    assert np.allclose(np.linalg.norm(r[:, 3:6], axis=1), g, rtol=0, atol=prof.n_steps * np.spacing(g))
     rotations = [s for s in prof.segments if s.rate_rps != 0]
     assert len(rotations) == 5 and all(s.smooth for s in rotations)
     for s, C_next in zip(rotations, prof.positions[1:], strict=True):
@@ -79,7 +81,7 @@ def test_the_sequence_is_one_per_seed_and_gives_the_scenario_its_length():
 
 def test_align_imu_of_hand_poses_then_align_calibrate(tmp_path):
     log = tmp_path / "poses.h5"
-    r = subprocess.run([ALIGN, "imu", str(SCENARIO), "--duration-s", "260", "-o", str(log)],
+    r = subprocess.run([ALIGN, "imu", str(SCENARIO), "-o", str(log)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     with h5py.File(log) as f:

@@ -18,8 +18,10 @@ from insalign.core.files import check_distinct, check_target
 
 def imu(
     config: Annotated[Path, typer.Argument(help="scenario YAML file")],
-    duration_s: Annotated[float, typer.Option("--duration-s", help="length of the recording from power-on, s")],
     out: Annotated[Path, typer.Option("--out", "-o", help="HDF5 file of the increments")],
+    duration_s: Annotated[float | None, typer.Option("--duration-s", help="length of the recording from power-on, s "
+                                                     "(default: the scenario's own, its coarse window and duration_s "
+                                                     "— a turntable or poses profile whole)")] = None,
     csv: Annotated[bool, typer.Option("--csv", help="also write OUT with .csv: time and increments")] = False,
     allan: Annotated[Path | None, typer.Option("--allan", help="Allan-deviation figure (png, pdf, svg)")] = None,
     run_: Annotated[int, typer.Option("--run", help="which run of the scenario's seed")] = 0,
@@ -32,6 +34,10 @@ def imu(
     from insalign.scenario.plan import make_plan
 
     scenario = scenario_option(config, list(set_))
+    plan = None
+    if duration_s is None:                    # the scenario's whole run: window + navigation time
+        plan = make_plan(scenario)
+        duration_s = (plan.n_coarse + plan.n_sub * plan.n_steps) / scenario.imu.rate_hz
     n = duration_s * scenario.imu.rate_hz
     if not (duration_s > 0 and duration_s <= ie.MAX_DURATION_S):
         raise BadInput(f"--duration-s {duration_s:g}: expected 0 < T ≤ {ie.MAX_DURATION_S:g} s")
@@ -53,7 +59,7 @@ def imu(
     for _label, t in targets:                 # every output before anything is written
         check_writable(t)
         check_target(t, force, "expected a file name")
-    rec = ie.simulate_recording(make_plan(scenario), float(round(n)) / scenario.imu.rate_hz, run=run_)
+    rec = ie.simulate_recording(plan or make_plan(scenario), float(round(n)) / scenario.imu.rate_hz, run=run_)
     with write_together():                    # all the outputs or none (an interrupt keeps none)
         written = ie.write_recording(out, rec, csv=csv)
         if allan is not None:

@@ -19,7 +19,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
 
+from insalign.core.errors import BadInputError
 from insalign.engine.batch import plan_variant, warm_up
+from insalign.engine.calibrate_log import check_priors, stage_plan
 from insalign.scenario.config import load_scenario
 from insalign.scenario.plan import make_plan
 
@@ -48,9 +50,6 @@ def _plan(path: str | Path, mode: str):
         return None
     if mode == "run":
         return make_plan(scenario)
-    from insalign.core.errors import BadInputError
-    from insalign.engine.calibrate_log import check_priors, stage_plan
-
     k2 = mode == "calibrate-k2"
     if scenario.motion.kind != "positions":
         return None

@@ -679,9 +679,7 @@ class HeadingFix(AidingSection):
                                  description="no fix while the true |pitch| exceeds it (yaw undefined at 90°), deg")
 
     def si(self, step_dt_s: float) -> HeadingFixSpec:
-        # here, not at the top: the measurements module compiles kernels (numba), and a config
-        # that is only validated (align check, a refused input) should not pay for importing it
-        from insalign.physics.measurements import HeadingFixSpec
+        from insalign.physics.measurements import HeadingFixSpec  # start-up: numba, not for a config only checked
 
         every = 1 if self.every_s is None else max(1, int(round(self.every_s / step_dt_s)))
         sigma = self.sigma_deg * math.pi / 180.0
