@@ -30,8 +30,10 @@ def one(cfg: Path, drop: str, run: int, kind: str, duration_s: float, lat: float
     sets = [] if lat is None else ["--set", f"site.latitude_deg={lat:g}"]
     log = d / f"{cfg.stem}-{run}-{lat}.h5"
     if not log.exists():
-        subprocess.run([ALIGN, "imu", str(cfg), "--duration-s", f"{duration_s:g}", "--run", str(run), "--out", str(log),
-                        "--force", *sets], check=True, capture_output=True)
+        r = subprocess.run([ALIGN, "imu", str(cfg), "--duration-s", f"{duration_s:g}", "--run", str(run), "--out",
+                            str(log), "--force", *sets], capture_output=True, text=True)
+        if r.returncode != 0:
+            return f"align imu exit {r.returncode}: {r.stderr.strip()[-200:]}", False
     out = d / "r.h5"
     r = subprocess.run([ALIGN, "process", str(log), "--scenario", str(cfg), "--set", drop, "--set",
                         f"filter.kind={kind}", *sets, "--out", str(out), "--force", "-q"],
@@ -51,12 +53,14 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--duration-s", type=float, default=600.0, help="log length from power-on, s (≥ window + 300)")
     ap.add_argument("--latitudes", default="34,-34", help="site latitudes, deg ('' = the scenario's)")
+    ap.add_argument("--cases", default=",".join(CASES), help="scenarios (comma-separated)")
     a = ap.parse_args()
     lats = [float(x) for x in a.latitudes.split(",")] if a.latitudes else [None]
     need = int(np.ceil(0.95 * a.seeds))
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        for name, drop in CASES.items():
+        for name in a.cases.split(","):
+            drop = CASES[name]
             cfg = ROOT / "configs" / "assignment" / f"{name}.yaml"
             for lat in lats:
                 for kind in ("lkf", "ekf"):
