@@ -156,7 +156,7 @@ ROOF = textwrap.dedent("""
     if __name__ == "__main__":
         cfg = json.loads(sys.argv[1])
         from insalign.scenario.config import scenario_from_dict
-        from insalign.engine.batch import LANES
+        from insalign.filter.loop import LANES
         from insalign.io.store import RUN_CHUNK
         from insalign.engine.montecarlo import batches
         from insalign.scenario.plan import make_plan

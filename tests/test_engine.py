@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from insalign.engine import batch as engine
+from insalign.engine import setup as engine_setup
 from insalign.engine.batch import engine_id, engine_name, run_batch
 from insalign.engine.montecarlo import run_monte_carlo
 from insalign.filter.kalman import nees, normalised_error_squared
@@ -87,7 +88,7 @@ def test_a_run_is_bit_identical_whatever_its_batch_lane_or_chunk(monkeypatch, va
     full = run_batch(plan, np.arange(40))                  # three lane blocks, the last one padded
     for idx in ([37], [36, 37, 38], list(range(30, 40))):
         assert full.rows(idx).equal(run_batch(plan, np.array(idx))), idx
-    monkeypatch.setattr(engine, "LANES", 8)
+    monkeypatch.setattr(engine_setup, "LANES", 8)
     monkeypatch.setattr(engine, "CHUNK_STEPS", 7)          # chunks end off the record grid
     assert full.equal(run_batch(plan, np.arange(40)))
 

@@ -18,6 +18,7 @@ from insalign.analysis.consistency import assess_arrays, chi2_band, containment_
 from insalign.core.seeds import run_streams
 from insalign.core.states import LAYOUT
 from insalign.engine import batch as engine
+from insalign.engine import setup as engine_setup
 from insalign.engine.batch import run_batch
 from insalign.physics.imu import make_simulator
 from insalign.scenario import plan as plan_module
@@ -70,7 +71,7 @@ def test_a_run_with_bias_walks_is_bit_identical_whatever_its_batch_or_chunk(monk
     plan = _plan(3.0, 20, 2, **VARIANTS["lkf-gauss-markov"])
     full = run_batch(plan, np.arange(20))
     assert full.rows([17]).equal(run_batch(plan, np.array([17])))
-    monkeypatch.setattr(engine, "LANES", 8)
+    monkeypatch.setattr(engine_setup, "LANES", 8)
     monkeypatch.setattr(engine, "CHUNK_STEPS", 7)
     assert full.equal(run_batch(plan, np.arange(20)))
 

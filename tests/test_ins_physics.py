@@ -7,7 +7,7 @@ from scipy.signal import cont2discrete
 
 from insalign.core import units
 from insalign.core.rotations import C_from_quat, quat_conjugate, quat_multiply, rotvec_from_quat
-from insalign.engine.batch import initial_attitude
+from insalign.engine.setup import initial_attitude
 from insalign.physics import error_model
 from insalign.physics.error_model import misalignment
 from insalign.physics.imu import ImuSimulator, true_angular_rate_body, true_specific_force_body

@@ -20,8 +20,8 @@ from insalign.core.rotations import (
     quat_multiply_lanes,
 )
 from insalign.core.states import N_NAV, N_STATES
-from insalign.engine.batch import from_lanes, to_lanes
 from insalign.filter import kalman
+from insalign.filter.loop import from_lanes, to_lanes
 from insalign.physics.error_model import (
     Discretisation,
     scale_states_lanes,

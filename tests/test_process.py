@@ -25,8 +25,9 @@ from insalign.core import units
 from insalign.core.moved import moved_spans
 from insalign.core.seeds import run_streams
 from insalign.core.states import BIAS, DRIFT, PSI
-from insalign.engine.batch import attitude_estimate, run_batch
+from insalign.engine.batch import run_batch
 from insalign.engine.process import process
+from insalign.engine.recorder import attitude_estimate
 from insalign.io.logs import read_log
 from insalign.scenario.config import load_scenario
 from insalign.scenario.plan import make_plan

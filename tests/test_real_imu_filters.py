@@ -162,7 +162,7 @@ def test_qd_from_the_spec_is_each_runs_own_at_its_coarse_attitude():
     the run's own TRIAD attitude (what the filter knows, as its P(0)), not the true attitude's; a
     filter 30° off in heading gets a visibly different Q_d. The engine's lanes hold exactly these."""
     from insalign.core.rotations import C_from_rotvec
-    from insalign.engine.batch import _process_noise_lanes, _Setup
+    from insalign.engine.setup import make_setup
     from insalign.filter.loop import from_lanes
     from insalign.scenario.plan import spec_process_noise
 
@@ -170,8 +170,8 @@ def test_qd_from_the_spec_is_each_runs_own_at_its_coarse_attitude():
         "monte_carlo.runs": 3, "imu.gyro_noise_dph": [0.01, 0.03, 0.1], "imu.accel_noise_mg": [0.02, 0.05, 0.2],
         "filter.qd": "from_imu", "duration_s": 10.0})
     plan = make_plan(sc)
-    setup = _Setup(plan, np.arange(3))
-    qd, Q_off = (from_lanes(a, 3) for a in _process_noise_lanes(plan, setup, 4))
+    setup = make_setup(plan, np.arange(3))
+    qd, Q_off = (from_lanes(a, 3) for a in (setup.qd, setup.Q_off))
     for b in range(3):
         want = spec_process_noise(sc, plan.sensor_spec, plan.layout, setup.C_first[b], plan.step_dt_s, None)
         np.testing.assert_array_equal(qd[b], np.diag(want))

@@ -7,7 +7,8 @@ from scipy.stats import chi2
 from insalign.core import units
 from insalign.core.seeds import run_streams
 from insalign.core.states import BIAS, DRIFT, N_STATES, PSI, V
-from insalign.engine.batch import initial_attitude, run_batch
+from insalign.engine.batch import run_batch
+from insalign.engine.setup import initial_attitude
 from insalign.physics.error_model import misalignment
 from insalign.physics.imu import ImuSimulator, draw_truth
 from insalign.physics.triad import error_jacobians

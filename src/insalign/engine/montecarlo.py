@@ -23,7 +23,7 @@ import numpy as np
 from insalign.core.files import partial_path
 from insalign.core.interrupts import stop_on_signals
 from insalign.core.text import human_bytes
-from insalign.engine.batch import LANES, engine_id, run_batch, warm_up
+from insalign.engine.batch import engine_id, run_batch, warm_up
 from insalign.engine.health import NoUsableRuns, check_batch
 from insalign.engine.resources import (
     choose_batch_size,
@@ -32,6 +32,7 @@ from insalign.engine.resources import (
     free_bytes,
     tasks_in_flight,
 )
+from insalign.filter.loop import LANES
 from insalign.io.store import RUN_CHUNK, NoSpace, ResultsWriter, chunk_moments, encode_batch, fletcher32
 from insalign.scenario.config import ConfigError, Scenario, run_options
 from insalign.scenario.plan import make_plan

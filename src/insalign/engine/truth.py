@@ -1,13 +1,26 @@
-"""The true error states of the fed-back sensor terms (pure functions of a batch's set-up, the
-runs' drawn constants and the EKF's accumulated calibration): what the compensation leaves of
-each turn-on bias, drift, scale factor, misalignment and k₂. The recorder of
-:mod:`insalign.engine.batch` writes them into the truth it records."""
+"""Truth reconstruction: the true error state of a batch's records (pure functions of typed inputs).
+
+* :class:`SensorTruth` — the runs' drawn sensor constants the bias and calibration states
+  estimate (:func:`sensor_constants` reads them off the IMU source once, at set-up);
+* :func:`record_sensor_errors` — the true bias and drift at the records (constant, or varying in
+  time) and their Gauss–Markov part;
+* :func:`sensor_truth` / :func:`matrix_truth` — what the EKF's accumulated calibration leaves of
+  each turn-on bias, drift, scale factor, misalignment and k₂;
+* :func:`true_state` — the whole true error state ``[V_INS, Ψ_k, ∇_b, ε_b, …]`` of the records;
+* :func:`post_reset_errors` — the EKF's posterior error after a reset.
+
+The recorder (:mod:`insalign.engine.recorder`) calls them; nothing here draws or mutates its inputs
+(except the ``truth`` array the two ``*_truth`` functions fill).
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from insalign.core.states import (
+    ACCEL_INSTABILITY,
     ACCEL_K2,
     ACCEL_MISALIGNMENT,
     ACCEL_SCALE,
@@ -16,15 +29,177 @@ from insalign.core.states import (
     CAL_BIAS,
     CAL_DRIFT,
     CAL_GYRO_SCALE,
+    CENTRE_GROUPS,
     DRIFT,
     GYRO_MISALIGNMENT,
     GYRO_SCALE,
+    IMU_ACCEL,
+    IMU_GYRO,
+    PSI,
+    SECOND_ORDER,
+    StateLayout,
+    V,
     calibration_pairs,
 )
+from insalign.physics.error_model import misalignment
+from insalign.physics.imu_source import ImuSource
+from insalign.physics.second_order import second_order_term
 from insalign.physics.sensor_model import calibration_gain
 
 
-def sensor_truth(s, truth, bias, drift, calib) -> None:
+@dataclass(frozen=True)
+class SensorTruth:
+    """The runs' true sensor constants that the bias (and calibration) states estimate (SI, body
+    frame, B runs).
+
+    At rest the bias states estimate the effective constants (turn-on bias + scale factor × true
+    value); with scale-factor states the turn-on values, the scale factors being states of their
+    own, and a misalignment or k₂ without states of its own stays in the bias truth (its constant
+    at rest).
+
+    Attributes
+    ----------
+    layout : StateLayout
+        The filter's state layout.
+    bias, drift : ndarray, shape (B, 3)
+        What the accelerometer bias (m/s²) and gyro drift (rad/s) states estimate.
+    bias_effective, drift_effective : ndarray, shape (B, 3) or None
+        The source's effective constants at rest (``ImuSource.bias`` / ``drift``; None: a
+        recording without a truth).
+    scale : ndarray, shape (B, 6) or None
+        The scale factors ``[s_a | s_g]`` (state order), None without scale-factor states.
+    misalignment : ndarray, shape (B, 9) or None
+        The misalignments (with misalignment states), else None.
+    k2 : ndarray, shape (B, 3) or None
+        The accelerometers' k₂, s²/m (with k₂ states), else None.
+    """
+
+    layout: StateLayout
+    bias: np.ndarray | None
+    drift: np.ndarray | None
+    bias_effective: np.ndarray | None
+    drift_effective: np.ndarray | None
+    scale: np.ndarray | None = None
+    misalignment: np.ndarray | None = None
+    k2: np.ndarray | None = None
+
+
+def sensor_constants(imu: ImuSource, layout: StateLayout, B: int) -> SensorTruth:
+    """The :class:`SensorTruth` of the B runs of the IMU source ``imu`` for the state ``layout``."""
+    bias, drift = imu.bias, imu.drift
+    scale = mis_truth = k2_truth = None
+    if layout.has(ACCEL_SCALE):
+        bias, drift = imu.bias_turn_on, imu.drift_turn_on
+        sf = np.zeros((B, 6)) if imu.scale_factor is None else imu.scale_factor
+        scale = np.concatenate([sf[:, IMU_ACCEL], sf[:, IMU_GYRO]], axis=1)   # → state order
+        mis, k2 = getattr(imu, "misalignment", None), getattr(imu, "k2", None)
+        if layout.has(GYRO_MISALIGNMENT):
+            mis_truth = np.zeros((B, 9)) if mis is None else mis
+        elif getattr(imu, "drift_misalignment", None) is not None:
+            drift = drift + imu.drift_misalignment
+            bias = bias + imu.bias_misalignment
+        if layout.has(ACCEL_K2):
+            k2_truth = np.zeros((B, 3)) if k2 is None else k2
+        elif getattr(imu, "bias_k2", None) is not None:
+            bias = bias + imu.bias_k2
+    return SensorTruth(layout, bias, drift, imu.bias, imu.drift, scale, mis_truth, k2_truth)
+
+
+def record_sensor_errors(c: SensorTruth, sensor: np.ndarray | None, instability: np.ndarray | None):
+    """The true bias and drift (B, r or 1, 3) the states estimate at the records, and the
+    Gauss–Markov part ``[∇_GM | ε_GM]`` (B, r or 1, 6) of the instability states (None without them).
+
+    ``sensor`` (B, r, 6): the true sensor errors ``[ε | ∇]`` at the records when they vary in time,
+    None: the constants; ``instability`` (B, r, 6): their Gauss–Markov part ``[ε_GM | ∇_GM]``."""
+    if sensor is None:
+        bias, drift = c.bias[:, None], c.drift[:, None]
+    else:
+        bias, drift = sensor[..., IMU_ACCEL], sensor[..., IMU_GYRO]
+        if c.scale is not None:           # the scale factors are states of their own: not s ⊙ (f, ω) at rest
+            bias = bias - (c.bias_effective - c.bias)[:, None]
+            drift = drift - (c.drift_effective - c.drift)[:, None]
+    gm = None
+    if c.layout.has(ACCEL_INSTABILITY):      # the turn-on part is the rest ([accel | gyro] states)
+        gm = (np.zeros(bias.shape[:1] + (1, 6)) if instability is None
+              else np.concatenate([instability[..., IMU_ACCEL], instability[..., IMU_GYRO]], axis=-1))
+        bias, drift = bias - gm[..., 0:3], drift - gm[..., 3:6]
+    return bias, drift, gm
+
+
+def true_state(c: SensorTruth, v, q, q_true, v_true, bias, drift, calib, gravity_ned, gm, aiding_states,
+               centre) -> np.ndarray:
+    """The true error state (B, r, n) of r records.
+
+    Parameters
+    ----------
+    c : SensorTruth
+        The runs' sensor constants.
+    v : ndarray, shape (B, r, 3)
+        The INS velocity, NED, m/s.
+    q : ndarray, shape (B, r, 4)
+        The INS attitude ``q_ned_from_body``.
+    q_true : ndarray, shape (4,), (r, 4) or (B, r, 4)
+        The true attitude ``q_ned_from_body``.
+    v_true : ndarray, shape (B, r, 3) or None
+        A moving base's true velocity, NED, m/s (None: at rest).
+    bias, drift : ndarray, shape (B, r or 1, 3)
+        From :func:`record_sensor_errors`, m/s², rad/s.
+    calib : ndarray, shape (B, r or 1, n_cal)
+        The EKF's accumulated calibration before the update (zero for the LKF).
+    gravity_ned : ndarray, shape (3,)
+        ``g_NED``, m/s² (the second-order states' ``f = −g``).
+    gm : ndarray, shape (B, r or 1, 6) or None
+        The Gauss–Markov part of :func:`record_sensor_errors`.
+    aiding_states : dict of int to ndarray (B,)
+        The aiding's own constants by state index (δD, hard iron).
+    centre : ndarray, shape (B, r, 3, 2) or None
+        The centre oscillators' true states (None: zeros; a recording knows no centre motion).
+    """
+    lay = c.layout
+    truth = np.empty(v.shape[:2] + (lay.n,))
+    truth[..., V] = v if v_true is None else v - v_true
+    truth[..., PSI] = misalignment(q, q_true)
+    sensor_truth(c, truth, bias, drift, calib)
+    if lay.has(SECOND_ORDER):
+        truth[..., lay.slice(SECOND_ORDER)] = second_order_term(truth[..., PSI], -gravity_ned)
+    if gm is not None:
+        truth[..., lay.gauss_markov] = gm
+    for i, value in aiding_states.items():
+        truth[..., i] = value[:, None]
+    for k in lay.centre_axes:
+        truth[..., lay.slice(CENTRE_GROUPS[k])] = 0.0 if centre is None else centre[:, :, k]
+    return truth
+
+
+def post_reset_errors(c: SensorTruth, e, truth, q_true, q_post, psi_hat_post, bias, drift, calib_post,
+                      gravity_ned) -> np.ndarray:
+    """The EKF's posterior errors (B, r', n) at its r' reset records, from ``e`` (B, r', n), the
+    posterior estimate minus the ``truth`` (B, r', n) of those records.
+
+    After a reset: ``e_ΔV = ΔV̂⁺ − V_INS,k`` (the error P describes; the assignment's −V_INS is
+    −truth_ΔV), e_ψ of the corrected attitude ``q_post`` (B, r', 4) against ``q_true`` (4,),
+    (r', 4) or (B, r', 4), the fed-back sensor states' ``e = −(what is left after the new
+    calibration calib_post)`` (B, r', n_cal), e_c of the c moved to the new attitude (``psi_hat_post``
+    (B, r', 3) the ψ̂⁺ the reset applied); ``bias``, ``drift`` (B, r' or 1, 3) as in
+    :func:`record_sensor_errors`."""
+    lay = c.layout
+    e = e.copy()
+    psi_post = misalignment(q_post, q_true)
+    e[..., PSI] = -psi_post
+    left = np.empty_like(e)
+    sensor_truth(c, left, bias, drift, calib_post)
+    cal = list(lay.calibration_states)
+    e[..., cal] = -left[..., cal]
+    if lay.has(SECOND_ORDER):
+        sl = lay.slice(SECOND_ORDER)
+        f = -gravity_ned
+        c_post = e[..., sl] + truth[..., sl]              # ĉ⁺ before the move
+        c_hat = c_post - second_order_term(psi_hat_post, f)
+        e[..., sl] = c_hat - second_order_term(psi_post, f)
+    return e
+
+
+def sensor_truth(s: SensorTruth, truth, bias, drift, calib) -> None:
     """The true fed-back sensor states in ``truth`` (..., n): what the calibration ``calib``
     leaves of the turn-on bias, drift (and scale factors) — exactly, for the compensation
     ``(x̃ − b̂)/(1 + ŝ)`` of :func:`insalign.physics.imu.compensate_lanes`: ``(b − b̂)/(1 + ŝ)`` and
@@ -44,7 +219,8 @@ def sensor_truth(s, truth, bias, drift, calib) -> None:
     truth[..., sa] = (s.scale[:, None, 0:3] - calib[..., CAL_ACCEL_SCALE]) / ka
     truth[..., sg] = (s.scale[:, None, 3:6] - calib[..., CAL_GYRO_SCALE]) / kg
 
-def matrix_truth(s, truth, bias, drift, calib) -> None:
+
+def matrix_truth(s: SensorTruth, truth, bias, drift, calib) -> None:
     """:func:`sensor_truth` with misalignment or k₂ states, for the compensation
     ``K̂⁻¹ (x̃ − b̂ (− k̂₂ ⊙ f̃²))`` (K̂ = I + M̂, :func:`insalign.physics.sensor_model.compensate_lanes`):
     the compensated sensor is ``x + K̂⁻¹(M − M̂) x + K̂⁻¹(b − b̂) (+ K̂⁻¹ diag(k₂ − k̂₂) f²)``, so the

@@ -3,8 +3,8 @@
 Two sources satisfy it: the simulator of a Monte Carlo batch
 (:class:`insalign.physics.imu.ImuSimulator`, B runs) and a recorded log
 (:class:`insalign.io.log_source.RecordedImu`, one run, ``align process``). The engine
-(:mod:`insalign.engine.batch`: ``initial_attitude``, ``_Setup``, ``_Recorder.initial``, ``_run``)
-uses exactly these members and no others.
+(:func:`insalign.engine.setup.make_setup`, :meth:`insalign.engine.recorder.Recorder.initial` and
+the driver of :mod:`insalign.engine.batch`) uses exactly these members and no others.
 
 Conventions: B is the number of runs (:attr:`ImuSource.n_runs`), n a number of IMU samples;
 SI units; body axes; every 6-vector is ``[gyro x, y, z | accel x, y, z]`` (rad/s | m/s², or
