@@ -27,6 +27,7 @@ A run's numbers do not depend on its batch, its lane or the chunk length (tested
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
@@ -98,8 +99,6 @@ def warm_up(plan: Plan, engine: str | None = None) -> None:
     by running one run for one chunk: worker processes then only load the cache."""
     if engine_name(engine) != "compiled":
         return
-    import dataclasses
-
     small = dataclasses.replace(plan, n_steps=min(plan.n_steps, max(plan.record_every, 1)))
     run_batch(small, np.array([0]), engine="compiled")
 
@@ -107,8 +106,6 @@ def warm_up(plan: Plan, engine: str | None = None) -> None:
 def plan_variant(plan: Plan) -> Variant:
     """The loop variant that :func:`run_batch` compiles for ``plan`` (set up
     for one run, one step)."""
-    import dataclasses
-
     small = dataclasses.replace(plan, n_steps=1)
     return make_setup(small, np.array([0])).variant
 
@@ -139,56 +136,71 @@ def _run(setup: BatchSetup, rec: Recorder, backend: str) -> np.ndarray:
     """Every step of the batch through :func:`insalign.filter.loop.advance`, CHUNK_STEPS at a time:
     draw the chunk's IMU samples and measurements, advance the lanes, record. Returns the final
     P (B, N, N)."""
-    plan, imu, aiding = setup.plan, setup.imu, setup.aiding
-    B, m, re, W = setup.n_runs, aiding.m, plan.record_every, setup.width
-    ins = setup.ins
-    # the loop's own state, advanced in place (Q_d copied: the set-up stays as built)
-    st = Lanes(to_lanes(imu.mean_rate, W), to_lanes(ins.q_ned_from_body, W), to_lanes(ins.C_ned_from_body, W),
-               to_lanes(setup.C_first, W), to_lanes(ins.v_ned, W), to_lanes(setup.PX0, W),
-               np.zeros((-(-B // W), setup.layout.n_calibration, W)), setup.qd.copy(), setup.Q_off.copy())
-    n_x = setup.layout.n
-    fm = setup.model
+    plan, B, lay = setup.plan, setup.n_runs, setup.layout
+    st = _initial_lanes(setup)
     loop = advance(setup.variant, backend)
-    mech = ins.mech
-    parts, consts = aiding.part_rows, aiding.constants
-    no_var = np.empty((B, 0, 6))
-    raw_rec = Records.allocate(B, CHUNK_STEPS // re + 1, n_x, m, setup.layout.n_calibration)
+    raw_rec = Records.allocate(B, CHUNK_STEPS // plan.record_every + 1, lay.n, setup.aiding.m, lay.n_calibration)
     k = 0
     while k < plan.n_steps:
         n = min(CHUNK_STEPS, plan.n_steps - k)
-        raw = np.ascontiguousarray(imu.draw(plan.n_sub * n))
-        var = imu.variation(plan.n_sub * n)
-        moving = imu.motion_delta(plan.n_sub * n)
-        # the loop's per-sample additive rate: bias walk and turntable motion (the same for all runs)
-        if moving is not None and moving.ndim == 2:
-            moving = moving[None]
-        sensed_var = var if moving is None else (moving if var is None else var + moving)
-        if sensed_var is not None:
-            sensed_var = np.ascontiguousarray(np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
-        rates = None
-        if aiding.needs_rates:              # the lever arm's velocity: the gyros' rate at each step's end
-            rates = step_end_rates(raw, imu.sigma, imu.mean_rate, sensed_var, plan.n_sub)
-        C_true = None
-        if aiding.needs_attitude and plan.moving and setup.truth:     # the field turns in the body
-            C_true = true_attitude_body_from_ned(plan, imu, np.arange(k + 1, k + n + 1))
-        samples = aiding.samples(setup.streams, n, rates, setup.C_first, C_true, k0=k)
-        sens = Sensors(raw, no_var if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
-                       parts, samples, consts)
-        loop(mech, fm, sens, st, raw_rec, B, k, n)
-        steps = np.arange(k + 1, k + n + 1)
-        ks = steps[steps % re == 0]
-        r = len(ks)
-        if r:
-            reset = (ks % plan.reset_every == 0) if plan.kind == "ekf" else np.zeros(r, bool)
-            # the true sensor errors at the step's last sample
-            rows = plan.n_sub * (ks - k) - 1
-            sensor = imu.step_sensor_errors(var, rows)
-            instability = imu.step_instability(rows) if rec.instability and sensor is not None else None
-            head = raw_rec.head(r)
-            missing = np.isnan(samples[:, ks - k - 1])          # no measurement there: no innovation
-            if missing.any():
-                head.nu[missing] = np.nan
-                head.S[missing] = np.nan
-            rec.write(ks // re, head, reset, sensor, instability)
+        sens, var = _draw_chunk(setup, k, n)
+        loop(setup.ins.mech, setup.model, sens, st, raw_rec, B, k, n)
+        _record_chunk(setup, rec, raw_rec, k, n, var, sens.meas)
         k += n
-    return from_lanes(st.PX, B)[:, :n_x].copy()
+    return from_lanes(st.PX, B)[:, :lay.n].copy()
+
+
+def _initial_lanes(setup: BatchSetup) -> Lanes:
+    """The loop's own state in lanes, advanced in place: the INS at t = 0, [P(0) ; x̂(0)ᵀ], a zero
+    calibration and the Q_d lanes (copied: the set-up stays as built)."""
+    ins, W, B = setup.ins, setup.width, setup.n_runs
+    return Lanes(to_lanes(setup.imu.mean_rate, W), to_lanes(ins.q_ned_from_body, W),
+                 to_lanes(ins.C_ned_from_body, W), to_lanes(setup.C_first, W), to_lanes(ins.v_ned, W),
+                 to_lanes(setup.PX0, W), np.zeros((-(-B // W), setup.layout.n_calibration, W)),
+                 setup.qd.copy(), setup.Q_off.copy())
+
+
+def _draw_chunk(setup: BatchSetup, k: int, n: int) -> tuple[Sensors, np.ndarray | None]:
+    """Steps k + 1 … k + n's IMU samples and measurements (:class:`insalign.filter.loop.Sensors`),
+    and the IMU's time-varying error part ``var`` of the chunk (None: constant errors)."""
+    plan, imu, aiding, B = setup.plan, setup.imu, setup.aiding, setup.n_runs
+    raw = np.ascontiguousarray(imu.draw(plan.n_sub * n))
+    var = imu.variation(plan.n_sub * n)
+    moving = imu.motion_delta(plan.n_sub * n)
+    # the loop's per-sample additive rate: bias walk and turntable motion (the same for all runs)
+    if moving is not None and moving.ndim == 2:
+        moving = moving[None]
+    sensed_var = var if moving is None else (moving if var is None else var + moving)
+    if sensed_var is not None:
+        sensed_var = np.ascontiguousarray(np.broadcast_to(sensed_var, (B,) + sensed_var.shape[1:]))
+    rates = None
+    if aiding.needs_rates:              # the lever arm's velocity: the gyros' rate at each step's end
+        rates = step_end_rates(raw, imu.sigma, imu.mean_rate, sensed_var, plan.n_sub)
+    C_true = None
+    if aiding.needs_attitude and plan.moving and setup.has_truth:     # the field turns in the body
+        C_true = true_attitude_body_from_ned(plan, imu, np.arange(k + 1, k + n + 1))
+    samples = aiding.samples(setup.streams, n, rates, setup.C_first, C_true, k0=k)
+    sens = Sensors(raw, np.empty((B, 0, 6)) if sensed_var is None else sensed_var, imu.sigma, float(imu.T),
+                   aiding.part_rows, samples, aiding.constants)
+    return sens, var
+
+
+def _record_chunk(setup: BatchSetup, rec: Recorder, raw_rec: Records, k: int, n: int, var, samples) -> None:
+    """Hand the chunk's recorded steps to the recorder, with the true sensor errors at each
+    recorded step's last sample."""
+    plan, imu, re = setup.plan, setup.imu, setup.plan.record_every
+    steps = np.arange(k + 1, k + n + 1)
+    ks = steps[steps % re == 0]
+    r = len(ks)
+    if not r:
+        return
+    reset = (ks % plan.reset_every == 0) if plan.kind == "ekf" else np.zeros(r, bool)
+    rows = plan.n_sub * (ks - k) - 1
+    sensor = imu.step_sensor_errors(var, rows)
+    instability = imu.step_instability(rows) if rec.instability and sensor is not None else None
+    head = raw_rec.head(r)
+    missing = np.isnan(samples[:, ks - k - 1])          # no measurement there: no innovation
+    if missing.any():
+        head.nu[missing] = np.nan
+        head.S[missing] = np.nan
+    rec.write(ks // re, head, reset, sensor, instability)
