@@ -110,7 +110,7 @@ class Recorder:
         """Estimate minus truth, the truth and the NEES."""
         s, plan, n = self.setup, self.plan, self.setup.layout.n
         prior, post, _, _, q, v, calib, calib_post, q_post = raw                  # Records' fields
-        bias, drift, gm = record_sensor_errors(s.sensor, sensor, instability)
+        sens = record_sensor_errors(s.sensor, sensor, instability)
         # the plan's true attitude (per record with a motion profile), a moving base's per run and
         # record (with its velocity), or a recording's own
         steps = np.asarray(j) * plan.record_every
@@ -123,17 +123,15 @@ class Recorder:
         if s.layout.centre_axes:      # the simulator's sway (a recording brings no centre motion)
             bm = getattr(s.imu, "base_motion", None)
             centre = None if bm is None else bm.centre_states(steps * plan.step_dt_s)
-        truth = true_state(s.sensor, v, q, q_true, v_true, bias, drift, calib, plan.gravity_ned, gm,
-                           s.aiding.true_states(), centre)
+        truth = true_state(s.sensor, sens, v, q, q_true, v_true, calib, gravity_ned=plan.gravity_ned,
+                           aiding_states=s.aiding.true_states(), centre=centre)
         e_prior = prior[..., n, :] - truth
         e_post = post[..., n, :] - truth
         if self.ekf and reset.any():
             q_t = q_true if q_true.ndim == 1 else (q_true[reset] if q_true.ndim == 2 else q_true[:, reset])
-            b_r = bias if bias.shape[1] == 1 else bias[:, reset]
-            d_r = drift if drift.shape[1] == 1 else drift[:, reset]
-            e_post[:, reset] = post_reset_errors(s.sensor, e_post[:, reset], truth[:, reset], q_t, q_post[:, reset],
-                                                 post[:, reset][..., n, PSI], b_r, d_r, calib_post[:, reset],
-                                                 plan.gravity_ned)
+            e_post[:, reset] = post_reset_errors(s.sensor, sens.at(reset), e_post[:, reset], truth[:, reset], q_t,
+                                                 q_post[:, reset], post[:, reset][..., n, PSI], calib_post[:, reset],
+                                                 gravity_ned=plan.gravity_ned)
         a = self.res.arrays
         a["truth"][:, j] = truth
         for tag, PX, e in (("prior", prior, e_prior), ("post", post, e_post)):

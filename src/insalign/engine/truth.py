@@ -16,6 +16,7 @@ The recorder (:mod:`insalign.engine.recorder`) calls them; nothing here draws or
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -105,9 +106,23 @@ def sensor_constants(imu: ImuSource, layout: StateLayout, B: int) -> SensorTruth
     return SensorTruth(layout, bias, drift, imu.bias, imu.drift, scale, mis_truth, k2_truth)
 
 
-def record_sensor_errors(c: SensorTruth, sensor: np.ndarray | None, instability: np.ndarray | None):
-    """The true bias and drift (B, r or 1, 3) the states estimate at the records, and the
-    Gauss–Markov part ``[∇_GM | ε_GM]`` (B, r or 1, 6) of the instability states (None without them).
+class RecordSensors(NamedTuple):
+    """The true sensor errors the states estimate at r records (:func:`record_sensor_errors`)."""
+
+    bias: np.ndarray                  #: (B, r or 1, 3) accelerometer bias, m/s² (1: constant)
+    drift: np.ndarray                 #: (B, r or 1, 3) gyro drift, rad/s
+    gm: np.ndarray | None             #: (B, r or 1, 6) the instability states' part [∇_GM | ε_GM], None: no such states
+
+    def at(self, rows: np.ndarray) -> RecordSensors:
+        """The same at the records ``rows`` (a mask or indices over r; constants stay as they are)."""
+        def pick(a):
+            return a if a is None or a.shape[1] == 1 else a[:, rows]
+        return RecordSensors(pick(self.bias), pick(self.drift), pick(self.gm))
+
+
+def record_sensor_errors(c: SensorTruth, sensor: np.ndarray | None, instability: np.ndarray | None) -> RecordSensors:
+    """The true bias and drift the states estimate at the records, and the Gauss–Markov part of
+    the instability states.
 
     ``sensor`` (B, r, 6): the true sensor errors ``[ε | ∇]`` at the records when they vary in time,
     None: the constants; ``instability`` (B, r, 6): their Gauss–Markov part ``[ε_GM | ∇_GM]``."""
@@ -123,10 +138,10 @@ def record_sensor_errors(c: SensorTruth, sensor: np.ndarray | None, instability:
         gm = (np.zeros(bias.shape[:1] + (1, 6)) if instability is None
               else np.concatenate([instability[..., IMU_ACCEL], instability[..., IMU_GYRO]], axis=-1))
         bias, drift = bias - gm[..., 0:3], drift - gm[..., 3:6]
-    return bias, drift, gm
+    return RecordSensors(bias, drift, gm)
 
 
-def true_state(c: SensorTruth, v, q, q_true, v_true, bias, drift, calib, gravity_ned, gm, aiding_states,
+def true_state(c: SensorTruth, sens: RecordSensors, v, q, q_true, v_true, calib, *, gravity_ned, aiding_states,
                centre) -> np.ndarray:
     """The true error state (B, r, n) of r records.
 
@@ -142,14 +157,12 @@ def true_state(c: SensorTruth, v, q, q_true, v_true, bias, drift, calib, gravity
         The true attitude ``q_ned_from_body``.
     v_true : ndarray, shape (B, r, 3) or None
         A moving base's true velocity, NED, m/s (None: at rest).
-    bias, drift : ndarray, shape (B, r or 1, 3)
-        From :func:`record_sensor_errors`, m/s², rad/s.
+    sens : RecordSensors
+        The true sensor errors at the records (:func:`record_sensor_errors`).
     calib : ndarray, shape (B, r or 1, n_cal)
         The EKF's accumulated calibration before the update (zero for the LKF).
     gravity_ned : ndarray, shape (3,)
         ``g_NED``, m/s² (the second-order states' ``f = −g``).
-    gm : ndarray, shape (B, r or 1, 6) or None
-        The Gauss–Markov part of :func:`record_sensor_errors`.
     aiding_states : dict of int to ndarray (B,)
         The aiding's own constants by state index (δD, hard iron).
     centre : ndarray, shape (B, r, 3, 2) or None
@@ -159,11 +172,11 @@ def true_state(c: SensorTruth, v, q, q_true, v_true, bias, drift, calib, gravity
     truth = np.empty(v.shape[:2] + (lay.n,))
     truth[..., V] = v if v_true is None else v - v_true
     truth[..., PSI] = misalignment(q, q_true)
-    sensor_truth(c, truth, bias, drift, calib)
+    sensor_truth(c, truth, sens.bias, sens.drift, calib)
     if lay.has(SECOND_ORDER):
         truth[..., lay.slice(SECOND_ORDER)] = second_order_term(truth[..., PSI], -gravity_ned)
-    if gm is not None:
-        truth[..., lay.gauss_markov] = gm
+    if sens.gm is not None:
+        truth[..., lay.gauss_markov] = sens.gm
     for i, value in aiding_states.items():
         truth[..., i] = value[:, None]
     for k in lay.centre_axes:
@@ -171,7 +184,7 @@ def true_state(c: SensorTruth, v, q, q_true, v_true, bias, drift, calib, gravity
     return truth
 
 
-def post_reset_errors(c: SensorTruth, e, truth, q_true, q_post, psi_hat_post, bias, drift, calib_post,
+def post_reset_errors(c: SensorTruth, sens: RecordSensors, e, truth, q_true, q_post, psi_hat_post, calib_post, *,
                       gravity_ned) -> np.ndarray:
     """The EKF's posterior errors (B, r', n) at its r' reset records, from ``e`` (B, r', n), the
     posterior estimate minus the ``truth`` (B, r', n) of those records.
@@ -180,14 +193,14 @@ def post_reset_errors(c: SensorTruth, e, truth, q_true, q_post, psi_hat_post, bi
     −truth_ΔV), e_ψ of the corrected attitude ``q_post`` (B, r', 4) against ``q_true`` (4,),
     (r', 4) or (B, r', 4), the fed-back sensor states' ``e = −(what is left after the new
     calibration calib_post)`` (B, r', n_cal), e_c of the c moved to the new attitude (``psi_hat_post``
-    (B, r', 3) the ψ̂⁺ the reset applied); ``bias``, ``drift`` (B, r' or 1, 3) as in
-    :func:`record_sensor_errors`."""
+    (B, r', 3) the ψ̂⁺ the reset applied); ``sens`` the true sensor errors at those records
+    (:meth:`RecordSensors.at`)."""
     lay = c.layout
     e = e.copy()
     psi_post = misalignment(q_post, q_true)
     e[..., PSI] = -psi_post
     left = np.empty_like(e)
-    sensor_truth(c, left, bias, drift, calib_post)
+    sensor_truth(c, left, sens.bias, sens.drift, calib_post)
     cal = list(lay.calibration_states)
     e[..., cal] = -left[..., cal]
     if lay.has(SECOND_ORDER):
