@@ -2,8 +2,8 @@
 
 * :class:`SensorTruth` — the runs' drawn sensor constants the bias and calibration states
   estimate (:func:`sensor_constants` reads them off the IMU source once, at set-up);
-* :func:`record_sensor_errors` — the true bias and drift at the records (constant, or varying in
-  time) and their Gauss–Markov part;
+* :func:`record_sensor_errors` → :class:`RecordSensors` — the true bias and drift at the records
+  (constant, or varying in time) and their Gauss–Markov part;
 * :func:`sensor_truth` / :func:`matrix_truth` — what the EKF's accumulated calibration leaves of
   each turn-on bias, drift, scale factor, misalignment and k₂;
 * :func:`true_state` — the whole true error state ``[V_INS, Ψ_k, ∇_b, ε_b, …]`` of the records;
