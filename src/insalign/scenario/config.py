@@ -954,6 +954,18 @@ def _profile_defaults(data):
     return out
 
 
+def _check_length(data: dict, length: float, whose: str, moves: str) -> None:
+    """Refuse a ``duration_s`` other than a profile's own length (a duration that is not a number is
+    left to its own validator)."""
+    try:
+        given = float(data["duration_s"])
+    except (TypeError, ValueError):
+        return
+    if abs(given - length) > 1e-6 * max(1.0, length):
+        raise ValueError(f"duration_s: {given:g} s differs from {whose} length {length:g} s "
+                         f"(dwells + {moves}; leave duration_s out to use it)")
+
+
 def _named_slews(data):
     """Each position's attitude reached by a named slew (``slew: {axis, angle_deg}``) filled in as
     angles (:func:`insalign.physics.motion.resolve_slews`), so that the rest of the scenario sees
@@ -1021,14 +1033,7 @@ class Scenario(_Strict):
         data = _profile_defaults(data)
         if isinstance(data, dict) and "_poses_length_s" in data:
             data = dict(data)
-            length = data.pop("_poses_length_s")
-            try:
-                given = float(data["duration_s"])
-            except (TypeError, ValueError):
-                return data
-            if abs(given - length) > 1e-6 * max(1.0, length):
-                raise ValueError(f"duration_s: {given:g} s differs from the drawn pose sequence's length {length:g} s "
-                                 "(dwells + rotations; leave duration_s out to use it)")
+            _check_length(data, data.pop("_poses_length_s"), "the drawn pose sequence's", "rotations")
         if isinstance(data, dict) and "_profile_length_s" in data:
             data = dict(data)
             length = data.pop("_profile_length_s")
@@ -1039,13 +1044,7 @@ class Scenario(_Strict):
                     raise ValueError(f"attitude.{k}: {att[k]} differs from the first motion position's {m[k]} "
                                      "(with motion.kind: positions the first position is the attitude; "
                                      "leave attitude out)")
-            try:
-                given = float(data["duration_s"])
-            except (TypeError, ValueError):
-                return data
-            if abs(given - length) > 1e-6 * max(1.0, length):
-                raise ValueError(f"duration_s: {given:g} s differs from the motion profile's length {length:g} s "
-                                 "(dwells + slews; leave duration_s out to use it)")
+            _check_length(data, length, "the motion profile's", "slews")
         return data
 
     @model_validator(mode="after")
