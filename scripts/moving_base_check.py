@@ -1,9 +1,10 @@
 #!/usr/bin/env python
 """Issue 34's acceptance on recorded moving-base logs, through the console script: the shipped
 rocking and sway scenarios exported by ``align imu`` (one log per seed), then ``align process``
-with the default keys (the scenario's motion keys removed: a recording brings its own motion), LKF
-and EKF; each result must be ``attitude_trust: consistent`` and within 3σ of the truth in attitude,
-in at least 19 of 20 seeds (or be marked inconsistent: never a confident wrong answer).
+with the default keys — the scenario as it is (its motion keys describe the base to the filter; or
+``--drop-motion``: without them) — LKF and EKF; each result must be ``attitude_trust: consistent``
+and within 3σ of the truth in attitude in at least 19 of 20 seeds (or be marked inconsistent: never
+a confident wrong answer).
 
     python scripts/moving_base_check.py                      # 20 seeds, both scenarios, 34° N and 34° S
     python scripts/moving_base_check.py --seeds 5 --duration-s 300
@@ -35,7 +36,8 @@ def one(cfg: Path, drop: str, run: int, kind: str, duration_s: float, lat: float
         if r.returncode != 0:
             return f"align imu exit {r.returncode}: {r.stderr.strip()[-200:]}", False
     out = d / "r.h5"
-    r = subprocess.run([ALIGN, "process", str(log), "--scenario", str(cfg), "--set", drop, "--set",
+    drop_args = ["--set", drop] if drop else []
+    r = subprocess.run([ALIGN, "process", str(log), "--scenario", str(cfg), *drop_args, "--set",
                         f"filter.kind={kind}", *sets, "--out", str(out), "--force", "-q"],
                        capture_output=True, text=True)
     if r.returncode != 0:
@@ -54,13 +56,14 @@ def main() -> None:
     ap.add_argument("--duration-s", type=float, default=600.0, help="log length from power-on, s (≥ window + 300)")
     ap.add_argument("--latitudes", default="34,-34", help="site latitudes, deg ('' = the scenario's)")
     ap.add_argument("--cases", default=",".join(CASES), help="scenarios (comma-separated)")
+    ap.add_argument("--drop-motion", action="store_true", help="process without the scenario's motion keys")
     a = ap.parse_args()
     lats = [float(x) for x in a.latitudes.split(",")] if a.latitudes else [None]
     need = int(np.ceil(0.95 * a.seeds))
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         for name in a.cases.split(","):
-            drop = CASES[name]
+            drop = CASES[name] if a.drop_motion else None
             cfg = ROOT / "configs" / "assignment" / f"{name}.yaml"
             for lat in lats:
                 for kind in ("lkf", "ekf"):

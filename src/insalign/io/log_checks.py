@@ -43,9 +43,8 @@ def check_scenario(plan: Plan) -> None:
     if s.ins.alignment == "given":
         raise ConfigError("ins.alignment: given needs the true attitude; align process aligns with triad or "
                           "inertial_frame (sway-tolerant)")
-    if s.motion.base_moves:
-        raise ConfigError("motion.sway / motion.disturbance simulate a moving base; a recording brings its own "
-                          "motion (keep motion.lever_arm_m if you know it)")
+    # motion.sway / motion.disturbance stay: for a recording they describe the base to the filter (the
+    # centre's oscillator states, the coarse window's motion term, R), nothing is simulated
     if plan.motion is not None:
         raise ConfigError(f"motion.kind: {s.motion.kind} simulates a turntable; align process takes a static log "
                           "(motion.kind: static)")
