@@ -65,20 +65,25 @@ class ConfigError(BadInputError):
     """A scenario that cannot be used; ``str(err)`` is one line naming the field and the rule."""
 
 
-def _to_vec3(v):
-    """Accept a scalar (same value on the three axes) or a list of three numbers.
+def _scalar_to(n: int):
+    """A before-validator accepting a scalar (the same value on all ``n`` components) or a list of
+    ``n`` numbers.
 
     YAML 1.1 reads ``1e-6`` (no dot) as a string; such numeric strings are accepted as numbers.
     """
-    if isinstance(v, str):
-        try:
-            v = float(v)
-        except ValueError:
-            return v
-    if isinstance(v, (int, float)) and not isinstance(v, bool):
-        return (float(v),) * 3
-    return v
+    def widen(v):
+        if isinstance(v, str):
+            try:
+                v = float(v)
+            except ValueError:
+                return v
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return (float(v),) * n
+        return v
+    return widen
 
+
+_to_vec3 = _scalar_to(3)
 
 Vec3 = Annotated[tuple[float, float, float], BeforeValidator(_to_vec3)]
 NonNegVec3 = Annotated[
@@ -87,16 +92,7 @@ NonNegVec3 = Annotated[
 ]
 
 
-def _scalar_to_vec6(v):
-    """A scalar (the same on all six components) or a list of six numbers (the gyro misalignments)."""
-    if isinstance(v, str):
-        try:
-            v = float(v)
-        except ValueError:
-            return v
-    if isinstance(v, (int, float)) and not isinstance(v, bool):
-        return (float(v),) * 6
-    return v
+_scalar_to_vec6 = _scalar_to(6)          # the gyro misalignments
 
 
 Vec6 = Annotated[tuple[float, float, float, float, float, float], BeforeValidator(_scalar_to_vec6)]
