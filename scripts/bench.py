@@ -119,14 +119,14 @@ ROOF = textwrap.dedent("""
         from insalign.scenario.plan import make_plan
         plan = make_plan(scenario_from_dict(cfg["scenario"]))
         disc = Discretisation.build(plan.earth_rate_ned_rps, plan.gravity_ned, plan.step_dt_s)
-        N, m = plan.layout.n, plan.n_meas
+        N, rows = plan.layout.n, plan.n_meas
         Phi0 = np.eye(N)
         Phi0[:12, :12] = disc.transition(plan.C_body_from_ned.T)
         seed = plan.scenario.monte_carlo.seed
         samples = plan.n_coarse + plan.n_sub * plan.n_steps
         Qd = np.resize(np.asarray(plan.qd_sigma, float) ** 2, N)
-        H0 = np.zeros((m, N))
-        H0[:, :m] = np.eye(m)
+        H0 = np.zeros((rows, N))
+        H0[:, :rows] = np.eye(rows)
         H0[3:, 6:9] = 0.1                               # rows that read the attitude as well
         t0 = time.perf_counter()
         for runs in batches:
@@ -137,11 +137,11 @@ ROOF = textwrap.dedent("""
             P = np.broadcast_to(plan.P0, (B, N, N)).copy()
             tmp = np.empty_like(P)
             diag = P.reshape(B, N * N)[:, ::N + 1]
-            H = np.broadcast_to(H0, (B, m, N)).copy()
+            H = np.broadcast_to(H0, (B, rows, N)).copy()
             HT = np.ascontiguousarray(np.swapaxes(H, 1, 2))
-            PHT, HP, S = np.empty((B, N, m)), np.empty((B, m, N)), np.empty((B, m, m))
+            PHT, HP, S = np.empty((B, N, rows)), np.empty((B, rows, N)), np.empty((B, rows, rows))
             KHP = np.empty_like(P)
-            Rm = np.eye(m) * 1e-4
+            Rm = np.eye(rows) * 1e-4
             buf = np.empty((B, 512, 6))
             done_s, k = 0, 0
             while done_s < samples or k < plan.n_steps:
@@ -161,7 +161,7 @@ ROOF = textwrap.dedent("""
                     else:
                         np.matmul(Phi, P, out=tmp); np.matmul(tmp, PhiT, out=P)
                     diag += Qd
-                    if m > 3:                           # the update its extra rows need
+                    if rows > 3:                        # the update its extra rows need
                         np.matmul(P, HT, out=PHT); np.matmul(H, P, out=HP)
                         np.matmul(H, PHT, out=S); S += Rm
                         L = np.linalg.cholesky(S)
